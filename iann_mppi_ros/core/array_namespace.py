@@ -1,0 +1,19 @@
+"""Pick numpy or torch for the shared vehicle models.
+
+The simulator steps a handful of vehicles (numpy is fastest there); the planner rolls out K
+samples on a device (torch). One implementation of each law serves both, so the IDM drivers,
+the IDM predictor and the planner's ego model can never drift apart.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def namespace(*arrays: Any) -> ModuleType:
+    """``torch`` if any argument is a tensor, else ``numpy``."""
+    return torch if any(isinstance(a, torch.Tensor) for a in arrays) else np

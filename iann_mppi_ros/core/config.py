@@ -1,0 +1,170 @@
+"""Typed configuration: nested frozen dataclasses built from ROS 2 parameter YAML.
+
+One validation path serves the headless tools (which read ``params/*.yaml`` directly) and the
+nodes (which get the same values from rclpy as dotted parameter names). Every error names the
+offending key, so a bad params file stops a node at start-up with a message a user can act on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A parameter is unknown, has the wrong type or an invalid value. ``key`` names it."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"parameter '{key}': {message}")
+        self.key = key
+
+
+def check(condition: bool, key: str, message: str) -> None:
+    """Raise ConfigError for ``key`` unless ``condition`` holds (used in ``__post_init__``)."""
+    if not condition:
+        raise ConfigError(key, message)
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    origin = get_origin(annotation)
+    if dataclasses.is_dataclass(annotation):
+        if not isinstance(value, Mapping):
+            raise ConfigError(key, f"expected a mapping of parameters, got {type(value).__name__}")
+        return build_config(annotation, value, prefix=key)
+    if origin is Literal:
+        allowed = get_args(annotation)
+        if value not in allowed:
+            raise ConfigError(key, f"must be one of {list(allowed)}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(annotation)
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, key)
+            except ConfigError:
+                continue
+        raise ConfigError(key, f"has the wrong type: {value!r} fits none of {args}")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"must be a list, got {type(value).__name__} {value!r}")
+        args = get_args(annotation)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(key, f"must have {len(args)} elements, got {len(value)}")
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in pairs)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"must be a bool, got {type(value).__name__} {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"must be an integer, got {type(value).__name__} {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(key, f"must be a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"must be a string, got {type(value).__name__} {value!r}")
+        return value
+    raise TypeError(f"unsupported config annotation {annotation!r} for '{key}'")
+
+
+def build_config(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
+    """Build dataclass ``cls`` from a nested mapping; missing keys keep their defaults."""
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    kwargs: dict[str, Any] = {}
+    for name, value in values.items():
+        key = f"{prefix}.{name}" if prefix else str(name)
+        if name not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(key, f"unknown parameter (known here: {known})")
+        kwargs[name] = _coerce(value, hints[name], key)
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        if prefix and not err.key.startswith(prefix + "."):
+            raise ConfigError(f"{prefix}.{err.key}", str(err).split(": ", 1)[1]) from None
+        raise
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"a.b": 1}`` -> ``{"a": {"b": 1}}`` (rclpy hands parameters over with dotted names)."""
+    nested: dict[str, Any] = {}
+    for dotted, value in flat.items():
+        parts = dotted.split(".")
+        node = nested
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(dotted, f"'{part}' is both a value and a namespace")
+            node = child
+        node[parts[-1]] = value
+    return nested
+
+
+def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Inverse of :func:`unflatten` (used to declare ROS parameters from a config)."""
+    flat: dict[str, Any] = {}
+    for name, value in nested.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, key))
+        else:
+            flat[key] = value
+    return flat
+
+
+def read_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping for ``node_name`` in a ROS 2 params file.
+
+    Accepts the node's own section and the ``/**`` wildcard section (merged, node wins).
+    """
+    path = Path(path)
+    with path.open() as f:
+        document = yaml.safe_load(f) or {}
+    if not isinstance(document, Mapping):
+        raise ConfigError(str(path), "a ROS 2 params file must be a mapping of node names")
+    merged: dict[str, Any] = {}
+    found = False
+    for section in ("/**", node_name, "/" + node_name):
+        if section in document:
+            body = document[section]
+            if not isinstance(body, Mapping) or "ros__parameters" not in body:
+                raise ConfigError(section, "expected a 'ros__parameters' mapping")
+            merged.update(body["ros__parameters"] or {})
+            found = True
+    if not found:
+        raise ConfigError(node_name, f"no section for node '{node_name}' in {path}")
+    return merged
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """Nested plain-dict view of a config dataclass (tuples become lists for YAML/ROS)."""
+
+    def convert(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return [convert(v) for v in value]
+        return value
+
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        out[f.name] = config_to_dict(value) if dataclasses.is_dataclass(value) else convert(value)
+    return out

@@ -1,0 +1,102 @@
+"""Intelligent Driver Model (Treiber et al. 2000), batched over any leading dims.
+
+One law for the simulator's surrounding drivers (numpy, a handful of vehicles) and the IDM
+predictor (torch, K x N vehicles at once), so the predictor's model of the traffic is exactly
+the traffic's own model. Pure functions only: no state, no RNG.
+
+    a = a_max * (1 - (v / v0)^delta - (s* / s)^2)
+    s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a_max b_comfort)))
+
+then clamped to ``[-b_max, a_max]`` (the plain law can demand unbounded braking when the gap
+collapses). A missing leader is ``gap = +inf`` (free-road term only).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from iann_mppi_ros.core.array_namespace import namespace
+from iann_mppi_ros.core.config import check
+
+# Gaps at or below this are treated as this (the interaction term is then huge and the
+# clamp yields -b_max), so overlapping vehicles brake as hard as allowed instead of dividing by 0.
+_MIN_GAP = 1e-6
+
+
+@dataclass(frozen=True)
+class IdmParams:
+    """IDM parameters. ``v0`` desired speed [m/s], ``time_headway`` T [s], ``s0`` jam gap [m],
+    ``a_max`` max acceleration, ``b_comfort`` comfortable deceleration, ``b_max`` hard braking
+    clamp [m/s^2], ``delta`` free-road exponent [-]."""
+
+    v0: float = 2.5
+    time_headway: float = 1.0
+    s0: float = 2.0
+    a_max: float = 1.0
+    b_comfort: float = 1.5
+    delta: float = 4.0
+    b_max: float = 4.0
+
+    def __post_init__(self) -> None:
+        check(self.v0 > 0.0, "v0", f"must be > 0, got {self.v0}")
+        check(self.time_headway >= 0.0, "time_headway", f"must be >= 0, got {self.time_headway}")
+        check(self.s0 >= 0.0, "s0", f"must be >= 0, got {self.s0}")
+        check(self.a_max > 0.0, "a_max", f"must be > 0, got {self.a_max}")
+        check(self.b_comfort > 0.0, "b_comfort", f"must be > 0, got {self.b_comfort}")
+        check(self.delta > 0.0, "delta", f"must be > 0, got {self.delta}")
+        check(self.b_max > 0.0, "b_max", f"must be > 0, got {self.b_max}")
+
+
+def _clip(xp: Any, x: Any, low: float | None, high: float | None) -> Any:
+    if xp.__name__ == "torch":
+        return xp.clamp(x, min=low, max=high)
+    return xp.clip(x, low, high)
+
+
+def _as_arrays(xp: Any, *values: Any) -> list[Any]:
+    """Arrays of one kind (torch: on the first tensor's dtype and device) for ``where``."""
+    if xp.__name__ != "torch":
+        return [xp.asarray(v, dtype=float) for v in values]
+    like = next(v for v in values if isinstance(v, xp.Tensor))
+    return [xp.as_tensor(v, dtype=like.dtype, device=like.device) for v in values]
+
+
+def idm_desired_gap(speed: Any, approach_rate: Any, params: IdmParams) -> Any:
+    """s*(v, dv) with ``approach_rate = v - v_lead`` (> 0 when closing in) [m]."""
+    xp = namespace(speed, approach_rate)
+    dynamic = speed * params.time_headway + speed * approach_rate / (
+        2.0 * math.sqrt(params.a_max * params.b_comfort)
+    )
+    return params.s0 + _clip(xp, dynamic, 0.0, None)
+
+
+def idm_acceleration(
+    speed: Any,
+    gap: Any,
+    leader_speed: Any,
+    params: IdmParams,
+    desired_speed: Any = None,
+) -> Any:
+    """IDM acceleration [m/s^2], clamped to ``[-b_max, a_max]``; broadcasts over all inputs.
+
+    ``gap`` is bumper to bumper [m] (``inf`` = no leader; then ``leader_speed`` is ignored and
+    may be anything, even inf/nan). ``desired_speed`` overrides ``params.v0`` per element
+    (the simulator draws v0 per episode; the predictor may batch several). Speeds are >= 0.
+    """
+    xp = namespace(speed, gap, leader_speed, desired_speed)
+    if desired_speed is None:
+        speed, gap, leader_speed = _as_arrays(xp, speed, gap, leader_speed)
+        v0: Any = params.v0
+    else:
+        speed, gap, leader_speed, v0 = _as_arrays(xp, speed, gap, leader_speed, desired_speed)
+    has_leader = gap != math.inf  # nan gaps stay "with leader" so they propagate, not hide
+    # Substitute harmless values where there is no leader so inf/nan cannot leak through.
+    safe_leader_speed = xp.where(has_leader, leader_speed, speed)
+    safe_gap = _clip(xp, xp.where(has_leader, gap, 1.0), _MIN_GAP, None)
+    desired_gap = idm_desired_gap(speed, speed - safe_leader_speed, params)
+    interaction = xp.where(has_leader, (desired_gap / safe_gap) ** 2, 0.0 * safe_gap)
+    free_road = (speed / v0) ** params.delta
+    accel = params.a_max * (1.0 - free_road - interaction)
+    return _clip(xp, accel, -params.b_max, params.a_max)

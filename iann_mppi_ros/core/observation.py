@@ -1,0 +1,77 @@
+"""What the planner sees each step: the ego, the surrounding vehicles' histories and the road.
+
+The simulator produces it headlessly; the nodes assemble it from ``TrafficState`` and
+``RoadGeometry`` messages. Arrays are numpy float64 (the planner moves them to its device).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RoadGeometry:
+    """A straight road along +x. Lane ``i`` is centred at ``lane_centers_y[i]`` (ascending y)."""
+
+    lane_centers_y: tuple[float, ...]
+    lane_width: float
+    boundary_low_y: float
+    boundary_high_y: float
+    source_lane: int
+    target_lane: int
+
+    def __post_init__(self) -> None:
+        if len(self.lane_centers_y) == 0:
+            raise ValueError("RoadGeometry needs at least one lane")
+        if list(self.lane_centers_y) != sorted(self.lane_centers_y):
+            raise ValueError(f"lane_centers_y must be ascending, got {self.lane_centers_y}")
+        if not self.lane_width > 0.0:
+            raise ValueError(f"lane_width must be > 0, got {self.lane_width}")
+        if not self.boundary_low_y < self.boundary_high_y:
+            raise ValueError("boundary_low_y must be below boundary_high_y")
+        for name in ("source_lane", "target_lane"):
+            index = getattr(self, name)
+            if not 0 <= index < len(self.lane_centers_y):
+                raise ValueError(f"{name}={index} is not a lane index")
+
+    def lane_of(self, y: float) -> int:
+        """Index of the lane whose corridor contains ``y``; -1 when off the road."""
+        if not self.boundary_low_y <= y <= self.boundary_high_y:
+            return -1
+        return int(np.argmin(np.abs(np.asarray(self.lane_centers_y) - y)))
+
+    def neighbour_lanes(self, lane: int) -> tuple[int | None, int | None]:
+        """(left, right) neighbour lane indices of ``lane`` (left = +y), None where missing."""
+        left = lane + 1 if lane + 1 < len(self.lane_centers_y) else None
+        right = lane - 1 if lane - 1 >= 0 else None
+        return left, right
+
+
+@dataclass
+class Observation:
+    """One planning-step input.
+
+    Histories are ``[T_hist, 4]`` rows of ``[x, y, psi, v]``, oldest first, the last row the
+    current state. At the start of an episode the simulator pads them by extrapolating the
+    first state backwards at its own speed and heading, so ``T_hist`` is always full.
+    """
+
+    time: float
+    step: int
+    ego_history: np.ndarray  # [T_hist, 4]
+    ego_size: tuple[float, float]  # (length, width) [m]
+    vehicle_ids: np.ndarray  # [N] int
+    vehicle_history: np.ndarray  # [N, T_hist, 4]
+    vehicle_size: np.ndarray  # [N, 2] (length, width) [m]
+    road: RoadGeometry
+    reference_speed: float = field(default=2.5)
+
+    @property
+    def ego_state(self) -> np.ndarray:
+        return self.ego_history[-1]
+
+    @property
+    def vehicle_states(self) -> np.ndarray:
+        return self.vehicle_history[:, -1]

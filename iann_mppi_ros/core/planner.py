@@ -1,0 +1,250 @@
+"""IANN-MPPI planner (paper Algorithm 1 "Interaction-aware MPPI"), usable without ROS.
+
+    planner = IannMppiPlanner(load_planner_config("params/planner.yaml"))
+    result = planner.plan(observation)      # -> PlanResult
+    apply(result.steering, result.acceleration)
+
+Each call: (1) samples M control sequences around each spline prior and the rest around the
+shifted previous solution, (2) rolls all K out through the bicycle model, (3) asks the predictor
+once, batched, for the surrounding vehicles' futures conditioned on each candidate, (4) scores J
+and takes the Biased-MPPI weighted mean. Deterministic for a given seed and input sequence.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
+from iann_mppi_ros.core.bicycle_model import X, Y, bicycle_rollout
+from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
+from iann_mppi_ros.core.observation import Observation
+from iann_mppi_ros.core.planner_config import PlannerConfig
+from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext, Predictor
+from iann_mppi_ros.core.spline_prior import SplinePrior
+
+MODE_NAMES = ("left_spline", "right_spline", "nominal")
+
+
+class InvalidObservation(ValueError):
+    """The observation has non-finite values or inconsistent shapes."""
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU. ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' requested but torch.cuda.is_available() is False")
+    return torch.device(name)
+
+
+@dataclass
+class PlanResult:
+    """One planning step's output. Arrays are numpy on the host."""
+
+    steering: float
+    acceleration: float
+    controls: np.ndarray  # [H, 2] optimal control sequence (weighted mean)
+    trajectory: np.ndarray  # [H, 4] ego rollout of ``controls``
+    vehicle_ids: np.ndarray  # [N] the vehicles the planner considered
+    predicted_vehicles: np.ndarray | None  # [N, H_pred, 4] conditioned on ``trajectory``
+    cost_breakdown: dict[str, float]  # J terms of the executed plan
+    total_cost: float
+    planning_cost: float  # J without risk, executed plan
+    best_sample_cost: float
+    effective_sample_size: float
+    mode_weight_share: dict[str, float]
+    solve_time_ms: float
+    prediction_time_ms: float
+    predictor_name: str
+    sample_trajectories: np.ndarray | None = None  # [K', H, 4] when requested
+    sample_costs: np.ndarray | None = None  # [K']
+    extras: dict = field(default_factory=dict)
+
+
+class IannMppiPlanner:
+    """Interaction-aware MPPI with spline prior and Biased-MPPI weights."""
+
+    def __init__(self, config: PlannerConfig, predictor: Predictor | None = None) -> None:
+        self.config = config
+        self.device = resolve_device(config.device)
+        self.dtype = torch.float32
+        self.predictor: Predictor = predictor or ConstantVelocityPredictor()
+        self.objective = MergeObjective(config.cost)
+        self.spline_prior = SplinePrior(config)
+        self.lower = torch.tensor([config.steering_min, config.accel_min], device=self.device,
+                                  dtype=self.dtype)
+        self.upper = torch.tensor([config.steering_max, config.accel_max], device=self.device,
+                                  dtype=self.dtype)
+        s = config.sampling
+        self.nominal_std = torch.tensor([s.noise_steer_var, s.noise_accel_var],
+                                        device=self.device, dtype=self.dtype).sqrt()
+        self.spline_std = torch.tensor([s.spline_steer_var, s.spline_accel_var],
+                                       device=self.device, dtype=self.dtype).sqrt()
+        self.generator = torch.Generator(device=self.device)
+        self.optimizer = BiasedMppi(self.lower, self.upper, config.temperature, self.generator)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start and reseed (start of an episode)."""
+        self.generator.manual_seed(self.config.seed if seed is None else seed)
+        self.mean = torch.zeros(self.config.horizon, 2, device=self.device, dtype=self.dtype)
+
+    # -- inputs -------------------------------------------------------------------------------
+    def select_vehicles(self, obs: Observation) -> np.ndarray:
+        """Indices of the N_veh nearest vehicles in the ego's or an adjacent lane within range."""
+        if len(obs.vehicle_ids) == 0 or self.config.num_vehicles == 0:
+            return np.zeros(0, dtype=np.int64)
+        ego = obs.ego_state
+        now = obs.vehicle_states
+        lane_width = obs.road.lane_width
+        lateral = np.abs(now[:, Y] - ego[Y])
+        longitudinal = np.abs(now[:, X] - ego[X])
+        near = (lateral < 1.5 * lane_width) & (longitudinal < self.config.vehicle_range_m)
+        candidates = np.flatnonzero(near)
+        distance = np.hypot(now[candidates, X] - ego[X], now[candidates, Y] - ego[Y])
+        order = np.argsort(distance, kind="stable")[: self.config.num_vehicles]
+        return np.sort(candidates[order])
+
+    def _validate(self, obs: Observation) -> None:
+        n = len(obs.vehicle_ids)
+        if obs.ego_history.ndim != 2 or obs.ego_history.shape[1] != 4:
+            raise InvalidObservation(f"ego_history must be [T, 4], got {obs.ego_history.shape}")
+        if obs.vehicle_history.shape[0] != n or (n and obs.vehicle_history.shape[2] != 4):
+            raise InvalidObservation(
+                f"vehicle_history must be [N={n}, T, 4], got {obs.vehicle_history.shape}")
+        if obs.vehicle_size.shape != (n, 2):
+            raise InvalidObservation(f"vehicle_size must be [{n}, 2], got {obs.vehicle_size.shape}")
+        for name in ("ego_history", "vehicle_history", "vehicle_size"):
+            if not np.isfinite(getattr(obs, name)).all():
+                raise InvalidObservation(f"{name} contains NaN or inf")
+        if not np.isfinite(obs.reference_speed):
+            raise InvalidObservation("reference_speed is not finite")
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype, device=self.device)
+
+    def _modes(self, obs: Observation, reference_speed: float) -> list[SamplingMode]:
+        cfg = self.config.sampling
+        spline_modes: dict[str, SamplingMode] = {}
+        if cfg.use_spline_prior:
+            lane = obs.road.lane_of(float(obs.ego_state[Y]))
+            if lane < 0:  # off the road: aim for the nearest lane's neighbours
+                lane = int(np.argmin(np.abs(np.asarray(obs.road.lane_centers_y)
+                                            - obs.ego_state[Y])))
+            left, right = obs.road.neighbour_lanes(lane)
+            names = [n for n, idx in (("left_spline", left), ("right_spline", right))
+                     if idx is not None]
+            lanes = [idx for idx in (left, right) if idx is not None]
+            if lanes:
+                lane_y = np.asarray([obs.road.lane_centers_y[i] for i in lanes])
+                controls, _ = self.spline_prior.track(obs.ego_state, lane_y, reference_speed)
+                reference = self._tensor(controls)
+                for i, name in enumerate(names):
+                    spline_modes[name] = SamplingMode(name, reference[i], self.spline_std,
+                                                      cfg.samples_per_spline)
+        nominal_count = cfg.num_samples - sum(m.count for m in spline_modes.values())
+        modes = list(spline_modes.values())
+        modes.append(SamplingMode("nominal", self.mean, self.nominal_std, nominal_count))
+        return modes
+
+    # -- the planning step --------------------------------------------------------------------
+    def plan(self, obs: Observation, keep_samples: int = 0) -> PlanResult:
+        """One IANN-MPPI step. ``keep_samples`` > 0 returns that many sampled trajectories."""
+        self._validate(obs)
+        cfg = self.config
+        start = time.perf_counter()
+        reference_speed = float(obs.reference_speed)
+        selected = self.select_vehicles(obs)
+        context = PredictionContext(
+            ego_history=self._tensor(obs.ego_history),
+            vehicle_history=self._tensor(obs.vehicle_history[selected]),
+            vehicle_size=self._tensor(obs.vehicle_size[selected]),
+            ego_size=(cfg.ego_length, cfg.ego_width),
+            road=obs.road,
+            dt=cfg.dt,
+        )
+        ego_now = context.ego_history[-1]
+        road = obs.road
+        cost_ctx = CostContext(
+            x_goal=float(obs.ego_state[X]) + reference_speed * cfg.horizon * cfg.dt,
+            y_goal=float(road.lane_centers_y[road.target_lane]),
+            reference_speed=reference_speed,
+            lane_centers_y=self._tensor(np.asarray(road.lane_centers_y)),
+            boundary_low_y=road.boundary_low_y,
+            boundary_high_y=road.boundary_high_y,
+            ego_size=(cfg.ego_length, cfg.ego_width),
+            vehicle_size=context.vehicle_size,
+        )
+
+        # Steps 1-2: sample around the spline priors and the shifted previous solution.
+        modes = self._modes(obs, reference_speed)
+        controls, mode_index = self.optimizer.sample(modes)
+        ego_states = bicycle_rollout(ego_now, controls, cfg.dt, cfg.bicycle)  # [K, H, 4]
+
+        # Step 3: one batched, ego-conditioned prediction for all K candidates.
+        prediction_time = 0.0
+        futures = None
+        if context.num_vehicles > 0:
+            p0 = self._now()
+            futures = self.predictor.predict(context, ego_states[:, : cfg.prediction_horizon])
+            prediction_time = self._now() - p0
+
+        # Step 4: Biased-MPPI update.
+        costs, _ = self.objective(ego_states, controls, futures, cost_ctx)
+        update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes])
+        mean = update.mean
+
+        # The executed plan: its rollout, the predictions conditioned on it, its cost terms.
+        trajectory = bicycle_rollout(ego_now, mean[None], cfg.dt, cfg.bicycle)
+        plan_futures = None
+        if cfg.report_predictions and context.num_vehicles > 0:
+            plan_futures = self.predictor.predict(context, trajectory[:, : cfg.prediction_horizon])
+        if cfg.report_predictions or futures is None:
+            total, terms = self.objective(trajectory, mean[None], plan_futures, cost_ctx)
+            breakdown = {name: float(value[0]) for name, value in terms.items()}
+            plan_cost = float(planning_cost(terms)[0])
+            total_cost = float(total[0])
+        else:  # weighted average of the samples' terms (no extra predictor call)
+            _, terms = self.objective(ego_states, controls, futures, cost_ctx)
+            breakdown = {name: float(update.weights @ value) for name, value in terms.items()}
+            plan_cost = float(update.weights @ planning_cost(terms))
+            total_cost = float(update.weights @ costs)
+
+        self.mean = BiasedMppi.shift(mean)
+        command = mean[0].tolist()
+        solve_time = self._now() - start
+
+        share = {name: 0.0 for name in MODE_NAMES}
+        share.update(update.mode_weight_share)
+        result = PlanResult(
+            steering=float(command[0]),
+            acceleration=float(command[1]),
+            controls=mean.cpu().numpy(),
+            trajectory=trajectory[0].cpu().numpy(),
+            vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
+            predicted_vehicles=None if plan_futures is None else plan_futures[0].cpu().numpy(),
+            cost_breakdown=breakdown,
+            total_cost=total_cost,
+            planning_cost=plan_cost,
+            best_sample_cost=float(costs[update.best_index]),
+            effective_sample_size=update.effective_sample_size,
+            mode_weight_share=share,
+            solve_time_ms=1e3 * solve_time,
+            prediction_time_ms=1e3 * prediction_time,
+            predictor_name=self.predictor.name,
+        )
+        if keep_samples > 0:
+            stride = max(1, controls.shape[0] // keep_samples)
+            result.sample_trajectories = ego_states[::stride].cpu().numpy()
+            result.sample_costs = costs[::stride].cpu().numpy()
+        return result
+
+    def _now(self) -> float:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()

@@ -1,0 +1,181 @@
+"""Typed planner configuration with the paper's Table simulation-params as defaults.
+
+Loaded from the ``planner`` namespace of ``params/planner.yaml``. Noise variances: the paper
+prints ``Sigma = diag(0.1, 1e-3)`` and ``Sigma_spline = diag(0.1, 5e-4)``; read in the control
+order ``[delta, a]`` that would give steering a standard deviation of 0.32 rad, three times its
+0.1 rad bound, so we read them as (acceleration variance, steering variance) and name each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from iann_mppi_ros.core.bicycle_model import BicycleParams
+from iann_mppi_ros.core.config import build_config, check, read_ros_params
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """lambda^* of the paper's objective (eq. objective), one per term, plus ``off_road``.
+
+    ``off_road`` is this project's addition: the paper's boundary term
+    ``log(1 + exp(-(y - y_b)^2))`` peaks *at* the boundary and decays beyond it, so on its own it
+    would let a sample that has already left the road escape cost. ``off_road`` charges the
+    squared distance by which the ego's side leaves the road.
+
+    Scale: with the paper's temperature lambda = 1 the weights are sized so that a good plan
+    costs about 10 and sample-to-sample differences are a few units (effective sample size of a
+    few hundred out of 1500); ten times larger weights collapse the weights onto one sample and
+    the closed loop weaves between lanes. Chosen on the empty-target-lane closed loop (merge in
+    about 9 s, no overshoot), before any Monte Carlo evaluation.
+    """
+
+    goal_x: float = 0.1
+    goal_y: float = 1.0
+    lane_centering: float = 0.2
+    velocity: float = 0.5
+    steering: float = 5.0
+    acceleration: float = 0.5
+    steering_rate: float = 20.0
+    jerk: float = 1.0
+    road_boundary: float = 1.0
+    risk: float = 1000.0
+    off_road: float = 50.0
+    collision: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            check(value >= 0.0, name, f"cost weights must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """Objective J settings. ``goal_epsilon_*`` are the epsilon of the goal indicators [m^2].
+
+    The paper writes the goal terms as ``lambda^goal 1(|x_k - x_goal|^2 < eps)``, which read
+    literally *charges* for being near the goal; the intended meaning is implemented: charge
+    while the sample is NOT within epsilon of the local goal.
+    """
+
+    weights: CostWeights = field(default_factory=CostWeights)
+    goal_epsilon_x: float = 4.0
+    goal_epsilon_y: float = 6.25
+    risk_beta_length: float = 0.25
+    risk_beta_width: float = 0.25
+    collision_margin_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("goal_epsilon_x", "goal_epsilon_y", "risk_beta_length", "risk_beta_width",
+                     "collision_margin_m"):
+            value = getattr(self, name)
+            check(value > 0.0, name, f"must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How the K control samples are drawn (paper Algorithm 1, steps 1-2)."""
+
+    num_samples: int = 1500
+    samples_per_spline: int = 300
+    use_spline_prior: bool = True
+    noise_accel_var: float = 0.1
+    noise_steer_var: float = 1e-3
+    spline_accel_var: float = 0.1
+    spline_steer_var: float = 5e-4
+
+    def __post_init__(self) -> None:
+        check(self.num_samples >= 2, "num_samples", f"must be >= 2, got {self.num_samples}")
+        check(self.samples_per_spline >= 1, "samples_per_spline",
+              f"must be >= 1, got {self.samples_per_spline}")
+        check(2 * self.samples_per_spline < self.num_samples, "samples_per_spline",
+              f"2 * samples_per_spline ({2 * self.samples_per_spline}) must be < num_samples "
+              f"({self.num_samples}) so the nominal distribution keeps samples")
+        for name in ("noise_accel_var", "noise_steer_var", "spline_accel_var",
+                     "spline_steer_var"):
+            value = getattr(self, name)
+            check(value >= 0.0, name, f"variances must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class SplinePriorConfig:
+    """Spline prior path and its PID (speed) + Stanley (steering) tracker."""
+
+    lane_change_time_s: float = 8.0
+    min_length_m: float = 15.0
+    stanley_gain: float = 0.5
+    stanley_softening: float = 1.0
+    speed_kp: float = 0.5
+    speed_ki: float = 0.05
+    speed_kd: float = 0.0
+
+    def __post_init__(self) -> None:
+        check(self.lane_change_time_s > 0.0, "lane_change_time_s",
+              f"must be > 0, got {self.lane_change_time_s}")
+        check(self.min_length_m > 0.0, "min_length_m", f"must be > 0, got {self.min_length_m}")
+        check(self.stanley_softening > 0.0, "stanley_softening",
+              f"must be > 0, got {self.stanley_softening}")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """IANN-MPPI planner. Defaults: the paper's Table simulation-params."""
+
+    horizon: int = 17
+    prediction_horizon: int = 8
+    dt: float = 0.3
+    num_vehicles: int = 5
+    vehicle_range_m: float = 40.0
+    steering_min: float = -0.1
+    steering_max: float = 0.1
+    accel_min: float = -0.5
+    accel_max: float = 0.5
+    temperature: float = 1.0  # lambda
+    eta: float = 1.0  # cancels in the normalized weights; kept for the paper's eq.
+    reference_speed: float = 2.5  # used when the observation carries none
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    report_predictions: bool = True
+    ego_length: float = 4.5
+    ego_width: float = 2.0
+    bicycle: BicycleParams = field(default_factory=BicycleParams)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    spline: SplinePriorConfig = field(default_factory=SplinePriorConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+
+    def __post_init__(self) -> None:
+        check(self.horizon >= 2, "horizon", f"must be >= 2, got {self.horizon}")
+        check(1 <= self.prediction_horizon <= self.horizon, "prediction_horizon",
+              f"must be in [1, horizon={self.horizon}], got {self.prediction_horizon}")
+        check(self.dt > 0.0, "dt", f"must be > 0, got {self.dt}")
+        check(self.num_vehicles >= 0, "num_vehicles", f"must be >= 0, got {self.num_vehicles}")
+        check(self.vehicle_range_m > 0.0, "vehicle_range_m",
+              f"must be > 0, got {self.vehicle_range_m}")
+        check(self.steering_min < self.steering_max, "steering_max",
+              "steering_min must be below steering_max")
+        check(self.accel_min < self.accel_max, "accel_max", "accel_min must be below accel_max")
+        check(self.temperature > 0.0, "temperature", f"must be > 0, got {self.temperature}")
+        check(self.eta > 0.0, "eta", f"must be > 0, got {self.eta}")
+        check(self.reference_speed >= 0.0, "reference_speed",
+              f"must be >= 0, got {self.reference_speed}")
+
+
+PLANNER_NODE_NAME = "planner_node"
+
+
+def load_planner_config(path: str | Path, overrides: dict | None = None) -> PlannerConfig:
+    """The ``planner`` namespace of a planner params file (ROS 2 YAML), plus overrides."""
+    params = read_ros_params(path, PLANNER_NODE_NAME)
+    planner = dict(params.get("planner", {}))
+    if overrides:
+        _deep_update(planner, overrides)
+    return build_config(PlannerConfig, planner, prefix="planner")
+
+
+def _deep_update(base: dict, extra: dict) -> None:
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _deep_update(base[key], value)
+        else:
+            base[key] = value

@@ -1,0 +1,65 @@
+"""The predictor interface of the interactive prediction (paper eq. interactive_prediction).
+
+One batched call per planning step: the K candidate ego futures go in together with the observed
+history, and every surrounding vehicle's future comes out *per candidate*. The planner does not
+care which model sits behind this interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.observation import RoadGeometry
+
+
+@dataclass(frozen=True)
+class PredictionContext:
+    """The observed past (tensors on the planner's device, float32).
+
+    ``ego_history [T, 4]``, ``vehicle_history [N, T, 4]`` (oldest first, last row = now),
+    ``vehicle_size [N, 2]`` (length, width), ``ego_size`` (length, width), the road, and ``dt``.
+    """
+
+    ego_history: torch.Tensor
+    vehicle_history: torch.Tensor
+    vehicle_size: torch.Tensor
+    ego_size: tuple[float, float]
+    road: RoadGeometry
+    dt: float
+
+    @property
+    def num_vehicles(self) -> int:
+        return int(self.vehicle_history.shape[0])
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``."""
+
+    name: str
+    interactive: bool
+
+    def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor: ...
+
+
+class ConstantVelocityPredictor:
+    """Non-interactive baseline: each vehicle keeps its current speed and heading."""
+
+    name = "cv"
+    interactive = False
+
+    def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        k, horizon = ego_futures.shape[0], ego_futures.shape[1]
+        now = context.vehicle_history[:, -1]  # [N, 4]
+        t = context.dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)
+        x = now[:, None, X] + now[:, None, V] * torch.cos(now[:, None, PSI]) * t
+        y = now[:, None, Y] + now[:, None, V] * torch.sin(now[:, None, PSI]) * t
+        psi = now[:, None, PSI].expand_as(x)
+        v = now[:, None, V].expand_as(x)
+        futures = torch.stack([x, y, psi, v], -1)  # [N, H_pred, 4]
+        # The same future for every candidate: a broadcast view, no K copies.
+        return futures.unsqueeze(0).expand(k, -1, -1, -1)

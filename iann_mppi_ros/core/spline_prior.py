@@ -1,0 +1,117 @@
+"""Spline sampling prior (paper, "Integrating Spline Prior for Effective Merging").
+
+For each neighbouring lane that exists, a cubic Hermite spline runs from the ego's current pose
+to that lane's centreline; a PID speed controller and a Stanley steering controller
+(``delta = psi_e + atan2(k e, k_s + v)``) track it through the bicycle model, which yields the
+reference control sequence ``U^spline`` around which M samples are drawn.
+
+The spline is written as ``y(x)``: on a straight road along +x a lane change is a function of
+x, which makes the cross-track error and the path heading closed-form. Its length is
+``max(min_length_m, v * lane_change_time_s)``: with steering bounded at 0.1 rad and speeds of
+2-3 m/s, a full lane change takes about 8 s. Past its end the path follows the lane centreline.
+
+The tracker is a tiny sequential problem (<= 2 lanes x H steps), so it runs in numpy on the
+host; only the resulting ``[L, H, 2]`` controls go to the planner's device.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, X, Y, bicycle_step
+from iann_mppi_ros.core.planner_config import PlannerConfig
+
+
+@dataclass(frozen=True)
+class HermiteLaneChange:
+    """Cubic Hermite ``y(x)`` from ``(x0, y0)`` with slope ``tan(psi0)`` to ``(x0 + length,
+    y1)`` with slope 0; constant ``y1`` beyond. Vectorized over the lane dimension."""
+
+    x0: float
+    y0: float
+    slope0: float
+    y1: np.ndarray  # [L]
+    length: float
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(y, dy/dx)`` at longitudinal positions ``x`` (broadcast against ``y1``)."""
+        s = np.clip((x - self.x0) / self.length, 0.0, 1.0)
+        s2, s3 = s * s, s * s * s
+        h00 = 2 * s3 - 3 * s2 + 1
+        h10 = s3 - 2 * s2 + s
+        h01 = -2 * s3 + 3 * s2
+        d00 = 6 * s2 - 6 * s
+        d10 = 3 * s2 - 4 * s + 1
+        d01 = -6 * s2 + 6 * s
+        m0 = self.length * self.slope0
+        y = h00 * self.y0 + h10 * m0 + h01 * self.y1
+        dy = (d00 * self.y0 + d10 * m0 + d01 * self.y1) / self.length
+        inside = (x - self.x0) < self.length
+        # Before the start (x < x0, possible after a large heading) the tangent line continues.
+        before = x < self.x0
+        y = np.where(before, self.y0 + self.slope0 * (x - self.x0), y)
+        dy = np.where(before, self.slope0, np.where(inside, dy, 0.0))
+        return y, dy
+
+
+class SplinePrior:
+    """Reference control sequences towards the neighbouring lanes (left = +y, right = -y)."""
+
+    def __init__(self, config: PlannerConfig) -> None:
+        self.config = config
+        self.spline = config.spline
+        self.bicycle: BicycleParams = config.bicycle
+
+    def path(self, ego_state: np.ndarray, lane_y: np.ndarray) -> HermiteLaneChange:
+        v = max(float(ego_state[V]), 0.0)
+        length = max(self.spline.min_length_m, v * self.spline.lane_change_time_s)
+        psi0 = float(np.clip(ego_state[PSI], -1.0, 1.0))
+        return HermiteLaneChange(float(ego_state[X]), float(ego_state[Y]), math.tan(psi0),
+                                 np.asarray(lane_y, dtype=np.float64), length)
+
+    def track(
+        self, ego_state: np.ndarray, lane_y: np.ndarray, reference_speed: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """PID + Stanley tracking of the spline to each lane in ``lane_y [L]``.
+
+        Returns ``(controls [L, H, 2], states [L, H, 4])``.
+        """
+        cfg = self.config
+        sp = self.spline
+        lanes = len(lane_y)
+        path = self.path(ego_state, lane_y)
+        state = np.repeat(np.asarray(ego_state, dtype=np.float64)[None], lanes, 0)
+        integral = np.zeros(lanes)
+        prev_error = reference_speed - state[:, V]
+        controls = np.zeros((lanes, cfg.horizon, 2))
+        states = np.zeros((lanes, cfg.horizon, 4))
+        for k in range(cfg.horizon):
+            # Stanley on the front axle: heading error + atan2(k e, k_s + v).
+            x_front = state[:, X] + self.bicycle.l_f * np.cos(state[:, PSI])
+            y_front = state[:, Y] + self.bicycle.l_f * np.sin(state[:, PSI])
+            y_path, slope = path.evaluate(x_front)
+            path_heading = np.arctan(slope)
+            cross_track = (y_path - y_front) * np.cos(path_heading)
+            heading_error = _wrap(path_heading - state[:, PSI])
+            steer = heading_error + np.arctan2(sp.stanley_gain * cross_track,
+                                               sp.stanley_softening + state[:, V])
+            steer = np.clip(steer, cfg.steering_min, cfg.steering_max)
+            # PID on speed towards the reference speed.
+            error = reference_speed - state[:, V]
+            integral = integral + error * cfg.dt
+            derivative = (error - prev_error) / cfg.dt
+            prev_error = error
+            accel = sp.speed_kp * error + sp.speed_ki * integral + sp.speed_kd * derivative
+            accel = np.clip(accel, cfg.accel_min, cfg.accel_max)
+            control = np.stack([steer, accel], -1)
+            state = bicycle_step(state, control, cfg.dt, self.bicycle)
+            controls[:, k] = control
+            states[:, k] = state
+        return controls, states
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi

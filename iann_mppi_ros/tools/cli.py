@@ -1,0 +1,28 @@
+"""``iann-mppi``: the umbrella command. Each subcommand is one tool with its own ``--help``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from iann_mppi_ros.tools import bench, demo
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="iann-mppi",
+        description="IANN-MPPI interaction-aware merge planner: tools.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for tool in (demo, bench):
+        tool.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+cmake_minimum_required(VERSION 3.16)
+project(iann_mppi_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/VehicleState.msg"
+  "msg/TrafficState.msg"
+  "msg/RoadGeometry.msg"
+  "msg/ControlCommand.msg"
+  "msg/PlannerDiagnostics.msg"
+  "msg/PredictedTrajectories.msg"
+  "msg/EpisodeStatus.msg"
+  "srv/PredictBatch.srv"
+  DEPENDENCIES std_msgs builtin_interfaces
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

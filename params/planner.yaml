@@ -1,0 +1,63 @@
+# planner_node parameters (ROS 2 params file). Every key is validated at start-up: an unknown key
+# or a wrong type stops the node with the key named. Defaults = the paper's Table
+# simulation-params; see iann_mppi_ros/core/planner_config.py for what each value means.
+planner_node:
+  ros__parameters:
+    planner:
+      horizon: 17               # H
+      prediction_horizon: 8     # H_pred
+      dt: 0.3                   # [s]
+      num_vehicles: 5           # N_veh nearest vehicles in the ego's or an adjacent lane
+      vehicle_range_m: 40.0     # [m] longitudinal range for "surrounding" vehicles
+      steering_min: -0.1        # [rad]
+      steering_max: 0.1
+      accel_min: -0.5           # [m/s^2]
+      accel_max: 0.5
+      temperature: 1.0          # lambda
+      eta: 1.0
+      reference_speed: 2.5      # [m/s] used only when the road message carries none
+      seed: 0
+      device: auto              # auto | cpu | cuda
+      report_predictions: true  # predict once more for the executed plan (markers, diagnostics)
+      ego_length: 4.5           # [m]
+      ego_width: 2.0            # [m]
+      bicycle:
+        l_f: 1.4                # [m] centre of mass to front axle
+        l_r: 1.4                # [m] centre of mass to rear axle
+        min_speed: 0.0
+      sampling:
+        num_samples: 1500       # K
+        samples_per_spline: 300 # M (per existing neighbouring lane)
+        use_spline_prior: true
+        # Sigma / Sigma_spline of the paper, read as (acceleration, steering) variances.
+        noise_accel_var: 0.1
+        noise_steer_var: 0.001
+        spline_accel_var: 0.1
+        spline_steer_var: 0.0005
+      spline:
+        lane_change_time_s: 8.0 # spline length = max(min_length_m, v * lane_change_time_s)
+        min_length_m: 15.0
+        stanley_gain: 0.5       # k
+        stanley_softening: 1.0  # k_s [m/s]
+        speed_kp: 0.5
+        speed_ki: 0.05
+        speed_kd: 0.0
+      cost:
+        goal_epsilon_x: 4.0     # [m^2] goal indicators charge while NOT within epsilon
+        goal_epsilon_y: 6.25    # [m^2]
+        risk_beta_length: 0.25  # beta_L
+        risk_beta_width: 0.25   # beta_W
+        collision_margin_m: 0.5 # [m] clearance below which the collision term starts
+        weights:
+          goal_x: 0.1
+          goal_y: 1.0
+          lane_centering: 0.2
+          velocity: 0.5
+          steering: 5.0
+          acceleration: 0.5
+          steering_rate: 20.0
+          jerk: 1.0
+          road_boundary: 1.0
+          risk: 1000.0
+          off_road: 50.0
+          collision: 50.0        # three-circle clearance ramp (project addition; 0 = paper)

@@ -1,0 +1,122 @@
+"""Behavior models of the surrounding drivers: IDM car following plus yielding to the ego.
+
+Every surrounding vehicle ``i`` keeps its lane centre and follows its leader (the nearest
+vehicle ahead in its lane) with the core IDM law. Whether it also treats the ego as a leader
+("yields") depends on where the ego physically is, never on what the planner intends:
+
+    y
+    ^  adjacent lane   [ego]--> moving toward i's lane (v sin(psi) > lateral_speed_threshold)
+    |                  or its centre within boundary_margin of the shared lane line
+    |            |<-L_i/2->|<------- probabilistic_ahead (12 m) -------->|
+    |            :         :                                              :
+    |  - - - - - : - - - - : - - - - - - - - - - - - - - - - - - - - - - -: - - - -  lane line
+    |                      :
+    |  i's lane       [ i ]:==================== forced_range (30 m) ======>
+    |                      : forced zone: ego centre in i's lane corridor, 0 < x_ego - x_i
+    +---------------------------------------------------------------------------------> x
+
+- Forced zone: the ego's centre is inside i's lane corridor (``|y_ego - y_i| < W_lane / 2``)
+  and ahead of i within ``forced_range``. i must yield.
+- Probabilistic zone: the ego's centre is inside the adjacent corridor on either side
+  (``W_lane / 2 <= |y_ego - y_i| < 3 W_lane / 2``), ``x_ego - x_i`` lies in
+  ``[-probabilistic_behind_fraction * L_i, probabilistic_ahead]``, and the ego is moving toward
+  i's lane (lateral speed ``v sin(psi)`` toward it above ``lateral_speed_threshold``) or already
+  encroaches (its centre within ``boundary_margin`` of the lane line). Each control step i
+  yields with probability ``p_yield``, one fresh uniform draw per vehicle per step.
+
+Yielding i treats the ego as a leader: gap ``x_ego - x_i - (L_ego + L_i) / 2`` (from the
+longitudinal positions only, so it is negative when the ego is beside i: hard braking), leader
+speed ``v_ego cos(psi_ego)``. If its real leader is closer the stricter acceleration wins.
+Behaviors: ``probabilistic`` = both zones; ``uncooperative`` = forced zone only;
+``cooperative`` = both zones with ``p_yield = 1`` and larger IDM gaps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.idm import IdmParams, idm_acceleration
+from sim_node.config import BehaviorConfig, ZoneConfig
+
+
+@dataclass(frozen=True)
+class YieldZones:
+    """Per surrounding vehicle: is the ego in its forced / probabilistic yield zone? ``[N]``."""
+
+    forced: np.ndarray
+    probabilistic: np.ndarray
+
+
+def yield_zones(
+    ego_state: np.ndarray,
+    vehicle_states: np.ndarray,
+    vehicle_lengths: np.ndarray,
+    lane_width: float,
+    zones: ZoneConfig,
+) -> YieldZones:
+    """Which vehicles (rows of ``vehicle_states [N, 4]``) have the ego in which zone."""
+    ahead = ego_state[X] - vehicle_states[:, X]
+    lateral = ego_state[Y] - vehicle_states[:, Y]
+    half_lane = 0.5 * lane_width
+    in_own_corridor = np.abs(lateral) < half_lane
+    forced = in_own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
+
+    in_adjacent_corridor = (np.abs(lateral) >= half_lane) & (np.abs(lateral) < 3.0 * half_lane)
+    beside_or_ahead = (ahead >= -zones.probabilistic_behind_fraction * vehicle_lengths) & (
+        ahead <= zones.probabilistic_ahead
+    )
+    # Lateral speed toward i's lane centre: positive when the ego closes in on it.
+    speed_toward = -np.sign(lateral) * ego_state[V] * np.sin(ego_state[PSI])
+    distance_to_line = np.abs(lateral) - half_lane
+    merging = (speed_toward > zones.lateral_speed_threshold) | (
+        distance_to_line < zones.boundary_margin
+    )
+    probabilistic = in_adjacent_corridor & beside_or_ahead & merging
+    return YieldZones(forced=forced, probabilistic=probabilistic)
+
+
+def decide_yield(zones: YieldZones, behavior: BehaviorConfig, uniforms: np.ndarray) -> np.ndarray:
+    """Which vehicles yield this control step; ``uniforms [N]`` are this step's U(0,1) draws."""
+    if not behavior.probabilistic_zone:
+        return zones.forced.copy()
+    return zones.forced | (zones.probabilistic & (uniforms < behavior.p_yield))
+
+
+def lane_leaders(
+    vehicle_states: np.ndarray, vehicle_lengths: np.ndarray, vehicle_lanes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bumper-to-bumper gap and speed of each vehicle's leader in its lane (gap inf if none)."""
+    x = vehicle_states[:, X]
+    if len(x) == 0:
+        return np.zeros(0), np.zeros(0)
+    gaps = x[None, :] - x[:, None] - 0.5 * (vehicle_lengths[None, :] + vehicle_lengths[:, None])
+    ahead = (x[None, :] > x[:, None]) & (vehicle_lanes[None, :] == vehicle_lanes[:, None])
+    centre_distance = np.where(ahead, x[None, :] - x[:, None], np.inf)
+    leader = np.argmin(centre_distance, axis=1)
+    rows = np.arange(len(x))
+    has_leader = np.isfinite(centre_distance[rows, leader])
+    gap = np.where(has_leader, gaps[rows, leader], np.inf)
+    leader_speed = np.where(has_leader, vehicle_states[leader, V], 0.0)
+    return gap, leader_speed
+
+
+def surrounding_accelerations(
+    ego_state: np.ndarray,
+    ego_length: float,
+    vehicle_states: np.ndarray,
+    vehicle_lengths: np.ndarray,
+    vehicle_lanes: np.ndarray,
+    yielding: np.ndarray,
+    idm: IdmParams,
+) -> np.ndarray:
+    """IDM accelerations ``[N]``: follow the lane leader and, where yielding, the ego too."""
+    speed = vehicle_states[:, V]
+    gap, leader_speed = lane_leaders(vehicle_states, vehicle_lengths, vehicle_lanes)
+    accel = idm_acceleration(speed, gap, leader_speed, idm)
+    ego_gap = ego_state[X] - vehicle_states[:, X] - 0.5 * (ego_length + vehicle_lengths)
+    ego_speed = ego_state[V] * np.cos(ego_state[PSI])
+    accel_behind_ego = idm_acceleration(speed, ego_gap, ego_speed, idm)
+    return np.where(yielding, np.minimum(accel, accel_behind_ego), accel)

@@ -1,0 +1,274 @@
+"""Typed configuration of the merge simulator and its node (``params/sim.yaml``).
+
+Defaults are the paper's setup (Simulation Setup, Table simulation-params) where it gives one
+and the project's documented choice elsewhere. Every value is checked once, here, so a bad
+params file fails at start-up with the offending key named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from iann_mppi_ros.core.config import build_config, check, read_ros_params
+from iann_mppi_ros.core.idm import IdmParams
+
+NODE_NAME = "sim_node"
+Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
+BEHAVIORS: tuple[str, ...] = ("probabilistic", "uncooperative", "cooperative")
+
+
+@dataclass(frozen=True)
+class RoadConfig:
+    """Straight road along +x; lane ``i`` is centred at ``y = i * lane_width``."""
+
+    num_lanes: int = 2
+    lane_width: float = 4.0
+    source_lane: int = 0
+    target_lane: int = 1
+
+    def __post_init__(self) -> None:
+        check(self.num_lanes >= 2, "num_lanes", f"must be >= 2, got {self.num_lanes}")
+        check(self.lane_width > 0.0, "lane_width", f"must be > 0, got {self.lane_width}")
+        for key in ("source_lane", "target_lane"):
+            lane = getattr(self, key)
+            check(0 <= lane < self.num_lanes, key, f"{lane} is not a lane index")
+        check(
+            abs(self.source_lane - self.target_lane) == 1,
+            "target_lane",
+            "must be adjacent to source_lane (the behaviors' zones assume one lane change)",
+        )
+
+
+@dataclass(frozen=True)
+class EgoConfig:
+    """The planned vehicle; it starts at ``start_x`` on the source-lane centre at ``v_ref``."""
+
+    length: float = 4.5
+    width: float = 2.0
+    l_f: float = 1.4
+    l_r: float = 1.4
+    start_x: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("length", "width", "l_f", "l_r"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """The target-lane platoon and the optional lead vehicle in the source lane.
+
+    Platoon vehicle ``j`` (0 = rearmost) starts at
+    ``start_x + (j - vehicles_behind_ego + 0.5) * spacing`` (plus jitter) with
+    ``spacing = s*(v_ref) + vehicle_length``, the behavior's IDM desired gap at ``v_ref`` with
+    no speed difference: the ego starts beside a gap that is too small for it.
+    """
+
+    num_vehicles: int = 8
+    vehicles_behind_ego: int = 4
+    vehicle_length: float = 4.5
+    vehicle_width: float = 2.0
+    lead_vehicle: bool = False
+    lead_vehicle_distance: float = 25.0  # centre to centre, ahead of the ego [m]
+
+    def __post_init__(self) -> None:
+        check(self.num_vehicles >= 0, "num_vehicles", f"must be >= 0, got {self.num_vehicles}")
+        check(
+            0 <= self.vehicles_behind_ego <= self.num_vehicles,
+            "vehicles_behind_ego",
+            f"must be in [0, num_vehicles], got {self.vehicles_behind_ego}",
+        )
+        for key in ("vehicle_length", "vehicle_width", "lead_vehicle_distance"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Per-episode draws (paper): ``v_ref = nominal + U(-j, j)``, x and speed jitter U(-j, j)."""
+
+    reference_speed: float = 2.5
+    reference_speed_jitter: float = 1.0
+    position_jitter: float = 1.0
+    speed_jitter: float = 1.0
+
+    def __post_init__(self) -> None:
+        check(
+            self.reference_speed - self.reference_speed_jitter > 0.0,
+            "reference_speed",
+            "reference_speed - reference_speed_jitter must be > 0 (it is the IDM v0)",
+        )
+        for key in ("reference_speed_jitter", "position_jitter", "speed_jitter"):
+            value = getattr(self, key)
+            check(value >= 0.0, key, f"must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class ZoneConfig:
+    """Yield-zone geometry shared by all behaviors (see ``sim_node.behaviors``)."""
+
+    forced_range: float = 30.0  # ego at most this far ahead of the vehicle [m]
+    probabilistic_ahead: float = 12.0  # x_ego - x_i <= this [m]
+    probabilistic_behind_fraction: float = 0.5  # x_ego - x_i >= -fraction * L_i [-]
+    lateral_speed_threshold: float = 0.05  # "moving toward the lane" [m/s]
+    boundary_margin: float = 0.5  # or ego centre this close to the shared lane line [m]
+
+    def __post_init__(self) -> None:
+        for key in ("forced_range", "probabilistic_ahead"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+        for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
+            value = getattr(self, key)
+            check(value >= 0.0, key, f"must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """IDM parameters of the surrounding drivers; ``v0`` is the episode's ``v_ref``."""
+
+    time_headway: float = 1.0
+    s0: float = 2.0
+    a_max: float = 1.0
+    b_comfort: float = 1.5
+    delta: float = 4.0
+    b_max: float = 4.0
+
+    def __post_init__(self) -> None:
+        self.idm_params(1.0)  # IdmParams validates; its ConfigError names the same key
+
+    def idm_params(self, v0: float) -> IdmParams:
+        return IdmParams(
+            v0=v0,
+            time_headway=self.time_headway,
+            s0=self.s0,
+            a_max=self.a_max,
+            b_comfort=self.b_comfort,
+            delta=self.delta,
+            b_max=self.b_max,
+        )
+
+
+@dataclass(frozen=True)
+class BehaviorConfig:
+    """One behavior model: the forced zone always applies; the probabilistic one optionally."""
+
+    probabilistic_zone: bool = True
+    p_yield: float = 0.5  # per control step, while the ego is in the probabilistic zone
+    driver: DriverConfig = field(default_factory=DriverConfig)
+
+    def __post_init__(self) -> None:
+        check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
+
+
+@dataclass(frozen=True)
+class BehaviorsConfig:
+    probabilistic: BehaviorConfig = field(default_factory=BehaviorConfig)
+    uncooperative: BehaviorConfig = field(
+        default_factory=lambda: BehaviorConfig(probabilistic_zone=False, p_yield=0.0)
+    )
+    cooperative: BehaviorConfig = field(
+        default_factory=lambda: BehaviorConfig(
+            p_yield=1.0, driver=DriverConfig(time_headway=1.6, s0=3.0)
+        )
+    )
+
+    def get(self, behavior: str) -> BehaviorConfig:
+        if behavior not in BEHAVIORS:
+            raise ValueError(f"unknown behavior {behavior!r}; known: {list(BEHAVIORS)}")
+        return getattr(self, behavior)
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Time stepping, observation history and the success rule.
+
+    Merged = ego centre within ``merge_tolerance_y`` of the target centreline and
+    ``|yaw| < merge_tolerance_yaw``, held for ``merge_hold_s``; the merge time is when the held
+    stretch began.
+    """
+
+    dt: float = 0.3
+    substeps: int = 3
+    time_limit: float = 60.0
+    history_steps: int = 8
+    merge_tolerance_y: float = 0.5
+    merge_tolerance_yaw: float = 0.05
+    merge_hold_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key in ("dt", "time_limit", "merge_tolerance_y", "merge_tolerance_yaw"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+        check(self.merge_hold_s >= 0.0, "merge_hold_s", f"must be >= 0, got {self.merge_hold_s}")
+        check(self.substeps >= 1, "substeps", f"must be >= 1, got {self.substeps}")
+        check(self.history_steps >= 1, "history_steps", f"must be >= 1, got {self.history_steps}")
+
+    @property
+    def max_steps(self) -> int:
+        return round(self.time_limit / self.dt)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the headless :class:`sim_node.world.TrafficWorld` needs."""
+
+    road: RoadConfig = field(default_factory=RoadConfig)
+    ego: EgoConfig = field(default_factory=EgoConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    zones: ZoneConfig = field(default_factory=ZoneConfig)
+    behaviors: BehaviorsConfig = field(default_factory=BehaviorsConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+
+@dataclass(frozen=True)
+class SimNodeConfig:
+    """The node's parameters: how episodes are run, plus the scenario.
+
+    Episode ``e`` (0-based) uses seed ``seed + e``. In lockstep mode a step waits up to
+    ``command_timeout_s`` of wall time for its command, then applies the fallback (zero
+    steering, ``fallback_acceleration``). ``num_episodes = 0`` runs until shut down.
+    """
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    seed: int = 0
+    behavior: Behavior = "probabilistic"
+    num_episodes: int = 1
+    command_timeout_s: float = 1.0
+    fallback_acceleration: float = -0.5
+    realtime_factor: float = 1.0  # realtime mode: sim seconds per wall second
+    wait_for_peers_s: float = 5.0  # start-up wait for a planner to connect (0 = start at once)
+    frame_id: str = "map"
+    scenario: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        check(self.num_episodes >= 0, "num_episodes", f"must be >= 0, got {self.num_episodes}")
+        check(
+            self.command_timeout_s > 0.0,
+            "command_timeout_s",
+            f"must be > 0, got {self.command_timeout_s}",
+        )
+        check(
+            self.realtime_factor > 0.0,
+            "realtime_factor",
+            f"must be > 0, got {self.realtime_factor}",
+        )
+        check(
+            self.wait_for_peers_s >= 0.0,
+            "wait_for_peers_s",
+            f"must be >= 0, got {self.wait_for_peers_s}",
+        )
+        check(bool(self.frame_id), "frame_id", "must not be empty")
+
+
+def sim_node_config(values: dict[str, Any]) -> SimNodeConfig:
+    """Validated node config from a nested ``ros__parameters`` mapping."""
+    return build_config(SimNodeConfig, values)
+
+
+def load_sim_node_config(path: str | Path) -> SimNodeConfig:
+    """Read the ``sim_node`` section of a ROS 2 params file (e.g. ``params/sim.yaml``)."""
+    return sim_node_config(read_ros_params(path, NODE_NAME))

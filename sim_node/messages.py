@@ -1,0 +1,164 @@
+"""Simulator state -> ROS messages (the only place sim_node touches message types).
+
+Stamps are the simulator's /clock time, which keeps running across episodes so ROS time never
+jumps back; episode-relative times live in the message fields.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point
+from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, TrafficState, VehicleState
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from nav_msgs.msg import Odometry
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from sim_node.world import EGO_ID
+from sim_node.world import EpisodeStatus as WorldStatus
+
+EGO_RGBA = (0.85, 0.15, 0.15, 0.9)
+TRAFFIC_RGBA = (0.15, 0.4, 0.85, 0.8)
+LANE_RGBA = (0.6, 0.6, 0.6, 1.0)
+BOUNDARY_RGBA = (0.1, 0.1, 0.1, 1.0)
+MARKER_HEIGHT = 1.5  # [m], boxes are drawn this tall
+LANE_MARKER_BEHIND, LANE_MARKER_AHEAD = 60.0, 120.0  # road drawn around the ego [m]
+
+
+def stamp(seconds: float) -> Time:
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def header(seconds: float, frame_id: str) -> Header:
+    return Header(stamp=stamp(seconds), frame_id=frame_id)
+
+
+def vehicle_state(
+    vehicle_id: int, state: np.ndarray, size: tuple[float, float], road: RoadGeometry
+) -> VehicleState:
+    return VehicleState(
+        id=int(vehicle_id),
+        x=float(state[0]),
+        y=float(state[1]),
+        yaw=float(state[2]),
+        speed=float(state[3]),
+        length=float(size[0]),
+        width=float(size[1]),
+        lane_index=road.lane_of(float(state[1])),
+    )
+
+
+def _vehicles(obs: Observation) -> zip:
+    return zip(obs.vehicle_ids, obs.vehicle_states, obs.vehicle_size, strict=True)
+
+
+def traffic_state(obs: Observation, clock_s: float, frame_id: str) -> TrafficState:
+    return TrafficState(
+        header=header(clock_s, frame_id),
+        step=obs.step,
+        ego=vehicle_state(EGO_ID, obs.ego_state, obs.ego_size, obs.road),
+        vehicles=[vehicle_state(i, s, tuple(size), obs.road) for i, s, size in _vehicles(obs)],
+    )
+
+
+def road_geometry(road: RoadGeometry, clock_s: float, frame_id: str) -> RoadGeometryMsg:
+    return RoadGeometryMsg(
+        header=header(clock_s, frame_id),
+        lane_centers_y=[float(y) for y in road.lane_centers_y],
+        lane_width=float(road.lane_width),
+        boundary_low_y=float(road.boundary_low_y),
+        boundary_high_y=float(road.boundary_high_y),
+        source_lane=road.source_lane,
+        target_lane=road.target_lane,
+    )
+
+
+def episode_status(
+    status: WorldStatus, episode: int, seed: int, behavior: str, clock_s: float
+) -> EpisodeStatus:
+    return EpisodeStatus(
+        header=header(clock_s, ""),
+        episode=episode,
+        step=status.step,
+        time=float(status.time),
+        seed=seed,
+        merged=status.merged,
+        collided=status.collided,
+        done=status.done,
+        merge_time=float(status.merge_time),
+        behavior_model=behavior,
+        termination_reason=status.termination_reason,
+    )
+
+
+def applied_command(
+    step: int, steering: float, acceleration: float, status: int, text: str, clock_s: float
+) -> ControlCommand:
+    return ControlCommand(
+        header=header(clock_s, ""),
+        step=step,
+        steering_angle=float(steering),
+        acceleration=float(acceleration),
+        status=status,
+        status_text=text,
+    )
+
+
+def odometry(obs: Observation, yaw_rate: float, clock_s: float, frame_id: str) -> Odometry:
+    x, y, yaw, speed = (float(v) for v in obs.ego_state)
+    msg = Odometry(header=header(clock_s, frame_id), child_frame_id="ego")
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    msg.pose.pose.orientation.z = math.sin(0.5 * yaw)
+    msg.pose.pose.orientation.w = math.cos(0.5 * yaw)
+    msg.twist.twist.linear.x = speed  # body frame: along the heading
+    msg.twist.twist.angular.z = float(yaw_rate)
+    return msg
+
+
+def _rgba(rgba: tuple[float, float, float, float]) -> ColorRGBA:
+    return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _box(
+    namespace: str, marker_id: int, state: np.ndarray, size: tuple[float, float], rgba, hdr
+) -> Marker:
+    marker = Marker(header=hdr, ns=namespace, id=int(marker_id), type=Marker.CUBE)
+    marker.action = Marker.ADD
+    marker.pose.position.x, marker.pose.position.y = float(state[0]), float(state[1])
+    marker.pose.position.z = 0.5 * MARKER_HEIGHT
+    marker.pose.orientation.z = math.sin(0.5 * float(state[2]))
+    marker.pose.orientation.w = math.cos(0.5 * float(state[2]))
+    marker.scale.x, marker.scale.y, marker.scale.z = float(size[0]), float(size[1]), MARKER_HEIGHT
+    marker.color = _rgba(rgba)
+    return marker
+
+
+def markers(obs: Observation, clock_s: float, frame_id: str) -> MarkerArray:
+    """Vehicle boxes (ns ``ego``/``vehicles``, id = vehicle id) and lane lines (ns ``road``)."""
+    hdr = header(clock_s, frame_id)
+    out = [_box("ego", EGO_ID, obs.ego_state, obs.ego_size, EGO_RGBA, hdr)]
+    out += [_box("vehicles", i, s, tuple(size), TRAFFIC_RGBA, hdr) for i, s, size in _vehicles(obs)]
+    road = obs.road
+    x0 = float(obs.ego_state[0]) - LANE_MARKER_BEHIND
+    x1 = float(obs.ego_state[0]) + LANE_MARKER_AHEAD
+    lane_lines = [0.5 * (a + b) for a, b in itertools.pairwise(road.lane_centers_y)]
+    for marker_id, (ys, rgba, width) in enumerate(
+        [
+            ((road.boundary_low_y, road.boundary_high_y), BOUNDARY_RGBA, 0.2),
+            (tuple(lane_lines), LANE_RGBA, 0.1),
+        ]
+    ):
+        line = Marker(header=hdr, ns="road", id=marker_id, type=Marker.LINE_LIST)
+        line.action = Marker.ADD
+        line.pose.orientation.w = 1.0
+        line.scale.x = width
+        line.color = _rgba(rgba)
+        line.points = [p for y in ys for p in (Point(x=x0, y=float(y)), Point(x=x1, y=float(y)))]
+        out.append(line)
+    return MarkerArray(markers=out)

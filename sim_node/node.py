@@ -1,0 +1,272 @@
+"""rclpy wrapper around :class:`sim_node.world.TrafficWorld` (node ``sim_node``).
+
+    sim_node --ros-args --params-file params/sim.yaml
+
+Publishes ``/clock``, ``traffic_state``, ``road_geometry`` (transient local, once per
+episode), ``episode_status``, ``ego_odom``, ``sim_markers`` and ``applied_command`` (the
+command actually applied to step k, status ``STATUS_FALLBACK_TIMEOUT`` when the simulator
+substituted its fallback); subscribes ``control_command``.
+
+Modes:
+- ``lockstep``: publish step k, wait for the ControlCommand whose ``step == k``, apply it and
+  advance. If none arrives within ``command_timeout_s`` of wall time, apply the fallback (zero
+  steering, ``fallback_acceleration`` = -0.5 m/s^2 by default), log a warning and continue.
+- ``realtime``: advance every ``dt / realtime_factor`` wall seconds with the latest valid
+  command; the fallback applies while there is none yet this episode or the latest one is
+  older than ``command_timeout_s``.
+Commands with non-finite values are rejected (counted, logged) and treated as missing;
+commands for another step are ignored in lockstep (counted as stale).
+
+At start-up the node waits up to ``wait_for_peers_s`` for a ``traffic_state`` subscriber (and,
+in lockstep, a ``control_command`` publisher) so step 0 is not lost to DDS discovery. Episode
+``e`` uses seed ``seed + e``; after ``num_episodes`` episodes the node exits with status 0.
+Invalid parameters: the ConfigError (naming the key) is logged and the process exits with 2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, RoadGeometry, TrafficState
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import MarkerArray
+
+from iann_mppi_ros.core.config import ConfigError, unflatten
+from sim_node import messages
+from sim_node.config import NODE_NAME, SimNodeConfig, sim_node_config
+from sim_node.world import TrafficWorld
+
+EXIT_INVALID_PARAMS = 2
+WATCHDOG_PERIOD_S = 0.005  # lockstep timeout resolution and start-up polling
+# Parameters rclpy (Jazzy) declares on every node; not part of the simulator's config.
+_ROS_OWNED_PARAMETERS = {"use_sim_time", "start_type_description_service"}
+
+
+def read_node_config(node: Node) -> SimNodeConfig:
+    """Validate every parameter the node was given (all declared from overrides)."""
+    flat = {
+        name: parameter.value
+        for name, parameter in node.get_parameters_by_prefix("").items()
+        if name not in _ROS_OWNED_PARAMETERS
+    }
+    return sim_node_config(unflatten(flat))
+
+
+class SimNode(Node):
+    """The simulator node; ``finished`` turns true after the last episode."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(
+            NODE_NAME, automatically_declare_parameters_from_overrides=True, **node_kwargs
+        )
+        try:
+            self.config = read_node_config(self)
+        except ConfigError as err:
+            self.get_logger().error(f"invalid parameters: {err}")
+            self.destroy_node()
+            raise
+        cfg = self.config
+        self.world = TrafficWorld(cfg.scenario)
+        self.dt = cfg.scenario.episode.dt
+        self.finished = False
+        self.episode = -1
+        self.rejected_commands = 0
+        self.stale_commands = 0
+        self.fallback_steps = 0
+        self.episode_metrics: list[dict[str, Any]] = []
+        self._clock_offset = 0.0  # /clock time at the start of the current episode
+        self._started = False
+        self._created = time.monotonic()
+        self._deadline = math.inf  # lockstep: wall time by which step k's command is due
+        self._latest: tuple[float, float, float, int] | None = None  # realtime: (t, d, a, step)
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.clock_pub = self.create_publisher(Clock, "/clock", reliable)
+        self.state_pub = self.create_publisher(TrafficState, "traffic_state", reliable)
+        self.road_pub = self.create_publisher(RoadGeometry, "road_geometry", latched)
+        self.status_pub = self.create_publisher(EpisodeStatus, "episode_status", reliable)
+        self.odom_pub = self.create_publisher(Odometry, "ego_odom", reliable)
+        self.marker_pub = self.create_publisher(MarkerArray, "sim_markers", reliable)
+        self.applied_pub = self.create_publisher(ControlCommand, "applied_command", reliable)
+        self.create_subscription(ControlCommand, "control_command", self._on_command, reliable)
+        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
+        self._realtime_timer = None
+        self.get_logger().info(
+            f"mode={cfg.mode} behavior={cfg.behavior} seed={cfg.seed} "
+            f"episodes={cfg.num_episodes or 'unlimited'} timeout={cfg.command_timeout_s}s"
+        )
+
+    # -- clock and publishing --------------------------------------------------------------
+    @property
+    def clock_s(self) -> float:
+        return self._clock_offset + self.world.status.time
+
+    def _publish_step(self) -> None:
+        """Everything a subscriber needs for the current step, /clock first."""
+        clock_s, frame = self.clock_s, self.config.frame_id
+        obs = self.world.observation()
+        self.clock_pub.publish(Clock(clock=messages.stamp(clock_s)))
+        self.state_pub.publish(messages.traffic_state(obs, clock_s, frame))
+        self.status_pub.publish(
+            messages.episode_status(
+                self.world.status, self.episode, self._seed, self.config.behavior, clock_s
+            )
+        )
+        ego = self.world.log.ego_array()
+        yaw_rate = (ego[-1, 2] - ego[-2, 2]) / self.dt if len(ego) > 1 else 0.0
+        self.odom_pub.publish(messages.odometry(obs, yaw_rate, clock_s, frame))
+        self.marker_pub.publish(messages.markers(obs, clock_s, frame))
+
+    # -- episodes --------------------------------------------------------------------------
+    def _start_episode(self) -> None:
+        self.episode += 1
+        self._seed = self.config.seed + self.episode
+        self.world.reset(self._seed, self.config.behavior)
+        self._latest = None
+        self.road_pub.publish(
+            messages.road_geometry(self.world.road, self.clock_s, self.config.frame_id)
+        )
+        self.get_logger().info(f"episode {self.episode} (seed {self._seed}) started")
+        self._publish_step()
+        self._deadline = time.monotonic() + self.config.command_timeout_s
+
+    def _end_episode(self) -> None:
+        status = self.world.status
+        metrics = self.world.metrics().as_dict()
+        metrics.update(episode=self.episode, seed=self._seed, reason=status.termination_reason)
+        self.episode_metrics.append(metrics)
+        self.get_logger().info(f"episode {self.episode} ended: {json.dumps(metrics)}")
+        self._clock_offset += status.time
+        if self.config.num_episodes and self.episode + 1 >= self.config.num_episodes:
+            self.finished = True
+            self._deadline = math.inf
+            if self._realtime_timer is not None:
+                self._realtime_timer.cancel()
+            return
+        self._start_episode()
+
+    def _advance(self, steering: float, acceleration: float, fallback: bool, reason: str) -> None:
+        step = self.world.status.step
+        if fallback:
+            self.fallback_steps += 1
+            self.get_logger().warning(
+                f"step {step}: {reason}; applying fallback (steering 0, "
+                f"acceleration {acceleration} m/s^2)"
+            )
+        self.applied_pub.publish(
+            messages.applied_command(
+                step,
+                steering,
+                acceleration,
+                ControlCommand.STATUS_FALLBACK_TIMEOUT if fallback else ControlCommand.STATUS_OK,
+                reason if fallback else "",
+                self.clock_s,
+            )
+        )
+        _, status = self.world.step((steering, acceleration), fallback=fallback)
+        self._publish_step()
+        self._deadline = time.monotonic() + self.config.command_timeout_s
+        if status.done:
+            self._end_episode()
+
+    def _fallback(self, reason: str) -> None:
+        self._advance(0.0, self.config.fallback_acceleration, True, reason)
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _on_command(self, msg: ControlCommand) -> None:
+        if not self._started or self.finished:
+            return
+        if not (math.isfinite(msg.steering_angle) and math.isfinite(msg.acceleration)):
+            self.rejected_commands += 1
+            self.get_logger().warning(
+                f"rejected non-finite command for step {msg.step} "
+                f"({msg.steering_angle}, {msg.acceleration}); {self.rejected_commands} so far"
+            )
+            return
+        if self.config.mode == "realtime":
+            self._latest = (time.monotonic(), msg.steering_angle, msg.acceleration, msg.step)
+            return
+        if msg.step != self.world.status.step:
+            self.stale_commands += 1
+            self.get_logger().debug(f"ignored command for step {msg.step}")
+            return
+        self._advance(msg.steering_angle, msg.acceleration, False, "")
+
+    def _peers_ready(self) -> bool:
+        if self.count_subscribers(self.state_pub.topic_name) == 0:
+            return False
+        return self.config.mode == "realtime" or self.count_publishers("control_command") > 0
+
+    def _on_watchdog(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if not self._started:
+            if self._peers_ready() or now - self._created >= self.config.wait_for_peers_s:
+                self._started = True
+                self._start_episode()
+                if self.config.mode == "realtime":
+                    period = self.dt / self.config.realtime_factor
+                    self._realtime_timer = self.create_timer(period, self._on_realtime_tick)
+            return
+        if self.config.mode == "lockstep" and now >= self._deadline:
+            self._fallback(f"no command within {self.config.command_timeout_s} s")
+
+    def _on_realtime_tick(self) -> None:
+        if self.finished:
+            return
+        latest = self._latest
+        if latest is None:
+            self._fallback("no command received yet")
+        elif time.monotonic() - latest[0] > self.config.command_timeout_s:
+            self._fallback(f"latest command (step {latest[3]}) is older than the timeout")
+        else:
+            self._advance(latest[1], latest[2], False, "")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    try:
+        rclpy.init(args=args)
+    except Exception as err:  # a params file rclpy itself cannot parse
+        print(f"[{NODE_NAME}] could not start: {err}", file=sys.stderr)
+        return EXIT_INVALID_PARAMS
+    try:
+        node = SimNode()
+    except ConfigError:
+        rclpy.try_shutdown()
+        return EXIT_INVALID_PARAMS
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not node.finished:
+            executor.spin_once(timeout_sec=0.1)
+        # Let the last messages reach reliable subscribers before the node goes away.
+        flush_until = time.monotonic() + 0.5
+        while rclpy.ok() and time.monotonic() < flush_until:
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+import math
+
+import pytest
+import torch
+
+from iann_mppi_ros.core.cost import COST_TERMS, CostContext, MergeObjective, planning_cost
+from iann_mppi_ros.core.planner_config import CostConfig, CostWeights
+
+
+def _ctx(vehicle_size=None):
+    return CostContext(
+        x_goal=10.0, y_goal=4.0, reference_speed=2.5,
+        lane_centers_y=torch.tensor([0.0, 4.0]), boundary_low_y=-2.0, boundary_high_y=6.0,
+        ego_size=(4.5, 2.0),
+        vehicle_size=torch.zeros(0, 2) if vehicle_size is None else vehicle_size,
+    )
+
+
+def _unit(name, **extra):
+    weights = {n: 0.0 for n in CostWeights.__dataclass_fields__}
+    weights[name] = 1.0
+    return MergeObjective(CostConfig(weights=CostWeights(**weights), **extra))
+
+
+def _traj(xs, ys, vs=None):
+    h = len(xs)
+    vs = vs or [2.5] * h
+    return torch.tensor([[[x, y, 0.0, v] for x, y, v in zip(xs, ys, vs, strict=True)]])
+
+
+def test_every_paper_term_is_present():
+    terms = MergeObjective(CostConfig()).terms(
+        _traj([0, 1, 2], [0, 0, 0]), torch.zeros(1, 3, 2), None, _ctx())
+    assert set(terms) == set(COST_TERMS)
+
+
+def test_goal_indicator_charges_while_not_within_epsilon():
+    obj = _unit("goal_y", goal_epsilon_y=1.0)
+    # y = 0 (far), 3.5 (within 1 m^2 of 4), 4.0 (at goal), 2.9 (outside: 1.21 >= 1)
+    terms = obj.terms(_traj([0, 1, 2, 3], [0.0, 3.5, 4.0, 2.9]), torch.zeros(1, 4, 2), None,
+                      _ctx())
+    assert float(terms["goal_y"][0]) == 2.0
+    obj_x = _unit("goal_x", goal_epsilon_x=4.0)
+    terms = obj_x.terms(_traj([0.0, 8.5, 10.0, 13.0], [0, 0, 0, 0]), torch.zeros(1, 4, 2), None,
+                        _ctx())
+    assert float(terms["goal_x"][0]) == 2.0  # x = 0 and x = 13 are >= 2 m from x_goal = 10
+
+
+def test_lane_centering_uses_the_lane_the_ego_is_in():
+    obj = _unit("lane_centering")
+    terms = obj.terms(_traj([0, 1], [0.5, 3.0]), torch.zeros(1, 2, 2), None, _ctx())
+    assert float(terms["lane_centering"][0]) == pytest.approx(0.25 + 1.0)
+
+
+def test_velocity_control_rate_and_jerk_terms():
+    controls = torch.tensor([[[0.1, 0.5], [-0.1, 0.0], [0.0, 0.5]]])
+    traj = _traj([0, 1, 2], [0, 0, 0], [2.0, 2.5, 3.5])
+    assert float(_unit("velocity").terms(traj, controls, None, _ctx())["velocity"]) == \
+        pytest.approx(0.25 + 0 + 1.0)
+    assert float(_unit("steering").terms(traj, controls, None, _ctx())["steering"]) == \
+        pytest.approx(0.02)
+    assert float(_unit("acceleration").terms(traj, controls, None, _ctx())["acceleration"]) == \
+        pytest.approx(0.5)
+    assert float(_unit("steering_rate").terms(traj, controls, None, _ctx())["steering_rate"]) == \
+        pytest.approx(0.04 + 0.01)
+    assert float(_unit("jerk").terms(traj, controls, None, _ctx())["jerk"]) == \
+        pytest.approx(0.25 + 0.25)
+
+
+def test_road_boundary_is_the_paper_softplus_and_off_road_penalizes_leaving():
+    obj = _unit("road_boundary")
+    terms = obj.terms(_traj([0], [5.0]), torch.zeros(1, 1, 2), None, _ctx())
+    expected = math.log(1 + math.exp(-49.0)) + math.log(1 + math.exp(-1.0))
+    assert float(terms["road_boundary"][0]) == pytest.approx(expected, rel=1e-5)
+    off = _unit("off_road").terms(_traj([0, 1], [5.5, 4.0]), torch.zeros(1, 2, 2), None, _ctx())
+    assert float(off["off_road"][0]) == pytest.approx(0.25)  # side at 6.5, edge at 6.0
+
+
+def test_risk_sums_over_vehicles_and_horizon_and_planning_cost_excludes_safety_terms():
+    obj = MergeObjective(CostConfig())
+    traj = _traj([0, 1, 2, 3], [0, 0, 0, 0])
+    futures = torch.tensor([[[[2.0, 0.0, 0.0, 2.5]] * 2, [[0.0, 4.0, 0.0, 2.5]] * 2]])
+    sizes = torch.tensor([[4.5, 2.0], [4.5, 2.0]])
+    total, terms = obj(traj, torch.zeros(1, 4, 2), futures, _ctx(sizes))
+    assert float(terms["risk"][0]) > 0.0
+    one = obj(traj, torch.zeros(1, 4, 2), futures[:, :1], _ctx(sizes[:1]))[1]["risk"]
+    assert float(terms["risk"][0]) > float(one[0])
+    safety = terms["risk"][0] + terms["collision"][0]
+    assert float(planning_cost(terms)[0]) == pytest.approx(float(total[0] - safety), rel=1e-4)
+
+
+def test_collision_term_is_a_clearance_ramp_on_the_three_circle_footprint():
+    obj = _unit("collision", collision_margin_m=0.5)
+    sizes = torch.tensor([[4.5, 2.0]])
+    reach = 2 * ((4.5 / 6) ** 2 + 1.0) ** 0.5  # 2.5 m between parallel centre lines
+    traj = _traj([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def beside(dy):
+        return torch.tensor([[[[0.0, dy, 0.0, 2.5]] * 3]])
+
+    far = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach + 0.6), _ctx(sizes))["collision"]
+    touching = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach), _ctx(sizes))["collision"]
+    overlap = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach - 0.5), _ctx(sizes))["collision"]
+    assert float(far[0]) == 0.0
+    assert float(touching[0]) == pytest.approx(3.0, rel=1e-5)  # 1 per step, 3 steps
+    assert float(overlap[0]) == pytest.approx(6.0, rel=1e-5)

@@ -1,0 +1,131 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from planner_helpers import ROAD, observation
+
+from iann_mppi_ros.core.bicycle_model import BicycleParams, bicycle_rollout, bicycle_step
+from iann_mppi_ros.core.config import ConfigError, build_config
+from iann_mppi_ros.core.cost import CostContext
+from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation
+from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
+
+PARAMS = Path(__file__).resolve().parents[1] / "params" / "planner.yaml"
+
+
+def _closed_loop(planner, steps, vehicles=()):
+    ego = np.array([0.0, 0.0, 0.0, 2.5])
+    history = [ego] * 8
+    states = []
+    for k in range(steps):
+        obs = observation(ego, vehicles, ego_history=np.stack(history[-8:]), step=k)
+        result = planner.plan(obs)
+        assert abs(result.steering) <= 0.1 + 1e-6 and abs(result.acceleration) <= 0.5 + 1e-6
+        ego = bicycle_step(ego, np.array([result.steering, result.acceleration]), 0.3,
+                           BicycleParams())
+        history.append(ego)
+        states.append(ego)
+    return np.array(states)
+
+
+def test_params_file_equals_the_typed_defaults():
+    assert load_planner_config(PARAMS) == PlannerConfig()
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match="planner.sampling.num_sampels"):
+        load_planner_config(PARAMS, {"sampling": {"num_sampels": 3}})
+    with pytest.raises(ConfigError, match="planner.horizon"):
+        load_planner_config(PARAMS, {"horizon": "17"})
+    with pytest.raises(ConfigError, match="planner.cost.weights.risk"):
+        load_planner_config(PARAMS, {"cost": {"weights": {"risk": -1.0}}})
+    with pytest.raises(ConfigError, match="planner.device"):
+        load_planner_config(PARAMS, {"device": "gpu"})
+
+
+def test_empty_target_lane_closed_loop_changes_lane_and_settles():
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    states = _closed_loop(planner, 120)  # 36 s
+    y = states[:, 1]
+    assert y.min() > ROAD.boundary_low_y + 1.0 and y.max() < ROAD.boundary_high_y - 1.0
+    on_target = (np.abs(y - 4.0) < 0.5) & (np.abs(states[:, 2]) < 0.05)
+    first = int(np.argmax(on_target))
+    assert on_target.any() and first * 0.3 < 20.0
+    assert on_target[first:].all(), "left the target centreline after reaching it"
+
+
+def test_vehicle_alongside_keeps_risk_low():
+    # The ego has started towards the target lane; a vehicle is right beside it there.
+    ego = [0.0, 1.5, 0.08, 2.5]
+    alongside = [np.array([0.0, 4.0, 0.0, 2.5])]
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    for _ in range(5):
+        result = planner.plan(observation(ego, alongside))
+    plan_risk = result.cost_breakdown["risk"] / planner.config.cost.weights.risk
+    vehicle = torch.tensor([[[[2.5 * 0.3 * (k + 1), 4.0, 0.0, 2.5] for k in range(8)]]])
+    merge_controls, _ = planner.spline_prior.track(np.asarray(ego), np.array([4.0]), 2.5)
+    merging = bicycle_rollout(torch.tensor(ego), torch.tensor(merge_controls, dtype=torch.float32),
+                              0.3, planner.config.bicycle)
+    drifting = bicycle_rollout(torch.tensor(ego), torch.zeros(17, 2), 0.3,
+                               planner.config.bicycle)[None]
+    merge_risk = float(planner.objective.risk(merging, vehicle, _risk_ctx()))
+    drift_risk = float(planner.objective.risk(drifting, vehicle, _risk_ctx()))
+    # Measured: plan ~0.040, zero-steering drift ~0.074, spline merge ~0.103.
+    assert plan_risk < 0.7 * drift_risk < 0.7 * merge_risk
+    assert result.trajectory[:8, 1].max() < 1.7  # it stops closing in on the vehicle
+
+
+def _risk_ctx():
+    return CostContext(0.0, 4.0, 2.5, torch.tensor([0.0, 4.0]), -2.0, 6.0, (4.5, 2.0),
+                       torch.tensor([[4.5, 2.0]]))
+
+
+def test_same_seed_same_command_and_reset_reproduces():
+    obs = observation([0.0, 0.2, 0.01, 2.4], [[-8.0, 4.0, 0.0, 2.5], [6.0, 4.0, 0.0, 2.5]])
+    a = IannMppiPlanner(PlannerConfig(device="cpu", seed=7))
+    b = IannMppiPlanner(PlannerConfig(device="cpu", seed=7))
+    ra, rb = a.plan(obs), b.plan(obs)
+    assert (ra.steering, ra.acceleration) == (rb.steering, rb.acceleration)
+    np.testing.assert_array_equal(ra.controls, rb.controls)
+    a.reset()
+    assert a.plan(obs).steering == ra.steering
+    c = IannMppiPlanner(PlannerConfig(device="cpu", seed=8))
+    assert c.plan(obs).steering != ra.steering
+
+
+def test_result_contents_and_diagnostics():
+    vehicles = [[x, 4.0, 0.0, 2.5] for x in (-30.0, -18.0, -9.0, 0.0, 9.0, 18.0, 60.0)]
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    result = planner.plan(observation([0.0, 0.0, 0.0, 2.5], vehicles), keep_samples=50)
+    assert result.controls.shape == (17, 2) and result.trajectory.shape == (17, 4)
+    # Five nearest within 40 m: not the ones at -30 (farther than the others) or +60 m.
+    assert sorted(result.vehicle_ids.tolist()) == [1, 2, 3, 4, 5]
+    assert result.predicted_vehicles.shape == (5, 8, 4)
+    assert set(result.mode_weight_share) == {"left_spline", "right_spline", "nominal"}
+    assert result.mode_weight_share["right_spline"] == 0.0  # no lane to the right
+    assert abs(sum(result.mode_weight_share.values()) - 1.0) < 1e-5
+    assert 1.0 <= result.effective_sample_size <= 1500.0
+    assert result.planning_cost == pytest.approx(
+        result.total_cost - result.cost_breakdown["risk"] - result.cost_breakdown["collision"],
+        rel=1e-4, abs=1e-4)
+    assert result.sample_trajectories.shape == (50, 17, 4)
+    assert result.solve_time_ms > 0 and result.predictor_name == "cv"
+
+
+def test_spline_prior_off_puts_every_sample_in_nominal():
+    cfg = build_config(PlannerConfig, {"device": "cpu", "sampling": {"use_spline_prior": False}})
+    result = IannMppiPlanner(cfg).plan(observation([0.0, 0.0, 0.0, 2.5]))
+    assert result.mode_weight_share["nominal"] == pytest.approx(1.0)
+
+
+def test_missing_lane_gives_its_samples_to_nominal():
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    modes = planner._modes(observation([0.0, 0.0, 0.0, 2.5]), 2.5)
+    assert {m.name: m.count for m in modes} == {"left_spline": 300, "nominal": 1200}
+
+
+def test_non_finite_observation_is_rejected():
+    obs = observation([0.0, float("nan"), 0.0, 2.5])
+    with pytest.raises(InvalidObservation, match="ego_history"):
+        IannMppiPlanner(PlannerConfig(device="cpu")).plan(obs)

@@ -1,0 +1,265 @@
+"""sim_node over ROS: lockstep stepping, timeout fallback, rejected commands, realtime, params."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+msgs = pytest.importorskip("iann_mppi_msgs.msg")
+if not hasattr(msgs, "TrafficState"):
+    pytest.skip("iann_mppi_msgs is not built", allow_module_level=True)
+
+from iann_mppi_msgs.msg import (  # noqa: E402
+    ControlCommand,
+    EpisodeStatus,
+    RoadGeometry,
+    TrafficState,
+)
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from sim_node.node import EXIT_INVALID_PARAMS, SimNode  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Planner(Node):
+    """Records what the simulator publishes; answers each TrafficState via ``policy``.
+
+    ``policy(step) -> (steering, acceleration) | None``; None = do not answer this step.
+    """
+
+    def __init__(self, context, policy: Callable[[int], tuple[float, float] | None]) -> None:
+        super().__init__("fake_planner", context=context)
+        self.policy = policy
+        self.states: list[tuple[float, int]] = []  # (wall time, step)
+        self.statuses: list[EpisodeStatus] = []
+        self.applied: list[ControlCommand] = []
+        self.clock: list[float] = []
+        self.roads: list[RoadGeometry] = []
+        self.answers: list[tuple[float, int]] = []
+        self.pub = self.create_publisher(ControlCommand, "control_command", RELIABLE)
+        self.create_subscription(TrafficState, "traffic_state", self._on_state, RELIABLE)
+        self.create_subscription(EpisodeStatus, "episode_status", self.statuses.append, RELIABLE)
+        self.create_subscription(ControlCommand, "applied_command", self.applied.append, RELIABLE)
+        self.create_subscription(
+            Clock,
+            "/clock",
+            lambda m: self.clock.append(m.clock.sec + 1e-9 * m.clock.nanosec),
+            RELIABLE,
+        )
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.create_subscription(RoadGeometry, "road_geometry", self.roads.append, latched)
+
+    def _on_state(self, msg: TrafficState) -> None:
+        self.states.append((time.monotonic(), msg.step))
+        command = self.policy(msg.step)
+        if command is not None:
+            self.answer(msg.step, *command)
+
+    def answer(self, step: int, steering: float, acceleration: float) -> None:
+        self.answers.append((time.monotonic(), step))
+        self.pub.publish(
+            ControlCommand(step=step, steering_angle=steering, acceleration=acceleration)
+        )
+
+
+def sim_parameters(**overrides) -> list[Parameter]:
+    values = {
+        "wait_for_peers_s": 5.0,
+        "scenario.episode.time_limit": 3.0,  # 10 steps
+        "num_episodes": 1,
+        **overrides,
+    }
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+def spin_until(executor, done: Callable[[], bool], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+
+
+def make(ros_context, policy, **overrides):
+    planner = Planner(ros_context, policy)
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=sim_parameters(**overrides),
+        use_global_arguments=False,
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(sim)
+    executor.add_node(planner)
+    return sim, planner, executor
+
+
+def teardown(sim, planner, executor) -> None:
+    executor.shutdown()
+    sim.destroy_node()
+    planner.destroy_node()
+
+
+def test_lockstep_one_state_per_step_and_advances_only_on_answers(ros_context) -> None:
+    held: dict[str, int] = {}
+
+    def policy(step: int):
+        if step == 4 and "held" not in held:
+            held["held"] = step  # answered later, by hand
+            return None
+        return (0.01 * step, 0.1)
+
+    sim, planner, executor = make(ros_context, policy, command_timeout_s=10.0)
+    try:
+        spin_until(executor, lambda: "held" in held, 15.0)
+        assert "held" in held
+        # While step 4 is unanswered the simulator must not move on.
+        spin_until(executor, lambda: False, 0.5)
+        assert [s for _, s in planner.states] == [0, 1, 2, 3, 4]
+        assert sim.world.status.step == 4
+        planner.answer(4, 0.04, 0.1)
+        spin_until(executor, lambda: sim.finished, 15.0)
+        spin_until(executor, lambda: min(len(planner.statuses), len(planner.clock)) >= 11, 2.0)
+    finally:
+        teardown(sim, planner, executor)
+
+    assert sim.finished
+    assert [s for _, s in planner.states] == list(range(11))  # exactly one per step, 0..10
+    assert sim.fallback_steps == 0 and sim.rejected_commands == 0
+    applied = sim.world.log.command_array()
+    assert applied[:, 0].tolist() == pytest.approx([0.01 * k for k in range(10)])
+    assert not any(sim.world.log.fallback)
+    # Each state (after the first) came only after the answer to the previous step.
+    answers = dict((s, t) for t, s in planner.answers)
+    for t_state, step in planner.states[1:]:
+        assert t_state >= answers[step - 1]
+    final = planner.statuses[-1]
+    assert final.done and final.termination_reason == "time_limit" and final.step == 10
+    assert final.behavior_model == "probabilistic" and final.seed == 0
+    assert len(planner.roads) == 1 and list(planner.roads[0].lane_centers_y) == [0.0, 4.0]
+    assert planner.clock[0] == 0.0 and planner.clock[-1] == pytest.approx(3.0)
+    assert all(c.status == ControlCommand.STATUS_OK for c in planner.applied)
+
+
+def test_missing_answer_triggers_fallback_after_timeout(ros_context) -> None:
+    timeout = 0.3
+    sim, planner, executor = make(
+        ros_context, lambda step: None if step == 2 else (0.02, 0.3), command_timeout_s=timeout
+    )
+    try:
+        spin_until(executor, lambda: sim.finished, 20.0)
+        spin_until(executor, lambda: len(planner.applied) >= 10, 2.0)
+    finally:
+        teardown(sim, planner, executor)
+
+    assert sim.finished and sim.fallback_steps == 1
+    log = sim.world.log
+    assert log.fallback == [k == 2 for k in range(10)]
+    assert log.commands[2].tolist() == [0.0, -0.5]
+    assert log.commands[1].tolist() == [0.02, 0.3]
+    times = dict((s, t) for t, s in planner.states)
+    waited = times[3] - times[2]
+    assert timeout <= waited < timeout + 0.5
+    fallback = [c for c in planner.applied if c.step == 2]
+    assert len(fallback) == 1 and fallback[0].status == ControlCommand.STATUS_FALLBACK_TIMEOUT
+    assert fallback[0].acceleration == -0.5 and fallback[0].steering_angle == 0.0
+    assert sim.world.metrics().fallback_steps == 1
+
+
+def test_non_finite_and_stale_commands_are_rejected(ros_context) -> None:
+    def policy(step: int):
+        return (math.nan, 0.0) if step == 1 else (0.0, 0.2)
+
+    sim, planner, executor = make(ros_context, policy, command_timeout_s=0.2)
+    try:
+        spin_until(executor, lambda: len(planner.states) >= 3, 10.0)
+        planner.answer(0, 0.0, 0.5)  # stale: step 0 is long done
+        spin_until(executor, lambda: sim.finished, 10.0)
+    finally:
+        teardown(sim, planner, executor)
+    assert sim.finished and sim.rejected_commands == 1 and sim.fallback_steps == 1
+    assert sim.stale_commands >= 1
+    assert sim.world.log.fallback[1] and sim.world.log.commands[1].tolist() == [0.0, -0.5]
+    assert all(math.isfinite(v) for c in sim.world.log.commands for v in c)
+
+
+def test_realtime_mode_advances_on_the_wall_clock(ros_context) -> None:
+    # 10 steps of 0.3 s at 10x: about 0.3 s of wall time; commands only for some steps.
+    sim, planner, executor = make(
+        ros_context,
+        lambda step: (0.0, 0.25),
+        mode="realtime",
+        realtime_factor=10.0,
+        command_timeout_s=0.5,
+        num_episodes=2,
+    )
+    start = time.monotonic()
+    try:
+        spin_until(executor, lambda: sim.finished, 20.0)
+        elapsed = time.monotonic() - start
+        spin_until(executor, lambda: len(planner.clock) >= 22, 2.0)  # 11 per episode
+    finally:
+        teardown(sim, planner, executor)
+    assert sim.finished and sim.episode == 1 and len(sim.episode_metrics) == 2
+    assert 0.5 <= elapsed < 10.0
+    accelerations = sim.world.log.command_array()[:, 1]
+    assert (accelerations == 0.25).sum() >= 5  # the planner's command was applied
+    assert sim.episode_metrics[1]["seed"] == 1
+    # /clock keeps running across episodes.
+    assert planner.clock == sorted(planner.clock) and planner.clock[-1] == pytest.approx(6.0)
+
+
+def run_node(params: dict, tmp_path: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump({"sim_node": {"ros__parameters": params}}))
+    return subprocess.run(
+        [sys.executable, "-m", "sim_node.node", "--ros-args", "--params-file", str(path)],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize(
+    ("params", "key"),
+    [
+        ({"scenario": {"road": {"lane_widht": 4.0}}}, "scenario.road.lane_widht"),
+        ({"scenario": {"traffic": {"num_vehicles": 2.5}}}, "scenario.traffic.num_vehicles"),
+        ({"mode": "turbo"}, "mode"),
+    ],
+)
+def test_invalid_params_exit_non_zero_naming_the_key(
+    params: dict, key: str, tmp_path: Path, ros_domain
+) -> None:
+    result = run_node(params, tmp_path)
+    assert result.returncode == EXIT_INVALID_PARAMS
+    assert key in result.stderr + result.stdout
+
+
+def test_node_process_runs_an_episode_and_exits_zero(tmp_path: Path, ros_domain) -> None:
+    params = {
+        "wait_for_peers_s": 0.0,
+        "command_timeout_s": 0.01,
+        "scenario": {"episode": {"time_limit": 1.5}},
+    }
+    result = run_node(params, tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert '"reason": "time_limit"' in result.stderr + result.stdout
