@@ -15,6 +15,7 @@ PACKAGE_NAME = "iann_mppi_ros"
 # tools here (e.g. "planner_node = iann_mppi_ros.nodes.planner_node:main").
 CONSOLE_SCRIPTS = [
     "iann-mppi = iann_mppi_ros.tools.cli:main",
+    "sim_node = sim_node.node:main",
 ]
 
 setup(

@@ -200,7 +200,7 @@ def test_non_finite_and_stale_commands_are_rejected(ros_context) -> None:
 
 
 def test_realtime_mode_advances_on_the_wall_clock(ros_context) -> None:
-    # 10 steps of 0.3 s at 10x: about 0.3 s of wall time; commands only for some steps.
+    # Two episodes of 10 steps of 0.3 s at 10x: about 0.6 s of wall time.
     sim, planner, executor = make(
         ros_context,
         lambda step: (0.0, 0.25),
