@@ -104,3 +104,43 @@ def test_collision_term_is_a_clearance_ramp_on_the_three_circle_footprint():
     assert float(far[0]) == 0.0
     assert float(touching[0]) == pytest.approx(3.0, rel=1e-5)  # 1 per step, 3 steps
     assert float(overlap[0]) == pytest.approx(6.0, rel=1e-5)
+
+
+def test_closed_form_clearance_equals_the_nine_circle_pairs():
+    from iann_mppi_ros.core.cost import three_circle_clearance
+    from iann_mppi_ros.core.footprint import circle_centres, circle_radius
+
+    gen = torch.Generator().manual_seed(0)
+    ego = torch.randn(400, 4, generator=gen, dtype=torch.float64) * torch.tensor(
+        [4.0, 3.0, 1.0, 1.0], dtype=torch.float64)
+    other = torch.randn(400, 4, generator=gen, dtype=torch.float64) * torch.tensor(
+        [4.0, 3.0, 1.0, 1.0], dtype=torch.float64)
+    length = torch.rand(400, generator=gen, dtype=torch.float64) * 3 + 3
+    width = torch.rand(400, generator=gen, dtype=torch.float64) + 1.5
+    got = three_circle_clearance(ego, (4.5, 2.0), other, length, width)
+    ce = circle_centres(ego, torch.full((400,), 4.5, dtype=torch.float64), None)
+    co = circle_centres(other, length, None)
+    pairs = (ce[:, :, None] - co[:, None]).pow(2).sum(-1).reshape(400, 9).amin(-1).sqrt()
+    expected = pairs - (circle_radius(4.5, 2.0) + circle_radius(length, width))
+    torch.testing.assert_close(got, expected, atol=1e-9, rtol=0)
+
+
+def test_screening_far_pairs_does_not_change_the_safety_terms():
+    obj = MergeObjective(CostConfig())
+    gen = torch.Generator().manual_seed(1)
+    k, n, h = 64, 5, 8
+    ego = torch.zeros(k, 17, 4)
+    ego[..., 0] = torch.linspace(0, 12, 17) + torch.randn(k, 1, generator=gen)
+    ego[..., 1] = torch.randn(k, 17, generator=gen).cumsum(-1) * 0.1
+    ego[..., 2] = torch.randn(k, 17, generator=gen) * 0.05
+    futures = torch.zeros(k, n, h, 4)
+    futures[..., 0] = torch.tensor([-30.0, -6.0, 3.0, 9.0, 40.0])[None, :, None] + \
+        torch.linspace(0, 6, h)
+    futures[..., 1] = torch.tensor([4.0, 4.0, 2.6, 4.0, 0.0])[None, :, None]
+    futures = futures + 0.1 * torch.randn(futures.shape, generator=gen)
+    ctx = _ctx(torch.tensor([[4.5, 2.0]] * n))
+    screened = obj.safety(ego, futures, ctx, screen=True)
+    full = obj.safety(ego, futures, ctx, screen=False)
+    for a, b in zip(screened, full, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-12)
+    assert float(full[1].max()) > 0.0  # the vehicle at y = 2.6 is within the margin

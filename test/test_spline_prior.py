@@ -40,3 +40,20 @@ def test_stanley_recovers_from_an_offset_start(offset):
     prior = SplinePrior(PlannerConfig(horizon=120))
     _, states = prior.track(np.array([0.0, offset, 0.05, 2.0]), np.array([0.0]), 2.5)
     assert abs(states[0, -1, 1]) < 0.2
+
+
+def test_tracker_rollout_is_the_bicycle_model_and_scalar_spline_matches_vector():
+    from iann_mppi_ros.core.bicycle_model import bicycle_rollout
+    from iann_mppi_ros.core.spline_prior import _hermite_point
+
+    prior = SplinePrior(PlannerConfig())
+    start = np.array([3.0, 0.4, 0.03, 2.2])
+    controls, states = prior.track(start, np.array([4.0, -4.0]), 2.5)
+    replay = bicycle_rollout(np.repeat(start[None], 2, 0), controls, 0.3, prior.bicycle)
+    np.testing.assert_allclose(states, replay, atol=1e-9)
+    spline = prior.path(start, np.array([4.0]))
+    for x in (1.0, 3.0, 10.0, 20.0, 40.0):
+        y, dy = spline.evaluate(np.array([x]))
+        m0 = spline.length * spline.slope0
+        assert _hermite_point(spline.x0, spline.y0, m0, 4.0, spline.length, x) == \
+            pytest.approx((float(y[0]), float(dy[0])), abs=1e-12)

@@ -38,12 +38,13 @@ centering pulls towards the target lane once a sample has crossed into it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
-from iann_mppi_ros.core.bicycle_model import ACCEL, STEER, V, X, Y
-from iann_mppi_ros.core.footprint import circle_centres, circle_radius
+from iann_mppi_ros.core.bicycle_model import ACCEL, PSI, STEER, V, X, Y
+from iann_mppi_ros.core.footprint import circle_radius
 from iann_mppi_ros.core.gaussian_risk import gaussian_overlap_risk
 from iann_mppi_ros.core.planner_config import CostConfig
 
@@ -108,40 +109,80 @@ class MergeObjective:
         above = torch.clamp((y + half_width) - ctx.boundary_high_y, min=0.0)
         out["off_road"] = w.off_road * (below ** 2 + above ** 2).sum(-1)
 
-        out["risk"] = w.risk * self.risk(ego_states, vehicle_futures, ctx)
-        out["collision"] = w.collision * self.collision(ego_states, vehicle_futures, ctx)
+        risk, collision = self.safety(ego_states, vehicle_futures, ctx)
+        out["risk"] = w.risk * risk
+        out["collision"] = w.collision * collision
         return out
-
-    def collision(
-        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
-    ) -> torch.Tensor:
-        """Unweighted sum over vehicles and H_pred of the clearance ramp: ``[K]``."""
-        k = ego_states.shape[0]
-        if vehicle_futures is None or vehicle_futures.shape[1] == 0 or \
-                self.weights.collision == 0.0:
-            return ego_states.new_zeros(k)
-        h_pred = vehicle_futures.shape[2]
-        ego = ego_states[:, None, :h_pred]  # [K, 1, H_pred, 4]
-        length, width = ctx.vehicle_size[None, :, None, 0], ctx.vehicle_size[None, :, None, 1]
-        clearance = three_circle_clearance(ego, ctx.ego_size, vehicle_futures, length, width)
-        margin = self.config.collision_margin_m
-        return (torch.clamp(margin - clearance, min=0.0) / margin).sum((-1, -2))
 
     def risk(
         self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
     ) -> torch.Tensor:
         """Unweighted sum over vehicles and the prediction horizon of rho: ``[K]``."""
+        return self.safety(ego_states, vehicle_futures, ctx)[0]
+
+    def collision(
+        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
+    ) -> torch.Tensor:
+        """Unweighted sum over vehicles and H_pred of the clearance ramp: ``[K]``."""
+        return self.safety(ego_states, vehicle_futures, ctx)[1]
+
+    def safety(
+        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
+        screen: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unweighted ``(sum rho, sum collision ramp)`` over vehicles and H_pred: ``[K]`` each.
+
+        Only (vehicle, step) pairs that some candidate comes near are evaluated: with
+        ``sigma^2`` the largest variance the two Gaussians can add up to along any axis,
+        a pair whose bounding boxes over all K candidates are more than
+        ``sqrt(80 sigma^2)`` apart has rho below ``exp(-40)`` of its peak for every
+        candidate (and is far outside the collision margin), so skipping it changes J by
+        less than float32 resolution. In a dense merge this halves the pairwise work.
+        """
         k = ego_states.shape[0]
+        zeros = ego_states.new_zeros(k)
         if vehicle_futures is None or vehicle_futures.shape[1] == 0:
-            return ego_states.new_zeros(k)
+            return zeros, zeros
         h_pred = vehicle_futures.shape[2]
-        ego = ego_states[:, None, :h_pred]  # [K, 1, H_pred, 4]
-        rho = gaussian_overlap_risk(
-            ego, ctx.ego_size, vehicle_futures,
-            ctx.vehicle_size[None, :, None, 0], ctx.vehicle_size[None, :, None, 1],
-            self.config.risk_beta_length, self.config.risk_beta_width,
-        )
-        return rho.sum((-1, -2))
+        ego = ego_states[:, :h_pred]  # [K, H_pred, 4]
+        others = vehicle_futures
+        if others.shape[0] > 1 and others.stride(0) == 0:
+            others = others[:1]  # one future shared by all candidates: compute it once
+        length, width = ctx.vehicle_size[:, 0], ctx.vehicle_size[:, 1]  # [N]
+        if screen:
+            cutoff = self._screen_distance(ctx)
+            e_lo, e_hi = ego[..., :2].amin(0), ego[..., :2].amax(0)  # [H_pred, 2]
+            o_lo, o_hi = others[..., :2].amin(0), others[..., :2].amax(0)  # [N, H_pred, 2]
+            gap = torch.maximum(o_lo - e_hi, e_lo - o_hi)  # [N, H_pred, 2]
+            near = (gap < cutoff).all(-1)
+            n_idx, h_idx = near.nonzero(as_tuple=True)
+            if n_idx.numel() == 0:
+                return zeros, zeros
+            ego_p = ego[:, h_idx]  # [K, P, 4]
+            others_p = others[:, n_idx, h_idx]  # [K or 1, P, 4]
+            length, width = length[n_idx], width[n_idx]
+        else:
+            ego_p = ego[:, None]  # [K, 1, H_pred, 4]
+            others_p = others
+            length, width = length[:, None], width[:, None]
+        rho = gaussian_overlap_risk(ego_p, ctx.ego_size, others_p, length, width,
+                                    self.config.risk_beta_length, self.config.risk_beta_width)
+        risk = rho.reshape(k, -1).sum(-1)
+        if self.weights.collision == 0.0:
+            return risk, zeros
+        clearance = three_circle_clearance(ego_p, ctx.ego_size, others_p, length, width)
+        margin = self.config.collision_margin_m
+        ramp = torch.clamp(margin - clearance, min=0.0) / margin
+        return risk, ramp.reshape(k, -1).sum(-1)
+
+    def _screen_distance(self, ctx: CostContext) -> float:
+        cfg = self.config
+        beta = max(cfg.risk_beta_length, cfg.risk_beta_width)
+        ego_extent = max(ctx.ego_size)
+        other_extent = float(ctx.vehicle_size.max())
+        variance = beta * (ego_extent + other_extent)
+        reach = 0.5 * (ego_extent + other_extent) + 2.0 * max(ego_extent, other_extent)
+        return max(math.sqrt(80.0 * variance), reach + cfg.collision_margin_m)
 
     def __call__(
         self, ego_states: torch.Tensor, controls: torch.Tensor,
@@ -164,11 +205,28 @@ def three_circle_clearance(
     others: torch.Tensor, other_length: torch.Tensor, other_width: torch.Tensor,
 ) -> torch.Tensor:
     """Smallest gap [m] between the ego's and another vehicle's three circles (negative when
-    they overlap), broadcast over leading dims: the metric's collision check, made graded."""
-    ego_centres = circle_centres(ego, torch.as_tensor(ego_size[0], dtype=ego.dtype,
-                                                      device=ego.device), None)
-    other_centres = circle_centres(others, other_length.expand(others.shape[:-1]), None)
-    offset = ego_centres[..., :, None, :] - other_centres[..., None, :, :]  # [..., 3, 3, 2]
-    distance = offset.pow(2).sum(-1).amin((-1, -2)).sqrt()
+    they overlap), broadcast over leading dims: the metric's collision check, made graded.
+
+    The 9 circle-pair distances are not materialized. With ``d`` the centre offset, ``u_e``,
+    ``u_i`` the headings and ``o = L/3`` the circle spacing, pair ``(m, n)`` (m, n in -1, 0, 1)
+    is at squared distance ``|d|^2 + o_e^2 m^2 + o_i^2 n^2 + A m - B n - C m n`` with
+    ``A = 2 o_e d.u_e``, ``B = 2 o_i d.u_i``, ``C = 2 o_e o_i u_e.u_i``, and the minimum over the
+    nine pairs reduces to ``|d|^2 + min(0, E - |A|, F - |B|, E + F - C - |A - B|,
+    E + F + C - |A + B|)`` with ``E = o_e^2``, ``F = o_i^2``.
+    """
+    o_e = ego_size[0] / 3.0
+    o_i = other_length / 3.0
+    dx = ego[..., X] - others[..., X]
+    dy = ego[..., Y] - others[..., Y]
+    ce, se = torch.cos(ego[..., PSI]), torch.sin(ego[..., PSI])
+    ci, si = torch.cos(others[..., PSI]), torch.sin(others[..., PSI])
+    a = (2.0 * o_e) * (dx * ce + dy * se)
+    b = (2.0 * o_i) * (dx * ci + dy * si)
+    c = (2.0 * o_e * o_i) * (ce * ci + se * si)
+    e, f = o_e * o_e, o_i * o_i
+    best = torch.minimum(e - a.abs(), f - b.abs())
+    best = torch.minimum(best, e + f - c - (a - b).abs())
+    best = torch.minimum(best, e + f + c - (a + b).abs())
+    distance_sq = dx * dx + dy * dy + torch.clamp(best, max=0.0)
     reach = circle_radius(ego_size[0], ego_size[1]) + circle_radius(other_length, other_width)
-    return distance - reach
+    return torch.clamp(distance_sq, min=0.0).sqrt() - reach

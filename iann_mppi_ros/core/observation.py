@@ -75,3 +75,22 @@ class Observation:
     @property
     def vehicle_states(self) -> np.ndarray:
         return self.vehicle_history[:, -1]
+
+
+def padded_history(states: list[np.ndarray], length: int, dt: float) -> np.ndarray:
+    """The last ``length`` of ``states`` (each ``[..., 4]``) stacked oldest first.
+
+    While fewer than ``length`` states exist, the missing older rows extrapolate the first state
+    backwards at its own speed and heading. The simulator's observation and the nodes' message
+    histories both pad with this function, so the planner sees the same input either way.
+    """
+    recent = np.stack(states[-length:])
+    missing = length - len(recent)
+    if missing <= 0:
+        return recent
+    first = states[0]
+    lags = dt * np.arange(missing, 0, -1).reshape((-1,) + (1,) * (first.ndim - 1))
+    padded = np.repeat(first[None], missing, axis=0)
+    padded[..., 0] -= lags * first[..., 3] * np.cos(first[..., 2])
+    padded[..., 1] -= lags * first[..., 3] * np.sin(first[..., 2])
+    return np.concatenate([padded, recent], axis=0)

@@ -167,6 +167,8 @@ class IannMppiPlanner:
             ego_size=(cfg.ego_length, cfg.ego_width),
             road=obs.road,
             dt=cfg.dt,
+            vehicle_ids=tuple(int(i) for i in np.asarray(obs.vehicle_ids)[selected]),
+            step=int(obs.step),
         )
         ego_now = context.ego_history[-1]
         road = obs.road

@@ -22,6 +22,8 @@ class PredictionContext:
 
     ``ego_history [T, 4]``, ``vehicle_history [N, T, 4]`` (oldest first, last row = now),
     ``vehicle_size [N, 2]`` (length, width), ``ego_size`` (length, width), the road, and ``dt``.
+    ``vehicle_ids`` and ``step`` say which vehicles (by id) and which observation these are: a
+    predictor behind a transport (the PredictBatch service) needs them to name its request.
     """
 
     ego_history: torch.Tensor
@@ -30,6 +32,8 @@ class PredictionContext:
     ego_size: tuple[float, float]
     road: RoadGeometry
     dt: float
+    vehicle_ids: tuple[int, ...] = ()
+    step: int = 0
 
     @property
     def num_vehicles(self) -> int:

@@ -10,8 +10,9 @@ x, which makes the cross-track error and the path heading closed-form. Its lengt
 ``max(min_length_m, v * lane_change_time_s)``: with steering bounded at 0.1 rad and speeds of
 2-3 m/s, a full lane change takes about 8 s. Past its end the path follows the lane centreline.
 
-The tracker is a tiny sequential problem (<= 2 lanes x H steps), so it runs in numpy on the
-host; only the resulting ``[L, H, 2]`` controls go to the planner's device.
+The tracker is a tiny sequential problem (<= 2 lanes x H steps), so it runs in plain Python
+on the host; only the resulting ``[L, H, 2]`` controls go to the planner's device. The
+bicycle step is inlined there in scalar form; a test checks it against ``bicycle_step``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, X, Y, bicycle_step
+from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, X, Y
 from iann_mppi_ros.core.planner_config import PlannerConfig
 
 
@@ -77,41 +78,70 @@ class SplinePrior:
     ) -> tuple[np.ndarray, np.ndarray]:
         """PID + Stanley tracking of the spline to each lane in ``lane_y [L]``.
 
-        Returns ``(controls [L, H, 2], states [L, H, 4])``.
+        Returns ``(controls [L, H, 2], states [L, H, 4])``. One or two lanes over H steps is
+        scalar work: plain Python floats beat array calls on arrays of length two here.
         """
         cfg = self.config
-        sp = self.spline
         lanes = len(lane_y)
         path = self.path(ego_state, lane_y)
-        state = np.repeat(np.asarray(ego_state, dtype=np.float64)[None], lanes, 0)
-        integral = np.zeros(lanes)
-        prev_error = reference_speed - state[:, V]
         controls = np.zeros((lanes, cfg.horizon, 2))
         states = np.zeros((lanes, cfg.horizon, 4))
+        for lane in range(lanes):
+            self._track_one(path, lane, [float(v) for v in ego_state], reference_speed,
+                            controls[lane], states[lane])
+        return controls, states
+
+    def _track_one(
+        self, path: HermiteLaneChange, lane: int, state: list[float], reference_speed: float,
+        controls: np.ndarray, states: np.ndarray,
+    ) -> None:
+        cfg, sp, bike = self.config, self.spline, self.bicycle
+        x, y, psi, v = state
+        y_end = float(path.y1[lane])
+        m0 = path.length * path.slope0
+        integral = 0.0
+        prev_error = reference_speed - v
+        slip_ratio = bike.l_r / (bike.l_f + bike.l_r)
         for k in range(cfg.horizon):
             # Stanley on the front axle: heading error + atan2(k e, k_s + v).
-            x_front = state[:, X] + self.bicycle.l_f * np.cos(state[:, PSI])
-            y_front = state[:, Y] + self.bicycle.l_f * np.sin(state[:, PSI])
-            y_path, slope = path.evaluate(x_front)
-            path_heading = np.arctan(slope)
-            cross_track = (y_path - y_front) * np.cos(path_heading)
-            heading_error = _wrap(path_heading - state[:, PSI])
-            steer = heading_error + np.arctan2(sp.stanley_gain * cross_track,
-                                               sp.stanley_softening + state[:, V])
-            steer = np.clip(steer, cfg.steering_min, cfg.steering_max)
+            x_front = x + bike.l_f * math.cos(psi)
+            y_front = y + bike.l_f * math.sin(psi)
+            y_path, slope = _hermite_point(path.x0, path.y0, m0, y_end, path.length, x_front)
+            path_heading = math.atan(slope)
+            cross_track = (y_path - y_front) * math.cos(path_heading)
+            heading_error = (path_heading - psi + math.pi) % (2.0 * math.pi) - math.pi
+            steer = heading_error + math.atan2(sp.stanley_gain * cross_track,
+                                               sp.stanley_softening + v)
+            steer = min(max(steer, cfg.steering_min), cfg.steering_max)
             # PID on speed towards the reference speed.
-            error = reference_speed - state[:, V]
-            integral = integral + error * cfg.dt
+            error = reference_speed - v
+            integral += error * cfg.dt
             derivative = (error - prev_error) / cfg.dt
             prev_error = error
             accel = sp.speed_kp * error + sp.speed_ki * integral + sp.speed_kd * derivative
-            accel = np.clip(accel, cfg.accel_min, cfg.accel_max)
-            control = np.stack([steer, accel], -1)
-            state = bicycle_step(state, control, cfg.dt, self.bicycle)
-            controls[:, k] = control
-            states[:, k] = state
-        return controls, states
+            accel = min(max(accel, cfg.accel_min), cfg.accel_max)
+            # The bicycle model step (the same equations as bicycle_model.bicycle_step).
+            beta = math.atan(slip_ratio * math.tan(steer))
+            x, y, psi, v = (
+                x + v * math.cos(psi + beta) * cfg.dt,
+                y + v * math.sin(psi + beta) * cfg.dt,
+                psi + v / bike.l_r * math.sin(beta) * cfg.dt,
+                max(v + accel * cfg.dt, bike.min_speed),
+            )
+            controls[k] = (steer, accel)
+            states[k] = (x, y, psi, v)
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+def _hermite_point(
+    x0: float, y0: float, m0: float, y1: float, length: float, x: float,
+) -> tuple[float, float]:
+    """Scalar :meth:`HermiteLaneChange.evaluate` (slope 0 at the end)."""
+    if x < x0:
+        return y0 + m0 / length * (x - x0), m0 / length
+    if x - x0 >= length:
+        return y1, 0.0
+    s = (x - x0) / length
+    s2, s3 = s * s, s * s * s
+    y = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * y1
+    dy = ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * y1) / length
+    return y, dy

@@ -7,6 +7,8 @@ kinematic bicycle dynamics and the same non-risk running cost (every term of J b
 the steering-rate and jerk terms fed by the previous action carried in its state), the same K,
 H, lambda and noise, on the same observations. ``peer_ratio`` = peer median / our median with
 the constant-velocity predictor and the risk term on: ours does strictly more work.
+``peer_ratio_same_work`` times our planner doing only what the peer does (no vehicles, hence
+no prediction and no safety terms, no spline prior, no executed-plan evaluation).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams, bicycle_step
+from iann_mppi_ros.core.config import build_config, config_to_dict
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
@@ -173,6 +176,17 @@ def run(args: argparse.Namespace) -> int:
         if "cv" in results:
             results["peer_ratio"] = peer / results["cv"]["median_ms"]
             print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}")
+        # The same work as the peer: no vehicles (no prediction, no safety terms), no spline
+        # prior, no evaluation of the executed plan; every other term of J, K, H unchanged.
+        same_work = build_config(PlannerConfig, {
+            **config_to_dict(config), "num_vehicles": 0, "report_predictions": False,
+            "sampling": {**config_to_dict(config.sampling), "use_spline_prior": False}})
+        results["ours_same_work_as_peer"] = summarize(
+            time_planner(IannMppiPlanner(same_work), observations, args.warmup))
+        ratio = peer / results["ours_same_work_as_peer"]["median_ms"]
+        results["peer_ratio_same_work"] = ratio
+        print(f"ours, same work as the peer: median "
+              f"{results['ours_same_work_as_peer']['median_ms']:.2f} ms; ratio {ratio:.2f}")
     results["meta"] = {
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
