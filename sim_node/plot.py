@@ -33,17 +33,45 @@ def render_episode(
 
     Older snapshots are drawn fainter; the ego's path is coloured by time.
     """
+    return render_episodes([log], path, [title], snapshots)
+
+
+def render_episodes(
+    logs: list[EpisodeLog], path: str | Path, titles: list[str | None] | None = None,
+    snapshots: int = 5,
+) -> Path:
+    """Several episodes stacked on a shared x axis (e.g. one seed under two predictors)."""
     path = Path(path)
+    titles = titles or [None] * len(logs)
+    road = logs[0].road
+    x_all = np.concatenate(
+        [np.concatenate([log.ego_array()[:, 0], log.vehicle_array()[..., 0].ravel()])
+         for log in logs])
+    x_low, x_high = float(x_all.min()) - 5.0, float(x_all.max()) + 5.0
+    y_span = road.boundary_high_y - road.boundary_low_y + 2.0
+    # Equal axes on a long thin road: size the figure to the road so it is not mostly margin.
+    row_height = max(2.5, 11.0 * y_span / (x_high - x_low) + 1.6)
+    fig, axes = plt.subplots(len(logs), 1, figsize=(12.0, row_height * len(logs)),
+                             squeeze=False)
+    for ax, log, title in zip(axes[:, 0], logs, titles, strict=True):
+        points = draw_episode(ax, log, (x_low, x_high), title, snapshots)
+        fig.colorbar(points, ax=ax, label="time [s]", pad=0.01)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def draw_episode(
+    ax: plt.Axes, log: EpisodeLog, x_range: tuple[float, float], title: str | None = None,
+    snapshots: int = 5,
+):
+    """Draw lanes, vehicle snapshots and the ego path on ``ax``; returns the path scatter."""
     ego = log.ego_array()
     vehicles = log.vehicle_array()
     times = np.asarray(log.times, dtype=float)
     road = log.road
-
-    x_all = np.concatenate([ego[:, 0], vehicles[..., 0].ravel()])
-    x_low, x_high = float(x_all.min()) - 5.0, float(x_all.max()) + 5.0
-    y_span = road.boundary_high_y - road.boundary_low_y + 2.0
-    # Equal axes on a long thin road: size the figure to the road so it is not mostly margin.
-    fig, ax = plt.subplots(figsize=(12.0, max(2.5, 11.0 * y_span / (x_high - x_low) + 1.6)))
+    x_low, x_high = x_range
     for y in (road.boundary_low_y, road.boundary_high_y):
         ax.plot([x_low, x_high], [y, y], color="black", linewidth=1.5)
     for left, right in itertools.pairwise(road.lane_centers_y):
@@ -76,9 +104,7 @@ def render_episode(
                 alpha=alpha,
             )
         )
-    path_points = ax.scatter(ego[:, 0], ego[:, 1], c=times, cmap="viridis", s=6, zorder=3)
-    fig.colorbar(path_points, ax=ax, label="time [s]", pad=0.01)
-
+    points = ax.scatter(ego[:, 0], ego[:, 1], c=times, cmap="viridis", s=6, zorder=3)
     ax.set_xlim(x_low, x_high)
     ax.set_ylim(road.boundary_low_y - 1.0, road.boundary_high_y + 1.0)
     ax.set_aspect("equal")
@@ -86,7 +112,4 @@ def render_episode(
     ax.set_ylabel("y [m]")
     default_title = f"{log.behavior} seed {log.seed}: {log.termination_reason or 'running'}"
     ax.set_title(title or default_title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return points

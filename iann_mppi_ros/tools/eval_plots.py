@@ -1,0 +1,135 @@
+"""Plots for ``iann-mppi eval --plots``: the results as bars and distributions, and episodes.
+
+Example and comparison episodes are re-simulated from their seeds (episodes are deterministic),
+so the CSV stays the single record of a run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from iann_mppi_ros.tools.evaluate import BEHAVIORS, EpisodeTask, summarize_cells  # noqa: E402
+
+
+def draw_all(rows: list[dict[str, Any]], tasks: list[EpisodeTask], out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [success_collision_bars(rows, out / "success_collision.png"),
+             merge_time_distributions(rows, out / "merge_time.png")]
+    paths += example_episodes(rows, tasks, out)
+    paths += predictor_comparisons(rows, tasks, out)
+    return paths
+
+
+def success_collision_bars(rows: list[dict[str, Any]], path: Path) -> Path:
+    cells = summarize_cells(rows)
+    labels = [f"{c.behavior[:5]}\n{c.predictor}\n{c.spline_prior}" for c in cells]
+    x = np.arange(len(cells))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(cells) + 2), 4.0))
+    ax.bar(x - 0.2, [c.success_pct for c in cells], 0.4, label="success %", color="tab:green")
+    ax.bar(x + 0.2, [c.collision_pct for c in cells], 0.4, label="collision %", color="tab:red")
+    ax.set_xticks(x, labels, fontsize=8)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("% of episodes")
+    ax.legend()
+    ax.set_title("Success and collision rate per cell")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def merge_time_distributions(rows: list[dict[str, Any]], path: Path) -> Path:
+    cells = summarize_cells(rows)
+    data, labels = [], []
+    for c in cells:
+        times = [r["merge_time"] for r in rows if (r["behavior"], r["predictor"],
+                 r["spline_prior"]) == (c.behavior, c.predictor, c.spline_prior) and r["success"]]
+        data.append(times or [np.nan])
+        labels.append(f"{c.behavior[:5]}\n{c.predictor}\n{c.spline_prior}")
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(cells) + 2), 4.0))
+    ax.boxplot(data, showfliers=True)
+    for i, times in enumerate(data, 1):
+        ax.scatter(np.full(len(times), i) + np.linspace(-0.15, 0.15, len(times)), times, s=8,
+                   alpha=0.6, color="tab:blue")
+    ax.set_xticks(np.arange(1, len(cells) + 1), labels, fontsize=8)
+    ax.set_ylabel("merge time [s] (merged episodes)")
+    ax.set_title("Merge-time distributions")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _simulate(task: EpisodeTask):
+    from iann_mppi_ros.core.config import build_config
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import PlannerConfig
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.tools.closed_loop import run_episode
+    from sim_node.config import load_sim_node_config
+    from sim_node.world import TrafficWorld
+
+    planner = IannMppiPlanner(build_config(PlannerConfig, task.planner, prefix="planner"),
+                              make_predictor(task.predictor))
+    world = TrafficWorld(load_sim_node_config(task.sim_params).scenario)
+    return run_episode(world, planner, task.seed, task.behavior).log
+
+
+def example_episodes(rows: list[dict[str, Any]], tasks: list[EpisodeTask],
+                     out: Path) -> list[Path]:
+    from sim_node.plot import render_episode
+
+    paths = []
+    seen = set()
+    for task in tasks:
+        cell = (task.behavior, task.predictor, task.spline_prior)
+        if cell in seen:
+            continue
+        seen.add(cell)
+        log = _simulate(task)
+        name = f"episode_{task.behavior}_{task.predictor}_spline-{task.key[2]}_seed{task.seed}"
+        paths.append(render_episode(
+            log, out / f"{name}.png",
+            title=f"{task.behavior} IDM, {task.predictor}, spline {task.key[2]}, "
+                  f"seed {task.seed}: {log.termination_reason}"))
+    return paths
+
+
+def predictor_comparisons(rows: list[dict[str, Any]], tasks: list[EpisodeTask],
+                          out: Path) -> list[Path]:
+    """The paper's Fig. "SGAN vs CV" (probabilistic) and "SGAN vs IDM" (uncooperative): the same
+    seed under two predictors, picking a seed where their outcomes differ when there is one."""
+    from sim_node.plot import render_episodes
+
+    outcome = {(r["behavior"], r["predictor"], r["spline_prior"], r["seed"]): r for r in rows}
+    paths = []
+    for behavior, other in (("probabilistic", "cv"), ("uncooperative", "idm")):
+        seeds = sorted({t.seed for t in tasks if t.behavior == behavior})
+        pairs = [(outcome.get((behavior, "student", "on", s)), outcome.get((behavior, other,
+                                                                             "on", s)))
+                 for s in seeds]
+        pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+        if not pairs:
+            continue
+        differing = [p for p in pairs if p[0]["termination_reason"] != p[1]["termination_reason"]]
+        seed = (differing or pairs)[0][0]["seed"]
+        logs, titles = [], []
+        for predictor in (other, "student"):
+            task = next(t for t in tasks if t.key == (behavior, predictor, "on", seed))
+            log = _simulate(task)
+            logs.append(log)
+            titles.append(f"{behavior} IDM, seed {seed}, {predictor}: {log.termination_reason}")
+        paths.append(render_episodes(logs, out / f"compare_{behavior}_student_vs_{other}.png",
+                                     titles))
+    return paths
+
+
+__all__ = ["BEHAVIORS", "draw_all"]
