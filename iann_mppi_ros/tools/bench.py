@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import os
 import platform
 import statistics
 import time
@@ -152,6 +153,16 @@ def summarize(times: list[float]) -> dict[str, float]:
             "steps": len(times)}
 
 
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
+    except OSError:
+        pass
+    return platform.machine()
+
+
 def run(args: argparse.Namespace) -> int:
     if args.steps < 50:
         raise SystemExit("--steps must be >= 50")
@@ -189,8 +200,9 @@ def run(args: argparse.Namespace) -> int:
               f"{results['ours_same_work_as_peer']['median_ms']:.2f} ms; ratio {ratio:.2f}")
     results["meta"] = {
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-        "cpu_count": torch.get_num_threads(),
+        "machine": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
         "device": str(device),
         "torch": torch.__version__,
         "K": config.sampling.num_samples, "H": config.horizon,
