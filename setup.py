@@ -16,6 +16,10 @@ PACKAGE_NAME = "iann_mppi_ros"
 CONSOLE_SCRIPTS = [
     "iann-mppi = iann_mppi_ros.tools.cli:main",
     "sim_node = sim_node.node:main",
+    "planner_node = iann_mppi_ros.nodes.planner_node:main",
+    "predictor_node = iann_mppi_ros.nodes.predictor_node:main",
+    "bag_recorder = iann_mppi_ros.nodes.bag_recorder:main",
+    "bag_replay = iann_mppi_ros.nodes.bag_replay:main",
 ]
 
 setup(
@@ -31,6 +35,8 @@ setup(
         (f"share/{PACKAGE_NAME}/params", sorted(glob("params/*.yaml"))),
         (f"share/{PACKAGE_NAME}/launch", sorted(glob("launch/*.py"))),
     ],
+    # Shipped predictor weights (state dicts + sha256 manifest), loaded at run time.
+    package_data={f"{PACKAGE_NAME}.predictors": ["weights/*.pt", "weights/*.json"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="iann_mppi_ros maintainers",

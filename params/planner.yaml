@@ -61,3 +61,20 @@ planner_node:
           risk: 1000.0
           off_road: 50.0
           collision: 50.0        # three-circle clearance ramp (project addition; 0 = paper)
+    node:
+      mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
+                                # plan at 1/dt on the latest state
+      state_timeout_s: 1.0      # [s] realtime: no TrafficState this long -> stale-state fallback;
+                                # lockstep: how long a state waits for road_geometry
+      marker_samples: 20        # sampled trajectories drawn in planner_markers (cost-coloured)
+      publish_markers: true
+      max_vehicles: 64          # TrafficStates with more surrounding vehicles are rejected
+      history_steps: 8          # observed history T_hist (match sim_node's history_steps)
+      frame_id: map
+    predictor:
+      mode: inprocess           # inprocess | service (PredictBatch of predictor_node)
+      model: cv                 # inprocess model from the registry (cv, idm, teacher, student)
+      service_name: predict_batch
+      service_timeout_s: 0.1    # [s] a later answer is a failure: constant velocity this step
+      retry_period_s: 1.0       # [s] after a timeout, plan with constant velocity this long
+                                # before calling the service again

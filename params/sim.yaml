@@ -13,7 +13,10 @@ sim_node:
     realtime_factor: 1.0      # realtime: sim seconds per wall second
     wait_for_peers_s: 5.0     # wait this long at start for traffic_state subscribers (and, in
                               # lockstep, a control_command publisher), then start anyway
+    min_subscribers: 1        # start as soon as this many traffic_state subscribers are matched
+                              # (the demo sets 3: planner, predictor, bag recorder)
     frame_id: map
+    plot_dir: ""              # when set, a PNG of each finished episode is written there
     scenario:
       road:
         num_lanes: 2

@@ -230,7 +230,9 @@ class SimNodeConfig:
 
     Episode ``e`` (0-based) uses seed ``seed + e``. In lockstep mode a step waits up to
     ``command_timeout_s`` of wall time for its command, then applies the fallback (zero
-    steering, ``fallback_acceleration``). ``num_episodes = 0`` runs until shut down.
+    steering, ``fallback_acceleration``). ``num_episodes = 0`` runs until shut down. The first
+    episode starts once ``min_subscribers`` subscribers are matched on ``traffic_state`` (and,
+    in lockstep, a ``control_command`` publisher), or after ``wait_for_peers_s``.
     """
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
@@ -241,7 +243,9 @@ class SimNodeConfig:
     fallback_acceleration: float = -0.5
     realtime_factor: float = 1.0  # realtime mode: sim seconds per wall second
     wait_for_peers_s: float = 5.0  # start-up wait for a planner to connect (0 = start at once)
+    min_subscribers: int = 1  # traffic_state subscribers to wait for (planner, predictor, bag)
     frame_id: str = "map"
+    plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
@@ -260,6 +264,11 @@ class SimNodeConfig:
             self.wait_for_peers_s >= 0.0,
             "wait_for_peers_s",
             f"must be >= 0, got {self.wait_for_peers_s}",
+        )
+        check(
+            self.min_subscribers >= 0,
+            "min_subscribers",
+            f"must be >= 0, got {self.min_subscribers}",
         )
         check(bool(self.frame_id), "frame_id", "must not be empty")
 

@@ -19,6 +19,7 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.ros.conversions import road_geometry_to_msg
 from sim_node.world import EGO_ID
 from sim_node.world import EpisodeStatus as WorldStatus
 
@@ -67,16 +68,11 @@ def traffic_state(obs: Observation, clock_s: float, frame_id: str) -> TrafficSta
     )
 
 
-def road_geometry(road: RoadGeometry, clock_s: float, frame_id: str) -> RoadGeometryMsg:
-    return RoadGeometryMsg(
-        header=header(clock_s, frame_id),
-        lane_centers_y=[float(y) for y in road.lane_centers_y],
-        lane_width=float(road.lane_width),
-        boundary_low_y=float(road.boundary_low_y),
-        boundary_high_y=float(road.boundary_high_y),
-        source_lane=road.source_lane,
-        target_lane=road.target_lane,
-    )
+def road_geometry(
+    road: RoadGeometry, clock_s: float, frame_id: str, reference_speed: float
+) -> RoadGeometryMsg:
+    """The episode's road and its v_ref (the one conversion the planner side reads back)."""
+    return road_geometry_to_msg(road, reference_speed, header(clock_s, frame_id))
 
 
 def episode_status(

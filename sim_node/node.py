@@ -17,10 +17,13 @@ Modes:
 Commands with non-finite values are rejected (counted, logged) and treated as missing;
 commands for another step are ignored in lockstep (counted as stale).
 
-At start-up the node waits up to ``wait_for_peers_s`` for a ``traffic_state`` subscriber (and,
-in lockstep, a ``control_command`` publisher) so step 0 is not lost to DDS discovery. Episode
-``e`` uses seed ``seed + e``; after ``num_episodes`` episodes the node exits with status 0.
-Invalid parameters: the ConfigError (naming the key) is logged and the process exits with 2.
+At start-up the node waits up to ``wait_for_peers_s`` until ``min_subscribers`` subscribers
+are matched on ``traffic_state`` (and, in lockstep, a ``control_command`` publisher) so step 0
+is not lost to DDS discovery. Episode ``e`` uses seed ``seed + e``; after ``num_episodes``
+episodes the node exits with status 0. With ``plot_dir`` set, each finished episode is also
+rendered to a PNG there (``sim_node.plot.render_episode`` of the exact episode log).
+Invalid parameters: the ConfigError (naming the key) is logged and the process exits with 2
+(the shared :mod:`iann_mppi_ros.ros.params` path every node of the package uses).
 """
 
 from __future__ import annotations
@@ -30,36 +33,25 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-import rclpy
 from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, RoadGeometry, TrafficState
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
 
-from iann_mppi_ros.core.config import ConfigError, unflatten
+from iann_mppi_ros.core.config import ConfigError
+from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, read_node_config, run_node
 from sim_node import messages
 from sim_node.config import NODE_NAME, SimNodeConfig, sim_node_config
 from sim_node.world import TrafficWorld
 
-EXIT_INVALID_PARAMS = 2
+__all__ = ["EXIT_INVALID_PARAMS", "SimNode", "main"]
+
 WATCHDOG_PERIOD_S = 0.005  # lockstep timeout resolution and start-up polling
-# Parameters rclpy (Jazzy) declares on every node; not part of the simulator's config.
-_ROS_OWNED_PARAMETERS = {"use_sim_time", "start_type_description_service"}
-
-
-def read_node_config(node: Node) -> SimNodeConfig:
-    """Validate every parameter the node was given (all declared from overrides)."""
-    flat = {
-        name: parameter.value
-        for name, parameter in node.get_parameters_by_prefix("").items()
-        if name not in _ROS_OWNED_PARAMETERS
-    }
-    return sim_node_config(unflatten(flat))
 
 
 class SimNode(Node):
@@ -70,9 +62,8 @@ class SimNode(Node):
             NODE_NAME, automatically_declare_parameters_from_overrides=True, **node_kwargs
         )
         try:
-            self.config = read_node_config(self)
-        except ConfigError as err:
-            self.get_logger().error(f"invalid parameters: {err}")
+            self.config: SimNodeConfig = read_node_config(self, sim_node_config)
+        except ConfigError:
             self.destroy_node()
             raise
         cfg = self.config
@@ -103,7 +94,9 @@ class SimNode(Node):
         self.odom_pub = self.create_publisher(Odometry, "ego_odom", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "sim_markers", reliable)
         self.applied_pub = self.create_publisher(ControlCommand, "applied_command", reliable)
-        self.create_subscription(ControlCommand, "control_command", self._on_command, reliable)
+        self.command_sub = self.create_subscription(
+            ControlCommand, "control_command", self._on_command, reliable
+        )
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
         self._realtime_timer = None
         self.get_logger().info(
@@ -136,10 +129,12 @@ class SimNode(Node):
     def _start_episode(self) -> None:
         self.episode += 1
         self._seed = self.config.seed + self.episode
-        self.world.reset(self._seed, self.config.behavior)
+        obs = self.world.reset(self._seed, self.config.behavior)
         self._latest = None
         self.road_pub.publish(
-            messages.road_geometry(self.world.road, self.clock_s, self.config.frame_id)
+            messages.road_geometry(
+                self.world.road, self.clock_s, self.config.frame_id, obs.reference_speed
+            )
         )
         self.get_logger().info(f"episode {self.episode} (seed {self._seed}) started")
         self._publish_step()
@@ -151,6 +146,8 @@ class SimNode(Node):
         metrics.update(episode=self.episode, seed=self._seed, reason=status.termination_reason)
         self.episode_metrics.append(metrics)
         self.get_logger().info(f"episode {self.episode} ended: {json.dumps(metrics)}")
+        if self.config.plot_dir:
+            self._plot_episode()
         self._clock_offset += status.time
         if self.config.num_episodes and self.episode + 1 >= self.config.num_episodes:
             self.finished = True
@@ -159,6 +156,20 @@ class SimNode(Node):
                 self._realtime_timer.cancel()
             return
         self._start_episode()
+
+    def _plot_episode(self) -> None:
+        # Imported here: matplotlib costs start-up time and only this option needs it.
+        from sim_node.plot import render_episode
+
+        folder = Path(self.config.plot_dir)
+        name = f"episode{self.episode:03d}_{self.config.behavior}_seed{self._seed}.png"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = render_episode(self.world.log, folder / name)
+        except Exception as err:  # noqa: BLE001 - a plot must never take the simulator down
+            self.get_logger().error(f"could not write the episode plot: {err}")
+            return
+        self.get_logger().info(f"episode plot: {path}")
 
     def _advance(self, steering: float, acceleration: float, fallback: bool, reason: str) -> None:
         step = self.world.status.step
@@ -208,9 +219,11 @@ class SimNode(Node):
         self._advance(msg.steering_angle, msg.acceleration, False, "")
 
     def _peers_ready(self) -> bool:
-        if self.count_subscribers(self.state_pub.topic_name) == 0:
+        # Matched endpoints, not the graph cache: a subscriber that is in the graph but not yet
+        # matched to this publisher would still miss step 0.
+        if self.state_pub.get_subscription_count() < self.config.min_subscribers:
             return False
-        return self.config.mode == "realtime" or self.count_publishers("control_command") > 0
+        return self.config.mode == "realtime" or self.command_sub.get_publisher_count() > 0
 
     def _on_watchdog(self) -> None:
         if self.finished:
@@ -240,32 +253,7 @@ class SimNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    try:
-        rclpy.init(args=args)
-    except Exception as err:  # a params file rclpy itself cannot parse
-        print(f"[{NODE_NAME}] could not start: {err}", file=sys.stderr)
-        return EXIT_INVALID_PARAMS
-    try:
-        node = SimNode()
-    except ConfigError:
-        rclpy.try_shutdown()
-        return EXIT_INVALID_PARAMS
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        # Let the last messages reach reliable subscribers before the node goes away.
-        flush_until = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < flush_until:
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, SimNode, args)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import numpy as np
 from iann_mppi_ros.core.bicycle_model import BicycleParams, V, X, bicycle_step
 from iann_mppi_ros.core.idm import IdmParams, idm_desired_gap
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.observation import padded_history as _padded_history
 from sim_node.behaviors import decide_yield, surrounding_accelerations, yield_zones
 from sim_node.config import BehaviorConfig, SimConfig
 from sim_node.metrics import (
@@ -273,18 +274,3 @@ class TrafficWorld:
             road=self._road,
             reference_speed=self._v_ref,
         )
-
-
-def _padded_history(states: list[np.ndarray], length: int, dt: float) -> np.ndarray:
-    """Last ``length`` states ``[T, ..., 4]``, oldest first; before the episode start the first
-    state is extrapolated backwards at its own speed and heading (see ``Observation``)."""
-    recent = np.stack(states[-length:])
-    missing = length - len(recent)
-    if missing <= 0:
-        return recent
-    first = states[0]
-    lags = dt * np.arange(missing, 0, -1).reshape((-1,) + (1,) * (first.ndim - 1))
-    padded = np.repeat(first[None], missing, axis=0)
-    padded[..., 0] -= lags * first[..., 3] * np.cos(first[..., 2])
-    padded[..., 1] -= lags * first[..., 3] * np.sin(first[..., 2])
-    return np.concatenate([padded, recent], axis=0)

@@ -1,13 +1,42 @@
-"""Predictor implementations behind the core's ``Predictor`` interface, by name."""
+"""Predictor implementations behind the core's ``Predictor`` interface, by name.
+
+    make_predictor("student")                     # shipped weights, CPU until first use
+    make_predictor("teacher", weights="runs/x")   # a directory written by `iann-mppi train`
+    make_predictor("idm", desired_speed=2.5)      # keyword arguments go to the constructor
+
+Predictors follow the device of the ego futures they are given (the planner's device), so a
+node can hold one and call it from any planner configuration.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, Predictor
+from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
 
-_FACTORIES: dict[str, Callable[[], Predictor]] = {
+
+def _teacher(weights: str | Path | None = None) -> Predictor:
+    from iann_mppi_ros.predictors.sgan import TeacherPredictor
+    from iann_mppi_ros.predictors.weights import load_teacher
+
+    return TeacherPredictor(load_teacher(weights))
+
+
+def _student(weights: str | Path | None = None) -> Predictor:
+    from iann_mppi_ros.predictors.student import StudentPredictor
+    from iann_mppi_ros.predictors.weights import load_student
+
+    return StudentPredictor(load_student(weights))
+
+
+_FACTORIES: dict[str, Callable[..., Predictor]] = {
     "cv": ConstantVelocityPredictor,
+    "idm": IdmPredictor,
+    "teacher": _teacher,
+    "student": _student,
 }
 
 
@@ -16,12 +45,13 @@ def available_predictors() -> list[str]:
     return sorted(_FACTORIES)
 
 
-def make_predictor(name: str) -> Predictor:
-    """A predictor by name; a ValueError lists the known names."""
+def make_predictor(name: str, **kwargs: Any) -> Predictor:
+    """A predictor by name; a ValueError lists the known names. ``kwargs`` go to its factory
+    (``weights=`` for the neural ones, IDM parameters for ``idm``)."""
     try:
         factory = _FACTORIES[name]
     except KeyError:
         raise ValueError(
             f"unknown predictor '{name}' (available: {', '.join(available_predictors())})"
         ) from None
-    return factory()
+    return factory(**kwargs)

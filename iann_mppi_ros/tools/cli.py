@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from iann_mppi_ros.tools import bench, demo, evaluate
+from iann_mppi_ros.tools import bag_cli, bench, demo, evaluate, ros_bench, train
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,7 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="IANN-MPPI interaction-aware merge planner: tools.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for tool in (demo, evaluate, bench):
+    for tool in (demo, evaluate, bench, ros_bench, bag_cli, train):
         tool.add_parser(sub)
     return parser
 

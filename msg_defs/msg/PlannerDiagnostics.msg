@@ -11,11 +11,12 @@ float64 prediction_time_ms
 # Names of the cost terms (e.g. goal, lane, velocity, control, steering_rate, jerk,
 # boundary, risk); same length and order as cost_term_values.
 string[] cost_term_names
-# Value of each cost term for the best sample, summed over the horizon [cost units].
+# Value of each cost term for the executed plan, summed over the horizon (when the planner
+# does not re-predict for the plan: the MPPI-weighted mean over the samples) [cost units].
 float64[] cost_term_values
 # Total cost of the lowest-cost sample [cost units].
 float64 best_cost
-# Cost of the lowest-cost sample without the risk term ("planning cost") [cost units].
+# Cost of the executed plan without the risk term ("planning cost") [cost units].
 float64 planning_cost
 # Effective sample size of the MPPI weights, 1 / sum(w^2), in [1, K] [samples].
 float64 effective_sample_size

@@ -14,3 +14,7 @@ float64 boundary_high_y
 int32 source_lane
 # Index into lane_centers_y of the lane the ego must merge into [-].
 int32 target_lane
+# The ego's reference speed v_ref (the local goal runs v_ref * H * dt ahead, the velocity term
+# tracks it); 0 when the publisher does not know it: the planner then uses its configured
+# planner.reference_speed [m/s].
+float64 reference_speed  # [m/s] the ego's reference speed v_ref

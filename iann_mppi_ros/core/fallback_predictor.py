@@ -1,0 +1,55 @@
+"""A predictor that never lets the planning step fail: primary model, constant velocity behind it.
+
+The nodes plan through this wrapper. When the primary predictor raises (a service that is down
+or late, a model error) or returns something unusable (wrong shape, NaN/inf), this step's
+prediction comes from the constant-velocity predictor instead, and the reason is kept for the
+node to report (``STATUS_FALLBACK_PREDICTOR``). The next call tries the primary again, so the
+planner recovers as soon as the primary does; any back-off is the primary's own business.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext, Predictor
+
+
+class PredictorUnavailable(RuntimeError):
+    """The predictor cannot answer this call (e.g. its service is down or timed out)."""
+
+
+class FallbackPredictor:
+    """``primary`` with ``fallback`` (constant velocity by default) when it fails."""
+
+    def __init__(self, primary: Predictor, fallback: Predictor | None = None) -> None:
+        self.primary = primary
+        self.fallback = fallback or ConstantVelocityPredictor()
+        self.interactive = primary.interactive
+        self._reasons: list[str] = []
+        self._last_ok = True
+
+    @property
+    def name(self) -> str:
+        if self._last_ok:
+            return self.primary.name
+        return f"{self.fallback.name} (fallback for {self.primary.name})"
+
+    def take_reasons(self) -> list[str]:
+        """Why predictions fell back since the last call (empty: the primary answered)."""
+        reasons, self._reasons = self._reasons, []
+        return reasons
+
+    def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        expected = (ego_futures.shape[0], context.num_vehicles, ego_futures.shape[1], 4)
+        try:
+            futures = self.primary.predict(context, ego_futures)
+            if tuple(futures.shape) != expected:
+                raise ValueError(f"returned shape {tuple(futures.shape)}, expected {expected}")
+            if not bool(torch.isfinite(futures).all()):
+                raise ValueError("returned NaN or inf")
+        except Exception as err:  # noqa: BLE001 - any failure of the primary means: fall back
+            self._reasons.append(f"{self.primary.name}: {err}")
+            self._last_ok = False
+            return self.fallback.predict(context, ego_futures)
+        self._last_ok = True
+        return futures

@@ -1,0 +1,321 @@
+"""``planner_node``: the IANN-MPPI planner as a ROS 2 node (a thin wrapper, no algorithm here).
+
+    planner_node --ros-args --params-file params/planner.yaml
+
+Subscribes ``traffic_state`` and ``road_geometry`` (transient local); publishes
+``control_command``, ``planned_path`` (nav_msgs/Path), ``planner_diagnostics`` and
+``planner_markers``. Parameters: ``planner.*`` (the core :class:`PlannerConfig`), ``node.*``
+and ``predictor.*`` (below, and ``params/planner.yaml``).
+
+Modes (``node.mode``):
+- ``lockstep``: every accepted TrafficState is answered by exactly one ControlCommand carrying
+  its ``step``, planned inside the subscription callback. A state that arrives before the road
+  is held until the road comes (or ``state_timeout_s`` passes: fallback).
+- ``realtime``: a timer at 1/dt plans on the latest state when a new one came since the last
+  plan; when none came for ``state_timeout_s`` it publishes the stale-state fallback instead.
+
+Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
+registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
+per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports
+the predictions for the executed plan). Either way a failing predictor falls back to constant
+velocity for the step (``STATUS_FALLBACK_PREDICTOR``) and recovers when it answers again.
+
+Faults never reach the simulator as NaN: a rejected input gives the fallback command (steering
+0, ``planner.accel_min``) with ``STATUS_FALLBACK_INVALID_INPUT`` and counts in the diagnostics'
+``rejected_messages``; a final guard replaces any non-finite command the same way. Invalid
+parameters: logged with the key and the process exits with 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from builtin_interfaces.msg import Time
+from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import MarkerArray
+
+from iann_mppi_ros.core.config import ConfigError, build_config, check
+from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
+from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
+from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
+from iann_mppi_ros.core.predictor import Predictor
+from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros.params import read_node_config, run_node
+from iann_mppi_ros.ros.service_predictor import ServicePredictor
+
+OK = ControlCommand.STATUS_OK
+STALE = ControlCommand.STATUS_FALLBACK_STALE_STATE
+INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
+WATCHDOG_PERIOD_S = 0.05
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """``node.*``: how the node runs (see the module docstring for the modes)."""
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    state_timeout_s: float = 1.0  # realtime: stale after this; lockstep: wait for the road
+    marker_samples: int = 20  # sampled trajectories drawn in planner_markers (0 = none)
+    publish_markers: bool = True
+    max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
+    history_steps: int = 8  # observed history length T_hist (the simulator's history_steps)
+    frame_id: str = "map"
+
+    def __post_init__(self) -> None:
+        check(self.state_timeout_s > 0.0, "state_timeout_s",
+              f"must be > 0, got {self.state_timeout_s}")
+        check(self.marker_samples >= 0, "marker_samples",
+              f"must be >= 0, got {self.marker_samples}")
+        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
+        check(self.history_steps >= 1, "history_steps",
+              f"must be >= 1, got {self.history_steps}")
+        check(bool(self.frame_id), "frame_id", "must not be empty")
+
+
+@dataclass(frozen=True)
+class PredictorSettings:
+    """``predictor.*``: where the interactive predictions come from."""
+
+    mode: Literal["inprocess", "service"] = "inprocess"
+    model: str = "cv"  # inprocess: a name from the predictor registry
+    service_name: str = "predict_batch"
+    service_timeout_s: float = 0.1  # a later answer counts as a failure (fallback: cv)
+    retry_period_s: float = 1.0  # after a timeout, no call for this long
+
+    def __post_init__(self) -> None:
+        known = available_predictors()
+        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
+        check(bool(self.service_name), "service_name", "must not be empty")
+        check(self.service_timeout_s > 0.0, "service_timeout_s",
+              f"must be > 0, got {self.service_timeout_s}")
+        check(self.retry_period_s >= 0.0, "retry_period_s",
+              f"must be >= 0, got {self.retry_period_s}")
+
+
+@dataclass(frozen=True)
+class PlannerNodeConfig:
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    node: NodeSettings = field(default_factory=NodeSettings)
+    predictor: PredictorSettings = field(default_factory=PredictorSettings)
+
+
+def planner_node_config(values: Mapping[str, Any]) -> PlannerNodeConfig:
+    return build_config(PlannerNodeConfig, values)
+
+
+class PlannerNode(Node):
+    """See the module docstring. ``close()`` releases the service client."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(PLANNER_NODE_NAME, automatically_declare_parameters_from_overrides=True,
+                         **node_kwargs)
+        try:
+            self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
+            self._service: ServicePredictor | None = None
+            primary = self._make_predictor()
+        except ConfigError:
+            self.destroy_node()
+            raise
+        cfg = self.config
+        planner_cfg = cfg.planner
+        if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
+            # One PredictBatch per step; predictor_node predicts for the executed plan itself.
+            planner_cfg = dataclasses.replace(planner_cfg, report_predictions=False)
+        self.predictor = FallbackPredictor(primary)
+        self.planner = IannMppiPlanner(planner_cfg, self.predictor)
+        self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
+                                           cfg.node.max_vehicles)
+        self.road: RoadGeometry | None = None
+        self.reference_speed = 0.0
+        self.rejected_messages = 0
+        self.commands_sent = 0
+        self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
+        self._last_state_wall: float | None = None  # monotonic time of the latest TrafficState
+        self._fresh: tuple[int, Time] | None = None  # realtime: accepted, not yet planned
+        self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
+        self._last_step = 0
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.command_pub = self.create_publisher(ControlCommand, "control_command", reliable)
+        self.path_pub = self.create_publisher(Path, "planned_path", reliable)
+        self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, "planner_diagnostics",
+                                                     reliable)
+        self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
+        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable)
+        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched)
+        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
+        if cfg.node.mode == "realtime":
+            self.create_timer(planner_cfg.dt, self._on_realtime_tick)
+        self.get_logger().info(
+            f"mode={cfg.node.mode} predictor={cfg.predictor.mode}:"
+            f"{cfg.predictor.service_name if self._service else cfg.predictor.model} "
+            f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
+            f"device={self.planner.device}")
+
+    def _make_predictor(self) -> Predictor:
+        settings = self.config.predictor
+        if settings.mode == "service":
+            self._service = ServicePredictor(
+                settings.service_name, context=self.context, namespace=self.get_namespace(),
+                node_name=f"{self.get_name()}_predict_client",
+                timeout_s=settings.service_timeout_s, retry_period_s=settings.retry_period_s)
+            return self._service
+        try:
+            return make_predictor(settings.model)
+        except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
+            message = f"could not create predictor: {err}"
+            self.get_logger().error(f"invalid parameters: parameter 'predictor.model': {message}")
+            raise ConfigError("predictor.model", message) from err
+
+    def close(self) -> None:
+        if self._service is not None:
+            self._service.close()
+            self._service = None
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _reject(self, step: int, reason: str) -> None:
+        self.rejected_messages += 1
+        self.get_logger().warning(f"rejected input (step {step}): {reason}; "
+                                  f"{self.rejected_messages} rejected so far",
+                                  throttle_duration_sec=1.0)
+        self._publish_fallback(step, INVALID, f"rejected input: {reason}")
+
+    def _on_state(self, msg: TrafficState) -> None:
+        self._last_state_wall = time.monotonic()
+        step, stamp = int(msg.step), msg.header.stamp
+        try:
+            new_episode = self.history.add(msg, self.road)
+        except conv.MessageRejected as err:
+            self._reject(step, err.reason)
+            return
+        if new_episode:
+            self.planner.reset()
+            self.get_logger().info(f"step {step} after {self._last_step}: new episode")
+        self._last_step = step
+        if self.config.node.mode == "realtime":
+            self._fresh = (step, stamp)
+        elif self.road is None:
+            self._pending = (step, stamp, time.monotonic())
+        else:
+            self._plan_and_publish(step, stamp)
+
+    def _on_road(self, msg: RoadGeometryMsg) -> None:
+        try:
+            self.road, self.reference_speed = conv.road_from_msg(msg)
+        except conv.MessageRejected as err:
+            self.rejected_messages += 1
+            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            return
+        if self._pending is not None:
+            step, stamp, _ = self._pending
+            self._pending = None
+            self._plan_and_publish(step, stamp)
+
+    def _on_watchdog(self) -> None:
+        if self._pending is not None:
+            step, stamp, since = self._pending
+            if time.monotonic() - since > self.config.node.state_timeout_s:
+                self._pending = None
+                self._publish_fallback(step, INVALID, "no road_geometry received")
+
+    def _on_realtime_tick(self) -> None:
+        if self._last_state_wall is None:
+            return  # nothing to command yet
+        age = time.monotonic() - self._last_state_wall
+        if age > self.config.node.state_timeout_s:
+            self._fresh = None
+            self._publish_fallback(self._last_step, STALE,
+                                   f"no traffic_state for {age:.2f} s")
+        elif self._fresh is not None:
+            step, stamp = self._fresh
+            self._fresh = None
+            if self.road is None:
+                self._publish_fallback(step, INVALID, "no road_geometry received")
+            else:
+                self._plan_and_publish(step, stamp)
+
+    # -- planning and outputs -------------------------------------------------------------------
+    def _plan_and_publish(self, step: int, stamp: Time) -> None:
+        assert self.road is not None
+        reference_speed = self.reference_speed or self.planner.config.reference_speed
+        obs = self.history.observation(self.road, reference_speed)
+        node = self.config.node
+        try:
+            result = self.planner.plan(obs, keep_samples=node.marker_samples
+                                       if node.publish_markers else 0)
+        except InvalidObservation as err:
+            self._reject(step, str(err))
+            return
+        except Exception as err:  # noqa: BLE001 - a planning failure must still answer the step
+            self.get_logger().error(f"step {step}: planning failed: {err!r}")
+            self._publish_fallback(step, INVALID, f"planning failed: {err}")
+            return
+        reasons = self.predictor.take_reasons()
+        status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
+        if reasons:
+            self.get_logger().warning(f"step {step}: constant-velocity fallback: {text}",
+                                      throttle_duration_sec=2.0)
+        sent = self._publish_command(conv.control_command(
+            step, result.steering, result.acceleration, status, text, self._now()))
+        # Everything else after the command: it is what the simulator waits for.
+        self._publish_outputs(result, obs.ego_state, step, stamp, sent)
+
+    def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
+                         sent: ControlCommand) -> None:
+        frame = self.config.node.frame_id
+        self.diagnostics_pub.publish(conv.planner_diagnostics(
+            result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
+            self.predictor.name))
+        self.path_pub.publish(conv.planned_path(result, ego_state, stamp,
+                                                self.planner.config.dt, frame))
+        if self.config.node.publish_markers:
+            self.marker_pub.publish(conv.plan_markers(result, ego_state, stamp, frame,
+                                                      self.config.node.marker_samples))
+
+    def _publish_fallback(self, step: int, status: int, text: str) -> None:
+        sent = self._publish_command(self._fallback_command(step, status, text))
+        self.diagnostics_pub.publish(conv.planner_diagnostics(
+            None, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
+            self.predictor.name))
+
+    def _fallback_command(self, step: int, status: int, text: str) -> ControlCommand:
+        # Keep the lane and slow down: the one command that is safe without a plan.
+        return conv.control_command(step, 0.0, self.planner.config.accel_min, status, text,
+                                    self._now())
+
+    def _publish_command(self, command: ControlCommand) -> ControlCommand:
+        """The final guard: nothing non-finite leaves the node."""
+        if not conv.is_finite_command(command):
+            self.get_logger().error(f"step {command.step}: non-finite command replaced")
+            command = self._fallback_command(command.step, INVALID,
+                                             "non-finite command replaced by the fallback")
+        if command.status != OK:
+            self.fallbacks[command.status] = self.fallbacks.get(command.status, 0) + 1
+        self.command_pub.publish(command)
+        self.commands_sent += 1
+        return command
+
+    def _now(self) -> Time:
+        return self.get_clock().now().to_msg()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_node(PLANNER_NODE_NAME, PlannerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,354 @@
+"""``predictor_node``: a trajectory predictor served over ``PredictBatch`` (thin wrapper).
+
+    predictor_node --ros-args --params-file params/predictor.yaml
+
+Keeps the observed history from ``traffic_state`` (the same :class:`TrafficHistory` as the
+planner, so both see the same padded observation) and the road from ``road_geometry``, and
+serves ``predict_batch``: K candidate ego futures in, the requested vehicles' futures
+``[K, N, H_pred, 4]`` out, conditioned on each candidate (a non-interactive model answers one
+future for all K, see PredictBatch.srv). Recent observations are kept by step, and a request
+for a step that has not arrived yet waits up to ``history_wait_s`` for it (the planner and
+this node get the same TrafficState; this node may simply be a little behind).
+
+Payloads are checked (shape, size limits, NaN/inf, unknown ids): a bad request gets
+``success=false`` and a message, never an exception out of the node. Reported inference time =
+the model call plus the conversions on this side.
+
+For the plan the planner executed, it subscribes ``planned_path`` (stamped with the state's
+stamp), predicts for that single ego future (speeds from the pose spacing) for the vehicles the
+planner asked about at that step, and publishes ``predicted_trajectories`` and
+``predictor_markers``.
+
+Executor: two threads (service, subscriptions), so a waiting request does not block the very
+TrafficState it waits for.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from iann_mppi_msgs.msg import PredictedTrajectories, TrafficState
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from iann_mppi_msgs.srv import PredictBatch
+from nav_msgs.msg import Path
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from iann_mppi_ros.core.config import ConfigError, build_config, check
+from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.planner import resolve_device
+from iann_mppi_ros.core.predictor import PredictionContext, Predictor
+from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros.arrays import array_to_msg_field
+from iann_mppi_ros.ros.params import read_node_config, run_node
+from iann_mppi_ros.ros.predict_batch import (
+    PayloadError,
+    RequestLimits,
+    decode_request,
+    encode_response,
+    failure,
+)
+
+NODE_NAME = "predictor_node"
+
+
+@dataclass(frozen=True)
+class PredictorNodeConfig:
+    """Parameters of ``predictor_node`` (``params/predictor.yaml``)."""
+
+    model: str = "cv"  # a name from the predictor registry
+    device: Literal["auto", "cpu", "cuda"] = "cpu"
+    dt: float = 0.3  # [s] the simulator's step, also the history spacing
+    history_steps: int = 8  # T_hist (the simulator's history_steps)
+    prediction_horizon: int = 8  # H_pred for the executed-plan prediction
+    ego_length: float = 4.5  # [m] used only before the first TrafficState
+    ego_width: float = 2.0
+    service_name: str = "predict_batch"
+    history_wait_s: float = 0.05  # wait this long for the request's TrafficState
+    observations_kept: int = 16  # recent steps a request may refer to
+    max_candidates: int = 4096  # K limit of a request
+    max_horizon: int = 64  # H_pred limit of a request
+    max_vehicles: int = 64
+    broadcast_non_interactive: bool = True  # answer [1, N, H, 4] when the model ignores the ego
+    publish_plan_predictions: bool = True  # predicted_trajectories + markers for planned_path
+    frame_id: str = "map"
+
+    def __post_init__(self) -> None:
+        known = available_predictors()
+        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
+        for key in ("dt", "ego_length", "ego_width"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+        for key in ("history_steps", "prediction_horizon", "observations_kept",
+                    "max_candidates", "max_horizon"):
+            value = getattr(self, key)
+            check(value >= 1, key, f"must be >= 1, got {value}")
+        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
+        check(self.history_wait_s >= 0.0, "history_wait_s",
+              f"must be >= 0, got {self.history_wait_s}")
+        check(bool(self.service_name), "service_name", "must not be empty")
+        check(bool(self.frame_id), "frame_id", "must not be empty")
+
+
+def predictor_node_config(values: Mapping[str, Any]) -> PredictorNodeConfig:
+    return build_config(PredictorNodeConfig, values)
+
+
+def prediction_context(obs: Observation, ids: np.ndarray, device: torch.device,
+                       dt: float) -> PredictionContext:
+    """The context for vehicles ``ids`` of ``obs`` (KeyError naming an unknown id)."""
+    index = {int(v): i for i, v in enumerate(obs.vehicle_ids)}
+    missing = [int(v) for v in ids if int(v) not in index]
+    if missing:
+        raise KeyError(f"vehicle ids {missing} are not in the observation of step {obs.step}")
+    rows = np.asarray([index[int(v)] for v in ids], dtype=np.int64)
+
+    def tensor(a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)
+
+    return PredictionContext(
+        ego_history=tensor(obs.ego_history),
+        vehicle_history=tensor(obs.vehicle_history[rows].reshape(len(rows), -1, 4)),
+        vehicle_size=tensor(obs.vehicle_size[rows].reshape(len(rows), 2)),
+        ego_size=obs.ego_size,
+        road=obs.road,
+        dt=dt,
+        vehicle_ids=tuple(int(v) for v in ids),
+        step=obs.step,
+    )
+
+
+class PredictorNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
+                         **node_kwargs)
+        try:
+            self.config: PredictorNodeConfig = read_node_config(self, predictor_node_config)
+            self.device = self._device()
+            self.model: Predictor = self._model()
+        except ConfigError:
+            self.destroy_node()
+            raise
+        cfg = self.config
+        self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles)
+        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles)
+        self.road: RoadGeometry | None = None
+        self.reference_speed = 0.0
+        self.requests = 0
+        self.failed_requests = 0
+        self.rejected_messages = 0
+        self.last_inference_ms = math.nan
+        self._lock = threading.Condition()
+        self._observations: OrderedDict[int, Observation] = OrderedDict()  # step -> obs
+        self._steps_by_stamp: dict[tuple[int, int], int] = {}
+        self._selection: dict[int, np.ndarray] = {}  # step -> ids the planner asked about
+        self._latest_stamp = (0, 0)
+        self._warm_up()
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable,
+                                 callback_group=inputs)
+        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched,
+                                 callback_group=inputs)
+        self.create_subscription(Path, "planned_path", self._on_path, reliable,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(PredictBatch, cfg.service_name, self._on_request,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.predictions_pub = self.create_publisher(PredictedTrajectories,
+                                                     "predicted_trajectories", reliable)
+        self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
+        self.get_logger().info(f"model={cfg.model} (interactive={self.model.interactive}) "
+                               f"device={self.device} service={cfg.service_name}")
+
+    def _device(self) -> torch.device:
+        try:
+            return resolve_device(self.config.device)
+        except RuntimeError as err:
+            self.get_logger().error(f"invalid parameters: parameter 'device': {err}")
+            raise ConfigError("device", str(err)) from None
+
+    def _model(self) -> Predictor:
+        try:
+            return make_predictor(self.config.model)
+        except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
+            message = f"could not create predictor: {err}"
+            self.get_logger().error(f"invalid parameters: parameter 'model': {message}")
+            raise ConfigError("model", message) from err
+
+    def _warm_up(self) -> None:
+        """One prediction on a made-up scene, so the first real request pays no start-up cost."""
+        from iann_mppi_ros.core.observation import padded_history
+
+        cfg = self.config
+        road = RoadGeometry((0.0, 4.0), 4.0, -2.0, 6.0, 0, 1)
+        ego = padded_history([np.array([0.0, 0.0, 0.0, 2.5])], cfg.history_steps, cfg.dt)
+        other = padded_history([np.array([8.0, 4.0, 0.0, 2.5])], cfg.history_steps, cfg.dt)
+        obs = Observation(0.0, 0, ego, (cfg.ego_length, cfg.ego_width), np.array([1]),
+                          other[None], np.array([[4.5, 2.0]]), road)
+        context = prediction_context(obs, np.array([1]), self.device, cfg.dt)
+        futures = torch.zeros(4, cfg.prediction_horizon, 4, device=self.device)
+        futures[..., 3] = 2.5
+        try:
+            self.model.predict(context, futures)
+        except Exception as err:  # noqa: BLE001 - reported; the requests will say more
+            self.get_logger().warning(f"warm-up prediction failed: {err!r}")
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _on_road(self, msg: RoadGeometryMsg) -> None:
+        try:
+            road, speed = conv.road_from_msg(msg)
+        except conv.MessageRejected as err:
+            self.rejected_messages += 1
+            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            return
+        with self._lock:
+            self.road, self.reference_speed = road, speed
+            step = self.history.last_step
+            if step is not None and step not in self._observations:
+                # The state came first (different topics are not ordered): observe it now.
+                self._store(step, self._latest_stamp)
+
+    def _on_state(self, msg: TrafficState) -> None:
+        with self._lock:
+            try:
+                new_episode = self.history.add(msg, self.road)
+            except conv.MessageRejected as err:
+                self.rejected_messages += 1
+                self.get_logger().warning(f"rejected traffic_state: {err.reason}",
+                                          throttle_duration_sec=1.0)
+                return
+            if new_episode:  # steps restart: older observations would answer the wrong scene
+                self._observations.clear()
+                self._steps_by_stamp.clear()
+                self._selection.clear()
+            self._latest_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            if self.road is not None:
+                self._store(int(msg.step), self._latest_stamp)
+
+    def _store(self, step: int, stamp: tuple[int, int]) -> None:
+        """Keep the latest observation under its step (caller holds the lock)."""
+        assert self.road is not None
+        self._observations[step] = self.history.observation(self.road, self.reference_speed)
+        self._observations.move_to_end(step)
+        self._steps_by_stamp[stamp] = step
+        while len(self._observations) > self.config.observations_kept:
+            old, _ = self._observations.popitem(last=False)
+            self._selection.pop(old, None)
+        if len(self._steps_by_stamp) > 4 * self.config.observations_kept:
+            kept = set(self._observations)
+            self._steps_by_stamp = {k: s for k, s in self._steps_by_stamp.items() if s in kept}
+        self._lock.notify_all()
+
+    def _observation(self, step: int, wait_s: float) -> Observation | None:
+        deadline = time.monotonic() + wait_s
+        with self._lock:
+            while step not in self._observations:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return None
+                self._lock.wait(left)
+            return self._observations[step]
+
+    # -- PredictBatch ---------------------------------------------------------------------------
+    def _on_request(self, request: PredictBatch.Request,
+                    response: PredictBatch.Response) -> PredictBatch.Response:
+        self.requests += 1
+        try:
+            return self._answer(request, response)
+        except Exception as err:  # noqa: BLE001 - a bad request must never take the node down
+            self.failed_requests += 1
+            self.get_logger().warning(f"PredictBatch failed: {err}", throttle_duration_sec=1.0)
+            return failure(response, str(err))
+
+    def _answer(self, request: PredictBatch.Request,
+                response: PredictBatch.Response) -> PredictBatch.Response:
+        start = time.perf_counter()
+        try:
+            step, ids, ego = decode_request(request, self.limits)
+        except PayloadError as err:
+            raise PayloadError(f"bad request: {err}") from None
+        obs = self._observation(step, self.config.history_wait_s)
+        if obs is None:
+            raise LookupError(f"no observation for step {step} (road received: "
+                              f"{self.road is not None})")
+        context = prediction_context(obs, ids, self.device, self.config.dt)
+        with self._lock:
+            self._selection[step] = ids
+        if len(ids) == 0:
+            predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
+        else:
+            candidates = torch.from_numpy(ego).to(self.device)
+            if self.config.broadcast_non_interactive and not self.model.interactive:
+                candidates = candidates[:1]  # the same future for every candidate: send one
+            futures = self.model.predict(context, candidates)
+            predictions = futures.detach().to("cpu", torch.float32).numpy()
+            if not np.isfinite(predictions).all():
+                raise FloatingPointError(f"model '{self.config.model}' returned NaN or inf")
+        elapsed = 1e3 * (time.perf_counter() - start)
+        self.last_inference_ms = elapsed
+        return encode_response(response, predictions, ids, elapsed)
+
+    # -- the executed plan ----------------------------------------------------------------------
+    def _on_path(self, msg: Path) -> None:
+        if not self.config.publish_plan_predictions or len(msg.poses) < 2:
+            return
+        try:
+            self._publish_plan_prediction(msg)
+        except Exception as err:  # noqa: BLE001 - visualization only; never fatal
+            self.get_logger().warning(f"plan prediction failed: {err}", throttle_duration_sec=2.0)
+
+    def _publish_plan_prediction(self, msg: Path) -> None:
+        stamp = msg.header.stamp
+        with self._lock:
+            step = self._steps_by_stamp.get((stamp.sec, stamp.nanosec))
+            obs = None if step is None else self._observations.get(step)
+            ids = None if step is None else self._selection.get(step)
+        if obs is None:
+            return
+        if ids is None:  # the planner did not ask (in-process planner): every vehicle
+            ids = np.asarray(obs.vehicle_ids, dtype=np.int64)
+        horizon = self.config.prediction_horizon
+        states = conv.path_to_states(msg, self.config.dt)[1: horizon + 1]
+        if len(ids) == 0 or not np.isfinite(states).all():
+            return
+        context = prediction_context(obs, ids, self.device, self.config.dt)
+        future = torch.as_tensor(states, dtype=torch.float32, device=self.device)[None]
+        predicted = self.model.predict(context, future)[0].detach().to("cpu").numpy()
+        out = PredictedTrajectories(header=Header(stamp=stamp, frame_id=self.config.frame_id),
+                                    step=int(step), dt=float(self.config.dt),
+                                    horizon=int(predicted.shape[1]))
+        array_to_msg_field(out, "vehicle_ids", np.asarray(ids, dtype=np.int32))
+        array_to_msg_field(out, "states", predicted.astype(np.float32))
+        self.predictions_pub.publish(out)
+        header = Header(stamp=stamp, frame_id=self.config.frame_id)
+        markers = [Marker(header=header, action=Marker.DELETEALL)]
+        markers += conv.prediction_markers(ids, predicted, header)
+        self.marker_pub.publish(MarkerArray(markers=markers))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_node(NODE_NAME, PredictorNode, args,
+                    executor=lambda: MultiThreadedExecutor(num_threads=2))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Accuracy and interaction probes of predictors, through the ``Predictor`` interface.
+
+ADE = mean over the horizon of the position error, FDE = position error at its last step, in
+metres, each predicted vehicle weighted equally. Interactive predictors are conditioned on the
+ego's *recorded* future (the candidate that was actually driven), exactly one prediction per
+window (neural predictors: the deterministic z = 0 sample).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from iann_mppi_ros.core.bicycle_model import BicycleParams, V, bicycle_rollout
+from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.predictor import PredictionContext, Predictor
+from iann_mppi_ros.predictors.dataset import BEHAVIOR_IDS, WindowSet
+
+DEFAULT_ROAD = RoadGeometry(lane_centers_y=(0.0, 4.0), lane_width=4.0, boundary_low_y=-2.0,
+                            boundary_high_y=6.0, source_lane=0, target_lane=1)
+
+
+def window_context(windows: WindowSet, index: int) -> tuple[PredictionContext, torch.Tensor]:
+    """The planner's view of window ``index`` and its recorded ego future ``[1, H, 4]``."""
+    mask = windows["mask"][index]
+    ego_size = windows["ego_size"][index].tolist()
+    context = PredictionContext(
+        ego_history=windows["ego_hist"][index],
+        vehicle_history=windows["veh_hist"][index][mask],
+        vehicle_size=windows["veh_size"][index][mask],
+        ego_size=(float(ego_size[0]), float(ego_size[1])),
+        road=windows.roads[int(windows["road_index"][index])],
+        dt=windows.dt,
+    )
+    return context, windows["ego_fut"][index][None]
+
+
+@dataclass
+class Accuracy:
+    ade: float
+    fde: float
+    count: int
+
+    def as_dict(self) -> dict[str, float]:
+        return {"ade": self.ade, "fde": self.fde, "count": self.count}
+
+
+def prediction_errors(predictor: Predictor, windows: WindowSet) -> dict[str, np.ndarray]:
+    """Per predicted vehicle: ``ade``, ``fde``, ``interacting``, ``behavior``."""
+    ade, fde, flags, behaviors = [], [], [], []
+    with torch.inference_mode():
+        for i in range(len(windows)):
+            context, ego_future = window_context(windows, i)
+            predicted = predictor.predict(context, ego_future)[0]  # [N, H, 4]
+            mask = windows["mask"][i]
+            truth = windows["veh_fut"][i][mask]
+            error = (predicted[..., :2] - truth[..., :2]).norm(dim=-1)  # [N, H]
+            ade.append(error.mean(-1))
+            fde.append(error[:, -1])
+            flags.append(windows["interacting"][i][mask])
+            behaviors.append(windows["behavior"][i].expand(int(mask.sum())))
+    return {"ade": torch.cat(ade).numpy(), "fde": torch.cat(fde).numpy(),
+            "interacting": torch.cat(flags).numpy(), "behavior": torch.cat(behaviors).numpy()}
+
+
+def summarize_errors(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """ADE/FDE over all vehicles, the interacting ones, and the interacting ones per behavior."""
+    groups = {"all": np.ones_like(errors["interacting"]), "interacting": errors["interacting"]}
+    for name, code in BEHAVIOR_IDS.items():
+        groups[f"interacting/{name}"] = errors["interacting"] & (errors["behavior"] == code)
+    out = {}
+    for name, selected in groups.items():
+        count = int(selected.sum())
+        if count:
+            out[name] = Accuracy(float(errors["ade"][selected].mean()),
+                                 float(errors["fde"][selected].mean()), count).as_dict()
+    return out
+
+
+# -- interaction probe -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ProbeResult:
+    """Predicted mean deceleration [m/s^2] of the target-lane vehicle over the horizon
+    (``(v_now - v_H) / (H dt)``) for the ego cutting in ahead of it vs keeping its lane; the
+    same with the whole ego (history and futures) moved ``far_offset`` m ahead."""
+
+    cut_in_decel: float
+    keep_lane_decel: float
+    far_cut_in_decel: float
+    far_keep_lane_decel: float
+
+    @property
+    def margin(self) -> float:
+        return self.cut_in_decel - self.keep_lane_decel
+
+    @property
+    def far_margin(self) -> float:
+        return self.far_cut_in_decel - self.far_keep_lane_decel
+
+
+def probe_scene(ego_ahead: float, speed: float = 2.5, horizon: int = 8, dt: float = 0.3,
+                road: RoadGeometry = DEFAULT_ROAD, history: int = 8,
+                ) -> tuple[PredictionContext, torch.Tensor]:
+    """A target-lane vehicle at x = 0 and the ego ``ego_ahead`` m ahead of it in the source lane,
+    both at ``speed`` in steady state; two ego candidates from the same state: ``[0]`` keeps
+    its lane, ``[1]`` steers into the target lane at the steering bound."""
+    y_source = road.lane_centers_y[road.source_lane]
+    y_target = road.lane_centers_y[road.target_lane]
+    back = dt * torch.arange(history - 1, -1, -1, dtype=torch.float32)
+    def steady(x: float, y: float) -> torch.Tensor:
+        rows = torch.zeros(history, 4)
+        rows[:, 0] = x - speed * back
+        rows[:, 1] = y
+        rows[:, V] = speed
+        return rows
+    ego_history = steady(ego_ahead, y_source)
+    vehicle_history = steady(0.0, y_target)[None]
+    steer = 0.1 * math.copysign(1.0, y_target - y_source)
+    controls = torch.zeros(2, horizon, 2)
+    controls[1, :, 0] = steer
+    futures = bicycle_rollout(ego_history[-1].expand(2, 4), controls, dt, BicycleParams())
+    context = PredictionContext(ego_history=ego_history, vehicle_history=vehicle_history,
+                                vehicle_size=torch.tensor([[4.5, 2.0]]), ego_size=(4.5, 2.0),
+                                road=road, dt=dt)
+    return context, futures
+
+
+def _shifted(context: PredictionContext, futures: torch.Tensor,
+             offset: float) -> tuple[PredictionContext, torch.Tensor]:
+    shift = torch.tensor([offset, 0.0, 0.0, 0.0])
+    moved = PredictionContext(context.ego_history + shift, context.vehicle_history,
+                              context.vehicle_size, context.ego_size, context.road, context.dt)
+    return moved, futures + shift
+
+
+def interaction_probe(predictor: Predictor, ego_ahead: float = 5.0,
+                      far_offset: float = 35.0) -> ProbeResult:
+    """Cut-in vs lane keeping in :func:`probe_scene`; also with the ego far away."""
+    def decel(context: PredictionContext, futures: torch.Tensor) -> list[float]:
+        with torch.inference_mode():
+            predicted = predictor.predict(context, futures)  # [2, 1, H, 4]
+        v_now = float(context.vehicle_history[0, -1, V])
+        horizon = predicted.shape[2]
+        return [(v_now - float(p)) / (horizon * context.dt) for p in predicted[:, 0, -1, V]]
+
+    context, futures = probe_scene(ego_ahead)
+    keep, cut = decel(context, futures)
+    far_keep, far_cut = decel(*_shifted(context, futures, far_offset))
+    return ProbeResult(cut, keep, far_cut, far_keep)

@@ -1,0 +1,184 @@
+"""IDM predictor: the paper's optimistic interactive baseline ("vehicles always yield").
+
+Every surrounding vehicle follows the core IDM law (``iann_mppi_ros.core.idm``, the same law
+the simulator's drivers use) behind the nearest predicted vehicle ahead in its lane, and it
+*always* yields to the ego candidate whenever the candidate is in its forced or probabilistic
+yield zone (the simulator's zone geometry, with the yield probability fixed at 1): it then also
+follows the ego as a leader and the stricter acceleration wins. Batched over the K candidates:
+all K x N vehicles advance together, ``substeps`` integration steps per ``dt`` like the
+simulator, with the ego candidate interpolated linearly between its sampled states.
+
+The predictor only sees the N selected vehicles, so a vehicle whose real leader was not
+selected drives on the free road toward its desired speed. The desired speed (IDM ``v0``) is
+not observable; by default it is inverted from each vehicle's last observed acceleration
+(see ``_desired_speed``), a fixed value can be given instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, idm_desired_gap
+from iann_mppi_ros.core.predictor import PredictionContext
+
+
+@dataclass(frozen=True)
+class YieldZoneGeometry:
+    """The simulator's yield zones (defaults = ``sim_node.config.ZoneConfig``; see
+    ``sim_node.behaviors``). Kept here, not imported, because predictors must not depend on
+    the simulator: a predictor is also used against real traffic."""
+
+    forced_range: float = 30.0
+    probabilistic_ahead: float = 12.0
+    probabilistic_behind_fraction: float = 0.5
+    lateral_speed_threshold: float = 0.05
+    boundary_margin: float = 0.5
+
+
+def yielding_mask(
+    ego: torch.Tensor, vehicles: torch.Tensor, lengths: torch.Tensor, lane_width: float,
+    zones: YieldZoneGeometry,
+) -> torch.Tensor:
+    """``[K, N]``: the ego ``[K, 4]`` is in vehicle i's forced or probabilistic zone
+    (``vehicles [K, N, 4]``, ``lengths [N]``). A vehicle that always yields yields there."""
+    ahead = ego[:, None, X] - vehicles[..., X]
+    lateral = ego[:, None, Y] - vehicles[..., Y]
+    half_lane = 0.5 * lane_width
+    own_corridor = lateral.abs() < half_lane
+    forced = own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
+    adjacent = ~own_corridor & (lateral.abs() < 3.0 * half_lane)
+    beside = (ahead >= -zones.probabilistic_behind_fraction * lengths) & (
+        ahead <= zones.probabilistic_ahead)
+    speed_toward = -torch.sign(lateral) * (ego[:, None, V] * torch.sin(ego[:, None, PSI]))
+    merging = (speed_toward > zones.lateral_speed_threshold) | (
+        lateral.abs() - half_lane < zones.boundary_margin)
+    return forced | (adjacent & beside & merging)
+
+
+class IdmPredictor:
+    """Interactive, rule-based: IDM car following + always yielding to the ego candidate."""
+
+    name = "idm"
+    interactive = True
+
+    def __init__(
+        self,
+        idm: IdmParams | None = None,
+        zones: YieldZoneGeometry | None = None,
+        substeps: int = 3,
+        desired_speed: float | None = None,
+        min_desired_speed: float = 0.5,
+    ) -> None:
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        self.idm = idm or IdmParams()
+        self.zones = zones or YieldZoneGeometry()
+        self.substeps = substeps
+        self.desired_speed = desired_speed
+        self.min_desired_speed = min_desired_speed
+
+    def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        k, horizon = ego_futures.shape[0], ego_futures.shape[1]
+        history = context.vehicle_history.to(ego_futures)
+        n = history.shape[0]
+        if n == 0:
+            return ego_futures.new_zeros(k, 0, horizon, 4)
+        lengths = context.vehicle_size[:, 0].to(ego_futures)
+        ego_length = float(context.ego_size[0])
+        lane_width = context.road.lane_width
+        # Lanes are fixed over the horizon (vehicles keep theirs); same lane = same nearest
+        # centreline. Leader candidates: same lane, not oneself.
+        centres = torch.tensor(context.road.lane_centers_y).to(ego_futures)
+        lane = (history[:, -1, None, Y] - centres).abs().argmin(-1)
+        same_lane = (lane[:, None] == lane[None, :]) & ~torch.eye(n, dtype=torch.bool,
+                                                                 device=lane.device)
+        half_lengths = 0.5 * (lengths[:, None] + lengths[None, :])  # [N, N] bumper offsets
+        if self.desired_speed is not None:
+            v0 = torch.full((n,), float(self.desired_speed)).to(ego_futures)
+        else:
+            v0 = self._desired_speed(history, same_lane, half_lengths, context.dt)
+
+        state = history[:, -1].expand(k, n, 4).clone()  # [K, N, 4]
+        ego_now = context.ego_history[-1].to(ego_futures).expand(k, 4)
+        ego_path = torch.cat([ego_now[:, None], ego_futures], 1)  # [K, H+1, 4]
+        h = context.dt / self.substeps
+        out = ego_futures.new_empty(k, n, horizon, 4)
+        for step in range(horizon):
+            # Yield decisions once per control step from its start, as the simulator does.
+            yielding = yielding_mask(ego_path[:, step], state, lengths, lane_width, self.zones)
+            for sub in range(self.substeps):
+                frac = sub / self.substeps
+                ego = torch.lerp(ego_path[:, step], ego_path[:, step + 1], frac)
+                accel = self._acceleration(state, ego, ego_length, lengths, v0, same_lane,
+                                           half_lengths, yielding)
+                state = _advance(state, accel, h)
+            out[:, :, step] = state
+        return out
+
+    def _desired_speed(self, history: torch.Tensor, same_lane: torch.Tensor,
+                       half_lengths: torch.Tensor, dt: float) -> torch.Tensor:
+        """IDM v0 per vehicle ``[N]``, inverted from its last observed acceleration:
+        ``(v / v0)^delta = 1 - a / a_max - (s* / s)^2``. The base is clamped to [0.2, 1]
+        (v0 in [v, 1.5 v] for delta = 4) because near equilibrium behind a leader the
+        inversion is ill-conditioned and a noisy speed must not produce an absurd v0."""
+        now = history[:, -1]
+        accel = (history[:, -1, V] - history[:, -2, V]) / dt if history.shape[1] > 1 else 0.0
+        base = 1.0 - accel / self.idm.a_max - self._interaction(now, same_lane, half_lengths)
+        base = base.clamp(0.2, 1.0)
+        v0 = now[:, V] * base ** (-1.0 / self.idm.delta)
+        return v0.clamp(min=self.min_desired_speed)
+
+    def _interaction(self, now: torch.Tensor, same_lane: torch.Tensor,
+                     half_lengths: torch.Tensor) -> torch.Tensor:
+        """``(s* / s)^2`` behind each vehicle's observed leader (0 without one), ``[N]``."""
+        x, speed = now[:, X], now[:, V]
+        ahead = x[None, :] - x[:, None]
+        distance = torch.where(same_lane & (ahead > 0.0), ahead, torch.full_like(ahead, math.inf))
+        nearest, leader = distance.min(-1)
+        gap = (nearest - half_lengths.gather(1, leader[:, None]).squeeze(1)).clamp(min=1e-3)
+        desired = idm_desired_gap(speed, speed - speed[leader], self.idm)
+        return torch.where(torch.isfinite(nearest), (desired / gap) ** 2,
+                           torch.zeros_like(speed))
+
+    def _acceleration(
+        self, state: torch.Tensor, ego: torch.Tensor, ego_length: float, lengths: torch.Tensor,
+        v0: torch.Tensor, same_lane: torch.Tensor, half_lengths: torch.Tensor,
+        yielding: torch.Tensor,
+    ) -> torch.Tensor:
+        x, speed = state[..., X], state[..., V]
+        ahead = x[:, None, :] - x[:, :, None]  # [K, i, j]: x_j - x_i
+        candidate = same_lane & (ahead > 0.0)
+        distance = torch.where(candidate, ahead, torch.full_like(ahead, math.inf))
+        nearest, leader = distance.min(-1)  # [K, N]
+        has_leader = torch.isfinite(nearest)
+        bumper_offset = torch.gather(half_lengths.expand(state.shape[0], -1, -1), 2,
+                                     leader[..., None]).squeeze(-1)
+        gap = torch.where(has_leader, nearest - bumper_offset, torch.full_like(nearest, math.inf))
+        leader_speed = torch.gather(speed, 1, leader)
+        accel = idm_acceleration(speed, gap, leader_speed, self.idm, desired_speed=v0)
+        ego_gap = ego[:, None, X] - x - 0.5 * (ego_length + lengths)
+        ego_speed = (ego[:, V] * torch.cos(ego[:, PSI]))[:, None].expand_as(speed)
+        behind_ego = idm_acceleration(speed, ego_gap, ego_speed, self.idm, desired_speed=v0)
+        return torch.where(yielding, torch.minimum(accel, behind_ego), accel)
+
+
+def _advance(state: torch.Tensor, accel: torch.Tensor, h: float) -> torch.Tensor:
+    """Ballistic move along the heading over ``h`` that stops at v = 0 instead of reversing
+    (the simulator's integration, generalized from +x to the vehicle's heading)."""
+    v = state[..., V]
+    v_next = v + accel * h
+    stops = v_next < 0.0
+    # -v^2 / (2a) is only evaluated where the vehicle stops (a < 0 there).
+    stopping = -(v * v) / (2.0 * torch.where(stops, accel, -torch.ones_like(accel)))
+    distance = torch.where(stops, stopping, v * h + 0.5 * accel * h * h)
+    psi = state[..., PSI]
+    return torch.stack([
+        state[..., X] + distance * torch.cos(psi),
+        state[..., Y] + distance * torch.sin(psi),
+        psi,
+        v_next.clamp(min=0.0),
+    ], -1)

@@ -1,0 +1,449 @@
+"""Training of the SGAN teacher and distillation of the student (pure torch, no simulator).
+
+Both loops are deterministic for a seed: the batch order of epoch e is a permutation drawn
+from ``seed + e`` and every random draw of iteration i (noise, labels, candidates) from its
+own generator seeded with ``(seed, i)``, so a run resumed from a checkpoint continues exactly
+as an uninterrupted one. A checkpoint (model, optimizer, iteration, loss history, best
+validation state) is written every ``checkpoint_every`` iterations and at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
+from iann_mppi_ros.predictors.dataset import WindowSet
+from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
+from iann_mppi_ros.predictors.student import StudentEncoding, StudentNet
+
+ERROR_SCALE = 0.1  # [m] errors are measured in units of 10 cm (loss ~ 1 at CV-level error)
+SPEED_ERROR_WEIGHT = 0.25  # speed errors [m/s] count a quarter of position errors [m]
+
+
+@dataclass
+class TrainSettings:
+    iterations: int
+    batch_size: int = 128
+    learning_rate: float = 2e-3
+    eval_every: int = 200
+    checkpoint_every: int = 200
+    seed: int = 0
+    stop_at: int | None = None  # stop early, as if interrupted (the checkpoint resumes it)
+    # Teacher only
+    variety_samples: int = 3  # k of the best-of-k variety loss
+    anchor_weight: float = 1.0  # L2 on the z = 0 sample the planner uses
+    adversarial_weight: float = 0.05
+    # Student only
+    candidates: int = 4  # sampled ego candidates per window (+ the recorded future)
+    ground_truth_weight: float = 1.0
+
+
+@dataclass
+class TrainResult:
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_validation: float = math.inf
+    seconds: float = 0.0
+    iterations: int = 0
+
+
+def agents_of(windows: WindowSet, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A batch: ``agents [B, A, T, 4]`` (ego first), ``mask [B, A]`` and the targets."""
+    ego_hist = windows["ego_hist"][index]
+    agents = torch.cat([ego_hist[:, None], windows["veh_hist"][index]], 1)
+    mask = torch.cat([torch.ones(len(index), 1, dtype=torch.bool), windows["mask"][index]], 1)
+    return {"agents": agents, "mask": mask, "ego_fut": windows["ego_fut"][index],
+            "veh_fut": windows["veh_fut"][index], "lane_y": windows["lane_y"][index],
+            "lane_width": windows["lane_width"][index], "vehicle_mask": windows["mask"][index]}
+
+
+def trajectory_error(predicted: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """Mean over the horizon of squared position (+ weighted speed) error, in ERROR_SCALE
+    units: ``[..., H, 4]`` pairs -> ``[...]``."""
+    position = ((predicted[..., :2] - truth[..., :2]) ** 2).sum(-1)
+    speed = (predicted[..., V] - truth[..., V]) ** 2
+    return (position + SPEED_ERROR_WEIGHT * speed).mean(-1) / ERROR_SCALE**2
+
+
+def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return (values * mask).sum() / mask.sum().clamp(min=1)
+
+
+def _generator(seed: int, iteration: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed * 1_000_003 + iteration)
+
+
+def _batches(count: int, batch_size: int, seed: int, iteration: int) -> torch.Tensor:
+    per_epoch = max(1, count // batch_size)
+    epoch, offset = divmod(iteration, per_epoch)
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed + 7919 * epoch))
+    return order[offset * batch_size:(offset + 1) * batch_size]
+
+
+# -- teacher -----------------------------------------------------------------------------------
+def teacher_rollouts(generator: SganGenerator, batch: dict[str, torch.Tensor], samples: int,
+                     noise: torch.Tensor | None, dt: float,
+                     ego_future: torch.Tensor | None = None) -> torch.Tensor:
+    """``[B, samples, N, H, 4]`` rollouts; ``noise [B, samples, N, Z]`` (None: all z = 0)."""
+    agents, mask = batch["agents"], batch["mask"]
+    b, a = agents.shape[:2]
+    ego_future = batch["ego_fut"] if ego_future is None else ego_future
+    h, c = generator.encode_history(agents, batch["lane_y"], batch["lane_width"])
+
+    def rep(t: torch.Tensor) -> torch.Tensor:
+        return t.repeat_interleave(samples, 0)
+
+    if noise is None:
+        noise = agents.new_zeros(b, samples, a - 1, generator.config.noise)
+    out = generator.rollout((rep(h), rep(c)), rep(agents), rep(mask), rep(ego_future),
+                            rep(batch["lane_y"]), rep(batch["lane_width"]),
+                            noise.reshape(b * samples, a - 1, -1), dt)
+    return out.reshape(b, samples, *out.shape[1:])
+
+
+def _discriminator_inputs(batch: dict[str, torch.Tensor], futures: torch.Tensor,
+                          ) -> tuple[torch.Tensor, ...]:
+    """Rows of valid vehicles: their history + ``futures [B, N, H, 4]`` and the ego's."""
+    vmask = batch["vehicle_mask"]
+    vehicles = torch.cat([batch["agents"][:, 1:], futures], 2)[vmask]
+    ego = torch.cat([batch["agents"][:, 0], batch["ego_fut"]], 1)
+    ego = ego[:, None].expand(-1, vmask.shape[1], -1, -1)[vmask]
+    lane_y = batch["lane_y"][:, None].expand_as(vmask)[vmask]
+    lane_width = batch["lane_width"][:, None].expand_as(vmask)[vmask]
+    return vehicles, ego, lane_y, lane_width
+
+
+def teacher_validation(generator: SganGenerator, windows: WindowSet, dt: float,
+                       batch_size: int = 512) -> float:
+    """Mean z = 0 trajectory error over the windows' vehicles (the planner's prediction)."""
+    generator.eval()
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for start in range(0, len(windows), batch_size):
+            index = torch.arange(start, min(start + batch_size, len(windows)))
+            batch = agents_of(windows, index)
+            pred = teacher_rollouts(generator, batch, 1, None, dt)[:, 0]
+            err = trajectory_error(pred, batch["veh_fut"])
+            total += float((err * batch["vehicle_mask"]).sum())
+            count += int(batch["vehicle_mask"].sum())
+    generator.train()
+    return total / max(count, 1)
+
+
+def train_teacher(generator: SganGenerator, discriminator: SganDiscriminator,
+                  train: WindowSet, validation: WindowSet, settings: TrainSettings,
+                  checkpoint: Path | None = None, log: Callable[[str], None] = print,
+                  ) -> TrainResult:
+    """Adversarial + best-of-k variety (+ z = 0 anchor) training of the teacher."""
+    dt = train.dt
+    g_opt = torch.optim.Adam(generator.parameters(), lr=settings.learning_rate)
+    d_opt = torch.optim.Adam(discriminator.parameters(), lr=settings.learning_rate)
+    models = {"generator": generator, "discriminator": discriminator}
+    optimizers = {"generator": g_opt, "discriminator": d_opt}
+    result, start_it, best_state = _resume(checkpoint, models, optimizers, log)
+    bce = nn.BCEWithLogitsLoss()
+    if start_it == 0:  # the untrained baseline, so a run shows what training bought
+        result.history.append({"iteration": 0,
+                               "validation": teacher_validation(generator, validation, dt)})
+    schedule = _cosine(settings)
+    begin = time.perf_counter()
+    bar = tqdm(range(start_it, settings.iterations), initial=start_it,
+               total=settings.iterations, desc="teacher", dynamic_ncols=True, mininterval=1.0)
+    for it in bar:
+        _set_lr((g_opt, d_opt), schedule(it))
+        rng = _generator(settings.seed, it)
+        batch = agents_of(train, _batches(len(train), settings.batch_size, settings.seed, it))
+        b, n = batch["vehicle_mask"].shape
+        k = settings.variety_samples
+        noise = torch.randn(b, k + 1, n, generator.config.noise, generator=rng)
+        noise[:, 0] = 0.0  # sample 0 is the planner's deterministic prediction
+        pred = teacher_rollouts(generator, batch, k + 1, noise, dt)
+        err = trajectory_error(pred, batch["veh_fut"][:, None])  # [B, k+1, N]
+        vmask = batch["vehicle_mask"].float()
+        variety = masked_mean(err[:, 1:].amin(1), vmask)
+        anchor = masked_mean(err[:, 0], vmask)
+
+        # Discriminator on one noisy sample per scene (real: the recorded future).
+        fake = _discriminator_inputs(batch, pred[:, 1])
+        real = _discriminator_inputs(batch, batch["veh_fut"])
+        d_fake = discriminator(fake[0].detach(), *fake[1:])
+        d_real = discriminator(*real)
+        real_labels = 0.7 + 0.3 * torch.rand(d_real.shape, generator=rng)
+        fake_labels = 0.3 * torch.rand(d_fake.shape, generator=rng)
+        d_loss = bce(d_real, real_labels) + bce(d_fake, fake_labels)
+        d_opt.zero_grad()
+        d_loss.backward()
+        d_opt.step()
+
+        adversarial = bce(discriminator(*fake), torch.ones_like(d_fake))
+        g_loss = (variety + settings.anchor_weight * anchor
+                  + settings.adversarial_weight * adversarial)
+        g_opt.zero_grad()
+        g_loss.backward()
+        nn.utils.clip_grad_norm_(generator.parameters(), 5.0)
+        g_opt.step()
+        bar.set_postfix(variety=f"{variety.item():.3f}", z0=f"{anchor.item():.3f}",
+                        adv=f"{adversarial.item():.2f}", d=f"{d_loss.item():.2f}",
+                        refresh=False)
+        done = it + 1
+        if done % settings.eval_every == 0 or done == settings.iterations:
+            val = teacher_validation(generator, validation, dt)
+            result.history.append({"iteration": done, "variety": variety.item(),
+                                   "anchor": anchor.item(), "adversarial": adversarial.item(),
+                                   "discriminator": d_loss.item(), "validation": val})
+            if val < result.best_validation:
+                result.best_validation = val
+                best_state = {k: v.clone() for k, v in generator.state_dict().items()}
+            bar.write(f"teacher it {done}: validation z=0 error {val:.4f} "
+                      f"(best {result.best_validation:.4f})")
+        if checkpoint is not None and (done % settings.checkpoint_every == 0
+                                       or done == settings.iterations):
+            result.iterations = done
+            _save(checkpoint, models, optimizers, result, best_state)
+        if settings.stop_at is not None and done >= settings.stop_at:
+            result.iterations = done
+            if checkpoint is not None:
+                _save(checkpoint, models, optimizers, result, best_state)
+            bar.close()
+            return result
+    bar.close()
+    result.seconds += time.perf_counter() - begin
+    result.iterations = settings.iterations
+    if best_state is not None:
+        generator.load_state_dict(best_state)
+    if checkpoint is not None:
+        _save(checkpoint, models, optimizers, result, best_state)
+    return result
+
+
+# -- student -----------------------------------------------------------------------------------
+def sample_ego_candidates(ego_now: torch.Tensor, count: int, horizon: int, dt: float,
+                          source_y: torch.Tensor, target_y: torch.Tensor,
+                          rng: torch.Generator, params: BicycleParams | None = None,
+                          ) -> torch.Tensor:
+    """``[B, count, H, 4]`` ego futures like the planner's samples, from ``ego_now [B, 4]``:
+    half steer for a lane centre (source or target, drawn) with a Stanley law of random gain,
+    half follow random linear steering ramps; all with the planner's per-step noise
+    (std 0.022 rad, 0.32 m/s^2) and acceleration offsets, clamped to its bounds."""
+    params = params or BicycleParams()
+    b = ego_now.shape[0]
+    state = ego_now[:, None].expand(b, count, 4).clone()
+    toward_lane = torch.rand(b, count, generator=rng) < 0.5
+    goal = torch.where(torch.rand(b, count, generator=rng) < 0.6, target_y[:, None],
+                       source_y[:, None])
+    gain = 0.3 + 1.2 * torch.rand(b, count, generator=rng)
+    ramp_start = 0.1 * (2 * torch.rand(b, count, generator=rng) - 1)
+    ramp_slope = 0.2 * (2 * torch.rand(b, count, generator=rng) - 1)
+    accel_offset = 0.5 * (2 * torch.rand(b, count, generator=rng) - 1)
+    steer_noise = 0.022 * torch.randn(b, count, horizon, generator=rng)
+    accel_noise = 0.32 * torch.randn(b, count, horizon, generator=rng)
+    out = []
+    for t in range(horizon):
+        stanley = -state[..., PSI] + torch.atan2(gain * (goal - state[..., Y]),
+                                                 1.0 + state[..., V])
+        ramp = ramp_start + ramp_slope * t / max(horizon - 1, 1)
+        steer = torch.where(toward_lane, stanley, ramp) + steer_noise[..., t]
+        accel = accel_offset + accel_noise[..., t]
+        control = torch.stack([steer.clamp(-0.1, 0.1), accel.clamp(-0.5, 0.5)], -1)
+        state = bicycle_rollout(state, control[..., None, :], dt, params)[..., 0, :]
+        out.append(state)
+    return torch.stack(out, 2)
+
+
+def repeat_encoding(encoding: StudentEncoding, times: int) -> StudentEncoding:
+    def rep(t: torch.Tensor) -> torch.Tensor:
+        return t.repeat_interleave(times, 0)
+    return StudentEncoding(rep(encoding.context), rep(encoding.now), rep(encoding.pair),
+                           rep(encoding.pair_valid), encoding.dt)
+
+
+@dataclass
+class DistillationSet:
+    """Windows plus, per window, ``candidates [W, C, H, 4]`` (index 0 = the recorded ego
+    future) and the teacher's z = 0 predictions for them ``teacher [W, C, N, H, 4]``."""
+
+    windows: WindowSet
+    candidates: torch.Tensor
+    teacher: torch.Tensor
+
+
+def build_distillation_set(generator: SganGenerator, windows: WindowSet, candidates: int,
+                           seed: int, batch_size: int = 256,
+                           progress: bool = True) -> DistillationSet:
+    """Teacher rollouts on the windows' real histories for the recorded and sampled futures."""
+    generator.eval()
+    horizon = windows["ego_fut"].shape[1]
+    all_candidates, all_teacher = [], []
+    starts = range(0, len(windows), batch_size)
+    with torch.no_grad():
+        for chunk, start in enumerate(tqdm(starts, desc="teacher targets", disable=not progress,
+                                           dynamic_ncols=True, mininterval=1.0)):
+            index = torch.arange(start, min(start + batch_size, len(windows)))
+            batch = agents_of(windows, index)
+            lane_width = batch["lane_width"]
+            target_y = batch["lane_y"]
+            # Two-lane merge roads: the source lane is the neighbour on the ego's side.
+            side = torch.sign(batch["agents"][:, 0, -1, Y] - target_y)
+            source_y = target_y + torch.where(side == 0, -torch.ones_like(side), side) * lane_width
+            sampled = sample_ego_candidates(batch["agents"][:, 0, -1], candidates, horizon,
+                                            windows.dt, source_y, target_y,
+                                            _generator(seed, 10_000_000 + chunk))
+            futures = torch.cat([batch["ego_fut"][:, None], sampled], 1)  # [B, C+1, H, 4]
+            c = futures.shape[1]
+            teacher = torch.stack([
+                teacher_rollouts(generator, batch, 1, None, windows.dt, futures[:, j])[:, 0]
+                for j in range(c)], 1)
+            all_candidates.append(futures)
+            all_teacher.append(teacher)
+    generator.train()
+    return DistillationSet(windows, torch.cat(all_candidates), torch.cat(all_teacher))
+
+
+def student_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,
+                   ground_truth_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(distillation loss over all candidates, ground-truth loss on the recorded future)."""
+    batch = agents_of(data.windows, index)
+    encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
+                              batch["lane_width"], data.windows.dt)
+    futures = data.candidates[index]
+    b, c, h, _ = futures.shape
+    pred = student.decode(repeat_encoding(encoding, c),
+                          batch["agents"][:, 0, -1].repeat_interleave(c, 0),
+                          futures.reshape(b * c, h, 4))
+    pred = pred.reshape(b, c, *pred.shape[1:])
+    vmask = batch["vehicle_mask"].float()
+    distill = masked_mean(trajectory_error(pred, data.teacher[index]).mean(1), vmask)
+    truth = masked_mean(trajectory_error(pred[:, 0], batch["veh_fut"]), vmask)
+    return distill, ground_truth_weight * truth
+
+
+def student_validation(student: StudentNet, data: DistillationSet,
+                       batch_size: int = 512) -> tuple[float, float]:
+    student.eval()
+    totals = [0.0, 0.0]
+    batches = 0
+    with torch.no_grad():
+        for start in range(0, len(data.windows), batch_size):
+            index = torch.arange(start, min(start + batch_size, len(data.windows)))
+            distill, truth = student_losses(student, data, index, 1.0)
+            totals[0] += float(distill) * len(index)
+            totals[1] += float(truth) * len(index)
+            batches += len(index)
+    student.train()
+    return totals[0] / max(batches, 1), totals[1] / max(batches, 1)
+
+
+def train_student(student: StudentNet, train: DistillationSet, validation: DistillationSet,
+                  settings: TrainSettings, checkpoint: Path | None = None,
+                  log: Callable[[str], None] = print) -> TrainResult:
+    """Distillation: regress the teacher on all candidates and the truth on the recorded one;
+    model selection on the validation sum of both."""
+    opt = torch.optim.Adam(student.parameters(), lr=settings.learning_rate)
+    models, optimizers = {"student": student}, {"student": opt}
+    result, start_it, best_state = _resume(checkpoint, models, optimizers, log)
+    if start_it == 0:
+        val_distill, val_truth = student_validation(student, validation)
+        result.history.append({"iteration": 0, "validation_distill": val_distill,
+                               "validation_truth": val_truth,
+                               "validation": val_distill + val_truth})
+    schedule = _cosine(settings)
+    begin = time.perf_counter()
+    bar = tqdm(range(start_it, settings.iterations), initial=start_it,
+               total=settings.iterations, desc="student", dynamic_ncols=True, mininterval=1.0)
+    for it in bar:
+        _set_lr((opt,), schedule(it))
+        index = _batches(len(train.windows), settings.batch_size, settings.seed, it)
+        distill, truth = student_losses(student, train, index, settings.ground_truth_weight)
+        loss = distill + truth
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(student.parameters(), 5.0)
+        opt.step()
+        bar.set_postfix(distill=f"{distill.item():.3f}", truth=f"{truth.item():.3f}",
+                        refresh=False)
+        done = it + 1
+        if done % settings.eval_every == 0 or done == settings.iterations:
+            val_distill, val_truth = student_validation(student, validation)
+            val = val_distill + val_truth
+            result.history.append({"iteration": done, "distill": distill.item(),
+                                   "truth": truth.item(), "validation_distill": val_distill,
+                                   "validation_truth": val_truth, "validation": val})
+            if val < result.best_validation:
+                result.best_validation = val
+                best_state = {k: v.clone() for k, v in student.state_dict().items()}
+            bar.write(f"student it {done}: validation distill {val_distill:.4f} truth "
+                      f"{val_truth:.4f} (best sum {result.best_validation:.4f})")
+        if checkpoint is not None and (done % settings.checkpoint_every == 0
+                                       or done == settings.iterations):
+            result.iterations = done
+            _save(checkpoint, models, optimizers, result, best_state)
+        if settings.stop_at is not None and done >= settings.stop_at:
+            result.iterations = done
+            if checkpoint is not None:
+                _save(checkpoint, models, optimizers, result, best_state)
+            bar.close()
+            return result
+    bar.close()
+    result.seconds += time.perf_counter() - begin
+    result.iterations = settings.iterations
+    if best_state is not None:
+        student.load_state_dict(best_state)
+    if checkpoint is not None:
+        _save(checkpoint, models, optimizers, result, best_state)
+    return result
+
+
+# -- shared ------------------------------------------------------------------------------------
+def _cosine(settings: TrainSettings) -> Callable[[int], float]:
+    """Cosine decay to 5 % of the learning rate (a function of the iteration only, so a
+    resumed run follows the same schedule)."""
+    def lr(it: int) -> float:
+        progress = min(it / max(settings.iterations, 1), 1.0)
+        return settings.learning_rate * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+    return lr
+
+
+def _set_lr(optimizers: tuple[torch.optim.Optimizer, ...], lr: float) -> None:
+    for opt in optimizers:
+        for group in opt.param_groups:
+            group["lr"] = lr
+
+
+def _save(path: Path, models: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer],
+          result: TrainResult, best_state: dict | None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({
+        "models": {k: m.state_dict() for k, m in models.items()},
+        "optimizers": {k: o.state_dict() for k, o in optimizers.items()},
+        "iteration": result.iterations,
+        "history": result.history,
+        "best_validation": result.best_validation,
+        "seconds": result.seconds,
+        "best_state": best_state,
+    }, tmp)
+    tmp.replace(path)  # never leave a half-written checkpoint behind
+
+
+def _resume(path: Path | None, models: dict[str, nn.Module],
+            optimizers: dict[str, torch.optim.Optimizer], log: Callable[[str], None],
+            ) -> tuple[TrainResult, int, dict | None]:
+    if path is None or not path.exists():
+        return TrainResult(), 0, None
+    blob = torch.load(path, weights_only=True)
+    for k, m in models.items():
+        m.load_state_dict(blob["models"][k])
+    for k, o in optimizers.items():
+        o.load_state_dict(blob["optimizers"][k])
+    result = TrainResult(history=list(blob["history"]),
+                         best_validation=float(blob["best_validation"]),
+                         seconds=float(blob["seconds"]), iterations=int(blob["iteration"]))
+    log(f"resuming {path.name} at iteration {result.iterations}")
+    return result, result.iterations, blob["best_state"]

@@ -1,0 +1,383 @@
+"""Messages <-> core types for the planner side of the stack (planner_node, predictor_node).
+
+In: ``TrafficState`` messages accumulate in a :class:`TrafficHistory` that yields the core
+:class:`~iann_mppi_ros.core.observation.Observation` (histories padded exactly like the
+simulator's own observation); ``RoadGeometry`` messages become the core ``RoadGeometry`` plus
+the episode's reference speed. Everything that comes in is validated first: a message that
+cannot be planned on raises :class:`MessageRejected` with a reason and changes nothing.
+
+Out: a :class:`~iann_mppi_ros.core.planner.PlanResult` becomes the ``ControlCommand``, the
+``PlannerDiagnostics``, a ``nav_msgs/Path`` of the executed plan and a ``MarkerArray`` (the
+plan, a cost-coloured subset of the sampled trajectories, the predicted vehicle futures).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point, PoseStamped
+from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState, VehicleState
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from nav_msgs.msg import Path
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
+
+if TYPE_CHECKING:  # the planner (and torch) are not needed to convert messages
+    from iann_mppi_ros.core.planner import PlanResult
+
+# Plausibility bounds: finite but absurd values (1e300 m) would overflow the cost to inf and
+# leave MPPI with no finite sample, so they are rejected at the door with a clear reason.
+MAX_ABS_POSITION_M = 1e6
+MAX_ABS_YAW_RAD = 100.0
+MAX_ABS_SPEED_MPS = 100.0
+MAX_SIZE_M = 100.0
+
+PLAN_RGBA = (0.1, 0.8, 0.2, 1.0)
+PREDICTION_RGBA = (1.0, 0.55, 0.0, 0.9)
+PLAN_WIDTH_M, SAMPLE_WIDTH_M, PREDICTION_WIDTH_M = 0.15, 0.04, 0.1
+MARKER_Z_M = 0.1  # drawn just above the road plane
+
+
+class MessageRejected(ValueError):
+    """An input message failed validation; ``reason`` says why (for logs and diagnostics)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+# -- time ---------------------------------------------------------------------------------------
+def stamp_to_seconds(stamp: Time) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def seconds_to_stamp(seconds: float) -> Time:
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def _offset(stamp: Time, seconds: float) -> Time:
+    return seconds_to_stamp(stamp_to_seconds(stamp) + seconds)
+
+
+# -- road ---------------------------------------------------------------------------------------
+def road_from_msg(msg: RoadGeometryMsg) -> tuple[RoadGeometry, float]:
+    """``(road, reference_speed)``; a reference speed of 0 means the publisher did not know it."""
+    centres = tuple(float(y) for y in msg.lane_centers_y)
+    numbers = (*centres, msg.lane_width, msg.boundary_low_y, msg.boundary_high_y,
+               msg.reference_speed)
+    if not all(math.isfinite(v) for v in numbers):
+        raise MessageRejected("RoadGeometry contains NaN or inf")
+    if not 0.0 <= msg.reference_speed <= MAX_ABS_SPEED_MPS:
+        raise MessageRejected(f"RoadGeometry.reference_speed {msg.reference_speed} out of range")
+    try:
+        road = RoadGeometry(
+            lane_centers_y=centres,
+            lane_width=float(msg.lane_width),
+            boundary_low_y=float(msg.boundary_low_y),
+            boundary_high_y=float(msg.boundary_high_y),
+            source_lane=int(msg.source_lane),
+            target_lane=int(msg.target_lane),
+        )
+    except ValueError as err:
+        raise MessageRejected(f"RoadGeometry: {err}") from None
+    return road, float(msg.reference_speed)
+
+
+def road_geometry_to_msg(
+    road: RoadGeometry, reference_speed: float, header: Header | None = None
+) -> RoadGeometryMsg:
+    return RoadGeometryMsg(
+        header=header or Header(),
+        lane_centers_y=[float(y) for y in road.lane_centers_y],
+        lane_width=float(road.lane_width),
+        boundary_low_y=float(road.boundary_low_y),
+        boundary_high_y=float(road.boundary_high_y),
+        source_lane=int(road.source_lane),
+        target_lane=int(road.target_lane),
+        reference_speed=float(reference_speed),
+    )
+
+
+# -- traffic state ------------------------------------------------------------------------------
+def _vehicle_row(v: VehicleState) -> tuple[float, float, float, float, float, float]:
+    return (v.x, v.y, v.yaw, v.speed, v.length, v.width)
+
+
+def validate_traffic_state(
+    msg: TrafficState, max_vehicles: int, num_lanes: int | None = None
+) -> np.ndarray:
+    """Check a TrafficState; returns ``[1 + N, 6]`` rows (ego first) of x, y, yaw, v, L, W."""
+    if len(msg.vehicles) > max_vehicles:
+        raise MessageRejected(
+            f"TrafficState has {len(msg.vehicles)} vehicles, more than max_vehicles="
+            f"{max_vehicles}")
+    everyone = [msg.ego, *msg.vehicles]
+    rows = np.array([_vehicle_row(v) for v in everyone], dtype=np.float64).reshape(-1, 6)
+    if not np.isfinite(rows).all():
+        bad = int(np.flatnonzero(~np.isfinite(rows).all(axis=1))[0])
+        raise MessageRejected(f"TrafficState vehicle id {everyone[bad].id} has NaN or inf")
+    limits = np.array([MAX_ABS_POSITION_M, MAX_ABS_POSITION_M, MAX_ABS_YAW_RAD,
+                       MAX_ABS_SPEED_MPS])
+    if (np.abs(rows[:, :4]) > limits).any():
+        raise MessageRejected("TrafficState has a position, yaw or speed out of range")
+    sizes = rows[:, 4:]
+    if not ((sizes > 0.0) & (sizes <= MAX_SIZE_M)).all():
+        raise MessageRejected("TrafficState has a vehicle length or width <= 0 or absurd")
+    ids = [v.id for v in msg.vehicles]
+    if len(set(ids)) != len(ids):
+        raise MessageRejected("TrafficState has duplicate vehicle ids")
+    if msg.ego.id in ids:
+        raise MessageRejected(f"TrafficState uses the ego id {msg.ego.id} for another vehicle")
+    if num_lanes is not None:
+        for v in everyone:
+            if not -1 <= v.lane_index < num_lanes:
+                raise MessageRejected(
+                    f"vehicle id {v.id} has lane_index {v.lane_index}, not in [-1, {num_lanes})")
+    return rows
+
+
+class TrafficHistory:
+    """Per-vehicle histories (keyed by id) from consecutive TrafficState messages.
+
+    ``observation()`` pads each history like the simulator does (the first state seen,
+    extrapolated backwards at its own speed and heading) so the planner and the predictors see
+    the same input as in the headless loop. A ``step`` lower than the last one starts a new
+    episode (everything is forgotten); the same step again replaces the latest entry (a
+    re-sent message); a jump forward is accepted (a dropped message in realtime). Vehicles
+    missing from the latest message leave the observation and lose their history.
+    """
+
+    def __init__(self, history_steps: int = 8, dt: float = 0.3, max_vehicles: int = 64) -> None:
+        if history_steps < 1 or dt <= 0.0 or max_vehicles < 0:
+            raise ValueError("history_steps >= 1, dt > 0 and max_vehicles >= 0 are required")
+        self.history_steps = history_steps
+        self.dt = dt
+        self.max_vehicles = max_vehicles
+        self.episodes = 0  # resets seen (new episodes after the first)
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_step: int | None = None
+        self.stamp_s = math.nan
+        self._ego: deque[np.ndarray] = deque(maxlen=self.history_steps)
+        self._ego_size = (0.0, 0.0)
+        self._vehicles: dict[int, deque[np.ndarray]] = {}
+        self._order: list[int] = []
+        self._sizes = np.zeros((0, 2))
+
+    def __len__(self) -> int:
+        return len(self._ego)
+
+    def add(self, msg: TrafficState, road: RoadGeometry | None = None) -> bool:
+        """Validate and append ``msg``; True when it started a new episode.
+
+        Raises MessageRejected (history unchanged) for NaN/inf, absurd values, non-positive
+        sizes, duplicate ids, lane indices outside ``road`` or more than ``max_vehicles``.
+        """
+        rows = validate_traffic_state(
+            msg, self.max_vehicles, None if road is None else len(road.lane_centers_y))
+        step = int(msg.step)
+        new_episode = self.last_step is not None and step < self.last_step
+        if new_episode:
+            self.reset()
+            self.episodes += 1
+        elif self.last_step is not None and step == self.last_step:
+            self._drop_latest()
+        self.last_step = step
+        self.stamp_s = stamp_to_seconds(msg.header.stamp)
+        self._ego.append(rows[0, :4].copy())
+        self._ego_size = (float(rows[0, 4]), float(rows[0, 5]))
+        order = [int(v.id) for v in msg.vehicles]
+        for vid, row in zip(order, rows[1:], strict=True):
+            if vid not in self._vehicles:
+                self._vehicles[vid] = deque(maxlen=self.history_steps)
+            self._vehicles[vid].append(row[:4].copy())
+        for vid in set(self._vehicles) - set(order):
+            del self._vehicles[vid]
+        self._order = order
+        self._sizes = rows[1:, 4:].copy()
+        return new_episode
+
+    def _drop_latest(self) -> None:
+        self._ego.pop()
+        for history in self._vehicles.values():
+            history.pop()
+        for vid in [vid for vid, history in self._vehicles.items() if not history]:
+            del self._vehicles[vid]
+
+    def observation(self, road: RoadGeometry, reference_speed: float) -> Observation:
+        """The observation at the latest step (ValueError before the first message)."""
+        if self.last_step is None:
+            raise ValueError("no TrafficState received yet")
+        length = self.history_steps
+        n = len(self._order)
+        vehicle_history = (
+            np.stack([padded_history(list(self._vehicles[vid]), length, self.dt)
+                      for vid in self._order])
+            if n else np.zeros((0, length, 4)))
+        return Observation(
+            time=self.stamp_s,
+            step=self.last_step,
+            ego_history=padded_history(list(self._ego), length, self.dt),
+            ego_size=self._ego_size,
+            vehicle_ids=np.asarray(self._order, dtype=np.int64),
+            vehicle_history=vehicle_history,
+            vehicle_size=self._sizes.copy(),
+            road=road,
+            reference_speed=reference_speed,
+        )
+
+
+# -- outputs ------------------------------------------------------------------------------------
+def control_command(
+    step: int, steering: float, acceleration: float, status: int = ControlCommand.STATUS_OK,
+    text: str = "", stamp: Time | None = None,
+) -> ControlCommand:
+    return ControlCommand(
+        header=Header(stamp=stamp or Time()),
+        step=int(step),
+        steering_angle=float(steering),
+        acceleration=float(acceleration),
+        status=int(status),
+        status_text=text,
+    )
+
+
+def is_finite_command(msg: ControlCommand) -> bool:
+    return math.isfinite(msg.steering_angle) and math.isfinite(msg.acceleration)
+
+
+def planner_diagnostics(
+    result: PlanResult | None, step: int, status: int, text: str, rejected: int,
+    stamp: Time | None = None, predictor_name: str = "",
+) -> PlannerDiagnostics:
+    """Diagnostics of one step; without a result (fallback steps) the costs are NaN."""
+    msg = PlannerDiagnostics(
+        header=Header(stamp=stamp or Time()), step=int(step), status=int(status),
+        status_text=text, rejected_messages=int(rejected), predictor_name=predictor_name,
+    )
+    if result is None:
+        msg.best_cost = msg.planning_cost = math.nan
+        return msg
+    msg.solve_time_ms = float(result.solve_time_ms)
+    msg.prediction_time_ms = float(result.prediction_time_ms)
+    msg.cost_term_names = list(result.cost_breakdown)
+    msg.cost_term_values = [float(v) for v in result.cost_breakdown.values()]
+    msg.best_cost = float(result.best_sample_cost)
+    msg.planning_cost = float(result.planning_cost)
+    msg.effective_sample_size = float(result.effective_sample_size)
+    share = result.mode_weight_share
+    msg.weight_share_left_spline = float(share.get("left_spline", 0.0))
+    msg.weight_share_right_spline = float(share.get("right_spline", 0.0))
+    msg.weight_share_nominal = float(share.get("nominal", 0.0))
+    msg.predictor_name = predictor_name or result.predictor_name
+    return msg
+
+
+def _yaw_quaternion(yaw: float) -> tuple[float, float]:
+    return math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def plan_states(result: PlanResult, ego_state: np.ndarray) -> np.ndarray:
+    """``[H + 1, 4]``: the current ego state, then the executed plan's rollout."""
+    return np.concatenate([np.asarray(ego_state, dtype=np.float64)[None, :4],
+                           np.asarray(result.trajectory, dtype=np.float64)])
+
+
+def planned_path(
+    result: PlanResult, ego_state: np.ndarray, stamp: Time, dt: float, frame_id: str
+) -> Path:
+    """The executed plan as a Path; pose k is stamped ``stamp + k * dt`` (pose 0 = now)."""
+    msg = Path(header=Header(stamp=stamp, frame_id=frame_id))
+    t0 = stamp_to_seconds(stamp)
+    for k, (x, y, yaw, _) in enumerate(plan_states(result, ego_state)):
+        pose = PoseStamped(header=Header(stamp=seconds_to_stamp(t0 + k * dt), frame_id=frame_id))
+        pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        pose.pose.orientation.z, pose.pose.orientation.w = _yaw_quaternion(float(yaw))
+        msg.poses.append(pose)
+    return msg
+
+
+def path_to_states(msg: Path, dt: float) -> np.ndarray:
+    """``[P, 4]`` x, y, yaw, speed from a planned Path (inverse of :func:`planned_path`).
+
+    A Path carries no speed: it is the distance to the next pose over ``dt`` (exact for the
+    forward-Euler bicycle rollout), the last pose repeating the previous speed.
+    """
+    poses = msg.poses
+    out = np.zeros((len(poses), 4))
+    for k, pose in enumerate(poses):
+        q = pose.pose.orientation
+        out[k, 0], out[k, 1] = pose.pose.position.x, pose.pose.position.y
+        out[k, 2] = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y**2 + q.z**2))
+    if len(poses) > 1:
+        step = np.hypot(np.diff(out[:, 0]), np.diff(out[:, 1])) / dt
+        out[:-1, 3] = step
+        out[-1, 3] = step[-1]
+    return out
+
+
+def _rgba(r: float, g: float, b: float, a: float) -> ColorRGBA:
+    return ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
+
+
+def _line_strip(
+    header: Header, ns: str, marker_id: int, xy: Iterable[Sequence[float]], width: float,
+    rgba: tuple[float, float, float, float],
+) -> Marker:
+    marker = Marker(header=header, ns=ns, id=int(marker_id), type=Marker.LINE_STRIP,
+                    action=Marker.ADD, lifetime=Duration())
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = width
+    marker.color = _rgba(*rgba)
+    marker.points = [Point(x=float(p[0]), y=float(p[1]), z=MARKER_Z_M) for p in xy]
+    return marker
+
+
+def cost_colour(costs: np.ndarray) -> np.ndarray:
+    """``[S, 4]`` RGBA per sample: lowest cost green, highest red (rank-free, min-max scaled)."""
+    costs = np.nan_to_num(np.asarray(costs, dtype=np.float64), nan=np.inf)
+    finite = np.isfinite(costs)
+    t = np.ones_like(costs)
+    if finite.any():
+        low, high = costs[finite].min(), costs[finite].max()
+        t[finite] = (costs[finite] - low) / (high - low) if high > low else 0.0
+    return np.stack([t, 1.0 - t, np.full_like(t, 0.2), np.full_like(t, 0.35)], axis=1)
+
+
+def plan_markers(
+    result: PlanResult, ego_state: np.ndarray, stamp: Time, frame_id: str, max_samples: int,
+) -> MarkerArray:
+    """DELETEALL first (the sample count varies), then ns ``plan`` (id 0), ``samples`` (id =
+    rank in the kept subset) and ``predictions`` (id = vehicle id)."""
+    header = Header(stamp=stamp, frame_id=frame_id)
+    markers = [Marker(header=header, action=Marker.DELETEALL)]
+    markers.append(_line_strip(header, "plan", 0, plan_states(result, ego_state)[:, :2],
+                               PLAN_WIDTH_M, PLAN_RGBA))
+    if result.sample_trajectories is not None and result.sample_costs is not None:
+        samples = result.sample_trajectories[:max_samples]
+        colours = cost_colour(result.sample_costs[:max_samples])
+        start = np.asarray(ego_state[:2], dtype=np.float64)
+        for i, (trajectory, rgba) in enumerate(zip(samples, colours, strict=True)):
+            xy = np.concatenate([start[None], trajectory[:, :2]])
+            markers.append(_line_strip(header, "samples", i, xy, SAMPLE_WIDTH_M, tuple(rgba)))
+    if result.predicted_vehicles is not None:
+        markers += prediction_markers(result.vehicle_ids, result.predicted_vehicles, header)
+    return MarkerArray(markers=markers)
+
+
+def prediction_markers(
+    vehicle_ids: Sequence[int] | np.ndarray, futures: np.ndarray, header: Header
+) -> list[Marker]:
+    """One ``predictions`` line strip per vehicle of ``futures [N, H, >=2]``."""
+    return [_line_strip(header, "predictions", int(vid), future[:, :2], PREDICTION_WIDTH_M,
+                        PREDICTION_RGBA)
+            for vid, future in zip(vehicle_ids, futures, strict=True)]

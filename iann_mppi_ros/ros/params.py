@@ -1,0 +1,109 @@
+"""The one way every node of the package reads its parameters and runs its process.
+
+A node is created with ``automatically_declare_parameters_from_overrides=True``, so whatever a
+params file (or ``-p``, or a test's ``parameter_overrides``) sets is declared as given; this
+module gathers those values, nests the dotted names and builds the node's typed config with
+:func:`iann_mppi_ros.core.config.build_config`. An unknown key, a wrong type or an invalid
+value raises :class:`ConfigError` naming the key: :func:`run_node` logs it and the process
+exits with :data:`EXIT_INVALID_PARAMS`, so a launcher or CI sees the failure at start-up.
+"""
+
+from __future__ import annotations
+
+import array
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
+
+import rclpy
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from iann_mppi_ros.core.config import ConfigError, build_config, unflatten
+
+T = TypeVar("T")
+
+EXIT_OK = 0
+EXIT_INVALID_PARAMS = 2
+
+# Declared by rclpy (Jazzy) on every node; they belong to ROS, not to a node's config.
+ROS_OWNED_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def collect_parameters(node: Node) -> dict[str, Any]:
+    """Every parameter the node was given except rclpy's own, nested by their dots."""
+    flat: dict[str, Any] = {}
+    for name, parameter in node.get_parameters_by_prefix("").items():
+        if name in ROS_OWNED_PARAMETERS:
+            continue
+        value = parameter.value
+        # Array parameters may come back as array.array; the typed config wants lists.
+        flat[name] = list(value) if isinstance(value, array.array) else value
+    return unflatten(flat)
+
+
+def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T]) -> T:
+    """The node's typed config from its parameters.
+
+    ``config`` is a config dataclass (built with ``build_config``) or a builder taking the nested
+    mapping. A ConfigError is logged through the node's logger (naming the key) and re-raised.
+    """
+    values = collect_parameters(node)
+    try:
+        if isinstance(config, type):
+            return build_config(config, values)
+        return config(values)
+    except ConfigError as err:
+        node.get_logger().error(f"invalid parameters: {err}")
+        raise
+
+
+def run_node(
+    name: str,
+    make_node: Callable[[], Node],
+    args: Sequence[str] | None = None,
+    *,
+    executor: Callable[[], Executor] = SingleThreadedExecutor,
+    flush_s: float = 0.5,
+) -> int:
+    """``main()`` body shared by the nodes: init, build, spin, shut down; returns the exit code.
+
+    Spins until ROS shuts down (SIGINT) or the node sets a true ``finished`` attribute; after
+    ``finished`` it keeps spinning ``flush_s`` so reliable subscribers get the last messages.
+    A node may set ``exit_code`` to report a failure discovered while running.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as err:  # noqa: BLE001 - e.g. a params file rclpy itself cannot parse
+        print(f"[{name}] could not start: {err}", file=sys.stderr)
+        return EXIT_INVALID_PARAMS
+    try:
+        node = make_node()
+    except ConfigError as err:
+        # The node logged it already; stderr as well, in case logging is routed elsewhere.
+        print(f"[{name}] invalid parameters: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return EXIT_INVALID_PARAMS
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rclpy.try_shutdown()
+        return EXIT_OK
+    spinner = executor()
+    spinner.add_node(node)
+    try:
+        while rclpy.ok() and not getattr(node, "finished", False):
+            spinner.spin_once(timeout_sec=0.1)
+        flush_until = time.monotonic() + flush_s
+        while rclpy.ok() and time.monotonic() < flush_until:
+            spinner.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        spinner.remove_node(node)
+        close = getattr(node, "close", None)
+        if callable(close):
+            close()
+        node.destroy_node()
+        spinner.shutdown()
+        rclpy.try_shutdown()
+    return int(getattr(node, "exit_code", EXIT_OK))

@@ -1,0 +1,270 @@
+"""``iann-mppi bench-ros``: what the ROS transport adds, measured between real processes.
+
+Two measurements, each against its in-process twin on the same inputs:
+
+- ``predict``: PredictBatch round trip at K candidates (default 1500) from this process to a
+  ``predictor_node`` process (``ServicePredictor.predict``: encode, DDS both ways, decode), vs
+  the same model's ``predict`` called in this process. ``broadcast_non_interactive`` is off, so
+  the full ``[K, N, H_pred, 4]`` answer crosses (what an interactive model sends). With
+  ``--profile`` the predictor and this process load a Fast DDS XML profile
+  (FASTRTPS_DEFAULT_PROFILES_FILE).
+- ``lockstep``: this process plays the simulator (the real ``TrafficWorld``): it publishes
+  TrafficState k, waits for ControlCommand k from a ``planner_node`` process and steps the
+  world with it; latency = state published -> command received. The reference is the same
+  planner's ``plan`` time in this process over the same observations (headless).
+
+Results print as a table and go to ``--json``. Keep the machine otherwise idle for numbers
+worth recording; medians are reported because the CPU here is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench-ros", help="PredictBatch round trip and lockstep latency over ROS",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--what", default="predict,lockstep", help="comma list: predict, lockstep")
+    p.add_argument("--samples", type=int, default=1500, help="K")
+    p.add_argument("--model", default="cv", help="predictor model of predictor_node")
+    p.add_argument("--calls", type=int, default=100, help="timed round trips")
+    p.add_argument("--steps", type=int, default=100, help="timed lockstep steps")
+    p.add_argument("--warmup", type=int, default=10)
+    p.add_argument("--profile", type=Path, default=None,
+                   help="Fast DDS XML profile for both processes")
+    p.add_argument("--predictor-mode", default="inprocess", choices=["inprocess", "service"],
+                   help="lockstep: planner_node's predictor.mode")
+    p.add_argument("--out", type=Path, default=Path("out/bench_ros"), help="logs folder")
+    p.add_argument("--json", type=Path, default=None)
+    p.set_defaults(func=run)
+
+
+def _summary(times_ms: list[float]) -> dict[str, float]:
+    return {"median_ms": statistics.median(times_ms),
+            "p90_ms": float(np.percentile(times_ms, 90)),
+            "min_ms": min(times_ms), "n": len(times_ms)}
+
+
+def _observations(count: int, samples: int) -> list[Any]:
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.tools.bench import collect_observations
+    from iann_mppi_ros.tools.paths import default_params
+
+    config = load_planner_config(default_params("planner.yaml"),
+                                 {"device": "cpu", "sampling": {"num_samples": samples}})
+    return collect_observations(config, count)
+
+
+def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
+    """Round trip through predictor_node vs the model in this process."""
+    import rclpy
+    import torch
+    from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+    from iann_mppi_msgs.msg import TrafficState
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from iann_mppi_ros.core.bicycle_model import bicycle_rollout
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import PlannerConfig
+    from iann_mppi_ros.core.predictor import PredictionContext
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.ros.service_predictor import ServicePredictor
+    from iann_mppi_ros.tools.stack import shipped_params
+    from sim_node import messages
+
+    stack.start("predictor_node", "predictor_node",
+                {"model": args.model, "broadcast_non_interactive": False,
+                 "publish_plan_predictions": False},
+                params_file=shipped_params("predictor_node"))
+    obs = _observations(1, args.samples)[0]
+    node = rclpy.create_node("bench_ros_sim", context=context)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    road_pub = node.create_publisher(RoadGeometryMsg, "road_geometry", latched)
+    state_pub = node.create_publisher(TrafficState, "traffic_state", 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    client = ServicePredictor("predict_batch", context=context, timeout_s=2.0)
+    if not client.wait_for_service(60.0):
+        raise RuntimeError("predictor_node did not come up:\n" + stack.processes[-1].log_tail())
+    deadline = time.monotonic() + 30.0
+    while state_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    road_pub.publish(messages.road_geometry(obs.road, 0.0, "map", obs.reference_speed))
+    state_pub.publish(messages.traffic_state(obs, 0.0, "map"))
+
+    config = PlannerConfig(device="cpu")
+    planner = IannMppiPlanner(config)
+    selected = planner.select_vehicles(obs)
+    ctx = PredictionContext(
+        ego_history=torch.as_tensor(obs.ego_history, dtype=torch.float32),
+        vehicle_history=torch.as_tensor(obs.vehicle_history[selected], dtype=torch.float32),
+        vehicle_size=torch.as_tensor(obs.vehicle_size[selected], dtype=torch.float32),
+        ego_size=obs.ego_size, road=obs.road, dt=config.dt,
+        vehicle_ids=tuple(int(i) for i in obs.vehicle_ids[selected]), step=obs.step)
+    controls = 0.05 * torch.randn(args.samples, config.horizon, 2,
+                                  generator=torch.Generator().manual_seed(0))
+    ego = bicycle_rollout(ctx.ego_history[-1], controls, config.dt, config.bicycle)
+    futures = ego[:, : config.prediction_horizon].contiguous()
+
+    model = make_predictor(args.model)
+    local, remote, server = [], [], []
+    for i in range(args.warmup + args.calls):
+        t0 = time.perf_counter()
+        reference = model.predict(ctx, futures)
+        reference = reference.contiguous()  # what an interactive model materializes
+        t1 = time.perf_counter()
+        answer = client.predict(ctx, futures)
+        t2 = time.perf_counter()
+        if i >= args.warmup:
+            local.append(1e3 * (t1 - t0))
+            remote.append(1e3 * (t2 - t1))
+            server.append(client.last_inference_ms)
+    max_error = float((answer - reference).abs().max())
+    payload = 4 * (futures.numel() + reference.numel())
+    client.close()
+    executor.shutdown()
+    node.destroy_node()
+    result = {"K": args.samples, "N": ctx.num_vehicles, "H_pred": config.prediction_horizon,
+              "payload_bytes": payload, "model": args.model, "max_abs_error": max_error,
+              "in_process": _summary(local), "round_trip": _summary(remote),
+              "server_side": _summary(server)}
+    result["added_ms"] = result["round_trip"]["median_ms"] - result["in_process"]["median_ms"]
+    return result
+
+
+def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
+    """state published -> command received, with planner_node in its own process."""
+    import rclpy
+    from iann_mppi_msgs.msg import ControlCommand, TrafficState
+    from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.tools.paths import default_params
+    from iann_mppi_ros.tools.stack import shipped_params
+    from sim_node import messages
+    from sim_node.config import SimConfig
+    from sim_node.world import TrafficWorld
+
+    overrides: dict[str, Any] = {"planner.device": "cpu",
+                                 "planner.sampling.num_samples": args.samples,
+                                 "predictor.mode": args.predictor_mode}
+    if args.predictor_mode == "service":
+        stack.start("predictor_node", "predictor_node", {"model": args.model},
+                    params_file=shipped_params("predictor_node"))
+    else:
+        overrides["predictor.model"] = args.model
+    stack.start("planner_node", "planner_node", overrides,
+                params_file=shipped_params("planner_node"))
+
+    node = rclpy.create_node("bench_ros_lockstep", context=context)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    road_pub = node.create_publisher(RoadGeometryMsg, "road_geometry", latched)
+    state_pub = node.create_publisher(TrafficState, "traffic_state", reliable)
+    received: dict[int, tuple[float, ControlCommand]] = {}
+    node.create_subscription(ControlCommand, "control_command",
+                             lambda m: received.setdefault(m.step, (time.perf_counter(), m)),
+                             reliable)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    wanted = 2 if args.predictor_mode == "service" else 1
+    deadline = time.monotonic() + 60.0
+    while (state_pub.get_subscription_count() < wanted
+           or node.count_publishers("control_command") == 0) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        if stack.failed():
+            raise RuntimeError("a node failed:\n" + stack.failed()[0].log_tail())
+    if args.predictor_mode == "service":
+        time.sleep(2.0)  # planner's client discovers the service
+
+    world = TrafficWorld(SimConfig())
+    seed, total = 0, args.warmup + args.steps
+    latencies: list[float] = []
+    observations = []
+    statuses: dict[int, int] = {}
+    while len(observations) < total:
+        obs = world.reset(seed, "probabilistic")
+        road_pub.publish(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
+        time.sleep(0.2)  # the road (a different topic) first
+        status = world.status
+        while not status.done and len(observations) < total:
+            observations.append(obs)
+            received.clear()
+            t0 = time.perf_counter()
+            state_pub.publish(messages.traffic_state(obs, status.time, "map"))
+            limit = time.monotonic() + 5.0
+            while obs.step not in received and time.monotonic() < limit:
+                executor.spin_once(timeout_sec=0.01)
+            if obs.step not in received:
+                raise RuntimeError(f"no command for step {obs.step}")
+            t1, command = received[obs.step]
+            statuses[command.status] = statuses.get(command.status, 0) + 1
+            if len(observations) > args.warmup:
+                latencies.append(1e3 * (t1 - t0))
+            obs, status = world.step((command.steering_angle, command.acceleration))
+        seed += 1
+    executor.shutdown()
+    node.destroy_node()
+
+    # The reference: the same planner in this process on the same observations.
+    config = load_planner_config(default_params("planner.yaml"),
+                                 {"device": "cpu", "sampling": {"num_samples": args.samples}})
+    planner = IannMppiPlanner(config)
+    plan_times: list[float] = []
+    for i, obs in enumerate(observations):
+        if obs.step == 0:
+            planner.reset()
+        t0 = time.perf_counter()
+        planner.plan(obs)
+        if i >= args.warmup:
+            plan_times.append(1e3 * (time.perf_counter() - t0))
+    result = {"K": args.samples, "predictor_mode": args.predictor_mode, "model": args.model,
+              "latency": _summary(latencies), "in_process_plan": _summary(plan_times),
+              "command_status_counts": statuses}
+    result["ratio"] = result["latency"]["median_ms"] / result["in_process_plan"]["median_ms"]
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+
+    import rclpy
+    from rclpy.context import Context
+
+    from iann_mppi_ros.tools.stack import Stack
+
+    stack = Stack(log_dir=args.out, fastdds_profile=args.profile)
+    os.environ.update({k: v for k, v in stack.env().items()
+                       if k in ("ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE")})
+    context = Context()
+    rclpy.init(context=context, domain_id=stack.domain_id)
+    results: dict[str, Any] = {"profile": str(args.profile) if args.profile else None}
+    try:
+        for what in [w for w in args.what.split(",") if w]:
+            bench = {"predict": bench_predict, "lockstep": bench_lockstep}[what]
+            results[what] = bench(args, stack, context)
+            stack.stop_all()
+            stack.processes.clear()
+            print(json.dumps({what: results[what]}, indent=2), flush=True)
+    finally:
+        stack.stop_all()
+        context.try_shutdown()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,170 @@
+"""Start the node stack as separate processes and stop it cleanly (the demo, the end-to-end
+test and the latency benchmark share this; ``launch/merge.launch.py`` is the ROS-install twin).
+
+Each node runs its console script from the virtual environment's ``bin`` (the interpreter's
+directory), ``--ros-args --params-file params/<node>.yaml --params-file <overrides>``: the
+shipped file first, then a small file of this run's overrides (rcl applies them in order), in
+one ``ROS_DOMAIN_ID`` of its own so concurrent runs never see each other. Output goes to one log
+file per node. Stopping: SIGINT (what ``ros2 launch`` sends), then SIGTERM, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from iann_mppi_ros.tools.paths import default_params
+
+# Fast DDS: 7400 + 250 * domain must stay below 65535 (ids 0..232); 0 is everyone's default.
+_DOMAIN_RANGE = (1, 200)
+FASTDDS_PROFILE = Path(__file__).resolve().parents[2] / "params" / "fastdds_shm.xml"
+
+
+def bin_dir() -> Path:
+    """Where the package's console scripts are: next to the running interpreter."""
+    return Path(sys.executable).parent
+
+
+def executable(name: str) -> Path | None:
+    candidate = bin_dir() / name
+    if candidate.exists():
+        return candidate
+    found = shutil.which(name)
+    return Path(found) if found else None
+
+
+def unique_domain_id(avoid: set[int] | None = None) -> int:
+    """A domain id from the pid and chance, away from the caller's own one."""
+    avoid = set(avoid or ())
+    if os.environ.get("ROS_DOMAIN_ID", "").isdigit():
+        avoid.add(int(os.environ["ROS_DOMAIN_ID"]))
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    low, high = _DOMAIN_RANGE
+    while True:
+        domain = rng.randint(low, high)
+        if domain not in avoid:
+            return domain
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    command: list[str]
+    process: subprocess.Popen
+    log_path: Path
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.poll()
+
+    def log_tail(self, lines: int = 20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Stack:
+    """Processes of one run, sharing ``domain_id`` and the log folder ``log_dir``."""
+
+    log_dir: Path
+    domain_id: int = field(default_factory=unique_domain_id)
+    fastdds_profile: Path | None = None
+    processes: list[NodeProcess] = field(default_factory=list)
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env["ROS_DOMAIN_ID"] = str(self.domain_id)
+        env["ROS_LOG_DIR"] = str(self.log_dir / "ros_log")
+        env["PYTHONUNBUFFERED"] = "1"
+        if self.fastdds_profile is not None:
+            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(self.fastdds_profile)
+        return env
+
+    def start(self, script: str, node_name: str, overrides: Mapping[str, Any] | None = None,
+              params_file: Path | str | None = None, extra_args: list[str] | None = None,
+              ) -> NodeProcess:
+        """Start console script ``script`` (node ``node_name``) with ``params_file`` (e.g.
+        :func:`shipped_params`) and then ``overrides`` (dotted keys) on top."""
+        path = executable(script)
+        if path is None:
+            raise FileNotFoundError(f"console script '{script}' not found in {bin_dir()}")
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        command = [str(path), *(extra_args or []), "--ros-args"]
+        if params_file is not None:
+            command += ["--params-file", str(params_file)]
+        if overrides:
+            override_file = self.log_dir / f"{script}.overrides.yaml"
+            override_file.write_text(yaml.safe_dump(
+                {node_name: {"ros__parameters": _nest(overrides)}}, sort_keys=False))
+            command += ["--params-file", str(override_file)]
+        log_path = self.log_dir / f"{script}.log"
+        log = log_path.open("w")
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=self.env(),
+                                   start_new_session=True)  # our SIGINT only when we send it
+        log.close()
+        node = NodeProcess(script, command, process, log_path)
+        self.processes.append(node)
+        return node
+
+    def failed(self) -> list[NodeProcess]:
+        """Processes that exited with an error."""
+        return [p for p in self.processes if p.returncode not in (None, 0)]
+
+    def stop(self, node: NodeProcess, grace_s: float = 10.0, interrupted: bool = False) -> int:
+        """SIGINT, then SIGTERM after ``grace_s``, then SIGKILL; returns the exit code.
+        ``interrupted``: SIGINT was sent already."""
+        steps = [(signal.SIGINT, grace_s), (signal.SIGTERM, grace_s / 2), (signal.SIGKILL, 5.0)]
+        if interrupted:
+            steps[0] = (None, grace_s)
+        for sig, wait_s in steps:
+            if node.process.poll() is not None:
+                break
+            if sig is not None:
+                try:
+                    node.process.send_signal(sig)
+                except ProcessLookupError:
+                    break
+            try:
+                node.process.wait(timeout=wait_s)
+            except subprocess.TimeoutExpired:
+                continue
+        return node.process.wait()
+
+    def stop_all(self, grace_s: float = 10.0) -> dict[str, int]:
+        """Stop every process (SIGINT to all at once first, so they wind down together)."""
+        for node in self.processes:
+            if node.process.poll() is None:
+                node.process.send_signal(signal.SIGINT)
+        return {node.name: self.stop(node, grace_s, interrupted=True) for node in self.processes}
+
+
+def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"a.b": 1}`` -> ``{"a": {"b": 1}}`` for the overrides file (dotted keys allowed)."""
+    nested: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = nested
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return nested
+
+
+def shipped_params(script: str) -> Path:
+    """``params/<name>.yaml`` for a node's console script (``planner_node`` -> planner.yaml)."""
+    name = {"sim_node": "sim", "planner_node": "planner", "predictor_node": "predictor"}.get(
+        script, script)
+    return default_params(f"{name}.yaml")

@@ -1,0 +1,268 @@
+"""``iann-mppi train``: regenerate the predictors' weights (SGAN teacher, then the student).
+
+Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
+
+1. data: scripted simulator episodes (all three behavior models; ``training_data``) cut into
+   planner-view windows, plus the episodes of any ``--from-bag`` recordings; validation
+   (model selection) and test (the reported ADE/FDE) episodes have their own seeds;
+2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
+3. distillation: teacher rollouts on the training histories for the recorded ego futures and
+   sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
+4. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
+   probe, written to ``evaluation.json``; the weights go to ``<out>/weights`` (manifest with
+   sha256), and ``--install`` copies them into the package (``predictors/weights``).
+
+Deterministic for a ``--seed`` (and thread count). ``--quick`` is a tiny run for tests
+(under a minute); the defaults take about half an hour on a 2-core CPU with one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, Predictor
+from iann_mppi_ros.predictors.dataset import WindowSet, build_windows
+from iann_mppi_ros.predictors.evaluation import (
+    interaction_probe,
+    prediction_errors,
+    summarize_errors,
+)
+from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
+from iann_mppi_ros.predictors.sgan import (
+    SganConfig,
+    SganDiscriminator,
+    SganGenerator,
+    TeacherPredictor,
+)
+from iann_mppi_ros.predictors.student import StudentConfig, StudentNet, StudentPredictor
+from iann_mppi_ros.predictors.training import (
+    DistillationSet,
+    TrainSettings,
+    build_distillation_set,
+    train_student,
+    train_teacher,
+)
+from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
+from iann_mppi_ros.tools.training_data import read_bag_episodes, simulate_episodes
+
+TRAIN_SEED_BASE, VALIDATION_SEED_BASE, TEST_SEED_BASE = 0, 500_000, 900_000
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Sizes of one run (``--quick`` or the defaults, then the command-line overrides)."""
+
+    train_episodes: int
+    validation_episodes: int
+    test_episodes: int
+    window_stride: int
+    teacher_iterations: int
+    student_iterations: int
+    batch_size: int
+    candidates: int
+    eval_every: int
+
+
+DEFAULT_PLAN = Plan(train_episodes=420, validation_episodes=30, test_episodes=60,
+                    window_stride=1, teacher_iterations=3000, student_iterations=4000,
+                    batch_size=128, candidates=4, eval_every=250)
+QUICK_PLAN = Plan(train_episodes=18, validation_episodes=3, test_episodes=3, window_stride=3,
+                  teacher_iterations=50, student_iterations=60, batch_size=64, candidates=2,
+                  eval_every=25)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the SGAN teacher and distill the student",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("build/training"),
+                   help="run directory: data, checkpoints, weights, evaluation")
+    p.add_argument("--quick", action="store_true", help="tiny run for tests (< 1 min)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (determinism: fix it)")
+    p.add_argument("--from-bag", type=Path, action="append", default=[], metavar="PATH",
+                   help="add the TrafficState episodes of a recorded bag (repeatable)")
+    p.add_argument("--bag-only", action="store_true",
+                   help="train on the bags only (no simulated training episodes)")
+    p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
+    p.add_argument("--teacher-iterations", type=int, default=None)
+    p.add_argument("--student-iterations", type=int, default=None)
+    p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
+    p.add_argument("--install", action="store_true",
+                   help=f"copy the resulting weights into the package ({SHIPPED_WEIGHTS})")
+    p.set_defaults(func=run)
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    plan = QUICK_PLAN if args.quick else DEFAULT_PLAN
+    overrides = {k: v for k, v in (("train_episodes", args.episodes),
+                                   ("teacher_iterations", args.teacher_iterations),
+                                   ("student_iterations", args.student_iterations))
+                 if v is not None}
+    return Plan(**{**asdict(plan), **overrides})
+
+
+def _windows(path: Path, make, fresh: bool) -> WindowSet:
+    if path.exists() and not fresh:
+        return WindowSet.load(path)
+    windows = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    windows.save(path)
+    return windows
+
+
+def _simulated(count: int, seed: int, stride: int, label: str) -> WindowSet:
+    bar = tqdm(range(count), desc=f"simulate {label}", dynamic_ncols=True, mininterval=1.0)
+    return build_windows(simulate_episodes(count, seed, progress=bar), stride=stride)
+
+
+def prepare_data(args: argparse.Namespace, plan: Plan,
+                 ) -> tuple[WindowSet, WindowSet, WindowSet]:
+    data = args.out / "data"
+    seed = args.seed
+    parts = []
+    if not args.bag_only:
+        parts.append(_windows(data / "train.pt", lambda: _simulated(
+            plan.train_episodes, TRAIN_SEED_BASE + 10_000 * seed, plan.window_stride, "train"),
+            args.fresh))
+    validation = _windows(data / "validation.pt", lambda: _simulated(
+        plan.validation_episodes, VALIDATION_SEED_BASE + 10_000 * seed, 2, "validation"),
+        args.fresh)
+    test = _windows(data / "test.pt", lambda: _simulated(
+        plan.test_episodes, TEST_SEED_BASE + 10_000 * seed, 2, "test"), args.fresh)
+    for bag in args.from_bag:
+        episodes = read_bag_episodes(bag)
+        if not episodes:
+            raise SystemExit(f"{bag}: no TrafficState episodes")
+        windows = build_windows(episodes, stride=1)
+        # Bag episodes are split too, so validation also sees the user's traffic.
+        bag_train, bag_val = windows.split_by_episode(0.15, seed)
+        print(f"{bag}: {len(episodes)} episodes, {len(windows)} windows")
+        parts.append(bag_train)
+        if len(bag_val):
+            validation = WindowSet.concatenate([validation, bag_val])
+    if not parts:
+        raise SystemExit("--bag-only needs at least one --from-bag")
+    train = WindowSet.concatenate(parts)
+    return train, validation, test
+
+
+def _distillation(path: Path, generator: SganGenerator, windows: WindowSet, candidates: int,
+                  seed: int, fresh: bool) -> DistillationSet:
+    if path.exists() and not fresh:
+        blob = torch.load(path, weights_only=True)
+        return DistillationSet(windows, blob["candidates"], blob["teacher"])
+    data = build_distillation_set(generator, windows, candidates, seed)
+    torch.save({"candidates": data.candidates, "teacher": data.teacher}, path)
+    return data
+
+
+def evaluate(predictors: list[Predictor], test: WindowSet) -> dict[str, dict]:
+    report: dict[str, dict] = {}
+    for predictor in predictors:
+        start = time.perf_counter()
+        summary = summarize_errors(prediction_errors(predictor, test))
+        probe = interaction_probe(predictor)
+        report[predictor.name] = {
+            "accuracy": summary,
+            "probe": {**asdict(probe), "margin": probe.margin, "far_margin": probe.far_margin},
+            "seconds": time.perf_counter() - start,
+        }
+    return report
+
+
+def print_report(report: dict[str, dict]) -> None:
+    print(f"{'predictor':>10} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
+          f"{'cut-in':>7} {'keep':>7} {'far':>7}  [m, m/s^2]")
+    for name, entry in report.items():
+        acc, probe = entry["accuracy"], entry["probe"]
+        print(f"{name:>10} {acc['interacting']['ade']:9.4f} {acc['interacting']['fde']:9.4f} "
+              f"{acc['all']['ade']:8.4f} {acc['all']['fde']:8.4f} "
+              f"{probe['cut_in_decel']:7.3f} {probe['keep_lane_decel']:7.3f} "
+              f"{probe['far_margin']:7.3f}")
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(max(1, args.threads))
+    plan = make_plan(args)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    if args.fresh:
+        for name in ("teacher.ckpt", "student.ckpt", "data/distill_train.pt",
+                     "data/distill_validation.pt"):
+            (out / name).unlink(missing_ok=True)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    train, validation, test = prepare_data(args, plan)
+    timings["data_s"] = time.perf_counter() - t0
+    print(f"windows: train {len(train)}, validation {len(validation)}, test {len(test)}")
+
+    torch.manual_seed(args.seed)
+    sgan_config, student_config = SganConfig(), StudentConfig()
+    generator, discriminator = SganGenerator(sgan_config), SganDiscriminator(sgan_config)
+    student = StudentNet(student_config)
+    common = {"batch_size": plan.batch_size, "eval_every": plan.eval_every,
+              "checkpoint_every": plan.eval_every, "seed": args.seed}
+
+    t0 = time.perf_counter()
+    teacher_result = train_teacher(
+        generator, discriminator, train, validation,
+        TrainSettings(iterations=plan.teacher_iterations, **common), out / "teacher.ckpt")
+    timings["teacher_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    distill_train = _distillation(out / "data" / "distill_train.pt", generator, train,
+                                  plan.candidates, args.seed, args.fresh)
+    distill_val = _distillation(out / "data" / "distill_validation.pt", generator, validation,
+                                plan.candidates, args.seed + 1, args.fresh)
+    timings["distillation_set_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    student_result = train_student(
+        student, distill_train, distill_val,
+        TrainSettings(iterations=plan.student_iterations, candidates=plan.candidates,
+                      **common), out / "student.ckpt")
+    timings["student_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    report = evaluate([ConstantVelocityPredictor(), IdmPredictor(),
+                       TeacherPredictor(generator.eval()), StudentPredictor(student.eval())],
+                      test)
+    timings["evaluation_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - started
+    print_report(report)
+
+    command = "iann-mppi train" + (" --quick" if args.quick else "") + (
+        f" --seed {args.seed}" if args.seed else "")
+    info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
+                         "threads": torch.get_num_threads(),
+                         "bags": [str(b) for b in args.from_bag],
+                         "train_windows": len(train), "validation_windows": len(validation)}}
+    weights = out / "weights"
+    write_weights(weights, "teacher", generator, sgan_config.as_dict(),
+                  {**info, "best_validation": teacher_result.best_validation})
+    write_weights(weights, "student", student, student_config.as_dict(),
+                  {**info, "best_validation": student_result.best_validation})
+    summary = {"plan": asdict(plan), "timings": timings, "evaluation": report,
+               "teacher_history": teacher_result.history,
+               "student_history": student_result.history,
+               "windows": {"train": len(train), "validation": len(validation),
+                           "test": len(test)}}
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"weights: {weights}; report: {out / 'evaluation.json'}; "
+          f"total {timings['total_s'] / 60:.1f} min")
+    if args.install:
+        SHIPPED_WEIGHTS.mkdir(parents=True, exist_ok=True)
+        for file in weights.iterdir():
+            shutil.copy2(file, SHIPPED_WEIGHTS / file.name)
+        print(f"installed into {SHIPPED_WEIGHTS}")
+    return 0

@@ -1,0 +1,287 @@
+"""Training data for the predictors: scripted simulator episodes and recorded bags.
+
+Simulator episodes. The surrounding drivers are the simulator's own (all three behavior
+models, cycled); the ego is driven by :class:`ScriptedMergePolicy`, a data-collection policy
+that mixes lane keeping, merge attempts of varied timing and aggressiveness, and aborts, so
+that the data hold both outcomes of an interaction: target-lane vehicles that yield and ones
+that do not. Per episode it draws (from the episode's seed):
+
+- a speed offset to ``v_ref`` (PID on speed), re-drawn when a merge starts, so the ego meets
+  different gaps;
+- whether it merges at all (``lane_keep_probability`` of episodes only keep the lane), and
+  when the first attempt starts;
+- per attempt: the lane-change length (aggressiveness: 3.5 to 9 s worth of road at the
+  current speed) and the Stanley gain; the steering follows a cubic Hermite path to the
+  target lane (``core.spline_prior.HermiteLaneChange``) with the Stanley law, clamped to the
+  planner's steering and acceleration bounds;
+- whether an attempt steers for the middle of the nearest target-lane gap (speed nudged
+  toward it) or ignores the gaps;
+- random aborts (back to the source lane on a new Hermite path) a few seconds into an attempt,
+  and, for a "cautious" episode, an abort whenever a target-lane vehicle is longitudinally
+  close while the ego crosses toward the lane line (a scripted policy without this collides
+  in most attempts, and a collision ends the episode); aborted episodes may retry later.
+
+Bags. ``TrafficState`` messages (``iann_mppi_msgs``) are read with ``rosbags``' AnyReader,
+the custom types registered from ``msg_defs/msg/*.msg``; a new episode starts where the step
+counter goes back. The road comes from the ``RoadGeometry`` topic when recorded, else the
+simulator's default road.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.spline_prior import HermiteLaneChange
+from iann_mppi_ros.predictors.dataset import EpisodeTracks
+from sim_node.config import BEHAVIORS, SimConfig
+from sim_node.world import TrafficWorld, road_geometry
+
+STEER_LIMIT = 0.1  # [rad] the planner's bounds, so the data look like planned driving
+ACCEL_LIMIT = 0.5  # [m/s^2]
+L_F = 1.4  # [m] front axle (Stanley on the front axle, as the spline prior)
+
+
+@dataclass(frozen=True)
+class PolicyMix:
+    """How often each kind of ego behavior appears in the data."""
+
+    lane_keep_probability: float = 0.15
+    first_attempt_max_s: float = 20.0
+    abort_probability: float = 0.3
+    cautious_probability: float = 0.75
+    retry_probability: float = 0.6
+    speed_offset: float = 0.8  # [m/s] U(-o, o)
+
+
+class ScriptedMergePolicy:
+    """Lane keeping, merge attempts and aborts for data collection (see the module doc)."""
+
+    def __init__(self, rng: np.random.Generator, road: RoadGeometry, v_ref: float, dt: float,
+                 mix: PolicyMix | None = None) -> None:
+        self.rng = rng
+        self.road = road
+        self.v_ref = v_ref
+        self.dt = dt
+        self.mix = mix or PolicyMix()
+        self.source_y = road.lane_centers_y[road.source_lane]
+        self.target_y = road.lane_centers_y[road.target_lane]
+        self.speed_target = v_ref + rng.uniform(-1.0, 1.0) * self.mix.speed_offset
+        self.cautious = rng.random() < self.mix.cautious_probability
+        self.next_attempt_step: int | None = None
+        if rng.random() >= self.mix.lane_keep_probability:
+            self.next_attempt_step = int(rng.uniform(0.0, self.mix.first_attempt_max_s) / dt)
+        self.path: HermiteLaneChange | None = None
+        self.goal_y = self.source_y
+        self.abort_step: int | None = None
+        self.stanley_gain = 0.5
+        self.align_gain = 0.0
+        self.integral = 0.0
+
+    def _new_path(self, state: np.ndarray, goal_y: float, seconds: float) -> None:
+        length = max(8.0, max(state[V], 1.0) * seconds)
+        self.path = HermiteLaneChange(float(state[X]), float(state[Y]),
+                                      math.tan(float(np.clip(state[PSI], -1.0, 1.0))),
+                                      np.asarray([goal_y]), length)
+        self.goal_y = goal_y
+
+    def _start_attempt(self, step: int, state: np.ndarray) -> None:
+        rng = self.rng
+        self._new_path(state, self.target_y, rng.uniform(3.5, 9.0))
+        self.stanley_gain = rng.uniform(0.3, 1.5)
+        # Some attempts steer for the middle of the nearest gap, others ignore the gaps.
+        self.align_gain = rng.choice([0.0, rng.uniform(0.1, 0.4)], p=[0.35, 0.65])
+        self.speed_target = self.v_ref + rng.uniform(-1.0, 1.0) * self.mix.speed_offset
+        self.next_attempt_step = None
+        self.abort_step = None
+        if rng.random() < self.mix.abort_probability:
+            self.abort_step = step + int(rng.uniform(1.0, 5.0) / self.dt)
+
+    def _abort(self, step: int, state: np.ndarray) -> None:
+        self._new_path(state, self.source_y, self.rng.uniform(3.0, 6.0))
+        self.abort_step = None
+        if self.rng.random() < self.mix.retry_probability:
+            self.next_attempt_step = step + int(self.rng.uniform(2.0, 8.0) / self.dt)
+
+    def _blocked(self, obs: Observation) -> bool:
+        """While crossing toward the lane line, a target-lane vehicle is longitudinally so
+        close that the footprints would touch before the ego is in the lane (one ahead does
+        not yield to an ego behind it; one just behind has no room to brake)."""
+        ego = obs.ego_state
+        progress = (ego[Y] - self.source_y) / (self.target_y - self.source_y)
+        if not 0.2 <= progress <= 0.6:
+            return False
+        others = obs.vehicle_states
+        in_target = np.abs(others[:, Y] - self.target_y) < 0.5 * self.road.lane_width
+        ahead = others[:, X] - ego[X]
+        return bool(np.any(in_target & (ahead > -3.0) & (ahead < obs.ego_size[0] + 1.0)))
+
+    def _gap_offset(self, obs: Observation) -> float:
+        """Signed distance [m] from the ego to the middle of the nearest target-lane gap."""
+        ego = obs.ego_state
+        others = obs.vehicle_states
+        in_target = np.abs(others[:, Y] - self.target_y) < 0.5 * self.road.lane_width
+        ahead = np.sort(others[in_target, X] - ego[X])
+        if len(ahead) < 2:
+            return 0.0
+        middles = 0.5 * (ahead[1:] + ahead[:-1])
+        return float(np.clip(middles[np.argmin(np.abs(middles))], -3.0, 3.0))
+
+    def command(self, step: int, obs: Observation) -> tuple[float, float]:
+        state = obs.ego_state
+        if self.next_attempt_step is not None and step >= self.next_attempt_step:
+            self._start_attempt(step, state)
+        merging = self.goal_y == self.target_y
+        if merging and (self.abort_step is not None and step >= self.abort_step
+                        or self.cautious and self._blocked(obs)):
+            self._abort(step, state)
+        # Stanley on the front axle toward the current path (or the lane centre).
+        x_front = state[X] + L_F * math.cos(state[PSI])
+        y_front = state[Y] + L_F * math.sin(state[PSI])
+        if self.path is None:
+            y_path, slope = self.goal_y, 0.0
+        else:
+            y_arr, slope_arr = self.path.evaluate(np.asarray([x_front]))
+            y_path, slope = float(y_arr[0]), float(slope_arr[0])
+        heading = math.atan(slope)
+        cross = (y_path - y_front) * math.cos(heading)
+        steer = (heading - state[PSI]) + math.atan2(self.stanley_gain * cross, 1.0 + state[V])
+        error = self.speed_target - state[V]
+        self.integral = float(np.clip(self.integral + error * self.dt, -2.0, 2.0))
+        accel = 0.6 * error + 0.05 * self.integral
+        if merging and self.align_gain > 0.0:
+            accel += self.align_gain * self._gap_offset(obs)
+        return (float(np.clip(steer, -STEER_LIMIT, STEER_LIMIT)),
+                float(np.clip(accel, -ACCEL_LIMIT, ACCEL_LIMIT)))
+
+
+def simulate_episode(world: TrafficWorld, seed: int, behavior: str,
+                     mix: PolicyMix | None = None) -> EpisodeTracks:
+    """One scripted episode, run to its end (merge, collision or time limit)."""
+    obs = world.reset(seed, behavior)
+    # The policy's draws come from their own stream so the world's are the simulator's.
+    policy = ScriptedMergePolicy(np.random.default_rng([seed, 1]), world.road,
+                                 obs.reference_speed, world.config.episode.dt, mix)
+    status = world.status
+    step = 0
+    while not status.done:
+        obs, status = world.step(policy.command(step, obs))
+        step += 1
+    log = world.log
+    return EpisodeTracks(
+        dt=log.dt, road=world.road, ego_states=np.stack(log.ego_states),
+        ego_size=tuple(log.ego_size), vehicle_states=np.stack(log.vehicle_states),
+        vehicle_sizes=np.asarray(log.vehicle_sizes), behavior=behavior, seed=seed,
+        termination=status.termination_reason)
+
+
+def simulate_episodes(count: int, seed: int, config: SimConfig | None = None,
+                      mix: PolicyMix | None = None,
+                      progress: Iterable[int] | None = None) -> list[EpisodeTracks]:
+    """``count`` episodes with seeds ``seed, seed + 1, ...``, behaviors cycled."""
+    world = TrafficWorld(config or SimConfig())
+    indices = progress if progress is not None else range(count)
+    return [simulate_episode(world, seed + i, BEHAVIORS[i % len(BEHAVIORS)], mix)
+            for i in indices]
+
+
+# -- bags --------------------------------------------------------------------------------------
+TRAFFIC_STATE_TYPE = "iann_mppi_msgs/msg/TrafficState"
+ROAD_GEOMETRY_TYPE = "iann_mppi_msgs/msg/RoadGeometry"
+
+
+def msg_defs_dir() -> Path:
+    return Path(__file__).resolve().parents[2] / "msg_defs" / "msg"
+
+
+def project_typestore(msg_dir: Path | None = None):
+    """A rosbags typestore (Jazzy) with the project's messages registered from their text."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict = {}
+    for path in sorted((msg_dir or msg_defs_dir()).glob("*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"iann_mppi_msgs/msg/{path.stem}"))
+    store.register(types)
+    return store
+
+
+def read_bag_episodes(path: str | Path, dt: float | None = None,
+                      default_road: RoadGeometry | None = None) -> list[EpisodeTracks]:
+    """Episodes from the ``TrafficState`` messages of a rosbag2 bag (any topic name)."""
+    from rosbags.highlevel import AnyReader
+
+    store = project_typestore()
+    frames: list[tuple[float, int, object]] = []
+    road = default_road
+    with AnyReader([Path(path)], default_typestore=store) as reader:
+        wanted = [c for c in reader.connections
+                  if c.msgtype in (TRAFFIC_STATE_TYPE, ROAD_GEOMETRY_TYPE)]
+        if not any(c.msgtype == TRAFFIC_STATE_TYPE for c in wanted):
+            raise ValueError(f"{path}: no {TRAFFIC_STATE_TYPE} topic in the bag")
+        for connection, _, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, connection.msgtype)
+            if connection.msgtype == ROAD_GEOMETRY_TYPE:
+                road = RoadGeometry(tuple(float(y) for y in msg.lane_centers_y),
+                                    float(msg.lane_width), float(msg.boundary_low_y),
+                                    float(msg.boundary_high_y), int(msg.source_lane),
+                                    int(msg.target_lane))
+                continue
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            frames.append((stamp, int(msg.step), msg))
+    road = road or road_geometry(SimConfig())
+    episodes: list[list[tuple[float, int, object]]] = []
+    for frame in frames:
+        if not episodes or frame[1] <= episodes[-1][-1][1]:
+            episodes.append([])
+        episodes[-1].append(frame)
+    out = []
+    for e, frames_e in enumerate(episodes):
+        if len(frames_e) < 2:
+            continue
+        step_dt = dt or _median_step(frames_e)
+        out.append(_bag_episode(frames_e, step_dt, road, e))
+    return out
+
+
+def _median_step(frames: list[tuple[float, int, object]]) -> float:
+    stamps = np.array([f[0] for f in frames])
+    steps = np.array([f[1] for f in frames])
+    rates = np.diff(stamps) / np.maximum(np.diff(steps), 1)
+    return float(np.round(np.median(rates), 6))
+
+
+def _bag_episode(frames: list[tuple[float, int, object]], dt: float, road: RoadGeometry,
+                 index: int) -> EpisodeTracks:
+    """States on a regular step grid (missing steps of a recording stay NaN)."""
+    first_step = frames[0][1]
+    num_steps = frames[-1][1] - first_step + 1
+    ids = sorted({v.id for _, _, m in frames for v in m.vehicles})
+    column = {vid: i for i, vid in enumerate(ids)}
+    ego = np.full((num_steps, 4), np.nan)
+    vehicles = np.full((num_steps, len(ids), 4), np.nan)
+    sizes = np.tile([4.5, 2.0], (len(ids), 1)).astype(float)
+    ego_size = (4.5, 2.0)
+    for _, step, msg in frames:
+        row = step - first_step
+        e = msg.ego
+        ego[row] = (e.x, e.y, e.yaw, e.speed)
+        ego_size = (float(e.length), float(e.width))
+        for v in msg.vehicles:
+            vehicles[row, column[v.id]] = (v.x, v.y, v.yaw, v.speed)
+            sizes[column[v.id]] = (v.length, v.width)
+    # The ego drives the windows: fill its rare gaps linearly so no window is lost to them.
+    missing = ~np.isfinite(ego).all(-1)
+    if missing.any():
+        rows = np.arange(num_steps)
+        for d in range(4):
+            ego[missing, d] = np.interp(rows[missing], rows[~missing], ego[~missing, d])
+    return EpisodeTracks(dt=dt, road=road, ego_states=ego, ego_size=ego_size,
+                         vehicle_states=vehicles, vehicle_sizes=sizes, behavior="unknown",
+                         seed=index, termination="bag")

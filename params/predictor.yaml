@@ -1,0 +1,22 @@
+# predictor_node parameters (ROS 2 params file). Run:
+#   predictor_node --ros-args --params-file params/predictor.yaml
+# Every key is optional (defaults = the values below); an unknown key or a wrong type stops the
+# node at start-up with the key named.
+predictor_node:
+  ros__parameters:
+    model: cv                   # registry name: cv, idm, teacher, student (when installed)
+    device: cpu                 # auto | cpu | cuda
+    dt: 0.3                     # [s] simulation step = history spacing
+    history_steps: 8            # T_hist (match sim_node's scenario.episode.history_steps)
+    prediction_horizon: 8       # H_pred of the executed-plan prediction (planned_path)
+    ego_length: 4.5             # [m] warm-up scene only; requests use the TrafficState's sizes
+    ego_width: 2.0
+    service_name: predict_batch
+    history_wait_s: 0.05        # [s] a request for a step not seen yet waits this long for it
+    observations_kept: 16       # recent steps a request may refer to
+    max_candidates: 4096        # requests above these limits get success=false
+    max_horizon: 64
+    max_vehicles: 64
+    broadcast_non_interactive: true  # non-interactive model: answer one future for all K
+    publish_plan_predictions: true   # predicted_trajectories + predictor_markers for planned_path
+    frame_id: map

@@ -1,0 +1,252 @@
+"""Predictors behind the Predictor interface: IDM, SGAN teacher, Student-SGAN, shipped weights."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from iann_mppi_ros.core.bicycle_model import V, X, Y
+from iann_mppi_ros.core.idm import IdmParams
+from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext
+from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.predictors.dataset import build_windows, select_vehicles
+from iann_mppi_ros.predictors.evaluation import (
+    DEFAULT_ROAD,
+    interaction_probe,
+    prediction_errors,
+    probe_scene,
+)
+from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
+from iann_mppi_ros.predictors.sgan import SganGenerator, TeacherPredictor
+from iann_mppi_ros.predictors.student import StudentNet, StudentPredictor
+from iann_mppi_ros.predictors.weights import (
+    SHIPPED_WEIGHTS,
+    WeightsError,
+    load_student,
+    read_manifest,
+    sha256_of,
+)
+from iann_mppi_ros.tools.training_data import simulate_episode
+from sim_node.config import SimConfig
+from sim_node.world import TrafficWorld
+
+H_PRED = 8
+
+
+def scene(n: int = 5, history: int = 8) -> PredictionContext:
+    """The ego in the source lane, ``n`` vehicles of a target-lane platoon around it."""
+    t = 0.3 * torch.arange(history, dtype=torch.float32)
+    ego = torch.zeros(history, 4)
+    ego[:, X] = 2.5 * (t - t[-1])
+    ego[:, V] = 2.5
+    vehicles = torch.zeros(n, history, 4)
+    vehicles[:, :, X] = (9.0 * torch.arange(n) - 18.0)[:, None] + 2.5 * (t - t[-1])
+    vehicles[:, :, Y] = 4.0
+    vehicles[:, :, V] = 2.5
+    return PredictionContext(ego_history=ego, vehicle_history=vehicles,
+                             vehicle_size=torch.tensor([[4.5, 2.0]] * n), ego_size=(4.5, 2.0),
+                             road=DEFAULT_ROAD, dt=0.3)
+
+
+def candidates(k: int, seed: int = 0) -> torch.Tensor:
+    """``[K, H_pred, 4]`` ego futures: straight at 2.5 m/s drifting toward the target lane at
+    K different lateral rates (0 = keep the lane)."""
+    steps = torch.arange(1, H_PRED + 1, dtype=torch.float32)
+    rates = torch.linspace(0.0, 0.8, k) if k > 1 else torch.zeros(1)
+    futures = torch.zeros(k, H_PRED, 4)
+    futures[..., X] = 0.75 * steps
+    futures[..., Y] = rates[:, None] * 0.3 * steps
+    futures[..., V] = 2.5
+    return futures
+
+
+@pytest.fixture(scope="module")
+def untrained() -> dict[str, object]:
+    torch.manual_seed(0)
+    return {"teacher": TeacherPredictor(SganGenerator()), "student": StudentPredictor(StudentNet())}
+
+
+@pytest.fixture(scope="module")
+def shipped() -> dict[str, object]:
+    return {"teacher": make_predictor("teacher"), "student": make_predictor("student")}
+
+
+def all_predictors(untrained, shipped):
+    return [ConstantVelocityPredictor(), IdmPredictor(), *untrained.values(), *shipped.values()]
+
+
+def test_registry_names():
+    assert {"cv", "idm", "teacher", "student"} <= set(available_predictors())
+    with pytest.raises(ValueError, match="available"):
+        make_predictor("sgan_typo")
+
+
+@pytest.mark.parametrize("k", [1, 1500])
+def test_shapes_dtype_and_finiteness(k, untrained, shipped):
+    context = scene()
+    futures = candidates(k)
+    for predictor in all_predictors(untrained, shipped):
+        out = predictor.predict(context, futures)
+        assert out.shape == (k, 5, H_PRED, 4), predictor.name
+        assert out.dtype == torch.float32 and out.device == futures.device
+        assert torch.isfinite(out).all(), predictor.name
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_any_number_of_vehicles(n, shipped):
+    for predictor in [IdmPredictor(), *shipped.values()]:
+        assert predictor.predict(scene(n), candidates(7)).shape == (7, n, H_PRED, 4)
+
+
+def test_batched_equals_one_candidate_at_a_time(untrained, shipped):
+    context, futures = scene(), candidates(6)
+    for predictor in [IdmPredictor(), *untrained.values(), *shipped.values()]:
+        batched = predictor.predict(context, futures)
+        for k in range(futures.shape[0]):
+            single = predictor.predict(context, futures[k:k + 1])[0]
+            torch.testing.assert_close(batched[k], single, atol=1e-4, rtol=1e-4,
+                                       msg=predictor.name)
+
+
+def test_conditioning_on_the_ego_future(untrained, shipped):
+    """Different candidates -> different predictions (interactive models); CV ignores them."""
+    context, futures = scene(), candidates(2)
+    futures[1, :, Y] = torch.linspace(0.4, 2.6, H_PRED)  # cuts into the target lane
+    cv = ConstantVelocityPredictor().predict(context, futures)
+    assert torch.equal(cv[0], cv[1])
+    for predictor in [IdmPredictor(), *untrained.values(), *shipped.values()]:
+        out = predictor.predict(context, futures)
+        assert (out[0] - out[1]).abs().max() > 1e-3, predictor.name
+
+
+def test_student_decodes_the_whole_future_at_once_teacher_rolls_out(shipped):
+    """A change of only the ego's *last* future state moves the student's first predicted step
+    (one-shot, non-causal decoding of the whole candidate) but never the teacher's, whose
+    step t only sees the candidate up to t (the paper's rollout)."""
+    context, futures = scene(), candidates(2)
+    futures[1, -1, Y] += 1.5
+    student = shipped["student"].predict(context, futures)
+    teacher = shipped["teacher"].predict(context, futures)
+    assert (student[0, :, 0] - student[1, :, 0]).abs().max() > 1e-5
+    torch.testing.assert_close(teacher[0, :, :-1], teacher[1, :, :-1])
+    assert isinstance(shipped["student"].net, StudentNet)
+    assert not any(isinstance(m, SganGenerator) for m in shipped["student"].net.modules())
+
+
+def test_student_encoding_is_computed_once_per_context(shipped):
+    student = shipped["student"]
+    context = scene()
+    student.predict(context, candidates(3))
+    encoding = student._cached[2]
+    student.predict(context, candidates(1))
+    assert student._cached[2] is encoding  # reused for the same planning step
+    same_values = scene()
+    out_a = student.predict(same_values, candidates(4))
+    assert student._cached[2] is not encoding
+    torch.testing.assert_close(out_a, student.predict(context, candidates(4)))
+
+
+def test_translation_invariance_along_the_road(shipped):
+    context, futures = scene(), candidates(3)
+    shift = torch.tensor([1000.0, 0.0, 0.0, 0.0])
+    moved = PredictionContext(context.ego_history + shift, context.vehicle_history + shift,
+                              context.vehicle_size, context.ego_size, context.road, context.dt)
+    for predictor in [IdmPredictor(), *shipped.values()]:
+        base = predictor.predict(context, futures)
+        torch.testing.assert_close(predictor.predict(moved, futures + shift) - shift, base,
+                                   atol=2e-3, rtol=0, msg=predictor.name)
+
+
+def test_idm_reproduces_the_simulator_when_its_assumptions_hold():
+    """Cooperative drivers always yield in both zones: with their IDM parameters and v0 and
+    every vehicle visible, the IDM predictor is the simulator's traffic model."""
+    world = TrafficWorld(SimConfig())
+    episode = simulate_episode(world, 11, "cooperative")
+    windows = build_windows([episode], max_vehicles=8, vehicle_range=500.0, stride=4)
+    idm = world.behavior.driver.idm_params(world.log.reference_speed)
+    exact = IdmPredictor(idm=idm, desired_speed=idm.v0)
+    errors = prediction_errors(exact, windows)
+    assert errors["ade"].max() < 1e-3
+    assert prediction_errors(ConstantVelocityPredictor(), windows)["ade"].mean() > 0.02
+
+
+def test_idm_always_yields_to_a_cut_in():
+    context, futures = probe_scene(ego_ahead=5.0)
+    out = IdmPredictor(IdmParams()).predict(context, futures)
+    keep, cut = out[0, 0, -1, V], out[1, 0, -1, V]
+    assert cut < keep - 0.5
+
+
+def test_dataset_selection_is_the_planners():
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import PlannerConfig
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(3, "probabilistic")
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        obs.ego_history[-1, X] = rng.uniform(-40, 40)
+        obs.ego_history[-1, Y] = rng.uniform(-1, 5)
+        ours = select_vehicles(obs.ego_state, obs.vehicle_states, obs.road.lane_width, 5, 40.0)
+        np.testing.assert_array_equal(ours, planner.select_vehicles(obs))
+
+
+# -- shipped weights ---------------------------------------------------------------------------
+def test_shipped_manifest_matches_files():
+    manifest = read_manifest(SHIPPED_WEIGHTS)
+    for name in ("teacher", "student"):
+        entry = manifest["models"][name]
+        path = SHIPPED_WEIGHTS / entry["file"]
+        assert sha256_of(path) == entry["sha256"]
+        assert path.stat().st_size < 1_000_000  # small files in the package
+
+
+def test_tampered_weights_are_refused(tmp_path):
+    copy = tmp_path / "weights"
+    shutil.copytree(SHIPPED_WEIGHTS, copy)
+    load_student(copy)  # intact copy loads
+    data = bytearray((copy / "student.pt").read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (copy / "student.pt").write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match="sha256"):
+        load_student(copy)
+    with pytest.raises(WeightsError, match="sha256"):
+        make_predictor("student", weights=copy)
+
+
+def test_swapped_weights_are_refused(tmp_path):
+    """A file that matches its hash but not the recorded architecture is refused too."""
+    copy = tmp_path / "weights"
+    shutil.copytree(SHIPPED_WEIGHTS, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["models"]["student"]["file"] = manifest["models"]["teacher"]["file"]
+    manifest["models"]["student"]["sha256"] = manifest["models"]["teacher"]["sha256"]
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(WeightsError, match="does not fit"):
+        load_student(copy)
+    with pytest.raises(WeightsError, match="no manifest.json"):
+        load_student(tmp_path)
+
+
+def test_shipped_models_beat_constant_velocity_on_fresh_episodes(shipped):
+    """Episodes with seeds no training run uses; a regression guard, measured in the card."""
+    world = TrafficWorld(SimConfig())
+    episodes = [simulate_episode(world, 7_000_000 + i, b)
+                for i, b in enumerate(["probabilistic", "cooperative", "uncooperative"] * 2)]
+    windows = build_windows(episodes, stride=3)
+    cv = prediction_errors(ConstantVelocityPredictor(), windows)
+    flags = cv["interacting"]
+    for name in ("teacher", "student"):
+        errors = prediction_errors(shipped[name], windows)
+        assert errors["ade"][flags].mean() < 0.9 * cv["ade"][flags].mean(), name
+
+
+def test_shipped_student_reacts_to_a_cut_in_only_when_it_matters(shipped):
+    probe = interaction_probe(shipped["student"])
+    assert probe.margin > 0.2  # m/s^2 more deceleration for the cut-in
+    assert abs(probe.far_margin) < 0.25 * probe.margin

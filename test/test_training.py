@@ -1,0 +1,184 @@
+"""Training pipeline: data collection, bag extraction, determinism, resume, ``--quick``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+import torch
+
+from iann_mppi_ros.core.bicycle_model import X, Y
+from iann_mppi_ros.predictors import make_predictor
+from iann_mppi_ros.predictors.dataset import build_windows
+from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
+from iann_mppi_ros.predictors.student import StudentNet
+from iann_mppi_ros.predictors.training import (
+    TrainSettings,
+    build_distillation_set,
+    train_student,
+    train_teacher,
+)
+from iann_mppi_ros.tools import train as train_tool
+from iann_mppi_ros.tools.cli import build_parser
+from iann_mppi_ros.tools.training_data import (
+    TRAFFIC_STATE_TYPE,
+    project_typestore,
+    read_bag_episodes,
+    simulate_episode,
+    simulate_episodes,
+)
+from sim_node.config import SimConfig
+from sim_node.world import TrafficWorld
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return simulate_episodes(9, 123)
+
+
+@pytest.fixture(scope="module")
+def windows(episodes):
+    return build_windows(episodes, stride=4)
+
+
+def test_data_policy_mixes_outcomes():
+    """Yielding and non-yielding interactions, merges and aborts all appear, and collisions
+    (which end an episode) stay a minority."""
+    world = TrafficWorld(SimConfig())
+    outcomes = Counter()
+    yield_steps = 0
+    near_without_yield = 0
+    for i in range(24):
+        behavior = ("probabilistic", "uncooperative", "cooperative")[i % 3]
+        episode = simulate_episode(world, 40 + i, behavior)
+        outcomes[episode.termination] += 1
+        yielding = np.array(world.log.yielding)
+        yield_steps += int(yielding.sum())
+        # Target-lane vehicles beside the ego while it is off its lane centre, not yielding.
+        ego = episode.ego_states[1:]
+        gap = np.abs(episode.vehicle_states[1:, :, X] - ego[:, None, X]) < 6.0
+        crossing = (ego[:, Y] > 0.8)[:, None]
+        near_without_yield += int((gap & crossing & ~yielding).sum())
+    assert outcomes["merged"] >= 3 and outcomes["time_limit"] >= 3
+    assert outcomes["collision"] <= 0.4 * sum(outcomes.values())
+    assert yield_steps > 50 and near_without_yield > 50
+
+
+def test_windows_are_deterministic_and_planner_shaped(episodes, windows):
+    again = build_windows(simulate_episodes(9, 123), stride=4)
+    for key, value in windows.tensors.items():
+        assert torch.equal(value, again[key]), key
+    assert windows["veh_hist"].shape[1:] == (5, 8, 4)
+    assert windows["ego_fut"].shape[1:] == (8, 4)
+    assert windows["mask"].any(1).all()
+    assert windows["interacting"].any()
+
+
+def _bag(path, episodes):
+    """A rosbag2 MCAP bag of ``TrafficState`` messages, written with rosbags."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    store = project_typestore()
+    types = store.types
+    traffic_state, vehicle_state = types[TRAFFIC_STATE_TYPE], types[
+        "iann_mppi_msgs/msg/VehicleState"]
+    header, time_msg = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    clock = 0.0
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection("/traffic_state", TRAFFIC_STATE_TYPE, typestore=store)
+        for episode in episodes:
+            for step in range(episode.num_steps):
+                def vehicle(vid, state, size):
+                    return vehicle_state(id=vid, x=float(state[0]), y=float(state[1]),
+                                         yaw=float(state[2]), speed=float(state[3]),
+                                         length=float(size[0]), width=float(size[1]),
+                                         lane_index=0)
+                ns = round(clock * 1e9)
+                msg = traffic_state(
+                    header=header(stamp=time_msg(sec=ns // 10**9, nanosec=ns % 10**9),
+                                  frame_id="map"),
+                    step=step,
+                    ego=vehicle(0, episode.ego_states[step], episode.ego_size),
+                    vehicles=[vehicle(m + 1, episode.vehicle_states[step, m],
+                                      episode.vehicle_sizes[m])
+                              for m in range(episode.vehicle_states.shape[1])])
+                writer.write(connection, ns, store.serialize_cdr(msg, TRAFFIC_STATE_TYPE))
+                clock += episode.dt
+
+
+def test_bag_extraction_round_trip(tmp_path, episodes):
+    _bag(tmp_path / "bag", episodes[:2])
+    read = read_bag_episodes(tmp_path / "bag")
+    assert len(read) == 2
+    for original, back in zip(episodes[:2], read, strict=True):
+        assert back.dt == pytest.approx(original.dt)
+        np.testing.assert_allclose(back.ego_states, original.ego_states)
+        np.testing.assert_allclose(back.vehicle_states, original.vehicle_states)
+    ours = build_windows(episodes[:2])
+    theirs = build_windows(read)
+    for key in ("ego_hist", "veh_hist", "veh_fut", "mask"):
+        assert torch.allclose(ours[key], theirs[key]), key
+
+
+def _tiny_settings(iterations: int, stop_at: int | None = None) -> TrainSettings:
+    return TrainSettings(iterations=iterations, batch_size=16, eval_every=3, checkpoint_every=3,
+                         seed=5, candidates=2, stop_at=stop_at)
+
+
+def _teacher_run(windows, iterations, checkpoint=None, stop_at=None):
+    torch.manual_seed(0)
+    generator, discriminator = SganGenerator(), SganDiscriminator()
+    train, validation = windows.split_by_episode(0.25, 0)
+    result = train_teacher(generator, discriminator, train, validation,
+                           _tiny_settings(iterations, stop_at), checkpoint, log=lambda _: None)
+    return generator, result
+
+
+def test_training_is_deterministic_and_resumes_exactly(tmp_path, windows):
+    first, _ = _teacher_run(windows, 6)
+    second, _ = _teacher_run(windows, 6)
+    for key, value in first.state_dict().items():
+        assert torch.equal(value, second.state_dict()[key]), key
+    # Interrupted after 4 of 6 iterations, then resumed with freshly initialised models, as a
+    # new process would.
+    checkpoint = tmp_path / "teacher.ckpt"
+    _, stopped = _teacher_run(windows, 6, checkpoint, stop_at=4)
+    assert stopped.iterations == 4
+    resumed, result = _teacher_run(windows, 6, checkpoint)
+    assert result.iterations == 6
+    for key, value in first.state_dict().items():
+        assert torch.equal(value, resumed.state_dict()[key]), key
+
+
+def test_student_distillation_runs_on_teacher_targets(windows):
+    generator, _ = _teacher_run(windows, 3)
+    train, validation = windows.split_by_episode(0.25, 0)
+    data = build_distillation_set(generator, train, 2, 0, progress=False)
+    assert data.candidates.shape[1] == 3  # the recorded future + 2 sampled
+    assert data.teacher.shape[:3] == (len(train), 3, 5)
+    torch.testing.assert_close(data.candidates[:, 0], train["ego_fut"])
+    val = build_distillation_set(generator, validation, 2, 1, progress=False)
+    torch.manual_seed(0)
+    result = train_student(StudentNet(), data, val, _tiny_settings(9), log=lambda _: None)
+    assert result.history[-1]["validation"] < result.history[0]["validation"]
+
+
+def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_path):
+    out = tmp_path / "run"
+    args = build_parser().parse_args(["train", "--quick", "--out", str(out)])
+    assert isinstance(args, argparse.Namespace)
+    assert train_tool.run(args) == 0
+    summary = json.loads((out / "evaluation.json").read_text())
+    for stage in ("teacher_history", "student_history"):
+        history = summary[stage]
+        assert history[0]["iteration"] == 0
+        assert min(h["validation"] for h in history[1:]) < history[0]["validation"], stage
+    assert set(summary["evaluation"]) == {"cv", "idm", "teacher", "student"}
+    manifest = json.loads((out / "weights" / "manifest.json").read_text())
+    assert set(manifest["models"]) == {"teacher", "student"}
+    student = make_predictor("student", weights=out / "weights")
+    teacher = make_predictor("teacher", weights=out / "weights")
+    assert student.name == "student" and teacher.name == "teacher"
