@@ -32,7 +32,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE_NAME}"]),
         (f"share/{PACKAGE_NAME}", ["package.xml"]),
-        (f"share/{PACKAGE_NAME}/params", sorted(glob("params/*.yaml"))),
+        (f"share/{PACKAGE_NAME}/params", sorted(glob("params/*.yaml") + glob("params/*.xml"))),
         (f"share/{PACKAGE_NAME}/launch", sorted(glob("launch/*.py"))),
     ],
     # Shipped predictor weights (state dicts + sha256 manifest), loaded at run time.

@@ -71,6 +71,8 @@ planner_node:
       max_vehicles: 64          # TrafficStates with more surrounding vehicles are rejected
       history_steps: 8          # observed history T_hist (match sim_node's history_steps)
       frame_id: map
+      torch_threads: 1          # torch CPU threads (0 = one per core). 1: the stack's processes
+                                # share the CPU and torch's spin-waiting threads oversubscribe it
     predictor:
       mode: inprocess           # inprocess | service (PredictBatch of predictor_node)
       model: cv                 # inprocess model from the registry (cv, idm, teacher, student)

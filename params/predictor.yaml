@@ -20,3 +20,4 @@ predictor_node:
     broadcast_non_interactive: true  # non-interactive model: answer one future for all K
     publish_plan_predictions: true   # predicted_trajectories + predictor_markers for planned_path
     frame_id: map
+    torch_threads: 1            # torch CPU threads (0 = one per core); see planner.yaml

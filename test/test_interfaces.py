@@ -61,6 +61,7 @@ def _samples():
             boundary_high_y=7.0,
             source_lane=2,
             target_lane=1,
+            reference_speed=2.75,
         ),
         ControlCommand(
             header=_header(12),
@@ -232,9 +233,11 @@ def test_predict_batch_service_round_trip(two_nodes):
     server_node, client_node, executor = two_nodes
     vehicle_ids = [5, 8]
     seen_steps = []
+    seen_ids = []
 
     def handle(request, response):
         seen_steps.append(request.step)
+        seen_ids.append(list(request.vehicle_ids))
         ego = msg_field_to_array(request, "ego_futures", request.ego_futures_shape)
         n = len(vehicle_ids)
         pred = np.repeat(ego[:, None], n, axis=1)
@@ -255,14 +258,14 @@ def test_predict_batch_service_round_trip(two_nodes):
 
     rng = np.random.default_rng(3)
     ego = rng.normal(size=(3, 8, 4)).astype(np.float32)
-    request = PredictBatch.Request(step=77)
+    request = PredictBatch.Request(step=77, vehicle_ids=[8, 5])
     request.ego_futures_shape = list(array_to_msg_field(request, "ego_futures", ego))
     future = client.call_async(request)
     executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
     assert future.done(), "no PredictBatch response"
     response = future.result()
 
-    assert seen_steps == [77]
+    assert seen_steps == [77] and seen_ids == [[8, 5]]
     assert response.success and response.message == "ok"
     assert list(response.predictions_shape) == [3, 2, 8, 4]
     assert list(response.vehicle_ids) == vehicle_ids

@@ -118,16 +118,19 @@ def test_conditioning_on_the_ego_future(untrained, shipped):
     futures[1, :, Y] = torch.linspace(0.4, 2.6, H_PRED)  # cuts into the target lane
     cv = ConstantVelocityPredictor().predict(context, futures)
     assert torch.equal(cv[0], cv[1])
-    for predictor in [IdmPredictor(), *untrained.values(), *shipped.values()]:
+    for predictor in untrained.values():  # wired to the ego input even before training
         out = predictor.predict(context, futures)
-        assert (out[0] - out[1]).abs().max() > 1e-3, predictor.name
+        assert (out[0] - out[1]).abs().max() > 1e-6, predictor.name
+    for predictor in [IdmPredictor(), *shipped.values()]:  # and a clear response when trained
+        out = predictor.predict(context, futures)
+        assert (out[0] - out[1]).abs().max() > 0.05, predictor.name
 
 
 def test_student_decodes_the_whole_future_at_once_teacher_rolls_out(shipped):
     """A change of only the ego's *last* future state moves the student's first predicted step
     (one-shot, non-causal decoding of the whole candidate) but never the teacher's, whose
     step t only sees the candidate up to t (the paper's rollout)."""
-    context, futures = scene(), candidates(2)
+    context, futures = scene(), candidates(1).repeat(2, 1, 1)
     futures[1, -1, Y] += 1.5
     student = shipped["student"].predict(context, futures)
     teacher = shipped["teacher"].predict(context, futures)

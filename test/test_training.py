@@ -182,3 +182,14 @@ def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_p
     student = make_predictor("student", weights=out / "weights")
     teacher = make_predictor("teacher", weights=out / "weights")
     assert student.name == "student" and teacher.name == "teacher"
+
+
+def test_from_bag_feeds_the_training_data(tmp_path, episodes):
+    _bag(tmp_path / "bag", episodes[:4])
+    args = build_parser().parse_args(["train", "--quick", "--out", str(tmp_path / "run"),
+                                      "--from-bag", str(tmp_path / "bag"), "--bag-only"])
+    train, validation, _ = train_tool.prepare_data(args, train_tool.make_plan(args))
+    from_bag = build_windows(read_bag_episodes(tmp_path / "bag"))
+    held_out = len(validation) - len(torch.load(tmp_path / "run" / "data" / "validation.pt",
+                                                weights_only=True)["tensors"]["step"])
+    assert len(train) + held_out == len(from_bag) and held_out > 0

@@ -45,7 +45,10 @@ class FallbackPredictor:
             futures = self.primary.predict(context, ego_futures)
             if tuple(futures.shape) != expected:
                 raise ValueError(f"returned shape {tuple(futures.shape)}, expected {expected}")
-            if not bool(torch.isfinite(futures).all()):
+            # A broadcast answer (stride 0 over K, e.g. constant velocity) is one future:
+            # check that one instead of K views of it.
+            distinct = futures[:1] if futures.stride(0) == 0 else futures
+            if not bool(torch.isfinite(distinct).all()):
                 raise ValueError("returned NaN or inf")
         except Exception as err:  # noqa: BLE001 - any failure of the primary means: fall back
             self._reasons.append(f"{self.primary.name}: {err}")

@@ -35,6 +35,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import torch
 from builtin_interfaces.msg import Time
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
@@ -72,6 +73,10 @@ class NodeSettings:
     max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
     history_steps: int = 8  # observed history length T_hist (the simulator's history_steps)
     frame_id: str = "map"
+    # CPU threads for torch (0 = torch's default, one per core). 1 by default: the stack runs
+    # several processes on one machine, and torch's worker threads spin-wait, so two
+    # processes with a thread per core each slow each other down by orders of magnitude.
+    torch_threads: int = 1
 
     def __post_init__(self) -> None:
         check(self.state_timeout_s > 0.0, "state_timeout_s",
@@ -82,6 +87,8 @@ class NodeSettings:
         check(self.history_steps >= 1, "history_steps",
               f"must be >= 1, got {self.history_steps}")
         check(bool(self.frame_id), "frame_id", "must not be empty")
+        check(self.torch_threads >= 0, "torch_threads",
+              f"must be >= 0, got {self.torch_threads}")
 
 
 @dataclass(frozen=True)
@@ -129,6 +136,8 @@ class PlannerNode(Node):
             self.destroy_node()
             raise
         cfg = self.config
+        if cfg.node.torch_threads > 0:
+            torch.set_num_threads(cfg.node.torch_threads)
         planner_cfg = cfg.planner
         if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
             # One PredictBatch per step; predictor_node predicts for the executed plan itself.
@@ -254,9 +263,9 @@ class PlannerNode(Node):
         reference_speed = self.reference_speed or self.planner.config.reference_speed
         obs = self.history.observation(self.road, reference_speed)
         node = self.config.node
+        markers = node.publish_markers and self.marker_pub.get_subscription_count() > 0
         try:
-            result = self.planner.plan(obs, keep_samples=node.marker_samples
-                                       if node.publish_markers else 0)
+            result = self.planner.plan(obs, keep_samples=node.marker_samples if markers else 0)
         except InvalidObservation as err:
             self._reject(step, str(err))
             return
@@ -276,13 +285,16 @@ class PlannerNode(Node):
 
     def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
                          sent: ControlCommand) -> None:
+        # Built only when someone listens: in lockstep the next state may already be waiting,
+        # and the markers alone cost about a millisecond of Python.
         frame = self.config.node.frame_id
         self.diagnostics_pub.publish(conv.planner_diagnostics(
             result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
             self.predictor.name))
-        self.path_pub.publish(conv.planned_path(result, ego_state, stamp,
-                                                self.planner.config.dt, frame))
-        if self.config.node.publish_markers:
+        if self.path_pub.get_subscription_count() > 0:
+            self.path_pub.publish(conv.planned_path(result, ego_state, stamp,
+                                                    self.planner.config.dt, frame))
+        if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
             self.marker_pub.publish(conv.plan_markers(result, ego_state, stamp, frame,
                                                       self.config.node.marker_samples))
 

@@ -86,6 +86,7 @@ class PredictorNodeConfig:
     broadcast_non_interactive: bool = True  # answer [1, N, H, 4] when the model ignores the ego
     publish_plan_predictions: bool = True  # predicted_trajectories + markers for planned_path
     frame_id: str = "map"
+    torch_threads: int = 1  # 0 = torch's default; see planner_node's node.torch_threads
 
     def __post_init__(self) -> None:
         known = available_predictors()
@@ -102,6 +103,8 @@ class PredictorNodeConfig:
               f"must be >= 0, got {self.history_wait_s}")
         check(bool(self.service_name), "service_name", "must not be empty")
         check(bool(self.frame_id), "frame_id", "must not be empty")
+        check(self.torch_threads >= 0, "torch_threads",
+              f"must be >= 0, got {self.torch_threads}")
 
 
 def predictor_node_config(values: Mapping[str, Any]) -> PredictorNodeConfig:
@@ -146,6 +149,8 @@ class PredictorNode(Node):
             self.destroy_node()
             raise
         cfg = self.config
+        if cfg.torch_threads > 0:
+            torch.set_num_threads(cfg.torch_threads)
         self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles)
         self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles)
         self.road: RoadGeometry | None = None

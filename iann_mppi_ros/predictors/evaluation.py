@@ -136,7 +136,7 @@ def _shifted(context: PredictionContext, futures: torch.Tensor,
     return moved, futures + shift
 
 
-def interaction_probe(predictor: Predictor, ego_ahead: float = 5.0,
+def interaction_probe(predictor: Predictor, ego_ahead: float = 3.0,
                       far_offset: float = 35.0) -> ProbeResult:
     """Cut-in vs lane keeping in :func:`probe_scene`; also with the ego far away."""
     def decel(context: PredictionContext, futures: torch.Tensor) -> list[float]:

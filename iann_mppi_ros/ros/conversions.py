@@ -13,6 +13,7 @@ plan, a cost-coloured subset of the sampled trajectories, the predicted vehicle 
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
@@ -20,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PoseStamped, Vector3
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState, VehicleState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Path
@@ -329,16 +330,28 @@ def _rgba(r: float, g: float, b: float, a: float) -> ColorRGBA:
     return ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
 
 
+def _line_strip_template() -> Marker:
+    marker = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, lifetime=Duration())
+    marker.pose.orientation.w = 1.0
+    return marker
+
+
+# Building a Marker from scratch costs ~20 us (it makes every default sub-message); a shallow
+# copy of this template costs ~3 us. Copies share the template's pose, which is never mutated.
+_LINE_STRIP = _line_strip_template()
+
+
 def _line_strip(
     header: Header, ns: str, marker_id: int, xy: Iterable[Sequence[float]], width: float,
     rgba: tuple[float, float, float, float],
 ) -> Marker:
-    marker = Marker(header=header, ns=ns, id=int(marker_id), type=Marker.LINE_STRIP,
-                    action=Marker.ADD, lifetime=Duration())
-    marker.pose.orientation.w = 1.0
-    marker.scale.x = width
+    marker = copy.copy(_LINE_STRIP)
+    marker.header = header
+    marker.ns = ns
+    marker.id = int(marker_id)
+    marker.scale = Vector3(x=float(width))
     marker.color = _rgba(*rgba)
-    marker.points = [Point(x=float(p[0]), y=float(p[1]), z=MARKER_Z_M) for p in xy]
+    marker.points = [Point(x=float(x), y=float(y), z=MARKER_Z_M) for x, y in xy]
     return marker
 
 
@@ -360,15 +373,16 @@ def plan_markers(
     rank in the kept subset) and ``predictions`` (id = vehicle id)."""
     header = Header(stamp=stamp, frame_id=frame_id)
     markers = [Marker(header=header, action=Marker.DELETEALL)]
-    markers.append(_line_strip(header, "plan", 0, plan_states(result, ego_state)[:, :2],
+    markers.append(_line_strip(header, "plan", 0, plan_states(result, ego_state)[:, :2].tolist(),
                                PLAN_WIDTH_M, PLAN_RGBA))
     if result.sample_trajectories is not None and result.sample_costs is not None:
         samples = result.sample_trajectories[:max_samples]
         colours = cost_colour(result.sample_costs[:max_samples])
         start = np.asarray(ego_state[:2], dtype=np.float64)
         for i, (trajectory, rgba) in enumerate(zip(samples, colours, strict=True)):
-            xy = np.concatenate([start[None], trajectory[:, :2]])
-            markers.append(_line_strip(header, "samples", i, xy, SAMPLE_WIDTH_M, tuple(rgba)))
+            xy = np.concatenate([start[None], trajectory[:, :2]]).tolist()
+            markers.append(_line_strip(header, "samples", i, xy, SAMPLE_WIDTH_M,
+                                       tuple(rgba.tolist())))
     if result.predicted_vehicles is not None:
         markers += prediction_markers(result.vehicle_ids, result.predicted_vehicles, header)
     return MarkerArray(markers=markers)
@@ -378,6 +392,6 @@ def prediction_markers(
     vehicle_ids: Sequence[int] | np.ndarray, futures: np.ndarray, header: Header
 ) -> list[Marker]:
     """One ``predictions`` line strip per vehicle of ``futures [N, H, >=2]``."""
-    return [_line_strip(header, "predictions", int(vid), future[:, :2], PREDICTION_WIDTH_M,
-                        PREDICTION_RGBA)
+    return [_line_strip(header, "predictions", int(vid), future[:, :2].tolist(),
+                        PREDICTION_WIDTH_M, PREDICTION_RGBA)
             for vid, future in zip(vehicle_ids, futures, strict=True)]

@@ -1,48 +1,83 @@
-"""``iann-mppi demo``: one closed-loop merge episode, summarized, with a PNG of it.
+"""``iann-mppi demo``: one closed-loop merge episode, summarized, with a bag and a PNG of it.
 
-What it runs today: the IANN-MPPI planner driving the simulator's ego *in one process*
-(headless, no ROS transport), in the default dense-traffic scenario. The multi-process ROS
-stack (sim_node, predictor_node, planner_node, bag recording) replaces this once planner_node
-lands; until then this command says so rather than pretend.
+Default: the ROS node stack as separate processes, the way a user runs it. ``bag_recorder``
+(when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions through
+the PredictBatch service) start first, in a ROS domain of their own, with the Fast DDS
+shared-memory profile ``params/fastdds_shm.xml``; once the planner and the predictor serve,
+``sim_node`` runs one lockstep episode (probabilistic IDM, seed 0 by default) and exits. Then
+every node gets SIGINT (SIGTERM, SIGKILL if it hangs), and the summary is printed: merged, merge
+time, collision, steps, mean planning step time and fallbacks (from ``planner_diagnostics``,
+received by this process), the bag and its topics. The PNG is written by sim_node itself
+(``plot_dir``: ``sim_node.plot.render_episode`` of the exact episode log). Node logs:
+``<out>/logs``.
+
+``--headless``: the planner driving the simulator in this one process (no ROS transport).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import math
+import statistics
 import time
 from pathlib import Path
+from typing import Any
 
-from iann_mppi_ros.core.planner import IannMppiPlanner
-from iann_mppi_ros.core.planner_config import load_planner_config
-from iann_mppi_ros.predictors import available_predictors, make_predictor
-from iann_mppi_ros.tools.closed_loop import run_episode
-from iann_mppi_ros.tools.paths import default_params
-from sim_node.config import load_sim_node_config
-from sim_node.plot import render_episode
-from sim_node.world import TrafficWorld
+from iann_mppi_ros.predictors import available_predictors
+
+BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run one closed-loop merge episode and summarize it",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--behavior", default="probabilistic",
-                   choices=["probabilistic", "uncooperative", "cooperative"])
+    p.add_argument("--headless", action="store_true",
+                   help="planner and simulator in this process, no ROS")
+    p.add_argument("--behavior", default="probabilistic", choices=BEHAVIORS)
     p.add_argument("--predictor", default="cv", choices=available_predictors())
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"],
+                   help="planner and predictor device")
+    p.add_argument("--time-limit", type=float, default=None, help="episode time limit [s]")
     p.add_argument("--planner-params", type=Path, default=None)
     p.add_argument("--sim-params", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where the bag goes")
+    p.add_argument("--no-bag", action="store_true", help="do not record a bag")
+    p.add_argument("--no-shm-profile", action="store_true",
+                   help="default Fast DDS transports instead of params/fastdds_shm.xml")
+    p.add_argument("--timeout", type=float, default=600.0, help="give up after this long [s]")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    planner_config = load_planner_config(args.planner_params or default_params("planner.yaml"))
+    return run_headless(args) if args.headless else run_stack(args)
+
+
+# -- headless -----------------------------------------------------------------------------------
+def run_headless(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.tools.closed_loop import run_episode
+    from iann_mppi_ros.tools.paths import default_params
+    from sim_node.config import load_sim_node_config
+    from sim_node.plot import render_episode
+    from sim_node.world import TrafficWorld
+
+    planner_config = load_planner_config(args.planner_params or default_params("planner.yaml"),
+                                         {"device": args.device})
     sim = load_sim_node_config(args.sim_params or default_params("sim.yaml"))
-    world = TrafficWorld(sim.scenario)
+    scenario = sim.scenario
+    if args.time_limit is not None:
+        scenario = dataclasses.replace(scenario, episode=dataclasses.replace(
+            scenario.episode, time_limit=args.time_limit))
+    world = TrafficWorld(scenario)
     planner = IannMppiPlanner(planner_config, make_predictor(args.predictor))
-    print("iann-mppi demo: headless closed loop (planner + simulator in one process, "
-          "no ROS transport)")
+    print("iann-mppi demo --headless: planner + simulator in one process (no ROS transport)")
     print(f"  scenario: {args.behavior} IDM traffic, seed {args.seed}; predictor "
           f"'{args.predictor}'; K={planner_config.sampling.num_samples}, "
           f"H={planner_config.horizon}, device {planner.device}")
@@ -62,6 +97,173 @@ def run(args: argparse.Namespace) -> int:
     print(f"  mean |a| {m.mean_abs_acceleration:.3f} m/s^2, mean |steering rate| "
           f"{m.mean_abs_steering_rate:.4f} rad/s, mean planning cost {m.planning_cost:.2f}")
     print(f"  plot: {png}")
-    print("  (the multi-process ROS node stack is not part of this demo yet: planner_node and "
-          "the bag recorder are still to land)")
     return 0
+
+
+# -- the node stack -----------------------------------------------------------------------------
+class Monitor:
+    """This process's window on the run: episode status, diagnostics, graph readiness."""
+
+    def __init__(self, context: Any) -> None:
+        import rclpy
+        from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics
+        from iann_mppi_msgs.srv import PredictBatch
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.node = rclpy.create_node("demo_monitor", context=context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.statuses: list[Any] = []
+        self.diagnostics: list[Any] = []
+        self.node.create_subscription(EpisodeStatus, "episode_status", self.statuses.append, qos)
+        self.node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
+                                      self.diagnostics.append, qos)
+        self.client = self.node.create_client(PredictBatch, "predict_batch")
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def ready(self, state_subscribers: int) -> bool:
+        return (self.node.count_subscribers("/traffic_state") >= state_subscribers
+                and self.node.count_publishers("/control_command") > 0
+                and self.client.service_is_ready())
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _summary(monitor: Monitor, wall_s: float, png: Path, bag: Path | None) -> list[str]:
+    from iann_mppi_msgs.msg import ControlCommand
+
+    lines = []
+    final = next((s for s in reversed(monitor.statuses) if s.done), None)
+    if final is None:
+        lines.append("  result: the episode did not finish")
+    else:
+        merge = f"{final.merge_time:.1f} s" if math.isfinite(final.merge_time) else "-"
+        lines.append(f"  result: {final.termination_reason}; merged: {final.merged}; "
+                     f"merge time: {merge}; collision: {final.collided}")
+        lines.append(f"  {final.step} steps ({final.time:.1f} s simulated) in {wall_s:.1f} s "
+                     "wall (the stack's start-up included)")
+    planned = [d for d in monitor.diagnostics if d.status in (
+        ControlCommand.STATUS_OK, ControlCommand.STATUS_FALLBACK_PREDICTOR)]
+    if planned:
+        solve = [d.solve_time_ms for d in planned]
+        prediction = [d.prediction_time_ms for d in planned]
+        lines.append(f"  planning step (planner_diagnostics, {len(planned)} steps): mean "
+                     f"{statistics.fmean(solve):.1f} ms, median {statistics.median(solve):.1f} "
+                     f"ms; of it prediction (PredictBatch round trip) mean "
+                     f"{statistics.fmean(prediction):.1f} ms")
+    counts: dict[int, int] = {}
+    for d in monitor.diagnostics:
+        counts[d.status] = counts.get(d.status, 0) + 1
+    names = {ControlCommand.STATUS_OK: "ok",
+             ControlCommand.STATUS_FALLBACK_STALE_STATE: "stale state",
+             ControlCommand.STATUS_FALLBACK_INVALID_INPUT: "invalid input",
+             ControlCommand.STATUS_FALLBACK_PREDICTOR: "cv fallback (predictor)"}
+    lines.append("  command status: " + ", ".join(
+        f"{names.get(k, k)} {v}" for k, v in sorted(counts.items())))
+    lines.append(f"  plot: {png}" if png.exists() else f"  plot: missing ({png})")
+    if bag is not None:
+        try:
+            from iann_mppi_ros.bag import open_bag
+
+            info = open_bag(bag).info
+            topics = ", ".join(f"{t.name} {t.message_count}" for t in
+                               sorted(info.topics, key=lambda t: t.name))
+            lines.append(f"  bag: {bag} ({info.message_count} messages: {topics})")
+        except Exception as err:  # noqa: BLE001 - the summary reports, it does not fail
+            lines.append(f"  bag: {bag} could not be read: {err}")
+    return lines
+
+
+def run_stack(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.context import Context
+
+    from iann_mppi_ros.tools.paths import default_params
+    from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    profile = None if args.no_shm_profile else fastdds_profile()
+    stack = Stack(log_dir=out / "logs", fastdds_profile=profile)
+    record = not args.no_bag and executable("bag_recorder") is not None
+    stamp = dt.datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
+    bag = (args.bag_dir / f"demo_{args.behavior}_{args.predictor}_seed{args.seed}_{stamp}"
+           if record else None)
+    png = out / f"episode000_{args.behavior}_seed{args.seed}.png"
+    print(f"iann-mppi demo: sim_node, predictor_node, planner_node"
+          f"{', bag_recorder' if record else ''} as separate processes "
+          f"(ROS_DOMAIN_ID={stack.domain_id}, Fast DDS profile: {profile or 'default'})")
+    if not args.no_bag and not record:
+        print("  bag_recorder is not installed: no bag this time")
+    print(f"  scenario: {args.behavior} IDM traffic, seed {args.seed}, lockstep; predictor "
+          f"'{args.predictor}' through PredictBatch; logs in {stack.log_dir}")
+
+    context = Context()
+    rclpy.init(context=context, domain_id=stack.domain_id)
+    monitor = Monitor(context)
+    start = time.monotonic()
+    code = 0
+    try:
+        if record:
+            stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
+                        params_file=default_params("bag_recorder.yaml"))
+        stack.start("predictor_node", "predictor_node",
+                    {"model": args.predictor, "device": args.device},
+                    params_file=shipped_params("predictor_node"))
+        planner_overrides = {"predictor.mode": "service", "planner.device": args.device,
+                             "planner.seed": args.seed}
+        stack.start("planner_node", "planner_node", planner_overrides,
+                    params_file=args.planner_params or shipped_params("planner_node"))
+        # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node
+        # starts; sim_node itself waits for all three before step 0.
+        subscribers = 3 if record else 2
+        deadline = time.monotonic() + 120.0
+        while not monitor.ready(2):
+            monitor.spin(0.1)
+            if stack.failed() or time.monotonic() > deadline:
+                return _abort(stack, "the planner and predictor did not come up")
+        sim_overrides: dict[str, Any] = {
+            "mode": "lockstep", "num_episodes": 1, "seed": args.seed,
+            "behavior": args.behavior, "min_subscribers": subscribers,
+            "wait_for_peers_s": 30.0, "plot_dir": str(out)}
+        if args.time_limit is not None:
+            sim_overrides["scenario.episode.time_limit"] = args.time_limit
+        sim = stack.start("sim_node", "sim_node", sim_overrides,
+                          params_file=args.sim_params or shipped_params("sim_node"))
+        while sim.returncode is None:
+            monitor.spin(0.1)
+            others = [p for p in stack.failed() if p is not sim]
+            if others or time.monotonic() - start > args.timeout:
+                return _abort(stack, f"{others[0].name} failed" if others else "timed out")
+        monitor.spin(0.5)  # the last diagnostics
+        if sim.returncode != 0:
+            code = 1
+            print(f"  sim_node exited with {sim.returncode}:\n{sim.log_tail()}")
+    finally:
+        codes = stack.stop_all()
+        monitor.close()
+        context.try_shutdown()
+    wall = time.monotonic() - start
+    for name, rc in codes.items():
+        if rc != 0:
+            code = 1
+            print(f"  {name} exited with {rc} (log: {stack.log_dir / (name + '.log')})")
+    for line in _summary(monitor, wall, png, bag):
+        print(line)
+    return code
+
+
+def _abort(stack: Any, why: str) -> int:
+    print(f"  aborted: {why}")
+    for node in stack.processes:
+        if node.returncode not in (None, 0):
+            print(f"--- {node.name} exited with {node.returncode}; log tail:\n{node.log_tail()}")
+    return 1

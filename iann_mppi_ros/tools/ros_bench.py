@@ -42,6 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="Fast DDS XML profile for both processes")
     p.add_argument("--predictor-mode", default="inprocess", choices=["inprocess", "service"],
                    help="lockstep: planner_node's predictor.mode")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads here and in the nodes (the nodes' default is 1)")
     p.add_argument("--out", type=Path, default=Path("out/bench_ros"), help="logs folder")
     p.add_argument("--json", type=Path, default=None)
     p.set_defaults(func=run)
@@ -83,7 +85,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
 
     stack.start("predictor_node", "predictor_node",
                 {"model": args.model, "broadcast_non_interactive": False,
-                 "publish_plan_predictions": False},
+                 "publish_plan_predictions": False, "torch_threads": args.threads},
                 params_file=shipped_params("predictor_node"))
     obs = _observations(1, args.samples)[0]
     node = rclpy.create_node("bench_ros_sim", context=context)
@@ -160,9 +162,11 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
 
     overrides: dict[str, Any] = {"planner.device": "cpu",
                                  "planner.sampling.num_samples": args.samples,
-                                 "predictor.mode": args.predictor_mode}
+                                 "predictor.mode": args.predictor_mode,
+                                 "node.torch_threads": args.threads}
     if args.predictor_mode == "service":
-        stack.start("predictor_node", "predictor_node", {"model": args.model},
+        stack.start("predictor_node", "predictor_node",
+                    {"model": args.model, "torch_threads": args.threads},
                     params_file=shipped_params("predictor_node"))
     else:
         overrides["predictor.model"] = args.model
@@ -243,16 +247,20 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     import rclpy
+    import torch
     from rclpy.context import Context
 
     from iann_mppi_ros.tools.stack import Stack
 
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     stack = Stack(log_dir=args.out, fastdds_profile=args.profile)
     os.environ.update({k: v for k, v in stack.env().items()
                        if k in ("ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE")})
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
-    results: dict[str, Any] = {"profile": str(args.profile) if args.profile else None}
+    results: dict[str, Any] = {"profile": str(args.profile) if args.profile else None,
+                               "threads": args.threads}
     try:
         for what in [w for w in args.what.split(",") if w]:
             bench = {"predict": bench_predict, "lockstep": bench_lockstep}[what]

@@ -28,7 +28,14 @@ from iann_mppi_ros.tools.paths import default_params
 
 # Fast DDS: 7400 + 250 * domain must stay below 65535 (ids 0..232); 0 is everyone's default.
 _DOMAIN_RANGE = (1, 200)
-FASTDDS_PROFILE = Path(__file__).resolve().parents[2] / "params" / "fastdds_shm.xml"
+
+
+def fastdds_profile() -> Path | None:
+    """The stack's Fast DDS profile (``params/fastdds_shm.xml``: large shared-memory segment)."""
+    try:
+        return default_params("fastdds_shm.xml")
+    except FileNotFoundError:
+        return None
 
 
 def bin_dir() -> Path:
@@ -112,8 +119,12 @@ class Stack:
             command += ["--params-file", str(override_file)]
         log_path = self.log_dir / f"{script}.log"
         log = log_path.open("w")
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=self.env(),
-                                   start_new_session=True)  # our SIGINT only when we send it
+        # Own session: a Ctrl-C in the terminal reaches only us, and we stop the nodes in order.
+        # SIGINT back to its default: a shell's background job inherits it ignored, and then
+        # the node would never see our SIGINT.
+        process = subprocess.Popen(
+            command, stdout=log, stderr=subprocess.STDOUT, env=self.env(), start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         log.close()
         node = NodeProcess(script, command, process, log_path)
         self.processes.append(node)

@@ -72,7 +72,7 @@ class Plan:
 
 
 DEFAULT_PLAN = Plan(train_episodes=420, validation_episodes=30, test_episodes=60,
-                    window_stride=1, teacher_iterations=3000, student_iterations=4000,
+                    window_stride=1, teacher_iterations=4000, student_iterations=4000,
                     batch_size=128, candidates=4, eval_every=250)
 QUICK_PLAN = Plan(train_episodes=18, validation_episodes=3, test_episodes=3, window_stride=3,
                   teacher_iterations=50, student_iterations=60, batch_size=64, candidates=2,

@@ -1,0 +1,42 @@
+"""One merge scenario on a real ROS 2 install: the simulator, the predictor, the planner and a bag.
+
+    ros2 launch iann_mppi_ros merge.launch.py [record:=false] [bag:=bags/run1]
+
+The same four nodes with the same params files as ``iann-mppi demo`` (which starts them as plain
+processes where there is no ``ros2 launch``). The planner asks predictor_node for its
+predictions (PredictBatch) as in params/planner.yaml with ``predictor.mode: service``; the Fast
+DDS profile params/fastdds_shm.xml (large shared-memory segment) is set for every node.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = "iann_mppi_ros"
+
+
+def generate_launch_description() -> LaunchDescription:
+    params = os.path.join(get_package_share_directory(PACKAGE), "params")
+
+    def params_file(name: str) -> str:
+        return os.path.join(params, name)
+
+    return LaunchDescription([
+        DeclareLaunchArgument("record", default_value="true", description="record a bag"),
+        DeclareLaunchArgument("bag", default_value="", description="bag directory"),
+        SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", params_file("fastdds_shm.xml")),
+        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", output="screen",
+             parameters=[params_file("bag_recorder.yaml"), {"output": LaunchConfiguration("bag")}],
+             condition=IfCondition(LaunchConfiguration("record"))),
+        Node(package=PACKAGE, executable="predictor_node", name="predictor_node",
+             output="screen", parameters=[params_file("predictor.yaml")]),
+        Node(package=PACKAGE, executable="planner_node", name="planner_node", output="screen",
+             parameters=[params_file("planner.yaml"), {"predictor.mode": "service"}]),
+        Node(package=PACKAGE, executable="sim_node", name="sim_node", output="screen",
+             parameters=[params_file("sim.yaml"), {"min_subscribers": 3}]),
+    ])

@@ -1,0 +1,104 @@
+"""Helpers for the node tests: a scripted simulator peer, spinning, small planner parameters."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+from iann_mppi_msgs.msg import (
+    ControlCommand,
+    PlannerDiagnostics,
+    PredictedTrajectories,
+    TrafficState,
+)
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from nav_msgs.msg import Path
+from rclpy.executors import Executor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import MarkerArray
+
+from sim_node import messages
+
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# Small but real: K = 64 keeps a planning step around a millisecond or two on this CPU.
+SMALL_PLANNER = {
+    "planner.device": "cpu",
+    "planner.sampling.num_samples": 64,
+    "planner.sampling.samples_per_spline": 8,
+    "node.marker_samples": 5,
+    "node.torch_threads": 0,  # leave the test process's torch threads alone
+}
+
+
+def parameters(values: dict) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    return done()
+
+
+class Peer(Node):
+    """Plays the simulator side: publishes road and states, records the planner's outputs."""
+
+    def __init__(self, context, name: str = "test_peer") -> None:
+        super().__init__(name, context=context)
+        self.road_pub = self.create_publisher(RoadGeometryMsg, "road_geometry", LATCHED)
+        self.state_pub = self.create_publisher(TrafficState, "traffic_state", RELIABLE)
+        self.commands: list[ControlCommand] = []
+        self.diagnostics: list[PlannerDiagnostics] = []
+        self.paths: list[Path] = []
+        self.markers: list[MarkerArray] = []
+        self.predictions: list[PredictedTrajectories] = []
+        self.create_subscription(ControlCommand, "control_command", self.commands.append,
+                                 RELIABLE)
+        self.create_subscription(PlannerDiagnostics, "planner_diagnostics",
+                                 self.diagnostics.append, RELIABLE)
+        self.create_subscription(Path, "planned_path", self.paths.append, RELIABLE)
+        self.create_subscription(MarkerArray, "planner_markers", self.markers.append, RELIABLE)
+        self.create_subscription(PredictedTrajectories, "predicted_trajectories",
+                                 self.predictions.append, RELIABLE)
+
+    def publish_road(self, road, reference_speed: float) -> None:
+        self.road_pub.publish(messages.road_geometry(road, 0.0, "map", reference_speed))
+
+    def publish_state(self, obs) -> TrafficState:
+        msg = messages.traffic_state(obs, 0.3 * obs.step, "map")
+        self.state_pub.publish(msg)
+        return msg
+
+    def commands_for(self, step: int) -> list[ControlCommand]:
+        return [c for c in self.commands if c.step == step]
+
+    def wait_for_subscribers(self, executor: Executor, count: int = 1,
+                             timeout_s: float = 10.0) -> None:
+        assert spin_until(executor, lambda: self.state_pub.get_subscription_count() >= count
+                          and self.road_pub.get_subscription_count() >= count, timeout_s)
+
+
+class BackgroundSpin:
+    """Spin ``executor`` in a thread (a second 'process' side inside the test process)."""
+
+    def __init__(self, executor: Executor) -> None:
+        self.executor = executor
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.executor.shutdown()

@@ -1,0 +1,247 @@
+"""Message conversions: TrafficHistory == the simulator's observation, round trips, rejections."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+msgs = pytest.importorskip("iann_mppi_msgs.msg")
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from iann_mppi_msgs.msg import ControlCommand, TrafficState, VehicleState  # noqa: E402
+from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg  # noqa: E402
+from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
+from visualization_msgs.msg import Marker  # noqa: E402
+
+from iann_mppi_ros.core.planner import IannMppiPlanner  # noqa: E402
+from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig  # noqa: E402
+from iann_mppi_ros.ros import conversions as conv  # noqa: E402
+from iann_mppi_ros.ros.predict_batch import (  # noqa: E402
+    PayloadError,
+    RequestLimits,
+    decode_request,
+    decode_response,
+    encode_request,
+    encode_response,
+)
+from sim_node import messages  # noqa: E402
+from sim_node.config import SimConfig  # noqa: E402
+from sim_node.world import TrafficWorld  # noqa: E402
+
+SMALL = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64, samples_per_spline=8))
+
+
+def assert_same_observation(a, b) -> None:
+    assert a.step == b.step
+    np.testing.assert_array_equal(a.vehicle_ids, b.vehicle_ids)
+    np.testing.assert_allclose(a.ego_history, b.ego_history, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.vehicle_history, b.vehicle_history, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.vehicle_size, b.vehicle_size)
+    assert a.ego_size == pytest.approx(b.ego_size)
+    assert a.road == b.road and a.reference_speed == pytest.approx(b.reference_speed)
+
+
+def episode_messages(steps: int, seed: int = 3):
+    """(world observation, TrafficState) pairs of a simulated episode, plus the road message."""
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(seed, "probabilistic")
+    road = messages.road_geometry(world.road, 0.0, "map", obs.reference_speed)
+    pairs = []
+    for k in range(steps):
+        pairs.append((obs, messages.traffic_state(obs, 0.3 * k, "map")))
+        obs, _ = world.step((0.02, 0.1))
+    return road, pairs
+
+
+def test_history_reproduces_the_simulator_observation_while_padding_and_after() -> None:
+    road_msg, pairs = episode_messages(12)  # history_steps = 8: padded, then full
+    road, v_ref = conv.road_from_msg(road_msg)
+    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    for expected, msg in pairs:
+        assert history.add(msg, road) is False
+        assert_same_observation(history.observation(road, v_ref), expected)
+
+
+def test_history_resets_on_a_new_episode_and_replaces_a_resent_step() -> None:
+    road_msg, pairs = episode_messages(5)
+    road, v_ref = conv.road_from_msg(road_msg)
+    history = conv.TrafficHistory()
+    for _, msg in pairs:
+        history.add(msg, road)
+    history.add(pairs[4][1], road)  # re-sent: replaces, does not append
+    assert_same_observation(history.observation(road, v_ref), pairs[4][0])
+    assert history.add(pairs[0][1], road) is True  # step 0 again: a new episode
+    assert history.episodes == 1 and len(history) == 1
+    assert_same_observation(history.observation(road, v_ref), pairs[0][0])
+
+
+def test_vehicles_that_leave_lose_their_history() -> None:
+    road_msg, pairs = episode_messages(3)
+    road, v_ref = conv.road_from_msg(road_msg)
+    history = conv.TrafficHistory()
+    history.add(pairs[0][1], road)
+    fewer = pairs[1][1]
+    gone = fewer.vehicles[0].id
+    fewer.vehicles = fewer.vehicles[1:]
+    history.add(fewer, road)
+    obs = history.observation(road, v_ref)
+    assert gone not in obs.vehicle_ids and len(obs.vehicle_ids) == len(fewer.vehicles)
+
+
+def test_road_round_trip_and_unknown_reference_speed() -> None:
+    road = TrafficWorld(SimConfig()).road
+    msg = conv.road_geometry_to_msg(road, 2.25)
+    assert conv.road_from_msg(msg) == (road, 2.25)
+    msg.reference_speed = 0.0
+    assert conv.road_from_msg(msg)[1] == 0.0  # 0 = unknown: the planner uses its own
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "reason"),
+    [
+        ("lane_width", math.nan, "NaN"),
+        ("boundary_high_y", math.inf, "NaN or inf"),
+        ("lane_width", -1.0, "lane_width"),
+        ("target_lane", 5, "target_lane"),
+        ("reference_speed", -1.0, "reference_speed"),
+    ],
+)
+def test_bad_road_is_rejected(field: str, value, reason: str) -> None:
+    msg = conv.road_geometry_to_msg(TrafficWorld(SimConfig()).road, 2.5)
+    setattr(msg, field, value)
+    with pytest.raises(conv.MessageRejected, match=reason):
+        conv.road_from_msg(msg)
+
+
+def _state(vehicles: int = 2) -> TrafficState:
+    ego = VehicleState(id=0, x=0.0, y=0.0, yaw=0.0, speed=2.5, length=4.5, width=2.0)
+    others = [VehicleState(id=i + 1, x=8.0 * (i + 1), y=4.0, speed=2.5, length=4.5, width=2.0,
+                           lane_index=1) for i in range(vehicles)]
+    return TrafficState(step=0, ego=ego, vehicles=others)
+
+
+def _set(msg: TrafficState, path: str, value) -> TrafficState:
+    target, name = path.split(".")
+    obj = msg.ego if target == "ego" else msg.vehicles[int(target)]
+    setattr(obj, name, value)
+    return msg
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "reason"),
+    [
+        ("ego.x", math.nan, "NaN"),
+        ("1.speed", math.inf, "NaN or inf"),
+        ("0.yaw", -math.inf, "NaN or inf"),
+        ("ego.length", 0.0, "length or width"),
+        ("1.width", -2.0, "length or width"),
+        ("0.lane_index", 2, "lane_index"),
+        ("0.lane_index", -2, "lane_index"),
+        ("1.id", 1, "duplicate"),
+        ("1.id", 0, "ego id"),
+        ("ego.x", 1e300, "out of range"),
+    ],
+)
+def test_bad_traffic_state_is_rejected_and_history_unchanged(path, value, reason) -> None:
+    road = TrafficWorld(SimConfig()).road
+    history = conv.TrafficHistory()
+    good = _state()
+    history.add(good, road)
+    before = history.observation(road, 2.5)
+    bad = _set(_state(), path, value)
+    bad.step = 1
+    with pytest.raises(conv.MessageRejected, match=reason):
+        history.add(bad, road)
+    assert history.last_step == 0
+    np.testing.assert_array_equal(history.observation(road, 2.5).ego_history, before.ego_history)
+
+
+def test_too_many_vehicles_is_rejected() -> None:
+    history = conv.TrafficHistory(max_vehicles=3)
+    history.add(_state(3))
+    with pytest.raises(conv.MessageRejected, match="max_vehicles"):
+        history.add(_state(4))
+
+
+def _plan():
+    road_msg, pairs = episode_messages(2)
+    road, v_ref = conv.road_from_msg(road_msg)
+    obs = pairs[1][0]
+    result = IannMppiPlanner(SMALL).plan(obs, keep_samples=10)
+    return obs, result
+
+
+def test_plan_result_to_command_diagnostics_path_and_markers() -> None:
+    obs, result = _plan()
+    stamp = Time(sec=3, nanosec=300_000_000)
+    command = conv.control_command(obs.step, result.steering, result.acceleration, stamp=stamp)
+    assert command.step == obs.step and command.status == ControlCommand.STATUS_OK
+    assert command.steering_angle == result.steering and conv.is_finite_command(command)
+
+    diagnostics = conv.planner_diagnostics(result, obs.step, 0, "", 7, stamp)
+    assert diagnostics.rejected_messages == 7 and diagnostics.predictor_name == "cv"
+    assert list(diagnostics.cost_term_names) == list(result.cost_breakdown)
+    assert diagnostics.planning_cost == pytest.approx(result.planning_cost)
+    fallback = conv.planner_diagnostics(None, 4, 2, "bad", 1)
+    assert math.isnan(fallback.best_cost) and fallback.status == 2
+
+    path = conv.planned_path(result, obs.ego_state, stamp, 0.3, "map")
+    assert path.header.frame_id == "map" and len(path.poses) == SMALL.horizon + 1
+    last = path.poses[-1].header.stamp
+    assert conv.stamp_to_seconds(last) == pytest.approx(3.3 + 0.3 * SMALL.horizon)
+    states = conv.path_to_states(path, 0.3)
+    expected = conv.plan_states(result, obs.ego_state)
+    np.testing.assert_allclose(states[:, :3], expected[:, :3], atol=1e-5)
+
+    markers = conv.plan_markers(result, obs.ego_state, stamp, "map", max_samples=6).markers
+    assert markers[0].action == Marker.DELETEALL
+    by_ns: dict[str, list[Marker]] = {}
+    for m in markers[1:]:
+        by_ns.setdefault(m.ns, []).append(m)
+        assert m.header.frame_id == "map" and m.type == Marker.LINE_STRIP
+        assert all(math.isfinite(p.x) and math.isfinite(p.y) for p in m.points)
+    assert len(by_ns["plan"]) == 1 and len(by_ns["plan"][0].points) == SMALL.horizon + 1
+    assert len(by_ns["samples"]) == 6
+    assert sorted(m.id for m in by_ns["predictions"]) == sorted(result.vehicle_ids.tolist())
+
+
+def test_cost_colours_go_from_green_to_red() -> None:
+    colours = conv.cost_colour(np.array([1.0, 3.0, 2.0, np.nan]))
+    assert colours[0, 1] == 1.0 and colours[0, 0] == 0.0  # cheapest: green
+    assert colours[1, 0] == 1.0 and colours[2, 0] == pytest.approx(0.5)
+    assert colours[3, 0] == 1.0 and np.isfinite(colours).all()  # NaN cost: drawn as worst
+
+
+def test_predict_batch_payload_round_trip_and_checks() -> None:
+    rng = np.random.default_rng(0)
+    ego = rng.normal(size=(6, 8, 4))
+    request = encode_request(9, [4, 2], ego)
+    step, ids, decoded = decode_request(request, RequestLimits())
+    assert step == 9 and ids.tolist() == [4, 2] and decoded.dtype == np.float32
+    np.testing.assert_allclose(decoded, ego.astype(np.float32))
+    predictions = rng.normal(size=(6, 2, 8, 4)).astype(np.float32)
+    response = encode_response(PredictBatch.Response(), predictions, ids, 1.5)
+    np.testing.assert_array_equal(decode_response(response, 6, ids, 8), predictions)
+    one = encode_response(PredictBatch.Response(), predictions[:1], ids, 1.0)
+    assert decode_response(one, 6, ids, 8).shape == (1, 2, 8, 4)  # broadcast answer
+    with pytest.raises(PayloadError, match="vehicle_ids"):
+        decode_response(response, 6, np.array([2, 4]), 8)
+    with pytest.raises(PayloadError, match="does not answer"):
+        decode_response(response, 5, ids, 8)
+    with pytest.raises(PayloadError, match="K=6"):
+        decode_request(request, RequestLimits(max_candidates=5))
+    request.ego_futures_shape = [6, 8, 3]
+    with pytest.raises(PayloadError, match="ego_futures_shape"):
+        decode_request(request, RequestLimits())
+    nan = encode_request(1, [1], np.full((2, 3, 4), np.nan))
+    with pytest.raises(PayloadError, match="NaN"):
+        decode_request(nan, RequestLimits())
+
+
+def test_road_message_keeps_reference_speed_end_to_end() -> None:
+    msg = RoadGeometryMsg(lane_centers_y=[0.0, 4.0], lane_width=4.0, boundary_low_y=-2.0,
+                          boundary_high_y=6.0, source_lane=0, target_lane=1,
+                          reference_speed=1.75)
+    assert conv.road_from_msg(msg)[1] == 1.75

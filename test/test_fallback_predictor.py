@@ -1,0 +1,69 @@
+"""FallbackPredictor: the primary answers when it can, constant velocity when it cannot."""
+
+from __future__ import annotations
+
+import torch
+from planner_helpers import ROAD, observation
+
+from iann_mppi_ros.core.fallback_predictor import FallbackPredictor, PredictorUnavailable
+from iann_mppi_ros.core.planner import IannMppiPlanner
+from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig
+from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext
+
+
+class Scripted:
+    """A primary whose next answer the test chooses: 'ok', 'raise', 'nan' or 'shape'."""
+
+    name = "scripted"
+    interactive = True
+
+    def __init__(self) -> None:
+        self.mode = "ok"
+        self.cv = ConstantVelocityPredictor()
+
+    def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        if self.mode == "raise":
+            raise PredictorUnavailable("service down")
+        out = self.cv.predict(context, ego_futures).clone() + 1.0  # distinguishable from cv
+        if self.mode == "nan":
+            out[0, 0, 0, 0] = float("nan")
+        if self.mode == "shape":
+            out = out[:, :, :-1]
+        return out
+
+
+def _context(n: int = 2) -> PredictionContext:
+    history = torch.zeros(n, 8, 4)
+    history[..., 0] = torch.arange(n, dtype=torch.float32)[:, None] * 8.0
+    history[..., 3] = 2.0
+    return PredictionContext(torch.zeros(8, 4), history, torch.full((n, 2), 2.0), (4.5, 2.0),
+                             ROAD, 0.3, tuple(range(n)), 0)
+
+
+def test_primary_answer_passes_and_failures_fall_back_with_a_reason() -> None:
+    primary = Scripted()
+    guard = FallbackPredictor(primary)
+    ctx, ego = _context(), torch.zeros(5, 8, 4)
+    cv = ConstantVelocityPredictor().predict(ctx, ego)
+    assert torch.equal(guard.predict(ctx, ego), cv + 1.0)
+    assert guard.take_reasons() == [] and guard.name == "scripted"
+    for mode, reason in (("raise", "service down"), ("nan", "NaN"), ("shape", "shape")):
+        primary.mode = mode
+        assert torch.equal(guard.predict(ctx, ego), cv)
+        reasons = guard.take_reasons()
+        assert len(reasons) == 1 and reason in reasons[0]
+        assert guard.name.startswith("cv (fallback")
+    primary.mode = "ok"  # recovers on the next call
+    assert torch.equal(guard.predict(ctx, ego), cv + 1.0) and guard.take_reasons() == []
+
+
+def test_planner_plans_through_a_failing_predictor() -> None:
+    primary = Scripted()
+    primary.mode = "raise"
+    config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
+                                                                 samples_per_spline=8))
+    guard = FallbackPredictor(primary)
+    result = IannMppiPlanner(config, guard).plan(
+        observation([0.0, 0.0, 0.0, 2.5], vehicles=[[8.0, 4.0, 0.0, 2.5]]))
+    assert result.predictor_name.startswith("cv (fallback")
+    assert guard.take_reasons()  # the node turns this into STATUS_FALLBACK_PREDICTOR

@@ -1,0 +1,60 @@
+"""launch/merge.launch.py names only console scripts that exist and params files that exist.
+
+There is no `launch` package here, so the file is read with `ast`, not executed.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / "launch" / "merge.launch.py"
+
+
+def _console_scripts() -> set[str]:
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "CONSOLE_SCRIPTS" for t in node.targets):
+            entries = ast.literal_eval(node.value)
+            return {entry.split("=")[0].strip() for entry in entries}
+    raise AssertionError("setup.py has no CONSOLE_SCRIPTS list")
+
+
+def _node_calls(tree: ast.AST) -> list[ast.Call]:
+    return [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and isinstance(n.func, ast.Name) and n.func.id == "Node"]
+
+
+def _keyword(call: ast.Call, name: str) -> ast.expr | None:
+    return next((k.value for k in call.keywords if k.arg == name), None)
+
+
+def test_launch_file_executables_and_params_exist() -> None:
+    tree = ast.parse(LAUNCH.read_text())
+    calls = _node_calls(tree)
+    executables = {ast.literal_eval(_keyword(c, "executable")) for c in calls}
+    assert executables == {"sim_node", "planner_node", "predictor_node", "bag_recorder"}
+    assert executables <= _console_scripts()
+    # Every string literal that names a params file (directly or through params_file(...)).
+    names = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+             and isinstance(n.value, str) and n.value.endswith((".yaml", ".xml"))}
+    assert {"sim.yaml", "planner.yaml", "predictor.yaml", "bag_recorder.yaml"} <= names
+    for name in names:
+        assert (ROOT / "params" / name).is_file(), f"params/{name} is missing"
+    for call in calls:  # each node gets its params file
+        params = _keyword(call, "parameters")
+        assert isinstance(params, ast.List) and params.elts, ast.unparse(call)
+
+
+def test_launch_node_names_match_the_params_file_sections() -> None:
+    import yaml
+
+    tree = ast.parse(LAUNCH.read_text())
+    for call in _node_calls(tree):
+        name = ast.literal_eval(_keyword(call, "name"))
+        file = next(n.value for n in ast.walk(_keyword(call, "parameters"))
+                    if isinstance(n, ast.Constant) and str(n.value).endswith(".yaml"))
+        sections = yaml.safe_load((ROOT / "params" / file).read_text())
+        assert name in sections, f"{file} has no section for node '{name}'"

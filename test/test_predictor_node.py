@@ -1,0 +1,168 @@
+"""predictor_node over ROS: service == in-process predictions, payload checks, plan predictions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+msgs = pytest.importorskip("iann_mppi_msgs.msg")
+
+import torch  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from ros_helpers import BackgroundSpin, Peer, parameters, spin_until  # noqa: E402
+
+from iann_mppi_ros.core.bicycle_model import bicycle_rollout  # noqa: E402
+from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable  # noqa: E402
+from iann_mppi_ros.core.planner import IannMppiPlanner  # noqa: E402
+from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig  # noqa: E402
+from iann_mppi_ros.nodes.predictor_node import PredictorNode, prediction_context  # noqa: E402
+from iann_mppi_ros.predictors import available_predictors, make_predictor  # noqa: E402
+from iann_mppi_ros.ros import conversions as conv  # noqa: E402
+from iann_mppi_ros.ros.predict_batch import encode_request  # noqa: E402
+from iann_mppi_ros.ros.service_predictor import ServicePredictor  # noqa: E402
+from sim_node.config import SimConfig  # noqa: E402
+from sim_node.world import TrafficWorld  # noqa: E402
+
+# Models that need no trained weights on disk; others join when the registry has them.
+MODELS = [m for m in ("cv", "idm") if m in available_predictors()]
+
+
+@pytest.fixture
+def served(ros_context):
+    """``make(**params) -> (predictor_node, peer, peer executor, world obs)``."""
+    made = []
+
+    def make(**overrides):
+        node = PredictorNode(context=ros_context, use_global_arguments=False,
+                             parameter_overrides=parameters(overrides))
+        spin = BackgroundSpin(MultiThreadedExecutor(num_threads=2, context=ros_context))
+        spin.executor.add_node(node)
+        peer = Peer(ros_context)
+        executor = SingleThreadedExecutor(context=ros_context)
+        executor.add_node(peer)
+        made.append((node, spin, peer, executor))
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig())
+        obs = world.reset(1, "probabilistic")
+        peer.publish_road(world.road, obs.reference_speed)
+        for _ in range(3):  # a few steps of real history, every one observed
+            peer.publish_state(obs)
+            obs, _ = world.step((0.03, 0.2))
+        peer.publish_state(obs)
+        assert spin_until(executor, lambda: obs.step in node._observations, 5.0)
+        return node, peer, executor, obs
+
+    yield make
+    for node, spin, peer, executor in made:
+        spin.stop()
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
+
+
+def _candidates(obs, k: int, config: PlannerConfig):
+    planner = IannMppiPlanner(config)
+    selected = planner.select_vehicles(obs)
+    ctx = prediction_context(obs, np.asarray(obs.vehicle_ids)[selected], torch.device("cpu"),
+                             config.dt)
+    controls = 0.05 * torch.randn(k, config.horizon, 2, generator=torch.Generator().manual_seed(1))
+    ego = bicycle_rollout(ctx.ego_history[-1], controls, config.dt, config.bicycle)
+    return ctx, ego[:, : config.prediction_horizon]
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("broadcast", [True, False])
+def test_service_predictions_equal_in_process(served, ros_context, model: str,
+                                              broadcast: bool) -> None:
+    node, _, _, obs = served(model=model, broadcast_non_interactive=broadcast)
+    config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=300,
+                                                                 samples_per_spline=50))
+    ctx, ego = _candidates(obs, 300, config)
+    assert ctx.num_vehicles >= 2
+    client = ServicePredictor("predict_batch", context=ros_context, timeout_s=5.0)
+    try:
+        assert client.wait_for_service(10.0)
+        remote = client.predict(ctx, ego)
+    finally:
+        client.close()
+    local = make_predictor(model).predict(ctx, ego)
+    assert remote.shape == local.shape == (300, ctx.num_vehicles, 8, 4)
+    torch.testing.assert_close(remote, local, rtol=0, atol=1e-5)
+    assert node.requests == 1 and node.failed_requests == 0 and node.last_inference_ms > 0
+
+
+def _call(ros_context, request, timeout_s: float = 5.0) -> PredictBatch.Response:
+    client_node = rclpy.create_node("payload_client", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(client_node)
+    try:
+        client = client_node.create_client(PredictBatch, "predict_batch")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(request)
+        executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+        assert future.done(), "no answer"
+        return future.result()
+    finally:
+        executor.shutdown()
+        client_node.destroy_node()
+
+
+def test_bad_payloads_get_success_false_and_the_node_keeps_serving(served, ros_context) -> None:
+    node, _, _, obs = served(max_candidates=100, history_wait_s=0.05)
+    ids = list(obs.vehicle_ids[:2])
+    good = np.zeros((4, 8, 4))
+    cases = {
+        "K=": encode_request(obs.step, ids, np.zeros((101, 8, 4))),  # oversized
+        "NaN": encode_request(obs.step, ids, np.full((4, 8, 4), np.nan)),
+        "ego_futures_shape": encode_request(obs.step, ids, np.zeros((4, 8, 3))),
+        "not in the observation": encode_request(obs.step, [999], good),
+        "no observation for step": encode_request(obs.step + 50, ids, good),
+        "duplicates": encode_request(obs.step, [ids[0], ids[0]], good),
+    }
+    lying = encode_request(obs.step, ids, good)
+    lying.ego_futures_shape = [5, 8, 4]  # claims more than it carries
+    cases["values, shape"] = lying
+    for expected, request in cases.items():
+        response = _call(ros_context, request)
+        assert not response.success and expected in response.message, response.message
+        assert len(response.predictions) == 0
+    response = _call(ros_context, encode_request(obs.step, ids, good))
+    assert response.success and list(response.predictions_shape)[1:] == [2, 8, 4]
+    assert node.failed_requests == len(cases)
+
+
+def test_executed_plan_gets_predicted_and_published(served) -> None:
+    node, peer, executor, obs = served()
+    config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
+                                                                 samples_per_spline=8))
+    result = IannMppiPlanner(config).plan(obs)
+    stamp = conv.seconds_to_stamp(0.3 * obs.step)  # the state's stamp, as planner_node sends
+    path_pub = peer.create_publisher(type(conv.planned_path(result, obs.ego_state, Time(), 0.3,
+                                                            "map")), "planned_path", 10)
+    assert spin_until(executor, lambda: path_pub.get_subscription_count() > 0, 5.0)
+    path_pub.publish(conv.planned_path(result, obs.ego_state, stamp, 0.3, "map"))
+    assert spin_until(executor, lambda: peer.predictions, 5.0)
+    predicted = peer.predictions[0]
+    assert predicted.step == obs.step and predicted.horizon == 8
+    assert list(predicted.vehicle_ids) == list(obs.vehicle_ids)  # nobody asked: all of them
+    states = np.asarray(predicted.states, dtype=np.float32).reshape(len(obs.vehicle_ids), 8, 4)
+    assert np.isfinite(states).all()
+    # Constant velocity: each vehicle's first predicted x is x + v * dt.
+    now = obs.vehicle_states
+    np.testing.assert_allclose(states[:, 0, 0], now[:, 0] + now[:, 3] * 0.3, atol=1e-4)
+
+
+def test_service_predictor_without_ids_refuses(ros_context) -> None:
+    client = ServicePredictor("predict_batch_nobody", context=ros_context)
+    try:
+        ctx = prediction_context(
+            TrafficWorld(SimConfig()).reset(0, "probabilistic"), np.array([1, 2]),
+            torch.device("cpu"), 0.3)
+        ctx = type(ctx)(**{**ctx.__dict__, "vehicle_ids": ()})
+        with pytest.raises(PredictorUnavailable, match="no vehicle ids"):
+            client.predict(ctx, torch.zeros(3, 8, 4))
+    finally:
+        client.close()
