@@ -18,7 +18,7 @@ msgs = pytest.importorskip("iann_mppi_msgs.msg")
 
 from iann_mppi_msgs.msg import ControlCommand  # noqa: E402
 from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ros_helpers import (  # noqa: E402
     SMALL_PLANNER,
     BackgroundSpin,
@@ -216,7 +216,7 @@ def test_predictor_service_down_late_then_up(stack, ros_context) -> None:
         slow.close()
 
     predictor = PredictorNode(context=ros_context, use_global_arguments=False)
-    spin = BackgroundSpin(MultiThreadedExecutor(num_threads=2, context=ros_context))
+    spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
     spin.executor.add_node(predictor)
     try:
         recovered = None

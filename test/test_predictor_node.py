@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ msgs = pytest.importorskip("iann_mppi_msgs.msg")
 import torch  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
 from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ros_helpers import BackgroundSpin, Peer, parameters, spin_until  # noqa: E402
 
 from iann_mppi_ros.core.bicycle_model import bicycle_rollout  # noqa: E402
@@ -38,7 +40,7 @@ def served(ros_context):
     def make(**overrides):
         node = PredictorNode(context=ros_context, use_global_arguments=False,
                              parameter_overrides=parameters(overrides))
-        spin = BackgroundSpin(MultiThreadedExecutor(num_threads=2, context=ros_context))
+        spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
         spin.executor.add_node(node)
         peer = Peer(ros_context)
         executor = SingleThreadedExecutor(context=ros_context)
@@ -166,3 +168,27 @@ def test_service_predictor_without_ids_refuses(ros_context) -> None:
             client.predict(ctx, torch.zeros(3, 8, 4))
     finally:
         client.close()
+
+
+def test_request_takes_a_state_the_executor_has_not_dispatched_yet(ros_context) -> None:
+    node = PredictorNode(context=ros_context, use_global_arguments=False)  # never spun
+    peer = Peer(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(peer)
+    try:
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig())
+        obs = world.reset(2, "probabilistic")
+        peer.publish_road(world.road, obs.reference_speed)
+        peer.publish_state(obs)
+        time.sleep(0.2)  # delivered to the node's subscription queue, not dispatched
+        assert node.history.last_step is None
+        ids = list(obs.vehicle_ids[:3])
+        response = node._on_request(encode_request(obs.step, ids, np.zeros((2, 8, 4))),
+                                    PredictBatch.Response())
+        assert response.success, response.message
+        assert node.history.last_step == obs.step and list(response.vehicle_ids) == ids
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

@@ -244,12 +244,14 @@ def test_shipped_models_beat_constant_velocity_on_fresh_episodes(shipped):
     windows = build_windows(episodes, stride=3)
     cv = prediction_errors(ConstantVelocityPredictor(), windows)
     flags = cv["interacting"]
+    ade = {}
     for name in ("teacher", "student"):
-        errors = prediction_errors(shipped[name], windows)
-        assert errors["ade"][flags].mean() < 0.9 * cv["ade"][flags].mean(), name
+        ade[name] = prediction_errors(shipped[name], windows)["ade"][flags].mean()
+        assert ade[name] < 0.8 * cv["ade"][flags].mean(), name  # the 20 % bar
+    assert ade["student"] < 1.15 * ade["teacher"]
 
 
 def test_shipped_student_reacts_to_a_cut_in_only_when_it_matters(shipped):
     probe = interaction_probe(shipped["student"])
-    assert probe.margin > 0.2  # m/s^2 more deceleration for the cut-in
+    assert probe.margin > 0.5  # m/s^2 more deceleration for the cut-in
     assert abs(probe.far_margin) < 0.25 * probe.margin

@@ -190,6 +190,6 @@ def test_from_bag_feeds_the_training_data(tmp_path, episodes):
                                       "--from-bag", str(tmp_path / "bag"), "--bag-only"])
     train, validation, _ = train_tool.prepare_data(args, train_tool.make_plan(args))
     from_bag = build_windows(read_bag_episodes(tmp_path / "bag"))
-    held_out = len(validation) - len(torch.load(tmp_path / "run" / "data" / "validation.pt",
-                                                weights_only=True)["tensors"]["step"])
+    simulated = next((tmp_path / "run" / "data").glob("validation-*.pt"))
+    held_out = len(validation) - len(torch.load(simulated, weights_only=True)["tensors"]["step"])
     assert len(train) + held_out == len(from_bag) and held_out > 0

@@ -197,7 +197,7 @@ class IannMppiPlanner:
             prediction_time = self._now() - p0
 
         # Step 4: Biased-MPPI update.
-        costs, _ = self.objective(ego_states, controls, futures, cost_ctx)
+        costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
         update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes])
         mean = update.mean
 
@@ -211,8 +211,8 @@ class IannMppiPlanner:
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])
-        else:  # weighted average of the samples' terms (no extra predictor call)
-            _, terms = self.objective(ego_states, controls, futures, cost_ctx)
+        else:  # weighted average of the samples' terms (no extra predictor or cost call)
+            terms = sample_terms
             breakdown = {name: float(update.weights @ value) for name, value in terms.items()}
             plan_cost = float(update.weights @ planning_cost(terms))
             total_cost = float(update.weights @ costs)

@@ -6,9 +6,10 @@ Keeps the observed history from ``traffic_state`` (the same :class:`TrafficHisto
 planner, so both see the same padded observation) and the road from ``road_geometry``, and
 serves ``predict_batch``: K candidate ego futures in, the requested vehicles' futures
 ``[K, N, H_pred, 4]`` out, conditioned on each candidate (a non-interactive model answers one
-future for all K, see PredictBatch.srv). Recent observations are kept by step, and a request
-for a step that has not arrived yet waits up to ``history_wait_s`` for it (the planner and
-this node get the same TrafficState; this node may simply be a little behind).
+future for all K, see PredictBatch.srv). Recent observations are kept by step. The planner and
+this node get the same TrafficState, so a request may come before this node has dispatched it:
+the request then takes the waiting TrafficStates off the subscription itself (what the
+executor would do next) for up to ``history_wait_s``.
 
 Payloads are checked (shape, size limits, NaN/inf, unknown ids): a bad request gets
 ``success=false`` and a message, never an exception out of the node. Reported inference time =
@@ -19,15 +20,15 @@ stamp), predicts for that single ego future (speeds from the pose spacing) for t
 planner asked about at that step, and publishes ``predicted_trajectories`` and
 ``predictor_markers``.
 
-Executor: two threads (service, subscriptions), so a waiting request does not block the very
-TrafficState it waits for.
+Executor: single-threaded. (rclpy's MultiThreadedExecutor was tried for the wait above: it
+stalled some requests past 100 ms here, on a loaded 2-core machine; taking the message in the
+request is deterministic and costs nothing when the state is already there.)
 """
 
 from __future__ import annotations
 
 import math
 import sys
-import threading
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
@@ -40,8 +41,6 @@ from iann_mppi_msgs.msg import PredictedTrajectories, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from iann_mppi_msgs.srv import PredictBatch
 from nav_msgs.msg import Path
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
@@ -159,7 +158,6 @@ class PredictorNode(Node):
         self.failed_requests = 0
         self.rejected_messages = 0
         self.last_inference_ms = math.nan
-        self._lock = threading.Condition()
         self._observations: OrderedDict[int, Observation] = OrderedDict()  # step -> obs
         self._steps_by_stamp: dict[tuple[int, int], int] = {}
         self._selection: dict[int, np.ndarray] = {}  # step -> ids the planner asked about
@@ -169,15 +167,12 @@ class PredictorNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable,
-                                 callback_group=inputs)
-        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched,
-                                 callback_group=inputs)
-        self.create_subscription(Path, "planned_path", self._on_path, reliable,
-                                 callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_service(PredictBatch, cfg.service_name, self._on_request,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        self._inputs = [
+            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched),
+            self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable),
+        ]
+        self.create_subscription(Path, "planned_path", self._on_path, reliable)
+        self.create_service(PredictBatch, cfg.service_name, self._on_request)
         self.predictions_pub = self.create_publisher(PredictedTrajectories,
                                                      "predicted_trajectories", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
@@ -225,32 +220,30 @@ class PredictorNode(Node):
             self.rejected_messages += 1
             self.get_logger().warning(f"rejected road_geometry: {err.reason}")
             return
-        with self._lock:
-            self.road, self.reference_speed = road, speed
-            step = self.history.last_step
-            if step is not None and step not in self._observations:
-                # The state came first (different topics are not ordered): observe it now.
-                self._store(step, self._latest_stamp)
+        self.road, self.reference_speed = road, speed
+        step = self.history.last_step
+        if step is not None and step not in self._observations:
+            # The state came first (different topics are not ordered): observe it now.
+            self._store(step, self._latest_stamp)
 
     def _on_state(self, msg: TrafficState) -> None:
-        with self._lock:
-            try:
-                new_episode = self.history.add(msg, self.road)
-            except conv.MessageRejected as err:
-                self.rejected_messages += 1
-                self.get_logger().warning(f"rejected traffic_state: {err.reason}",
-                                          throttle_duration_sec=1.0)
-                return
-            if new_episode:  # steps restart: older observations would answer the wrong scene
-                self._observations.clear()
-                self._steps_by_stamp.clear()
-                self._selection.clear()
-            self._latest_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-            if self.road is not None:
-                self._store(int(msg.step), self._latest_stamp)
+        try:
+            new_episode = self.history.add(msg, self.road)
+        except conv.MessageRejected as err:
+            self.rejected_messages += 1
+            self.get_logger().warning(f"rejected traffic_state: {err.reason}",
+                                      throttle_duration_sec=1.0)
+            return
+        if new_episode:  # steps restart: older observations would answer the wrong scene
+            self._observations.clear()
+            self._steps_by_stamp.clear()
+            self._selection.clear()
+        self._latest_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if self.road is not None:
+            self._store(int(msg.step), self._latest_stamp)
 
     def _store(self, step: int, stamp: tuple[int, int]) -> None:
-        """Keep the latest observation under its step (caller holds the lock)."""
+        """Keep the latest observation under its step."""
         assert self.road is not None
         self._observations[step] = self.history.observation(self.road, self.reference_speed)
         self._observations.move_to_end(step)
@@ -261,17 +254,29 @@ class PredictorNode(Node):
         if len(self._steps_by_stamp) > 4 * self.config.observations_kept:
             kept = set(self._observations)
             self._steps_by_stamp = {k: s for k, s in self._steps_by_stamp.items() if s in kept}
-        self._lock.notify_all()
+
+    def _take_inputs(self) -> None:
+        """Dispatch the road and states that arrived but the executor has not handed over yet
+        (it is busy with the current request). The same take the executor does, so each
+        message is still handled exactly once."""
+        for sub in self._inputs:
+            while True:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                sub.callback(taken[0])
 
     def _observation(self, step: int, wait_s: float) -> Observation | None:
         deadline = time.monotonic() + wait_s
-        with self._lock:
-            while step not in self._observations:
-                left = deadline - time.monotonic()
-                if left <= 0.0:
-                    return None
-                self._lock.wait(left)
-            return self._observations[step]
+        while step not in self._observations:
+            self._take_inputs()
+            if step in self._observations:
+                break
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.0005)
+        return self._observations[step]
 
     # -- PredictBatch ---------------------------------------------------------------------------
     def _on_request(self, request: PredictBatch.Request,
@@ -296,8 +301,7 @@ class PredictorNode(Node):
             raise LookupError(f"no observation for step {step} (road received: "
                               f"{self.road is not None})")
         context = prediction_context(obs, ids, self.device, self.config.dt)
-        with self._lock:
-            self._selection[step] = ids
+        self._selection[step] = ids
         if len(ids) == 0:
             predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
         else:
@@ -316,6 +320,9 @@ class PredictorNode(Node):
     def _on_path(self, msg: Path) -> None:
         if not self.config.publish_plan_predictions or len(msg.poses) < 2:
             return
+        if (self.predictions_pub.get_subscription_count() == 0
+                and self.marker_pub.get_subscription_count() == 0):
+            return  # nobody listens: do not spend CPU beside the planner's next step
         try:
             self._publish_plan_prediction(msg)
         except Exception as err:  # noqa: BLE001 - visualization only; never fatal
@@ -323,10 +330,9 @@ class PredictorNode(Node):
 
     def _publish_plan_prediction(self, msg: Path) -> None:
         stamp = msg.header.stamp
-        with self._lock:
-            step = self._steps_by_stamp.get((stamp.sec, stamp.nanosec))
-            obs = None if step is None else self._observations.get(step)
-            ids = None if step is None else self._selection.get(step)
+        step = self._steps_by_stamp.get((stamp.sec, stamp.nanosec))
+        obs = None if step is None else self._observations.get(step)
+        ids = None if step is None else self._selection.get(step)
         if obs is None:
             return
         if ids is None:  # the planner did not ask (in-process planner): every vehicle
@@ -351,8 +357,7 @@ class PredictorNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    return run_node(NODE_NAME, PredictorNode, args,
-                    executor=lambda: MultiThreadedExecutor(num_threads=2))
+    return run_node(NODE_NAME, PredictorNode, args)
 
 
 if __name__ == "__main__":

@@ -42,6 +42,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="Fast DDS XML profile for both processes")
     p.add_argument("--predictor-mode", default="inprocess", choices=["inprocess", "service"],
                    help="lockstep: planner_node's predictor.mode")
+    p.add_argument("--subscribe-outputs", action="store_true",
+                   help="lockstep: also subscribe planned_path and planner_markers (as a bag "
+                        "recorder or RViz would), so the planner builds them every step")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads here and in the nodes (the nodes' default is 1)")
     p.add_argument("--out", type=Path, default=Path("out/bench_ros"), help="logs folder")
@@ -147,7 +150,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
 def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
     """state published -> command received, with planner_node in its own process."""
     import rclpy
-    from iann_mppi_msgs.msg import ControlCommand, TrafficState
+    from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
     from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -180,9 +183,18 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     road_pub = node.create_publisher(RoadGeometryMsg, "road_geometry", latched)
     state_pub = node.create_publisher(TrafficState, "traffic_state", reliable)
     received: dict[int, tuple[float, ControlCommand]] = {}
+    solve_ms: list[float] = []
+    node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
+                             lambda m: solve_ms.append(m.solve_time_ms), reliable)
     node.create_subscription(ControlCommand, "control_command",
                              lambda m: received.setdefault(m.step, (time.perf_counter(), m)),
                              reliable)
+    if args.subscribe_outputs:
+        from nav_msgs.msg import Path as PathMsg
+        from visualization_msgs.msg import MarkerArray
+
+        node.create_subscription(PathMsg, "planned_path", lambda m: None, reliable)
+        node.create_subscription(MarkerArray, "planner_markers", lambda m: None, reliable)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     wanted = 2 if args.predictor_mode == "service" else 1
@@ -237,7 +249,9 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         if i >= args.warmup:
             plan_times.append(1e3 * (time.perf_counter() - t0))
     result = {"K": args.samples, "predictor_mode": args.predictor_mode, "model": args.model,
+              "outputs_subscribed": args.subscribe_outputs,
               "latency": _summary(latencies), "in_process_plan": _summary(plan_times),
+              "node_solve_time": _summary(solve_ms[args.warmup:] or [float("nan")]),
               "command_status_counts": statuses}
     result["ratio"] = result["latency"]["median_ms"] / result["in_process_plan"]["median_ms"]
     return result

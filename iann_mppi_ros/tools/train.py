@@ -13,7 +13,7 @@ Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
    sha256), and ``--install`` copies them into the package (``predictors/weights``).
 
 Deterministic for a ``--seed`` (and thread count). ``--quick`` is a tiny run for tests
-(under a minute); the defaults take about half an hour on a 2-core CPU with one thread.
+(about 20 s); the defaults take about 20 minutes on a 2-core CPU with one thread.
 """
 
 from __future__ import annotations
@@ -129,13 +129,16 @@ def prepare_data(args: argparse.Namespace, plan: Plan,
     seed = args.seed
     parts = []
     if not args.bag_only:
-        parts.append(_windows(data / "train.pt", lambda: _simulated(
+        # Cache names carry the sizes and seed, so a changed plan never reuses stale data.
+        parts.append(_windows(data / f"train-s{seed}-n{plan.train_episodes}-"
+                              f"k{plan.window_stride}.pt", lambda: _simulated(
             plan.train_episodes, TRAIN_SEED_BASE + 10_000 * seed, plan.window_stride, "train"),
             args.fresh))
-    validation = _windows(data / "validation.pt", lambda: _simulated(
+    validation = _windows(data / f"validation-s{seed}-n{plan.validation_episodes}.pt",
+                          lambda: _simulated(
         plan.validation_episodes, VALIDATION_SEED_BASE + 10_000 * seed, 2, "validation"),
         args.fresh)
-    test = _windows(data / "test.pt", lambda: _simulated(
+    test = _windows(data / f"test-s{seed}-n{plan.test_episodes}.pt", lambda: _simulated(
         plan.test_episodes, TEST_SEED_BASE + 10_000 * seed, 2, "test"), args.fresh)
     for bag in args.from_bag:
         episodes = read_bag_episodes(bag)
@@ -156,11 +159,17 @@ def prepare_data(args: argparse.Namespace, plan: Plan,
 
 def _distillation(path: Path, generator: SganGenerator, windows: WindowSet, candidates: int,
                   seed: int, fresh: bool) -> DistillationSet:
+    """Teacher targets, cached with a fingerprint of the teacher and the windows: a retrained
+    teacher or other data rebuild them."""
+    fingerprint = torch.cat([p.detach().flatten()[:64] for p in generator.parameters()])
+    shape = torch.tensor([len(windows), candidates, seed])
     if path.exists() and not fresh:
         blob = torch.load(path, weights_only=True)
-        return DistillationSet(windows, blob["candidates"], blob["teacher"])
+        if torch.equal(blob["fingerprint"], fingerprint) and torch.equal(blob["shape"], shape):
+            return DistillationSet(windows, blob["candidates"], blob["teacher"])
     data = build_distillation_set(generator, windows, candidates, seed)
-    torch.save({"candidates": data.candidates, "teacher": data.teacher}, path)
+    torch.save({"candidates": data.candidates, "teacher": data.teacher,
+                "fingerprint": fingerprint, "shape": shape}, path)
     return data
 
 
