@@ -14,10 +14,8 @@ no prediction and no safety terms, no spline prior, no executed-plan evaluation)
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -32,6 +30,7 @@ from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.tools.paths import default_params
+from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 from sim_node.config import SimConfig
 from sim_node.world import TrafficWorld
 
@@ -153,16 +152,6 @@ def summarize(times: list[float]) -> dict[str, float]:
             "steps": len(times)}
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
-    except OSError:
-        pass
-    return platform.machine()
-
-
 def run(args: argparse.Namespace) -> int:
     if args.steps < 50:
         raise SystemExit("--steps must be >= 50")
@@ -199,8 +188,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"ours, same work as the peer: median "
               f"{results['ours_same_work_as_peer']['median_ms']:.2f} ms; ratio {ratio:.2f}")
     results["meta"] = {
-        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "machine": _cpu_model(),
+        "date": utc_now(),
+        "machine": cpu_model(),
+        "git_revision": git_revision(),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "device": str(device),

@@ -23,6 +23,7 @@ import argparse
 import csv
 import math
 import os
+import shlex
 import statistics
 import sys
 import time
@@ -37,6 +38,7 @@ import yaml
 from iann_mppi_ros.core.config import ConfigError, build_config, config_to_dict
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
 from iann_mppi_ros.tools.paths import default_params
+from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
 BEHAVIORS = ("probabilistic", "uncooperative", "cooperative")
 CSV_COLUMNS = (
@@ -428,8 +430,12 @@ def run(args: argparse.Namespace) -> int:
     todo = [t for t in tasks if t.key not in done]
     print(f"iann-mppi eval: {len(tasks)} episodes in the grid, {len(tasks) - len(todo)} "
           f"already in {csv_path}, {len(todo)} to run ({args.backend} backend)", flush=True)
+    command = "iann-mppi " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    revision = git_revision()
     (args.out / "config.yaml").write_text(yaml.safe_dump({
-        "command": " ".join(["iann-mppi", *sys.argv[2:]]) if len(sys.argv) > 1 else "",
+        "command": command,
+        "git_revision": revision,
+        "machine": cpu_model(),
         "planner": tasks[0].planner if tasks else {},
         "sim_params": tasks[0].sim_params if tasks else "",
     }, sort_keys=False))
@@ -448,11 +454,13 @@ def run(args: argparse.Namespace) -> int:
         appender.close()
     wall = time.perf_counter() - start
     rows = [r for r in read_rows(csv_path) if r and row_key(r) in {t.key for t in tasks}]
-    header = (f"# iann-mppi eval summary\n\nGrid: behaviors {args.behaviors}; predictors "
-              f"{args.predictors}; {args.runs} runs per cell from seed {args.seed}; spline "
-              f"prior {args.spline_prior}. This invocation ran {len(todo)} episodes in "
-              f"{wall:.0f} s ({60.0 * len(todo) / wall if wall > 0 and todo else 0:.1f} "
-              f"episodes/min).\n")
+    rate = 60.0 * len(todo) / wall if wall > 0 and todo else 0.0
+    header = (f"# iann-mppi eval summary\n\nCommand: `{command}`\n\nGrid: behaviors "
+              f"{args.behaviors}; predictors {args.predictors}; {args.runs} runs per cell from "
+              f"seed {args.seed}; spline prior {args.spline_prior}. This invocation ran "
+              f"{len(todo)} episodes in {wall:.0f} s ({rate:.1f} episodes/min) with the "
+              f"{args.backend} backend, {args.workers} workers, on {cpu_model()}; git revision "
+              f"{revision}; finished {utc_now()}.\n")
     summary = summary_markdown(rows, header)
     (args.out / "summary.md").write_text(summary)
     print(summary)
