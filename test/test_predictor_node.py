@@ -28,8 +28,8 @@ from iann_mppi_ros.ros.service_predictor import ServicePredictor  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
-# Models that need no trained weights on disk; others join when the registry has them.
-MODELS = [m for m in ("cv", "idm") if m in available_predictors()]
+# The registry's models, the SGAN teacher left out for time (it rolls out step by step).
+MODELS = [m for m in ("cv", "idm", "student") if m in available_predictors()]
 
 
 @pytest.fixture
