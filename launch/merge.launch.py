@@ -2,10 +2,13 @@
 
     ros2 launch iann_mppi_ros merge.launch.py [record:=false] [bag:=bags/run1]
 
+sim_node waits for its three traffic_state subscribers (planner, predictor, recorder) before
+step 0; with record:=false it starts after wait_for_peers_s (params/sim.yaml) instead.
+
 The same four nodes with the same params files as ``iann-mppi demo`` (which starts them as plain
-processes where there is no ``ros2 launch``). The planner asks predictor_node for its
-predictions (PredictBatch) as in params/planner.yaml with ``predictor.mode: service``; the Fast
-DDS profile params/fastdds_shm.xml (large shared-memory segment) is set for every node.
+processes where there is no ``ros2 launch``). The planner gets ``predictor.mode: service`` on
+top of params/planner.yaml, so it asks predictor_node (PredictBatch); the Fast DDS profile
+params/fastdds_shm.xml (large shared-memory segment) is set for every node.
 """
 
 import os

@@ -2,7 +2,8 @@
 
 One short lockstep episode (``test/params/e2e.yaml``: 9.6 s = 32 steps), then the bag is read
 back: every topic of the stack is there, one TrafficState per simulated step and one
-ControlCommand per state, with no gap in the step numbers, and every process exits 0.
+ControlCommand per state, with no gap in the step numbers, every process exits 0, and the
+applied commands are the headless planner's on the same episode.
 """
 
 from __future__ import annotations
@@ -83,3 +84,26 @@ def test_stack_episode_is_recorded_completely(tmp_path: Path, ros_domain) -> Non
     assert all(statuses[k] == 0 for k in range(3, steps + 1))  # service predictions throughout
     assert {int(m.step) for m in by_topic["/planner_diagnostics"]} == set(states)
     assert len(by_topic["/road_geometry"]) == 1
+
+    # The stack drove exactly like the headless loop with the same parameters and seed (the
+    # nodes run torch with one thread; so does this comparison).
+    import torch
+
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.tools.closed_loop import run_episode
+    from sim_node.config import load_sim_node_config
+    from sim_node.world import TrafficWorld
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        headless = run_episode(TrafficWorld(load_sim_node_config(PARAMS).scenario),
+                               IannMppiPlanner(load_planner_config(PARAMS)), 0, "probabilistic")
+    finally:
+        torch.set_num_threads(threads)
+    recorded = [(m.steering_angle, m.acceleration) for m in applied]
+    assert len(recorded) == len(headless.log.commands)
+    for (steering, acceleration), expected in zip(recorded, headless.log.commands, strict=True):
+        assert steering == pytest.approx(expected[0], abs=1e-9)
+        assert acceleration == pytest.approx(expected[1], abs=1e-9)

@@ -287,3 +287,21 @@ def test_service_mode_turns_off_the_second_prediction(stack) -> None:
     assert planner.config.planner.report_predictions is True
     assert planner.planner.config.report_predictions is False
     assert np.isclose(planner.planner.config.accel_min, ACCEL_MIN)
+
+
+def test_final_guard_replaces_a_non_finite_plan(stack) -> None:
+    planner, peer, executor = stack()
+    real = planner.planner.plan
+
+    def broken(obs, keep_samples=0):
+        result = real(obs, keep_samples=keep_samples)
+        result.steering = math.nan  # whatever goes wrong upstream, it must not leave the node
+        return result
+
+    planner.planner.plan = broken
+    world = TrafficWorld(SimConfig())
+    drive(world, peer, executor, 2)
+    for command in peer.commands:
+        assert command.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+        assert "non-finite" in command.status_text
+        assert command.steering_angle == 0.0 and command.acceleration == ACCEL_MIN

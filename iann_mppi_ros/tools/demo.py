@@ -39,6 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"],
                    help="planner and predictor device")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads per process (0 = torch's default, one per core)")
     p.add_argument("--time-limit", type=float, default=None, help="episode time limit [s]")
     p.add_argument("--planner-params", type=Path, default=None)
     p.add_argument("--sim-params", type=Path, default=None)
@@ -59,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
 def run_headless(args: argparse.Namespace) -> int:
     import dataclasses
 
+    import torch
+
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import load_planner_config
     from iann_mppi_ros.predictors import make_predictor
@@ -68,6 +72,8 @@ def run_headless(args: argparse.Namespace) -> int:
     from sim_node.plot import render_episode
     from sim_node.world import TrafficWorld
 
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     planner_config = load_planner_config(args.planner_params or default_params("planner.yaml"),
                                          {"device": args.device})
     sim = load_sim_node_config(args.sim_params or default_params("sim.yaml"))
@@ -216,10 +222,11 @@ def run_stack(args: argparse.Namespace) -> int:
             stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
                         params_file=default_params("bag_recorder.yaml"))
         stack.start("predictor_node", "predictor_node",
-                    {"model": args.predictor, "device": args.device},
+                    {"model": args.predictor, "device": args.device,
+                     "torch_threads": args.threads},
                     params_file=shipped_params("predictor_node"))
         planner_overrides = {"predictor.mode": "service", "planner.device": args.device,
-                             "planner.seed": args.seed}
+                             "planner.seed": args.seed, "node.torch_threads": args.threads}
         stack.start("planner_node", "planner_node", planner_overrides,
                     params_file=args.planner_params or shipped_params("planner_node"))
         # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node

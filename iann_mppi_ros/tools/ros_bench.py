@@ -193,8 +193,11 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         from nav_msgs.msg import Path as PathMsg
         from visualization_msgs.msg import MarkerArray
 
-        node.create_subscription(PathMsg, "planned_path", lambda m: None, reliable)
-        node.create_subscription(MarkerArray, "planner_markers", lambda m: None, reliable)
+        # Raw bytes, like bag_recorder: the planner pays for building and sending them; this
+        # process does not deserialize on the simulator's critical path.
+        node.create_subscription(PathMsg, "planned_path", lambda m: None, reliable, raw=True)
+        node.create_subscription(MarkerArray, "planner_markers", lambda m: None, reliable,
+                                 raw=True)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     wanted = 2 if args.predictor_mode == "service" else 1
