@@ -75,7 +75,7 @@ planner_node:
                                 # share the CPU and torch's spin-waiting threads oversubscribe it
     predictor:
       mode: inprocess           # inprocess | service (PredictBatch of predictor_node)
-      model: cv                 # inprocess model from the registry (cv, idm, teacher, student)
+      model: student            # inprocess model from the registry (student, cv, idm, teacher)
       service_name: predict_batch
       service_timeout_s: 0.1    # [s] a later answer is a failure: constant velocity this step
       retry_period_s: 1.0       # [s] after a timeout, plan with constant velocity this long

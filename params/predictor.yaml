@@ -4,7 +4,7 @@
 # node at start-up with the key named.
 predictor_node:
   ros__parameters:
-    model: cv                   # registry name: cv, idm, teacher, student (when installed)
+    model: student              # registry name: student, cv, idm, teacher
     device: cpu                 # auto | cpu | cuda
     dt: 0.3                     # [s] simulation step = history spacing
     history_steps: 8            # T_hist (match sim_node's scenario.episode.history_steps)

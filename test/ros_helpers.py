@@ -33,6 +33,7 @@ SMALL_PLANNER = {
     "planner.sampling.samples_per_spline": 8,
     "node.marker_samples": 5,
     "node.torch_threads": 0,  # leave the test process's torch threads alone
+    "predictor.model": "cv",  # node plumbing tests: the cheapest predictor, stated explicitly
 }
 
 

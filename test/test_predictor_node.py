@@ -137,7 +137,7 @@ def test_bad_payloads_get_success_false_and_the_node_keeps_serving(served, ros_c
 
 
 def test_executed_plan_gets_predicted_and_published(served) -> None:
-    node, peer, executor, obs = served()
+    node, peer, executor, obs = served(model="cv")  # the check below is the CV extrapolation
     config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
                                                                  samples_per_spline=8))
     result = IannMppiPlanner(config).plan(obs)

@@ -96,7 +96,7 @@ class PredictorSettings:
     """``predictor.*``: where the interactive predictions come from."""
 
     mode: Literal["inprocess", "service"] = "inprocess"
-    model: str = "cv"  # inprocess: a name from the predictor registry
+    model: str = "student"  # inprocess: a name from the predictor registry
     service_name: str = "predict_batch"
     service_timeout_s: float = 0.1  # a later answer counts as a failure (fallback: cv)
     retry_period_s: float = 1.0  # after a timeout, no call for this long

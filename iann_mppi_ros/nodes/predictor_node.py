@@ -69,7 +69,7 @@ NODE_NAME = "predictor_node"
 class PredictorNodeConfig:
     """Parameters of ``predictor_node`` (``params/predictor.yaml``)."""
 
-    model: str = "cv"  # a name from the predictor registry
+    model: str = "student"  # a name from the predictor registry
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     dt: float = 0.3  # [s] the simulator's step, also the history spacing
     history_steps: int = 8  # T_hist (the simulator's history_steps)

@@ -27,7 +27,7 @@ _LABEL = 19  # width of ros2 bag info's labels ("Topic information: ")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bag", help="inspect, play, reindex and compare bags",
+    p = sub.add_parser("bag", help="inspect, play, reindex, compare and re-plan bags",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="BAG_COMMAND")
 
@@ -64,6 +64,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cmp.add_argument("--json", action="store_true", help="print the result as JSON")
     cmp.add_argument("--steps", action="store_true", help="include every step's difference")
     cmp.set_defaults(func=run_compare)
+
+    from iann_mppi_ros.tools.replan import add_subparser as add_replan
+
+    add_replan(bag_sub)
 
 
 def _size(n: int) -> str:

@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--headless", action="store_true",
                    help="planner and simulator in this process, no ROS")
     p.add_argument("--behavior", default="probabilistic", choices=BEHAVIORS)
-    p.add_argument("--predictor", default="cv", choices=available_predictors())
+    p.add_argument("--predictor", default="student", choices=available_predictors())
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"],
                    help="planner and predictor device")

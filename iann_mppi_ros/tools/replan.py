@@ -1,0 +1,153 @@
+"""``iann-mppi bag replan``: open-loop re-planning of recorded traffic.
+
+Replays only the simulator's topics of a bag (``road_geometry``, then each ``traffic_state``)
+into a fresh ``planner_node`` process and records what it answers (``control_command``,
+``planner_diagnostics``) into a new bag. The replay is lockstep: state k goes out, then the
+driver waits for the command answering step k (or ``--timeout``) before sending k + 1, so the
+result does not depend on how fast the planner under test is. Compare two runs with
+``iann-mppi bag compare OLD NEW``: a regression test of a planner change against recorded
+traffic. It is open loop: the recorded ego keeps driving as it did, whatever the new commands
+say.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from iann_mppi_ros.bag.metadata import BagError
+
+STATE_TOPIC = "/traffic_state"
+ROAD_TOPIC = "/road_geometry"
+RECORDED_TOPICS = ("/control_command", "/planner_diagnostics")
+
+
+@dataclass
+class ReplanResult:
+    output: Path
+    states: int
+    answered: int
+    missing_steps: list[int] = field(default_factory=list)
+    planner_exit_code: int | None = None
+
+
+def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
+    p = bag_sub.add_parser("replan", help="re-plan a bag's recorded traffic with planner_node",
+                           description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bag", type=Path, help="bag with /traffic_state and /road_geometry")
+    p.add_argument("--output", "-o", type=Path, required=True, help="bag to write")
+    p.add_argument("--planner-params", type=Path, default=None,
+                   help="planner_node params file (default: params/planner.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="planner_node parameter override (YAML value), e.g. "
+                        "--set planner.sampling.num_samples=500 --set predictor.model=cv")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="seconds to wait for each step's command")
+    p.set_defaults(func=run)
+
+
+def _overrides(items: list[str]) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"iann-mppi bag replan: --set expects KEY=VALUE, got '{item}'")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
+           overrides: dict[str, Any] | None = None, timeout_s: float = 10.0) -> ReplanResult:
+    """Run the replay; raises BagError for an unreadable bag or one without traffic."""
+    import rclpy
+    from iann_mppi_msgs.msg import ControlCommand, TrafficState
+    from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+
+    from iann_mppi_ros.bag.reader import open_bag
+    from iann_mppi_ros.nodes.bag_recorder import Recording
+    from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
+
+    bag = open_bag(bag_path)
+    states = list(bag.messages(topics=[STATE_TOPIC]))
+    roads = list(bag.messages(topics=[ROAD_TOPIC]))
+    if not states or not roads:
+        raise BagError(f"{bag_path} needs {STATE_TOPIC} and {ROAD_TOPIC} messages to re-plan")
+    output = Path(output)
+    stack = Stack(log_dir=output.parent / f"{output.name}_logs", fastdds_profile=fastdds_profile())
+    params = {"node.mode": "lockstep", **(overrides or {})}
+    planner = stack.start("planner_node", "planner_node", params,
+                          params_file=planner_params or shipped_params("planner_node"))
+    context = Context()
+    rclpy.init(context=context, domain_id=stack.domain_id)
+    answered: dict[int, Any] = {}
+    recording = None
+    try:
+        node = Node("bag_replan", context=context)
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        state_pub = node.create_publisher(TrafficState, "traffic_state", reliable)
+        road_pub = node.create_publisher(RoadGeometryMsg, "road_geometry", latched)
+        node.create_subscription(
+            ControlCommand, "control_command",
+            lambda msg: answered.setdefault(int(msg.step), msg), reliable)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        recording = Recording(output, RECORDED_TOPICS, context=context, overwrite=True)
+
+        def spin_until(done, limit_s: float) -> bool:
+            deadline = time.monotonic() + limit_s
+            while time.monotonic() < deadline:
+                if done():
+                    return True
+                if planner.returncode is not None:
+                    return False
+                executor.spin_once(timeout_sec=0.01)
+            return done()
+
+        ready = spin_until(lambda: state_pub.get_subscription_count() > 0
+                           and road_pub.get_subscription_count() > 0, 60.0)
+        if not ready or not recording.wait_for_topics(["/control_command"], timeout_s=30.0):
+            raise RuntimeError("planner_node did not come up:\n" + planner.log_tail())
+        road_pub.publish(roads[-1].data)
+        missing = []
+        for raw in states:
+            step = int(deserialize_message(raw.data, TrafficState).step)
+            state_pub.publish(raw.data)
+            if not spin_until(lambda s=step: s in answered, timeout_s):
+                missing.append(step)
+                if planner.returncode is not None:
+                    break
+        # Let the recorder take the last answers before it stops.
+        spin_until(lambda: recording.message_count >= 2 * len(answered), 2.0)
+    finally:
+        if recording is not None:
+            recording.stop()
+        codes = stack.stop_all()
+        context.try_shutdown()
+    return ReplanResult(output, len(states), len(answered), missing, codes.get("planner_node"))
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        result = replan(args.bag, args.output, args.planner_params, _overrides(args.set),
+                        args.timeout)
+    except (BagError, RuntimeError) as err:
+        print(f"iann-mppi bag replan: {err}")
+        return 1
+    print(f"re-planned {result.answered} of {result.states} recorded steps into "
+          f"{result.output}" + (f"; no answer for steps {result.missing_steps[:10]}"
+                                 if result.missing_steps else ""))
+    print(f"compare with: iann-mppi bag compare {args.bag} {result.output}")
+    return 0 if not result.missing_steps else 1
