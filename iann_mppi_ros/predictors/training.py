@@ -203,24 +203,12 @@ def train_teacher(generator: SganGenerator, discriminator: SganDiscriminator,
                 best_state = {k: v.clone() for k, v in generator.state_dict().items()}
             bar.write(f"teacher it {done}: validation z=0 error {val:.4f} "
                       f"(best {result.best_validation:.4f})")
-        if checkpoint is not None and (done % settings.checkpoint_every == 0
-                                       or done == settings.iterations):
-            result.iterations = done
-            _save(checkpoint, models, optimizers, result, best_state)
-        if settings.stop_at is not None and done >= settings.stop_at:
-            result.iterations = done
-            if checkpoint is not None:
-                _save(checkpoint, models, optimizers, result, best_state)
+        if _checkpoint_or_pause(checkpoint, settings, done, models, optimizers, result,
+                                best_state):
             bar.close()
             return result
     bar.close()
-    result.seconds += time.perf_counter() - begin
-    result.iterations = settings.iterations
-    if best_state is not None:
-        generator.load_state_dict(best_state)
-    if checkpoint is not None:
-        _save(checkpoint, models, optimizers, result, best_state)
-    return result
+    return _finish(generator, checkpoint, settings, models, optimizers, result, best_state, begin)
 
 
 # -- student -----------------------------------------------------------------------------------
@@ -380,24 +368,12 @@ def train_student(student: StudentNet, train: DistillationSet, validation: Disti
                 best_state = {k: v.clone() for k, v in student.state_dict().items()}
             bar.write(f"student it {done}: validation distill {val_distill:.4f} truth "
                       f"{val_truth:.4f} (best sum {result.best_validation:.4f})")
-        if checkpoint is not None and (done % settings.checkpoint_every == 0
-                                       or done == settings.iterations):
-            result.iterations = done
-            _save(checkpoint, models, optimizers, result, best_state)
-        if settings.stop_at is not None and done >= settings.stop_at:
-            result.iterations = done
-            if checkpoint is not None:
-                _save(checkpoint, models, optimizers, result, best_state)
+        if _checkpoint_or_pause(checkpoint, settings, done, models, optimizers, result,
+                                best_state):
             bar.close()
             return result
     bar.close()
-    result.seconds += time.perf_counter() - begin
-    result.iterations = settings.iterations
-    if best_state is not None:
-        student.load_state_dict(best_state)
-    if checkpoint is not None:
-        _save(checkpoint, models, optimizers, result, best_state)
-    return result
+    return _finish(student, checkpoint, settings, models, optimizers, result, best_state, begin)
 
 
 # -- shared ------------------------------------------------------------------------------------
@@ -415,6 +391,34 @@ def _set_lr(optimizers: tuple[torch.optim.Optimizer, ...], lr: float) -> None:
         for group in opt.param_groups:
             group["lr"] = lr
 
+
+
+def _checkpoint_or_pause(checkpoint, settings, done: int, models, optimizers, result,
+                         best_state) -> bool:
+    """Save at the checkpoint interval and at the end; True when ``settings.stop_at`` is
+    reached (training pauses there, resumable from the checkpoint)."""
+    if checkpoint is not None and (done % settings.checkpoint_every == 0
+                                   or done == settings.iterations):
+        result.iterations = done
+        _save(checkpoint, models, optimizers, result, best_state)
+    if settings.stop_at is not None and done >= settings.stop_at:
+        result.iterations = done
+        if checkpoint is not None:
+            _save(checkpoint, models, optimizers, result, best_state)
+        return True
+    return False
+
+
+def _finish(model, checkpoint, settings, models, optimizers, result, best_state,
+            begin: float):
+    """End of training: account the time, keep the best-validation weights, save."""
+    result.seconds += time.perf_counter() - begin
+    result.iterations = settings.iterations
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    if checkpoint is not None:
+        _save(checkpoint, models, optimizers, result, best_state)
+    return result
 
 def _save(path: Path, models: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer],
           result: TrainResult, best_state: dict | None) -> None:
