@@ -105,3 +105,14 @@ def test_ray_backend_gives_the_same_rows_as_local(tmp_path):
         return sorted(tuple(str(r[c]) for c in deterministic) for r in rows)
 
     assert table(local) == table(remote)
+
+
+def test_resume_refuses_a_folder_of_another_configuration(tmp_path, capsys):
+    evaluate.run(_args(tmp_path))
+    other = build_parser().parse_args(
+        ["eval", "--behaviors", "cooperative", "--predictors", "cv", "--runs", "2",
+         "--workers", "1", "--out", str(tmp_path), "--set",
+         "planner.sampling.num_samples=150", "--set", "planner.sampling.samples_per_spline=40"])
+    with pytest.raises(SystemExit, match="another configuration"):
+        evaluate.run(other)
+    assert len(evaluate.read_rows(tmp_path / "episodes.csv")) == 2

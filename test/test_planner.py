@@ -129,3 +129,22 @@ def test_non_finite_observation_is_rejected():
     obs = observation([0.0, float("nan"), 0.0, 2.5])
     with pytest.raises(InvalidObservation, match="ego_history"):
         IannMppiPlanner(PlannerConfig(device="cpu")).plan(obs)
+
+
+def test_params_file_wildcard_section_merges_per_key(tmp_path):
+    from iann_mppi_ros.core.config import read_ros_params
+
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    planner: {dt: 0.2, horizon: 9}\n"
+                    "planner_node:\n  ros__parameters:\n    planner: {horizon: 12}\n")
+    assert read_ros_params(path, "planner_node") == {"planner": {"dt": 0.2, "horizon": 12}}
+
+
+def test_a_predictor_with_a_fixed_horizon_refuses_another_one():
+    from iann_mppi_ros.predictors import make_predictor
+
+    student = make_predictor("student")
+    assert student.prediction_horizon == 8
+    with pytest.raises(ValueError, match="prediction_horizon"):
+        IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6), student)
+    IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6))  # CV: any horizon

@@ -45,3 +45,31 @@ def test_read_node_config_builds_the_typed_config_or_names_the_key(ros_context) 
         assert err.value.key == "node.state_timeout_s"
     finally:
         node.destroy_node()
+
+
+def test_nodes_answer_help_without_starting(capsys) -> None:
+    from iann_mppi_ros.nodes import planner_node, predictor_node
+    from sim_node import node as sim
+
+    for main, name in ((planner_node.main, "planner_node"), (predictor_node.main,
+                                                            "predictor_node"),
+                       (sim.main, "sim_node")):
+        assert main(["--help"]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: {name} [--ros-args --params-file FILE")
+
+
+def test_planner_node_on_a_missing_gpu_exits_2_naming_the_device(ros_domain) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present: device cuda is valid here")
+    script = Path(sys.executable).parent / "planner_node"
+    done = subprocess.run([str(script), "--ros-args", "-p", "planner.device:=cuda", "-p",
+                           "predictor.model:=cv"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "planner.device" in done.stderr + done.stdout

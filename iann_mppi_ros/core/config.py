@@ -124,7 +124,7 @@ def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for name, value in nested.items():
         key = f"{prefix}.{name}" if prefix else name
-        if isinstance(value, Mapping):
+        if isinstance(value, Mapping) and value:
             flat.update(flatten(value, key))
         else:
             flat[key] = value
@@ -148,11 +148,13 @@ def read_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
             body = document[section]
             if not isinstance(body, Mapping) or "ros__parameters" not in body:
                 raise ConfigError(section, "expected a 'ros__parameters' mapping")
-            merged.update(body["ros__parameters"] or {})
+            # Per key, as ROS does with its dotted parameter names: a node section that sets
+            # planner.horizon keeps the wildcard's planner.dt.
+            merged.update(flatten(body["ros__parameters"] or {}))
             found = True
     if not found:
         raise ConfigError(node_name, f"no section for node '{node_name}' in {path}")
-    return merged
+    return unflatten(merged)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

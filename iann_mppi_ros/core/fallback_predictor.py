@@ -29,6 +29,11 @@ class FallbackPredictor:
         self._last_ok = True
 
     @property
+    def prediction_horizon(self) -> int | None:
+        """The primary's fixed horizon, if it has one."""
+        return getattr(self.primary, "prediction_horizon", None)
+
+    @property
     def name(self) -> str:
         if self._last_ok:
             return self.primary.name

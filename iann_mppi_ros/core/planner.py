@@ -74,6 +74,11 @@ class IannMppiPlanner:
         self.device = resolve_device(config.device)
         self.dtype = torch.float32
         self.predictor: Predictor = predictor or ConstantVelocityPredictor()
+        fixed = getattr(self.predictor, "prediction_horizon", None)
+        if fixed is not None and fixed != config.prediction_horizon:
+            raise ValueError(
+                f"predictor '{self.predictor.name}' predicts {fixed} steps but "
+                f"prediction_horizon is {config.prediction_horizon}")
         self.objective = MergeObjective(config.cost)
         self.spline_prior = SplinePrior(config)
         self.lower = torch.tensor([config.steering_min, config.accel_min], device=self.device,
@@ -213,9 +218,15 @@ class IannMppiPlanner:
             total_cost = float(total[0])
         else:  # weighted average of the samples' terms (no extra predictor or cost call)
             terms = sample_terms
-            breakdown = {name: float(update.weights @ value) for name, value in terms.items()}
-            plan_cost = float(update.weights @ planning_cost(terms))
-            total_cost = float(update.weights @ costs)
+            # Zero-weight samples may have infinite costs: leave them out of the average.
+            weighted = update.weights > 0
+
+            def average(values: torch.Tensor) -> float:
+                return float(update.weights[weighted] @ values[weighted])
+
+            breakdown = {name: average(value) for name, value in terms.items()}
+            plan_cost = average(planning_cost(terms))
+            total_cost = average(costs)
 
         self.mean = BiasedMppi.shift(mean)
         command = mean[0].tolist()

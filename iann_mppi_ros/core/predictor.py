@@ -42,7 +42,11 @@ class PredictionContext:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``."""
+    """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``.
+
+    A model that can only predict one horizon exposes it as ``prediction_horizon`` (an int);
+    the planner then refuses a configuration with another ``H_pred`` at construction.
+    """
 
     name: str
     interactive: bool
@@ -58,12 +62,16 @@ class ConstantVelocityPredictor:
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]
-        now = context.vehicle_history[:, -1]  # [N, 4]
-        t = context.dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)
-        x = now[:, None, X] + now[:, None, V] * torch.cos(now[:, None, PSI]) * t
-        y = now[:, None, Y] + now[:, None, V] * torch.sin(now[:, None, PSI]) * t
-        psi = now[:, None, PSI].expand_as(x)
-        v = now[:, None, V].expand_as(x)
-        futures = torch.stack([x, y, psi, v], -1)  # [N, H_pred, 4]
+        futures = constant_velocity(context.vehicle_history[:, -1], horizon, context.dt)
         # The same future for every candidate: a broadcast view, no K copies.
         return futures.unsqueeze(0).expand(k, -1, -1, -1)
+
+
+def constant_velocity(now: torch.Tensor, horizon: int, dt: float) -> torch.Tensor:
+    """``now [..., 4]`` extrapolated at constant speed and heading: ``[..., horizon, 4]``."""
+    t = dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)
+    x = now[..., X, None] + (now[..., V] * torch.cos(now[..., PSI]))[..., None] * t
+    y = now[..., Y, None] + (now[..., V] * torch.sin(now[..., PSI]))[..., None] * t
+    psi = now[..., PSI, None].expand_as(x)
+    v = now[..., V, None].expand_as(x)
+    return torch.stack([x, y, psi, v], -1)

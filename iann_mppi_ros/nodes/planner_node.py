@@ -84,8 +84,9 @@ class NodeSettings:
         check(self.marker_samples >= 0, "marker_samples",
               f"must be >= 0, got {self.marker_samples}")
         check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
-        check(self.history_steps >= 1, "history_steps",
-              f"must be >= 1, got {self.history_steps}")
+        check(self.history_steps >= 2, "history_steps",
+              f"must be >= 2 (the neural encoders need one displacement), got "
+              f"{self.history_steps}")
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check(self.torch_threads >= 0, "torch_threads",
               f"must be >= 0, got {self.torch_threads}")
@@ -132,18 +133,23 @@ class PlannerNode(Node):
             self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
             self._service: ServicePredictor | None = None
             primary = self._make_predictor()
+            cfg = self.config
+            planner_cfg = cfg.planner
+            if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
+                # One PredictBatch per step; predictor_node predicts for the executed plan.
+                planner_cfg = dataclasses.replace(planner_cfg, report_predictions=False)
+            self.predictor = FallbackPredictor(primary)
+            try:
+                self.planner = IannMppiPlanner(planner_cfg, self.predictor)
+            except RuntimeError as err:  # e.g. device 'cuda' without a GPU
+                raise ConfigError("planner.device", str(err)) from None
+            except ValueError as err:  # e.g. a predictor that cannot serve this horizon
+                raise ConfigError("planner.prediction_horizon", str(err)) from None
         except ConfigError:
             self.destroy_node()
             raise
-        cfg = self.config
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
-        planner_cfg = cfg.planner
-        if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
-            # One PredictBatch per step; predictor_node predicts for the executed plan itself.
-            planner_cfg = dataclasses.replace(planner_cfg, report_predictions=False)
-        self.predictor = FallbackPredictor(primary)
-        self.planner = IannMppiPlanner(planner_cfg, self.predictor)
         self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
                                            cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
@@ -164,8 +170,10 @@ class PlannerNode(Node):
         self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, "planner_diagnostics",
                                                      reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
-        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable)
+        # The road first: the executor serves ready subscriptions in creation order, and a new
+        # episode's RoadGeometry (its reference speed) must be in before its step 0 is planned.
         self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched)
+        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable)
         self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
             self.create_timer(planner_cfg.dt, self._on_realtime_tick)

@@ -93,10 +93,12 @@ class PredictorNodeConfig:
         for key in ("dt", "ego_length", "ego_width"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
-        for key in ("history_steps", "prediction_horizon", "observations_kept",
-                    "max_candidates", "max_horizon"):
+        for key in ("prediction_horizon", "observations_kept", "max_candidates", "max_horizon"):
             value = getattr(self, key)
             check(value >= 1, key, f"must be >= 1, got {value}")
+        check(self.history_steps >= 2, "history_steps",
+              f"must be >= 2 (the neural encoders need one displacement), got "
+              f"{self.history_steps}")
         check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
         check(self.history_wait_s >= 0.0, "history_wait_s",
               f"must be >= 0, got {self.history_wait_s}")
@@ -269,6 +271,9 @@ class PredictorNode(Node):
 
     def _observation(self, step: int, wait_s: float) -> Observation | None:
         deadline = time.monotonic() + wait_s
+        # Take what is queued first: a new episode's state for this step may be waiting, and
+        # the previous episode's observation under the same step number must not answer.
+        self._take_inputs()
         while step not in self._observations:
             self._take_inputs()
             if step in self._observations:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.bicycle_model import PSI, V, Y
 
 POSITION_SCALE = 10.0  # [m] relative positions between agents
 STEP_SCALE = 1.0  # [m] displacement per dt (0.75 m at 2.5 m/s, dt = 0.3 s)
@@ -34,16 +34,6 @@ def motion_features(states: torch.Tensor, lane_y: torch.Tensor,
         (later[..., V] / SPEED_SCALE)[..., None],
         offset[..., None],
     ], -1)
-
-
-def constant_velocity(now: torch.Tensor, horizon: int, dt: float) -> torch.Tensor:
-    """``now [..., 4]`` extrapolated at constant speed and heading: ``[..., horizon, 4]``."""
-    t = dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)
-    x = now[..., X, None] + (now[..., V] * torch.cos(now[..., PSI]))[..., None] * t
-    y = now[..., Y, None] + (now[..., V] * torch.sin(now[..., PSI]))[..., None] * t
-    psi = now[..., PSI, None].expand_as(x)
-    v = now[..., V, None].expand_as(x)
-    return torch.stack([x, y, psi, v], -1)
 
 
 def relative_kinematics(query: torch.Tensor, others: torch.Tensor) -> torch.Tensor:

@@ -27,12 +27,11 @@ import torch
 from torch import nn
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.predictor import PredictionContext
+from iann_mppi_ros.core.predictor import PredictionContext, constant_velocity
 from iann_mppi_ros.predictors.features import (
     HEADING_SCALE,
     POSITION_SCALE,
     SPEED_SCALE,
-    constant_velocity,
     relative_kinematics,
 )
 from iann_mppi_ros.predictors.sgan import (
@@ -165,6 +164,11 @@ class StudentPredictor:
         self._net = ModuleOnDevice(net)
         self._cached: tuple[PredictionContext, torch.device, StudentEncoding,
                             torch.Tensor] | None = None
+
+    @property
+    def prediction_horizon(self) -> int:
+        """The one horizon this network predicts (planners check it at construction)."""
+        return self.net.config.horizon
 
     @property
     def net(self) -> StudentNet:

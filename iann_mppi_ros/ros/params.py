@@ -73,6 +73,16 @@ def run_node(
     ``finished`` it keeps spinning ``flush_s`` so reliable subscribers get the last messages.
     A node may set ``exit_code`` to report a failure discovered while running.
     """
+    argv = list(sys.argv[1:] if args is None else args)
+    own = argv[: argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if "-h" in own or "--help" in own:
+        module = sys.modules.get(getattr(make_node, "__module__", ""))
+        print(f"usage: {name} [--ros-args --params-file FILE [-p KEY:=VALUE ...]]\n\n"
+              f"{(module.__doc__ or '').strip() if module else ''}\n\n"
+              f"Parameters: params/ holds the shipped file with every key and its meaning; an "
+              f"unknown key or a wrong type stops the node with exit code "
+              f"{EXIT_INVALID_PARAMS}.")
+        return EXIT_OK
     try:
         rclpy.init(args=args)
     except Exception as err:  # noqa: BLE001 - e.g. a params file rclpy itself cannot parse

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import math
 import os
 import shlex
@@ -417,6 +418,29 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
     return tasks
 
 
+def config_fingerprint(tasks: list[EpisodeTask]) -> str:
+    """Hash of what decides an episode besides its cell and seed: the planner configuration
+    (the spline-prior switch is part of the cell) and the simulator params file."""
+    if not tasks:
+        return ""
+    planner = {**tasks[0].planner, "sampling": {
+        k: v for k, v in tasks[0].planner["sampling"].items() if k != "use_spline_prior"}}
+    text = yaml.safe_dump(planner, sort_keys=True) + Path(tasks[0].sim_params).read_text()
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _check_same_configuration(config_path: Path, fingerprint: str, csv_path: Path) -> None:
+    """Resuming must not mix episodes of two configurations in one table."""
+    if not csv_path.exists() or not config_path.exists():
+        return
+    previous = (yaml.safe_load(config_path.read_text()) or {}).get("fingerprint")
+    if previous and previous != fingerprint:
+        raise SystemExit(
+            f"iann-mppi eval: {csv_path} holds episodes of another configuration "
+            f"(fingerprint {previous}, now {fingerprint}: planner overrides, params files or "
+            f"the simulator changed); use a new --out folder")
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -426,6 +450,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"iann-mppi eval: {err}") from None
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "episodes.csv"
+    fingerprint = config_fingerprint(tasks)
+    _check_same_configuration(args.out / "config.yaml", fingerprint, csv_path)
     done = {row_key(r) for r in read_rows(csv_path)}
     todo = [t for t in tasks if t.key not in done]
     print(f"iann-mppi eval: {len(tasks)} episodes in the grid, {len(tasks) - len(todo)} "
@@ -436,6 +462,7 @@ def run(args: argparse.Namespace) -> int:
         "command": command,
         "git_revision": revision,
         "machine": cpu_model(),
+        "fingerprint": fingerprint,
         "planner": tasks[0].planner if tasks else {},
         "sim_params": tasks[0].sim_params if tasks else "",
     }, sort_keys=False))

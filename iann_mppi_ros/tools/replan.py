@@ -79,9 +79,10 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
 
     bag = open_bag(bag_path)
-    states = list(bag.messages(topics=[STATE_TOPIC]))
-    roads = list(bag.messages(topics=[ROAD_TOPIC]))
-    if not states or not roads:
+    # Both topics in recorded order: each episode's road precedes its first state.
+    inputs = list(bag.messages(topics=[STATE_TOPIC, ROAD_TOPIC]))
+    states = [m for m in inputs if m.topic == STATE_TOPIC]
+    if not states or len(states) == len(inputs):
         raise BagError(f"{bag_path} needs {STATE_TOPIC} and {ROAD_TOPIC} messages to re-plan")
     output = Path(output)
     stack = Stack(log_dir=output.parent / f"{output.name}_logs", fastdds_profile=fastdds_profile())
@@ -91,6 +92,7 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     answered: dict[int, Any] = {}
+    total_answered = 0
     recording = None
     try:
         node = Node("bag_replan", context=context)
@@ -120,23 +122,33 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
                            and road_pub.get_subscription_count() > 0, 60.0)
         if not ready or not recording.wait_for_topics(["/control_command"], timeout_s=30.0):
             raise RuntimeError("planner_node did not come up:\n" + planner.log_tail())
-        road_pub.publish(roads[-1].data)
         missing = []
-        for raw in states:
+        total_answered = 0
+        previous_step = -1
+        for raw in inputs:
+            if raw.topic == ROAD_TOPIC:
+                road_pub.publish(raw.data)
+                continue
             step = int(deserialize_message(raw.data, TrafficState).step)
+            if step <= previous_step:  # a new episode starts: its steps count again from 0
+                total_answered += len(answered)
+                answered.clear()
+            previous_step = step
             state_pub.publish(raw.data)
             if not spin_until(lambda s=step: s in answered, timeout_s):
                 missing.append(step)
                 if planner.returncode is not None:
                     break
+        total_answered += len(answered)
         # Let the recorder take the last answers before it stops.
-        spin_until(lambda: recording.message_count >= 2 * len(answered), 2.0)
+        spin_until(lambda: recording.message_count >= 2 * total_answered, 2.0)
     finally:
         if recording is not None:
             recording.stop()
         codes = stack.stop_all()
         context.try_shutdown()
-    return ReplanResult(output, len(states), len(answered), missing, codes.get("planner_node"))
+    return ReplanResult(output, len(states), total_answered, missing,
+                        codes.get("planner_node"))
 
 
 def run(args: argparse.Namespace) -> int:
