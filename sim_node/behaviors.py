@@ -37,8 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.bicycle_model import PSI, V, X
 from iann_mppi_ros.core.idm import IdmParams, idm_acceleration
+from iann_mppi_ros.core.yield_zones import yield_zone_masks
 from sim_node.config import BehaviorConfig, ZoneConfig
 
 
@@ -58,23 +59,8 @@ def yield_zones(
     zones: ZoneConfig,
 ) -> YieldZones:
     """Which vehicles (rows of ``vehicle_states [N, 4]``) have the ego in which zone."""
-    ahead = ego_state[X] - vehicle_states[:, X]
-    lateral = ego_state[Y] - vehicle_states[:, Y]
-    half_lane = 0.5 * lane_width
-    in_own_corridor = np.abs(lateral) < half_lane
-    forced = in_own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
-
-    in_adjacent_corridor = (np.abs(lateral) >= half_lane) & (np.abs(lateral) < 3.0 * half_lane)
-    beside_or_ahead = (ahead >= -zones.probabilistic_behind_fraction * vehicle_lengths) & (
-        ahead <= zones.probabilistic_ahead
-    )
-    # Lateral speed toward i's lane centre: positive when the ego closes in on it.
-    speed_toward = -np.sign(lateral) * ego_state[V] * np.sin(ego_state[PSI])
-    distance_to_line = np.abs(lateral) - half_lane
-    merging = (speed_toward > zones.lateral_speed_threshold) | (
-        distance_to_line < zones.boundary_margin
-    )
-    probabilistic = in_adjacent_corridor & beside_or_ahead & merging
+    forced, probabilistic = yield_zone_masks(ego_state, vehicle_states, vehicle_lengths,
+                                             lane_width, zones)
     return YieldZones(forced=forced, probabilistic=probabilistic)
 
 

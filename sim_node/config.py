@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from iann_mppi_ros.core.config import build_config, check, read_ros_params
 from iann_mppi_ros.core.idm import IdmParams
+from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
@@ -106,23 +107,8 @@ class RandomizationConfig:
             check(value >= 0.0, key, f"must be >= 0, got {value}")
 
 
-@dataclass(frozen=True)
-class ZoneConfig:
-    """Yield-zone geometry shared by all behaviors (see ``sim_node.behaviors``)."""
-
-    forced_range: float = 30.0  # ego at most this far ahead of the vehicle [m]
-    probabilistic_ahead: float = 12.0  # x_ego - x_i <= this [m]
-    probabilistic_behind_fraction: float = 0.5  # x_ego - x_i >= -fraction * L_i [-]
-    lateral_speed_threshold: float = 0.05  # "moving toward the lane" [m/s]
-    boundary_margin: float = 0.5  # or ego centre this close to the shared lane line [m]
-
-    def __post_init__(self) -> None:
-        for key in ("forced_range", "probabilistic_ahead"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
-        for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
-            value = getattr(self, key)
-            check(value >= 0.0, key, f"must be >= 0, got {value}")
+# The zone thresholds live in the core, shared with the IDM predictor.
+ZoneConfig = YieldZoneGeometry
 
 
 @dataclass(frozen=True)

@@ -154,3 +154,22 @@ def test_yield_frequency_matches_p_yield() -> None:
     frequency = hits / steps
     sigma = math.sqrt(p * (1 - p) / steps)
     assert abs(frequency - p) < 4 * sigma
+
+
+def test_idm_predictor_and_simulator_use_the_same_zones() -> None:
+    import torch
+
+    from iann_mppi_ros.predictors.idm_predictor import yielding_mask
+
+    rng = np.random.default_rng(5)
+    egos = np.column_stack([rng.uniform(-15, 35, 300), rng.uniform(-1, 5, 300),
+                            rng.uniform(-0.2, 0.2, 300), rng.uniform(0, 4, 300)])
+    vehicles = np.column_stack([rng.uniform(-10, 30, 6), np.full(6, 4.0), np.zeros(6),
+                                rng.uniform(1, 3, 6)])
+    lengths = np.full(6, 4.5)
+    sim = np.stack([(lambda z: z.forced | z.probabilistic)(
+        yield_zones(e, vehicles, lengths, LANE_WIDTH, ZONES)) for e in egos])
+    predicted = yielding_mask(torch.from_numpy(egos), torch.from_numpy(vehicles)[None].expand(
+        300, -1, -1), torch.from_numpy(lengths), LANE_WIDTH, ZONES).numpy()
+    np.testing.assert_array_equal(sim, predicted)
+    assert 0 < sim.sum() < sim.size  # both outcomes occur

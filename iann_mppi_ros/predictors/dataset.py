@@ -26,7 +26,7 @@ import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.observation import RoadGeometry
-from iann_mppi_ros.predictors.idm_predictor import YieldZoneGeometry
+from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
 BEHAVIOR_IDS = {"probabilistic": 0, "uncooperative": 1, "cooperative": 2, "unknown": 3}
 

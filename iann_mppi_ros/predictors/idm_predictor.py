@@ -17,26 +17,13 @@ not observable; by default it is inverted from each vehicle's last observed acce
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, idm_desired_gap
 from iann_mppi_ros.core.predictor import PredictionContext
-
-
-@dataclass(frozen=True)
-class YieldZoneGeometry:
-    """The simulator's yield zones (defaults = ``sim_node.config.ZoneConfig``; see
-    ``sim_node.behaviors``). Kept here, not imported, because predictors must not depend on
-    the simulator: a predictor is also used against real traffic."""
-
-    forced_range: float = 30.0
-    probabilistic_ahead: float = 12.0
-    probabilistic_behind_fraction: float = 0.5
-    lateral_speed_threshold: float = 0.05
-    boundary_margin: float = 0.5
+from iann_mppi_ros.core.yield_zones import YieldZoneGeometry, yield_zone_masks
 
 
 def yielding_mask(
@@ -45,18 +32,8 @@ def yielding_mask(
 ) -> torch.Tensor:
     """``[K, N]``: the ego ``[K, 4]`` is in vehicle i's forced or probabilistic zone
     (``vehicles [K, N, 4]``, ``lengths [N]``). A vehicle that always yields yields there."""
-    ahead = ego[:, None, X] - vehicles[..., X]
-    lateral = ego[:, None, Y] - vehicles[..., Y]
-    half_lane = 0.5 * lane_width
-    own_corridor = lateral.abs() < half_lane
-    forced = own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
-    adjacent = ~own_corridor & (lateral.abs() < 3.0 * half_lane)
-    beside = (ahead >= -zones.probabilistic_behind_fraction * lengths) & (
-        ahead <= zones.probabilistic_ahead)
-    speed_toward = -torch.sign(lateral) * (ego[:, None, V] * torch.sin(ego[:, None, PSI]))
-    merging = (speed_toward > zones.lateral_speed_threshold) | (
-        lateral.abs() - half_lane < zones.boundary_margin)
-    return forced | (adjacent & beside & merging)
+    forced, probabilistic = yield_zone_masks(ego, vehicles, lengths, lane_width, zones)
+    return forced | probabilistic
 
 
 class IdmPredictor:

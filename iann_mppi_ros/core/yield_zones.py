@@ -1,0 +1,60 @@
+"""Yield-zone geometry: where a surrounding driver has to (forced) or may (probabilistic) give
+way to the ego. One definition for the simulator's drivers (``sim_node.behaviors``, which adds
+the per-step yield decision and draws the ASCII sketch) and the IDM predictor, which assumes
+drivers always yield inside either zone. Numpy or torch, broadcast over leading dims.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from iann_mppi_ros.core.array_namespace import namespace
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.config import check
+
+
+@dataclass(frozen=True)
+class YieldZoneGeometry:
+    """Zone thresholds (the ``scenario.zones`` parameters of the simulator)."""
+
+    forced_range: float = 30.0  # ego at most this far ahead of the vehicle [m]
+    probabilistic_ahead: float = 12.0  # x_ego - x_i <= this [m]
+    probabilistic_behind_fraction: float = 0.5  # x_ego - x_i >= -fraction * L_i [-]
+    lateral_speed_threshold: float = 0.05  # "moving toward the lane" [m/s]
+    boundary_margin: float = 0.5  # or ego centre this close to the shared lane line [m]
+
+    def __post_init__(self) -> None:
+        for key in ("forced_range", "probabilistic_ahead"):
+            value = getattr(self, key)
+            check(value > 0.0, key, f"must be > 0, got {value}")
+        for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
+            value = getattr(self, key)
+            check(value >= 0.0, key, f"must be >= 0, got {value}")
+
+
+def yield_zone_masks(
+    ego: Any, vehicles: Any, lengths: Any, lane_width: float, zones: YieldZoneGeometry,
+) -> tuple[Any, Any]:
+    """``(forced, probabilistic)`` masks ``[..., N]`` for the ego ``[..., 4]`` and vehicles
+    ``[..., N, 4]`` of lengths ``[N]``.
+
+    Forced: the ego's centre is in vehicle i's lane corridor and ahead of i within
+    ``forced_range``. Probabilistic: the ego's centre is in an adjacent corridor, beside or just
+    ahead of i, and moving toward i's lane (or already within ``boundary_margin`` of the line).
+    """
+    xp = namespace(ego, vehicles)
+    ahead = ego[..., None, X] - vehicles[..., X]
+    lateral = ego[..., None, Y] - vehicles[..., Y]
+    distance = abs(lateral)
+    half_lane = 0.5 * lane_width
+    own_corridor = distance < half_lane
+    forced = own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
+    adjacent = (distance >= half_lane) & (distance < 3.0 * half_lane)
+    beside_or_ahead = (ahead >= -zones.probabilistic_behind_fraction * lengths) & (
+        ahead <= zones.probabilistic_ahead)
+    # Lateral speed toward i's lane centre: positive when the ego closes in on it.
+    speed_toward = -xp.sign(lateral) * (ego[..., None, V] * xp.sin(ego[..., None, PSI]))
+    merging = (speed_toward > zones.lateral_speed_threshold) | (
+        distance - half_lane < zones.boundary_margin)
+    return forced, adjacent & beside_or_ahead & merging
