@@ -161,6 +161,7 @@ class PlannerNode(Node):
         self._fresh: tuple[int, Time] | None = None  # realtime: accepted, not yet planned
         self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
         self._last_step = 0
+        self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -220,7 +221,11 @@ class PlannerNode(Node):
             self._reject(step, err.reason)
             return
         if new_episode:
-            self.planner.reset()
+            # Episode e is reseeded with planner.seed + e: sim_node runs episode e with its
+            # seed + e, and the headless tools reset the planner with the episode seed, so with
+            # equal seeds (both 0 by default) a ROS run reproduces the headless episodes.
+            self.episodes_started += 1
+            self.planner.reset(self.config.planner.seed + self.episodes_started)
             self.get_logger().info(f"step {step} after {self._last_step}: new episode")
         self._last_step = step
         if self.config.node.mode == "realtime":
