@@ -119,6 +119,18 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return nested
 
 
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """Command-line ``KEY=VALUE`` items -> ``{KEY: value}``, values read as YAML (so ``3`` is
+    an int, ``0.5`` a float, ``true`` a bool, ``[1, 2]`` a list)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(item, "expected KEY=VALUE")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
 def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """Inverse of :func:`unflatten` (used to declare ROS parameters from a config)."""
     flat: dict[str, Any] = {}

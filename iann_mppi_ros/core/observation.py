@@ -6,6 +6,7 @@ The simulator produces it headlessly; the nodes assemble it from ``TrafficState`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,8 +78,10 @@ class Observation:
         return self.vehicle_history[:, -1]
 
 
-def padded_history(states: list[np.ndarray], length: int, dt: float) -> np.ndarray:
-    """The last ``length`` of ``states`` (each ``[..., 4]``) stacked oldest first.
+def padded_history(states: Sequence[np.ndarray] | np.ndarray, length: int,
+                   dt: float) -> np.ndarray:
+    """The last ``length`` of ``states`` (each ``[..., 4]``; a list, or an array whose first
+    axis is time) stacked oldest first.
 
     While fewer than ``length`` states exist, the missing older rows extrapolate the first state
     backwards at its own speed and heading. The simulator's observation and the nodes' message

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.observation import RoadGeometry, padded_history
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
 BEHAVIOR_IDS = {"probabilistic": 0, "uncooperative": 1, "cooperative": 2, "unknown": 3}
@@ -154,19 +154,6 @@ def _padded_track(states: np.ndarray, dt: float) -> tuple[np.ndarray, int]:
     return out, first
 
 
-def _history_rows(track: np.ndarray, t: int, length: int, dt: float) -> np.ndarray:
-    """Rows ``t-length+1 .. t`` of ``track``; before row 0 extrapolated backwards."""
-    start = t - length + 1
-    if start >= 0:
-        return track[start:t + 1]
-    first = track[0]
-    lags = dt * np.arange(-start, 0, -1)
-    pad = np.repeat(first[None], -start, 0)
-    pad[:, X] -= lags * first[V] * np.cos(first[PSI])
-    pad[:, Y] -= lags * first[V] * np.sin(first[PSI])
-    return np.concatenate([pad, track[:t + 1]], 0)
-
-
 def interaction_flags(ego: np.ndarray, vehicles: np.ndarray, lengths: np.ndarray,
                       lane_width: float, zones: YieldZoneGeometry) -> np.ndarray:
     """``[N]``: at some row of ``ego [S, 4]`` / ``vehicles [N, S, 4]`` the ego is in or next
@@ -224,11 +211,11 @@ def build_windows(
             sizes = np.zeros((max_vehicles, 2))
             flags = np.zeros(max_vehicles, dtype=bool)
             for slot, m in enumerate(chosen):
-                veh_hist[slot] = _history_rows(padded[:, m], t, history, dt)
+                veh_hist[slot] = padded_history(padded[: t + 1, m], history, dt)
                 veh_fut[slot] = future[:, m]
             mask[:n] = True
             sizes[:n] = episode.vehicle_sizes[chosen]
-            ego_hist = _history_rows(episode.ego_states, t, history, dt)
+            ego_hist = padded_history(episode.ego_states[: t + 1], history, dt)
             ego_fut = episode.ego_states[t + 1:t + horizon + 1]
             ego_path = np.concatenate([ego_hist[-1:], ego_fut], 0)
             veh_path = np.concatenate([veh_hist[:n, -1:], veh_fut[:n]], 1)

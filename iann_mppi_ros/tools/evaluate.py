@@ -36,7 +36,13 @@ from typing import Any
 
 import yaml
 
-from iann_mppi_ros.core.config import ConfigError, build_config, config_to_dict
+from iann_mppi_ros.core.config import (
+    ConfigError,
+    build_config,
+    config_to_dict,
+    parse_assignments,
+    unflatten,
+)
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
 from iann_mppi_ros.tools.paths import default_params
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
@@ -377,17 +383,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``planner.a.b=VALUE`` items -> nested dict for the planner config (YAML values)."""
-    nested: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.startswith("planner."):
-            raise ConfigError(key or item, "overrides look like planner.KEY=VALUE")
-        parts = key.split(".")[1:]
-        node = nested
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = yaml.safe_load(value)
-    return nested
+    flat = parse_assignments(items)
+    for key in flat:
+        if not key.startswith("planner."):
+            raise ConfigError(key, "overrides look like planner.KEY=VALUE")
+    return unflatten({key.removeprefix("planner."): value for key, value in flat.items()})
 
 
 def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:

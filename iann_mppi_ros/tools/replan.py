@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from iann_mppi_ros.bag.metadata import BagError
+from iann_mppi_ros.core.config import ConfigError, parse_assignments
 
 STATE_TOPIC = "/traffic_state"
 ROAD_TOPIC = "/road_geometry"
@@ -48,18 +49,6 @@ def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=10.0,
                    help="seconds to wait for each step's command")
     p.set_defaults(func=run)
-
-
-def _overrides(items: list[str]) -> dict[str, Any]:
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"iann-mppi bag replan: --set expects KEY=VALUE, got '{item}'")
-        out[key] = yaml.safe_load(value)
-    return out
 
 
 def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
@@ -153,9 +142,9 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
 
 def run(args: argparse.Namespace) -> int:
     try:
-        result = replan(args.bag, args.output, args.planner_params, _overrides(args.set),
-                        args.timeout)
-    except (BagError, RuntimeError) as err:
+        result = replan(args.bag, args.output, args.planner_params,
+                        parse_assignments(args.set), args.timeout)
+    except (BagError, ConfigError, RuntimeError) as err:
         print(f"iann-mppi bag replan: {err}")
         return 1
     print(f"re-planned {result.answered} of {result.states} recorded steps into "

@@ -24,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from iann_mppi_ros.core.config import unflatten
 from iann_mppi_ros.tools.paths import default_params
 
 # Fast DDS: 7400 + 250 * domain must stay below 65535 (ids 0..232); 0 is everyone's default.
@@ -115,7 +116,7 @@ class Stack:
         if overrides:
             override_file = self.log_dir / f"{script}.overrides.yaml"
             override_file.write_text(yaml.safe_dump(
-                {node_name: {"ros__parameters": _nest(overrides)}}, sort_keys=False))
+                {node_name: {"ros__parameters": unflatten(overrides)}}, sort_keys=False))
             command += ["--params-file", str(override_file)]
         log_path = self.log_dir / f"{script}.log"
         log = log_path.open("w")
@@ -160,18 +161,6 @@ class Stack:
             if node.process.poll() is None:
                 node.process.send_signal(signal.SIGINT)
         return {node.name: self.stop(node, grace_s, interrupted=True) for node in self.processes}
-
-
-def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
-    """``{"a.b": 1}`` -> ``{"a": {"b": 1}}`` for the overrides file (dotted keys allowed)."""
-    nested: dict[str, Any] = {}
-    for key, value in flat.items():
-        node = nested
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return nested
 
 
 def shipped_params(script: str) -> Path:
