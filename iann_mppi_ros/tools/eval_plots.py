@@ -16,7 +16,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from iann_mppi_ros.tools.evaluate import BEHAVIORS, EpisodeTask, summarize_cells  # noqa: E402
+from iann_mppi_ros.tools.evaluate import (  # noqa: E402
+    BEHAVIORS,
+    EpisodeTask,
+    simulate_episode,
+    summarize_cells,
+)
 
 
 def draw_all(rows: list[dict[str, Any]], tasks: list[EpisodeTask], out: Path) -> list[Path]:
@@ -69,18 +74,7 @@ def merge_time_distributions(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def _simulate(task: EpisodeTask):
-    from iann_mppi_ros.core.config import build_config
-    from iann_mppi_ros.core.planner import IannMppiPlanner
-    from iann_mppi_ros.core.planner_config import PlannerConfig
-    from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.tools.closed_loop import run_episode
-    from sim_node.config import load_sim_node_config
-    from sim_node.world import TrafficWorld
-
-    planner = IannMppiPlanner(build_config(PlannerConfig, task.planner, prefix="planner"),
-                              make_predictor(task.predictor))
-    world = TrafficWorld(load_sim_node_config(task.sim_params).scenario)
-    return run_episode(world, planner, task.seed, task.behavior).log
+    return simulate_episode(task).log
 
 
 def example_episodes(rows: list[dict[str, Any]], tasks: list[EpisodeTask],

@@ -112,20 +112,15 @@ def _onoff(flag: bool) -> str:
 _WORKER_CACHE: dict[Any, Any] = {}
 
 
-def run_task(task: EpisodeTask) -> dict[str, Any]:
-    """Run one episode (in whatever process) and return its CSV row."""
-    import torch
-
+def simulate_episode(task: EpisodeTask):
+    """Run ``task``'s episode with this process's cached planner and world: an
+    ``EpisodeResult``. Deterministic: the planner and the world are reset from the seed."""
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.closed_loop import run_episode
     from sim_node.config import load_sim_node_config
     from sim_node.world import TrafficWorld
 
-    if not _WORKER_CACHE.get("threads_set"):
-        # Episodes run in parallel processes: one intra-op thread each avoids oversubscription.
-        torch.set_num_threads(1)
-        _WORKER_CACHE["threads_set"] = True
     planner_key = ("planner", task.predictor, repr(sorted(_flat_items(task.planner))))
     if planner_key not in _WORKER_CACHE:
         config = build_config(PlannerConfig, task.planner, prefix="planner")
@@ -133,9 +128,20 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     world_key = ("world", task.sim_params)
     if world_key not in _WORKER_CACHE:
         _WORKER_CACHE[world_key] = TrafficWorld(load_sim_node_config(task.sim_params).scenario)
-    planner, world = _WORKER_CACHE[planner_key], _WORKER_CACHE[world_key]
+    return run_episode(_WORKER_CACHE[world_key], _WORKER_CACHE[planner_key], task.seed,
+                       task.behavior)
+
+
+def run_task(task: EpisodeTask) -> dict[str, Any]:
+    """Run one episode (in whatever process) and return its CSV row."""
+    import torch
+
+    if not _WORKER_CACHE.get("threads_set"):
+        # Episodes run in parallel processes: one intra-op thread each avoids oversubscription.
+        torch.set_num_threads(1)
+        _WORKER_CACHE["threads_set"] = True
     start = time.perf_counter()
-    episode = run_episode(world, planner, task.seed, task.behavior)
+    episode = simulate_episode(task)
     m = episode.metrics
     return {
         "seed": task.seed, "behavior": task.behavior, "predictor": task.predictor,
