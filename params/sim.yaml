@@ -15,6 +15,8 @@ sim_node:
                               # lockstep, a control_command publisher), then start anyway
     min_subscribers: 1        # start as soon as this many traffic_state subscribers are matched
                               # (the demo sets 3: planner, predictor, bag recorder)
+    peers_settle_s: 0.5       # then wait this long, so a bag recorder is subscribed to every
+                              # other topic too before step 0
     frame_id: map
     plot_dir: ""              # when set, a PNG of each finished episode is written there
     scenario:

@@ -230,6 +230,7 @@ class SimNodeConfig:
     realtime_factor: float = 1.0  # realtime mode: sim seconds per wall second
     wait_for_peers_s: float = 5.0  # start-up wait for a planner to connect (0 = start at once)
     min_subscribers: int = 1  # traffic_state subscribers to wait for (planner, predictor, bag)
+    peers_settle_s: float = 0.5  # then this long, so a recorder matches every other topic too
     frame_id: str = "map"
     plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
@@ -251,6 +252,8 @@ class SimNodeConfig:
             "wait_for_peers_s",
             f"must be >= 0, got {self.wait_for_peers_s}",
         )
+        check(self.peers_settle_s >= 0.0, "peers_settle_s",
+              f"must be >= 0, got {self.peers_settle_s}")
         check(
             self.min_subscribers >= 0,
             "min_subscribers",

@@ -18,7 +18,8 @@ Commands with non-finite values are rejected (counted, logged) and treated as mi
 commands for another step are ignored in lockstep (counted as stale).
 
 At start-up the node waits up to ``wait_for_peers_s`` until ``min_subscribers`` subscribers
-are matched on ``traffic_state`` (and, in lockstep, a ``control_command`` publisher) so step 0
+are matched on ``traffic_state`` (and, in lockstep, a ``control_command`` publisher), then
+``peers_settle_s`` more (a recorder's other subscriptions match a moment later), so step 0
 is not lost to DDS discovery. Episode ``e`` uses seed ``seed + e``; after ``num_episodes``
 episodes the node exits with status 0. With ``plot_dir`` set, each finished episode is also
 rendered to a PNG there (``sim_node.plot.render_episode`` of the exact episode log).
@@ -78,6 +79,7 @@ class SimNode(Node):
         self._clock_offset = 0.0  # /clock time at the start of the current episode
         self._started = False
         self._created = time.monotonic()
+        self._ready_since: float | None = None
         self._deadline = math.inf  # lockstep: wall time by which step k's command is due
         self._latest: tuple[float, float, float, int] | None = None  # realtime: (t, d, a, step)
 
@@ -230,7 +232,14 @@ class SimNode(Node):
             return
         now = time.monotonic()
         if not self._started:
-            if self._peers_ready() or now - self._created >= self.config.wait_for_peers_s:
+            # Once the peers are matched, wait peers_settle_s more: a bag recorder creates its
+            # subscriptions to all of this node's topics in one discovery pass, and the others
+            # (applied_command, episode_status, ...) may match a moment after traffic_state.
+            if self._ready_since is None and self._peers_ready():
+                self._ready_since = now
+            settled = (self._ready_since is not None
+                       and now - self._ready_since >= self.config.peers_settle_s)
+            if settled or now - self._created >= self.config.wait_for_peers_s:
                 self._started = True
                 self._start_episode()
                 if self.config.mode == "realtime":
