@@ -17,3 +17,4 @@ import torch
 def namespace(*arrays: Any) -> ModuleType:
     """``torch`` if any argument is a tensor, else ``numpy``."""
     return torch if any(isinstance(a, torch.Tensor) for a in arrays) else np
+

@@ -18,6 +18,7 @@ testable on a plain quadratic.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -57,25 +58,38 @@ class BiasedMppi:
         self.upper = upper
         self.temperature = temperature
         self.generator = generator
+        self._mode_index_cache: tuple = (None, None)
 
     def sample(self, modes: list[SamplingMode]) -> tuple[torch.Tensor, torch.Tensor]:
         """Draw every mode's samples: ``controls [K, H, D]`` clamped to bounds, ``mode [K]``.
 
         The first sample of each mode is its mean itself (noise-free), so the previous solution
-        and each spline reference are always among the candidates.
+        and each spline reference are always among the candidates. ``controls`` is a view of
+        ``[D, H, K]`` memory (sample axis innermost), the layout the rollout and J sweep fastest.
         """
-        means = torch.cat([m.mean.expand(m.count, -1, -1) for m in modes])
-        stds = torch.cat([m.std.expand(m.count, -1) for m in modes])  # [K, D]
-        noise = torch.randn(means.shape, generator=self.generator, device=means.device,
-                            dtype=means.dtype)
-        offsets = torch.tensor([0] + [m.count for m in modes], device=means.device).cumsum(0)
-        noise[offsets[:-1]] = 0.0
-        controls = means + noise * stds[:, None, :]
-        controls = torch.maximum(torch.minimum(controls, self.upper), self.lower)
-        mode_index = torch.repeat_interleave(
-            torch.arange(len(modes), device=means.device),
-            torch.tensor([m.count for m in modes], device=means.device))
-        return controls, mode_index
+        horizon, dims = modes[0].mean.shape
+        counts = tuple(m.count for m in modes)
+        ref = modes[0].mean
+        noise = torch.randn((dims, horizon, sum(counts)), generator=self.generator,
+                            device=ref.device, dtype=ref.dtype)
+        start = 0
+        for mode in modes:
+            block = noise[:, :, start:start + mode.count]  # [D, H, count]
+            mean = mode.mean.T[:, :, None]  # [D, H, 1]
+            block.mul_(mode.std[:, None, None]).add_(mean)
+            block[:, :, :1] = mean
+            start += mode.count
+        torch.clamp(noise, self.lower[:, None, None], self.upper[:, None, None], out=noise)
+        return noise.permute(2, 1, 0), self._mode_index(counts, ref.device)
+
+    def _mode_index(self, counts: tuple[int, ...], device: torch.device) -> torch.Tensor:
+        """``[K]`` mode of each sample (cached: the counts change only with the lanes)."""
+        key = (counts, device)
+        if self._mode_index_cache[0] != key:
+            index = torch.repeat_interleave(torch.arange(len(counts), device=device),
+                                            torch.tensor(counts, device=device))
+            self._mode_index_cache = (key, index)
+        return self._mode_index_cache[1]
 
     def update(
         self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
@@ -83,19 +97,18 @@ class BiasedMppi:
     ) -> MppiUpdate:
         """Weights ``exp(-(C - C_min)/lambda)`` normalized; weighted mean; diagnostics."""
         costs = torch.nan_to_num(costs, nan=float("inf"), posinf=float("inf"))
-        finite = torch.isfinite(costs)
-        if not bool(finite.any()):
+        best = int(torch.argmin(costs))
+        if not math.isfinite(float(costs[best])):
             raise FloatingPointError("every MPPI sample has a non-finite cost")
-        c_min = costs[finite].min()
-        weights = torch.exp(-(costs - c_min) / self.temperature)
-        weights = weights / weights.sum()
-        mean = torch.einsum("k,khd->hd", weights, controls)
+        # softmax(-C / lambda) is exp(-(C - C_min) / lambda) normalized, computed stably.
+        weights = torch.softmax(costs * (-1.0 / self.temperature), 0)
+        # [D, H, K] @ [K] -> [D, H]: one matrix-vector product over the sample axis.
+        mean = (controls.permute(2, 1, 0) @ weights).T
         share = torch.zeros(len(mode_names), dtype=weights.dtype, device=weights.device)
         share.index_add_(0, mode_index, weights)
-        ess = 1.0 / float((weights * weights).sum())
+        ess = 1.0 / float(weights @ weights)
         return MppiUpdate(
-            mean=mean, weights=weights, best_index=int(torch.argmin(costs)),
-            effective_sample_size=ess,
+            mean=mean, weights=weights, best_index=best, effective_sample_size=ess,
             mode_weight_share=dict(zip(mode_names, share.tolist(), strict=True)),
         )
 

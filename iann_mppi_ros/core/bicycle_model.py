@@ -60,34 +60,63 @@ def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams
     """Roll ``controls [..., H, 2]`` out from ``state0 [..., 4]``: states ``x_{t+1..t+H}``.
 
     Exactly the recursion of :func:`bicycle_step`, evaluated in closed form with prefix sums so
-    all K samples and all H steps advance in a dozen tensor ops instead of a loop of H steps:
-    the slip angle depends only on the controls; the speed floor is a Lindley recursion
+    all K samples and all H steps advance in a couple of dozen array ops instead of a loop of H
+    steps: the slip angle depends only on the controls; the speed floor is a Lindley recursion
     ``v_{k+1} = max(v_k + a_k dt, v_min)``, whose solution is the unclamped prefix sum minus its
     running minimum below the floor; heading and position are prefix sums of increments that
     use the state at the start of each step. (``test_bicycle_model`` checks it against the
     step-by-step recursion.)
+
+    Internally time-major (``[H, ...]``): for the planner's controls, which live in ``[2, H, K]``
+    memory, every op then sweeps the long contiguous sample axis, and the result is a
+    ``[..., H, 4]`` view of ``[4, H, ...]`` memory, the layout the cost wants.
     """
     xp = namespace(state0, controls)
-    is_torch = xp is not np
-    beta = slip_angle(controls[..., STEER], params)  # [..., H]
-    accel_dt = controls[..., ACCEL] * dt
+    u = xp.moveaxis(controls, (-1, -2), (0, 1))  # [2, H, ...]
+    s0 = xp.moveaxis(state0, -1, 0)  # [4, ...]
+    beta = slip_angle(u[STEER], params)  # [H, ...]
+    accel_dt = u[ACCEL] * dt
 
-    def cumsum(a: Any) -> Any:
-        return a.cumsum(-1) if is_torch else np.cumsum(a, -1)
+    v0 = s0[V]
+    excess = (v0 - params.min_speed) + _prefix_sum(accel_dt)  # unclamped speed above the floor
+    if float(excess.min()) >= 0.0:  # the floor never binds: v_k + a_k dt is the next speed
+        v_next = params.min_speed + excess
+        v_now = v_next - accel_dt  # v_{t..t+H-1}
+    else:
+        floor_hits = xp.minimum(_running_min(excess), 0.0 * excess)
+        v_next = params.min_speed + excess - floor_hits  # v_{t+1..t+H}
+        v_now = xp.concatenate([v0 + 0.0 * v_next[:1], v_next[:-1]], 0)
 
-    def running_min(a: Any) -> Any:
-        return a.cummin(-1).values if is_torch else np.minimum.accumulate(a, -1)
+    yaw_rate_dt = v_now * xp.sin(beta) * (dt / params.l_r)
+    psi_next = s0[PSI] + _prefix_sum(yaw_rate_dt)
+    heading = psi_next - yaw_rate_dt + beta  # psi_k + beta_k
+    travel = v_now * dt
+    x_next = s0[X] + _prefix_sum(travel * xp.cos(heading))
+    y_next = s0[Y] + _prefix_sum(travel * xp.sin(heading))
+    return xp.moveaxis(xp.stack([x_next, y_next, psi_next, v_next], 0), (0, 1), (-1, -2))
 
-    v0 = state0[..., V, None]
-    excess = v0 - params.min_speed + cumsum(accel_dt)  # unclamped speed above the floor
-    floor_hits = xp.minimum(running_min(excess), excess * 0.0)
-    v_next = params.min_speed + excess - floor_hits  # v_{t+1..t+H}
-    v_now = xp.concatenate([v0 + 0.0 * v_next[..., :1], v_next[..., :-1]], -1)  # v_{t..t+H-1}
 
-    yaw_rate_dt = v_now / params.l_r * xp.sin(beta) * dt
-    psi_next = state0[..., PSI, None] + cumsum(yaw_rate_dt)
-    psi_now = psi_next - yaw_rate_dt
-    heading = psi_now + beta
-    x_next = state0[..., X, None] + cumsum(v_now * xp.cos(heading) * dt)
-    y_next = state0[..., Y, None] + cumsum(v_now * xp.sin(heading) * dt)
-    return xp.stack([x_next, y_next, psi_next, v_next], -1)
+_LOWER_TRIANGLES: dict[tuple, Any] = {}
+
+
+def _prefix_sum(a: Any) -> Any:
+    """Cumulative sum over the leading (time) axis. For tensors as one small matmul with a
+    lower-triangular ones matrix: torch's cumsum over a non-innermost axis is several times
+    slower than that on a CPU."""
+    if isinstance(a, np.ndarray):
+        return np.cumsum(a, 0)
+    horizon = a.shape[0]
+    key = (horizon, a.dtype, a.device)
+    lower = _LOWER_TRIANGLES.get(key)
+    if lower is None:
+        import torch
+
+        lower = torch.tril(torch.ones(horizon, horizon, dtype=a.dtype, device=a.device))
+        _LOWER_TRIANGLES[key] = lower
+    return (lower @ a.reshape(horizon, -1)).reshape(a.shape)
+
+
+def _running_min(a: Any) -> Any:
+    if isinstance(a, np.ndarray):
+        return np.minimum.accumulate(a, 0)
+    return a.cummin(0).values

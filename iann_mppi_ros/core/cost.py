@@ -34,18 +34,29 @@ Goal indicators: the paper writes ``1(|.|^2 < eps)``, which read literally charg
 centering pulls towards the target lane once a sample has crossed into it.
 
 "Planning cost" (results tables) is J without the safety terms (risk and collision).
+
+Speed: a planning step on a CPU is bound by the number of tensor operations, not by
+arithmetic (K x H is only 25,500 elements), so J is written as few, wide operations: the goal,
+control and rate terms of x and y (or steering and acceleration) in one go, all terms stacked
+into one ``[K, 12]`` matrix weighted by one multiply, and each side of the pairwise safety terms
+(the ego per candidate and step, each vehicle per step) prepared before the ``K x N x H_pred``
+part. The same code runs on numpy arrays, which is how the planner scores its single executed
+plan on the host (a small array costs ~1 us per numpy op against ~4 us per torch op).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 import torch
 
+from iann_mppi_ros.core.array_namespace import namespace
 from iann_mppi_ros.core.bicycle_model import ACCEL, PSI, STEER, V, X, Y
-from iann_mppi_ros.core.footprint import circle_radius
-from iann_mppi_ros.core.gaussian_risk import gaussian_overlap_risk
+from iann_mppi_ros.core.footprint import circle_axis, pair_clearance
+from iann_mppi_ros.core.gaussian_risk import covariance_terms, overlap_density
 from iann_mppi_ros.core.planner_config import CostConfig
 
 COST_TERMS = (
@@ -57,16 +68,44 @@ SAFETY_TERMS = ("risk", "collision")
 
 @dataclass(frozen=True)
 class CostContext:
-    """What J needs besides the samples: goal, lanes, road edges, sizes (device tensors)."""
+    """What J needs besides the samples: goal, lanes, road edges, sizes.
+
+    ``lane_centers_y`` and ``vehicle_size`` are arrays of the kind J is evaluated on (device
+    tensors for the K samples, numpy for a host-side evaluation).
+    """
 
     x_goal: float
     y_goal: float
     reference_speed: float
-    lane_centers_y: torch.Tensor  # [L]
+    lane_centers_y: Any  # [L]
     boundary_low_y: float
     boundary_high_y: float
     ego_size: tuple[float, float]
-    vehicle_size: torch.Tensor  # [N, 2]
+    vehicle_size: Any  # [N, 2]
+
+
+def _constant(values: tuple[float, ...], like: Any) -> Any:
+    """A small constant array of ``like``'s kind, dtype and device."""
+    if isinstance(like, torch.Tensor):
+        return torch.tensor(values, dtype=like.dtype, device=like.device)
+    return np.asarray(values, dtype=like.dtype)
+
+
+def _shared_over_candidates(futures: Any) -> bool:
+    """A non-interactive prediction: one future broadcast to all K (stride 0 along K)."""
+    if futures.shape[0] <= 1:
+        return False
+    stride = futures.stride(0) if isinstance(futures, torch.Tensor) else futures.strides[0]
+    return stride == 0
+
+
+def sample_major(states: Any) -> Any:
+    """``[K, H, D]`` (or ``[K, N, H, D]``) -> ``[D, H, K]`` (``[D, N, H, K]``), contiguous: the
+    layout in which J's ops sweep the long sample axis. No copy for the planner's own arrays,
+    which are already views of this memory."""
+    if isinstance(states, torch.Tensor):
+        return states.permute(*range(states.dim() - 1, -1, -1)).contiguous()
+    return np.ascontiguousarray(states.T)
 
 
 class MergeObjective:
@@ -75,105 +114,156 @@ class MergeObjective:
     def __init__(self, config: CostConfig) -> None:
         self.config = config
         self.weights = config.weights
+        self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
+
+    def term_matrix(
+        self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+    ) -> Any:
+        """Weighted per-sample cost of every term: ``[K, len(COST_TERMS)]``, columns in
+        ``COST_TERMS`` order."""
+        xp = namespace(ego_states, controls)
+        cfg = self.config
+        states = sample_major(ego_states)  # [4, H, K]
+        u = sample_major(controls)  # [2, H, K]
+        x, y, v = states[X], states[Y], states[V]
+        steer, accel = u[STEER], u[ACCEL]
+
+        def total(a: Any) -> Any:  # sum over the horizon -> [K]
+            return a.sum(0)
+
+        def steps_outside(error: Any, epsilon: float) -> Any:
+            outside = error * error >= epsilon
+            return total(outside.to(x.dtype) if xp is torch else outside.astype(x.dtype))
+
+        goal_x = steps_outside(x - ctx.x_goal, cfg.goal_epsilon_x)
+        goal_y = steps_outside(y - ctx.y_goal, cfg.goal_epsilon_y)
+        lane_offset = None  # distance to the nearest lane centre
+        for centre in _host_floats(ctx.lane_centers_y):
+            offset = xp.abs(y - centre)
+            lane_offset = offset if lane_offset is None else xp.minimum(lane_offset, offset)
+        speed_error = v - ctx.reference_speed
+        steer_change = steer[1:] - steer[:-1]
+        accel_change = accel[1:] - accel[:-1]
+        to_low = y - ctx.boundary_low_y
+        to_high = y - ctx.boundary_high_y
+        half_width = 0.5 * ctx.ego_size[1]
+        below = (half_width - to_low).clip(min=0.0)  # (y_low + w/2) - y
+        above = (to_high + half_width).clip(min=0.0)  # y + w/2 - y_high
+        risk, collision = self._safety(states, vehicle_futures, ctx)
+        columns = [
+            goal_x, goal_y,
+            total(lane_offset * lane_offset),
+            total(speed_error * speed_error),
+            total(steer * steer), total(accel * accel),
+            total(steer_change * steer_change), total(accel_change * accel_change),
+            total(_soft_edge(xp, to_low) + _soft_edge(xp, to_high)),
+            risk,
+            total(below * below + above * above),
+            collision,
+        ]
+        # Stacked term-major ([12, K], contiguous rows: much cheaper than a [K, 12] stack).
+        rows = xp.stack(columns, 0)
+        return (rows * _constant(self._weight_vector, rows)[:, None]).T
 
     def terms(
-        self, ego_states: torch.Tensor, controls: torch.Tensor,
-        vehicle_futures: torch.Tensor | None, ctx: CostContext,
-    ) -> dict[str, torch.Tensor]:
+        self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+    ) -> dict[str, Any]:
         """Weighted per-sample cost of every term: name -> ``[K]``."""
-        w = self.weights
-        cfg = self.config
-        x, y, v = ego_states[..., X], ego_states[..., Y], ego_states[..., V]
-        steer, accel = controls[..., STEER], controls[..., ACCEL]
+        return self._columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx))
 
-        out: dict[str, torch.Tensor] = {}
-        out["goal_x"] = w.goal_x * ((x - ctx.x_goal) ** 2 >= cfg.goal_epsilon_x).sum(-1).to(x)
-        out["goal_y"] = w.goal_y * ((y - ctx.y_goal) ** 2 >= cfg.goal_epsilon_y).sum(-1).to(y)
+    def __call__(
+        self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+    ) -> tuple[Any, dict[str, Any]]:
+        """Total ``[K]`` and the per-term breakdown."""
+        matrix = self.term_matrix(ego_states, controls, vehicle_futures, ctx)
+        return matrix.sum(-1), self._columns(matrix)
 
-        to_centres = y.unsqueeze(-1) - ctx.lane_centers_y  # [K, H, L]
-        lane_offset = to_centres.abs().amin(-1)
-        out["lane_centering"] = w.lane_centering * (lane_offset ** 2).sum(-1)
-        out["velocity"] = w.velocity * ((ctx.reference_speed - v) ** 2).sum(-1)
-        out["steering"] = w.steering * (steer ** 2).sum(-1)
-        out["acceleration"] = w.acceleration * (accel ** 2).sum(-1)
-        out["steering_rate"] = w.steering_rate * (torch.diff(steer, dim=-1) ** 2).sum(-1)
-        out["jerk"] = w.jerk * (torch.diff(accel, dim=-1) ** 2).sum(-1)
+    @staticmethod
+    def _columns(matrix: Any) -> dict[str, Any]:
+        rows = matrix.T  # contiguous per term
+        return {name: rows[i] for i, name in enumerate(COST_TERMS)}
 
-        d_low = y - ctx.boundary_low_y
-        d_high = y - ctx.boundary_high_y
-        boundary = torch.log1p(torch.exp(-d_low ** 2)) + torch.log1p(torch.exp(-d_high ** 2))
-        out["road_boundary"] = w.road_boundary * boundary.sum(-1)
-
-        half_width = 0.5 * ctx.ego_size[1]
-        below = torch.clamp(ctx.boundary_low_y - (y - half_width), min=0.0)
-        above = torch.clamp((y + half_width) - ctx.boundary_high_y, min=0.0)
-        out["off_road"] = w.off_road * (below ** 2 + above ** 2).sum(-1)
-
-        risk, collision = self.safety(ego_states, vehicle_futures, ctx)
-        out["risk"] = w.risk * risk
-        out["collision"] = w.collision * collision
-        return out
-
-    def risk(
-        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
-    ) -> torch.Tensor:
+    def risk(self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext) -> Any:
         """Unweighted sum over vehicles and the prediction horizon of rho: ``[K]``."""
         return self.safety(ego_states, vehicle_futures, ctx)[0]
 
-    def collision(
-        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
-    ) -> torch.Tensor:
+    def collision(self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext) -> Any:
         """Unweighted sum over vehicles and H_pred of the clearance ramp: ``[K]``."""
         return self.safety(ego_states, vehicle_futures, ctx)[1]
 
     def safety(
-        self, ego_states: torch.Tensor, vehicle_futures: torch.Tensor | None, ctx: CostContext,
+        self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext,
         screen: bool = True,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[Any, Any]:
         """Unweighted ``(sum rho, sum collision ramp)`` over vehicles and H_pred: ``[K]`` each.
 
-        Only (vehicle, step) pairs that some candidate comes near are evaluated: with
-        ``sigma^2`` the largest variance the two Gaussians can add up to along any axis,
-        a pair whose bounding boxes over all K candidates are more than
-        ``sqrt(80 sigma^2)`` apart has rho below ``exp(-40)`` of its peak for every
-        candidate (and is far outside the collision margin), so skipping it changes J by
-        less than float32 resolution. In a dense merge this halves the pairwise work.
+        With ``screen``, vehicles that no candidate comes near at any step are skipped: with
+        ``sigma^2`` the largest variance the two Gaussians can add up to along any axis, a
+        vehicle whose bounding box over all K candidates stays more than ``sqrt(80 sigma^2)``
+        away (and beyond the collision margin) has rho below ``exp(-40)`` of its peak for every
+        candidate, so skipping it changes J by less than float32 resolution.
         """
-        k = ego_states.shape[0]
-        zeros = ego_states.new_zeros(k)
+        return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen)
+
+    def _safety(
+        self, states: Any, vehicle_futures: Any | None, ctx: CostContext, screen: bool = True,
+    ) -> tuple[Any, Any]:
+        """:meth:`safety` on sample-major ego states ``[4, H, K]``. Pairwise arrays are
+        ``[N, H_pred, K]``: the ego's side is computed once per candidate and step
+        (``[1, H_pred, K]``), each vehicle's once per step (``[N, H_pred, 1]`` when the
+        prediction is shared by all candidates)."""
+        k = states.shape[-1]
+        zeros = states.new_zeros(k) if isinstance(states, torch.Tensor) \
+            else np.zeros(k, dtype=states.dtype)
         if vehicle_futures is None or vehicle_futures.shape[1] == 0:
             return zeros, zeros
         h_pred = vehicle_futures.shape[2]
-        ego = ego_states[:, :h_pred]  # [K, H_pred, 4]
-        others = vehicle_futures
-        if others.shape[0] > 1 and others.stride(0) == 0:
-            others = others[:1]  # one future shared by all candidates: compute it once
-        length, width = ctx.vehicle_size[:, 0], ctx.vehicle_size[:, 1]  # [N]
+        ego = states[:, None, :h_pred]  # [4, 1, H_pred, K]
+        shared = vehicle_futures[:1] if _shared_over_candidates(vehicle_futures) \
+            else vehicle_futures
+        others = sample_major(shared)  # [4, H_pred, N, K or 1]
+        others = others.transpose(0, 2, 1, 3) if isinstance(others, np.ndarray) \
+            else others.permute(0, 2, 1, 3)  # [4, N, H_pred, K or 1]
+        sizes = ctx.vehicle_size
         if screen:
-            cutoff = self._screen_distance(ctx)
-            e_lo, e_hi = ego[..., :2].amin(0), ego[..., :2].amax(0)  # [H_pred, 2]
-            o_lo, o_hi = others[..., :2].amin(0), others[..., :2].amax(0)  # [N, H_pred, 2]
-            gap = torch.maximum(o_lo - e_hi, e_lo - o_hi)  # [N, H_pred, 2]
-            near = (gap < cutoff).all(-1)
-            n_idx, h_idx = near.nonzero(as_tuple=True)
-            if n_idx.numel() == 0:
+            keep = self._near_vehicles(ego, others, ctx)
+            if len(keep) == 0:
                 return zeros, zeros
-            ego_p = ego[:, h_idx]  # [K, P, 4]
-            others_p = others[:, n_idx, h_idx]  # [K or 1, P, 4]
-            length, width = length[n_idx], width[n_idx]
-        else:
-            ego_p = ego[:, None]  # [K, 1, H_pred, 4]
-            others_p = others
-            length, width = length[:, None], width[:, None]
-        rho = gaussian_overlap_risk(ego_p, ctx.ego_size, others_p, length, width,
-                                    self.config.risk_beta_length, self.config.risk_beta_width)
-        risk = rho.reshape(k, -1).sum(-1)
+            if len(keep) < others.shape[1]:
+                others, sizes = others[:, keep], sizes[keep]
+        length, width = sizes[:, 0, None, None], sizes[:, 1, None, None]  # [N, 1, 1]
+        cfg = self.config
+        ego_psi, other_psi = ego[PSI], others[PSI]
+        dx = ego[X] - others[X]  # [N, H_pred, K]
+        dy = ego[Y] - others[Y]
+        rho = overlap_density(
+            dx, dy,
+            covariance_terms(ego_psi, ctx.ego_size[0], ctx.ego_size[1], cfg.risk_beta_length,
+                             cfg.risk_beta_width),
+            covariance_terms(other_psi, length, width, cfg.risk_beta_length,
+                             cfg.risk_beta_width))
+        risk = rho.sum((0, 1))
         if self.weights.collision == 0.0:
             return risk, zeros
-        clearance = three_circle_clearance(ego_p, ctx.ego_size, others_p, length, width)
-        margin = self.config.collision_margin_m
-        ramp = torch.clamp(margin - clearance, min=0.0) / margin
-        return risk, ramp.reshape(k, -1).sum(-1)
+        clearance = pair_clearance(dx, dy, circle_axis(ego_psi, *ctx.ego_size),
+                                   circle_axis(other_psi, length, width))
+        margin = cfg.collision_margin_m
+        return risk, (margin - clearance).clip(min=0.0).sum((0, 1)) / margin
+
+    def _near_vehicles(self, ego: Any, others: Any, ctx: CostContext) -> Any:
+        """Indices of the vehicles whose box over all candidates comes within the screening
+        distance of the candidates' box at some step (``ego [4, 1, H_pred, K]``, ``others
+        [4, N, H_pred, K or 1]``)."""
+        xp = namespace(ego)
+        cutoff = self._screen_distance(ctx)
+        ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
+        e_lo, e_hi = xp.amin(ego_xy, axis=-1), xp.amax(ego_xy, axis=-1)  # [2, 1, H_pred]
+        o_lo, o_hi = xp.amin(other_xy, axis=-1), xp.amax(other_xy, axis=-1)  # [2, N, H_pred]
+        gap = xp.maximum(o_lo - e_hi, e_lo - o_hi)
+        near = (gap < cutoff).all(0).any(-1)  # [N]
+        if isinstance(near, torch.Tensor):
+            return near.nonzero().flatten()
+        return np.flatnonzero(near)
 
     def _screen_distance(self, ctx: CostContext) -> float:
         cfg = self.config
@@ -184,49 +274,25 @@ class MergeObjective:
         reach = 0.5 * (ego_extent + other_extent) + 2.0 * max(ego_extent, other_extent)
         return max(math.sqrt(80.0 * variance), reach + cfg.collision_margin_m)
 
-    def __call__(
-        self, ego_states: torch.Tensor, controls: torch.Tensor,
-        vehicle_futures: torch.Tensor | None, ctx: CostContext,
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Total ``[K]`` and the per-term breakdown."""
-        terms = self.terms(ego_states, controls, vehicle_futures, ctx)
-        total = torch.stack(list(terms.values())).sum(0)
-        return total, terms
+
+def _soft_edge(xp: Any, distance: Any) -> Any:
+    """The paper's road-boundary term ``log(1 + exp(-d^2))``.
+
+    Written with log rather than log1p (torch's CPU log1p is not vectorized, 15x slower here):
+    the absolute error is below 6e-8 per step. ``d^2`` is capped at 80 so exp stays a normal
+    float32 (denormals are ~50x slower on x86 CPUs), a change below 1e-34.
+    """
+    return xp.log(1.0 + xp.exp(-(distance * distance).clip(max=80.0)))
 
 
-def planning_cost(terms: dict[str, torch.Tensor]) -> torch.Tensor:
+def _host_floats(values: Any) -> list[float]:
+    """A small array (lane centres) as Python floats, so each enters J as a scalar operand."""
+    if isinstance(values, torch.Tensor):
+        return values.tolist()
+    return [float(v) for v in np.asarray(values).ravel()]
+
+
+def planning_cost(terms: dict[str, Any]) -> Any:
     """J without the safety terms (the "planning cost" of the paper's results tables: J
     without rho; the collision term is this project's companion of rho, so it goes too)."""
-    return torch.stack([v for name, v in terms.items() if name not in SAFETY_TERMS]).sum(0)
-
-
-def three_circle_clearance(
-    ego: torch.Tensor, ego_size: tuple[float, float],
-    others: torch.Tensor, other_length: torch.Tensor, other_width: torch.Tensor,
-) -> torch.Tensor:
-    """Smallest gap [m] between the ego's and another vehicle's three circles (negative when
-    they overlap), broadcast over leading dims: the metric's collision check, made graded.
-
-    The 9 circle-pair distances are not materialized. With ``d`` the centre offset, ``u_e``,
-    ``u_i`` the headings and ``o = L/3`` the circle spacing, pair ``(m, n)`` (m, n in -1, 0, 1)
-    is at squared distance ``|d|^2 + o_e^2 m^2 + o_i^2 n^2 + A m - B n - C m n`` with
-    ``A = 2 o_e d.u_e``, ``B = 2 o_i d.u_i``, ``C = 2 o_e o_i u_e.u_i``, and the minimum over the
-    nine pairs reduces to ``|d|^2 + min(0, E - |A|, F - |B|, E + F - C - |A - B|,
-    E + F + C - |A + B|)`` with ``E = o_e^2``, ``F = o_i^2``.
-    """
-    o_e = ego_size[0] / 3.0
-    o_i = other_length / 3.0
-    dx = ego[..., X] - others[..., X]
-    dy = ego[..., Y] - others[..., Y]
-    ce, se = torch.cos(ego[..., PSI]), torch.sin(ego[..., PSI])
-    ci, si = torch.cos(others[..., PSI]), torch.sin(others[..., PSI])
-    a = (2.0 * o_e) * (dx * ce + dy * se)
-    b = (2.0 * o_i) * (dx * ci + dy * si)
-    c = (2.0 * o_e * o_i) * (ce * ci + se * si)
-    e, f = o_e * o_e, o_i * o_i
-    best = torch.minimum(e - a.abs(), f - b.abs())
-    best = torch.minimum(best, e + f - c - (a - b).abs())
-    best = torch.minimum(best, e + f + c - (a + b).abs())
-    distance_sq = dx * dx + dy * dy + torch.clamp(best, max=0.0)
-    reach = circle_radius(ego_size[0], ego_size[1]) + circle_radius(other_length, other_width)
-    return torch.clamp(distance_sq, min=0.0).sqrt() - reach
+    return sum(v for name, v in terms.items() if name not in SAFETY_TERMS)

@@ -9,6 +9,7 @@ is the intended safety margin of the metric. Batched over leading dims, numpy or
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from iann_mppi_ros.core.array_namespace import namespace
@@ -62,3 +63,56 @@ def three_circle_collision(state_a: Any, size_a: Any, state_b: Any, size_b: Any)
     )
     overlap = distance_sq < (reach**2)[..., None, None]
     return overlap.reshape((*overlap.shape[:-2], CIRCLES * CIRCLES)).any(-1)
+
+
+@dataclass(frozen=True)
+class CircleAxis:
+    """A vehicle's circle spacing vector ``o (cos psi, sin psi)`` with ``o = L / 3``, ``o^2``
+    and the circle radius: all the pairwise clearance needs from one side."""
+
+    ux: Any
+    uy: Any
+    spacing_sq: Any
+    radius: Any
+
+
+def circle_axis(psi: Any, length: Any, width: Any) -> CircleAxis:
+    """The :class:`CircleAxis` of vehicles heading ``psi`` (broadcast with the sizes)."""
+    xp = namespace(psi, length, width)
+    spacing = length / 3.0
+    return CircleAxis(ux=spacing * xp.cos(psi), uy=spacing * xp.sin(psi),
+                      spacing_sq=spacing * spacing, radius=circle_radius(length, width))
+
+
+def pair_clearance(dx: Any, dy: Any, ego: CircleAxis, other: CircleAxis) -> Any:
+    """Smallest gap [m] between two vehicles' three circles (negative when they overlap), for
+    centre offsets ``(dx, dy) = p_ego - p_other``, elementwise.
+
+    The 9 circle-pair distances are not materialized. Pair ``(m, n)`` (m, n in -1, 0, 1) is at
+    squared distance ``|d|^2 + E m^2 + F n^2 + 2 a m - 2 b n - 2 c m n`` with ``u_e``, ``u_i``
+    the spacing vectors, ``a = d.u_e``, ``b = d.u_i``, ``c = u_e.u_i``, ``E = |u_e|^2``,
+    ``F = |u_i|^2``; its minimum over the nine pairs is ``|d|^2 + 2 min(0, E/2 - |a|,
+    F/2 - |b|, (E+F)/2 - c - |a - b|, (E+F)/2 + c - |a + b|)``.
+    """
+    xp = namespace(dx, dy)
+    a = dx * ego.ux + dy * ego.uy
+    b = dx * other.ux + dy * other.uy
+    c = ego.ux * other.ux + ego.uy * other.uy
+    half_e, half_f = 0.5 * ego.spacing_sq, 0.5 * other.spacing_sq
+    half_sum = half_e + half_f
+    best = xp.minimum(half_e - xp.abs(a), half_f - xp.abs(b))
+    best = xp.minimum(best, (half_sum - c) - xp.abs(a - b))
+    best = xp.minimum(best, (half_sum + c) - xp.abs(a + b))
+    distance_sq = dx * dx + dy * dy + 2.0 * best.clip(max=0.0)
+    return xp.sqrt(distance_sq.clip(min=0.0)) - (ego.radius + other.radius)
+
+
+def three_circle_clearance(
+    ego: Any, ego_size: tuple[float, float],
+    others: Any, other_length: Any, other_width: Any,
+) -> Any:
+    """Smallest gap [m] between the ego's and other vehicles' three circles (negative when
+    they overlap), broadcast over leading dims: :func:`three_circle_collision` made graded."""
+    return pair_clearance(ego[..., 0] - others[..., 0], ego[..., 1] - others[..., 1],
+                          circle_axis(ego[..., 2], ego_size[0], ego_size[1]),
+                          circle_axis(others[..., 2], other_length, other_width))

@@ -13,7 +13,7 @@ and takes the Biased-MPPI weighted mean. Deterministic for a given seed and inpu
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -181,7 +181,7 @@ class IannMppiPlanner:
             x_goal=float(obs.ego_state[X]) + reference_speed * cfg.horizon * cfg.dt,
             y_goal=float(road.lane_centers_y[road.target_lane]),
             reference_speed=reference_speed,
-            lane_centers_y=self._tensor(np.asarray(road.lane_centers_y)),
+            lane_centers_y=tuple(float(c) for c in road.lane_centers_y),
             boundary_low_y=road.boundary_low_y,
             boundary_high_y=road.boundary_high_y,
             ego_size=(cfg.ego_length, cfg.ego_width),
@@ -207,12 +207,23 @@ class IannMppiPlanner:
         mean = update.mean
 
         # The executed plan: its rollout, the predictions conditioned on it, its cost terms.
-        trajectory = bicycle_rollout(ego_now, mean[None], cfg.dt, cfg.bicycle)
+        # One trajectory: scored on the host in float64 with the same J (numpy costs ~1 us per
+        # op where a torch op costs ~4), after one more predictor call only for an interactive
+        # model (a non-interactive one already answered the same future for every candidate).
+        plan_controls = mean.double().cpu().numpy()
+        trajectory = bicycle_rollout(obs.ego_history[-1].astype(np.float64), plan_controls[None],
+                                     cfg.dt, cfg.bicycle)  # [1, H, 4]
         plan_futures = None
-        if cfg.report_predictions and context.num_vehicles > 0:
-            plan_futures = self.predictor.predict(context, trajectory[:, : cfg.prediction_horizon])
+        if cfg.report_predictions and futures is not None:
+            if self.predictor.interactive:
+                plan_futures = self.predictor.predict(
+                    context, self._tensor(trajectory[:, : cfg.prediction_horizon]))
+            else:
+                plan_futures = futures[:1]
+            plan_futures = plan_futures.double().cpu().numpy()
         if cfg.report_predictions or futures is None:
-            total, terms = self.objective(trajectory, mean[None], plan_futures, cost_ctx)
+            host_ctx = replace(cost_ctx, vehicle_size=obs.vehicle_size[selected].astype(np.float64))
+            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx)
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])
@@ -237,10 +248,10 @@ class IannMppiPlanner:
         result = PlanResult(
             steering=float(command[0]),
             acceleration=float(command[1]),
-            controls=mean.cpu().numpy(),
-            trajectory=trajectory[0].cpu().numpy(),
+            controls=plan_controls,
+            trajectory=trajectory[0],
             vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
-            predicted_vehicles=None if plan_futures is None else plan_futures[0].cpu().numpy(),
+            predicted_vehicles=None if plan_futures is None else plan_futures[0],
             cost_breakdown=breakdown,
             total_cost=total_cost,
             planning_cost=plan_cost,
