@@ -107,8 +107,7 @@ def test_collision_term_is_a_clearance_ramp_on_the_three_circle_footprint():
 
 
 def test_closed_form_clearance_equals_the_nine_circle_pairs():
-    from iann_mppi_ros.core.footprint import three_circle_clearance
-    from iann_mppi_ros.core.footprint import circle_centres, circle_radius
+    from iann_mppi_ros.core.footprint import circle_centres, circle_radius, three_circle_clearance
 
     gen = torch.Generator().manual_seed(0)
     ego = torch.randn(400, 4, generator=gen, dtype=torch.float64) * torch.tensor(

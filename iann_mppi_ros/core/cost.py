@@ -54,9 +54,9 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.array_namespace import namespace
-from iann_mppi_ros.core.bicycle_model import ACCEL, PSI, STEER, V, X, Y
-from iann_mppi_ros.core.footprint import circle_axis, pair_clearance
-from iann_mppi_ros.core.gaussian_risk import covariance_terms, overlap_density
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
+from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius, pair_clearance
+from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
 from iann_mppi_ros.core.planner_config import CostConfig
 
 COST_TERMS = (
@@ -84,7 +84,7 @@ class CostContext:
     vehicle_size: Any  # [N, 2]
 
 
-def _constant(values: tuple[float, ...], like: Any) -> Any:
+def _constant(values: tuple, like: Any) -> Any:
     """A small constant array of ``like``'s kind, dtype and device."""
     if isinstance(like, torch.Tensor):
         return torch.tensor(values, dtype=like.dtype, device=like.device)
@@ -104,7 +104,7 @@ def sample_major(states: Any) -> Any:
     layout in which J's ops sweep the long sample axis. No copy for the planner's own arrays,
     which are already views of this memory."""
     if isinstance(states, torch.Tensor):
-        return states.permute(*range(states.dim() - 1, -1, -1)).contiguous()
+        return states.permute(tuple(reversed(range(states.dim())))).contiguous()
     return np.ascontiguousarray(states.T)
 
 
@@ -115,6 +115,7 @@ class MergeObjective:
         self.config = config
         self.weights = config.weights
         self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
+        self._constant_cache: dict = {}
 
     def term_matrix(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
@@ -122,48 +123,52 @@ class MergeObjective:
         """Weighted per-sample cost of every term: ``[K, len(COST_TERMS)]``, columns in
         ``COST_TERMS`` order."""
         xp = namespace(ego_states, controls)
-        cfg = self.config
         states = sample_major(ego_states)  # [4, H, K]
-        u = sample_major(controls)  # [2, H, K]
-        x, y, v = states[X], states[Y], states[V]
-        steer, accel = u[STEER], u[ACCEL]
+        u = sample_major(controls)  # [2, H, K]: steering, acceleration
+        y, v = states[Y], states[V]
+        eps, edge_sign, weights = self._constants(states)
 
-        def total(a: Any) -> Any:  # sum over the horizon -> [K]
-            return a.sum(0)
-
-        def steps_outside(error: Any, epsilon: float) -> Any:
-            outside = error * error >= epsilon
-            return total(outside.to(x.dtype) if xp is torch else outside.astype(x.dtype))
-
-        goal_x = steps_outside(x - ctx.x_goal, cfg.goal_epsilon_x)
-        goal_y = steps_outside(y - ctx.y_goal, cfg.goal_epsilon_y)
+        # goal_x, goal_y together: steps outside epsilon of the local goal.
+        to_goal = states[X:Y + 1] - _constant(((ctx.x_goal,), (ctx.y_goal,)), states)[..., None]
+        to_goal *= to_goal
+        steps = (to_goal >= eps).sum(1)  # integer counts [2, K]
+        off_goal = steps.to(y.dtype) if xp is torch else steps.astype(y.dtype)
         lane_offset = None  # distance to the nearest lane centre
         for centre in _host_floats(ctx.lane_centers_y):
             offset = xp.abs(y - centre)
             lane_offset = offset if lane_offset is None else xp.minimum(lane_offset, offset)
         speed_error = v - ctx.reference_speed
-        steer_change = steer[1:] - steer[:-1]
-        accel_change = accel[1:] - accel[:-1]
-        to_low = y - ctx.boundary_low_y
-        to_high = y - ctx.boundary_high_y
-        half_width = 0.5 * ctx.ego_size[1]
-        below = (half_width - to_low).clip(min=0.0)  # (y_low + w/2) - y
-        above = (to_high + half_width).clip(min=0.0)  # y + w/2 - y_high
+        change = u[:, 1:] - u[:, :-1]  # steering rate, jerk
+        # Both road edges together: the paper's soft boundary, and the off-road overshoot of
+        # the ego's side, (y_low + w/2) - y below and y + w/2 - y_high above.
+        to_edge = y - _constant(((ctx.boundary_low_y,), (ctx.boundary_high_y,)), y)[..., None]
+        overshoot = (to_edge * edge_sign + 0.5 * ctx.ego_size[1]).clip(min=0.0)
         risk, collision = self._safety(states, vehicle_futures, ctx)
-        columns = [
-            goal_x, goal_y,
-            total(lane_offset * lane_offset),
-            total(speed_error * speed_error),
-            total(steer * steer), total(accel * accel),
-            total(steer_change * steer_change), total(accel_change * accel_change),
-            total(_soft_edge(xp, to_low) + _soft_edge(xp, to_high)),
-            risk,
-            total(below * below + above * above),
-            collision,
-        ]
-        # Stacked term-major ([12, K], contiguous rows: much cheaper than a [K, 12] stack).
-        rows = xp.stack(columns, 0)
-        return (rows * _constant(self._weight_vector, rows)[:, None]).T
+        rows = xp.concatenate([
+            off_goal,  # goal_x, goal_y
+            (lane_offset * lane_offset).sum(0)[None],
+            (speed_error * speed_error).sum(0)[None],
+            (u * u).sum(1),  # steering, acceleration
+            (change * change).sum(1),  # steering_rate, jerk
+            _soft_edge(xp, to_edge).sum((0, 1))[None],
+            risk[None],
+            (overshoot * overshoot).sum((0, 1))[None],
+            collision[None],
+        ], 0)  # [12, K], term-major: contiguous rows, much cheaper than a [K, 12] stack
+        return (rows * weights).T
+
+    def _constants(self, like: Any) -> tuple[Any, Any, Any]:
+        """Goal epsilons ``[2, 1, 1]``, edge signs ``[2, 1, 1]``, weights ``[12, 1]`` as arrays
+        of ``like``'s kind (cached per dtype and device)."""
+        key = (type(like), like.dtype, getattr(like, "device", None))
+        cached = self._constant_cache.get(key)
+        if cached is None:
+            cfg = self.config
+            cached = (_constant(((cfg.goal_epsilon_x,), (cfg.goal_epsilon_y,)), like)[..., None],
+                      _constant(((-1.0,), (1.0,)), like)[..., None],
+                      _constant(tuple((w,) for w in self._weight_vector), like))
+            self._constant_cache[key] = cached
+        return cached
 
     def terms(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
@@ -197,82 +202,107 @@ class MergeObjective:
     ) -> tuple[Any, Any]:
         """Unweighted ``(sum rho, sum collision ramp)`` over vehicles and H_pred: ``[K]`` each.
 
-        With ``screen``, vehicles that no candidate comes near at any step are skipped: with
-        ``sigma^2`` the largest variance the two Gaussians can add up to along any axis, a
-        vehicle whose bounding box over all K candidates stays more than ``sqrt(80 sigma^2)``
-        away (and beyond the collision margin) has rho below ``exp(-40)`` of its peak for every
-        candidate, so skipping it changes J by less than float32 resolution.
+        With ``screen``, only the (vehicle, step) pairs that some candidate comes near are
+        evaluated, judged by the boxes around all K candidates' and the vehicle's positions
+        at that step. For rho: with ``sigma^2`` the largest variance the two Gaussians can add
+        up to along any axis, a pair more than ``sqrt(80 sigma^2)`` apart has rho below
+        ``exp(-40)`` of its peak for every candidate, below float32 resolution of J. For the
+        collision ramp: a pair farther apart than the circles can reach plus the margin has a
+        ramp of exactly 0. In a dense merge this leaves about half of the pairs for rho and a
+        few for the ramp.
         """
         return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen)
 
     def _safety(
         self, states: Any, vehicle_futures: Any | None, ctx: CostContext, screen: bool = True,
     ) -> tuple[Any, Any]:
-        """:meth:`safety` on sample-major ego states ``[4, H, K]``. Pairwise arrays are
-        ``[N, H_pred, K]``: the ego's side is computed once per candidate and step
-        (``[1, H_pred, K]``), each vehicle's once per step (``[N, H_pred, 1]`` when the
-        prediction is shared by all candidates)."""
+        """:meth:`safety` on sample-major ego states ``[4, H, K]``.
+
+        Pairwise arrays are ``[P, K]`` over the P screened (vehicle, step) pairs, sample axis
+        innermost. The ego's side (position, covariance, circle axis) is computed once per
+        step and candidate and gathered per pair; a vehicle's side once per pair (``[P, 1]``
+        when the prediction is shared by all candidates)."""
+        xp = namespace(states)
         k = states.shape[-1]
-        zeros = states.new_zeros(k) if isinstance(states, torch.Tensor) \
-            else np.zeros(k, dtype=states.dtype)
+        zeros = states.new_zeros(k) if xp is torch else np.zeros(k, dtype=states.dtype)
         if vehicle_futures is None or vehicle_futures.shape[1] == 0:
             return zeros, zeros
+        cfg = self.config
         h_pred = vehicle_futures.shape[2]
-        ego = states[:, None, :h_pred]  # [4, 1, H_pred, K]
+        ego = states[:, :h_pred]  # [4, H_pred, K]
         shared = vehicle_futures[:1] if _shared_over_candidates(vehicle_futures) \
             else vehicle_futures
         others = sample_major(shared)  # [4, H_pred, N, K or 1]
-        others = others.transpose(0, 2, 1, 3) if isinstance(others, np.ndarray) \
-            else others.permute(0, 2, 1, 3)  # [4, N, H_pred, K or 1]
-        sizes = ctx.vehicle_size
-        if screen:
-            keep = self._near_vehicles(ego, others, ctx)
-            if len(keep) == 0:
-                return zeros, zeros
-            if len(keep) < others.shape[1]:
-                others, sizes = others[:, keep], sizes[keep]
-        length, width = sizes[:, 0, None, None], sizes[:, 1, None, None]  # [N, 1, 1]
-        cfg = self.config
-        ego_psi, other_psi = ego[PSI], others[PSI]
-        dx = ego[X] - others[X]  # [N, H_pred, K]
-        dy = ego[Y] - others[Y]
-        rho = overlap_density(
-            dx, dy,
-            covariance_terms(ego_psi, ctx.ego_size[0], ctx.ego_size[1], cfg.risk_beta_length,
-                             cfg.risk_beta_width),
-            covariance_terms(other_psi, length, width, cfg.risk_beta_length,
-                             cfg.risk_beta_width))
-        risk = rho.sum((0, 1))
-        if self.weights.collision == 0.0:
-            return risk, zeros
-        clearance = pair_clearance(dx, dy, circle_axis(ego_psi, *ctx.ego_size),
-                                   circle_axis(other_psi, length, width))
-        margin = cfg.collision_margin_m
-        return risk, (margin - clearance).clip(min=0.0).sum((0, 1)) / margin
+        others = others.transpose(0, 2, 1, 3) if xp is np else others.permute(0, 2, 1, 3)
+        sizes = ctx.vehicle_size  # [N, 2]
+        # A single trajectory (the executed plan) is cheaper to score whole than to screen.
+        risk_pairs, collision_pairs = self._near_pairs(ego, others, ctx, screen and k > 1)
+        ego_psi = ego[PSI]
+        ego_cov = covariance_terms(ego_psi, ctx.ego_size[0], ctx.ego_size[1],
+                                   cfg.risk_beta_length, cfg.risk_beta_width)
+        axis = circle_axis(ego_psi, *ctx.ego_size)
+        # The ego's side of both terms, [6, H_pred, K]: rows 0-3 for rho, rows 2-5 for the ramp.
+        ego_rows = xp.stack([ego_cov.dev_cos, ego_cov.dev_sin, ego[X], ego[Y], axis.ux, axis.uy])
 
-    def _near_vehicles(self, ego: Any, others: Any, ctx: CostContext) -> Any:
-        """Indices of the vehicles whose box over all candidates comes within the screening
-        distance of the candidates' box at some step (``ego [4, 1, H_pred, K]``, ``others
-        [4, N, H_pred, K or 1]``)."""
+        risk = zeros
+        if len(risk_pairs[0]):
+            n_idx, h_idx = risk_pairs
+            e = ego_rows[:4, h_idx]  # [4, P, K]
+            o = others[:, n_idx, h_idx]  # [4, P, K or 1]
+            other_cov = covariance_terms(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None],
+                                         cfg.risk_beta_length, cfg.risk_beta_width)
+            rho = overlap_density(e[2] - o[X], e[3] - o[Y],
+                                  CovarianceTerms(ego_cov.iso, e[0], e[1]), other_cov)
+            risk = rho.sum(0)
+
+        collision = zeros
+        if len(collision_pairs[0]) and self.weights.collision != 0.0:
+            n_idx, h_idx = collision_pairs
+            e = ego_rows[2:, h_idx]
+            o = others[:, n_idx, h_idx]
+            clearance = pair_clearance(
+                e[0] - o[X], e[1] - o[Y], CircleAxis(e[2], e[3], axis.spacing_sq, axis.radius),
+                circle_axis(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None]))
+            margin = cfg.collision_margin_m
+            collision = (margin - clearance).clip(min=0.0).sum(0) / margin
+        return risk, collision
+
+    def _near_pairs(
+        self, ego: Any, others: Any, ctx: CostContext, screen: bool,
+    ) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
+        """``(vehicle index, step index)`` arrays of the pairs to evaluate for rho and for the
+        collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``)."""
         xp = namespace(ego)
-        cutoff = self._screen_distance(ctx)
+        n, h_pred = others.shape[1], others.shape[2]
+        if not screen:
+            grid = xp.ones((n, h_pred), dtype=bool) if xp is np else \
+                torch.ones(n, h_pred, dtype=torch.bool, device=ego.device)
+            pairs = grid.nonzero() if xp is np else grid.nonzero(as_tuple=True)
+            return pairs, pairs
         ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
-        e_lo, e_hi = xp.amin(ego_xy, axis=-1), xp.amax(ego_xy, axis=-1)  # [2, 1, H_pred]
+        e_lo, e_hi = xp.amin(ego_xy, axis=-1), xp.amax(ego_xy, axis=-1)  # [2, H_pred]
         o_lo, o_hi = xp.amin(other_xy, axis=-1), xp.amax(other_xy, axis=-1)  # [2, N, H_pred]
-        gap = xp.maximum(o_lo - e_hi, e_lo - o_hi)
-        near = (gap < cutoff).all(0).any(-1)  # [N]
-        if isinstance(near, torch.Tensor):
-            return near.nonzero().flatten()
-        return np.flatnonzero(near)
+        gap = xp.amax(xp.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi), axis=0)
+        risk_cutoff, collision_cutoff = self._screen_distances(ctx)
+        if xp is np:
+            return (gap < risk_cutoff).nonzero(), (gap < collision_cutoff).nonzero()
+        return ((gap < risk_cutoff).nonzero(as_tuple=True),
+                (gap < collision_cutoff).nonzero(as_tuple=True))
 
-    def _screen_distance(self, ctx: CostContext) -> float:
+    def _screen_distances(self, ctx: CostContext) -> tuple[float, float]:
+        """Box gaps beyond which rho is negligible and the collision ramp is exactly 0."""
         cfg = self.config
         beta = max(cfg.risk_beta_length, cfg.risk_beta_width)
-        ego_extent = max(ctx.ego_size)
-        other_extent = float(ctx.vehicle_size.max())
-        variance = beta * (ego_extent + other_extent)
-        reach = 0.5 * (ego_extent + other_extent) + 2.0 * max(ego_extent, other_extent)
-        return max(math.sqrt(80.0 * variance), reach + cfg.collision_margin_m)
+        sizes = ctx.vehicle_size
+        longest, widest = (sizes.amax(0) if isinstance(sizes, torch.Tensor)
+                           else np.amax(sizes, 0)).tolist()
+        variance = beta * (max(ctx.ego_size) + max(longest, widest))
+
+        def reach(length: float, width: float) -> float:  # farthest circle point from centre
+            return length / 3.0 + circle_radius(length, width)
+
+        return (math.sqrt(80.0 * variance),
+                reach(*ctx.ego_size) + reach(longest, widest) + cfg.collision_margin_m)
 
 
 def _soft_edge(xp: Any, distance: Any) -> Any:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from iann_mppi_ros.core.array_namespace import namespace
+from iann_mppi_ros.core.array_namespace import multiply_add, namespace
 
 CIRCLES = 3
 
@@ -95,15 +95,15 @@ def pair_clearance(dx: Any, dy: Any, ego: CircleAxis, other: CircleAxis) -> Any:
     F/2 - |b|, (E+F)/2 - c - |a - b|, (E+F)/2 + c - |a + b|)``.
     """
     xp = namespace(dx, dy)
-    a = dx * ego.ux + dy * ego.uy
-    b = dx * other.ux + dy * other.uy
-    c = ego.ux * other.ux + ego.uy * other.uy
+    a = multiply_add(dx * ego.ux, dy, ego.uy)
+    b = multiply_add(dx * other.ux, dy, other.uy)
+    c = multiply_add(ego.ux * other.ux, ego.uy, other.uy)
     half_e, half_f = 0.5 * ego.spacing_sq, 0.5 * other.spacing_sq
     half_sum = half_e + half_f
     best = xp.minimum(half_e - xp.abs(a), half_f - xp.abs(b))
     best = xp.minimum(best, (half_sum - c) - xp.abs(a - b))
     best = xp.minimum(best, (half_sum + c) - xp.abs(a + b))
-    distance_sq = dx * dx + dy * dy + 2.0 * best.clip(max=0.0)
+    distance_sq = multiply_add(dx * dx, dy, dy) + 2.0 * best.clip(max=0.0)
     return xp.sqrt(distance_sq.clip(min=0.0)) - (ego.radius + other.radius)
 
 

@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from iann_mppi_ros.core.array_namespace import namespace
+from iann_mppi_ros.core.array_namespace import multiply_add, namespace
 from iann_mppi_ros.core.bicycle_model import PSI, X, Y
 
 
@@ -62,13 +62,14 @@ def overlap_density(dx: Any, dy: Any, ego: CovarianceTerms, other: CovarianceTer
     iso = ego.iso + other.iso
     p = ego.dev_cos + other.dev_cos
     q = ego.dev_sin + other.dev_sin
-    det = iso * iso - p * p - q * q
+    det = multiply_add(iso * iso - p * p, q, q, -1.0)
     dx2, dy2 = dx * dx, dy * dy
-    # (s_yy dx^2 - 2 s_xy dx dy + s_xx dy^2) with s_xx = iso + p, s_yy = iso - p, s_xy = q.
-    quad = iso * (dx2 + dy2) - p * (dx2 - dy2) - 2.0 * q * (dx * dy)
+    # -1/2 (s_yy dx^2 - 2 s_xy dx dy + s_xx dy^2) with s_xx = iso + p, s_yy = iso - p, s_xy = q.
+    half_quad = multiply_add(multiply_add((-0.5 * iso) * (dx2 + dy2), p, dx2 - dy2, 0.5),
+                             q, dx * dy)
     # The exponent is capped at -80 so exp stays a normal float32 (denormals are ~50x slower on
     # x86 CPUs): rho of far pairs becomes <= exp(-80) of its peak instead of smaller still.
-    exponent = (-0.5 * quad / det).clip(min=-80.0)
+    exponent = (half_quad / det).clip(min=-80.0)
     return xp.exp(exponent) / ((2.0 * math.pi) * xp.sqrt(det))
 
 

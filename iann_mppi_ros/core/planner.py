@@ -13,12 +13,13 @@ and takes the Biased-MPPI weighted mean. Deterministic for a given seed and inpu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
-from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
+from iann_mppi_ros.core.biased_mppi import BiasedMppi, MppiUpdate, SamplingMode
 from iann_mppi_ros.core.bicycle_model import X, Y, bicycle_rollout
 from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
 from iann_mppi_ros.core.observation import Observation
@@ -42,28 +43,73 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+@dataclass(frozen=True)
+class PlanEvaluation:
+    """The executed plan scored: J's terms along it and the predictions conditioned on it."""
+
+    trajectory: np.ndarray  # [H, 4] ego rollout of the optimal controls (float64)
+    cost_breakdown: dict[str, float]  # J terms of the executed plan
+    total_cost: float
+    planning_cost: float  # J without the safety terms
+    predicted_vehicles: np.ndarray | None  # [N, H_pred, 4] conditioned on the trajectory
+    time_ms: float  # what the evaluation took
+
+
 @dataclass
 class PlanResult:
-    """One planning step's output. Arrays are numpy on the host."""
+    """One planning step's output. Arrays are numpy on the host.
+
+    The command, the optimal controls and the sample statistics are ready when
+    :meth:`IannMppiPlanner.plan` returns. The executed plan's evaluation (its trajectory, cost
+    breakdown, total and planning cost, the predictions for it) is diagnostics: computed on
+    first access of any of those attributes (once), so a node publishes the command without
+    waiting for it.
+    """
 
     steering: float
     acceleration: float
     controls: np.ndarray  # [H, 2] optimal control sequence (weighted mean)
-    trajectory: np.ndarray  # [H, 4] ego rollout of ``controls``
     vehicle_ids: np.ndarray  # [N] the vehicles the planner considered
-    predicted_vehicles: np.ndarray | None  # [N, H_pred, 4] conditioned on ``trajectory``
-    cost_breakdown: dict[str, float]  # J terms of the executed plan
-    total_cost: float
-    planning_cost: float  # J without risk, executed plan
     best_sample_cost: float
     effective_sample_size: float
     mode_weight_share: dict[str, float]
-    solve_time_ms: float
+    solve_time_ms: float  # the planning step, up to the command
     prediction_time_ms: float
     predictor_name: str
     sample_trajectories: np.ndarray | None = None  # [K', H, 4] when requested
     sample_costs: np.ndarray | None = None  # [K']
     extras: dict = field(default_factory=dict)
+    evaluate: Callable[[], PlanEvaluation] | None = field(default=None, repr=False)
+    _evaluation: PlanEvaluation | None = field(default=None, repr=False)
+
+    @property
+    def evaluation(self) -> PlanEvaluation:
+        if self._evaluation is None:
+            if self.evaluate is None:
+                raise ValueError("this PlanResult has no evaluation")
+            self._evaluation = self.evaluate()
+            self.evaluate = None  # release what it held (tensors of the step)
+        return self._evaluation
+
+    @property
+    def trajectory(self) -> np.ndarray:
+        return self.evaluation.trajectory
+
+    @property
+    def cost_breakdown(self) -> dict[str, float]:
+        return self.evaluation.cost_breakdown
+
+    @property
+    def total_cost(self) -> float:
+        return self.evaluation.total_cost
+
+    @property
+    def planning_cost(self) -> float:
+        return self.evaluation.planning_cost
+
+    @property
+    def predicted_vehicles(self) -> np.ndarray | None:
+        return self.evaluation.predicted_vehicles
 
 
 class IannMppiPlanner:
@@ -206,38 +252,13 @@ class IannMppiPlanner:
         update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes])
         mean = update.mean
 
-        # The executed plan: its rollout, the predictions conditioned on it, its cost terms.
-        # One trajectory: scored on the host in float64 with the same J (numpy costs ~1 us per
-        # op where a torch op costs ~4), after one more predictor call only for an interactive
-        # model (a non-interactive one already answered the same future for every candidate).
         plan_controls = mean.double().cpu().numpy()
-        trajectory = bicycle_rollout(obs.ego_history[-1].astype(np.float64), plan_controls[None],
-                                     cfg.dt, cfg.bicycle)  # [1, H, 4]
-        plan_futures = None
-        if cfg.report_predictions and futures is not None:
-            if self.predictor.interactive:
-                plan_futures = self.predictor.predict(
-                    context, self._tensor(trajectory[:, : cfg.prediction_horizon]))
-            else:
-                plan_futures = futures[:1]
-            plan_futures = plan_futures.double().cpu().numpy()
-        if cfg.report_predictions or futures is None:
-            host_ctx = replace(cost_ctx, vehicle_size=obs.vehicle_size[selected].astype(np.float64))
-            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx)
-            breakdown = {name: float(value[0]) for name, value in terms.items()}
-            plan_cost = float(planning_cost(terms)[0])
-            total_cost = float(total[0])
-        else:  # weighted average of the samples' terms (no extra predictor or cost call)
-            terms = sample_terms
-            # Zero-weight samples may have infinite costs: leave them out of the average.
-            weighted = update.weights > 0
+        ego_now_host = obs.ego_history[-1].astype(np.float64)
+        host_ctx = replace(cost_ctx, vehicle_size=obs.vehicle_size[selected].astype(np.float64))
 
-            def average(values: torch.Tensor) -> float:
-                return float(update.weights[weighted] @ values[weighted])
-
-            breakdown = {name: average(value) for name, value in terms.items()}
-            plan_cost = average(planning_cost(terms))
-            total_cost = average(costs)
+        def evaluate() -> PlanEvaluation:
+            return self._evaluate_plan(context, ego_now_host, plan_controls, futures, host_ctx,
+                                       update, sample_terms, costs)
 
         self.mean = BiasedMppi.shift(mean)
         command = mean[0].tolist()
@@ -249,24 +270,65 @@ class IannMppiPlanner:
             steering=float(command[0]),
             acceleration=float(command[1]),
             controls=plan_controls,
-            trajectory=trajectory[0],
             vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
-            predicted_vehicles=None if plan_futures is None else plan_futures[0],
-            cost_breakdown=breakdown,
-            total_cost=total_cost,
-            planning_cost=plan_cost,
             best_sample_cost=float(costs[update.best_index]),
             effective_sample_size=update.effective_sample_size,
             mode_weight_share=share,
             solve_time_ms=1e3 * solve_time,
             prediction_time_ms=1e3 * prediction_time,
             predictor_name=self.predictor.name,
+            evaluate=evaluate,
         )
         if keep_samples > 0:
             stride = max(1, controls.shape[0] // keep_samples)
             result.sample_trajectories = ego_states[::stride].cpu().numpy()
             result.sample_costs = costs[::stride].cpu().numpy()
         return result
+
+    def _evaluate_plan(
+        self, context: PredictionContext, ego_now: np.ndarray, plan_controls: np.ndarray,
+        futures: torch.Tensor | None, host_ctx: CostContext, update: MppiUpdate,
+        sample_terms: dict[str, torch.Tensor], costs: torch.Tensor,
+    ) -> PlanEvaluation:
+        """Roll the executed plan out from ``ego_now`` and score it, for diagnostics.
+
+        One trajectory: rolled out and scored on the host in float64 with the same J (a numpy op
+        on a small array costs ~1 us where a torch op costs ~4), after one more predictor call
+        only for an interactive model (a non-interactive one already answered the same future
+        for every candidate). With ``report_predictions`` off, the terms are the weights' average
+        of the samples' terms.
+        """
+        start = time.perf_counter()
+        cfg = self.config
+        trajectory = bicycle_rollout(ego_now, plan_controls[None], cfg.dt, cfg.bicycle)
+        plan_futures = None
+        if cfg.report_predictions and futures is not None:
+            if self.predictor.interactive:
+                plan_futures = self.predictor.predict(
+                    context, self._tensor(trajectory[:, : cfg.prediction_horizon]))
+            else:
+                plan_futures = futures[:1]
+            plan_futures = plan_futures.double().cpu().numpy()
+        if cfg.report_predictions or futures is None:
+            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx)
+            breakdown = {name: float(value[0]) for name, value in terms.items()}
+            plan_cost = float(planning_cost(terms)[0])
+            total_cost = float(total[0])
+        else:
+            # Zero-weight samples may have infinite costs: leave them out of the average.
+            weighted = update.weights > 0
+
+            def average(values: torch.Tensor) -> float:
+                return float(update.weights[weighted] @ values[weighted])
+
+            breakdown = {name: average(value) for name, value in sample_terms.items()}
+            plan_cost = average(planning_cost(sample_terms))
+            total_cost = average(costs)
+        return PlanEvaluation(
+            trajectory=trajectory[0], cost_breakdown=breakdown, total_cost=total_cost,
+            planning_cost=plan_cost,
+            predicted_vehicles=None if plan_futures is None else plan_futures[0],
+            time_ms=1e3 * (time.perf_counter() - start))
 
     def _now(self) -> float:
         if self.device.type == "cuda":

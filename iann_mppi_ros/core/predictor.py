@@ -69,9 +69,8 @@ class ConstantVelocityPredictor:
 
 def constant_velocity(now: torch.Tensor, horizon: int, dt: float) -> torch.Tensor:
     """``now [..., 4]`` extrapolated at constant speed and heading: ``[..., horizon, 4]``."""
-    t = dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)
-    x = now[..., X, None] + (now[..., V] * torch.cos(now[..., PSI]))[..., None] * t
-    y = now[..., Y, None] + (now[..., V] * torch.sin(now[..., PSI]))[..., None] * t
-    psi = now[..., PSI, None].expand_as(x)
-    v = now[..., V, None].expand_as(x)
-    return torch.stack([x, y, psi, v], -1)
+    t = dt * torch.arange(1, horizon + 1, device=now.device, dtype=now.dtype)[:, None]  # [H, 1]
+    psi, speed = now[..., PSI, None], now[..., V, None]
+    velocity = torch.cat([torch.cos(psi), torch.sin(psi)], -1) * speed  # [..., 2]
+    xy = now[..., None, X:Y + 1] + velocity[..., None, :] * t  # [..., H, 2]
+    return torch.cat([xy, now[..., None, PSI:V + 1].expand(*xy.shape[:-1], 2)], -1)

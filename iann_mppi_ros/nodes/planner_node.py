@@ -293,8 +293,12 @@ class PlannerNode(Node):
                                       throttle_duration_sec=2.0)
         sent = self._publish_command(conv.control_command(
             step, result.steering, result.acceleration, status, text, self._now()))
-        # Everything else after the command: it is what the simulator waits for.
-        self._publish_outputs(result, obs.ego_state, step, stamp, sent)
+        # Everything else after the command: it is what the simulator waits for. The executed
+        # plan's evaluation (PlanResult.evaluation) runs here, on first use.
+        try:
+            self._publish_outputs(result, obs.ego_state, step, stamp, sent)
+        except Exception as err:  # noqa: BLE001 - the command is out; report, keep running
+            self.get_logger().error(f"step {step}: diagnostics failed: {err!r}")
 
     def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
                          sent: ControlCommand) -> None:

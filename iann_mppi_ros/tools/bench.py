@@ -68,19 +68,25 @@ def collect_observations(config: PlannerConfig, count: int, seed: int = 0) -> li
 
 
 def time_planner(planner: IannMppiPlanner, observations: list[Observation],
-                 warmup: int) -> list[float]:
-    """Wall time [ms] of ``planner.plan`` on each observation after ``warmup`` untimed ones."""
+                 warmup: int) -> tuple[list[float], list[float]]:
+    """Wall times [ms] after ``warmup`` untimed observations: of ``planner.plan`` (the planning
+    step, up to the command) and of the same step with the executed plan's evaluation (the
+    diagnostics a node publishes after the command, ``PlanResult.evaluation``)."""
     planner.reset()
     for obs in observations[:warmup]:
-        planner.plan(obs)
-    times = []
+        _ = planner.plan(obs).evaluation
+    step_times, with_diagnostics = [], []
     for obs in observations[warmup:]:
         start = time.perf_counter()
-        planner.plan(obs)
+        result = planner.plan(obs)
         if planner.device.type == "cuda":
             torch.cuda.synchronize(planner.device)
-        times.append(1e3 * (time.perf_counter() - start))
-    return times
+        planned = time.perf_counter()
+        _ = result.evaluation
+        done = time.perf_counter()
+        step_times.append(1e3 * (planned - start))
+        with_diagnostics.append(1e3 * (done - start))
+    return step_times, with_diagnostics
 
 
 def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
@@ -166,23 +172,28 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, object] = {}
     for name in [n for n in args.predictors.split(",") if n]:
         planner = IannMppiPlanner(config, make_predictor(name))
-        results[name] = summarize(time_planner(planner, observations, args.warmup))
+        steps, full = time_planner(planner, observations, args.warmup)
+        results[name] = {**summarize(steps), "with_diagnostics": summarize(full)}
         print(f"{name:>12}: median {results[name]['median_ms']:.2f} ms, "
-              f"p95 {results[name]['p95_ms']:.2f} ms", flush=True)
+              f"p95 {results[name]['p95_ms']:.2f} ms; with the executed plan's evaluation "
+              f"{results[name]['with_diagnostics']['median_ms']:.2f} ms", flush=True)
     if not args.no_peer:
         results["pytorch_mppi"] = summarize(time_peer(config, device, observations, args.warmup))
         peer = results["pytorch_mppi"]["median_ms"]
         print(f"pytorch_mppi: median {peer:.2f} ms, p95 {results['pytorch_mppi']['p95_ms']:.2f} ms")
         if "cv" in results:
             results["peer_ratio"] = peer / results["cv"]["median_ms"]
-            print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}")
+            results["peer_ratio_with_diagnostics"] = \
+                peer / results["cv"]["with_diagnostics"]["median_ms"]
+            print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}"
+                  f"; with our diagnostics: {results['peer_ratio_with_diagnostics']:.2f}")
         # The same work as the peer: no vehicles (no prediction, no safety terms), no spline
         # prior, no evaluation of the executed plan; every other term of J, K, H unchanged.
         same_work = build_config(PlannerConfig, {
             **config_to_dict(config), "num_vehicles": 0, "report_predictions": False,
             "sampling": {**config_to_dict(config.sampling), "use_spline_prior": False}})
         results["ours_same_work_as_peer"] = summarize(
-            time_planner(IannMppiPlanner(same_work), observations, args.warmup))
+            time_planner(IannMppiPlanner(same_work), observations, args.warmup)[0])
         ratio = peer / results["ours_same_work_as_peer"]["median_ms"]
         results["peer_ratio_same_work"] = ratio
         print(f"ours, same work as the peer: median "
