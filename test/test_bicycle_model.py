@@ -52,3 +52,19 @@ def test_rollout_equals_step_recursion(backend):
 def test_params_validation_names_key():
     with pytest.raises(ValueError, match="l_r"):
         BicycleParams(l_r=0.0)
+
+
+def test_rollout_of_sample_major_memory_without_the_speed_floor():
+    # The planner's controls are [K, H, 2] views of [2, H, K] memory, and at cruise speed the
+    # floor never binds (the fast branch): still exactly the step recursion.
+    params = BicycleParams()
+    rng = np.random.default_rng(5)
+    memory = np.stack([rng.uniform(-0.1, 0.1, (17, 32)), rng.uniform(-0.5, 0.5, (17, 32))])
+    controls = torch.from_numpy(memory).permute(2, 1, 0)
+    state0 = torch.tensor([1.0, 2.0, 0.1, 8.0], dtype=torch.float64)
+    rolled = bicycle_rollout(state0, controls, 0.3, params)
+    assert rolled.shape == (32, 17, 4)
+    state = state0.expand(32, 4)
+    for k in range(17):
+        state = bicycle_step(state, controls[:, k], 0.3, params)
+        torch.testing.assert_close(rolled[:, k], state, atol=1e-10, rtol=0)

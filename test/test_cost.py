@@ -143,3 +143,44 @@ def test_screening_far_pairs_does_not_change_the_safety_terms():
     for a, b in zip(screened, full, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-12)
     assert float(full[1].max()) > 0.0  # the vehicle at y = 2.6 is within the margin
+
+
+def test_host_numpy_evaluation_equals_the_torch_batch():
+    # The planner scores its executed plan with numpy float64 and the samples with torch
+    # float32: both must be the same J.
+    gen = torch.Generator().manual_seed(4)
+    k, h, hp = 16, 17, 8
+    controls = torch.stack([torch.rand(k, h, generator=gen) * 0.2 - 0.1,
+                            torch.rand(k, h, generator=gen) - 0.5], -1).double()
+    from iann_mppi_ros.core.bicycle_model import BicycleParams, bicycle_rollout
+    ego = bicycle_rollout(torch.tensor([0.0, 1.0, 0.05, 2.5], dtype=torch.float64), controls, 0.3,
+                          BicycleParams())
+    now = torch.tensor([[3.0, 4.0, 0.0, 2.0], [-5.0, 3.0, 0.05, 3.0], [1.0, -0.5, 0.0, 2.5]],
+                       dtype=torch.float64)
+    from iann_mppi_ros.core.predictor import constant_velocity
+    futures = constant_velocity(now, hp, 0.3)[None].expand(k, -1, -1, -1)
+    sizes = torch.tensor([[4.5, 2.0], [5.0, 2.2], [4.0, 1.8]], dtype=torch.float64)
+    obj = MergeObjective(CostConfig())
+    total, terms = obj(ego, controls, futures, _ctx(sizes))
+    assert float(terms["risk"].max()) > 1e-3 and float(terms["collision"].max()) > 0.0
+    host_ctx = _ctx(sizes.numpy())
+    for i in range(k):
+        host_total, host_terms = obj(ego[i:i + 1].numpy(), controls[i:i + 1].numpy(),
+                                     futures[:1].numpy(), host_ctx)
+        assert host_total[0] == pytest.approx(float(total[i]), rel=1e-9)
+        for name in COST_TERMS:
+            assert host_terms[name][0] == pytest.approx(float(terms[name][i]), rel=1e-9,
+                                                         abs=1e-12)
+
+
+def test_cost_is_independent_of_the_memory_layout_of_its_inputs():
+    gen = torch.Generator().manual_seed(5)
+    ego = torch.randn(40, 17, 4, generator=gen)
+    controls = torch.randn(40, 17, 2, generator=gen) * 0.1
+    futures = torch.randn(40, 2, 8, 4, generator=gen)  # interactive: one future per sample
+    ctx = _ctx(torch.tensor([[4.5, 2.0], [4.5, 2.0]]))
+    obj = MergeObjective(CostConfig())
+    standard = obj(ego, controls, futures, ctx)[0]
+    sample_major = obj(ego.permute(2, 1, 0).contiguous().permute(2, 1, 0),
+                       controls.permute(2, 1, 0).contiguous().permute(2, 1, 0), futures, ctx)[0]
+    torch.testing.assert_close(standard, sample_major)

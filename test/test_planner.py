@@ -148,3 +148,41 @@ def test_a_predictor_with_a_fixed_horizon_refuses_another_one():
     with pytest.raises(ValueError, match="prediction_horizon"):
         IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6), student)
     IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6))  # CV: any horizon
+
+
+def test_executed_plan_evaluation_is_deferred_and_equals_scoring_the_plan_directly():
+    vehicles = [[-6.0, 4.0, 0.0, 2.5], [5.0, 4.0, 0.02, 2.4], [3.0, 0.0, 0.0, 2.3]]
+    obs = observation([0.0, 0.5, 0.03, 2.5], vehicles)
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    result = planner.plan(obs)
+    assert result._evaluation is None  # nothing scored before someone asks
+    evaluation = result.evaluation
+    assert result.evaluation is evaluation and result.evaluate is None  # once, then released
+    # The same plan scored by hand in torch float32, K = 1: rollout, CV futures, J.
+    ctrl = torch.tensor(result.controls, dtype=torch.float32)[None]
+    traj = bicycle_rollout(torch.tensor(obs.ego_history[-1], dtype=torch.float32), ctrl, 0.3,
+                           BicycleParams())
+    np.testing.assert_allclose(result.trajectory, traj[0].numpy(), atol=1e-4)
+    from iann_mppi_ros.core.predictor import constant_velocity
+    ids = result.vehicle_ids
+    futures = constant_velocity(torch.tensor(obs.vehicle_history[ids, -1], dtype=torch.float32),
+                                8, 0.3)[None]
+    np.testing.assert_allclose(result.predicted_vehicles, futures[0].numpy(), atol=1e-4)
+    ctx = CostContext(x_goal=0.0 + 2.5 * 17 * 0.3, y_goal=4.0, reference_speed=2.5,
+                      lane_centers_y=(0.0, 4.0), boundary_low_y=-2.0, boundary_high_y=6.0,
+                      ego_size=(4.5, 2.0), vehicle_size=torch.tensor([[4.5, 2.0]] * len(ids)))
+    total, terms = planner.objective(traj, ctrl, futures, ctx)
+    assert result.total_cost == pytest.approx(float(total[0]), rel=1e-4)
+    for name, value in terms.items():
+        assert result.cost_breakdown[name] == pytest.approx(float(value[0]), rel=1e-4, abs=1e-5)
+    assert evaluation.time_ms > 0.0
+
+
+def test_command_does_not_depend_on_whether_the_evaluation_is_read():
+    obs = observation([0.0, 0.2, 0.01, 2.4], [[-8.0, 4.0, 0.0, 2.5], [6.0, 4.0, 0.0, 2.5]])
+    a = IannMppiPlanner(PlannerConfig(device="cpu", seed=3))
+    b = IannMppiPlanner(PlannerConfig(device="cpu", seed=3))
+    for _ in range(3):
+        ra, rb = a.plan(obs), b.plan(obs)
+        _ = ra.cost_breakdown  # only a's evaluation is read
+        assert (ra.steering, ra.acceleration) == (rb.steering, rb.acceleration)
