@@ -184,3 +184,27 @@ def test_cost_is_independent_of_the_memory_layout_of_its_inputs():
     sample_major = obj(ego.permute(2, 1, 0).contiguous().permute(2, 1, 0),
                        controls.permute(2, 1, 0).contiguous().permute(2, 1, 0), futures, ctx)[0]
     torch.testing.assert_close(standard, sample_major)
+
+
+@pytest.mark.parametrize("offset", [6.0, 8.0, 9.0, 10.0, 11.0, 12.0, 14.0])
+def test_screened_pairs_change_the_weighted_risk_by_less_than_the_tolerance(offset):
+    from iann_mppi_ros.core.cost import SCREEN_TOLERANCE
+
+    # Vehicles around the screening cutoff, ahead, behind and beside: the skipped pairs are
+    # exactly the ones near the boundary, so this is where screening could matter.
+    gen = torch.Generator().manual_seed(int(offset))
+    k = 200
+    ego = torch.zeros(k, 17, 4, dtype=torch.float64)
+    ego[..., 0] = torch.linspace(0, 8, 17, dtype=torch.float64) + \
+        0.3 * torch.randn(k, 1, generator=gen, dtype=torch.float64)
+    ego[..., 1] = 0.2 * torch.randn(k, 17, generator=gen, dtype=torch.float64).cumsum(-1)
+    futures = torch.zeros(1, 3, 8, 4, dtype=torch.float64)
+    futures[0, :, :, 0] = torch.tensor([offset + 8.0, -offset, 0.0], dtype=torch.float64)[:, None]
+    futures[0, :, :, 1] = torch.tensor([0.0, 0.0, offset], dtype=torch.float64)[:, None]
+    futures = futures.expand(k, -1, -1, -1)
+    ctx = _ctx(torch.tensor([[4.5, 2.0]] * 3, dtype=torch.float64))
+    obj = MergeObjective(CostConfig())
+    screened = obj.safety(ego, futures, ctx, screen=True)[0]
+    full = obj.safety(ego, futures, ctx, screen=False)[0]
+    weight = obj.weights.risk
+    assert float((weight * (full - screened)).abs().max()) <= SCREEN_TOLERANCE

@@ -64,6 +64,7 @@ COST_TERMS = (
     "steering_rate", "jerk", "road_boundary", "risk", "off_road", "collision",
 )
 SAFETY_TERMS = ("risk", "collision")
+SCREEN_TOLERANCE = 1e-6  # the most the skipped (vehicle, step) pairs may change weighted J
 
 
 @dataclass(frozen=True)
@@ -204,12 +205,14 @@ class MergeObjective:
 
         With ``screen``, only the (vehicle, step) pairs that some candidate comes near are
         evaluated, judged by the boxes around all K candidates' and the vehicle's positions
-        at that step. For rho: with ``sigma^2`` the largest variance the two Gaussians can add
-        up to along any axis, a pair more than ``sqrt(80 sigma^2)`` apart has rho below
-        ``exp(-40)`` of its peak for every candidate, below float32 resolution of J. For the
+        at that step. For rho: with ``lambda_max`` the largest variance the two Gaussians can
+        add up to along any axis and ``peak`` the largest rho any pair can reach, a pair a gap
+        ``g`` apart has rho below ``peak exp(-g^2 / (2 lambda_max))`` for every candidate; the
+        cutoff makes all skipped pairs together change the *weighted* risk by less than
+        ``SCREEN_TOLERANCE`` (1e-6, below the float32 resolution of a J of order 10). For the
         collision ramp: a pair farther apart than the circles can reach plus the margin has a
-        ramp of exactly 0. In a dense merge this leaves about half of the pairs for rho and a
-        few for the ramp.
+        ramp of exactly 0. In a dense merge this leaves about a third of the pairs for rho and
+        a few for the ramp.
         """
         return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen)
 
@@ -283,25 +286,34 @@ class MergeObjective:
         e_lo, e_hi = xp.amin(ego_xy, axis=-1), xp.amax(ego_xy, axis=-1)  # [2, H_pred]
         o_lo, o_hi = xp.amin(other_xy, axis=-1), xp.amax(other_xy, axis=-1)  # [2, N, H_pred]
         gap = xp.amax(xp.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi), axis=0)
-        risk_cutoff, collision_cutoff = self._screen_distances(ctx)
+        risk_cutoff, collision_cutoff = self._screen_distances(ctx, n * h_pred)
         if xp is np:
             return (gap < risk_cutoff).nonzero(), (gap < collision_cutoff).nonzero()
         return ((gap < risk_cutoff).nonzero(as_tuple=True),
                 (gap < collision_cutoff).nonzero(as_tuple=True))
 
-    def _screen_distances(self, ctx: CostContext) -> tuple[float, float]:
-        """Box gaps beyond which rho is negligible and the collision ramp is exactly 0."""
+    def _screen_distances(self, ctx: CostContext, pair_count: int) -> tuple[float, float]:
+        """Box gaps beyond which the skipped pairs change the weighted risk by less than
+        ``SCREEN_TOLERANCE`` in total, and beyond which the collision ramp is exactly 0."""
         cfg = self.config
-        beta = max(cfg.risk_beta_length, cfg.risk_beta_width)
         sizes = ctx.vehicle_size
-        longest, widest = (sizes.amax(0) if isinstance(sizes, torch.Tensor)
-                           else np.amax(sizes, 0)).tolist()
-        variance = beta * (max(ctx.ego_size) + max(longest, widest))
+        if isinstance(sizes, torch.Tensor):
+            (longest, widest), smallest = sizes.amax(0).tolist(), float(sizes.amin())
+        else:
+            (longest, widest), smallest = np.amax(sizes, 0).tolist(), float(np.amin(sizes))
+        betas = (cfg.risk_beta_length, cfg.risk_beta_width)
+        # Variance of the summed Gaussian along any axis: at most lambda_max, at least lambda_min.
+        lambda_max = max(betas) * (max(ctx.ego_size) + max(longest, widest))
+        lambda_min = min(betas) * (min(ctx.ego_size) + smallest)
+        peak = 1.0 / (2.0 * math.pi * lambda_min)  # largest rho of any pair
+        # A pair a gap g apart on either axis has rho <= peak exp(-g^2 / (2 lambda_max)).
+        ratio = self.weights.risk * peak * pair_count / SCREEN_TOLERANCE
+        risk_cutoff = math.sqrt(2.0 * lambda_max * math.log(max(ratio, 1.0)))
 
         def reach(length: float, width: float) -> float:  # farthest circle point from centre
             return length / 3.0 + circle_radius(length, width)
 
-        return (math.sqrt(80.0 * variance),
+        return (risk_cutoff,
                 reach(*ctx.ego_size) + reach(longest, widest) + cfg.collision_margin_m)
 
 

@@ -1,14 +1,17 @@
 """``iann-mppi bench``: planning-step latency per predictor, against the pytorch-mppi peer.
 
-Times full planning steps (sampling, spline prior, rollout, prediction, cost, update, executed
-plan) in one process over the observations of real simulator episodes (probabilistic IDM,
-the planner in the loop), after a warm-up. The peer, ``pytorch_mppi.MPPI``, gets the same
-kinematic bicycle dynamics and the same non-risk running cost (every term of J but risk, with
-the steering-rate and jerk terms fed by the previous action carried in its state), the same K,
-H, lambda and noise, on the same observations. ``peer_ratio`` = peer median / our median with
-the constant-velocity predictor and the risk term on: ours does strictly more work.
-``peer_ratio_same_work`` times our planner doing only what the peer does (no vehicles, hence
-no prediction and no safety terms, no spline prior, no executed-plan evaluation).
+Times full planning steps (spline prior, sampling, rollout, prediction, cost, update, up to the
+command) in one process over the observations of real simulator episodes (probabilistic IDM,
+the planner in the loop), after a warm-up; and the same steps followed by the executed plan's
+evaluation (its rollout, predictions and cost breakdown: the diagnostics a node publishes after
+the command). The peer, ``pytorch_mppi.MPPI``, gets the same kinematic bicycle dynamics and
+the same non-risk running cost (every term of J but risk, with the steering-rate and jerk
+terms fed by the previous action carried in its state), the same K, H, lambda and noise, on the
+same observations. ``peer_ratio`` = peer median / our median with the constant-velocity
+predictor and the risk term on: ours does strictly more work. ``peer_ratio_same_work`` times
+our planner doing only what the peer does (no vehicles, hence no prediction and no safety
+terms, no spline prior). Ours, the peer and ours-on-the-peer's-work take turns on every
+observation, so load from other jobs slows all three alike.
 """
 
 from __future__ import annotations
@@ -67,26 +70,34 @@ def collect_observations(config: PlannerConfig, count: int, seed: int = 0) -> li
     return observations
 
 
-def time_planner(planner: IannMppiPlanner, observations: list[Observation],
-                 warmup: int) -> tuple[list[float], list[float]]:
-    """Wall times [ms] after ``warmup`` untimed observations: of ``planner.plan`` (the planning
-    step, up to the command) and of the same step with the executed plan's evaluation (the
-    diagnostics a node publishes after the command, ``PlanResult.evaluation``)."""
-    planner.reset()
-    for obs in observations[:warmup]:
-        _ = planner.plan(obs).evaluation
-    step_times, with_diagnostics = [], []
-    for obs in observations[warmup:]:
+class PlannerTimer:
+    """Times one planner over a sequence of observations (its warm start carries over).
+
+    Each call returns the wall times [ms] of ``planner.plan`` (the planning step, up to the
+    command) and of the same step with the executed plan's evaluation (the diagnostics a node
+    publishes after the command, ``PlanResult.evaluation``)."""
+
+    def __init__(self, planner: IannMppiPlanner) -> None:
+        self.planner = planner
+        planner.reset()
+
+    def __call__(self, obs: Observation) -> tuple[float, float]:
         start = time.perf_counter()
-        result = planner.plan(obs)
-        if planner.device.type == "cuda":
-            torch.cuda.synchronize(planner.device)
+        result = self.planner.plan(obs)
+        if self.planner.device.type == "cuda":
+            torch.cuda.synchronize(self.planner.device)
         planned = time.perf_counter()
         _ = result.evaluation
         done = time.perf_counter()
-        step_times.append(1e3 * (planned - start))
-        with_diagnostics.append(1e3 * (done - start))
-    return step_times, with_diagnostics
+        return 1e3 * (planned - start), 1e3 * (done - start)
+
+
+def time_planner(planner: IannMppiPlanner, observations: list[Observation],
+                 warmup: int) -> tuple[list[float], list[float]]:
+    """:class:`PlannerTimer` over ``observations`` after ``warmup`` untimed ones."""
+    timer = PlannerTimer(planner)
+    times = [timer(obs) for obs in observations][warmup:]
+    return [t[0] for t in times], [t[1] for t in times]
 
 
 def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
@@ -137,20 +148,42 @@ def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
     return peer, goal
 
 
-def time_peer(config: PlannerConfig, device: torch.device, observations: list[Observation],
-              warmup: int) -> list[float]:
-    peer, goal = make_peer(config, device, observations[0])
-    times = []
-    for i, obs in enumerate(observations):
+class PeerTimer:
+    """Times ``pytorch_mppi.MPPI.command`` per observation (warm start carries over)."""
+
+    def __init__(self, config: PlannerConfig, device: torch.device, first: Observation) -> None:
+        self.config = config
+        self.device = device
+        self.peer, self.goal = make_peer(config, device, first)
+
+    def __call__(self, obs: Observation) -> float:
         ego = obs.ego_state
-        goal["x"] = float(ego[0]) + obs.reference_speed * config.horizon * config.dt
-        state = torch.tensor([*ego, 0.0, 0.0, 0.0, 0.0], dtype=torch.float32, device=device)
+        self.goal["x"] = float(ego[0]) + obs.reference_speed * self.config.horizon * self.config.dt
+        state = torch.tensor([*ego, 0.0, 0.0, 0.0, 0.0], dtype=torch.float32, device=self.device)
         start = time.perf_counter()
-        action = peer.command(state)
+        action = self.peer.command(state)
         float(action[0])  # forces completion on any device
-        if i >= warmup:
-            times.append(1e3 * (time.perf_counter() - start))
-    return times
+        return 1e3 * (time.perf_counter() - start)
+
+
+def interleaved(timers: list, observations: list[Observation], warmup: int) -> list[list]:
+    """Each timer on each observation, taking turns per observation (the first turn rotates),
+    so that a noisy neighbour slows all contenders alike: the ratios of their medians are
+    then robust on a shared machine. Returns each timer's results after ``warmup``."""
+    results: list[list] = [[] for _ in timers]
+    for i, obs in enumerate(observations):
+        for j in range(len(timers)):
+            turn = (i + j) % len(timers)
+            value = timers[turn](obs)
+            if i >= warmup:
+                results[turn].append(value)
+    return results
+
+
+def _report(name: str, result: dict) -> None:
+    print(f"{name:>12}: median {result['median_ms']:.2f} ms, p95 {result['p95_ms']:.2f} ms; "
+          f"with the executed plan's evaluation {result['with_diagnostics']['median_ms']:.2f} ms",
+          flush=True)
 
 
 def summarize(times: list[float]) -> dict[str, float]:
@@ -170,30 +203,39 @@ def run(args: argparse.Namespace) -> int:
         load_planner_config(args.params or default_params("planner.yaml"), {"device": "cpu"}),
         args.warmup + args.steps)
     results: dict[str, object] = {}
-    for name in [n for n in args.predictors.split(",") if n]:
-        planner = IannMppiPlanner(config, make_predictor(name))
-        steps, full = time_planner(planner, observations, args.warmup)
+    names = [n for n in args.predictors.split(",") if n]
+    for name in names:
+        if name == "cv" and not args.no_peer:
+            continue  # timed below, interleaved with the peer
+        steps, full = time_planner(IannMppiPlanner(config, make_predictor(name)), observations,
+                                   args.warmup)
         results[name] = {**summarize(steps), "with_diagnostics": summarize(full)}
-        print(f"{name:>12}: median {results[name]['median_ms']:.2f} ms, "
-              f"p95 {results[name]['p95_ms']:.2f} ms; with the executed plan's evaluation "
-              f"{results[name]['with_diagnostics']['median_ms']:.2f} ms", flush=True)
+        _report(name, results[name])
     if not args.no_peer:
-        results["pytorch_mppi"] = summarize(time_peer(config, device, observations, args.warmup))
-        peer = results["pytorch_mppi"]["median_ms"]
-        print(f"pytorch_mppi: median {peer:.2f} ms, p95 {results['pytorch_mppi']['p95_ms']:.2f} ms")
-        if "cv" in results:
-            results["peer_ratio"] = peer / results["cv"]["median_ms"]
-            results["peer_ratio_with_diagnostics"] = \
-                peer / results["cv"]["with_diagnostics"]["median_ms"]
-            print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}"
-                  f"; with our diagnostics: {results['peer_ratio_with_diagnostics']:.2f}")
-        # The same work as the peer: no vehicles (no prediction, no safety terms), no spline
-        # prior, no evaluation of the executed plan; every other term of J, K, H unchanged.
+        # Ours with constant velocity, the peer, and ours doing only the peer's work (no
+        # vehicles, hence no prediction and no safety terms, no spline prior, no executed-plan
+        # evaluation; every other term of J, K, H unchanged), taking turns per observation.
         same_work = build_config(PlannerConfig, {
             **config_to_dict(config), "num_vehicles": 0, "report_predictions": False,
             "sampling": {**config_to_dict(config.sampling), "use_spline_prior": False}})
-        results["ours_same_work_as_peer"] = summarize(
-            time_planner(IannMppiPlanner(same_work), observations, args.warmup)[0])
+        ours, peer_times, same = interleaved(
+            [PlannerTimer(IannMppiPlanner(config, make_predictor("cv"))),
+             PeerTimer(config, device, observations[0]),
+             PlannerTimer(IannMppiPlanner(same_work))], observations, args.warmup)
+        if "cv" in names:
+            results["cv"] = {**summarize([t[0] for t in ours]),
+                             "with_diagnostics": summarize([t[1] for t in ours])}
+            _report("cv", results["cv"])
+        results["pytorch_mppi"] = summarize(peer_times)
+        peer = results["pytorch_mppi"]["median_ms"]
+        print(f"pytorch_mppi: median {peer:.2f} ms, p95 {results['pytorch_mppi']['p95_ms']:.2f} ms")
+        cv = summarize([t[0] for t in ours])["median_ms"]
+        cv_full = summarize([t[1] for t in ours])["median_ms"]
+        results["peer_ratio"] = peer / cv
+        results["peer_ratio_with_diagnostics"] = peer / cv_full
+        print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}"
+              f"; with our diagnostics: {results['peer_ratio_with_diagnostics']:.2f}")
+        results["ours_same_work_as_peer"] = summarize([t[0] for t in same])
         ratio = peer / results["ours_same_work_as_peer"]["median_ms"]
         results["peer_ratio_same_work"] = ratio
         print(f"ours, same work as the peer: median "
