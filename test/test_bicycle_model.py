@@ -68,3 +68,17 @@ def test_rollout_of_sample_major_memory_without_the_speed_floor():
     for k in range(17):
         state = bicycle_step(state, controls[:, k], 0.3, params)
         torch.testing.assert_close(rolled[:, k], state, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_rollout_broadcasts_a_batch_of_start_states_over_one_control_sequence(backend):
+    params = BicycleParams()
+    rng = np.random.default_rng(6)
+    controls = np.stack([rng.uniform(-0.1, 0.1, 17), rng.uniform(-0.5, 0.5, 17)], -1)  # [H, 2]
+    state0 = np.column_stack([rng.normal(0, 5, 3), rng.normal(0, 2, 3), rng.normal(0, 0.1, 3),
+                              rng.uniform(5, 9, 3)])  # [3, 4]
+    expected = np.stack([bicycle_rollout(s, controls, 0.3, params) for s in state0])
+    if backend == "torch":
+        controls, state0 = torch.from_numpy(controls), torch.from_numpy(state0)
+    rolled = bicycle_rollout(state0, controls[None], 0.3, params)  # [3, H, 4]
+    np.testing.assert_allclose(np.asarray(rolled), expected, atol=1e-10)

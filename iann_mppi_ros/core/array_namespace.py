@@ -26,3 +26,10 @@ def multiply_add(a: Any, b: Any, c: Any, scale: float = 1.0) -> Any:
     if isinstance(a, torch.Tensor):
         return torch.addcmul(a, b, c, value=scale)
     return a + scale * b * c
+
+
+def clip_(a: Any, low: float | None = None, high: float | None = None) -> Any:
+    """Clip ``a`` in place (numpy array or tensor) and return it."""
+    if isinstance(a, torch.Tensor):
+        return a.clamp_(low, high)
+    return np.clip(a, low, high, out=a)

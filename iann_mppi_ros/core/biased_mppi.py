@@ -76,7 +76,7 @@ class BiasedMppi:
         for mode in modes:
             block = noise[:, :, start:start + mode.count]  # [D, H, count]
             mean = mode.mean.T[:, :, None]  # [D, H, 1]
-            block.mul_(mode.std[:, None, None]).add_(mean)
+            torch.addcmul(mean, block, mode.std[:, None, None], out=block)  # mean + std noise
             block[:, :, :1] = mean
             start += mode.count
         torch.clamp(noise, self.lower[:, None, None], self.upper[:, None, None], out=noise)

@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from iann_mppi_ros.core.array_namespace import namespace
+from iann_mppi_ros.core.array_namespace import clip_, namespace
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius, pair_clearance
 from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
@@ -134,26 +134,38 @@ class MergeObjective:
         to_goal *= to_goal
         steps = (to_goal >= eps).sum(1)  # integer counts [2, K]
         off_goal = steps.to(y.dtype) if xp is torch else steps.astype(y.dtype)
+        # The per-step quantities below are fresh arrays, squared and reduced in place: fewer
+        # passes over freshly allocated memory, which is what a CPU step is made of here.
         lane_offset = None  # distance to the nearest lane centre
         for centre in _host_floats(ctx.lane_centers_y):
-            offset = xp.abs(y - centre)
-            lane_offset = offset if lane_offset is None else xp.minimum(lane_offset, offset)
+            offset = y - centre
+            xp.abs(offset, out=offset)
+            if lane_offset is None:
+                lane_offset = offset
+            else:
+                xp.minimum(lane_offset, offset, out=lane_offset)
+        lane_offset *= lane_offset
         speed_error = v - ctx.reference_speed
+        speed_error *= speed_error
         change = u[:, 1:] - u[:, :-1]  # steering rate, jerk
+        change *= change
         # Both road edges together: the paper's soft boundary, and the off-road overshoot of
         # the ego's side, (y_low + w/2) - y below and y + w/2 - y_high above.
         to_edge = y - _constant(((ctx.boundary_low_y,), (ctx.boundary_high_y,)), y)[..., None]
-        overshoot = (to_edge * edge_sign + 0.5 * ctx.ego_size[1]).clip(min=0.0)
+        overshoot = to_edge * edge_sign
+        overshoot += 0.5 * ctx.ego_size[1]
+        clip_(overshoot, low=0.0)
+        overshoot *= overshoot
         risk, collision = self._safety(states, vehicle_futures, ctx)
         rows = xp.concatenate([
             off_goal,  # goal_x, goal_y
-            (lane_offset * lane_offset).sum(0)[None],
-            (speed_error * speed_error).sum(0)[None],
+            lane_offset.sum(0)[None],
+            speed_error.sum(0)[None],
             (u * u).sum(1),  # steering, acceleration
-            (change * change).sum(1),  # steering_rate, jerk
+            change.sum(1),  # steering_rate, jerk
             _soft_edge(xp, to_edge).sum((0, 1))[None],
             risk[None],
-            (overshoot * overshoot).sum((0, 1))[None],
+            overshoot.sum((0, 1))[None],
             collision[None],
         ], 0)  # [12, K], term-major: contiguous rows, much cheaper than a [K, 12] stack
         return (rows * weights).T
@@ -274,33 +286,42 @@ class MergeObjective:
         self, ego: Any, others: Any, ctx: CostContext, screen: bool,
     ) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
         """``(vehicle index, step index)`` arrays of the pairs to evaluate for rho and for the
-        collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``)."""
-        xp = namespace(ego)
+        collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``). The masks
+        are tiny (``[N, H_pred]``): they are made on the host."""
         n, h_pred = others.shape[1], others.shape[2]
         if not screen:
-            grid = xp.ones((n, h_pred), dtype=bool) if xp is np else \
-                torch.ones(n, h_pred, dtype=torch.bool, device=ego.device)
-            pairs = grid.nonzero() if xp is np else grid.nonzero(as_tuple=True)
-            return pairs, pairs
+            pairs = np.ones((n, h_pred), dtype=bool).nonzero()
+            return self._index_arrays(pairs, ego), self._index_arrays(pairs, ego)
         ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
-        e_lo, e_hi = xp.amin(ego_xy, axis=-1), xp.amax(ego_xy, axis=-1)  # [2, H_pred]
-        o_lo, o_hi = xp.amin(other_xy, axis=-1), xp.amax(other_xy, axis=-1)  # [2, N, H_pred]
-        gap = xp.amax(xp.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi), axis=0)
+        if isinstance(ego, torch.Tensor):
+            # (amin and amax: torch.aminmax is several times slower than the two here)
+            e_lo, e_hi = ego_xy.amin(-1), ego_xy.amax(-1)  # [2, H_pred]
+            o_lo, o_hi = (other_xy[..., 0], other_xy[..., 0]) if other_xy.shape[-1] == 1 \
+                else (other_xy.amin(-1), other_xy.amax(-1))  # [2, N, H_pred]
+            gap = torch.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).amax(0)
+            gap = gap.cpu().numpy()
+        else:
+            e_lo, e_hi = ego_xy.min(-1), ego_xy.max(-1)
+            o_lo, o_hi = other_xy.min(-1), other_xy.max(-1)
+            gap = np.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).max(0)
         risk_cutoff, collision_cutoff = self._screen_distances(ctx, n * h_pred)
-        if xp is np:
-            return (gap < risk_cutoff).nonzero(), (gap < collision_cutoff).nonzero()
-        return ((gap < risk_cutoff).nonzero(as_tuple=True),
-                (gap < collision_cutoff).nonzero(as_tuple=True))
+        return (self._index_arrays((gap < risk_cutoff).nonzero(), ego),
+                self._index_arrays((gap < collision_cutoff).nonzero(), ego))
+
+    @staticmethod
+    def _index_arrays(pairs: tuple[np.ndarray, np.ndarray], like: Any) -> tuple[Any, Any]:
+        if isinstance(like, torch.Tensor):
+            return tuple(torch.from_numpy(i).to(like.device) for i in pairs)
+        return pairs
 
     def _screen_distances(self, ctx: CostContext, pair_count: int) -> tuple[float, float]:
         """Box gaps beyond which the skipped pairs change the weighted risk by less than
         ``SCREEN_TOLERANCE`` in total, and beyond which the collision ramp is exactly 0."""
         cfg = self.config
-        sizes = ctx.vehicle_size
-        if isinstance(sizes, torch.Tensor):
-            (longest, widest), smallest = sizes.amax(0).tolist(), float(sizes.amin())
-        else:
-            (longest, widest), smallest = np.amax(sizes, 0).tolist(), float(np.amin(sizes))
+        sizes = ctx.vehicle_size.tolist()  # [N][2], a small host list
+        longest = max(s[0] for s in sizes)
+        widest = max(s[1] for s in sizes)
+        smallest = min(min(s) for s in sizes)
         betas = (cfg.risk_beta_length, cfg.risk_beta_width)
         # Variance of the summed Gaussian along any axis: at most lambda_max, at least lambda_min.
         lambda_max = max(betas) * (max(ctx.ego_size) + max(longest, widest))
@@ -324,7 +345,12 @@ def _soft_edge(xp: Any, distance: Any) -> Any:
     the absolute error is below 6e-8 per step. ``d^2`` is capped at 80 so exp stays a normal
     float32 (denormals are ~50x slower on x86 CPUs), a change below 1e-34.
     """
-    return xp.log(1.0 + xp.exp(-(distance * distance).clip(max=80.0)))
+    term = distance * distance
+    clip_(term, high=80.0)
+    xp.negative(term, out=term)
+    xp.exp(term, out=term)
+    term += 1.0
+    return xp.log(term, out=term)
 
 
 def _host_floats(values: Any) -> list[float]:

@@ -102,34 +102,44 @@ class SplinePrior:
         integral = 0.0
         prev_error = reference_speed - v
         slip_ratio = bike.l_r / (bike.l_f + bike.l_r)
-        for k in range(cfg.horizon):
+        # Locals: this loop is pure Python floats, attribute lookups are a good part of it.
+        dt, l_f, l_r, min_speed = cfg.dt, bike.l_f, bike.l_r, bike.min_speed
+        steer_lo, steer_hi, accel_lo, accel_hi = (cfg.steering_min, cfg.steering_max,
+                                                  cfg.accel_min, cfg.accel_max)
+        gain, softening = sp.stanley_gain, sp.stanley_softening
+        kp, ki, kd = sp.speed_kp, sp.speed_ki, sp.speed_kd
+        x0, y0, length = path.x0, path.y0, path.length
+        cos, sin, atan, two_pi = math.cos, math.sin, math.atan, 2.0 * math.pi
+        control_rows, state_rows = [], []
+        for _ in range(cfg.horizon):
             # Stanley on the front axle: heading error + atan2(k e, k_s + v).
-            x_front = x + bike.l_f * math.cos(psi)
-            y_front = y + bike.l_f * math.sin(psi)
-            y_path, slope = _hermite_point(path.x0, path.y0, m0, y_end, path.length, x_front)
-            path_heading = math.atan(slope)
-            cross_track = (y_path - y_front) * math.cos(path_heading)
-            heading_error = (path_heading - psi + math.pi) % (2.0 * math.pi) - math.pi
-            steer = heading_error + math.atan2(sp.stanley_gain * cross_track,
-                                               sp.stanley_softening + v)
-            steer = min(max(steer, cfg.steering_min), cfg.steering_max)
+            x_front = x + l_f * cos(psi)
+            y_front = y + l_f * sin(psi)
+            y_path, slope = _hermite_point(x0, y0, m0, y_end, length, x_front)
+            path_heading = atan(slope)
+            cross_track = (y_path - y_front) * cos(path_heading)
+            heading_error = (path_heading - psi + math.pi) % two_pi - math.pi
+            steer = heading_error + math.atan2(gain * cross_track, softening + v)
+            steer = min(max(steer, steer_lo), steer_hi)
             # PID on speed towards the reference speed.
             error = reference_speed - v
-            integral += error * cfg.dt
-            derivative = (error - prev_error) / cfg.dt
+            integral += error * dt
+            derivative = (error - prev_error) / dt
             prev_error = error
-            accel = sp.speed_kp * error + sp.speed_ki * integral + sp.speed_kd * derivative
-            accel = min(max(accel, cfg.accel_min), cfg.accel_max)
+            accel = kp * error + ki * integral + kd * derivative
+            accel = min(max(accel, accel_lo), accel_hi)
             # The bicycle model step (the same equations as bicycle_model.bicycle_step).
-            beta = math.atan(slip_ratio * math.tan(steer))
+            beta = atan(slip_ratio * math.tan(steer))
             x, y, psi, v = (
-                x + v * math.cos(psi + beta) * cfg.dt,
-                y + v * math.sin(psi + beta) * cfg.dt,
-                psi + v / bike.l_r * math.sin(beta) * cfg.dt,
-                max(v + accel * cfg.dt, bike.min_speed),
+                x + v * cos(psi + beta) * dt,
+                y + v * sin(psi + beta) * dt,
+                psi + v / l_r * sin(beta) * dt,
+                max(v + accel * dt, min_speed),
             )
-            controls[k] = (steer, accel)
-            states[k] = (x, y, psi, v)
+            control_rows.append((steer, accel))
+            state_rows.append((x, y, psi, v))
+        controls[:] = control_rows
+        states[:] = state_rows
 
 
 def _hermite_point(
