@@ -303,11 +303,13 @@ class PlannerNode(Node):
     def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
                          sent: ControlCommand) -> None:
         # Built only when someone listens: in lockstep the next state may already be waiting,
-        # and the markers alone cost about a millisecond of Python.
+        # the markers alone cost about a millisecond of Python, and the executed plan's
+        # evaluation behind all three (PlanResult.evaluation) about 0.4 ms.
         frame = self.config.node.frame_id
-        self.diagnostics_pub.publish(conv.planner_diagnostics(
-            result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
-            self.predictor.name))
+        if self.diagnostics_pub.get_subscription_count() > 0:
+            self.diagnostics_pub.publish(conv.planner_diagnostics(
+                result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
+                self.predictor.name))
         if self.path_pub.get_subscription_count() > 0:
             self.path_pub.publish(conv.planned_path(result, ego_state, stamp,
                                                     self.planner.config.dt, frame))
