@@ -71,14 +71,15 @@ SCREEN_TOLERANCE = 1e-6  # the most the skipped (vehicle, step) pairs may change
 class CostContext:
     """What J needs besides the samples: goal, lanes, road edges, sizes.
 
-    ``lane_centers_y`` and ``vehicle_size`` are arrays of the kind J is evaluated on (device
-    tensors for the K samples, numpy for a host-side evaluation).
+    ``lane_centers_y`` is a few floats (a tuple, or a small array); ``vehicle_size`` is an
+    array of the kind J is evaluated on (a device tensor for the K samples, numpy for the
+    host-side evaluation of one plan).
     """
 
     x_goal: float
     y_goal: float
     reference_speed: float
-    lane_centers_y: Any  # [L]
+    lane_centers_y: Any  # [L] floats
     boundary_low_y: float
     boundary_high_y: float
     ego_size: tuple[float, float]
@@ -101,9 +102,9 @@ def _shared_over_candidates(futures: Any) -> bool:
 
 
 def sample_major(states: Any) -> Any:
-    """``[K, H, D]`` (or ``[K, N, H, D]``) -> ``[D, H, K]`` (``[D, N, H, K]``), contiguous: the
-    layout in which J's ops sweep the long sample axis. No copy for the planner's own arrays,
-    which are already views of this memory."""
+    """All axes reversed, contiguous: ``[K, H, D]`` -> ``[D, H, K]`` (``[K, N, H, D]`` ->
+    ``[D, H, N, K]``), the layout in which J's ops sweep the long sample axis. No copy for the
+    planner's own arrays, which are already views of this memory."""
     if isinstance(states, torch.Tensor):
         return states.permute(tuple(reversed(range(states.dim())))).contiguous()
     return np.ascontiguousarray(states.T)
