@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 8939067362
+    nanoseconds: 9451990700
   starting_time:
-    nanoseconds_since_epoch: 1797218919083180466
+    nanoseconds_since_epoch: 1797226465462278543
   message_count: 622
   topics_with_message_count:
     - topic_metadata:
@@ -370,13 +370,13 @@ rosbag2_bagfile_information:
   compression_format: ""
   compression_mode: ""
   relative_file_paths:
-    - demo_probabilistic_student_seed0_2026_12_14-03_28_38_0.mcap
+    - demo_probabilistic_student_seed0_2026_12_14-05_34_24_0.mcap
   files:
-    - path: demo_probabilistic_student_seed0_2026_12_14-03_28_38_0.mcap
+    - path: demo_probabilistic_student_seed0_2026_12_14-05_34_24_0.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797218919083180466
+        nanoseconds_since_epoch: 1797226465462278543
       duration:
-        nanoseconds: 8939067362
+        nanoseconds: 9451990700
       message_count: 622
   custom_data: ~
   ros_distro: jazzy

@@ -1,7 +1,8 @@
 command: iann-mppi eval --predictors student --spline-prior both --runs 40 --workers
   2 --out results/table2
-git_revision: f2a78a04b49b9269172adfd015cfe6781fff87dc-dirty
+git_revision: cffae3e7de0e5cc38651b334db9241e0c4b85d64
 machine: Intel(R) Xeon(R) Processor (x86_64), 2 cores
+fingerprint: 7b2a3fd4ed575555
 planner:
   horizon: 17
   prediction_horizon: 8
@@ -59,4 +60,4 @@ planner:
     risk_beta_length: 0.25
     risk_beta_width: 0.25
     collision_margin_m: 0.5
-sim_params: /work/main/params/sim.yaml
+sim_params: /tmp/resclone/params/sim.yaml
