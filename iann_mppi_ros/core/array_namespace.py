@@ -1,8 +1,10 @@
-"""Pick numpy or torch for the shared vehicle models.
+"""Pick numpy or torch for the shared vehicle models and the cost J.
 
-The simulator steps a handful of vehicles (numpy is fastest there); the planner rolls out K
-samples on a device (torch). One implementation of each law serves both, so the IDM drivers,
-the IDM predictor and the planner's ego model can never drift apart.
+The simulator steps a handful of vehicles (numpy is fastest there); the planner rolls out and
+scores K samples on a device (torch) and scores its one executed plan on the host (numpy). One
+implementation of each law serves both, so the IDM drivers, the IDM predictor, the planner's
+ego model and J can never drift apart. The two helpers below cover the operations whose numpy
+and torch spellings differ.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import torch
 def namespace(*arrays: Any) -> ModuleType:
     """``torch`` if any argument is a tensor, else ``numpy``."""
     return torch if any(isinstance(a, torch.Tensor) for a in arrays) else np
-
 
 
 def multiply_add(a: Any, b: Any, c: Any, scale: float = 1.0) -> Any:
