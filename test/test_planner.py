@@ -186,3 +186,21 @@ def test_command_does_not_depend_on_whether_the_evaluation_is_read():
         ra, rb = a.plan(obs), b.plan(obs)
         _ = ra.cost_breakdown  # only a's evaluation is read
         assert (ra.steering, ra.acceleration) == (rb.steering, rb.acceleration)
+
+
+def test_a_late_evaluation_with_an_interactive_predictor_equals_an_immediate_one():
+    # The evaluation captures its step's inputs: read after the next plan() it is the same.
+    from iann_mppi_ros.predictors import make_predictor
+
+    obs = [observation([0.3 * k, 0.3, 0.02, 2.5], [[-6.0 + 0.7 * k, 4.0, 0.0, 2.4],
+                                                   [4.0 + 0.7 * k, 4.0, 0.0, 2.5]], step=k)
+           for k in range(2)]
+    late = IannMppiPlanner(PlannerConfig(device="cpu", seed=2), make_predictor("idm"))
+    early = IannMppiPlanner(PlannerConfig(device="cpu", seed=2), make_predictor("idm"))
+    first_late = late.plan(obs[0])
+    late.plan(obs[1])
+    first_early = early.plan(obs[0]).evaluation
+    np.testing.assert_allclose(first_late.predicted_vehicles, first_early.predicted_vehicles,
+                               atol=1e-5)
+    np.testing.assert_allclose(first_late.trajectory, first_early.trajectory)
+    assert first_late.cost_breakdown == pytest.approx(first_early.cost_breakdown, rel=1e-9)
