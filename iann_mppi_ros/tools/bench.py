@@ -92,14 +92,6 @@ class PlannerTimer:
         return 1e3 * (planned - start), 1e3 * (done - start)
 
 
-def time_planner(planner: IannMppiPlanner, observations: list[Observation],
-                 warmup: int) -> tuple[list[float], list[float]]:
-    """:class:`PlannerTimer` over ``observations`` after ``warmup`` untimed ones."""
-    timer = PlannerTimer(planner)
-    times = [timer(obs) for obs in observations][warmup:]
-    return [t[0] for t in times], [t[1] for t in times]
-
-
 def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
     """pytorch_mppi.MPPI with our dynamics and non-risk running cost. State: [x, y, psi, v,
     u_{t-1}, u_t] so the running cost sees consecutive controls for the rate terms."""
@@ -186,6 +178,13 @@ def _report(name: str, result: dict) -> None:
           flush=True)
 
 
+def summarize_planner(times: list[tuple[float, float]]) -> dict[str, object]:
+    """:func:`summarize` of a :class:`PlannerTimer`'s planning steps, with the same summary of
+    the steps with diagnostics under ``"with_diagnostics"``."""
+    return {**summarize([t[0] for t in times]),
+            "with_diagnostics": summarize([t[1] for t in times])}
+
+
 def summarize(times: list[float]) -> dict[str, float]:
     return {"median_ms": statistics.median(times), "p95_ms": float(np.percentile(times, 95)),
             "steps": len(times)}
@@ -207,9 +206,8 @@ def run(args: argparse.Namespace) -> int:
     for name in names:
         if name == "cv" and not args.no_peer:
             continue  # timed below, interleaved with the peer
-        steps, full = time_planner(IannMppiPlanner(config, make_predictor(name)), observations,
-                                   args.warmup)
-        results[name] = {**summarize(steps), "with_diagnostics": summarize(full)}
+        timer = PlannerTimer(IannMppiPlanner(config, make_predictor(name)))
+        results[name] = summarize_planner(interleaved([timer], observations, args.warmup)[0])
         _report(name, results[name])
     if not args.no_peer:
         # Ours with constant velocity, the peer, and ours doing only the peer's work (no
@@ -222,17 +220,15 @@ def run(args: argparse.Namespace) -> int:
             [PlannerTimer(IannMppiPlanner(config, make_predictor("cv"))),
              PeerTimer(config, device, observations[0]),
              PlannerTimer(IannMppiPlanner(same_work))], observations, args.warmup)
+        cv = summarize_planner(ours)
         if "cv" in names:
-            results["cv"] = {**summarize([t[0] for t in ours]),
-                             "with_diagnostics": summarize([t[1] for t in ours])}
-            _report("cv", results["cv"])
+            results["cv"] = cv
+            _report("cv", cv)
         results["pytorch_mppi"] = summarize(peer_times)
         peer = results["pytorch_mppi"]["median_ms"]
         print(f"pytorch_mppi: median {peer:.2f} ms, p95 {results['pytorch_mppi']['p95_ms']:.2f} ms")
-        cv = summarize([t[0] for t in ours])["median_ms"]
-        cv_full = summarize([t[1] for t in ours])["median_ms"]
-        results["peer_ratio"] = peer / cv
-        results["peer_ratio_with_diagnostics"] = peer / cv_full
+        results["peer_ratio"] = peer / cv["median_ms"]
+        results["peer_ratio_with_diagnostics"] = peer / cv["with_diagnostics"]["median_ms"]
         print(f"peer_ratio (pytorch_mppi median / ours with cv): {results['peer_ratio']:.2f}"
               f"; with our diagnostics: {results['peer_ratio_with_diagnostics']:.2f}")
         results["ours_same_work_as_peer"] = summarize([t[0] for t in same])
