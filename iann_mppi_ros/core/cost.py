@@ -291,8 +291,8 @@ class MergeObjective:
         are tiny (``[N, H_pred]``): they are made on the host."""
         n, h_pred = others.shape[1], others.shape[2]
         if not screen:
-            pairs = np.ones((n, h_pred), dtype=bool).nonzero()
-            return self._index_arrays(pairs, ego), self._index_arrays(pairs, ego)
+            pairs = self._index_arrays(np.ones((n, h_pred), dtype=bool).nonzero(), ego)
+            return pairs, pairs
         ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
         if isinstance(ego, torch.Tensor):
             # (amin and amax: torch.aminmax is several times slower than the two here)

@@ -253,11 +253,13 @@ class IannMppiPlanner:
         mean = update.mean
 
         plan_controls = mean.double().cpu().numpy()
+        # Host copies now (the caller may reuse obs); the rest of the evaluation is deferred.
         ego_now_host = obs.ego_history[-1].astype(np.float64)
-        host_ctx = replace(cost_ctx, vehicle_size=obs.vehicle_size[selected].astype(np.float64))
+        sizes_host = obs.vehicle_size[selected].astype(np.float64)
 
         def evaluate() -> PlanEvaluation:
-            return self._evaluate_plan(context, ego_now_host, plan_controls, futures, host_ctx,
+            return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
+                                       replace(cost_ctx, vehicle_size=sizes_host),
                                        update, sample_terms, costs)
 
         self.mean = BiasedMppi.shift(mean)
