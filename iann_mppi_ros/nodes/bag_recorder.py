@@ -62,9 +62,7 @@ class BagRecorder(Node):
                          **node_kwargs)
         try:
             if config is None:
-                values = collect_parameters(self)
-                values.update(overrides or {})
-                config = build_config(RecorderConfig, values)
+                config = build_config(RecorderConfig, collect_parameters(self, overrides))
             self.config = config
             output = config.output or default_output()
             try:

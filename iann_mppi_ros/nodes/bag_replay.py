@@ -60,9 +60,7 @@ class BagPlayer(Node):
                          **node_kwargs)
         try:
             if config is None:
-                values = collect_parameters(self)
-                values.update(overrides or {})
-                config = build_config(ReplayConfig, values)
+                config = build_config(ReplayConfig, collect_parameters(self, overrides))
             if not config.bag:
                 raise ConfigError("bag", "no bag given (positional argument or parameter)")
         except ConfigError as err:

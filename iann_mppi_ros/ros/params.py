@@ -31,8 +31,9 @@ EXIT_INVALID_PARAMS = 2
 ROS_OWNED_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
-def collect_parameters(node: Node) -> dict[str, Any]:
-    """Every parameter the node was given except rclpy's own, nested by their dots."""
+def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Every parameter the node was given except rclpy's own, nested by their dots, with the
+    top-level entries of ``overrides`` replacing them."""
     flat: dict[str, Any] = {}
     for name, parameter in node.get_parameters_by_prefix("").items():
         if name in ROS_OWNED_PARAMETERS:
@@ -40,7 +41,9 @@ def collect_parameters(node: Node) -> dict[str, Any]:
         value = parameter.value
         # Array parameters may come back as array.array; the typed config wants lists.
         flat[name] = list(value) if isinstance(value, array.array) else value
-    return unflatten(flat)
+    values = unflatten(flat)
+    values.update(overrides or {})
+    return values
 
 
 def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T]) -> T:
