@@ -29,11 +29,13 @@ planner_node:
         num_samples: 1500       # K
         samples_per_spline: 300 # M (per existing neighbouring lane)
         use_spline_prior: true
-        # Sigma / Sigma_spline of the paper, read as (acceleration, steering) variances.
-        noise_accel_var: 0.1
-        noise_steer_var: 0.001
-        spline_accel_var: 0.1
-        spline_steer_var: 0.0005
+        # Sigma / Sigma_spline of the paper as printed (variances). sigma_order says which control
+        # each entry is: acceleration_steering (default: each noise scaled with its bounds) or
+        # steering_acceleration (the paper's literal order u = [delta, a]). See planner_config.py.
+        sigma: [0.1, 0.001]
+        sigma_spline: [0.1, 0.0005]
+        sigma_order: acceleration_steering
+        weighting: biased       # biased (Biased-MPPI) | importance (plain MPPI; no spline prior only)
       spline:
         lane_change_time_s: 8.0 # spline length = max(min_length_m, v * lane_change_time_s)
         min_length_m: 15.0
@@ -45,6 +47,9 @@ planner_node:
       cost:
         goal_epsilon_x: 4.0     # [m^2] goal indicators charge while NOT within epsilon
         goal_epsilon_y: 6.25    # [m^2]
+        lane_centering: committed # nearest (paper: centre of the occupied lane) | committed: the
+                                # target lane's centre inside the goal band (else a stall 0.5 m
+                                # short of the lane line; core/cost.py)
         risk_beta_length: 0.25  # beta_L
         risk_beta_width: 0.25   # beta_W
         collision_margin_m: 0.5 # [m] clearance below which the collision term starts

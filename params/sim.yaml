@@ -31,36 +31,52 @@ sim_node:
         l_f: 1.4
         l_r: 1.4
         start_x: 0.0          # starts on the source-lane centre at speed v_ref
-      traffic:
-        num_vehicles: 8       # target-lane platoon, spacing = IDM desired gap at v_ref + length
-        vehicles_behind_ego: 4
+      traffic:                # a platoon in IDM steady state (sim_node/config.py TrafficConfig)
+        num_vehicles: 24      # 12 behind and 12 ahead of the ego: even at the densest spacing
+        vehicles_behind_ego: 12 # (7.1 m at 0.5 m/s) a lane-keeping ego that differs from the
+                              # platoon speed by the most the draws allow (1 m/s) is still 20 m
+                              # inside the platoon after 60 s, so its ends are out of reach
         vehicle_length: 4.5
         vehicle_width: 2.0
+        desired_speed_ratio: 2.0  # drivers' IDM v0 = 2 x platoon speed: congested traffic, the
+                              # density and not v0 sets the speed; equilibrium gaps within 3.3 %
+                              # of s0 + v T, and a driver who falls back accelerates to close up
         lead_vehicle: false   # an extra IDM vehicle ahead of the ego in the source lane
         lead_vehicle_distance: 25.0
-      randomization:          # paper: v_ref = 2.5 + U(-1,1), x + U(-1,1), v + U(-1,1)
-        reference_speed: 2.5
+      randomization:          # paper: v_ref = 2.5 + U(-1,1), v_init + U(-1,1), x_init + U(-1,1)
+        reference_speed: 2.5  # the ego's reference speed v_ref = 2.5 + U(-1,1) * 1.0
         reference_speed_jitter: 1.0
-        position_jitter: 1.0
-        speed_jitter: 1.0
+        position_jitter: 1.0  # the platoon's offset along x, one draw (not per vehicle: per-vehicle
+                              # draws leave it out of steady state, and its transients open gaps)
+        speed_jitter: 1.0     # platoon speed = v_ref + U(-1,1) * 1.0, one draw for the platoon
       zones:                  # see sim_node/behaviors.py for the sketch
         forced_range: 30.0
+        forced_min_ahead: 0.0 # forced zone starts when the ego's centre is in the lane ahead of the
+                              # driver's centre ("directly in its path", paper); 4.5: fully ahead
         probabilistic_ahead: 12.0
         probabilistic_behind_fraction: 0.5
         lateral_speed_threshold: 0.05
         boundary_margin: 0.5
-      behaviors:
+      behaviors:              # paper: per-step decisions ("at each time step"); its text leaves
+                              # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
           p_yield: 0.5
+          yield_decel_limit: 1.5      # [m/s^2] a yield is a courtesy: at most b_comfort, except an
+                                      # emergency (ego centre in the lane < s0 ahead: up to b_max)
+          close_gap_time_headway: 0.0 # 0: drivers never close gaps (the paper does not say so)
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         uncooperative:
           probabilistic_zone: false
           p_yield: 0.0
+          yield_decel_limit: 1.5
+          close_gap_time_headway: 0.0
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
           p_yield: 1.0
+          yield_decel_limit: 1.5
+          close_gap_time_headway: 0.0
           driver: {time_headway: 1.6, s0: 3.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
       episode:
         dt: 0.3

@@ -25,20 +25,26 @@ vehicle ahead in its lane) with the core IDM law. Whether it also treats the ego
   yields with probability ``p_yield``, one fresh uniform draw per vehicle per step.
 
 Yielding i treats the ego as a leader: gap ``x_ego - x_i - (L_ego + L_i) / 2`` (from the
-longitudinal positions only, so it is negative when the ego is beside i: hard braking), leader
-speed ``v_ego cos(psi_ego)``. If its real leader is closer the stricter acceleration wins.
+longitudinal positions only, so it is negative when the ego is beside i), leader speed
+``v_ego cos(psi_ego)``. If its real leader is closer the stricter acceleration wins. Yield
+braking is a courtesy capped at ``yield_decel_limit`` (the comfortable deceleration), except
+in an emergency (the ego's centre in i's lane, forced zone, less than the jam gap ``s0``
+ahead of i's bumper), where i brakes up to ``b_max``. A non-yielding driver with
+``close_gap_time_headway > 0`` that has the ego in its probabilistic-zone geometry closes up
+on its leader with that shorter headway. The front vehicle of each lane follows the
+downstream pace (a virtual leader at the platoon speed; ``sim_node.world``).
 Behaviors: ``probabilistic`` = both zones; ``uncooperative`` = forced zone only;
 ``cooperative`` = both zones with ``p_yield = 1`` and larger IDM gaps.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X
-from iann_mppi_ros.core.idm import IdmParams, idm_acceleration
+from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, yield_braking_floor
 from iann_mppi_ros.core.yield_zones import yield_zone_masks
 from sim_node.config import BehaviorConfig, ZoneConfig
 
@@ -48,7 +54,7 @@ class YieldZones:
     """Per surrounding vehicle: is the ego in its forced / probabilistic yield zone? ``[N]``."""
 
     forced: np.ndarray
-    probabilistic: np.ndarray
+    probabilistic: np.ndarray  # the geometry, whatever the behavior does with it
 
 
 def yield_zones(
@@ -71,10 +77,26 @@ def decide_yield(zones: YieldZones, behavior: BehaviorConfig, uniforms: np.ndarr
     return zones.forced | (zones.probabilistic & (uniforms < behavior.p_yield))
 
 
+@dataclass(frozen=True)
+class DownstreamPace:
+    """Virtual leaders, one per lane that has one: positions ``x [L]`` (centre, a vehicle of
+    ``length``), all moving at ``speed``. Not vehicles: never observed, never collided with."""
+
+    lanes: np.ndarray  # [L] lane indices
+    x: np.ndarray  # [L] at the current time
+    speed: float
+    length: float
+
+    def advanced(self, h: float) -> DownstreamPace:
+        return DownstreamPace(self.lanes, self.x + self.speed * h, self.speed, self.length)
+
+
 def lane_leaders(
-    vehicle_states: np.ndarray, vehicle_lengths: np.ndarray, vehicle_lanes: np.ndarray
+    vehicle_states: np.ndarray, vehicle_lengths: np.ndarray, vehicle_lanes: np.ndarray,
+    pace: DownstreamPace | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Bumper-to-bumper gap and speed of each vehicle's leader in its lane (gap inf if none)."""
+    """Bumper-to-bumper gap and speed of each vehicle's leader in its lane: the nearest vehicle
+    ahead, else the lane's downstream pace, else none (gap inf)."""
     x = vehicle_states[:, X]
     if len(x) == 0:
         return np.zeros(0), np.zeros(0)
@@ -86,6 +108,11 @@ def lane_leaders(
     has_leader = np.isfinite(centre_distance[rows, leader])
     gap = np.where(has_leader, gaps[rows, leader], np.inf)
     leader_speed = np.where(has_leader, vehicle_states[leader, V], 0.0)
+    if pace is not None:
+        for lane, pace_x in zip(pace.lanes, pace.x, strict=True):
+            front = ~has_leader & (vehicle_lanes == lane)
+            gap[front] = pace_x - x[front] - 0.5 * (pace.length + vehicle_lengths[front])
+            leader_speed[front] = pace.speed
     return gap, leader_speed
 
 
@@ -97,12 +124,29 @@ def surrounding_accelerations(
     vehicle_lanes: np.ndarray,
     yielding: np.ndarray,
     idm: IdmParams,
+    behavior: BehaviorConfig | None = None,
+    zones: YieldZones | None = None,
+    pace: DownstreamPace | None = None,
 ) -> np.ndarray:
-    """IDM accelerations ``[N]``: follow the lane leader and, where yielding, the ego too."""
+    """IDM accelerations ``[N]``: follow the lane leader and, where yielding, the ego too.
+
+    Without ``behavior`` a yield is uncapped (``b_max``) and nobody closes gaps, the bare law
+    the IDM predictor also uses; with it, the behavior's yield cap, emergency rule and gap
+    closing apply (``zones`` is then required: they say who is in which zone).
+    """
     speed = vehicle_states[:, V]
-    gap, leader_speed = lane_leaders(vehicle_states, vehicle_lengths, vehicle_lanes)
+    gap, leader_speed = lane_leaders(vehicle_states, vehicle_lengths, vehicle_lanes, pace)
     accel = idm_acceleration(speed, gap, leader_speed, idm)
     ego_gap = ego_state[X] - vehicle_states[:, X] - 0.5 * (ego_length + vehicle_lengths)
     ego_speed = ego_state[V] * np.cos(ego_state[PSI])
     accel_behind_ego = idm_acceleration(speed, ego_gap, ego_speed, idm)
+    if behavior is not None:
+        if zones is None:
+            raise ValueError("surrounding_accelerations: a behavior needs the yield zones")
+        floor = yield_braking_floor(zones.forced, ego_gap, idm, behavior.yield_decel_limit)
+        accel_behind_ego = np.maximum(accel_behind_ego, floor)
+        if behavior.close_gap_time_headway > 0.0:
+            closing = zones.probabilistic & ~yielding
+            closer = replace(idm, time_headway=behavior.close_gap_time_headway)
+            accel = np.where(closing, idm_acceleration(speed, gap, leader_speed, closer), accel)
     return np.where(yielding, np.minimum(accel, accel_behind_ego), accel)

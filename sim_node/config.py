@@ -60,18 +60,25 @@ class EgoConfig:
 
 @dataclass(frozen=True)
 class TrafficConfig:
-    """The target-lane platoon and the optional lead vehicle in the source lane.
+    """The target-lane platoon, its downstream pace and the optional lead vehicle.
 
+    The platoon starts in IDM steady state: every vehicle at the platoon speed ``v_p`` with the
+    equilibrium bumper gap ``s_e(v_p) = s*(v_p) / sqrt(1 - (v_p / v0)^delta)`` to its leader,
+    where the drivers' desired speed is ``v0 = desired_speed_ratio * v_p`` (congested traffic:
+    the drivers would go faster, the density holds them back). The front vehicle of each lane
+    follows a *downstream pace*: a virtual leader (not a vehicle: never observed, never collided
+    with) that drives at ``v_p`` and starts ``s_e(v_p)`` ahead of it, standing for the queue
+    beyond the simulated stretch. So without a merge attempt the gaps neither open nor close.
     Platoon vehicle ``j`` (0 = rearmost) starts at
-    ``start_x + (j - vehicles_behind_ego + 0.5) * spacing`` (plus jitter) with
-    ``spacing = s*(v_ref) + vehicle_length``, the behavior's IDM desired gap at ``v_ref`` with
-    no speed difference: the ego starts beside a gap that is too small for it.
+    ``start_x + offset + (j - vehicles_behind_ego + 0.5) * (s_e(v_p) + vehicle_length)``: the
+    ego starts beside the middle of a gap that is too small for it.
     """
 
-    num_vehicles: int = 8
-    vehicles_behind_ego: int = 4
+    num_vehicles: int = 24
+    vehicles_behind_ego: int = 12
     vehicle_length: float = 4.5
     vehicle_width: float = 2.0
+    desired_speed_ratio: float = 2.0  # drivers' IDM v0 / platoon speed [-]
     lead_vehicle: bool = False
     lead_vehicle_distance: float = 25.0  # centre to centre, ahead of the ego [m]
 
@@ -85,11 +92,25 @@ class TrafficConfig:
         for key in ("vehicle_length", "vehicle_width", "lead_vehicle_distance"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
+        check(
+            self.desired_speed_ratio > 1.0,
+            "desired_speed_ratio",
+            f"must be > 1 (no steady state when the drivers want the platoon speed), got "
+            f"{self.desired_speed_ratio}",
+        )
 
 
 @dataclass(frozen=True)
 class RandomizationConfig:
-    """Per-episode draws (paper): ``v_ref = nominal + U(-j, j)``, x and speed jitter U(-j, j)."""
+    """Per-episode draws (paper: ``v_ref``, ``x_init`` and ``v_init`` each jittered U(-1, 1)).
+
+    ``v_ref = reference_speed + U(-1, 1) * reference_speed_jitter`` is the ego's reference
+    speed; the platoon speed is ``v_ref + U(-1, 1) * speed_jitter`` and its position relative
+    to the ego is shifted by ``U(-1, 1) * position_jitter``. The velocity and position draws are
+    made once for the whole platoon, not per vehicle: per-vehicle draws would start it out of
+    steady state, and its transients open and close gaps by themselves (the old scenario's
+    flaw, issue 11).
+    """
 
     reference_speed: float = 2.5
     reference_speed_jitter: float = 1.0
@@ -100,11 +121,17 @@ class RandomizationConfig:
         check(
             self.reference_speed - self.reference_speed_jitter > 0.0,
             "reference_speed",
-            "reference_speed - reference_speed_jitter must be > 0 (it is the IDM v0)",
+            "reference_speed - reference_speed_jitter must be > 0",
         )
         for key in ("reference_speed_jitter", "position_jitter", "speed_jitter"):
             value = getattr(self, key)
             check(value >= 0.0, key, f"must be >= 0, got {value}")
+        check(
+            self.reference_speed - self.reference_speed_jitter - self.speed_jitter > 0.0,
+            "speed_jitter",
+            "reference_speed - reference_speed_jitter - speed_jitter must be > 0 (the slowest "
+            "platoon must move)",
+        )
 
 
 # The zone thresholds live in the core, shared with the IDM predictor.
@@ -139,14 +166,35 @@ class DriverConfig:
 
 @dataclass(frozen=True)
 class BehaviorConfig:
-    """One behavior model: the forced zone always applies; the probabilistic one optionally."""
+    """One behavior model: the forced zone always applies; the probabilistic one optionally.
+
+    ``p_yield``: a fresh decision every control step while the ego is in the probabilistic
+    zone (the paper's "at each time step"). ``yield_decel_limit``: a yielding driver brakes
+    for the ego at most this hard (a courtesy, at the comfortable deceleration), except in an
+    emergency: the ego's centre is in the driver's lane (forced zone) less than the jam gap
+    ``s0`` ahead of its bumper, where it brakes up to ``b_max``. ``close_gap_time_headway``
+    (0 = off): a driver who sees the ego in its probabilistic-zone geometry and does not yield
+    closes up on its leader with this time headway instead of its own.
+    """
 
     probabilistic_zone: bool = True
-    p_yield: float = 0.5  # per control step, while the ego is in the probabilistic zone
+    p_yield: float = 0.5
+    yield_decel_limit: float = 1.5  # [m/s^2]
+    close_gap_time_headway: float = 0.0  # [s], 0 = drivers never close gaps
     driver: DriverConfig = field(default_factory=DriverConfig)
 
     def __post_init__(self) -> None:
         check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
+        check(self.yield_decel_limit > 0.0, "yield_decel_limit",
+              f"must be > 0, got {self.yield_decel_limit}")
+        check(self.close_gap_time_headway >= 0.0, "close_gap_time_headway",
+              f"must be >= 0, got {self.close_gap_time_headway}")
+        check(
+            self.close_gap_time_headway < self.driver.time_headway
+            or self.close_gap_time_headway == 0.0,
+            "close_gap_time_headway",
+            "must be below driver.time_headway (closing up means a shorter headway), or 0",
+        )
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import ACCEL, PSI, STEER, Y
-from iann_mppi_ros.core.footprint import three_circle_collision
+from iann_mppi_ros.core.footprint import circle_radius, three_circle_collision
 from iann_mppi_ros.core.observation import RoadGeometry
 
 # Step times are k * dt; this absorbs their rounding when comparing a held stretch to hold_s.
@@ -110,14 +110,29 @@ def scene_collisions(
     vehicle_states: np.ndarray,
     vehicle_sizes: np.ndarray,
 ) -> np.ndarray:
-    """Per scene: does any pair of vehicles (ego included) overlap? ``[..., 4], [..., N, 4]``."""
+    """Per scene: does any pair of vehicles (ego included) overlap? ``[..., 4], [..., N, 4]``.
+
+    Only pairs whose centres are closer than their circles' reach (``L/3 + r`` each) can
+    overlap; the 3 x 3 circle test runs on those alone (a dense platoon has ~25 vehicles and
+    only a few close pairs per scene).
+    """
     states = np.concatenate([ego_states[..., None, :], vehicle_states], axis=-2)  # [..., M, 4]
     sizes = np.concatenate([np.asarray(ego_size, float)[None], vehicle_sizes], axis=0)  # [M, 2]
-    pairs = three_circle_collision(
-        states[..., :, None, :], sizes[:, None, :], states[..., None, :, :], sizes[None, :, :]
-    )  # [..., M, M]
-    upper = np.triu(np.ones(pairs.shape[-2:], dtype=bool), k=1)
-    return (pairs & upper).any(axis=(-1, -2))
+    reach = sizes[:, 0] / 3.0 + circle_radius(sizes[:, 0], sizes[:, 1])  # [M]
+    offset = states[..., :, None, :2] - states[..., None, :, :2]  # [..., M, M, 2]
+    near = (offset**2).sum(-1) < (reach[:, None] + reach[None, :]) ** 2
+    near &= np.triu(np.ones(near.shape[-2:], dtype=bool), k=1)
+    hits = np.zeros(near.shape[:-2], dtype=bool)
+    if not near.any():
+        return hits if hits.ndim else np.bool_(False)
+    *scene, a, b = np.nonzero(near)
+    scene_index = tuple(scene)
+    pair = three_circle_collision(states[scene_index + (a,)], sizes[a],
+                                  states[scene_index + (b,)], sizes[b])
+    if hits.ndim == 0:
+        return np.bool_(pair.any())
+    np.logical_or.at(hits, scene_index, pair)
+    return hits
 
 
 def episode_metrics(log: EpisodeLog) -> EpisodeMetrics:

@@ -6,12 +6,18 @@
 surrounding vehicles follow IDM along their lane centres. The simulator applies any finite
 command as given (bounds are the planner's job) and rejects non-finite ones.
 
-Per-episode draws, in this order (paper): ``v_ref = 2.5 + U(-1, 1)`` (the traffic's IDM v0
-and the ego's reference speed), then per platoon vehicle its x jitter, then its speed
-jitter, then the lead vehicle's x and speed jitter (if enabled); after that one U(0, 1) per
-vehicle per step for the probabilistic yield decisions. The ego starts at ``ego.start_x`` on
-the source-lane centre with yaw 0 and speed ``v_ref``. Vehicle ids: ego 0, platoon 1..N from
-the rear, the lead vehicle N + 1.
+Per-episode draws from ``np.random.default_rng(seed)``, in this order (paper: v_ref, v_init
+and x_init each jittered U(-1, 1)): ``v_ref = 2.5 + U(-1, 1)`` (the ego's reference speed),
+the platoon speed ``v_p = v_ref + U(-1, 1)``, the platoon's position offset U(-1, 1) m. The
+platoon starts in IDM steady state at ``v_p`` (equilibrium gaps, drivers' ``v0 = 2 v_p``, a
+downstream pace ahead of each lane's front vehicle: ``TrafficConfig``), so its gaps stay as
+they are unless the ego makes a driver yield. The yield decisions draw one U(0, 1) per vehicle
+per step from a second stream seeded by the same seed. The ego starts at ``ego.start_x`` on
+the source-lane centre with yaw 0 and speed ``v_ref``, beside the middle of a platoon gap.
+Vehicle ids: ego 0, platoon 1..N from the rear, the lead vehicle N + 1.
+
+A collision is checked after every integration substep (``episode.substeps`` per control
+step): the episode ends at the first substep at which two footprints overlap.
 """
 
 from __future__ import annotations
@@ -23,10 +29,15 @@ from typing import Any
 import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams, V, X, bicycle_step
-from iann_mppi_ros.core.idm import IdmParams, idm_desired_gap
+from iann_mppi_ros.core.idm import IdmParams, idm_equilibrium_gap
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.observation import padded_history as _padded_history
-from sim_node.behaviors import decide_yield, surrounding_accelerations, yield_zones
+from sim_node.behaviors import (
+    DownstreamPace,
+    decide_yield,
+    surrounding_accelerations,
+    yield_zones,
+)
 from sim_node.config import BehaviorConfig, SimConfig
 from sim_node.metrics import (
     EpisodeLog,
@@ -120,49 +131,73 @@ class TrafficWorld:
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, seed: int, behavior: str = "probabilistic") -> Observation:
+        """Draw episode ``seed``: a platoon in IDM steady state beside the ego (module doc)."""
         cfg = self.config
-        self._behavior = cfg.behaviors.get(behavior)
-        self._rng = np.random.default_rng(seed)
+        behavior_cfg = cfg.behaviors.get(behavior)
+        rng = np.random.default_rng(seed)
         rnd = cfg.randomization
-        v_ref = rnd.reference_speed + self._rng.uniform(-1.0, 1.0) * rnd.reference_speed_jitter
-        self._v_ref = float(v_ref)
-        self._idm: IdmParams = self._behavior.driver.idm_params(self._v_ref)
-
+        v_ref = rnd.reference_speed + rng.uniform(-1.0, 1.0) * rnd.reference_speed_jitter
+        v_platoon = v_ref + rng.uniform(-1.0, 1.0) * rnd.speed_jitter
+        offset = rng.uniform(-1.0, 1.0) * rnd.position_jitter
         traffic = cfg.traffic
         road = self._road
-        n_platoon = traffic.num_vehicles
-        spacing = float(idm_desired_gap(self._v_ref, 0.0, self._idm)) + traffic.vehicle_length
-        slots = np.arange(n_platoon) - traffic.vehicles_behind_ego + 0.5
-        x = (
-            cfg.ego.start_x
-            + slots * spacing
-            + self._rng.uniform(-1.0, 1.0, n_platoon) * (rnd.position_jitter)
-        )
-        v = self._v_ref + self._rng.uniform(-1.0, 1.0, n_platoon) * rnd.speed_jitter
-        lanes = np.full(n_platoon, road.target_lane)
+        idm = behavior_cfg.driver.idm_params(traffic.desired_speed_ratio * v_platoon)
+        gap = idm_equilibrium_gap(v_platoon, idm)
+        spacing = gap + traffic.vehicle_length
+        slots = np.arange(traffic.num_vehicles) - traffic.vehicles_behind_ego + 0.5
+        x = cfg.ego.start_x + offset + slots * spacing
+        lanes = np.full(traffic.num_vehicles, road.target_lane)
         if traffic.lead_vehicle:
-            lead_x = cfg.ego.start_x + traffic.lead_vehicle_distance
-            lead_x += self._rng.uniform(-1.0, 1.0) * rnd.position_jitter
-            lead_v = self._v_ref + self._rng.uniform(-1.0, 1.0) * rnd.speed_jitter
-            x, v = np.append(x, lead_x), np.append(v, lead_v)
+            x = np.append(x, cfg.ego.start_x + offset + traffic.lead_vehicle_distance)
             lanes = np.append(lanes, road.source_lane)
-        n = len(x)
         centres = np.asarray(road.lane_centers_y)
-        self._vehicles = np.stack([x, centres[lanes], np.zeros(n), np.maximum(v, 0.0)], -1)
-        self._lanes = lanes
+        vehicles = np.stack([x, centres[lanes], np.zeros(len(x)), np.full(len(x), v_platoon)], -1)
+        ego = np.array([cfg.ego.start_x, centres[road.source_lane], 0.0, v_ref])
+        # Each lane's front vehicle starts at the equilibrium gap behind its downstream pace.
+        pace_lanes = np.unique(lanes)
+        front_x = np.array([x[lanes == lane].max() for lane in pace_lanes])
+        pace = DownstreamPace(pace_lanes, front_x + spacing, v_platoon, traffic.vehicle_length)
+        return self.start_scene(seed, behavior, ego, vehicles, lanes, v_ref, pace)
+
+    def start_scene(
+        self, seed: int, behavior: str, ego_state: np.ndarray, vehicle_states: np.ndarray,
+        vehicle_lanes: np.ndarray, reference_speed: float, pace: DownstreamPace | None = None,
+        desired_speed: float | None = None,
+    ) -> Observation:
+        """Start an episode from a given scene: the ego's state ``[4]``, the surrounding
+        vehicles' states ``[N, 4]`` (sizes from ``traffic``) and lanes ``[N]``, the ego's
+        reference speed, optionally a downstream pace and the drivers' IDM ``v0`` (default:
+        ``desired_speed_ratio`` times the pace's or else the mean vehicle speed). ``seed``
+        drives the yield decisions. ``reset`` uses this after drawing its scene; tests and
+        users start hand-built scenes with it.
+        """
+        cfg = self.config
+        self._behavior = cfg.behaviors.get(behavior)
+        self._rng = np.random.default_rng([seed, 1])  # the yield draws' own stream
+        self._v_ref = float(reference_speed)
+        vehicles = np.array(vehicle_states, dtype=float).reshape(-1, 4)
+        n = len(vehicles)
+        if desired_speed is None:
+            base = pace.speed if pace is not None else float(np.mean(vehicles[:, V])) if n else 1.0
+            desired_speed = cfg.traffic.desired_speed_ratio * max(base, 1e-3)
+        self._idm: IdmParams = self._behavior.driver.idm_params(float(desired_speed))
+        self._pace = pace
+        self._vehicles = vehicles
+        self._lanes = np.asarray(vehicle_lanes, dtype=int).reshape(n)
+        traffic = cfg.traffic
         self._sizes = np.tile([traffic.vehicle_length, traffic.vehicle_width], (n, 1)).astype(float)
-        self._ego = np.array([cfg.ego.start_x, centres[road.source_lane], 0.0, self._v_ref])
+        self._ego = np.array(ego_state, dtype=float).reshape(4)
         ego_size = (cfg.ego.length, cfg.ego.width)
 
         if scene_collisions(self._ego, ego_size, self._vehicles, self._sizes):
             raise ValueError(
                 "the initial scene already overlaps: increase the IDM gap (s0, time_headway) "
-                "or reduce randomization.position_jitter"
+                "or move the vehicles apart"
             )
         self._step = 0
         self._merge_stretch_start: float | None = None
         self._log = EpisodeLog(
-            road=road,
+            road=self._road,
             dt=cfg.episode.dt,
             merge_rule=self._merge_rule,
             ego_size=ego_size,
@@ -197,6 +232,8 @@ class TrafficWorld:
         yielding = decide_yield(zones, self._behavior, uniforms)
 
         h = ep.dt / ep.substeps
+        ego_size = self.log.ego_size
+        collided = False
         for _ in range(ep.substeps):
             accel = surrounding_accelerations(
                 self._ego,
@@ -206,10 +243,20 @@ class TrafficWorld:
                 self._lanes,
                 yielding,
                 self._idm,
+                behavior=self._behavior,
+                zones=zones,
+                pace=self._pace,
             )
             # Both advance from the same substep-start state.
             self._vehicles = _advance_longitudinal(self._vehicles, accel, h)
             self._ego = bicycle_step(self._ego, control, h, self._ego_params)
+            if self._pace is not None:
+                self._pace = self._pace.advanced(h)
+            # Every substep is checked: a contact that is over by the end of the control step
+            # is still a collision. The episode's last state is the colliding one.
+            if scene_collisions(self._ego, ego_size, self._vehicles, self._sizes):
+                collided = True
+                break
 
         self._step += 1
         time = self._time()
@@ -219,7 +266,6 @@ class TrafficWorld:
         log.yielding.append(yielding)
         self._record_state()
 
-        collided = bool(scene_collisions(self._ego, log.ego_size, self._vehicles, self._sizes))
         if self._merge_rule.holds(self._ego):
             if self._merge_stretch_start is None:
                 self._merge_stretch_start = time

@@ -32,7 +32,7 @@ from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
-MAX_VEHICLES = 9  # the scenario has 8 surrounding vehicles
+MAX_VEHICLES = 25  # the scenario has 24 surrounding vehicles
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])

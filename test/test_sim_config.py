@@ -27,7 +27,8 @@ def test_shipped_params_file_equals_the_defaults() -> None:
 
 def test_overrides_apply() -> None:
     config = sim_node_config(
-        {"behavior": "cooperative", "scenario": {"traffic": {"num_vehicles": 5}}}
+        {"behavior": "cooperative",
+         "scenario": {"traffic": {"num_vehicles": 5, "vehicles_behind_ego": 2}}}
     )
     assert config.behavior == "cooperative" and config.scenario.traffic.num_vehicles == 5
     assert config.scenario.road.lane_width == 4.0

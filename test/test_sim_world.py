@@ -7,8 +7,11 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from iann_mppi_ros.core.idm import IdmParams, idm_acceleration
+from iann_mppi_ros.core.footprint import fitting_gap
+from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, idm_equilibrium_gap
 from iann_mppi_ros.core.observation import Observation
 from sim_node.config import EpisodeConfig, SimConfig, TrafficConfig
 from sim_node.metrics import scene_collisions
@@ -25,20 +28,81 @@ def bumper_gaps(obs: Observation) -> np.ndarray:
     return np.diff(x) - lengths[0]
 
 
-@pytest.mark.parametrize("behavior", ["probabilistic", "uncooperative"])
-def test_default_scenario_has_no_gap_the_ego_fits_in(behavior: str) -> None:
+def lane_keeping_gaps(world: TrafficWorld, seed: int, behavior: str) -> tuple[np.ndarray, ...]:
+    """Run a 60 s episode with a lane-keeping ego (no steering, no acceleration): per step, the
+    target-lane bumper gaps ``[S, N - 1]``, their centres ``[S, N - 1]`` and the ego's x."""
+    world.reset(seed, behavior)
+    while not world.status.done:
+        world.step((0.0, 0.0))
+    log = world.log
+    assert not any(y.any() for y in log.yielding), "a lane-keeping ego made a driver yield"
+    target_y = log.road.lane_centers_y[log.road.target_lane]
+    vehicles = log.vehicle_array()
+    in_lane = np.abs(vehicles[0, :, 1] - target_y) < 1e-9
+    x = np.sort(vehicles[:, in_lane, 0], axis=1)
+    length = log.vehicle_sizes[in_lane, 0]
+    assert np.all(length == length[0])
+    gaps = np.diff(x, axis=1) - length[0]
+    centres = 0.5 * (x[:, 1:] + x[:, :-1])
+    return gaps, centres, log.ego_array()[:, 0]
+
+
+def test_fitting_gap_is_the_shortest_collision_free_gap() -> None:
+    ego, other = (4.5, 2.0), (4.5, 2.0)
+    need = fitting_gap(ego, other)
+    assert need == pytest.approx(6.5)  # r = 1.25 m, circles 1.5 m from the centre
+
+    def fits(gap: float) -> bool:
+        ego_x = 0.5 * other[0] + 0.5 * gap  # rear vehicle centred at 0, ego centred in the gap
+        front_x = other[0] + gap
+        states = np.array([[0.0, 0.0, 0.0, 1.0], [front_x, 0.0, 0.0, 1.0]])
+        return not bool(scene_collisions(np.array([ego_x, 0.0, 0.0, 1.0]), ego, states,
+                                         np.array([other, other])))
+
+    assert fits(need + 1e-6) and not fits(need - 1e-3)
+    assert fitting_gap((4.0, 1.8), (6.0, 2.4)) > fitting_gap((4.0, 1.8), (4.0, 1.8))
+
+
+@settings(max_examples=50, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31 - 1))
+@pytest.mark.parametrize("behavior", ["probabilistic", "uncooperative", "cooperative"])
+def test_platoon_gaps_neither_open_nor_close_by_themselves(behavior: str, seed: int) -> None:
+    """Over 60 s with a lane-keeping ego, every gap keeps its initial size (steady state); in
+    probabilistic and uncooperative traffic none within 20 m of the ego is one it fits in."""
+    world = _WORLD
+    gaps, centres, ego_x = lane_keeping_gaps(world, seed, behavior)
+    assert len(gaps) == 600 // 3 + 1  # the whole 60 s
+    np.testing.assert_allclose(gaps, np.broadcast_to(gaps[0], gaps.shape), atol=1e-6)
+    assert gaps.min() > 0.0
+    if behavior != "cooperative":  # cooperative drivers keep larger gaps (paper)
+        traffic = world.config.traffic
+        need = fitting_gap((world.config.ego.length, world.config.ego.width),
+                           (traffic.vehicle_length, traffic.vehicle_width))
+        near = np.abs(centres - ego_x[:, None]) <= 20.0
+        # The ego stays inside the platoon all along: its ends are no gap within reach.
+        assert np.all(centres[:, 0] < ego_x - 20.0) and np.all(centres[:, -1] > ego_x + 20.0)
+        assert gaps[near].max() < need, (seed, gaps[near].max(), need)
+
+
+_WORLD = TrafficWorld()
+
+
+def test_initial_scene_is_the_idm_steady_state() -> None:
     world = TrafficWorld()
-    s0 = world.config.behaviors.get(behavior).driver.s0
-    ego_length = world.config.ego.length
-    for seed in range(50):
-        obs = world.reset(seed, behavior)
+    for seed in range(20):
+        obs = world.reset(seed, "probabilistic")
+        speeds = obs.vehicle_states[:, 3]
+        assert np.all(speeds == speeds[0])  # one platoon speed
+        v_p = float(speeds[0])
+        idm = world.config.behaviors.probabilistic.driver.idm_params(2.0 * v_p)
+        # The IDM law gives a = 0 for every follower at the equilibrium gap.
         gaps = bumper_gaps(obs)
-        assert len(gaps) == world.config.traffic.num_vehicles - 1
-        assert gaps.max() < ego_length + 2 * s0, (seed, gaps)
-        assert gaps.min() > 0.0
-        # The platoon spans the ego: vehicles behind and ahead of it.
+        np.testing.assert_allclose(idm_acceleration(speeds[:-1], gaps, speeds[1:], idm), 0.0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(gaps, idm_equilibrium_gap(v_p, idm))
         xs = obs.vehicle_states[:, 0]
-        assert (xs < obs.ego_state[0]).sum() == 4 and (xs > obs.ego_state[0]).sum() == 4
+        assert (xs < obs.ego_state[0]).sum() == 12 and (xs > obs.ego_state[0]).sum() == 12
+        assert abs(v_p - obs.reference_speed) <= 1.0
 
 
 def test_initial_state_and_randomization_ranges() -> None:
@@ -51,7 +115,7 @@ def test_initial_state_and_randomization_ranges() -> None:
         assert 1.5 <= v_ref <= 3.5
         np.testing.assert_allclose(obs.ego_state, [0.0, 0.0, 0.0, v_ref])
         speeds = obs.vehicle_states[:, 3]
-        assert np.all(np.abs(speeds - v_ref) <= 1.0) and np.all(speeds >= 0)
+        assert np.all(np.abs(speeds - v_ref) <= 1.0) and np.all(speeds > 0)
         assert np.all(obs.vehicle_states[:, 1] == 4.0) and np.all(obs.vehicle_states[:, 2] == 0)
     assert min(v_refs) < 1.7 and max(v_refs) > 3.3  # the draw spans U(-1, 1)
 
@@ -142,8 +206,8 @@ def test_history_padding_and_shapes() -> None:
     world = TrafficWorld()
     obs = world.reset(2, "probabilistic")
     assert obs.ego_history.shape == (8, 4)
-    assert obs.vehicle_history.shape == (8, 8, 4)
-    assert obs.vehicle_ids.tolist() == list(range(1, 9))
+    assert obs.vehicle_history.shape == (24, 8, 4)
+    assert obs.vehicle_ids.tolist() == list(range(1, 25))
     v_ref = obs.reference_speed
     # Padding: the start state extrapolated backwards at its own speed.
     np.testing.assert_allclose(np.diff(obs.ego_history[:, 0]), v_ref * 0.3)
@@ -168,16 +232,18 @@ def test_traffic_follows_idm_on_its_lane_centre() -> None:
     obs, _ = world.step((0.0, 0.0))
     after = obs.vehicle_states
     np.testing.assert_array_equal(after[:, 1:3], before[:, 1:3])  # y and yaw fixed
-    # The front vehicle is on a free road: three 0.1 s substeps of free-road IDM.
+    # The front vehicle follows the downstream pace: a virtual leader at the platoon speed,
+    # one equilibrium spacing ahead, so three 0.1 s IDM substeps leave it at that speed.
     front = np.argmax(before[:, 0])
-    idm = IdmParams(v0=obs.reference_speed)
-    x, v = before[front, 0], before[front, 3]
+    v_p = before[front, 3]
+    idm = world.config.behaviors.uncooperative.driver.idm_params(2.0 * v_p)
+    x, v, pace_x = before[front, 0], before[front, 3], before[front, 0] + 4.5
+    pace_x += idm_equilibrium_gap(v_p, idm)
     for _ in range(3):
-        a = float(idm_acceleration(v, math.inf, 0.0, idm))
-        x, v = x + v * 0.1 + 0.5 * a * 0.01, v + a * 0.1
-    assert after[front, 3] == pytest.approx(v, abs=1e-12)
+        a = float(idm_acceleration(v, pace_x - x - 4.5, v_p, idm))
+        x, v, pace_x = x + v * 0.1 + 0.5 * a * 0.01, v + a * 0.1, pace_x + v_p * 0.1
+    assert after[front, 3] == pytest.approx(v, abs=1e-12) and v == pytest.approx(v_p)
     assert after[front, 0] == pytest.approx(x, abs=1e-12)
-    assert after[front, 3] != before[front, 3]
 
 
 def test_collision_ends_the_episode() -> None:
@@ -235,9 +301,9 @@ def test_lead_vehicle_option() -> None:
     config = SimConfig(traffic=TrafficConfig(lead_vehicle=True, lead_vehicle_distance=25.0))
     world = TrafficWorld(config)
     obs = world.reset(5, "probabilistic")
-    assert obs.vehicle_states.shape == (9, 4)
+    assert obs.vehicle_states.shape == (25, 4)
     lead = obs.vehicle_states[-1]
-    assert lead[1] == 0.0 and 24.0 <= lead[0] <= 26.0 and obs.vehicle_ids[-1] == 9
+    assert lead[1] == 0.0 and 24.0 <= lead[0] <= 26.0 and obs.vehicle_ids[-1] == 25
     status = None
     while status is None or not status.done:
         _, status = world.step((0.0, 0.0))  # the ego keeps v_ref; the lead drives at ~v_ref

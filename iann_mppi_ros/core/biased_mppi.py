@@ -12,6 +12,14 @@ samples; the planner applies its first control and starts the next step from the
 mean. Samples are clamped to the control bounds before they are scored, so the mean of feasible
 samples is feasible too.
 
+For the no-spline ablation, ``importance_weight_offset`` gives plain MPPI's importance weight
+(paper eq. importance-weight) for samples of one Gaussian ``N(mu, Sigma)``:
+
+    w(U) = 1/eta exp(-C(U)/lambda + 1/2 sum_k mu_k' Sigma^-1 mu_k - sum_k mu_k' Sigma^-1 u_k)
+
+i.e. the likelihood ratio of the zero-mean base distribution to the sampling one; the offset
+(everything but ``-C/lambda``) is added to ``C/lambda`` before the same normalization.
+
 This optimizer knows nothing about driving: it takes modes and costs, which is what makes it
 testable on a plain quadratic.
 """
@@ -91,17 +99,34 @@ class BiasedMppi:
             self._mode_index_cache = (key, index)
         return self._mode_index_cache[1]
 
+    @staticmethod
+    def importance_weight_offset(
+        controls: torch.Tensor, mean: torch.Tensor, variance: torch.Tensor,
+    ) -> torch.Tensor:
+        """``sum_k mu_k' Sigma^-1 u_k - 1/2 sum_k mu_k' Sigma^-1 mu_k`` per sample ``[K]``
+        (diagonal ``Sigma``, ``variance [D] > 0``); subtracted in the exponent of eq.
+        importance-weight."""
+        if not bool((variance > 0.0).all()):
+            raise ValueError("the importance weight needs every sampling variance > 0")
+        scaled = mean / variance  # [H, D]: Sigma^-1 mu_k
+        linear = (controls * scaled).sum((1, 2))  # [K]
+        return linear - 0.5 * float((scaled * mean).sum())
+
     def update(
         self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
-        mode_names: list[str],
+        mode_names: list[str], weight_offset: torch.Tensor | None = None,
     ) -> MppiUpdate:
-        """Weights ``exp(-(C - C_min)/lambda)`` normalized; weighted mean; diagnostics."""
+        """Weights ``exp(-(C - C_min)/lambda)`` normalized (with ``weight_offset [K]`` added to
+        ``C / lambda``: plain MPPI's importance weight); weighted mean; diagnostics."""
         costs = torch.nan_to_num(costs, nan=float("inf"), posinf=float("inf"))
         best = int(torch.argmin(costs))
         if not math.isfinite(float(costs[best])):
             raise FloatingPointError("every MPPI sample has a non-finite cost")
+        exponent = costs * (-1.0 / self.temperature)
+        if weight_offset is not None:
+            exponent = exponent - weight_offset
         # softmax(-C / lambda) is exp(-(C - C_min) / lambda) normalized, computed stably.
-        weights = torch.softmax(costs * (-1.0 / self.temperature), 0)
+        weights = torch.softmax(exponent, 0)
         # [D, H, K] @ [K] -> [D, H]: one matrix-vector product over the sample axis.
         mean = (controls.permute(2, 1, 0) @ weights).T
         share = torch.zeros(len(mode_names), dtype=weights.dtype, device=weights.device)

@@ -31,7 +31,14 @@ Goal indicators: the paper writes ``1(|.|^2 < eps)``, which read literally charg
 *near* the goal; we implement the intended "charge while not within epsilon". The local goal is
 ``x_goal = x_ego + v_ref H dt`` (from the state at planning time), ``y_goal = y_target_lane``.
 ``y^lane_k`` is the centre of the lane the ego occupies at step k (the nearest centreline), so
-centering pulls towards the target lane once a sample has crossed into it.
+centering pulls towards the target lane once a sample has crossed into it
+(``lane_centering: nearest``, the paper's reading). With the default ``committed``,
+``y^lane_k`` is the target lane's centre wherever the sample is inside the lateral goal band
+(``|y_k - y_goal|^2 < eps_y``): otherwise the band (2.5 m from the target centre, so 0.5 m
+short of the lane line with 4 m lanes) is a stall, where the goal counts as reached while
+centering pulls back toward the source lane, and an ego can hover there beside an open gap
+until the time limit (issue 11). Committed, the pull leads all the way into the target lane
+and only the safety terms hold it back.
 
 "Planning cost" (results tables) is J without the safety terms (risk and collision).
 
@@ -133,7 +140,8 @@ class MergeObjective:
         # goal_x, goal_y together: steps outside epsilon of the local goal.
         to_goal = states[X:Y + 1] - _constant(((ctx.x_goal,), (ctx.y_goal,)), states)[..., None]
         to_goal *= to_goal
-        steps = (to_goal >= eps).sum(1)  # integer counts [2, K]
+        off_band = to_goal >= eps  # [2, H, K]
+        steps = off_band.sum(1)  # integer counts [2, K]
         off_goal = steps.to(y.dtype) if xp is torch else steps.astype(y.dtype)
         # The per-step quantities below are fresh arrays, squared and reduced in place: fewer
         # passes over freshly allocated memory, which is what a CPU step is made of here.
@@ -146,6 +154,9 @@ class MergeObjective:
             else:
                 xp.minimum(lane_offset, offset, out=lane_offset)
         lane_offset *= lane_offset
+        if self.config.lane_centering == "committed":
+            # Inside the lateral goal band the ego has committed: centre on the target lane.
+            lane_offset = xp.where(off_band[1], lane_offset, to_goal[1])
         speed_error = v - ctx.reference_speed
         speed_error *= speed_error
         change = u[:, 1:] - u[:, :-1]  # steering rate, jerk

@@ -28,6 +28,20 @@ def circle_radius(length: Any, width: Any) -> Any:
     return ((length / 6.0) ** 2 + (width / 2.0) ** 2) ** 0.5
 
 
+def fitting_gap(ego_size: tuple[float, float], vehicle_size: tuple[float, float]) -> float:
+    """Shortest bumper-to-bumper gap between two in-lane vehicles of ``vehicle_size`` that an
+    ego of ``ego_size`` fits into, centred, aligned and on the lane centre, without a
+    three-circle overlap [m].
+
+    The nearest circles are the ego's end circle and the neighbour's facing one: their centres
+    are ``g + (L_ego + L_i) / 6`` apart for a bumper gap ``g``, which must reach ``r_ego + r_i``.
+    So ``G = L_ego + 2 max(0, r_ego + r_i - (L_ego + L_i) / 6)`` (6.5 m for 4.5 x 2 m cars).
+    """
+    (length_e, width_e), (length_i, width_i) = ego_size, vehicle_size
+    clearance = circle_radius(length_e, width_e) + circle_radius(length_i, width_i)
+    return float(length_e + 2.0 * max(0.0, clearance - (length_e + length_i) / 6.0))
+
+
 def circle_centres(states: Any, length: Any, width: Any) -> Any:
     """Circle centres ``[..., 3, 2]`` (rear, middle, front) of ``states [..., 4]``.
 

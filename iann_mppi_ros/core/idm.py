@@ -72,6 +72,33 @@ def idm_desired_gap(speed: Any, approach_rate: Any, params: IdmParams) -> Any:
     return params.s0 + _clip(xp, dynamic, 0.0, None)
 
 
+def idm_equilibrium_gap(speed: float, params: IdmParams) -> float:
+    """Steady-state bumper gap behind a leader at the same speed ``v < v0`` [m]: where
+    ``a = 0``, ``s_e = s*(v, 0) / sqrt(1 - (v / v0)^delta)``. A platoon spaced this way keeps
+    its gaps; any other spacing relaxes toward it (and the old scenario's platoon, spaced at
+    ``s*`` with ``v = v0``, braked at ``-a_max`` at once)."""
+    check(0.0 <= speed < params.v0, "speed", f"must be in [0, v0 = {params.v0}), got {speed}")
+    return float(idm_desired_gap(speed, 0.0, params)) / math.sqrt(
+        1.0 - (speed / params.v0) ** params.delta)
+
+
+def yield_braking_floor(forced: Any, ego_gap: Any, params: IdmParams,
+                        courtesy_limit: float | None) -> Any:
+    """The hardest a driver yielding to the ego may brake [m/s^2, negative], ``[...]``.
+
+    A yield is a courtesy, capped at ``courtesy_limit`` (e.g. the comfortable deceleration),
+    except in an emergency: the ego is in the driver's lane (``forced``) less than the jam gap
+    ``s0`` ahead of its bumper (``ego_gap``), where it brakes up to ``b_max``. ``None``: no cap
+    (always ``b_max``). One rule for the simulator's drivers and the IDM predictor.
+    """
+    xp = namespace(ego_gap)
+    hard = -params.b_max + 0.0 * ego_gap
+    if courtesy_limit is None:
+        return hard
+    emergency = forced & (ego_gap < params.s0)
+    return xp.where(emergency, hard, -min(courtesy_limit, params.b_max) + 0.0 * ego_gap)
+
+
 def idm_acceleration(
     speed: Any,
     gap: Any,

@@ -132,9 +132,9 @@ class IannMppiPlanner:
         self.upper = torch.tensor([config.steering_max, config.accel_max], device=self.device,
                                   dtype=self.dtype)
         s = config.sampling
-        self.nominal_std = torch.tensor([s.noise_steer_var, s.noise_accel_var],
+        self.nominal_std = torch.tensor(s.noise_var,
                                         device=self.device, dtype=self.dtype).sqrt()
-        self.spline_std = torch.tensor([s.spline_steer_var, s.spline_accel_var],
+        self.spline_std = torch.tensor(s.spline_var,
                                        device=self.device, dtype=self.dtype).sqrt()
         self.generator = torch.Generator(device=self.device)
         self.optimizer = BiasedMppi(self.lower, self.upper, config.temperature, self.generator)
@@ -249,7 +249,11 @@ class IannMppiPlanner:
 
         # Step 4: Biased-MPPI update.
         costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
-        update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes])
+        offset = None
+        if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
+            offset = BiasedMppi.importance_weight_offset(controls, self.mean, self.nominal_std ** 2)
+        update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes],
+                                       offset)
         mean = update.mean
 
         plan_controls = mean.double().cpu().numpy()

@@ -62,6 +62,9 @@ class CostConfig:
     weights: CostWeights = field(default_factory=CostWeights)
     goal_epsilon_x: float = 4.0
     goal_epsilon_y: float = 6.25
+    # nearest: y^lane is the nearest lane centre (paper); committed: the target lane's centre
+    # inside the lateral goal band (cost.py explains the stall this removes).
+    lane_centering: Literal["nearest", "committed"] = "committed"
     risk_beta_length: float = 0.25
     risk_beta_width: float = 0.25
     collision_margin_m: float = 0.5
@@ -75,15 +78,31 @@ class CostConfig:
 
 @dataclass(frozen=True)
 class SamplingConfig:
-    """How the K control samples are drawn (paper Algorithm 1, steps 1-2)."""
+    """How the K control samples are drawn (paper Algorithm 1, steps 1-2).
+
+    ``sigma`` and ``sigma_spline`` are the paper's ``Sigma = diag(0.1, 1e-3)`` and
+    ``Sigma_spline = diag(0.1, 5e-4)`` as printed (variances); ``sigma_order`` says which
+    control each diagonal entry belongs to. The paper orders its controls ``u = [delta, a]``
+    (steering, acceleration), so the literal reading is ``steering_acceleration`` (steering
+    variance 0.1: std 0.32 rad against bounds of +-0.1 rad, nearly bang-bang noise;
+    acceleration variance 1e-3: std 0.03 m/s^2 against +-0.5). The default,
+    ``acceleration_steering``, reads them the other way round, which scales each noise with its
+    bounds (acceleration std 0.32 m/s^2, steering std 0.03 rad). Both are run in the results.
+
+    ``weighting``: ``biased`` is Biased-MPPI's ``exp(-C / lambda)`` (paper eq.
+    biased-mppi-weight), which any mixture of samples admits; ``importance`` is plain MPPI's
+    importance weight (eq. importance-weight), valid for a single Gaussian only, so it requires
+    ``use_spline_prior: false``.
+    """
 
     num_samples: int = 1500
     samples_per_spline: int = 300
     use_spline_prior: bool = True
-    noise_accel_var: float = 0.1
-    noise_steer_var: float = 1e-3
-    spline_accel_var: float = 0.1
-    spline_steer_var: float = 5e-4
+    sigma: tuple[float, float] = (0.1, 1e-3)
+    sigma_spline: tuple[float, float] = (0.1, 5e-4)
+    sigma_order: Literal["acceleration_steering", "steering_acceleration"] = (
+        "acceleration_steering")
+    weighting: Literal["biased", "importance"] = "biased"
 
     def __post_init__(self) -> None:
         check(self.num_samples >= 2, "num_samples", f"must be >= 2, got {self.num_samples}")
@@ -92,10 +111,27 @@ class SamplingConfig:
         check(2 * self.samples_per_spline < self.num_samples, "samples_per_spline",
               f"2 * samples_per_spline ({2 * self.samples_per_spline}) must be < num_samples "
               f"({self.num_samples}) so the nominal distribution keeps samples")
-        for name in ("noise_accel_var", "noise_steer_var", "spline_accel_var",
-                     "spline_steer_var"):
+        for name in ("sigma", "sigma_spline"):
             value = getattr(self, name)
-            check(value >= 0.0, name, f"variances must be >= 0, got {value}")
+            check(len(value) == 2 and all(v >= 0.0 for v in value), name,
+                  f"must be two variances >= 0, got {list(value)}")
+        check(self.weighting == "biased" or not self.use_spline_prior, "weighting",
+              "'importance' (plain MPPI) assumes one Gaussian: set use_spline_prior: false")
+
+    def _steer_accel(self, diag: tuple[float, float]) -> tuple[float, float]:
+        if self.sigma_order == "steering_acceleration":
+            return diag[0], diag[1]
+        return diag[1], diag[0]
+
+    @property
+    def noise_var(self) -> tuple[float, float]:
+        """Nominal noise variances as (steering, acceleration), the controls' order."""
+        return self._steer_accel(self.sigma)
+
+    @property
+    def spline_var(self) -> tuple[float, float]:
+        """Spline-mode noise variances as (steering, acceleration)."""
+        return self._steer_accel(self.sigma_spline)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,10 @@ class YieldZoneGeometry:
     """Zone thresholds (the ``scenario.zones`` parameters of the simulator)."""
 
     forced_range: float = 30.0  # ego at most this far ahead of the vehicle [m]
+    # Where the forced zone starts: the ego's centre in the vehicle's lane corridor and more
+    # than this far ahead of the vehicle's centre [m]. 0: "directly in its path" as soon as
+    # the ego's centre is ahead of the driver's; L_ego (4.5): only once the ego is fully ahead.
+    forced_min_ahead: float = 0.0
     probabilistic_ahead: float = 12.0  # x_ego - x_i <= this [m]
     probabilistic_behind_fraction: float = 0.5  # x_ego - x_i >= -fraction * L_i [-]
     lateral_speed_threshold: float = 0.05  # "moving toward the lane" [m/s]
@@ -28,6 +32,8 @@ class YieldZoneGeometry:
         for key in ("forced_range", "probabilistic_ahead"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
+        check(0.0 <= self.forced_min_ahead < self.forced_range, "forced_min_ahead",
+              f"must be in [0, forced_range), got {self.forced_min_ahead}")
         for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
             value = getattr(self, key)
             check(value >= 0.0, key, f"must be >= 0, got {value}")
@@ -39,9 +45,10 @@ def yield_zone_masks(
     """``(forced, probabilistic)`` masks ``[..., N]`` for the ego ``[..., 4]`` and vehicles
     ``[..., N, 4]`` of lengths ``[N]``.
 
-    Forced: the ego's centre is in vehicle i's lane corridor and ahead of i within
-    ``forced_range``. Probabilistic: the ego's centre is in an adjacent corridor, beside or just
-    ahead of i, and moving toward i's lane (or already within ``boundary_margin`` of the line).
+    Forced: the ego's centre is in vehicle i's lane corridor, more than ``forced_min_ahead``
+    and at most ``forced_range`` ahead of i's centre. Probabilistic: the ego's centre is in an
+    adjacent corridor, beside or just ahead of i, and moving toward i's lane (or already within
+    ``boundary_margin`` of the line).
     """
     xp = namespace(ego, vehicles)
     ahead = ego[..., None, X] - vehicles[..., X]
@@ -49,7 +56,7 @@ def yield_zone_masks(
     distance = abs(lateral)
     half_lane = 0.5 * lane_width
     own_corridor = distance < half_lane
-    forced = own_corridor & (ahead > 0.0) & (ahead <= zones.forced_range)
+    forced = own_corridor & (ahead > zones.forced_min_ahead) & (ahead <= zones.forced_range)
     adjacent = (distance >= half_lane) & (distance < 3.0 * half_lane)
     beside_or_ahead = (ahead >= -zones.probabilistic_behind_fraction * lengths) & (
         ahead <= zones.probabilistic_ahead)

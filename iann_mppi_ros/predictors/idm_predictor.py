@@ -21,7 +21,12 @@ import math
 import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, idm_desired_gap
+from iann_mppi_ros.core.idm import (
+    IdmParams,
+    idm_acceleration,
+    idm_desired_gap,
+    yield_braking_floor,
+)
 from iann_mppi_ros.core.predictor import PredictionContext
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry, yield_zone_masks
 
@@ -29,11 +34,12 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry, yield_zone_masks
 def yielding_mask(
     ego: torch.Tensor, vehicles: torch.Tensor, lengths: torch.Tensor, lane_width: float,
     zones: YieldZoneGeometry,
-) -> torch.Tensor:
-    """``[K, N]``: the ego ``[K, 4]`` is in vehicle i's forced or probabilistic zone
-    (``vehicles [K, N, 4]``, ``lengths [N]``). A vehicle that always yields yields there."""
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(yielding, forced)`` ``[K, N]``: the ego ``[K, 4]`` is in vehicle i's forced or
+    probabilistic zone (``vehicles [K, N, 4]``, ``lengths [N]``); a vehicle that always yields
+    yields there. ``forced`` alone decides whether a yield may be an emergency stop."""
     forced, probabilistic = yield_zone_masks(ego, vehicles, lengths, lane_width, zones)
-    return forced | probabilistic
+    return forced | probabilistic, forced
 
 
 class IdmPredictor:
@@ -49,6 +55,8 @@ class IdmPredictor:
         substeps: int = 3,
         desired_speed: float | None = None,
         min_desired_speed: float = 0.5,
+        yield_decel_limit: float | None = 1.5,
+        max_desired_speed_ratio: float = 2.5,
     ) -> None:
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
@@ -57,6 +65,11 @@ class IdmPredictor:
         self.substeps = substeps
         self.desired_speed = desired_speed
         self.min_desired_speed = min_desired_speed
+        self.yield_decel_limit = yield_decel_limit  # the simulator's courtesy cap (sim.yaml)
+        if not max_desired_speed_ratio >= 1.0:
+            raise ValueError(f"max_desired_speed_ratio must be >= 1, got {max_desired_speed_ratio}")
+        # Lowest base of the v0 inversion: v0 <= ratio * v for delta's power.
+        self._min_base = max_desired_speed_ratio ** -self.idm.delta
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]
@@ -86,12 +99,13 @@ class IdmPredictor:
         out = ego_futures.new_empty(k, n, horizon, 4)
         for step in range(horizon):
             # Yield decisions once per control step from its start, as the simulator does.
-            yielding = yielding_mask(ego_path[:, step], state, lengths, lane_width, self.zones)
+            yielding, forced = yielding_mask(ego_path[:, step], state, lengths, lane_width,
+                                             self.zones)
             for sub in range(self.substeps):
                 frac = sub / self.substeps
                 ego = torch.lerp(ego_path[:, step], ego_path[:, step + 1], frac)
                 accel = self._acceleration(state, ego, ego_length, lengths, v0, same_lane,
-                                           half_lengths, yielding)
+                                           half_lengths, yielding, forced)
                 state = _advance(state, accel, h)
             out[:, :, step] = state
         return out
@@ -99,13 +113,14 @@ class IdmPredictor:
     def _desired_speed(self, history: torch.Tensor, same_lane: torch.Tensor,
                        half_lengths: torch.Tensor, dt: float) -> torch.Tensor:
         """IDM v0 per vehicle ``[N]``, inverted from its last observed acceleration:
-        ``(v / v0)^delta = 1 - a / a_max - (s* / s)^2``. The base is clamped to [0.2, 1]
-        (v0 in [v, 1.5 v] for delta = 4) because near equilibrium behind a leader the
-        inversion is ill-conditioned and a noisy speed must not produce an absurd v0."""
+        ``(v / v0)^delta = 1 - a / a_max - (s* / s)^2``. The base is clamped to
+        ``[ratio^-delta, 1]`` (v0 in [v, 2.5 v] by default: the simulator's congested drivers
+        want twice the platoon speed, ``params/sim.yaml``) because near equilibrium behind a
+        leader the inversion is ill-conditioned and a noisy speed must not give an absurd v0."""
         now = history[:, -1]
         accel = (history[:, -1, V] - history[:, -2, V]) / dt if history.shape[1] > 1 else 0.0
         base = 1.0 - accel / self.idm.a_max - self._interaction(now, same_lane, half_lengths)
-        base = base.clamp(0.2, 1.0)
+        base = base.clamp(self._min_base, 1.0)
         v0 = now[:, V] * base ** (-1.0 / self.idm.delta)
         return v0.clamp(min=self.min_desired_speed)
 
@@ -124,7 +139,7 @@ class IdmPredictor:
     def _acceleration(
         self, state: torch.Tensor, ego: torch.Tensor, ego_length: float, lengths: torch.Tensor,
         v0: torch.Tensor, same_lane: torch.Tensor, half_lengths: torch.Tensor,
-        yielding: torch.Tensor,
+        yielding: torch.Tensor, forced: torch.Tensor,
     ) -> torch.Tensor:
         x, speed = state[..., X], state[..., V]
         ahead = x[:, None, :] - x[:, :, None]  # [K, i, j]: x_j - x_i
@@ -140,6 +155,8 @@ class IdmPredictor:
         ego_gap = ego[:, None, X] - x - 0.5 * (ego_length + lengths)
         ego_speed = (ego[:, V] * torch.cos(ego[:, PSI]))[:, None].expand_as(speed)
         behind_ego = idm_acceleration(speed, ego_gap, ego_speed, self.idm, desired_speed=v0)
+        floor = yield_braking_floor(forced, ego_gap, self.idm, self.yield_decel_limit)
+        behind_ego = torch.maximum(behind_ego, floor)
         return torch.where(yielding, torch.minimum(accel, behind_ego), accel)
 
 

@@ -130,7 +130,7 @@ def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
     s = config.sampling
     peer = MPPI(
         dynamics, running_cost, nx=8,
-        noise_sigma=torch.diag(torch.tensor([s.noise_steer_var, s.noise_accel_var])),
+        noise_sigma=torch.diag(torch.tensor(s.noise_var)),
         num_samples=s.num_samples, horizon=config.horizon, device=device,
         lambda_=config.temperature,
         u_min=torch.tensor([config.steering_min, config.accel_min], device=device),
