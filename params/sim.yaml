@@ -61,7 +61,12 @@ sim_node:
                               # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
-          p_yield: 0.5
+          p_yield: 0.125      # per 0.3 s step; the paper gives no value. CALIBRATED against the
+                              # constant-velocity row only (paper Table I: CV 45 % success in
+                              # probabilistic traffic): CV on seeds 0-39 gave 97.5 / 87.5 / 67.5 /
+                              # 55 / 47.5 / 35 / 10 % at p = 0.5 / 0.3 / 0.2 / 0.15 / 0.125 / 0.1 /
+                              # 0.05 (results/calibration/README.md). Chosen before any other
+                              # predictor ran on the new traffic.
           yield_decel_limit: 1.5      # [m/s^2] a yield is a courtesy: at most b_comfort, except an
                                       # emergency (ego centre in the lane < s0 ahead: up to b_max)
           close_gap_time_headway: 0.0 # 0: drivers never close gaps (the paper does not say so)

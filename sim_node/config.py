@@ -178,7 +178,7 @@ class BehaviorConfig:
     """
 
     probabilistic_zone: bool = True
-    p_yield: float = 0.5
+    p_yield: float = 0.125  # calibrated against the CV row (params/sim.yaml says how)
     yield_decel_limit: float = 1.5  # [m/s^2]
     close_gap_time_headway: float = 0.0  # [s], 0 = drivers never close gaps
     driver: DriverConfig = field(default_factory=DriverConfig)

@@ -40,7 +40,9 @@ from iann_mppi_ros.core.config import (
     ConfigError,
     build_config,
     config_to_dict,
+    flatten,
     parse_assignments,
+    read_ros_params,
     unflatten,
 )
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
@@ -98,6 +100,7 @@ class EpisodeTask:
     spline_prior: bool
     planner: dict[str, Any]  # nested PlannerConfig values
     sim_params: str  # path of the sim params file
+    sim_overrides: tuple[tuple[str, Any], ...] = ()  # (dotted sim_node key, value), sorted
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -118,18 +121,26 @@ def simulate_episode(task: EpisodeTask):
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.closed_loop import run_episode
-    from sim_node.config import load_sim_node_config
     from sim_node.world import TrafficWorld
 
     planner_key = ("planner", task.predictor, repr(sorted(_flat_items(task.planner))))
     if planner_key not in _WORKER_CACHE:
         config = build_config(PlannerConfig, task.planner, prefix="planner")
         _WORKER_CACHE[planner_key] = IannMppiPlanner(config, make_predictor(task.predictor))
-    world_key = ("world", task.sim_params)
+    world_key = ("world", task.sim_params, task.sim_overrides)
     if world_key not in _WORKER_CACHE:
-        _WORKER_CACHE[world_key] = TrafficWorld(load_sim_node_config(task.sim_params).scenario)
+        _WORKER_CACHE[world_key] = TrafficWorld(sim_config(task).scenario)
     return run_episode(_WORKER_CACHE[world_key], _WORKER_CACHE[planner_key], task.seed,
                        task.behavior)
+
+
+def sim_config(task: EpisodeTask):
+    """The task's ``SimNodeConfig``: its params file with ``--sim-set`` overrides applied."""
+    from sim_node.config import NODE_NAME, sim_node_config
+
+    values = flatten(read_ros_params(task.sim_params, NODE_NAME))
+    values.update(dict(task.sim_overrides))
+    return sim_node_config(unflatten(values))
 
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:
@@ -376,6 +387,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="planner.KEY=VALUE",
                    help="planner parameter override (YAML value), repeatable, e.g. "
                         "--set planner.sampling.num_samples=500")
+    p.add_argument("--sim-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="simulator parameter override (a sim_node key, YAML value), repeatable, "
+                        "e.g. --sim-set scenario.behaviors.probabilistic.p_yield=0.2")
     p.add_argument("--planner-params", type=Path, default=None)
     p.add_argument("--sim-params", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
@@ -411,6 +425,10 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
     planner = load_planner_config(args.planner_params or default_params("planner.yaml"),
                                   parse_overrides(args.set))
     sim_params = str((args.sim_params or default_params("sim.yaml")).resolve())
+    sim_overrides = tuple(sorted((key, tuple(value) if isinstance(value, list) else value)
+                                 for key, value in parse_assignments(args.sim_set).items()))
+    probe = EpisodeTask(0, "", "", True, {}, sim_params, sim_overrides)
+    sim_config(probe)  # a bad override stops here, before any episode runs
     flags = {"on": [True], "off": [False], "both": [True, False]}[args.spline_prior]
     tasks = []
     for flag in flags:
@@ -420,7 +438,7 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
             for predictor in predictors:
                 for i in range(args.runs):
                     tasks.append(EpisodeTask(args.seed + i, behavior, predictor, flag, values,
-                                             sim_params))
+                                             sim_params, sim_overrides))
     return tasks
 
 
@@ -431,7 +449,8 @@ def config_fingerprint(tasks: list[EpisodeTask]) -> str:
         return ""
     planner = {**tasks[0].planner, "sampling": {
         k: v for k, v in tasks[0].planner["sampling"].items() if k != "use_spline_prior"}}
-    text = yaml.safe_dump(planner, sort_keys=True) + Path(tasks[0].sim_params).read_text()
+    text = (yaml.safe_dump(planner, sort_keys=True) + Path(tasks[0].sim_params).read_text()
+            + repr(tasks[0].sim_overrides))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -471,6 +490,7 @@ def run(args: argparse.Namespace) -> int:
         "fingerprint": fingerprint,
         "planner": tasks[0].planner if tasks else {},
         "sim_params": tasks[0].sim_params if tasks else "",
+        "sim_overrides": dict(tasks[0].sim_overrides) if tasks else {},
     }, sort_keys=False))
     start = time.perf_counter()
     if todo:
