@@ -7,6 +7,12 @@ import pytest
 
 from iann_mppi_ros.tools import evaluate
 from iann_mppi_ros.tools.cli import build_parser
+from iann_mppi_ros.tools.eval_results import (
+    bootstrap_mean_interval,
+    mcnemar_exact,
+    paired_tests,
+    wilson_interval,
+)
 
 FAST = ["--set", "planner.sampling.num_samples=200", "--set",
         "planner.sampling.samples_per_spline=40"]
@@ -35,11 +41,12 @@ def test_two_episode_grid_writes_csv_and_a_summary_that_matches_it(tmp_path, cap
     cost_text = f"{statistics.fmean(costs):.2f} ± {statistics.pstdev(costs):.2f}"
     line = next(x for x in summary.splitlines() if x.startswith("| cooperative | cv | on | 2 |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
-    assert float(cells[4]) == pytest.approx(success)
+    assert float(cells[4].split()[0]) == pytest.approx(success)
     assert cells[6] == cost_text
     merged = [float(r["merge_time"]) for r in rows if int(r["success"])]
     if merged:
-        assert cells[7] == f"{statistics.fmean(merged):.2f} ± {statistics.pstdev(merged):.2f}"
+        assert cells[7].startswith(f"{statistics.fmean(merged):.1f} [")
+        assert cells[7].endswith(f"(n={len(merged)})")
     # The paper's numbers are side by side.
     assert cells[10:14] == ["100.0", "0.0", "4.59 ± 1.72", "8.90 ± 2.14"]
 
@@ -84,10 +91,51 @@ def test_summary_statistics_of_hand_made_rows():
     assert on.collision_pct == pytest.approx(100 / 3)
     assert on.merge_time == pytest.approx((15.0, 5.0))
     assert on.planning_cost == pytest.approx((5.0, statistics.pstdev([4.0, 6.0, 5.0])))
+    assert on.success_ci_pct == pytest.approx(tuple(100 * v for v in wilson_interval(2, 3)))
     text = evaluate.summary_markdown(rows)
     assert "## Table II" in text
-    assert "| with spline prior | 3 | 0.67 |" in text
-    assert "| without spline prior | 1 | 0.00 |" in text
+    assert "| all | with spline prior | 3 | 0.67 [" in text
+    assert "| all | without spline prior | 1 | 0.00 [" in text
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(8, 10)
+    assert (low, high) == pytest.approx((0.4902, 0.9433), abs=1e-4)
+    low, high = wilson_interval(0, 100)
+    assert low == 0.0 and high == pytest.approx(0.0370, abs=1e-4)
+    assert wilson_interval(100, 100)[1] == 1.0
+
+
+def test_mcnemar_exact_known_values():
+    assert mcnemar_exact(1, 9) == pytest.approx(22 / 1024)  # 2 * (1 + 10) / 2^10
+    assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(5, 5) == 1.0
+    assert mcnemar_exact(0, 6) == pytest.approx(2 / 64)
+    assert mcnemar_exact(3, 0) == pytest.approx(0.25)
+
+
+def test_bootstrap_interval_is_seeded_and_brackets_the_mean():
+    values = [10.0, 12.0, 30.0, 11.0, 14.0, 25.0]
+    a, b = bootstrap_mean_interval(values), bootstrap_mean_interval(values)
+    assert a == b
+    assert a[0] < statistics.fmean(values) < a[1]
+    assert all(math.isnan(v) for v in bootstrap_mean_interval([]))
+    assert bootstrap_mean_interval([3.0]) == (3.0, 3.0)
+
+
+def test_paired_tests_count_discordant_seeds():
+    def row(seed, predictor, success, collision=0):
+        return {"seed": seed, "behavior": "probabilistic", "predictor": predictor,
+                "spline_prior": "on", "success": success, "collision": collision}
+
+    rows = [row(s, "student", 1) for s in range(10)]
+    rows += [row(s, "cv", int(s == 0), collision=int(s == 9)) for s in range(10)]
+    rows.append(row(10, "cv", 1))  # an unpaired seed is ignored
+    tests = {t.outcome: t for t in paired_tests(rows)}
+    success = tests["success"]
+    assert (success.a, success.b, success.pairs) == ("cv", "student", 10)
+    assert (success.only_a, success.only_b) == (0, 9)
+    assert success.p_value == pytest.approx(mcnemar_exact(0, 9))
+    assert (tests["collision"].only_a, tests["collision"].only_b) == (1, 0)
 
 
 def test_ray_backend_gives_the_same_rows_as_local(tmp_path):

@@ -16,12 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from iann_mppi_ros.tools.evaluate import (  # noqa: E402
-    BEHAVIORS,
-    EpisodeTask,
-    simulate_episode,
-    summarize_cells,
-)
+from iann_mppi_ros.tools.eval_episodes import EpisodeTask, simulate_episode  # noqa: E402
+from iann_mppi_ros.tools.eval_results import BEHAVIORS, summarize_cells  # noqa: E402
 
 
 def draw_all(rows: list[dict[str, Any]], tasks: list[EpisodeTask], out: Path) -> list[Path]:
@@ -34,17 +30,31 @@ def draw_all(rows: list[dict[str, Any]], tasks: list[EpisodeTask], out: Path) ->
 
 
 def success_collision_bars(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Success and collision rate per cell with their Wilson 95 % intervals, one panel per
+    behavior, predictors side by side."""
     cells = summarize_cells(rows)
-    labels = [f"{c.behavior[:5]}\n{c.predictor}\n{c.spline_prior}" for c in cells]
-    x = np.arange(len(cells))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(cells) + 2), 4.0))
-    ax.bar(x - 0.2, [c.success_pct for c in cells], 0.4, label="success %", color="tab:green")
-    ax.bar(x + 0.2, [c.collision_pct for c in cells], 0.4, label="collision %", color="tab:red")
-    ax.set_xticks(x, labels, fontsize=8)
-    ax.set_ylim(0, 105)
-    ax.set_ylabel("% of episodes")
-    ax.legend()
-    ax.set_title("Success and collision rate per cell")
+    behaviors = [b for b in BEHAVIORS if any(c.behavior == b for c in cells)]
+    behaviors += sorted({c.behavior for c in cells} - set(behaviors))
+    fig, axes = plt.subplots(1, len(behaviors), sharey=True, squeeze=False,
+                             figsize=(max(6.0, 3.2 * len(behaviors)), 4.2))
+    for ax, behavior in zip(axes[0], behaviors, strict=True):
+        group = [c for c in cells if c.behavior == behavior]
+        x = np.arange(len(group))
+        for offset, rate, interval, name, colour in (
+                (-0.2, "success_pct", "success_ci_pct", "success", "tab:green"),
+                (0.2, "collision_pct", "collision_ci_pct", "collision", "tab:red")):
+            values = np.array([getattr(c, rate) for c in group])
+            bounds = np.array([getattr(c, interval) for c in group]).reshape(-1, 2)
+            errors = np.stack([values - bounds[:, 0], bounds[:, 1] - values])
+            ax.bar(x + offset, values, 0.4, yerr=errors, capsize=3, label=f"{name} %",
+                   color=colour, ecolor="black")
+        labels = [c.predictor if c.spline_prior == "on" else f"{c.predictor}\nno spline"
+                  for c in group]
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.set_title(f"{behavior} IDM (n = {group[0].runs} per bar)", fontsize=9)
+        ax.set_ylim(0, 105)
+    axes[0][0].set_ylabel("% of episodes (Wilson 95 % interval)")
+    axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
