@@ -167,9 +167,11 @@ def test_idm_predictor_and_simulator_use_the_same_zones() -> None:
     vehicles = np.column_stack([rng.uniform(-10, 30, 6), np.full(6, 4.0), np.zeros(6),
                                 rng.uniform(1, 3, 6)])
     lengths = np.full(6, 4.5)
-    sim = np.stack([(lambda z: z.forced | z.probabilistic)(
-        yield_zones(e, vehicles, lengths, LANE_WIDTH, ZONES)) for e in egos])
-    predicted = yielding_mask(torch.from_numpy(egos), torch.from_numpy(vehicles)[None].expand(
-        300, -1, -1), torch.from_numpy(lengths), LANE_WIDTH, ZONES).numpy()
-    np.testing.assert_array_equal(sim, predicted)
+    zones = [yield_zones(e, vehicles, lengths, LANE_WIDTH, ZONES) for e in egos]
+    sim = np.stack([z.forced | z.probabilistic for z in zones])
+    predicted, forced = yielding_mask(torch.from_numpy(egos), torch.from_numpy(vehicles)[None]
+                                      .expand(300, -1, -1), torch.from_numpy(lengths),
+                                      LANE_WIDTH, ZONES)
+    np.testing.assert_array_equal(sim, predicted.numpy())
+    np.testing.assert_array_equal(np.stack([z.forced for z in zones]), forced.numpy())
     assert 0 < sim.sum() < sim.size  # both outcomes occur

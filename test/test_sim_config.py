@@ -22,7 +22,7 @@ def test_shipped_params_file_equals_the_defaults() -> None:
     assert scenario.behaviors.cooperative.driver.s0 == 3.0
     assert scenario.behaviors.cooperative.p_yield == 1.0
     assert not scenario.behaviors.uncooperative.probabilistic_zone
-    assert scenario.behaviors.probabilistic.p_yield == 0.5
+    assert scenario.behaviors.probabilistic.p_yield == 0.125
 
 
 def test_overrides_apply() -> None:
