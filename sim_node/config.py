@@ -18,6 +18,8 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
 BEHAVIORS: tuple[str, ...] = ("probabilistic", "uncooperative", "cooperative")
+MAX_REALTIME_FACTOR = 100.0
+MAX_FALLBACK_DECELERATION = 10.0  # [m/s^2], about 1 g
 
 
 @dataclass(frozen=True)
@@ -243,9 +245,16 @@ class SimNodeConfig:
             f"must be > 0, got {self.command_timeout_s}",
         )
         check(
-            self.realtime_factor > 0.0,
+            0.0 < self.realtime_factor <= MAX_REALTIME_FACTOR,
             "realtime_factor",
-            f"must be > 0, got {self.realtime_factor}",
+            f"must be in (0, {MAX_REALTIME_FACTOR}] (the step timer's period is "
+            f"dt / realtime_factor), got {self.realtime_factor}",
+        )
+        check(
+            -MAX_FALLBACK_DECELERATION <= self.fallback_acceleration <= 0.0,
+            "fallback_acceleration",
+            f"must be in [-{MAX_FALLBACK_DECELERATION}, 0]: the fallback keeps the lane and "
+            f"slows down, got {self.fallback_acceleration}",
         )
         check(
             self.wait_for_peers_s >= 0.0,

@@ -8,6 +8,7 @@ offending key, so a bad params file stops a node at start-up with a message a us
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -73,11 +74,22 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(key, f"must be an integer, got {type(value).__name__} {value!r}")
+        if not -(2**63) <= value < 2**63:  # what a ROS integer parameter can hold
+            raise ConfigError(key, f"must fit in 64 bits, got {value}")
         return value
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(key, f"must be a number, got {type(value).__name__} {value!r}")
-        return float(value)
+        # Every numeric parameter passes here: NaN and inf compare unexpectedly (inf passes
+        # "> 0", NaN fails nothing written as "not < x"), so they never reach a range check.
+        # An int too large for a float (10**400) is refused the same way.
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(key, f"must be a finite number, got {value!r}")
+        return number
     if annotation is str:
         if not isinstance(value, str):
             raise ConfigError(key, f"must be a string, got {type(value).__name__} {value!r}")

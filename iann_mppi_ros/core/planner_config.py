@@ -15,6 +15,15 @@ from typing import Literal
 from iann_mppi_ros.core.bicycle_model import BicycleParams
 from iann_mppi_ros.core.config import build_config, check, read_ros_params
 
+# Upper bounds of the sizes and magnitudes: a finite but absurd value (K = 10**9, dt = 1e300)
+# would exhaust memory or overflow the cost instead of failing with the key named.
+MAX_SAMPLES = 100_000
+MAX_HORIZON = 1000
+MAX_VEHICLES = 1024
+MAX_DT_S = 10.0
+MAX_STEERING_RAD = 1.5  # just below pi/2
+MAX_ACCEL = 20.0  # [m/s^2], about 2 g
+
 
 @dataclass(frozen=True)
 class CostWeights:
@@ -86,7 +95,8 @@ class SamplingConfig:
     spline_steer_var: float = 5e-4
 
     def __post_init__(self) -> None:
-        check(self.num_samples >= 2, "num_samples", f"must be >= 2, got {self.num_samples}")
+        check(2 <= self.num_samples <= MAX_SAMPLES, "num_samples",
+              f"must be in [2, {MAX_SAMPLES}], got {self.num_samples}")
         check(self.samples_per_spline >= 1, "samples_per_spline",
               f"must be >= 1, got {self.samples_per_spline}")
         check(2 * self.samples_per_spline < self.num_samples, "samples_per_spline",
@@ -145,15 +155,28 @@ class PlannerConfig:
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
-        check(self.horizon >= 2, "horizon", f"must be >= 2, got {self.horizon}")
+        check(2 <= self.horizon <= MAX_HORIZON, "horizon",
+              f"must be in [2, {MAX_HORIZON}], got {self.horizon}")
         check(1 <= self.prediction_horizon <= self.horizon, "prediction_horizon",
               f"must be in [1, horizon={self.horizon}], got {self.prediction_horizon}")
-        check(self.dt > 0.0, "dt", f"must be > 0, got {self.dt}")
-        check(self.num_vehicles >= 0, "num_vehicles", f"must be >= 0, got {self.num_vehicles}")
+        check(0.0 < self.dt <= MAX_DT_S, "dt", f"must be in (0, {MAX_DT_S}], got {self.dt}")
+        check(0 <= self.num_vehicles <= MAX_VEHICLES, "num_vehicles",
+              f"must be in [0, {MAX_VEHICLES}], got {self.num_vehicles}")
         check(self.vehicle_range_m > 0.0, "vehicle_range_m",
               f"must be > 0, got {self.vehicle_range_m}")
+        # The fallback command (steering 0, accel_min) must lie inside the bounds and slow
+        # the car down; beyond pi/2 the bicycle model's tan(delta) has no meaning.
+        check(-MAX_STEERING_RAD <= self.steering_min <= 0.0, "steering_min",
+              f"must be in [-{MAX_STEERING_RAD:.4f}, 0], got {self.steering_min}")
+        check(0.0 <= self.steering_max <= MAX_STEERING_RAD, "steering_max",
+              f"must be in [0, {MAX_STEERING_RAD:.4f}], got {self.steering_max}")
         check(self.steering_min < self.steering_max, "steering_max",
               "steering_min must be below steering_max")
+        check(-MAX_ACCEL <= self.accel_min <= 0.0, "accel_min",
+              f"must be in [-{MAX_ACCEL}, 0] (the fallback decelerates at accel_min), got "
+              f"{self.accel_min}")
+        check(self.accel_max <= MAX_ACCEL, "accel_max",
+              f"must be <= {MAX_ACCEL}, got {self.accel_max}")
         check(self.accel_min < self.accel_max, "accel_max", "accel_min must be below accel_max")
         check(self.temperature > 0.0, "temperature", f"must be > 0, got {self.temperature}")
         check(self.eta > 0.0, "eta", f"must be > 0, got {self.eta}")

@@ -48,7 +48,12 @@ from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
-from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
+from iann_mppi_ros.core.planner_config import (
+    MAX_HORIZON,
+    MAX_VEHICLES,
+    PLANNER_NODE_NAME,
+    PlannerConfig,
+)
 from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
@@ -83,8 +88,9 @@ class NodeSettings:
               f"must be > 0, got {self.state_timeout_s}")
         check(self.marker_samples >= 0, "marker_samples",
               f"must be >= 0, got {self.marker_samples}")
-        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
-        check(self.history_steps >= 2, "history_steps",
+        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
+              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
+        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
               f"must be >= 2 (the neural encoders need one displacement), got "
               f"{self.history_steps}")
         check(bool(self.frame_id), "frame_id", "must not be empty")
@@ -334,6 +340,14 @@ class PlannerNode(Node):
             self.get_logger().error(f"step {command.step}: non-finite command replaced")
             command = self._fallback_command(command.step, INVALID,
                                              "non-finite command replaced by the fallback")
+        if not conv.is_finite_command(command):
+            # The replacement is checked too. Unreachable with a validated config (accel_min
+            # is finite); should it happen, nothing is sent and the simulator applies its own
+            # fallback after its command timeout.
+            self.get_logger().error(f"step {command.step}: the fallback command is non-finite "
+                                    f"(planner.accel_min={self.planner.config.accel_min}); "
+                                    "nothing sent")
+            return command
         if command.status != OK:
             self.fallbacks[command.status] = self.fallbacks.get(command.status, 0) + 1
         self.command_pub.publish(command)

@@ -49,6 +49,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.planner import resolve_device
+from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
 from iann_mppi_ros.core.predictor import PredictionContext, Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
@@ -63,6 +64,7 @@ from iann_mppi_ros.ros.predict_batch import (
 )
 
 NODE_NAME = "predictor_node"
+MAX_HISTORY_WAIT_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -93,15 +95,18 @@ class PredictorNodeConfig:
         for key in ("dt", "ego_length", "ego_width"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
-        for key in ("prediction_horizon", "observations_kept", "max_candidates", "max_horizon"):
+        for key, high in (("prediction_horizon", MAX_HORIZON), ("observations_kept", MAX_HORIZON),
+                          ("max_candidates", MAX_SAMPLES), ("max_horizon", MAX_HORIZON)):
             value = getattr(self, key)
-            check(value >= 1, key, f"must be >= 1, got {value}")
-        check(self.history_steps >= 2, "history_steps",
-              f"must be >= 2 (the neural encoders need one displacement), got "
-              f"{self.history_steps}")
-        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
-        check(self.history_wait_s >= 0.0, "history_wait_s",
-              f"must be >= 0, got {self.history_wait_s}")
+            check(1 <= value <= high, key, f"must be in [1, {high}], got {value}")
+        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
+              f"must be >= 2 (the neural encoders need one displacement) and <= {MAX_HORIZON}, "
+              f"got {self.history_steps}")
+        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
+              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
+        # Each wait holds the single-threaded executor: a long one starves the other requests.
+        check(0.0 <= self.history_wait_s <= MAX_HISTORY_WAIT_S, "history_wait_s",
+              f"must be in [0, {MAX_HISTORY_WAIT_S}], got {self.history_wait_s}")
         check(bool(self.service_name), "service_name", "must not be empty")
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check(self.torch_threads >= 0, "torch_threads",
