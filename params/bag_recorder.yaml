@@ -7,7 +7,7 @@
 bag_recorder:
   ros__parameters:
     output: ""                 # bag directory; "" = bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>
-    overwrite: false           # replace an existing output directory instead of failing
+    overwrite: false           # replace an existing bag there (--force); never other files
     # topics: [/traffic_state, /control_command]   # record only these (default: all)
     # exclude_topics: [/rosout]                     # never record these
     exclude_regex: ""          # also skip topics fully matching this regular expression

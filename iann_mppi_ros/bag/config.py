@@ -31,7 +31,8 @@ def parse_remaps(remaps: tuple[str, ...], key: str = "remap") -> dict[str, str]:
 class RecorderConfig:
     # Bag directory to create; "" = bags/rosbag2_<date>-<time> (as ros2 bag record names it).
     output: str = ""
-    # Replace an existing output directory instead of refusing to start.
+    # Replace an existing bag at output instead of refusing to start (a folder holding
+    # anything but bag files is never replaced).
     overwrite: bool = False
     # Topics to record (empty = every topic discovered, like `ros2 bag record -a`).
     topics: tuple[str, ...] = ()

@@ -15,8 +15,7 @@ to the last flush; ``iann-mppi bag reindex`` rebuilds the index and metadata fro
 
 from __future__ import annotations
 
-import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,12 +33,15 @@ from iann_mppi_ros.bag.metadata import (
     write_metadata,
 )
 from iann_mppi_ros.bag.qos import QosSpec, dump_qos_profiles
+from iann_mppi_ros.output_path import claim_output
 
 PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 # rosbag2's MCAP writer default chunk size (mcap::DefaultChunkSize).
 DEFAULT_CHUNK_SIZE = 768 * 1024
 LIBRARY = "iann_mppi_ros bag writer (mcap python)"
+# What a bag folder holds (reindex backups included): all that --force may replace.
+BAG_FILES = ("metadata.yaml", "metadata.yaml.bak*", "*.mcap", "*.mcap.bak*")
 
 
 @dataclass
@@ -56,20 +58,15 @@ class BagWriter:
         directory: str | Path,
         *,
         overwrite: bool = False,
+        inputs: Iterable[str | Path] = (),
         mcap_name: str | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         custom_data: Mapping[str, str] | None = None,
     ) -> None:
-        self.directory = Path(directory)
-        if self.directory.exists() and (
-            not self.directory.is_dir() or any(self.directory.iterdir())
-        ):
-            if not overwrite:
-                raise BagError(f"output '{self.directory}' already exists")
-            if self.directory.is_dir():
-                shutil.rmtree(self.directory)
-            else:
-                self.directory.unlink()
+        # The package's one output-path policy: an existing path only with overwrite (the
+        # commands' --force), and then only a folder that holds nothing but bag files.
+        self.directory = claim_output(directory, kind="directory", force=overwrite,
+                                      inputs=inputs, replaceable=BAG_FILES)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.mcap_name = mcap_name or f"{self.directory.name}_0.mcap"
         self.mcap_path = self.directory / self.mcap_name

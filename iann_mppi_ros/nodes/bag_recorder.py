@@ -40,6 +40,7 @@ from iann_mppi_ros.bag.metadata import BagError, BagInfo
 from iann_mppi_ros.bag.qos import qos_from_rclpy, subscription_qos, to_rclpy
 from iann_mppi_ros.bag.writer import BagWriter
 from iann_mppi_ros.core.config import ConfigError, build_config
+from iann_mppi_ros.output_path import OutputPathError
 from iann_mppi_ros.ros.params import collect_parameters, run_node
 
 
@@ -68,7 +69,7 @@ class BagRecorder(Node):
             try:
                 self.writer = BagWriter(output, overwrite=config.overwrite,
                                         chunk_size=config.chunk_size)
-            except (BagError, OSError) as err:
+            except (BagError, OSError, OutputPathError) as err:
                 raise ConfigError("output", str(err)) from None
         except ConfigError as err:
             self.get_logger().error(f"invalid parameters: {err}")
@@ -272,8 +273,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument("-o", "--output", help="bag directory to create")
     parser.add_argument("--topics", nargs="+", help="topics to record (default: all)")
     parser.add_argument("--exclude-topics", nargs="+", help="topics not to record")
-    parser.add_argument("--overwrite", action="store_true", default=None,
-                        help="replace an existing output directory")
+    parser.add_argument("--force", "--overwrite", action="store_true", default=None,
+                        dest="overwrite",
+                        help="replace an existing bag at the output (never other files)")
     parser.add_argument("--max-duration", type=float, dest="max_duration_s",
                         help="stop after this many seconds")
     return parser

@@ -2,10 +2,11 @@
 
     iann-mppi bag info PATH                 duration, message counts and types per topic
     iann-mppi bag play PATH [--rate R] ...  publish the bag again (same flags as bag_replay)
-    iann-mppi bag reindex PATH              rebuild a bag whose recorder was killed
+    iann-mppi bag reindex PATH              rebuild a killed recorder's or a damaged bag
     iann-mppi bag compare A B [--json]      per-step differences of two bags' control commands
 
-Errors (missing, truncated or corrupt bags) are one line on stderr and exit status 1.
+Errors (missing, truncated or corrupt bags) are one line on stderr and exit status 1; a
+refused output path (``replan -o``: exists without --force, or is the input) exits 2.
 """
 
 from __future__ import annotations
@@ -47,11 +48,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="ROS arguments (e.g. --params-file FILE), up to the end")
     play.set_defaults(func=run_play)
 
-    rx = bag_sub.add_parser("reindex", help="recover a bag whose recorder was killed",
+    rx = bag_sub.add_parser("reindex", help="recover a killed recorder's or a damaged bag",
                             description="Rewrite the bag's MCAP file and metadata.yaml from "
-                                        "the records readable in it (all complete chunks).")
+                                        "every chunk that reads and checks (a damaged chunk "
+                                        "is skipped, the ones after it kept); the old files "
+                                        "are kept as <name>.bak (.bak1, ... if taken).")
     rx.add_argument("path", type=Path, help="bag directory (or the .mcap inside it)")
-    rx.add_argument("--backup", action="store_true", help="keep the old file as <name>.bak")
+    rx.add_argument("--no-backup", action="store_false", dest="backup",
+                    help="do not keep the old files")
     rx.set_defaults(func=run_reindex)
 
     cmp = bag_sub.add_parser("compare", help="per-step control command differences of two bags",
@@ -135,9 +139,15 @@ def run_reindex(args: argparse.Namespace) -> int:
         result = reindex(args.path, keep_backup=args.backup)
     except BagError as err:
         return _fail(err)
-    state = "complete" if result.complete else f"cut off ({result.stopped_at})"
+    state = "complete" if result.complete else "damaged" if result.skipped else "cut off"
     print(f"reindexed {result.mcap_path}: {result.message_count} messages on "
           f"{result.topic_count} topics recovered; old file was {state}")
+    for skipped in result.skipped:
+        print(f"  skipped damaged {skipped}")
+    if result.stopped_at:
+        print(f"  reading stopped at {result.stopped_at}")
+    for backup in result.backups:
+        print(f"  old file kept as {backup}")
     return 0
 
 

@@ -31,6 +31,7 @@ from iann_mppi_ros.core.config import build_config, config_to_dict
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
+from iann_mppi_ros.output_path import claim_output
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.tools.paths import default_params
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
@@ -50,6 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-peer", action="store_true", help="skip the pytorch-mppi peer")
     p.add_argument("--params", type=Path, default=None, help="planner params file")
     p.add_argument("--json", type=Path, default=None, help="write results to this JSON file")
+    p.add_argument("--force", action="store_true", help="replace an existing --json file")
     p.set_defaults(func=run)
 
 
@@ -191,6 +193,8 @@ def summarize(times: list[float]) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.json:  # refused before hours of measuring, not after
+        claim_output(args.json, kind="file", force=args.force)
     if args.steps < 50:
         raise SystemExit("--steps must be >= 50")
     if args.threads > 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError
 from iann_mppi_ros.tools import bag_cli, bench, demo, evaluate, ros_bench, train
 
 
@@ -21,7 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except OutputPathError as err:  # the output-path policy, for every subcommand
+        print(f"iann-mppi {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_REFUSED
 
 
 if __name__ == "__main__":

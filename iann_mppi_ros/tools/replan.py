@@ -13,6 +13,7 @@ say.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +21,12 @@ from typing import Any
 
 from iann_mppi_ros.bag.metadata import BagError
 from iann_mppi_ros.core.config import ConfigError, parse_assignments
+from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError, claim_output
 
 STATE_TOPIC = "/traffic_state"
 ROAD_TOPIC = "/road_geometry"
 RECORDED_TOPICS = ("/control_command", "/planner_diagnostics")
+STACK_LOG_FILES = ("*.log", "*.overrides.yaml", "ros_log")  # what tools.stack.Stack writes
 
 
 @dataclass
@@ -40,7 +43,11 @@ def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
                            description=__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", type=Path, help="bag with /traffic_state and /road_geometry")
-    p.add_argument("--output", "-o", type=Path, required=True, help="bag to write")
+    p.add_argument("--output", "-o", type=Path, required=True,
+                   help="bag to write (and OUTPUT_logs beside it); never the input bag")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing bag at OUTPUT (a folder holding anything else is "
+                        "never replaced)")
     p.add_argument("--planner-params", type=Path, default=None,
                    help="planner_node params file (default: params/planner.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -52,8 +59,10 @@ def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
 
 
 def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
-           overrides: dict[str, Any] | None = None, timeout_s: float = 10.0) -> ReplanResult:
-    """Run the replay; raises BagError for an unreadable bag or one without traffic."""
+           overrides: dict[str, Any] | None = None, timeout_s: float = 10.0,
+           force: bool = False) -> ReplanResult:
+    """Run the replay; raises BagError for an unreadable bag or one without traffic and
+    OutputPathError for an output the policy refuses (before anything is started)."""
     import rclpy
     from iann_mppi_msgs.msg import ControlCommand, TrafficState
     from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
@@ -64,6 +73,7 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     from rclpy.serialization import deserialize_message
 
     from iann_mppi_ros.bag.reader import open_bag
+    from iann_mppi_ros.bag.writer import BAG_FILES
     from iann_mppi_ros.nodes.bag_recorder import Recording
     from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
 
@@ -73,8 +83,11 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     states = [m for m in inputs if m.topic == STATE_TOPIC]
     if not states or len(states) == len(inputs):
         raise BagError(f"{bag_path} needs {STATE_TOPIC} and {ROAD_TOPIC} messages to re-plan")
-    output = Path(output)
-    stack = Stack(log_dir=output.parent / f"{output.name}_logs", fastdds_profile=fastdds_profile())
+    output = claim_output(output, kind="directory", force=force, inputs=[bag_path],
+                          replaceable=BAG_FILES)
+    log_dir = claim_output(output.parent / f"{output.name}_logs", kind="directory",
+                           force=force, inputs=[bag_path], replaceable=STACK_LOG_FILES)
+    stack = Stack(log_dir=log_dir, fastdds_profile=fastdds_profile())
     params = {"node.mode": "lockstep", **(overrides or {})}
     planner = stack.start("planner_node", "planner_node", params,
                           params_file=planner_params or shipped_params("planner_node"))
@@ -95,7 +108,7 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
             lambda msg: answered.setdefault(int(msg.step), msg), reliable)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        recording = Recording(output, RECORDED_TOPICS, context=context, overwrite=True)
+        recording = Recording(output, RECORDED_TOPICS, context=context)
 
         def spin_until(done, limit_s: float) -> bool:
             deadline = time.monotonic() + limit_s
@@ -143,9 +156,12 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
 def run(args: argparse.Namespace) -> int:
     try:
         result = replan(args.bag, args.output, args.planner_params,
-                        parse_assignments(args.set), args.timeout)
-    except (BagError, ConfigError, RuntimeError) as err:
-        print(f"iann-mppi bag replan: {err}")
+                        parse_assignments(args.set), args.timeout, args.force)
+    except (OutputPathError, ConfigError) as err:
+        print(f"iann-mppi bag replan: error: {err}", file=sys.stderr)
+        return EXIT_REFUSED
+    except (BagError, RuntimeError) as err:
+        print(f"iann-mppi bag replan: error: {err}", file=sys.stderr)
         return 1
     print(f"re-planned {result.answered} of {result.states} recorded steps into "
           f"{result.output}" + (f"; no answer for steps {result.missing_steps[:10]}"

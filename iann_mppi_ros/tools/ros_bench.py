@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from iann_mppi_ros.output_path import claim_output
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench-ros", help="PredictBatch round trip and lockstep latency over ROS",
@@ -49,6 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="torch threads here and in the nodes (the nodes' default is 1)")
     p.add_argument("--out", type=Path, default=Path("out/bench_ros"), help="logs folder")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--force", action="store_true", help="replace an existing --json file")
     p.set_defaults(func=run)
 
 
@@ -269,6 +272,8 @@ def run(args: argparse.Namespace) -> int:
 
     from iann_mppi_ros.tools.stack import Stack
 
+    if args.json:  # refused before hours of measuring, not after
+        claim_output(args.json, kind="file", force=args.force)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     stack = Stack(log_dir=args.out, fastdds_profile=args.profile)
