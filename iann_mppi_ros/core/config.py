@@ -8,6 +8,7 @@ offending key, so a bad params file stops a node at start-up with a message a us
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import math
 import types
 import typing
@@ -26,6 +27,31 @@ class ConfigError(ValueError):
     def __init__(self, key: str, message: str) -> None:
         super().__init__(f"parameter '{key}': {message}")
         self.key = key
+
+
+class ParamsFileError(ConfigError):
+    """A params file as a whole is unusable (unreadable, or no section for the node)."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        ValueError.__init__(self, f"params file '{path}': {message}")
+        self.key = str(path)
+
+
+def section_applies(section: str, node_fqn: str) -> bool:
+    """Whether params-file section ``section`` applies to the node ``node_fqn`` (``/ns/name``),
+    as rcl matches them: a relative name is absolute from ``/``, ``*`` stands for one name
+    token and ``**`` for any number of them (``/**`` applies to every node)."""
+    want = [t for t in section.split("/") if t]
+    have = [t for t in node_fqn.split("/") if t]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(want):
+            return j == len(have)
+        if want[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(have) + 1))
+        return j < len(have) and fnmatch.fnmatchcase(have[j], want[i]) and match(i + 1, j + 1)
+
+    return match(0, 0)
 
 
 def check(condition: bool, key: str, message: str) -> None:
@@ -161,10 +187,7 @@ def read_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
     Accepts the node's own section and the ``/**`` wildcard section (merged, node wins).
     """
     path = Path(path)
-    with path.open() as f:
-        document = yaml.safe_load(f) or {}
-    if not isinstance(document, Mapping):
-        raise ConfigError(str(path), "a ROS 2 params file must be a mapping of node names")
+    document = read_params_document(path)
     merged: dict[str, Any] = {}
     found = False
     for section in ("/**", node_name, "/" + node_name):
@@ -177,8 +200,21 @@ def read_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
             merged.update(flatten(body["ros__parameters"] or {}))
             found = True
     if not found:
-        raise ConfigError(node_name, f"no section for node '{node_name}' in {path}")
+        raise ParamsFileError(path, f"no section for node '{node_name}' (sections: "
+                                    f"{sorted(map(str, document))})")
     return unflatten(merged)
+
+
+def read_params_document(path: str | Path) -> Mapping[str, Any]:
+    """The top level of a ROS 2 params file: node sections by name (ParamsFileError if not)."""
+    try:
+        with Path(path).open() as f:
+            document = yaml.safe_load(f) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise ParamsFileError(path, f"cannot be read: {str(err).splitlines()[0]}") from None
+    if not isinstance(document, Mapping):
+        raise ParamsFileError(path, "a ROS 2 params file must be a mapping of node names")
+    return document
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

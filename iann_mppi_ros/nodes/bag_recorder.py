@@ -41,7 +41,12 @@ from iann_mppi_ros.bag.qos import qos_from_rclpy, subscription_qos, to_rclpy
 from iann_mppi_ros.bag.writer import BagWriter
 from iann_mppi_ros.core.config import ConfigError, build_config
 from iann_mppi_ros.output_path import OutputPathError
-from iann_mppi_ros.ros.params import collect_parameters, run_node
+from iann_mppi_ros.ros.params import (
+    EXIT_INVALID_PARAMS,
+    collect_parameters,
+    own_arguments,
+    run_node,
+)
 
 
 def default_output(now: dt.datetime | None = None) -> str:
@@ -282,10 +287,13 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from rclpy.utilities import remove_ros_args
-
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_arg_parser().parse_args(remove_ros_args(["bag_recorder", *argv])[1:])
+    try:
+        own = own_arguments(RECORDER_NODE, argv)
+    except ConfigError as err:
+        print(f"[{RECORDER_NODE}] invalid parameters: {err}", file=sys.stderr)
+        return EXIT_INVALID_PARAMS
+    args = build_arg_parser().parse_args(own)
     overrides = {k: v for k, v in vars(args).items() if v is not None}
     return run_node(RECORDER_NODE, lambda: BagRecorder(overrides=overrides),
                     ["bag_recorder", *argv])

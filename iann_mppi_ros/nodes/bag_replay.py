@@ -35,7 +35,12 @@ from iann_mppi_ros.bag.metadata import BagError
 from iann_mppi_ros.bag.qos import replay_qos, to_rclpy
 from iann_mppi_ros.bag.reader import Bag
 from iann_mppi_ros.core.config import ConfigError, build_config
-from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, collect_parameters
+from iann_mppi_ros.ros.params import (
+    EXIT_INVALID_PARAMS,
+    check_params_files,
+    collect_parameters,
+    own_arguments,
+)
 
 EXIT_BAG_ERROR = 1
 CLOCK_TOPIC = "/clock"
@@ -217,6 +222,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
     player = None
     try:
         player = BagPlayer(overrides=overrides)
+        check_params_files(ros_args, player)
         player.wait_for_subscribers()
         stats = player.play()
         summary = (f"published {stats.published} messages in {stats.wall_s:.2f} s "
@@ -241,16 +247,19 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from rclpy.utilities import remove_ros_args
-
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        own = own_arguments(REPLAY_NODE, argv)
+    except ConfigError as err:
+        print(f"{REPLAY_NODE}: invalid parameters: {err}", file=sys.stderr)
+        return EXIT_INVALID_PARAMS
     parser = argparse.ArgumentParser(
         prog=REPLAY_NODE,
         description="Play a rosbag2 MCAP bag: its topics with recorded timing, and /clock. "
                     "Flags override the node's parameters (params/bag_replay.yaml).",
     )
     add_play_arguments(parser)
-    args = parser.parse_args(remove_ros_args([REPLAY_NODE, *argv])[1:])
+    args = parser.parse_args(own)
     return run(args, argv)
 
 

@@ -20,7 +20,14 @@ import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from iann_mppi_ros.core.config import ConfigError, build_config, unflatten
+from iann_mppi_ros.core.config import (
+    ConfigError,
+    ParamsFileError,
+    build_config,
+    read_params_document,
+    section_applies,
+    unflatten,
+)
 
 T = TypeVar("T")
 
@@ -62,6 +69,47 @@ def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]],
         raise
 
 
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` arguments inside the ``--ros-args`` parts of ``argv``."""
+    files: list[str] = []
+    in_ros = False
+    items = iter(argv)
+    for arg in items:
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg == "--params-file":
+            files.append(next(items, ""))
+    return files
+
+
+def check_params_files(argv: Sequence[str], node: Node) -> None:
+    """ParamsFileError for a params file none of whose sections applies to ``node``.
+
+    rcl applies only the sections matching the node's name and silently skips the rest, so
+    a typo, another namespace or a renamed node would otherwise run the node on its defaults.
+    """
+    fqn = node.get_fully_qualified_name()
+    for path in params_files(argv):
+        sections = [str(s) for s in read_params_document(path)]
+        if not any(section_applies(section, fqn) for section in sections):
+            raise ParamsFileError(path, f"no section applies to node '{fqn}' (sections: "
+                                        f"{sorted(sections)}); check the node name and "
+                                        "namespace, or use '/**'")
+
+
+def own_arguments(prog: str, argv: Sequence[str]) -> list[str]:
+    """``argv`` without its ROS arguments; ConfigError naming the rule rcl cannot parse."""
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        return remove_ros_args([prog, *argv])[1:]
+    except Exception as err:  # noqa: BLE001 - rclpy's RCLInvalidROSArgsError and kin
+        reason = str(err).split(", at ")[0].strip() or type(err).__name__
+        raise ConfigError("--ros-args", reason) from None
+
+
 def run_node(
     name: str,
     make_node: Callable[[], Node],
@@ -93,6 +141,11 @@ def run_node(
         return EXIT_INVALID_PARAMS
     try:
         node = make_node()
+        try:
+            check_params_files(argv, node)
+        except ConfigError:
+            node.destroy_node()
+            raise
     except ConfigError as err:
         # The node logged it already; stderr as well, in case logging is routed elsewhere.
         print(f"[{name}] invalid parameters: {err}", file=sys.stderr)
