@@ -157,7 +157,8 @@ class PlannerNode(Node):
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
         self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
-                                           cfg.node.max_vehicles)
+                                           cfg.node.max_vehicles, cfg.node.frame_id)
+        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.rejected_messages = 0
@@ -179,8 +180,12 @@ class PlannerNode(Node):
         self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
         # The road first: the executor serves ready subscriptions in creation order, and a new
         # episode's RoadGeometry (its reference speed) must be in before its step 0 is planned.
-        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched)
-        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable)
+        # Raw (CDR bytes) and decoded here: an oversized or undecodable payload is counted and
+        # answered instead of being dropped, or deserialized in full first, inside rclpy.
+        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, latched,
+                                 raw=True)
+        self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
+                                 raw=True)
         self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
             self.create_timer(planner_cfg.dt, self._on_realtime_tick)
@@ -218,6 +223,28 @@ class PlannerNode(Node):
                                   throttle_duration_sec=1.0)
         self._publish_fallback(step, INVALID, f"rejected input: {reason}")
 
+    def _on_state_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
+        except conv.MessageRejected as err:
+            # The step is unknown: answer the one a lockstep simulator waits for.
+            last = self.history.last_step
+            self._reject(0 if last is None else last + 1, err.reason)
+            return
+        self._on_state(msg)
+
+    def _on_road_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, RoadGeometryMsg, conv.MAX_ROAD_GEOMETRY_BYTES)
+        except conv.MessageRejected as err:
+            self._reject_road(err.reason)
+            return
+        self._on_road(msg)
+
+    def _reject_road(self, reason: str) -> None:
+        self.rejected_messages += 1
+        self.get_logger().warning(f"rejected road_geometry: {reason}")
+
     def _on_state(self, msg: TrafficState) -> None:
         self._last_state_wall = time.monotonic()
         step, stamp = int(msg.step), msg.header.stamp
@@ -245,8 +272,7 @@ class PlannerNode(Node):
         try:
             self.road, self.reference_speed = conv.road_from_msg(msg)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            self._reject_road(err.reason)
             return
         if self._pending is not None:
             step, stamp, _ = self._pending

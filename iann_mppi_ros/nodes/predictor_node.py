@@ -158,7 +158,9 @@ class PredictorNode(Node):
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles)
-        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles)
+        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
+                                           cfg.frame_id)
+        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.requests = 0
@@ -174,9 +176,12 @@ class PredictorNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # Raw and decoded here (as in planner_node): bad payloads are counted, not dropped.
         self._inputs = [
-            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched),
-            self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable),
+            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
+                                     latched, raw=True),
+            self.create_subscription(TrafficState, "traffic_state", self._on_state_data,
+                                     reliable, raw=True),
         ]
         self.create_subscription(Path, "planned_path", self._on_path, reliable)
         self.create_service(PredictBatch, cfg.service_name, self._on_request)
@@ -220,12 +225,30 @@ class PredictorNode(Node):
             self.get_logger().warning(f"warm-up prediction failed: {err!r}")
 
     # -- inputs ---------------------------------------------------------------------------------
+    def _reject(self, topic: str, reason: str) -> None:
+        self.rejected_messages += 1
+        self.get_logger().warning(f"rejected {topic}: {reason}", throttle_duration_sec=1.0)
+
+    def _on_road_data(self, data: bytes) -> None:
+        try:
+            self._on_road(conv.decode_message(data, RoadGeometryMsg,
+                                              conv.MAX_ROAD_GEOMETRY_BYTES))
+        except conv.MessageRejected as err:
+            self._reject("road_geometry", err.reason)
+
+    def _on_state_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
+        except conv.MessageRejected as err:
+            self._reject("traffic_state", err.reason)
+            return
+        self._on_state(msg)
+
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
             road, speed = conv.road_from_msg(msg)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            self._reject("road_geometry", err.reason)
             return
         self.road, self.reference_speed = road, speed
         step = self.history.last_step
@@ -237,9 +260,7 @@ class PredictorNode(Node):
         try:
             new_episode = self.history.add(msg, self.road)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected traffic_state: {err.reason}",
-                                      throttle_duration_sec=1.0)
+            self._reject("traffic_state", err.reason)
             return
         if new_episode:  # steps restart: older observations would answer the wrong scene
             self._observations.clear()

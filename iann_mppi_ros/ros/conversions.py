@@ -14,10 +14,11 @@ plan, a cost-coloured subset of the sampled trajectories, the predicted vehicle 
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -25,6 +26,7 @@ from geometry_msgs.msg import Point, PoseStamped, Vector3
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState, VehicleState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -66,6 +68,36 @@ def seconds_to_stamp(seconds: float) -> Time:
 
 def _offset(stamp: Time, seconds: float) -> Time:
     return seconds_to_stamp(stamp_to_seconds(stamp) + seconds)
+
+
+# -- raw payloads -------------------------------------------------------------------------------
+MAX_FRAME_ID_CHARS = 256
+MAX_ROAD_GEOMETRY_BYTES = 64 * 1024  # a few hundred lanes: far beyond any road
+
+
+@functools.lru_cache(maxsize=8)
+def max_traffic_state_bytes(max_vehicles: int) -> int:
+    """The serialized size of the largest TrafficState a node with ``max_vehicles`` accepts."""
+    largest = TrafficState(header=Header(frame_id="x" * MAX_FRAME_ID_CHARS),
+                           vehicles=[VehicleState() for _ in range(max_vehicles)])
+    return len(serialize_message(largest))
+
+
+def decode_message(data: bytes, msg_type: type, max_bytes: int) -> Any:
+    """Deserialize one raw (CDR) message; MessageRejected when it is larger than ``max_bytes``
+    (checked before any work, so 300k vehicles cost nothing) or undecodable. Nodes subscribe
+    with ``raw=True`` and call this, so a bad payload is counted and answered instead of being
+    dropped inside rclpy."""
+    name = msg_type.__name__
+    if len(data) > max_bytes:
+        raise MessageRejected(f"{name} payload of {len(data)} bytes exceeds the {max_bytes} "
+                              "bytes allowed")
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as err:  # noqa: BLE001 - rclpy raises RMWError and kin for bad CDR
+        reason = str(err).splitlines()[0][:120] if str(err) else type(err).__name__
+        raise MessageRejected(f"undecodable {name} payload ({len(data)} bytes): {reason}") \
+            from None
 
 
 # -- road ---------------------------------------------------------------------------------------
@@ -150,18 +182,22 @@ class TrafficHistory:
 
     ``observation()`` pads each history like the simulator does (the first state seen,
     extrapolated backwards at its own speed and heading) so the planner and the predictors see
-    the same input as in the headless loop. A ``step`` lower than the last one starts a new
-    episode (everything is forgotten); the same step again replaces the latest entry (a
-    re-sent message); a jump forward is accepted (a dropped message in realtime). Vehicles
-    missing from the latest message leave the observation and lose their history.
+    the same input as in the headless loop. Step 0 after a later step starts a new episode
+    (everything is forgotten; the simulator numbers every episode from 0); any other step
+    that goes back is rejected, as is a stamp that goes back within an episode. The same step
+    again replaces the latest entry (a re-sent message); a jump forward is accepted (a dropped
+    message in realtime). With ``frame_id`` set, a message in another frame is rejected.
+    Vehicles missing from the latest message leave the observation and lose their history.
     """
 
-    def __init__(self, history_steps: int = 8, dt: float = 0.3, max_vehicles: int = 64) -> None:
+    def __init__(self, history_steps: int = 8, dt: float = 0.3, max_vehicles: int = 64,
+                 frame_id: str | None = None) -> None:
         if history_steps < 1 or dt <= 0.0 or max_vehicles < 0:
             raise ValueError("history_steps >= 1, dt > 0 and max_vehicles >= 0 are required")
         self.history_steps = history_steps
         self.dt = dt
         self.max_vehicles = max_vehicles
+        self.frame_id = frame_id
         self.episodes = 0  # resets seen (new episodes after the first)
         self.reset()
 
@@ -185,15 +221,27 @@ class TrafficHistory:
         """
         rows = validate_traffic_state(
             msg, self.max_vehicles, None if road is None else len(road.lane_centers_y))
-        step = int(msg.step)
+        step, stamp = int(msg.step), msg.header.stamp
+        if self.frame_id is not None and msg.header.frame_id != self.frame_id:
+            raise MessageRejected(f"TrafficState frame_id '{msg.header.frame_id[:64]}' is not "
+                                  f"'{self.frame_id}'")
+        if not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+            raise MessageRejected(f"TrafficState stamp {stamp.sec}.{stamp.nanosec} is invalid")
+        stamp_s = stamp_to_seconds(stamp)
         new_episode = self.last_step is not None and step < self.last_step
+        if new_episode and step != 0:
+            raise MessageRejected(f"TrafficState step {step} after step {self.last_step}: steps "
+                                  "only go back to 0, at a new episode")
+        if not new_episode and stamp_s < self.stamp_s:
+            raise MessageRejected(f"TrafficState stamp {stamp_s:.9f} s is older than the last "
+                                  f"one ({self.stamp_s:.9f} s) of this episode")
         if new_episode:
             self.reset()
             self.episodes += 1
         elif self.last_step is not None and step == self.last_step:
             self._drop_latest()
         self.last_step = step
-        self.stamp_s = stamp_to_seconds(msg.header.stamp)
+        self.stamp_s = stamp_s
         self._ego.append(rows[0, :4].copy())
         self._ego_size = (float(rows[0, 4]), float(rows[0, 5]))
         order = [int(v.id) for v in msg.vehicles]
