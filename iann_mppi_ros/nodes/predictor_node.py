@@ -9,7 +9,9 @@ serves ``predict_batch``: K candidate ego futures in, the requested vehicles' fu
 future for all K, see PredictBatch.srv). Recent observations are kept by step. The planner and
 this node get the same TrafficState, so a request may come before this node has dispatched it:
 the request then takes the waiting TrafficStates off the subscription itself (what the
-executor would do next) for up to ``history_wait_s``.
+executor would do next) for up to ``history_wait_s``: only for a step that can be on its way
+(the next two after the latest state, or 0) and only once per step until a state comes, so
+requests for other steps cannot starve the executor.
 
 Payloads are checked (shape, size limits, NaN/inf, unknown ids): a bad request gets
 ``success=false`` and a message, never an exception out of the node. Reported inference time =
@@ -65,6 +67,7 @@ from iann_mppi_ros.ros.predict_batch import (
 
 NODE_NAME = "predictor_node"
 MAX_HISTORY_WAIT_S = 0.5
+WAIT_AHEAD_STEPS = 2  # a request may wait for a state this many steps past the latest one
 
 
 @dataclass(frozen=True)
@@ -131,8 +134,10 @@ def prediction_context(obs: Observation, ids: np.ndarray, device: torch.device,
 
     return PredictionContext(
         ego_history=tensor(obs.ego_history),
-        vehicle_history=tensor(obs.vehicle_history[rows].reshape(len(rows), -1, 4)),
-        vehicle_size=tensor(obs.vehicle_size[rows].reshape(len(rows), 2)),
+        # Integer-array indexing keeps [N, T, 4] and [N, 2], also for N = 0 (no reshape:
+        # reshape(0, -1, 4) cannot infer the history length).
+        vehicle_history=tensor(obs.vehicle_history[rows]),
+        vehicle_size=tensor(obs.vehicle_size[rows]),
         ego_size=obs.ego_size,
         road=obs.road,
         dt=dt,
@@ -157,7 +162,8 @@ class PredictorNode(Node):
         cfg = self.config
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
-        self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles)
+        self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles,
+                                    getattr(self.model, "prediction_horizon", None))
         self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
                                            cfg.frame_id)
         self._max_state_bytes = conv.max_traffic_state_bytes(cfg.max_vehicles)
@@ -171,6 +177,9 @@ class PredictorNode(Node):
         self._steps_by_stamp: dict[tuple[int, int], int] = {}
         self._selection: dict[int, np.ndarray] = {}  # step -> ids the planner asked about
         self._latest_stamp = (0, 0)
+        self._waited_out: set[int] = set()  # steps whose wait timed out since the last state
+        self.timed_out_waits = 0
+        self.refused_waits = 0
         self._warm_up()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -199,12 +208,23 @@ class PredictorNode(Node):
             raise ConfigError("device", str(err)) from None
 
     def _model(self) -> Predictor:
+        cfg = self.config
         try:
-            return make_predictor(self.config.model)
+            model = make_predictor(cfg.model)
         except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'model': {message}")
             raise ConfigError("model", message) from err
+        # A network trained for one horizon cannot serve another: refuse at start-up, as the
+        # planner does, rather than fail every request.
+        fixed = getattr(model, "prediction_horizon", None)
+        if fixed is not None and fixed != cfg.prediction_horizon:
+            message = (f"model '{cfg.model}' predicts {fixed} steps, not "
+                       f"{cfg.prediction_horizon}")
+            self.get_logger().error(f"invalid parameters: parameter 'prediction_horizon': "
+                                    f"{message}")
+            raise ConfigError("prediction_horizon", message)
+        return model
 
     def _warm_up(self) -> None:
         """One prediction on a made-up scene, so the first real request pays no start-up cost."""
@@ -274,6 +294,7 @@ class PredictorNode(Node):
         """Keep the latest observation under its step."""
         assert self.road is not None
         self._observations[step] = self.history.observation(self.road, self.reference_speed)
+        self._waited_out.clear()  # a state came: the next steps may be waited for again
         self._observations.move_to_end(step)
         self._steps_by_stamp[stamp] = step
         while len(self._observations) > self.config.observations_kept:
@@ -295,16 +316,33 @@ class PredictorNode(Node):
                     break
                 sub.callback(taken[0])
 
+    def _may_wait_for(self, step: int) -> bool:
+        """Whether a request for ``step`` may wait for its TrafficState.
+
+        Every wait holds the single-threaded executor, so only a step that can be on its way
+        waits: the next few after the latest state, or 0 (a new episode), and only until one
+        wait for it has timed out since the latest state came. Requests for other steps fail
+        at once, so a flood of them (20/s) cannot push the planner's requests back."""
+        if step in self._waited_out:
+            return False
+        last = self.history.last_step
+        return last is None or step == 0 or last < step <= last + WAIT_AHEAD_STEPS
+
     def _observation(self, step: int, wait_s: float) -> Observation | None:
         deadline = time.monotonic() + wait_s
         # Take what is queued first: a new episode's state for this step may be waiting, and
         # the previous episode's observation under the same step number must not answer.
         self._take_inputs()
+        if step not in self._observations and not self._may_wait_for(step):
+            self.refused_waits += 1
+            return None
         while step not in self._observations:
             self._take_inputs()
             if step in self._observations:
                 break
             if time.monotonic() >= deadline:
+                self._waited_out.add(step)
+                self.timed_out_waits += 1
                 return None
             time.sleep(0.0005)
         return self._observations[step]

@@ -30,6 +30,7 @@ class RequestLimits:
     max_candidates: int = 4096
     max_horizon: int = 64
     max_vehicles: int = 64
+    horizon: int | None = None  # the one H_pred the served model predicts (None: any)
 
 
 def encode_request(step: int, vehicle_ids: np.ndarray | list[int],
@@ -54,6 +55,8 @@ def decode_request(
         raise PayloadError(f"K={k} outside [1, {limits.max_candidates}]")
     if not 1 <= horizon <= limits.max_horizon:
         raise PayloadError(f"H_pred={horizon} outside [1, {limits.max_horizon}]")
+    if limits.horizon is not None and horizon != limits.horizon:
+        raise PayloadError(f"H_pred={horizon}: the model predicts {limits.horizon} steps only")
     if len(request.ego_futures) != math.prod(shape):
         raise PayloadError(
             f"ego_futures has {len(request.ego_futures)} values, shape {list(shape)} needs "
