@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +88,18 @@ def load_state(directory: Path | str | None, name: str) -> tuple[dict[str, torch
             f"in {directory / MANIFEST_NAME}. The file was modified or comes from another "
             "training run; restore it, or retrain with `iann-mppi train` and load that output "
             "directory instead.")
-    state = torch.load(file, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(file, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        # torch's own text suggests weights_only=False, i.e. running the file's code: never.
+        found = re.search(r"GLOBAL (\S+)", str(err))
+        detail = f" (it refers to {found.group(1)})" if found else ""
+        raise WeightsError(
+            f"refusing {file}: it holds more than tensors{detail}, so loading it could run "
+            "code. Weights written by `iann-mppi train` hold tensors only; retrain, or "
+            "restore the file.") from None
+    except (RuntimeError, EOFError, OSError) as err:
+        raise WeightsError(f"cannot load {file}: {str(err).splitlines()[0]}") from None
     return state, entry
 
 

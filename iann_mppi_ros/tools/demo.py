@@ -20,10 +20,12 @@ import argparse
 import datetime as dt
 import math
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
@@ -74,15 +76,21 @@ def run_headless(args: argparse.Namespace) -> int:
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    planner_config = load_planner_config(args.planner_params or default_params("planner.yaml"),
-                                         {"device": args.device})
-    sim = load_sim_node_config(args.sim_params or default_params("sim.yaml"))
-    scenario = sim.scenario
-    if args.time_limit is not None:
-        scenario = dataclasses.replace(scenario, episode=dataclasses.replace(
-            scenario.episode, time_limit=args.time_limit))
-    world = TrafficWorld(scenario)
-    planner = IannMppiPlanner(planner_config, make_predictor(args.predictor))
+    try:  # everything a user can get wrong, refused in one line before the episode
+        planner_config = load_planner_config(
+            args.planner_params or default_params("planner.yaml"), {"device": args.device})
+        sim = load_sim_node_config(args.sim_params or default_params("sim.yaml"))
+        scenario = sim.scenario
+        if args.time_limit is not None:
+            scenario = dataclasses.replace(scenario, episode=dataclasses.replace(
+                scenario.episode, time_limit=args.time_limit))
+        world = TrafficWorld(scenario)
+        # WeightsError (tampered or unsafe weights), ValueError (a horizon the predictor
+        # cannot serve), RuntimeError (device cuda without a GPU).
+        planner = IannMppiPlanner(planner_config, make_predictor(args.predictor))
+    except (ValueError, RuntimeError) as err:
+        print(f"iann-mppi demo: error: {err}", file=sys.stderr)
+        return EXIT_REFUSED
     print("iann-mppi demo --headless: planner + simulator in one process (no ROS transport)")
     print(f"  scenario: {args.behavior} IDM traffic, seed {args.seed}; predictor "
           f"'{args.predictor}'; K={planner_config.sampling.num_samples}, "
