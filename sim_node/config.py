@@ -18,8 +18,13 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
 BEHAVIORS: tuple[str, ...] = ("probabilistic", "uncooperative", "cooperative")
+# Upper bounds: finite but absurd sizes would exhaust memory or spin a zero-period timer.
 MAX_REALTIME_FACTOR = 100.0
 MAX_FALLBACK_DECELERATION = 10.0  # [m/s^2], about 1 g
+MAX_LANES = 16
+MAX_TRAFFIC = 1000
+MAX_COUNT = 1000
+MIN_DT_S, MAX_DT_S = 1e-3, 10.0
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,8 @@ class RoadConfig:
     target_lane: int = 1
 
     def __post_init__(self) -> None:
-        check(self.num_lanes >= 2, "num_lanes", f"must be >= 2, got {self.num_lanes}")
+        check(2 <= self.num_lanes <= MAX_LANES, "num_lanes",
+              f"must be in [2, {MAX_LANES}], got {self.num_lanes}")
         check(self.lane_width > 0.0, "lane_width", f"must be > 0, got {self.lane_width}")
         for key in ("source_lane", "target_lane"):
             lane = getattr(self, key)
@@ -78,7 +84,8 @@ class TrafficConfig:
     lead_vehicle_distance: float = 25.0  # centre to centre, ahead of the ego [m]
 
     def __post_init__(self) -> None:
-        check(self.num_vehicles >= 0, "num_vehicles", f"must be >= 0, got {self.num_vehicles}")
+        check(0 <= self.num_vehicles <= MAX_TRAFFIC, "num_vehicles",
+              f"must be in [0, {MAX_TRAFFIC}], got {self.num_vehicles}")
         check(
             0 <= self.vehicles_behind_ego <= self.num_vehicles,
             "vehicles_behind_ego",
@@ -187,12 +194,16 @@ class EpisodeConfig:
     merge_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for key in ("dt", "time_limit", "merge_tolerance_y", "merge_tolerance_yaw"):
+        for key in ("time_limit", "merge_tolerance_y", "merge_tolerance_yaw"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
+        check(MIN_DT_S <= self.dt <= MAX_DT_S, "dt",
+              f"must be in [{MIN_DT_S}, {MAX_DT_S}], got {self.dt}")
         check(self.merge_hold_s >= 0.0, "merge_hold_s", f"must be >= 0, got {self.merge_hold_s}")
-        check(self.substeps >= 1, "substeps", f"must be >= 1, got {self.substeps}")
-        check(self.history_steps >= 1, "history_steps", f"must be >= 1, got {self.history_steps}")
+        check(1 <= self.substeps <= MAX_COUNT, "substeps",
+              f"must be in [1, {MAX_COUNT}], got {self.substeps}")
+        check(1 <= self.history_steps <= MAX_COUNT, "history_steps",
+              f"must be in [1, {MAX_COUNT}], got {self.history_steps}")
 
     @property
     def max_steps(self) -> int:

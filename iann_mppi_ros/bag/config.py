@@ -7,6 +7,12 @@ from dataclasses import dataclass
 
 from iann_mppi_ros.core.config import check
 
+# Bounds of the timers and buffers: a period of 1e-300 s is a busy loop, a 1e12-byte chunk
+# or QoS depth exhausts memory.
+MIN_PERIOD_S, MAX_PERIOD_S = 1e-3, 3600.0
+MAX_CHUNK_SIZE = 1 << 30
+MAX_QOS_DEPTH = 100_000
+
 RECORDER_NODE = "bag_recorder"
 REPLAY_NODE = "bag_replay"
 
@@ -54,11 +60,14 @@ class RecorderConfig:
     max_messages: int = 0
 
     def __post_init__(self) -> None:
-        check(self.discovery_period_s > 0, "discovery_period_s", "must be > 0")
-        check(0 < self.flush_period_s <= 1.0, "flush_period_s",
+        check(MIN_PERIOD_S <= self.discovery_period_s <= MAX_PERIOD_S, "discovery_period_s",
+              f"must be in [{MIN_PERIOD_S}, {MAX_PERIOD_S}] (a timer period)")
+        check(MIN_PERIOD_S <= self.flush_period_s <= 1.0, "flush_period_s",
               "must be in (0, 1] so a killed recorder loses at most ~1 s")
-        check(self.chunk_size >= 1024, "chunk_size", "must be >= 1024")
-        check(self.qos_depth >= 1, "qos_depth", "must be >= 1")
+        check(1024 <= self.chunk_size <= MAX_CHUNK_SIZE, "chunk_size",
+              f"must be in [1024, {MAX_CHUNK_SIZE}] (a chunk is held in memory)")
+        check(1 <= self.qos_depth <= MAX_QOS_DEPTH, "qos_depth",
+              f"must be in [1, {MAX_QOS_DEPTH}]")
         check(self.max_duration_s >= 0, "max_duration_s", "must be >= 0")
         check(self.max_messages >= 0, "max_messages", "must be >= 0")
         try:
@@ -91,6 +100,7 @@ class ReplayConfig:
     def __post_init__(self) -> None:
         check(self.rate > 0, "rate", "must be > 0")
         check(self.start_offset_s >= 0, "start_offset_s", "must be >= 0")
-        check(self.clock_hz > 0, "clock_hz", "must be > 0")
+        check(0 < self.clock_hz <= 1.0 / MIN_PERIOD_S, "clock_hz",
+              f"must be in (0, {1.0 / MIN_PERIOD_S:g}] (a timer rate)")
         check(self.wait_for_subscribers_s >= 0, "wait_for_subscribers_s", "must be >= 0")
         parse_remaps(self.remap)
