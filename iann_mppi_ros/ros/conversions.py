@@ -41,6 +41,7 @@ MAX_ABS_POSITION_M = 1e6
 MAX_ABS_YAW_RAD = 100.0
 MAX_ABS_SPEED_MPS = 100.0
 MAX_SIZE_M = 100.0
+RESTART_AFTER_DISORDERED = 3
 
 PLAN_RGBA = (0.1, 0.8, 0.2, 1.0)
 PREDICTION_RGBA = (1.0, 0.55, 0.0, 0.9)
@@ -184,7 +185,8 @@ class TrafficHistory:
     extrapolated backwards at its own speed and heading) so the planner and the predictors see
     the same input as in the headless loop. Step 0 after a later step starts a new episode
     (everything is forgotten; the simulator numbers every episode from 0); any other step
-    that goes back is rejected, as is a stamp that goes back within an episode. The same step
+    that goes back is rejected, as is a later step with an older stamp, until
+    ``RESTART_AFTER_DISORDERED`` such messages in a row start a new episode. The same step
     again replaces the latest entry (a re-sent message); a jump forward is accepted (a dropped
     message in realtime). With ``frame_id`` set, a message in another frame is rejected.
     Vehicles missing from the latest message leave the observation and lose their history.
@@ -199,6 +201,7 @@ class TrafficHistory:
         self.max_vehicles = max_vehicles
         self.frame_id = frame_id
         self.episodes = 0  # resets seen (new episodes after the first)
+        self._disorder = 0  # out-of-order messages in a row
         self.reset()
 
     def reset(self) -> None:
@@ -228,13 +231,23 @@ class TrafficHistory:
         if not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
             raise MessageRejected(f"TrafficState stamp {stamp.sec}.{stamp.nanosec} is invalid")
         stamp_s = stamp_to_seconds(stamp)
-        new_episode = self.last_step is not None and step < self.last_step
-        if new_episode and step != 0:
-            raise MessageRejected(f"TrafficState step {step} after step {self.last_step}: steps "
-                                  "only go back to 0, at a new episode")
-        if not new_episode and stamp_s < self.stamp_s:
-            raise MessageRejected(f"TrafficState stamp {stamp_s:.9f} s is older than the last "
-                                  f"one ({self.stamp_s:.9f} s) of this episode")
+        disorder = ""
+        if self.last_step is not None and step < self.last_step and step != 0:
+            disorder = (f"TrafficState step {step} after step {self.last_step}: steps only go "
+                        "back to 0, at a new episode")
+        elif self.last_step is not None and step > self.last_step and stamp_s < self.stamp_s:
+            disorder = (f"TrafficState stamp {stamp_s:.9f} s of step {step} is older than the "
+                        f"last one ({self.stamp_s:.9f} s)")
+        if disorder:
+            # One stray message is refused; a stream that keeps disagreeing with the history
+            # (a restarted publisher, or a stray message that was accepted) is a new episode,
+            # so nothing can lock the node out for the rest of an episode.
+            self._disorder += 1
+            if self._disorder < RESTART_AFTER_DISORDERED:
+                raise MessageRejected(f"{disorder} ({self._disorder} in a row; "
+                                      f"{RESTART_AFTER_DISORDERED} start a new episode)")
+        self._disorder = 0
+        new_episode = self.last_step is not None and (bool(disorder) or step < self.last_step)
         if new_episode:
             self.reset()
             self.episodes += 1
