@@ -56,8 +56,13 @@ def vehicle(draw) -> VehicleState:
 
 @st.composite
 def traffic_state(draw) -> TrafficState:
-    return TrafficState(step=draw(st.integers(0, 2**64 - 1)), ego=draw(vehicle()),
-                        vehicles=draw(st.lists(vehicle(), max_size=MAX_VEHICLES + 3)))
+    msg = TrafficState(step=draw(st.integers(0, 2**64 - 1)), ego=draw(vehicle()),
+                       vehicles=draw(st.lists(vehicle(), max_size=MAX_VEHICLES + 3)))
+    # Mostly the node's frame, so the content checks behind the frame check are reached.
+    msg.header.frame_id = draw(st.sampled_from(["map", "map", "map", "odom", ""]))
+    msg.header.stamp.sec = draw(st.integers(0, 2**31 - 1))
+    msg.header.stamp.nanosec = draw(st.sampled_from([0, 999_999_999, 2**32 - 1]))
+    return msg
 
 
 @st.composite

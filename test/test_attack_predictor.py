@@ -1,0 +1,103 @@
+"""Standing attack suite: predictor_node (issue 13, items 5, 11, 12).
+
+The PredictBatch payload fuzz is in test_node_fuzz.py; here the review's findings: junk
+requests for steps that will never come must not hold the single-threaded executor (the
+mechanism, counted; the latency benchmark is in BENCHMARKS.md), an empty vehicle list is a
+valid request, and a horizon the model cannot serve is refused up front.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+msgs = pytest.importorskip("iann_mppi_msgs.msg")
+
+from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
+from ros_helpers import parameters  # noqa: E402
+
+from iann_mppi_ros.core.config import ConfigError  # noqa: E402
+from iann_mppi_ros.nodes.predictor_node import PredictorNode  # noqa: E402
+from iann_mppi_ros.ros.predict_batch import encode_request  # noqa: E402
+from sim_node import messages  # noqa: E402
+from sim_node.config import SimConfig  # noqa: E402
+from sim_node.world import TrafficWorld  # noqa: E402
+
+WAIT_S = 0.2
+
+
+@pytest.fixture
+def predictor(ros_context):
+    node = PredictorNode(context=ros_context, use_global_arguments=False,
+                         parameter_overrides=parameters({"model": "cv",
+                                                         "history_wait_s": WAIT_S}))
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
+    node._on_state(messages.traffic_state(obs, 0.0, "map"))
+    yield node, world, obs
+    node.destroy_node()
+
+
+def _ask(node, step: int, ids, k: int = 4, horizon: int = 8) -> tuple[PredictBatch.Response,
+                                                                      float]:
+    futures = np.zeros((k, horizon, 4), dtype=np.float32)
+    futures[..., 3] = 2.5
+    start = time.perf_counter()
+    response = node._on_request(encode_request(step, ids, futures), PredictBatch.Response())
+    return response, time.perf_counter() - start
+
+
+def test_junk_steps_do_not_hold_the_executor(predictor) -> None:
+    node, world, obs = predictor
+    ids = [int(obs.vehicle_ids[0])]
+    # 20 requests for steps that will never come: refused without waiting (item 5).
+    total = 0.0
+    for step in range(100, 120):
+        response, elapsed = _ask(node, step, ids)
+        assert not response.success and "no observation for step" in response.message
+        total += elapsed
+    assert node.refused_waits == 20 and node.timed_out_waits == 0
+    assert total < 20 * WAIT_S / 4  # the review's busy-wait: 20 x history_wait_s
+    # The next step may be on its way: it waits once; after that timeout, no more waits.
+    first, waited = _ask(node, 1, ids)
+    again, _ = _ask(node, 1, ids)
+    assert not first.success and not again.success
+    assert waited >= WAIT_S and node.timed_out_waits == 1 and node.refused_waits == 21
+    # Its state comes: the step is answered, and later steps may be waited for again.
+    obs1, _ = world.step((0.0, 0.0))
+    node._on_state(messages.traffic_state(obs1, 0.3, "map"))
+    served, _ = _ask(node, 1, ids)
+    assert served.success
+    assert node._may_wait_for(2) and not node._may_wait_for(50)
+
+
+def test_empty_vehicle_ids_get_an_empty_answer(predictor) -> None:
+    node, _, obs = predictor
+    response, _ = _ask(node, 0, [], k=3)  # item 11: once a reshape error
+    assert response.success, response.message
+    assert list(response.predictions_shape) == [3, 0, 8, 4]
+    assert len(response.predictions) == 0 and math.isfinite(response.inference_time_ms)
+
+
+def test_a_horizon_the_model_cannot_serve_is_refused(ros_context) -> None:
+    with pytest.raises(ConfigError) as err:  # item 12: once only a warm-up warning
+        PredictorNode(context=ros_context, use_global_arguments=False,
+                      parameter_overrides=parameters({"model": "student",
+                                                      "prediction_horizon": 5}))
+    assert err.value.key == "prediction_horizon" and "predicts 8 steps" in str(err.value)
+    node = PredictorNode(context=ros_context, use_global_arguments=False,
+                         parameter_overrides=parameters({"model": "student"}))
+    try:
+        world = TrafficWorld(SimConfig())
+        obs = world.reset(0, "probabilistic")
+        node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
+        node._on_state(messages.traffic_state(obs, 0.0, "map"))
+        response, _ = _ask(node, 0, [int(obs.vehicle_ids[0])], horizon=5)
+        assert not response.success and "predicts 8 steps only" in response.message
+    finally:
+        node.destroy_node()
