@@ -32,6 +32,7 @@ from iann_mppi_ros.bag.reader import MCAP_MAGIC
 from iann_mppi_ros.bag.writer import BagWriter
 
 _HEADER = 9  # opcode (1 byte) + record length (8 bytes, little endian)
+_FOOTER_LENGTH = 20  # summary start (8 bytes), summary offset start (8), summary CRC (4)
 _OPCODES = frozenset(int(op) for op in Opcode)
 
 
@@ -112,6 +113,25 @@ def _next_chunk(data: mmap.mmap | bytes, start: int) -> int | None:
     return None
 
 
+def _summary_records(data: mmap.mmap | bytes) -> list[object]:
+    """Schemas and channels of the summary section, found from the footer (when the file
+    has one): they survive a damaged chunk that held the only copy in the data section."""
+    footer_at = len(data) - len(MCAP_MAGIC) - _HEADER - _FOOTER_LENGTH
+    if footer_at < len(MCAP_MAGIC) or data[len(data) - len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return []
+    if data[footer_at] != Opcode.FOOTER:
+        return []
+    pos = int.from_bytes(data[footer_at + _HEADER: footer_at + _HEADER + 8], "little")
+    records: list[object] = []
+    while len(MCAP_MAGIC) <= pos < footer_at:
+        try:
+            _, found, pos = _record_at(data, pos)
+        except _Damage:
+            break
+        records += found
+    return records
+
+
 def _scan(data: mmap.mmap | bytes) -> _Found:
     found = _Found()
     pos = len(MCAP_MAGIC)
@@ -120,8 +140,10 @@ def _scan(data: mmap.mmap | bytes) -> _Found:
             opcode, records, after = _record_at(data, pos)
         except _Damage as damage:
             resume = _next_chunk(data, pos + 1)
-            if resume is None:  # nothing readable after it: the file was cut here
+            if resume is None:  # nothing readable after it: cut here, or damage to the end
                 found.stopped_at = f"byte {pos}: {damage}"
+                for record in _summary_records(data):
+                    found.add(record)
                 return found
             found.skipped.append(f"bytes {pos}-{resume}: {damage}")
             pos = resume
