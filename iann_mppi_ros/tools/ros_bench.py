@@ -38,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=1500, help="K")
     p.add_argument("--model", default="cv", help="predictor model of predictor_node")
     p.add_argument("--calls", type=int, default=100, help="timed round trips")
+    p.add_argument("--junk-hz", type=float, default=0.0,
+                   help="predict: also send this many requests/s for a step that never comes "
+                        "(the starvation attack of issue 13)")
     p.add_argument("--steps", type=int, default=100, help="timed lockstep steps")
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--profile", type=Path, default=None,
@@ -69,6 +72,46 @@ def _observations(count: int, samples: int) -> list[Any]:
     config = load_planner_config(default_params("planner.yaml"),
                                  {"device": "cpu", "sampling": {"num_samples": samples}})
     return collect_observations(config, count)
+
+
+class JunkRequests:
+    """PredictBatch requests for a step that never comes, ``rate_hz`` of them per second, sent
+    from a thread of their own without waiting for the answers (issue 13, item 5)."""
+
+    def __init__(self, context: Any, rate_hz: float) -> None:
+        import threading
+
+        import rclpy
+        from iann_mppi_msgs.srv import PredictBatch
+        from rclpy.executors import SingleThreadedExecutor
+
+        from iann_mppi_ros.ros.predict_batch import encode_request
+
+        self._node = rclpy.create_node("bench_ros_junk", context=context)
+        self._client = self._node.create_client(PredictBatch, "predict_batch")
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self._node)
+        self._request = encode_request(10**9, [], np.zeros((1, 8, 4), dtype=np.float32))
+        self._period_s = 1.0 / rate_hz
+        self._stop = threading.Event()
+        self.sent = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        due = time.monotonic()
+        while not self._stop.is_set():
+            if time.monotonic() >= due:
+                self._client.call_async(self._request)
+                self.sent += 1
+                due += self._period_s
+            self._executor.spin_once(timeout_sec=0.002)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._executor.shutdown()
+        self._node.destroy_node()
 
 
 def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
@@ -125,6 +168,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     futures = ego[:, : config.prediction_horizon].contiguous()
 
     model = make_predictor(args.model)
+    junk = JunkRequests(context, args.junk_hz) if args.junk_hz > 0 else None
     local, remote, server = [], [], []
     for i in range(args.warmup + args.calls):
         t0 = time.perf_counter()
@@ -137,6 +181,10 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
             local.append(1e3 * (t1 - t0))
             remote.append(1e3 * (t2 - t1))
             server.append(client.last_inference_ms)
+    junk_sent = 0
+    if junk is not None:
+        junk.close()
+        junk_sent = junk.sent
     max_error = float((answer - reference).abs().max())
     payload = 4 * (futures.numel() + reference.numel())
     client.close()
@@ -144,6 +192,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     node.destroy_node()
     result = {"K": args.samples, "N": ctx.num_vehicles, "H_pred": config.prediction_horizon,
               "payload_bytes": payload, "model": args.model, "max_abs_error": max_error,
+              "junk_hz": args.junk_hz, "junk_requests_sent": junk_sent,
               "in_process": _summary(local), "round_trip": _summary(remote),
               "server_side": _summary(server)}
     result["added_ms"] = result["round_trip"]["median_ms"] - result["in_process"]["median_ms"]
