@@ -124,6 +124,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     from iann_mppi_ros.core.bicycle_model import bicycle_rollout
+    from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import PlannerConfig
     from iann_mppi_ros.core.predictor import PredictionContext
@@ -170,21 +171,29 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     model = make_predictor(args.model)
     junk = JunkRequests(context, args.junk_hz) if args.junk_hz > 0 else None
     local, remote, server = [], [], []
-    for i in range(args.warmup + args.calls):
-        t0 = time.perf_counter()
-        reference = model.predict(ctx, futures)
-        reference = reference.contiguous()  # what an interactive model materializes
-        t1 = time.perf_counter()
-        answer = client.predict(ctx, futures)
-        t2 = time.perf_counter()
-        if i >= args.warmup:
-            local.append(1e3 * (t1 - t0))
-            remote.append(1e3 * (t2 - t1))
-            server.append(client.last_inference_ms)
-    junk_sent = 0
-    if junk is not None:
-        junk.close()
-        junk_sent = junk.sent
+    failed = 0  # calls not answered within the client's 2 s (or refused while it backs off)
+    answer = None
+    try:
+        for i in range(args.warmup + args.calls):
+            t0 = time.perf_counter()
+            reference = model.predict(ctx, futures)
+            reference = reference.contiguous()  # what an interactive model materializes
+            t1 = time.perf_counter()
+            try:
+                answer = client.predict(ctx, futures)
+            except PredictorUnavailable:
+                failed += 1
+                continue
+            t2 = time.perf_counter()
+            if i >= args.warmup:
+                local.append(1e3 * (t1 - t0))
+                remote.append(1e3 * (t2 - t1))
+                server.append(client.last_inference_ms)
+    finally:
+        if junk is not None:
+            junk.close()
+    if answer is None or not remote:
+        raise RuntimeError(f"predictor_node answered none of {args.warmup + args.calls} calls")
     max_error = float((answer - reference).abs().max())
     payload = 4 * (futures.numel() + reference.numel())
     client.close()
@@ -192,7 +201,8 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     node.destroy_node()
     result = {"K": args.samples, "N": ctx.num_vehicles, "H_pred": config.prediction_horizon,
               "payload_bytes": payload, "model": args.model, "max_abs_error": max_error,
-              "junk_hz": args.junk_hz, "junk_requests_sent": junk_sent,
+              "junk_hz": args.junk_hz, "junk_requests_sent": junk.sent if junk else 0,
+              "failed_calls": failed,
               "in_process": _summary(local), "round_trip": _summary(remote),
               "server_side": _summary(server)}
     result["added_ms"] = result["round_trip"]["median_ms"] - result["in_process"]["median_ms"]
