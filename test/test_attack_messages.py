@@ -106,7 +106,7 @@ def test_byte_fuzzed_states_are_answered_finite_and_counted(planner) -> None:
         tried.append(data)
 
     attack()
-    assert len(tried) >= 100
+    assert len(tried) == 150  # every example ran (docs/reliability.md counts them)
     # Still planning: a sane state of a new episode (step 0) gets a real plan.
     node._on_state_data(valid)
     last = node.command_pub.messages[-1]
