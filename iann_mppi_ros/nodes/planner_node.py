@@ -48,7 +48,12 @@ from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
-from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
+from iann_mppi_ros.core.planner_config import (
+    MAX_HORIZON,
+    MAX_VEHICLES,
+    PLANNER_NODE_NAME,
+    PlannerConfig,
+)
 from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
@@ -83,8 +88,9 @@ class NodeSettings:
               f"must be > 0, got {self.state_timeout_s}")
         check(self.marker_samples >= 0, "marker_samples",
               f"must be >= 0, got {self.marker_samples}")
-        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
-        check(self.history_steps >= 2, "history_steps",
+        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
+              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
+        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
               f"must be >= 2 (the neural encoders need one displacement), got "
               f"{self.history_steps}")
         check(bool(self.frame_id), "frame_id", "must not be empty")
@@ -151,7 +157,8 @@ class PlannerNode(Node):
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
         self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
-                                           cfg.node.max_vehicles)
+                                           cfg.node.max_vehicles, cfg.node.frame_id)
+        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.rejected_messages = 0
@@ -173,8 +180,12 @@ class PlannerNode(Node):
         self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
         # The road first: the executor serves ready subscriptions in creation order, and a new
         # episode's RoadGeometry (its reference speed) must be in before its step 0 is planned.
-        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched)
-        self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable)
+        # Raw (CDR bytes) and decoded here: an oversized or undecodable payload is counted and
+        # answered instead of being dropped, or deserialized in full first, inside rclpy.
+        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, latched,
+                                 raw=True)
+        self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
+                                 raw=True)
         self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
             self.create_timer(planner_cfg.dt, self._on_realtime_tick)
@@ -212,6 +223,28 @@ class PlannerNode(Node):
                                   throttle_duration_sec=1.0)
         self._publish_fallback(step, INVALID, f"rejected input: {reason}")
 
+    def _on_state_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
+        except conv.MessageRejected as err:
+            # The step is unknown: answer the one a lockstep simulator waits for.
+            last = self.history.last_step
+            self._reject(0 if last is None else last + 1, err.reason)
+            return
+        self._on_state(msg)
+
+    def _on_road_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, RoadGeometryMsg, conv.MAX_ROAD_GEOMETRY_BYTES)
+        except conv.MessageRejected as err:
+            self._reject_road(err.reason)
+            return
+        self._on_road(msg)
+
+    def _reject_road(self, reason: str) -> None:
+        self.rejected_messages += 1
+        self.get_logger().warning(f"rejected road_geometry: {reason}")
+
     def _on_state(self, msg: TrafficState) -> None:
         self._last_state_wall = time.monotonic()
         step, stamp = int(msg.step), msg.header.stamp
@@ -239,8 +272,7 @@ class PlannerNode(Node):
         try:
             self.road, self.reference_speed = conv.road_from_msg(msg)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            self._reject_road(err.reason)
             return
         if self._pending is not None:
             step, stamp, _ = self._pending
@@ -334,6 +366,14 @@ class PlannerNode(Node):
             self.get_logger().error(f"step {command.step}: non-finite command replaced")
             command = self._fallback_command(command.step, INVALID,
                                              "non-finite command replaced by the fallback")
+        if not conv.is_finite_command(command):
+            # The replacement is checked too. Unreachable with a validated config (accel_min
+            # is finite); should it happen, nothing is sent and the simulator applies its own
+            # fallback after its command timeout.
+            self.get_logger().error(f"step {command.step}: the fallback command is non-finite "
+                                    f"(planner.accel_min={self.planner.config.accel_min}); "
+                                    "nothing sent")
+            return command
         if command.status != OK:
             self.fallbacks[command.status] = self.fallbacks.get(command.status, 0) + 1
         self.command_pub.publish(command)

@@ -9,7 +9,9 @@ serves ``predict_batch``: K candidate ego futures in, the requested vehicles' fu
 future for all K, see PredictBatch.srv). Recent observations are kept by step. The planner and
 this node get the same TrafficState, so a request may come before this node has dispatched it:
 the request then takes the waiting TrafficStates off the subscription itself (what the
-executor would do next) for up to ``history_wait_s``.
+executor would do next) for up to ``history_wait_s``: only for a step that can be on its way
+(the next two after the latest state, or 0) and only once per step until a state comes, so
+requests for other steps cannot starve the executor.
 
 Payloads are checked (shape, size limits, NaN/inf, unknown ids): a bad request gets
 ``success=false`` and a message, never an exception out of the node. Reported inference time =
@@ -49,6 +51,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.planner import resolve_device
+from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
 from iann_mppi_ros.core.predictor import PredictionContext, Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
@@ -63,6 +66,8 @@ from iann_mppi_ros.ros.predict_batch import (
 )
 
 NODE_NAME = "predictor_node"
+MAX_HISTORY_WAIT_S = 0.5
+WAIT_AHEAD_STEPS = 2  # a request may wait for a state this many steps past the latest one
 
 
 @dataclass(frozen=True)
@@ -93,15 +98,18 @@ class PredictorNodeConfig:
         for key in ("dt", "ego_length", "ego_width"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
-        for key in ("prediction_horizon", "observations_kept", "max_candidates", "max_horizon"):
+        for key, high in (("prediction_horizon", MAX_HORIZON), ("observations_kept", MAX_HORIZON),
+                          ("max_candidates", MAX_SAMPLES), ("max_horizon", MAX_HORIZON)):
             value = getattr(self, key)
-            check(value >= 1, key, f"must be >= 1, got {value}")
-        check(self.history_steps >= 2, "history_steps",
-              f"must be >= 2 (the neural encoders need one displacement), got "
-              f"{self.history_steps}")
-        check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
-        check(self.history_wait_s >= 0.0, "history_wait_s",
-              f"must be >= 0, got {self.history_wait_s}")
+            check(1 <= value <= high, key, f"must be in [1, {high}], got {value}")
+        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
+              f"must be >= 2 (the neural encoders need one displacement) and <= {MAX_HORIZON}, "
+              f"got {self.history_steps}")
+        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
+              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
+        # Each wait holds the single-threaded executor: a long one starves the other requests.
+        check(0.0 <= self.history_wait_s <= MAX_HISTORY_WAIT_S, "history_wait_s",
+              f"must be in [0, {MAX_HISTORY_WAIT_S}], got {self.history_wait_s}")
         check(bool(self.service_name), "service_name", "must not be empty")
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check(self.torch_threads >= 0, "torch_threads",
@@ -126,8 +134,10 @@ def prediction_context(obs: Observation, ids: np.ndarray, device: torch.device,
 
     return PredictionContext(
         ego_history=tensor(obs.ego_history),
-        vehicle_history=tensor(obs.vehicle_history[rows].reshape(len(rows), -1, 4)),
-        vehicle_size=tensor(obs.vehicle_size[rows].reshape(len(rows), 2)),
+        # Integer-array indexing keeps [N, T, 4] and [N, 2], also for N = 0 (no reshape:
+        # reshape(0, -1, 4) cannot infer the history length).
+        vehicle_history=tensor(obs.vehicle_history[rows]),
+        vehicle_size=tensor(obs.vehicle_size[rows]),
         ego_size=obs.ego_size,
         road=obs.road,
         dt=dt,
@@ -152,8 +162,11 @@ class PredictorNode(Node):
         cfg = self.config
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
-        self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles)
-        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles)
+        self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles,
+                                    getattr(self.model, "prediction_horizon", None))
+        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
+                                           cfg.frame_id)
+        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.requests = 0
@@ -164,14 +177,20 @@ class PredictorNode(Node):
         self._steps_by_stamp: dict[tuple[int, int], int] = {}
         self._selection: dict[int, np.ndarray] = {}  # step -> ids the planner asked about
         self._latest_stamp = (0, 0)
+        self._waited_out: set[int] = set()  # steps whose wait timed out since the last state
+        self.timed_out_waits = 0
+        self.refused_waits = 0
         self._warm_up()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # Raw and decoded here (as in planner_node): bad payloads are counted, not dropped.
         self._inputs = [
-            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road, latched),
-            self.create_subscription(TrafficState, "traffic_state", self._on_state, reliable),
+            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
+                                     latched, raw=True),
+            self.create_subscription(TrafficState, "traffic_state", self._on_state_data,
+                                     reliable, raw=True),
         ]
         self.create_subscription(Path, "planned_path", self._on_path, reliable)
         self.create_service(PredictBatch, cfg.service_name, self._on_request)
@@ -189,12 +208,23 @@ class PredictorNode(Node):
             raise ConfigError("device", str(err)) from None
 
     def _model(self) -> Predictor:
+        cfg = self.config
         try:
-            return make_predictor(self.config.model)
+            model = make_predictor(cfg.model)
         except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'model': {message}")
             raise ConfigError("model", message) from err
+        # A network trained for one horizon cannot serve another: refuse at start-up, as the
+        # planner does, rather than fail every request.
+        fixed = getattr(model, "prediction_horizon", None)
+        if fixed is not None and fixed != cfg.prediction_horizon:
+            message = (f"model '{cfg.model}' predicts {fixed} steps, not "
+                       f"{cfg.prediction_horizon}")
+            self.get_logger().error(f"invalid parameters: parameter 'prediction_horizon': "
+                                    f"{message}")
+            raise ConfigError("prediction_horizon", message)
+        return model
 
     def _warm_up(self) -> None:
         """One prediction on a made-up scene, so the first real request pays no start-up cost."""
@@ -215,12 +245,30 @@ class PredictorNode(Node):
             self.get_logger().warning(f"warm-up prediction failed: {err!r}")
 
     # -- inputs ---------------------------------------------------------------------------------
+    def _reject(self, topic: str, reason: str) -> None:
+        self.rejected_messages += 1
+        self.get_logger().warning(f"rejected {topic}: {reason}", throttle_duration_sec=1.0)
+
+    def _on_road_data(self, data: bytes) -> None:
+        try:
+            self._on_road(conv.decode_message(data, RoadGeometryMsg,
+                                              conv.MAX_ROAD_GEOMETRY_BYTES))
+        except conv.MessageRejected as err:
+            self._reject("road_geometry", err.reason)
+
+    def _on_state_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
+        except conv.MessageRejected as err:
+            self._reject("traffic_state", err.reason)
+            return
+        self._on_state(msg)
+
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
             road, speed = conv.road_from_msg(msg)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected road_geometry: {err.reason}")
+            self._reject("road_geometry", err.reason)
             return
         self.road, self.reference_speed = road, speed
         step = self.history.last_step
@@ -232,9 +280,7 @@ class PredictorNode(Node):
         try:
             new_episode = self.history.add(msg, self.road)
         except conv.MessageRejected as err:
-            self.rejected_messages += 1
-            self.get_logger().warning(f"rejected traffic_state: {err.reason}",
-                                      throttle_duration_sec=1.0)
+            self._reject("traffic_state", err.reason)
             return
         if new_episode:  # steps restart: older observations would answer the wrong scene
             self._observations.clear()
@@ -248,6 +294,7 @@ class PredictorNode(Node):
         """Keep the latest observation under its step."""
         assert self.road is not None
         self._observations[step] = self.history.observation(self.road, self.reference_speed)
+        self._waited_out.clear()  # a state came: the next steps may be waited for again
         self._observations.move_to_end(step)
         self._steps_by_stamp[stamp] = step
         while len(self._observations) > self.config.observations_kept:
@@ -269,16 +316,33 @@ class PredictorNode(Node):
                     break
                 sub.callback(taken[0])
 
+    def _may_wait_for(self, step: int) -> bool:
+        """Whether a request for ``step`` may wait for its TrafficState.
+
+        Every wait holds the single-threaded executor, so only a step that can be on its way
+        waits: the next few after the latest state, or 0 (a new episode), and only until one
+        wait for it has timed out since the latest state came. Requests for other steps fail
+        at once, so a flood of them (20/s) cannot push the planner's requests back."""
+        if step in self._waited_out:
+            return False
+        last = self.history.last_step
+        return last is None or step == 0 or last < step <= last + WAIT_AHEAD_STEPS
+
     def _observation(self, step: int, wait_s: float) -> Observation | None:
         deadline = time.monotonic() + wait_s
         # Take what is queued first: a new episode's state for this step may be waiting, and
         # the previous episode's observation under the same step number must not answer.
         self._take_inputs()
+        if step not in self._observations and not self._may_wait_for(step):
+            self.refused_waits += 1
+            return None
         while step not in self._observations:
             self._take_inputs()
             if step in self._observations:
                 break
             if time.monotonic() >= deadline:
+                self._waited_out.add(step)
+                self.timed_out_waits += 1
                 return None
             time.sleep(0.0005)
         return self._observations[step]
