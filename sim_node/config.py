@@ -214,9 +214,12 @@ class SimConfig:
 class SimNodeConfig:
     """The node's parameters: how episodes are run, plus the scenario.
 
-    Episode ``e`` (0-based) uses seed ``seed + e``. In lockstep mode a step waits up to
-    ``command_timeout_s`` of wall time for its command, then applies the fallback (zero
-    steering, ``fallback_acceleration``). ``num_episodes = 0`` runs until shut down. The first
+    Episode ``e`` (0-based) uses seed ``seed + e``. In lockstep mode a step waits for its
+    command; only after ``lockstep_timeout_s`` of wall time without one (a dead planner, not a
+    slow one: it must exceed the planner's own ``predictor.lockstep_timeout_s``) does it apply
+    the fallback (zero steering, ``fallback_acceleration``). In realtime mode the fallback
+    applies while the latest command is older than ``command_timeout_s``.
+    ``num_episodes = 0`` runs until shut down. The first
     episode starts once ``min_subscribers`` subscribers are matched on ``traffic_state`` (and,
     in lockstep, a ``control_command`` publisher), or after ``wait_for_peers_s``.
     """
@@ -225,7 +228,8 @@ class SimNodeConfig:
     seed: int = 0
     behavior: Behavior = "probabilistic"
     num_episodes: int = 1
-    command_timeout_s: float = 1.0
+    command_timeout_s: float = 1.0  # realtime: a command older than this is not applied
+    lockstep_timeout_s: float = 30.0  # lockstep: liveness limit for the planner's answer
     fallback_acceleration: float = -0.5
     realtime_factor: float = 1.0  # realtime mode: sim seconds per wall second
     wait_for_peers_s: float = 5.0  # start-up wait for a planner to connect (0 = start at once)
@@ -242,6 +246,8 @@ class SimNodeConfig:
             "command_timeout_s",
             f"must be > 0, got {self.command_timeout_s}",
         )
+        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
+              f"must be > 0, got {self.lockstep_timeout_s}")
         check(
             self.realtime_factor > 0.0,
             "realtime_factor",

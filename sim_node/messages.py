@@ -20,6 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.ros.conversions import road_geometry_to_msg
+from sim_node.metrics import EpisodeLog, fallback_counts
 from sim_node.world import EGO_ID
 from sim_node.world import EpisodeStatus as WorldStatus
 
@@ -76,8 +77,11 @@ def road_geometry(
 
 
 def episode_status(
-    status: WorldStatus, episode: int, seed: int, behavior: str, clock_s: float
+    status: WorldStatus, episode: int, seed: int, behavior: str, clock_s: float,
+    log: EpisodeLog | None = None,
 ) -> EpisodeStatus:
+    """The status message; the fallback counts from ``log`` (none: zero)."""
+    planner, predictor = fallback_counts(log.command_status) if log is not None else (0, 0)
     return EpisodeStatus(
         header=header(clock_s, ""),
         episode=episode,
@@ -90,6 +94,9 @@ def episode_status(
         merge_time=float(status.merge_time),
         behavior_model=behavior,
         termination_reason=status.termination_reason,
+        sim_fallback_steps=int(sum(log.fallback)) if log is not None else 0,
+        planner_fallback_steps=planner,
+        predictor_fallback_steps=predictor,
     )
 
 

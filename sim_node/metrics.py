@@ -19,6 +19,13 @@ from iann_mppi_ros.core.observation import RoadGeometry
 # Step times are k * dt; this absorbs their rounding when comparing a held stretch to hold_s.
 _TIME_EPS = 1e-9
 
+# ControlCommand.STATUS_* (test_interfaces checks they match the message): this module is ROS-free.
+STATUS_OK = 0
+STATUS_FALLBACK_PREDICTOR = 3
+STATUS_FALLBACK_TIMEOUT = 4
+# The planner's own fallbacks: stale state, invalid input, constant-velocity predictor.
+PLANNER_FALLBACK_STATUSES = (1, 2, STATUS_FALLBACK_PREDICTOR)
+
 
 @dataclass(frozen=True)
 class MergeRule:
@@ -42,7 +49,9 @@ class EpisodeLog:
 
     ``vehicle_states[k]`` rows follow ``vehicle_ids``; ``fallback[k]`` marks commands the
     simulator substituted (e.g. a lockstep timeout); ``yielding[k]`` which vehicles yielded
-    during step k.
+    during step k. ``command_status[k]`` is the ControlCommand status the node applied command k
+    with (the planner's own: ok, or its fallback: predictor, stale state, invalid input; or the
+    simulator's timeout); it stays empty where no node ran (the headless loop).
     """
 
     road: RoadGeometry
@@ -61,6 +70,7 @@ class EpisodeLog:
     fallback: list[bool] = field(default_factory=list)
     yielding: list[np.ndarray] = field(default_factory=list)
     planning_costs: list[float] = field(default_factory=list)
+    command_status: list[int] = field(default_factory=list)
     termination_reason: str = ""
 
     def ego_array(self) -> np.ndarray:
@@ -83,7 +93,16 @@ class EpisodeMetrics:
     mean_abs_steering_rate: float  # [rad/s], mean |delta_k - delta_{k-1}| / dt, k >= 1
     planning_cost: float  # mean of the recorded per-step planning costs, NaN if none
     steps: int
-    fallback_steps: int
+    fallback_steps: int  # commands the simulator substituted (no command in time)
+    # Commands the planner flagged as its fallback (any of PLANNER_FALLBACK_STATUSES) and, of
+    # them, those planned with constant velocity because the configured predictor failed: a
+    # run labelled with a predictor used it for steps - predictor_fallback_steps commands.
+    planner_fallback_steps: int = 0
+    predictor_fallback_steps: int = 0
+
+    @property
+    def any_fallback(self) -> bool:
+        return self.fallback_steps + self.planner_fallback_steps > 0
 
     def as_dict(self) -> dict[str, float | int | bool]:
         return asdict(self)
@@ -120,6 +139,12 @@ def scene_collisions(
     return (pairs & upper).any(axis=(-1, -2))
 
 
+def fallback_counts(command_status: list[int]) -> tuple[int, int]:
+    """``(planner_fallback_steps, predictor_fallback_steps)`` of a list of command statuses."""
+    planner = sum(1 for s in command_status if s in PLANNER_FALLBACK_STATUSES)
+    return planner, sum(1 for s in command_status if s == STATUS_FALLBACK_PREDICTOR)
+
+
 def episode_metrics(log: EpisodeLog) -> EpisodeMetrics:
     times = np.asarray(log.times, dtype=float)
     ego = log.ego_array()
@@ -134,6 +159,7 @@ def episode_metrics(log: EpisodeLog) -> EpisodeMetrics:
     steering = commands[:, STEER]
     mean_abs_rate = float(np.mean(np.abs(np.diff(steering)))) / log.dt if steps > 1 else math.nan
     costs = log.planning_costs
+    planner_fallbacks, predictor_fallbacks = fallback_counts(log.command_status)
     return EpisodeMetrics(
         success=bool(not math.isnan(merge_time) and not collision),
         collision=collision,
@@ -143,4 +169,6 @@ def episode_metrics(log: EpisodeLog) -> EpisodeMetrics:
         planning_cost=float(np.mean(costs)) if costs else math.nan,
         steps=steps,
         fallback_steps=int(sum(log.fallback)),
+        planner_fallback_steps=planner_fallbacks,
+        predictor_fallback_steps=predictor_fallbacks,
     )

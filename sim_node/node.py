@@ -4,13 +4,20 @@
 
 Publishes ``/clock``, ``traffic_state``, ``road_geometry`` (transient local, once per
 episode), ``episode_status``, ``ego_odom``, ``sim_markers`` and ``applied_command`` (the
-command actually applied to step k, status ``STATUS_FALLBACK_TIMEOUT`` when the simulator
-substituted its fallback); subscribes ``control_command``.
+command actually applied to step k, with the planner's status, or ``STATUS_FALLBACK_TIMEOUT``
+when the simulator substituted its fallback); subscribes ``control_command``.
+
+Fallbacks are counted wherever the episode is reported: each applied command's status goes into
+the episode log (``EpisodeLog.command_status``), so the episode metrics (``fallback_steps``,
+``planner_fallback_steps``, ``predictor_fallback_steps``), every ``episode_status`` message and
+the end-of-episode log line (a warning naming the counts when there was any) all say whether the
+commands were planned as configured.
 
 Modes:
 - ``lockstep``: publish step k, wait for the ControlCommand whose ``step == k``, apply it and
-  advance. If none arrives within ``command_timeout_s`` of wall time, apply the fallback (zero
-  steering, ``fallback_acceleration`` = -0.5 m/s^2 by default), log a warning and continue.
+  advance, however long the planner takes. Only after ``lockstep_timeout_s`` of wall time
+  without it (a dead planner) apply the fallback (zero steering, ``fallback_acceleration`` =
+  -0.5 m/s^2 by default), log a warning and continue.
 - ``realtime``: advance every ``dt / realtime_factor`` wall seconds with the latest valid
   command; the fallback applies while there is none yet this episode or the latest one is
   older than ``command_timeout_s``.
@@ -81,7 +88,7 @@ class SimNode(Node):
         self._created = time.monotonic()
         self._ready_since: float | None = None
         self._deadline = math.inf  # lockstep: wall time by which step k's command is due
-        self._latest: tuple[float, float, float, int] | None = None  # realtime: (t, d, a, step)
+        self._latest: tuple[float, ControlCommand] | None = None  # realtime: (wall t, command)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(
@@ -103,7 +110,8 @@ class SimNode(Node):
         self._realtime_timer = None
         self.get_logger().info(
             f"mode={cfg.mode} behavior={cfg.behavior} seed={cfg.seed} "
-            f"episodes={cfg.num_episodes or 'unlimited'} timeout={cfg.command_timeout_s}s"
+            f"episodes={cfg.num_episodes or 'unlimited'} timeout="
+            f"{cfg.lockstep_timeout_s if cfg.mode == 'lockstep' else cfg.command_timeout_s}s"
         )
 
     # -- clock and publishing --------------------------------------------------------------
@@ -119,7 +127,8 @@ class SimNode(Node):
         self.state_pub.publish(messages.traffic_state(obs, clock_s, frame))
         self.status_pub.publish(
             messages.episode_status(
-                self.world.status, self.episode, self._seed, self.config.behavior, clock_s
+                self.world.status, self.episode, self._seed, self.config.behavior, clock_s,
+                self.world.log,
             )
         )
         ego = self.world.log.ego_array()
@@ -140,14 +149,23 @@ class SimNode(Node):
         )
         self.get_logger().info(f"episode {self.episode} (seed {self._seed}) started")
         self._publish_step()
-        self._deadline = time.monotonic() + self.config.command_timeout_s
+        self._deadline = time.monotonic() + self.config.lockstep_timeout_s
 
     def _end_episode(self) -> None:
         status = self.world.status
-        metrics = self.world.metrics().as_dict()
+        result = self.world.metrics()
+        metrics = result.as_dict()
         metrics.update(episode=self.episode, seed=self._seed, reason=status.termination_reason)
         self.episode_metrics.append(metrics)
-        self.get_logger().info(f"episode {self.episode} ended: {json.dumps(metrics)}")
+        if result.any_fallback:
+            self.get_logger().warning(
+                f"episode {self.episode} ended WITH FALLBACKS: {result.planner_fallback_steps} "
+                f"of {result.steps} commands were the planner's fallback "
+                f"({result.predictor_fallback_steps} planned with constant velocity instead of "
+                f"the configured predictor), {result.fallback_steps} the simulator's: "
+                f"{json.dumps(metrics)}")
+        else:
+            self.get_logger().info(f"episode {self.episode} ended: {json.dumps(metrics)}")
         if self.config.plot_dir:
             self._plot_episode()
         self._clock_offset += status.time
@@ -173,32 +191,30 @@ class SimNode(Node):
             return
         self.get_logger().info(f"episode plot: {path}")
 
-    def _advance(self, steering: float, acceleration: float, fallback: bool, reason: str) -> None:
+    def _advance(self, steering: float, acceleration: float, status: int, text: str) -> None:
+        """Apply a command with its status: the planner's (ok or its own fallback) or
+        ``STATUS_FALLBACK_TIMEOUT`` for the simulator's fallback."""
         step = self.world.status.step
+        fallback = status == ControlCommand.STATUS_FALLBACK_TIMEOUT
         if fallback:
             self.fallback_steps += 1
             self.get_logger().warning(
-                f"step {step}: {reason}; applying fallback (steering 0, "
+                f"step {step}: {text}; applying fallback (steering 0, "
                 f"acceleration {acceleration} m/s^2)"
             )
         self.applied_pub.publish(
-            messages.applied_command(
-                step,
-                steering,
-                acceleration,
-                ControlCommand.STATUS_FALLBACK_TIMEOUT if fallback else ControlCommand.STATUS_OK,
-                reason if fallback else "",
-                self.clock_s,
-            )
+            messages.applied_command(step, steering, acceleration, status, text, self.clock_s)
         )
-        _, status = self.world.step((steering, acceleration), fallback=fallback)
+        _, world_status = self.world.step((steering, acceleration), fallback=fallback)
+        self.world.log.command_status.append(int(status))
         self._publish_step()
-        self._deadline = time.monotonic() + self.config.command_timeout_s
-        if status.done:
+        self._deadline = time.monotonic() + self.config.lockstep_timeout_s
+        if world_status.done:
             self._end_episode()
 
     def _fallback(self, reason: str) -> None:
-        self._advance(0.0, self.config.fallback_acceleration, True, reason)
+        self._advance(0.0, self.config.fallback_acceleration,
+                      ControlCommand.STATUS_FALLBACK_TIMEOUT, reason)
 
     # -- callbacks -------------------------------------------------------------------------
     def _on_command(self, msg: ControlCommand) -> None:
@@ -212,13 +228,16 @@ class SimNode(Node):
             )
             return
         if self.config.mode == "realtime":
-            self._latest = (time.monotonic(), msg.steering_angle, msg.acceleration, msg.step)
+            self._latest = (time.monotonic(), msg)
             return
         if msg.step != self.world.status.step:
             self.stale_commands += 1
             self.get_logger().debug(f"ignored command for step {msg.step}")
             return
-        self._advance(msg.steering_angle, msg.acceleration, False, "")
+        self._apply(msg)
+
+    def _apply(self, msg: ControlCommand) -> None:
+        self._advance(msg.steering_angle, msg.acceleration, int(msg.status), msg.status_text)
 
     def _peers_ready(self) -> bool:
         # Matched endpoints, not the graph cache: a subscriber that is in the graph but not yet
@@ -247,7 +266,8 @@ class SimNode(Node):
                     self._realtime_timer = self.create_timer(period, self._on_realtime_tick)
             return
         if self.config.mode == "lockstep" and now >= self._deadline:
-            self._fallback(f"no command within {self.config.command_timeout_s} s")
+            self._fallback(f"no command within {self.config.lockstep_timeout_s} s "
+                           "(lockstep_timeout_s: the planner is not answering)")
 
     def _on_realtime_tick(self) -> None:
         if self.finished:
@@ -256,9 +276,9 @@ class SimNode(Node):
         if latest is None:
             self._fallback("no command received yet")
         elif time.monotonic() - latest[0] > self.config.command_timeout_s:
-            self._fallback(f"latest command (step {latest[3]}) is older than the timeout")
+            self._fallback(f"latest command (step {latest[1].step}) is older than the timeout")
         else:
-            self._advance(latest[1], latest[2], False, "")
+            self._apply(latest[1])
 
 
 def main(args: Sequence[str] | None = None) -> int:

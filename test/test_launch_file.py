@@ -35,7 +35,8 @@ def test_launch_file_executables_and_params_exist() -> None:
     tree = ast.parse(LAUNCH.read_text())
     calls = _node_calls(tree)
     executables = {ast.literal_eval(_keyword(c, "executable")) for c in calls}
-    assert executables == {"sim_node", "planner_node", "predictor_node", "bag_recorder"}
+    assert executables == {"sim_node", "planner_node", "predictor_node", "bag_recorder",
+                           "predictor_probe"}
     assert executables <= _console_scripts()
     # Every string literal that names a params file (directly or through params_file(...)).
     names = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
@@ -54,7 +55,28 @@ def test_launch_node_names_match_the_params_file_sections() -> None:
     tree = ast.parse(LAUNCH.read_text())
     for call in _node_calls(tree):
         name = ast.literal_eval(_keyword(call, "name"))
+        first = _keyword(call, "parameters").elts[0]
+        if isinstance(first, ast.Dict):  # no params file of its own (predictor_probe)
+            continue
         file = next(n.value for n in ast.walk(_keyword(call, "parameters"))
                     if isinstance(n, ast.Constant) and str(n.value).endswith(".yaml"))
         sections = yaml.safe_load((ROOT / "params" / file).read_text())
         assert name in sections, f"{file} has no section for node '{name}'"
+
+
+def test_sim_node_starts_only_after_the_probe_exits() -> None:
+    """Step 0 must not meet a cold predictor: sim_node is not in the launch description itself,
+    only in the handler of predictor_probe's exit, and the probe asks at the planner's size."""
+    tree = ast.parse(LAUNCH.read_text())
+    calls = {ast.literal_eval(_keyword(c, "executable")): c for c in _node_calls(tree)}
+    description = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                       and isinstance(n.func, ast.Name) and n.func.id == "LaunchDescription")
+    listed = {n.id for n in description.args[0].elts if isinstance(n, ast.Name)}
+    assert "probe" in listed and "sim" not in listed
+    handler = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+                   and n.name == "after_probe")
+    assert "sim" in {n.id for n in ast.walk(handler) if isinstance(n, ast.Name)}
+    assert "OnProcessExit(target_action=probe, on_exit=after_probe)" in LAUNCH.read_text()
+    probe_params = _keyword(calls["predictor_probe"], "parameters").elts[0]
+    assert ast.literal_eval(probe_params.keys[0]) == "planner_params"
+    assert "planner.yaml" in ast.unparse(probe_params.values[0])

@@ -131,6 +131,15 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def deep_update(base: dict, extra: Mapping[str, Any]) -> None:
+    """Merge nested ``extra`` into ``base`` in place (a later params file over an earlier one)."""
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
+            deep_update(base[key], value)
+        else:
+            base[key] = value
+
+
 def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """Inverse of :func:`unflatten` (used to declare ROS parameters from a config)."""
     flat: dict[str, Any] = {}

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams
-from iann_mppi_ros.core.config import build_config, check, read_ros_params
+from iann_mppi_ros.core.config import build_config, check, deep_update, read_ros_params
 
 
 @dataclass(frozen=True)
@@ -169,13 +169,5 @@ def load_planner_config(path: str | Path, overrides: dict | None = None) -> Plan
     params = read_ros_params(path, PLANNER_NODE_NAME)
     planner = dict(params.get("planner", {}))
     if overrides:
-        _deep_update(planner, overrides)
+        deep_update(planner, overrides)
     return build_config(PlannerConfig, planner, prefix="planner")
-
-
-def _deep_update(base: dict, extra: dict) -> None:
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _deep_update(base[key], value)
-        else:
-            base[key] = value

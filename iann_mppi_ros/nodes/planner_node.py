@@ -17,8 +17,19 @@ Modes (``node.mode``):
 Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
 registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
 per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports
-the predictions for the executed plan). Either way a failing predictor falls back to constant
-velocity for the step (``STATUS_FALLBACK_PREDICTOR``) and recovers when it answers again.
+the predictions for the executed plan). In lockstep the planner waits for the answer to step k
+(``predictor.lockstep_timeout_s`` is only a liveness limit for a dead predictor, and the
+back-off after it is ``predictor.lockstep_retry_steps`` steps), so the commands do not depend
+on how fast either node is; in realtime an answer later than ``predictor.service_timeout_s``
+is a failure, with a back-off of ``predictor.retry_period_s`` seconds. The service name is
+resolved through this node, so its namespace and ``-r predict_batch:=...`` remaps apply. Either
+way a failing predictor falls back to constant velocity for the step
+(``STATUS_FALLBACK_PREDICTOR``) and recovers when it answers again.
+
+No fallback is silent: every command carries its status (``ControlCommand.status``, which
+sim_node counts into its episode log, metrics and ``episode_status``), and each stretch of
+consecutive fallback commands of one kind (a "fallback episode") is logged when it starts, with
+its reason, and when it ends, with its step range and count.
 
 Faults never reach the simulator as NaN: a rejected input gives the fallback command (steering
 0, ``planner.accel_min``) with ``STATUS_FALLBACK_INVALID_INPUT`` and counts in the diagnostics'
@@ -53,13 +64,58 @@ from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.params import read_node_config, run_node
-from iann_mppi_ros.ros.service_predictor import ServicePredictor
+from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
 OK = ControlCommand.STATUS_OK
 STALE = ControlCommand.STATUS_FALLBACK_STALE_STATE
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
 WATCHDOG_PERIOD_S = 0.05
+STATUS_NAMES = {STALE: "stale state", INVALID: "invalid input",
+                PREDICTOR_FALLBACK: "constant-velocity predictor fallback"}
+
+
+@dataclass
+class FallbackEpisode:
+    """A stretch of consecutive fallback commands with one status."""
+
+    status: int
+    first_step: int
+    last_step: int
+    count: int
+    reason: str  # the first command's status text
+
+    def describe(self) -> str:
+        return (f"{STATUS_NAMES.get(self.status, self.status)}: {self.count} commands "
+                f"(steps {self.first_step}-{self.last_step}); first reason: {self.reason}")
+
+
+class FallbackLog:
+    """Logs each fallback episode once when it starts and once, with its count, when it ends
+    (the next command of another status, a new simulator episode or shutdown): one line per
+    event, never a throttled stream that hides how many commands fell back."""
+
+    def __init__(self, logger: Any) -> None:
+        self._logger = logger
+        self.current: FallbackEpisode | None = None
+        self.finished: list[FallbackEpisode] = []
+
+    def record(self, step: int, status: int, text: str) -> None:
+        current = self.current
+        if current is not None and status == current.status:
+            current.last_step, current.count = step, current.count + 1
+            return
+        self.close()
+        if status != OK:
+            self.current = FallbackEpisode(status, step, step, 1, text)
+            self._logger.warning(f"step {step}: fallback episode started: "
+                                 f"{STATUS_NAMES.get(status, status)}: {text}")
+
+    def close(self) -> None:
+        if self.current is not None:
+            self.finished.append(self.current)
+            self._logger.warning(f"fallback episode ended: {self.current.describe()}")
+            self.current = None
 
 
 @dataclass(frozen=True)
@@ -99,8 +155,10 @@ class PredictorSettings:
     mode: Literal["inprocess", "service"] = "inprocess"
     model: str = "student"  # inprocess: a name from the predictor registry
     service_name: str = "predict_batch"
-    service_timeout_s: float = 0.1  # a later answer counts as a failure (fallback: cv)
-    retry_period_s: float = 1.0  # after a timeout, no call for this long
+    service_timeout_s: float = 0.1  # realtime: a later answer is a failure (fallback: cv)
+    retry_period_s: float = 1.0  # realtime: after a timeout, no call for this long
+    lockstep_timeout_s: float = 10.0  # lockstep: liveness limit; longer = the predictor is dead
+    lockstep_retry_steps: int = 10  # lockstep: after that, this many steps without a call
 
     def __post_init__(self) -> None:
         known = available_predictors()
@@ -110,6 +168,19 @@ class PredictorSettings:
               f"must be > 0, got {self.service_timeout_s}")
         check(self.retry_period_s >= 0.0, "retry_period_s",
               f"must be >= 0, got {self.retry_period_s}")
+        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
+              f"must be > 0, got {self.lockstep_timeout_s}")
+        check(self.lockstep_retry_steps >= 0, "lockstep_retry_steps",
+              f"must be >= 0, got {self.lockstep_retry_steps}")
+
+    def policy(self, mode: str) -> ServicePolicy:
+        """The service call policy of planner mode ``mode`` (lockstep waits, realtime has a
+        deadline)."""
+        if mode == "lockstep":
+            return ServicePolicy("wait", self.lockstep_timeout_s,
+                                 retry_steps=self.lockstep_retry_steps)
+        return ServicePolicy("deadline", self.service_timeout_s,
+                             retry_period_s=self.retry_period_s)
 
 
 @dataclass(frozen=True)
@@ -157,6 +228,7 @@ class PlannerNode(Node):
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
+        self.fallback_log = FallbackLog(self.get_logger())
         self._last_state_wall: float | None = None  # monotonic time of the latest TrafficState
         self._fresh: tuple[int, Time] | None = None  # realtime: accepted, not yet planned
         self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
@@ -180,17 +252,18 @@ class PlannerNode(Node):
             self.create_timer(planner_cfg.dt, self._on_realtime_tick)
         self.get_logger().info(
             f"mode={cfg.node.mode} predictor={cfg.predictor.mode}:"
-            f"{cfg.predictor.service_name if self._service else cfg.predictor.model} "
+            f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
 
     def _make_predictor(self) -> Predictor:
         settings = self.config.predictor
         if settings.mode == "service":
+            # Resolved here: the client node ignores the command line, this node does not.
             self._service = ServicePredictor(
-                settings.service_name, context=self.context, namespace=self.get_namespace(),
-                node_name=f"{self.get_name()}_predict_client",
-                timeout_s=settings.service_timeout_s, retry_period_s=settings.retry_period_s)
+                self.resolve_service_name(settings.service_name), context=self.context,
+                namespace=self.get_namespace(), node_name=f"{self.get_name()}_predict_client",
+                policy=settings.policy(self.config.node.mode))
             return self._service
         try:
             return make_predictor(settings.model)
@@ -200,6 +273,7 @@ class PlannerNode(Node):
             raise ConfigError("predictor.model", message) from err
 
     def close(self) -> None:
+        self.fallback_log.close()
         if self._service is not None:
             self._service.close()
             self._service = None
@@ -225,6 +299,7 @@ class PlannerNode(Node):
             # seed + e, and the headless tools reset the planner with the episode seed, so with
             # equal seeds (both 0 by default) a ROS run reproduces the headless episodes.
             self.episodes_started += 1
+            self.fallback_log.close()  # a fallback episode does not span simulator episodes
             self.planner.reset(self.config.planner.seed + self.episodes_started)
             self.get_logger().info(f"step {step} after {self._last_step}: new episode")
         self._last_step = step
@@ -288,9 +363,6 @@ class PlannerNode(Node):
             return
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
-        if reasons:
-            self.get_logger().warning(f"step {step}: constant-velocity fallback: {text}",
-                                      throttle_duration_sec=2.0)
         sent = self._publish_command(conv.control_command(
             step, result.steering, result.acceleration, status, text, self._now()))
         # Everything else after the command: it is what the simulator waits for. The executed
@@ -336,6 +408,7 @@ class PlannerNode(Node):
                                              "non-finite command replaced by the fallback")
         if command.status != OK:
             self.fallbacks[command.status] = self.fallbacks.get(command.status, 0) + 1
+        self.fallback_log.record(int(command.step), int(command.status), command.status_text)
         self.command_pub.publish(command)
         self.commands_sent += 1
         return command

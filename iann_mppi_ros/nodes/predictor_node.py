@@ -15,6 +15,13 @@ Payloads are checked (shape, size limits, NaN/inf, unknown ids): a bad request g
 ``success=false`` and a message, never an exception out of the node. Reported inference time =
 the model call plus the conversions on this side.
 
+Warm before it serves: before the service exists, the node answers ``warmup_requests``
+full-size requests (``warmup_candidates`` K, ``warmup_vehicles`` N, ``prediction_horizon``
+H_pred, the planner's defaults) in process, through the same path as a real one, on a made-up
+scene (:func:`warm_up_observation`), and logs their times. A request with ``warm_up`` set is
+answered from that scene too: clients (the demo, ``predictor_probe``) send one through the real
+service before an episode starts.
+
 For the plan the planner executed, it subscribes ``planned_path`` (stamped with the state's
 stamp), predicts for that single ego future (speeds from the pose spacing) for the vehicles the
 planner asked about at that step, and publishes ``predicted_trajectories`` and
@@ -47,7 +54,7 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check
-from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import resolve_device
 from iann_mppi_ros.core.predictor import PredictionContext, Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
@@ -58,6 +65,7 @@ from iann_mppi_ros.ros.predict_batch import (
     PayloadError,
     RequestLimits,
     decode_request,
+    encode_request,
     encode_response,
     failure,
 )
@@ -77,7 +85,12 @@ class PredictorNodeConfig:
     ego_length: float = 4.5  # [m] used only before the first TrafficState
     ego_width: float = 2.0
     service_name: str = "predict_batch"
-    history_wait_s: float = 0.05  # wait this long for the request's TrafficState
+    # Wait this long for the request's TrafficState (it is on its way: the planner got it). A
+    # liveness limit, not a deadline: a lockstep planner waits for this answer.
+    history_wait_s: float = 1.0
+    warmup_candidates: int = 1500  # K of the start-up warm-up requests (the planner's K)
+    warmup_vehicles: int = 5  # N of the warm-up requests (the planner's num_vehicles)
+    warmup_requests: int = 2  # the first pays the one-time costs, the second shows warm
     observations_kept: int = 16  # recent steps a request may refer to
     max_candidates: int = 4096  # K limit of a request
     max_horizon: int = 64  # H_pred limit of a request
@@ -93,13 +106,21 @@ class PredictorNodeConfig:
         for key in ("dt", "ego_length", "ego_width"):
             value = getattr(self, key)
             check(value > 0.0, key, f"must be > 0, got {value}")
-        for key in ("prediction_horizon", "observations_kept", "max_candidates", "max_horizon"):
+        for key in ("prediction_horizon", "observations_kept", "max_candidates", "max_horizon",
+                    "warmup_candidates"):
             value = getattr(self, key)
             check(value >= 1, key, f"must be >= 1, got {value}")
         check(self.history_steps >= 2, "history_steps",
               f"must be >= 2 (the neural encoders need one displacement), got "
               f"{self.history_steps}")
         check(self.max_vehicles >= 0, "max_vehicles", f"must be >= 0, got {self.max_vehicles}")
+        for key in ("warmup_vehicles", "warmup_requests"):
+            value = getattr(self, key)
+            check(value >= 0, key, f"must be >= 0, got {value}")
+        check(self.warmup_candidates <= self.max_candidates, "warmup_candidates",
+              f"must be <= max_candidates ({self.max_candidates}), got {self.warmup_candidates}")
+        check(self.warmup_vehicles <= self.max_vehicles, "warmup_vehicles",
+              f"must be <= max_vehicles ({self.max_vehicles}), got {self.warmup_vehicles}")
         check(self.history_wait_s >= 0.0, "history_wait_s",
               f"must be >= 0, got {self.history_wait_s}")
         check(bool(self.service_name), "service_name", "must not be empty")
@@ -134,6 +155,22 @@ def prediction_context(obs: Observation, ids: np.ndarray, device: torch.device,
         vehicle_ids=tuple(int(v) for v in ids),
         step=obs.step,
     )
+
+
+def warm_up_observation(ids: np.ndarray, history_steps: int, dt: float,
+                        ego_size: tuple[float, float]) -> Observation:
+    """A made-up two-lane scene for warm-up requests: the ego at 2.5 m/s on lane 0, vehicles
+    ``ids`` in lane 1, 8 m apart around it, all with a constant-speed history."""
+    road = RoadGeometry((0.0, 4.0), 4.0, -2.0, 6.0, 0, 1)
+
+    def history(x: float, y: float) -> np.ndarray:
+        return padded_history([np.array([x, y, 0.0, 2.5])], history_steps, dt)
+
+    n = len(ids)
+    xs = 8.0 * (np.arange(n) - n // 2)
+    vehicles = np.stack([history(x, 4.0) for x in xs]) if n else np.zeros((0, history_steps, 4))
+    return Observation(0.0, 0, history(0.0, 0.0), ego_size, np.asarray(ids, dtype=np.int64),
+                       vehicles, np.tile([[4.5, 2.0]], (n, 1)), road)
 
 
 class PredictorNode(Node):
@@ -197,22 +234,27 @@ class PredictorNode(Node):
             raise ConfigError("model", message) from err
 
     def _warm_up(self) -> None:
-        """One prediction on a made-up scene, so the first real request pays no start-up cost."""
-        from iann_mppi_ros.core.observation import padded_history
-
+        """Full-size requests through the request path before serving, so the first real one
+        pays no start-up cost (lazy allocations, first-call kernels)."""
         cfg = self.config
-        road = RoadGeometry((0.0, 4.0), 4.0, -2.0, 6.0, 0, 1)
-        ego = padded_history([np.array([0.0, 0.0, 0.0, 2.5])], cfg.history_steps, cfg.dt)
-        other = padded_history([np.array([8.0, 4.0, 0.0, 2.5])], cfg.history_steps, cfg.dt)
-        obs = Observation(0.0, 0, ego, (cfg.ego_length, cfg.ego_width), np.array([1]),
-                          other[None], np.array([[4.5, 2.0]]), road)
-        context = prediction_context(obs, np.array([1]), self.device, cfg.dt)
-        futures = torch.zeros(4, cfg.prediction_horizon, 4, device=self.device)
+        futures = np.zeros((cfg.warmup_candidates, cfg.prediction_horizon, 4), dtype=np.float32)
+        futures[..., 0] = np.arange(1, cfg.prediction_horizon + 1)
         futures[..., 3] = 2.5
-        try:
-            self.model.predict(context, futures)
-        except Exception as err:  # noqa: BLE001 - reported; the requests will say more
-            self.get_logger().warning(f"warm-up prediction failed: {err!r}")
+        request = encode_request(0, np.arange(cfg.warmup_vehicles), futures)
+        request.warm_up = True
+        times = []
+        for _ in range(cfg.warmup_requests):
+            start = time.perf_counter()
+            response = self._answer(request, PredictBatch.Response())
+            times.append(1e3 * (time.perf_counter() - start))
+            if not response.success:
+                self.get_logger().warning(f"warm-up request failed: {response.message}")
+                return
+        if times:
+            self.get_logger().info(
+                f"warm-up: {len(times)} requests at K={cfg.warmup_candidates}, "
+                f"N={cfg.warmup_vehicles}, H={cfg.prediction_horizon}: "
+                + ", ".join(f"{t:.1f}" for t in times) + " ms")
 
     # -- inputs ---------------------------------------------------------------------------------
     def _on_road(self, msg: RoadGeometryMsg) -> None:
@@ -287,36 +329,49 @@ class PredictorNode(Node):
     def _on_request(self, request: PredictBatch.Request,
                     response: PredictBatch.Response) -> PredictBatch.Response:
         self.requests += 1
-        try:
-            return self._answer(request, response)
-        except Exception as err:  # noqa: BLE001 - a bad request must never take the node down
+        response = self._answer(request, response)
+        if not response.success:
             self.failed_requests += 1
-            self.get_logger().warning(f"PredictBatch failed: {err}", throttle_duration_sec=1.0)
-            return failure(response, str(err))
+            self.get_logger().warning(f"PredictBatch failed: {response.message}",
+                                      throttle_duration_sec=1.0)
+        return response
 
     def _answer(self, request: PredictBatch.Request,
                 response: PredictBatch.Response) -> PredictBatch.Response:
+        """The answer to ``request``; a failure response (never an exception) if it is bad."""
+        try:
+            return self._predict(request, response)
+        except Exception as err:  # noqa: BLE001 - a bad request must never take the node down
+            return failure(response, str(err))
+
+    def _predict(self, request: PredictBatch.Request,
+                 response: PredictBatch.Response) -> PredictBatch.Response:
         start = time.perf_counter()
+        cfg = self.config
         try:
             step, ids, ego = decode_request(request, self.limits)
         except PayloadError as err:
             raise PayloadError(f"bad request: {err}") from None
-        obs = self._observation(step, self.config.history_wait_s)
-        if obs is None:
-            raise LookupError(f"no observation for step {step} (road received: "
-                              f"{self.road is not None})")
-        context = prediction_context(obs, ids, self.device, self.config.dt)
-        self._selection[step] = ids
+        if request.warm_up:
+            obs = warm_up_observation(ids, cfg.history_steps, cfg.dt,
+                                      (cfg.ego_length, cfg.ego_width))
+        else:
+            obs = self._observation(step, cfg.history_wait_s)
+            if obs is None:
+                raise LookupError(f"no observation for step {step} (road received: "
+                                  f"{self.road is not None})")
+            self._selection[step] = ids
+        context = prediction_context(obs, ids, self.device, cfg.dt)
         if len(ids) == 0:
             predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
         else:
             candidates = torch.from_numpy(ego).to(self.device)
-            if self.config.broadcast_non_interactive and not self.model.interactive:
+            if cfg.broadcast_non_interactive and not self.model.interactive:
                 candidates = candidates[:1]  # the same future for every candidate: send one
             futures = self.model.predict(context, candidates)
             predictions = futures.detach().to("cpu", torch.float32).numpy()
             if not np.isfinite(predictions).all():
-                raise FloatingPointError(f"model '{self.config.model}' returned NaN or inf")
+                raise FloatingPointError(f"model '{cfg.model}' returned NaN or inf")
         elapsed = 1e3 * (time.perf_counter() - start)
         self.last_inference_ms = elapsed
         return encode_response(response, predictions, ids, elapsed)

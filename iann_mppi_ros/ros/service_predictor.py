@@ -2,19 +2,31 @@
 
 The planner calls it like any in-process predictor, once per planning step with all K
 candidates; it sends one request (the step, the selected vehicle ids, the ``[K, H_pred, 4]``
-float32 candidates) and blocks until the answer or ``timeout_s``. It owns a small client node
-with its own executor, spun only inside :meth:`predict`, so the calling node can stay on a
-single-threaded executor and plan inside its subscription callback.
+float32 candidates) and blocks until the answer or the policy's limit. It owns a small client
+node with its own executor, spun only inside :meth:`predict`, so the calling node can stay on a
+single-threaded executor and plan inside its subscription callback. The service name is used
+as given: the planner passes the name resolved through its own node (namespace and remaps),
+because this client node ignores the command line.
+
+Two policies (:class:`ServicePolicy`), one per planner mode:
+
+- **deadline** (realtime): an answer later than ``timeout_s`` is a failure, after which no call
+  is tried for ``retry_period_s`` seconds (a dead server must not cost a timeout every step); a
+  service that is not discovered fails at once.
+- **wait** (lockstep): the call waits for the answer to this step; ``timeout_s`` is only a
+  liveness limit for a dead peer (seconds, far above any answer time), and the back-off after it
+  is ``retry_steps`` calls, not seconds, so what happens at step k never depends on how fast the
+  nodes are. A service that is not discovered yet is waited for, within the same limit.
 
 Failures raise :class:`PredictorUnavailable` (the node's ``FallbackPredictor`` then uses
-constant velocity for the step): service not (yet) available, a timeout (then no call is tried
-again for ``retry_period_s``, so a dead server does not cost a timeout every step), or an
-answer that fails the payload checks. Recovery is automatic once the service answers again.
+constant velocity for the step). Recovery is automatic once the service answers again.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -26,6 +38,24 @@ from rclpy.node import Node
 from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
 from iann_mppi_ros.core.predictor import PredictionContext
 from iann_mppi_ros.ros.predict_batch import PayloadError, decode_response, encode_request
+
+
+@dataclass(frozen=True)
+class ServicePolicy:
+    """How long a call may take and what a failure costs (see the module docstring)."""
+
+    kind: Literal["deadline", "wait"] = "deadline"
+    timeout_s: float = 0.1  # deadline: the answer is due by then; wait: liveness limit
+    retry_period_s: float = 1.0  # deadline: no call for this long after a timeout
+    retry_steps: int = 10  # wait: no call for this many steps after a timeout
+
+
+@dataclass(frozen=True)
+class ProbeResult:
+    """A warm-up probe's answer: round trip through DDS and the server's own time [ms]."""
+
+    round_trip_ms: float
+    inference_ms: float
 
 
 class ServicePredictor:
@@ -41,19 +71,17 @@ class ServicePredictor:
         context: Context | None = None,
         namespace: str | None = None,
         node_name: str = "planner_predict_client",
-        timeout_s: float = 0.1,
-        retry_period_s: float = 1.0,
+        policy: ServicePolicy | None = None,
     ) -> None:
         self.service_name = service_name
-        self.timeout_s = timeout_s
-        self.retry_period_s = retry_period_s
-        # Same namespace as the planner, so a relative service name resolves the same way.
+        self.policy = policy or ServicePolicy()
         self._node = Node(node_name, context=context, namespace=namespace,
                           use_global_arguments=False, start_parameter_services=False)
         self._client = self._node.create_client(PredictBatch, service_name)
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(self._node)
-        self._retry_at = 0.0
+        self._retry_at = 0.0  # deadline policy: monotonic time of the next try
+        self._skip_calls = 0  # wait policy: calls left to skip
         self.calls = 0
         self.failures = 0
         self.last_round_trip_ms = float("nan")
@@ -61,6 +89,9 @@ class ServicePredictor:
 
     def wait_for_service(self, timeout_s: float) -> bool:
         return self._client.wait_for_service(timeout_sec=timeout_s)
+
+    def service_is_ready(self) -> bool:
+        return self._client.service_is_ready()
 
     def close(self) -> None:
         self._executor.remove_node(self._node)
@@ -71,31 +102,53 @@ class ServicePredictor:
     def _fail(self, message: str, back_off: bool) -> PredictorUnavailable:
         self.failures += 1
         if back_off:
-            self._retry_at = time.monotonic() + self.retry_period_s
+            self._retry_at = time.monotonic() + self.policy.retry_period_s
+            self._skip_calls = self.policy.retry_steps
         return PredictorUnavailable(message)
+
+    def _backing_off(self) -> str | None:
+        """Why this call is skipped, or None to try."""
+        if self.policy.kind == "wait":
+            if self._skip_calls <= 0:
+                return None
+            self._skip_calls -= 1
+            return (f"service '{self.service_name}' timed out recently; retrying in "
+                    f"{self._skip_calls + 1} steps")
+        wait = self._retry_at - time.monotonic()
+        if wait <= 0.0:
+            return None
+        return f"service '{self.service_name}' timed out recently; retrying in {wait:.1f} s"
+
+    def _call(self, request: PredictBatch.Request) -> PredictBatch.Response:
+        """One request under the policy; the response (success or not) or PredictorUnavailable."""
+        limit = self.policy.timeout_s
+        waits = self.policy.kind == "wait"
+        start = time.monotonic()
+        if not self._client.service_is_ready() and not (
+                waits and self._client.wait_for_service(timeout_sec=limit)):
+            raise self._fail(f"service '{self.service_name}' is not available", back_off=waits)
+        self.calls += 1
+        future = self._client.call_async(request)
+        remaining = max(0.0, limit - (time.monotonic() - start)) if waits else limit
+        self._executor.spin_until_future_complete(future, timeout_sec=remaining)
+        if not future.done():
+            # Drop the call: a late answer must not be taken for the next step's.
+            self._client.remove_pending_request(future)
+            raise self._fail(f"service '{self.service_name}' did not answer within "
+                             f"{limit * 1e3:.0f} ms", back_off=True)
+        return future.result()
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
         k, horizon = int(ego_futures.shape[0]), int(ego_futures.shape[1])
         ids = np.asarray(context.vehicle_ids, dtype=np.int64)
         if len(ids) != context.num_vehicles:
             raise PredictorUnavailable("the prediction context carries no vehicle ids")
-        wait = self._retry_at - time.monotonic()
-        if wait > 0.0:
-            raise PredictorUnavailable(
-                f"service '{self.service_name}' timed out recently; retrying in {wait:.1f} s")
-        if not self._client.service_is_ready():
-            raise self._fail(f"service '{self.service_name}' is not available", back_off=False)
-        self.calls += 1
+        skipped = self._backing_off()
+        if skipped is not None:
+            raise PredictorUnavailable(skipped)
         start = time.perf_counter()
         request = encode_request(context.step, ids, ego_futures.detach().to("cpu").numpy())
-        future = self._client.call_async(request)
-        self._executor.spin_until_future_complete(future, timeout_sec=self.timeout_s)
-        if not future.done():
-            # Drop the call: a late answer must not be taken for the next step's.
-            self._client.remove_pending_request(future)
-            raise self._fail(f"service '{self.service_name}' did not answer within "
-                             f"{self.timeout_s * 1e3:.0f} ms", back_off=True)
-        response = future.result()
+        response = self._call(request)
         try:
             predictions = decode_response(response, k, ids, horizon)
         except PayloadError as err:
@@ -105,3 +158,42 @@ class ServicePredictor:
         # A view on the response buffer; torch.from_numpy keeps it alive.
         out = torch.from_numpy(predictions).to(ego_futures.device)
         return out.expand(k, -1, -1, -1) if out.shape[0] == 1 else out
+
+    def probe(self, k: int, n: int, horizon: int) -> ProbeResult:
+        """One full-size warm-up request (``PredictBatch.Request.warm_up``: the server's own
+        scene, no traffic needed) under the policy; PredictorUnavailable if it fails."""
+        ids = np.arange(n, dtype=np.int64)
+        futures = np.zeros((k, horizon, 4), dtype=np.float32)
+        futures[..., 0] = np.arange(1, horizon + 1, dtype=np.float32)  # 1 m per step
+        futures[..., 3] = 1.0 / 0.3
+        request = encode_request(0, ids, futures)
+        request.warm_up = True
+        start = time.perf_counter()
+        response = self._call(request)
+        try:
+            decode_response(response, k, ids, horizon)
+        except PayloadError as err:
+            raise self._fail(f"service '{self.service_name}': {err}", back_off=False) from None
+        return ProbeResult(1e3 * (time.perf_counter() - start), float(response.inference_time_ms))
+
+
+def wait_until_warm(client: ServicePredictor, k: int, n: int, horizon: int, warm_ms: float,
+                    timeout_s: float) -> list[ProbeResult]:
+    """Probe until one full-size answer comes back within ``warm_ms`` (the realtime deadline) or
+    ``timeout_s`` passes; returns every probe's result, the warm one last (PredictorUnavailable
+    if none answered at all). Used before an episode starts (the demo, ``predictor_probe``)."""
+    results: list[ProbeResult] = []
+    deadline = time.monotonic() + timeout_s
+    error: PredictorUnavailable | None = None
+    while time.monotonic() < deadline:
+        try:
+            results.append(client.probe(k, n, horizon))
+        except PredictorUnavailable as err:
+            error = err
+            time.sleep(0.1)
+            continue
+        if results[-1].round_trip_ms <= warm_ms:
+            break
+    if not results:
+        raise error or PredictorUnavailable(f"service '{client.service_name}' did not answer")
+    return results

@@ -3,11 +3,15 @@
 Default: the ROS node stack as separate processes, the way a user runs it. ``bag_recorder``
 (when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions through
 the PredictBatch service) start first, in a ROS domain of their own, with the Fast DDS
-shared-memory profile ``params/fastdds_shm.xml``; once the planner and the predictor serve,
-``sim_node`` runs one lockstep episode (probabilistic IDM, seed 0 by default) and exits. Then
-every node gets SIGINT (SIGTERM, SIGKILL if it hangs), and the summary is printed: merged, merge
-time, collision, steps, mean planning step time and fallbacks (from ``planner_diagnostics``,
-received by this process), the bag and its topics. The PNG is written by sim_node itself
+shared-memory profile ``params/fastdds_shm.xml``; once the planner and the predictor serve and
+a full-size PredictBatch (the planner's K, N, H_pred) has come back warm through the real
+service (``predictor_probe.wait_for_warm_predictor``), ``sim_node`` runs one lockstep episode
+(probabilistic IDM, seed 0 by default) and exits. Then every node gets SIGINT (SIGTERM, SIGKILL
+if it hangs), and the summary is printed. Its first line says whether any command was a
+fallback (the simulator's counts in the last ``episode_status``); a run with any exits 1, since
+it is not a run of the chosen predictor. Then: merged, merge time, collision, steps, mean
+planning step time and the command statuses (from ``planner_diagnostics``, received by this
+process), the bag and its topics. The PNG is written by sim_node itself
 (``plot_dir``: ``sim_node.plot.render_episode`` of the exact episode log). Node logs:
 ``<out>/logs``.
 
@@ -96,6 +100,9 @@ def run_headless(args: argparse.Namespace) -> int:
     render_episode(episode.log, png, title=f"{args.behavior} IDM, {args.predictor} predictor, "
                                            f"seed {args.seed}")
     merge = f"{m.merge_time:.1f} s" if not math.isnan(m.merge_time) else "-"
+    # In process the predictor has no fallback: a failing model raises instead.
+    print(f"  fallbacks: none; all {m.steps} commands were planned with '{args.predictor}' in "
+          "process")
     print(f"  result: {episode.status.termination_reason}; merged: {m.success}; "
           f"merge time: {merge}; collision: {m.collision}")
     print(f"  {m.steps} steps ({m.steps * world.config.episode.dt:.1f} s simulated) in "
@@ -113,9 +120,10 @@ class Monitor:
     def __init__(self, context: Any) -> None:
         import rclpy
         from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics
-        from iann_mppi_msgs.srv import PredictBatch
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
         self.node = rclpy.create_node("demo_monitor", context=context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -124,7 +132,10 @@ class Monitor:
         self.node.create_subscription(EpisodeStatus, "episode_status", self.statuses.append, qos)
         self.node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
                                       self.diagnostics.append, qos)
-        self.client = self.node.create_client(PredictBatch, "predict_batch")
+        # The warm-up probes wait (a liveness limit of 30 s), as a lockstep planner does.
+        self.predictor = ServicePredictor(self.node.resolve_service_name("predict_batch"),
+                                          context=context, node_name="demo_monitor_probe",
+                                          policy=ServicePolicy("wait", 30.0))
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 
@@ -136,18 +147,36 @@ class Monitor:
     def ready(self, state_subscribers: int) -> bool:
         return (self.node.count_subscribers("/traffic_state") >= state_subscribers
                 and self.node.count_publishers("/control_command") > 0
-                and self.client.service_is_ready())
+                and self.predictor.service_is_ready())
 
     def close(self) -> None:
+        self.predictor.close()
         self.executor.shutdown()
         self.node.destroy_node()
 
 
-def _summary(monitor: Monitor, wall_s: float, png: Path, bag: Path | None) -> list[str]:
+def fallback_verdict(final: Any, predictor: str) -> tuple[str, bool]:
+    """The summary's first line from the last EpisodeStatus, and whether any command was a
+    fallback."""
+    if final is None:
+        return "  no verdict on fallbacks: the episode did not finish", True
+    planner, cv, sim = (int(final.planner_fallback_steps), int(final.predictor_fallback_steps),
+                        int(final.sim_fallback_steps))
+    if planner + sim == 0:
+        return (f"  fallbacks: none; all {final.step} commands were planned with "
+                f"'{predictor}' through PredictBatch"), False
+    return (f"  FALLBACKS: {planner + sim} of {final.step} commands were fallbacks (planner "
+            f"{planner}, of them {cv} with constant velocity instead of '{predictor}'; "
+            f"simulator {sim}): not a clean '{predictor}' run, exit code 1"), True
+
+
+def _summary(monitor: Monitor, wall_s: float, png: Path, bag: Path | None,
+             predictor: str) -> tuple[list[str], bool]:
     from iann_mppi_msgs.msg import ControlCommand
 
-    lines = []
     final = next((s for s in reversed(monitor.statuses) if s.done), None)
+    verdict, fell_back = fallback_verdict(final, predictor)
+    lines = [verdict]
     if final is None:
         lines.append("  result: the episode did not finish")
     else:
@@ -185,13 +214,19 @@ def _summary(monitor: Monitor, wall_s: float, png: Path, bag: Path | None) -> li
             lines.append(f"  bag: {bag} ({info.message_count} messages: {topics})")
         except Exception as err:  # noqa: BLE001 - the summary reports, it does not fail
             lines.append(f"  bag: {bag} could not be read: {err}")
-    return lines
+    return lines, fell_back
 
 
 def run_stack(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.context import Context
 
+    from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
+    from iann_mppi_ros.nodes.predictor_probe import (
+        describe,
+        load_planner_node_config,
+        wait_for_warm_predictor,
+    )
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
 
@@ -227,8 +262,9 @@ def run_stack(args: argparse.Namespace) -> int:
                     params_file=shipped_params("predictor_node"))
         planner_overrides = {"predictor.mode": "service", "planner.device": args.device,
                              "planner.seed": args.seed, "node.torch_threads": args.threads}
-        stack.start("planner_node", "planner_node", planner_overrides,
-                    params_file=args.planner_params or shipped_params("planner_node"))
+        planner_params = args.planner_params or shipped_params("planner_node")
+        planner_config = load_planner_node_config(planner_params, planner_overrides)
+        stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
         # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node
         # starts; sim_node itself waits for all three before step 0.
         subscribers = 3 if record else 2
@@ -237,6 +273,11 @@ def run_stack(args: argparse.Namespace) -> int:
             monitor.spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
                 return _abort(stack, "the planner and predictor did not come up")
+        try:
+            print("  " + describe(wait_for_warm_predictor(monitor.predictor, planner_config,
+                                                          60.0), planner_config))
+        except PredictorUnavailable as err:
+            return _abort(stack, f"the predictor never answered a warm-up probe: {err}")
         sim_overrides: dict[str, Any] = {
             "mode": "lockstep", "num_episodes": 1, "seed": args.seed,
             "behavior": args.behavior, "min_subscribers": subscribers,
@@ -263,9 +304,10 @@ def run_stack(args: argparse.Namespace) -> int:
         if rc != 0:
             code = 1
             print(f"  {name} exited with {rc} (log: {stack.log_dir / (name + '.log')})")
-    for line in _summary(monitor, wall, png, bag):
+    lines, fell_back = _summary(monitor, wall, png, bag, args.predictor)
+    for line in lines:
         print(line)
-    return code
+    return 1 if fell_back else code
 
 
 def _abort(stack: Any, why: str) -> int:

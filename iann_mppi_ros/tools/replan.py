@@ -8,6 +8,11 @@ result does not depend on how fast the planner under test is. Compare two runs w
 ``iann-mppi bag compare OLD NEW``: a regression test of a planner change against recorded
 traffic. It is open loop: the recorded ego keeps driving as it did, whatever the new commands
 say.
+
+With ``predictor.mode: service`` (in the planner's params or ``--set``) a ``predictor_node``
+(``--predictor-params``, ``--predictor-set``) is started as well and fed the same replayed
+traffic, and step 0 goes out only after it answered a full-size warm-up probe, as in the demo:
+a bag recorded by the service-mode stack is then reproduced exactly.
 """
 
 from __future__ import annotations
@@ -46,13 +51,20 @@ def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="planner_node parameter override (YAML value), e.g. "
                         "--set planner.sampling.num_samples=500 --set predictor.model=cv")
-    p.add_argument("--timeout", type=float, default=10.0,
-                   help="seconds to wait for each step's command")
+    p.add_argument("--predictor-params", type=Path, default=None,
+                   help="predictor_node params file, service mode (default: params/predictor.yaml)")
+    p.add_argument("--predictor-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="predictor_node parameter override, e.g. --predictor-set model=cv")
+    p.add_argument("--timeout", type=float, default=30.0,
+                   help="seconds to wait for each step's command (a liveness limit: above the "
+                        "planner's predictor.lockstep_timeout_s)")
     p.set_defaults(func=run)
 
 
 def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
-           overrides: dict[str, Any] | None = None, timeout_s: float = 10.0) -> ReplanResult:
+           overrides: dict[str, Any] | None = None, timeout_s: float = 30.0,
+           predictor_params: Path | None = None,
+           predictor_overrides: dict[str, Any] | None = None) -> ReplanResult:
     """Run the replay; raises BagError for an unreadable bag or one without traffic."""
     import rclpy
     from iann_mppi_msgs.msg import ControlCommand, TrafficState
@@ -64,7 +76,13 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     from rclpy.serialization import deserialize_message
 
     from iann_mppi_ros.bag.reader import open_bag
+    from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
     from iann_mppi_ros.nodes.bag_recorder import Recording
+    from iann_mppi_ros.nodes.predictor_probe import (
+        load_planner_node_config,
+        wait_for_warm_predictor,
+    )
+    from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
     from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
 
     bag = open_bag(bag_path)
@@ -76,8 +94,13 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     output = Path(output)
     stack = Stack(log_dir=output.parent / f"{output.name}_logs", fastdds_profile=fastdds_profile())
     params = {"node.mode": "lockstep", **(overrides or {})}
-    planner = stack.start("planner_node", "planner_node", params,
-                          params_file=planner_params or shipped_params("planner_node"))
+    planner_params = planner_params or shipped_params("planner_node")
+    planner_config = load_planner_node_config(planner_params, params)
+    service = planner_config.predictor.mode == "service"
+    if service:
+        stack.start("predictor_node", "predictor_node", predictor_overrides,
+                    params_file=predictor_params or shipped_params("predictor_node"))
+    planner = stack.start("planner_node", "planner_node", params, params_file=planner_params)
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     answered: dict[int, Any] = {}
@@ -107,10 +130,21 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
                 executor.spin_once(timeout_sec=0.01)
             return done()
 
-        ready = spin_until(lambda: state_pub.get_subscription_count() > 0
-                           and road_pub.get_subscription_count() > 0, 60.0)
+        subscribers = 2 if service else 1  # the planner (and the predictor)
+        ready = spin_until(lambda: state_pub.get_subscription_count() >= subscribers
+                           and road_pub.get_subscription_count() >= subscribers, 60.0)
         if not ready or not recording.wait_for_topics(["/control_command"], timeout_s=30.0):
             raise RuntimeError("planner_node did not come up:\n" + planner.log_tail())
+        if service:
+            name = node.resolve_service_name(planner_config.predictor.service_name)
+            probe = ServicePredictor(name, context=context, node_name="bag_replan_probe",
+                                     policy=ServicePolicy("wait", 60.0))
+            try:
+                wait_for_warm_predictor(probe, planner_config, 60.0)
+            except PredictorUnavailable as err:
+                raise RuntimeError(f"predictor_node did not answer: {err}") from None
+            finally:
+                probe.close()
         missing = []
         total_answered = 0
         previous_step = -1
@@ -143,7 +177,8 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
 def run(args: argparse.Namespace) -> int:
     try:
         result = replan(args.bag, args.output, args.planner_params,
-                        parse_assignments(args.set), args.timeout)
+                        parse_assignments(args.set), args.timeout, args.predictor_params,
+                        parse_assignments(args.predictor_set))
     except (BagError, ConfigError, RuntimeError) as err:
         print(f"iann-mppi bag replan: {err}")
         return 1

@@ -23,3 +23,11 @@ float64 merge_time
 string behavior_model
 # Why the episode ended: "" (still running), "merged", "collision" or "time_limit".
 string termination_reason
+# Commands applied so far this episode that were fallbacks, by who substituted them: the
+# simulator itself (no command in time: ControlCommand.STATUS_FALLBACK_TIMEOUT) ...
+uint32 sim_fallback_steps
+# ... or the planner (its command's status was a fallback: predictor, stale state, invalid input)
+uint32 planner_fallback_steps
+# ... of which planned with constant velocity because the configured predictor failed
+# (STATUS_FALLBACK_PREDICTOR). All three 0: every command was planned as configured.
+uint32 predictor_fallback_steps
