@@ -103,3 +103,37 @@ class BackgroundSpin:
         self._stop.set()
         self._thread.join(timeout=5.0)
         self.executor.shutdown()
+
+
+class DelayedProxy:
+    """Serves PredictBatch as ``serve_as`` and forwards each request to the real predictor at
+    ``forward_to``, holding the i-th answer back ``delays_s[i]`` seconds (later ones: none): a
+    slow but correct predictor. Spins in its own thread; ``answered`` counts the answers."""
+
+    def __init__(self, context, serve_as: str, forward_to: str, delays_s: list[float]) -> None:
+        from iann_mppi_msgs.srv import PredictBatch
+        from rclpy.executors import SingleThreadedExecutor
+
+        from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
+
+        self.delays_s = list(delays_s)
+        self.answered = 0
+        self.node = Node("delayed_proxy", context=context)
+        self.forward = ServicePredictor(forward_to, context=context,
+                                        node_name="delayed_proxy_client",
+                                        policy=ServicePolicy("wait", 30.0))
+        self.node.create_service(PredictBatch, serve_as, self._handle)
+        self.spin = BackgroundSpin(SingleThreadedExecutor(context=context))
+        self.spin.executor.add_node(self.node)
+
+    def _handle(self, request, response):
+        answer = self.forward.call(request)
+        if self.answered < len(self.delays_s):
+            time.sleep(self.delays_s[self.answered])
+        self.answered += 1
+        return answer
+
+    def close(self) -> None:
+        self.spin.stop()
+        self.forward.close()
+        self.node.destroy_node()

@@ -1,15 +1,28 @@
-"""End to end: sim_node, predictor_node, planner_node and bag_recorder as separate processes.
+"""End to end: sim_node, predictor_node (Student-SGAN), planner_node and bag_recorder as separate
+processes, lockstep, predictions over PredictBatch.
 
-One short lockstep episode (``test/params/e2e.yaml``: 9.6 s = 32 steps), then the bag is read
-back: every topic of the stack is there, one TrafficState per simulated step and one
-ControlCommand per state, with no gap in the step numbers, every process exits 0, and the
-applied commands are the headless planner's on the same episode.
+- One short episode (``test/params/e2e.yaml``: 9.6 s = 32 steps) is recorded and read back:
+  every topic is there, one TrafficState per step and one ControlCommand per state, every
+  command planned with the student (status ok from step 0 on: no exemption for a cold start),
+  and the applied commands equal the headless student episode's exactly (same seed).
+- The same episode with the predictor's first answers held back 150-500 ms (a proxy between
+  the planner and the predictor, both reached through command-line remaps): the same commands.
+- ``bag replan`` of the recorded bag with a service-mode predictor reproduces its commands.
+- A predictor killed mid-episode: the planner falls back to constant velocity after its
+  liveness limit, and every report of the episode says so, with the same count.
+
+The outcome is compared with the headless run computed here, not with stored numbers, so the
+tests hold for whatever predictor weights are installed.
 """
 
 from __future__ import annotations
 
+import signal
 import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -24,47 +37,132 @@ TOPICS = {
     "/applied_command", "/control_command", "/planned_path", "/planner_diagnostics",
     "/planner_markers", "/predicted_trajectories", "/predictor_markers",
 }
+# Away from the session's own domain and from other ROS tests of this checkout.
+DOMAIN_OFFSET = 17
+
+pytestmark = pytest.mark.skipif(
+    executable("bag_recorder") is None or executable("planner_node") is None,
+    reason="the bag_recorder / planner_node console scripts are not installed (run `make setup`)")
 
 
-@pytest.mark.skipif(executable("bag_recorder") is None or executable("planner_node") is None,
-                    reason="the bag_recorder / planner_node console scripts are not installed "
-                           "(run `make setup`)")
-def test_stack_episode_is_recorded_completely(tmp_path: Path, ros_domain) -> None:
+@dataclass
+class StackRun:
+    stack: Stack
+    codes: dict[str, int]
+    statuses: list[Any]  # EpisodeStatus, as the monitor received them
+    applied: list[Any] = field(default_factory=list)  # applied_command
+    bag: Path | None = None
+
+    def log(self, name: str) -> str:
+        return (self.stack.log_dir / f"{name}.log").read_text(errors="replace")
+
+
+def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
+              remaps: Mapping[str, Mapping[str, str]] | None = None,
+              overrides: Mapping[str, Mapping[str, Any]] | None = None,
+              between: Callable[[Any], Any] | None = None,
+              during: Callable[[Stack, list[Any]], None] | None = None) -> StackRun:
+    """One episode of the stack with PARAMS (+ per-node ``overrides`` and ``remaps``).
+    ``between(context)`` runs once the planner and the predictor answer (it may return something
+    to ``close()`` afterwards); ``during(stack, statuses)`` is called while the episode runs."""
+    from iann_mppi_msgs.msg import ControlCommand
     from rclpy.context import Context
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from iann_mppi_ros.bag import open_bag, read_bag
+    from iann_mppi_ros.nodes.predictor_probe import (
+        load_planner_node_config,
+        wait_for_warm_predictor,
+    )
     from iann_mppi_ros.tools.demo import Monitor
 
-    bag = tmp_path / "bag"
-    stack = Stack(log_dir=tmp_path / "logs", domain_id=ros_domain + 17,
+    remaps, overrides = remaps or {}, overrides or {}
+    bag = tmp_path / "bag" if record else None
+    stack = Stack(log_dir=tmp_path / "logs", domain_id=domain_id,
                   fastdds_profile=fastdds_profile())
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     monitor = Monitor(context)
+    applied: list[Any] = []
+    monitor.node.create_subscription(ControlCommand, "applied_command", applied.append,
+                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    extra = None
     try:
-        stack.start("bag_recorder", "bag_recorder", {"output": str(bag)})
-        stack.start("predictor_node", "predictor_node", params_file=PARAMS)
-        stack.start("planner_node", "planner_node", params_file=PARAMS)
-        deadline = time.monotonic() + 60.0
+        if record:
+            stack.start("bag_recorder", "bag_recorder", {"output": str(bag)})
+        for name in ("predictor_node", "planner_node"):
+            stack.start(name, name, overrides.get(name), params_file=PARAMS,
+                        remaps=remaps.get(name))
+        if between is not None:
+            extra = between(context)
+        deadline = time.monotonic() + 90.0
         while not monitor.ready(2):
             monitor.spin(0.1)
             assert not stack.failed(), stack.failed()[0].log_tail()
             assert time.monotonic() < deadline, "planner/predictor did not come up"
-        sim = stack.start("sim_node", "sim_node", params_file=PARAMS)
+        # As the demo does: step 0 only once a full-size request came back through the service.
+        config = load_planner_node_config(PARAMS, overrides.get("planner_node"))
+        wait_for_warm_predictor(monitor.predictor, config, 60.0)
+        sim_overrides = dict(overrides.get("sim_node", {}))
+        if not record:
+            sim_overrides["min_subscribers"] = 2
+        sim = stack.start("sim_node", "sim_node", sim_overrides, params_file=PARAMS)
         while sim.returncode is None:
             monitor.spin(0.1)
-            assert not stack.failed(), stack.failed()[0].log_tail()
-            assert time.monotonic() < deadline + 60.0, "the episode did not finish"
+            if during is not None:
+                during(stack, monitor.statuses)
+            assert not [p for p in stack.failed() if p.name != "predictor_node"], (
+                stack.failed()[0].log_tail())
+            assert time.monotonic() < deadline + 120.0, "the episode did not finish"
         monitor.spin(0.3)
     finally:
         codes = stack.stop_all()
+        if extra is not None:
+            extra.close()
         monitor.close()
         context.try_shutdown()
-    assert codes == {"bag_recorder": 0, "predictor_node": 0, "planner_node": 0, "sim_node": 0}, (
-        {n.name: n.log_tail() for n in stack.processes})
+    return StackRun(stack, codes, list(monitor.statuses), applied, bag)
 
-    info = open_bag(bag).info
-    assert TOPICS <= {t.name for t in info.topics}
+
+def commands(messages: list[Any]) -> list[tuple[float, float]]:
+    return [(m.steering_angle, m.acceleration) for m in messages]
+
+
+@pytest.fixture(scope="module")
+def headless() -> list[tuple[float, float]]:
+    """The headless student episode with the same parameters and seed (torch with one thread,
+    as in the nodes)."""
+    import torch
+
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.tools.closed_loop import run_episode
+    from sim_node.config import load_sim_node_config
+    from sim_node.world import TrafficWorld
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        episode = run_episode(TrafficWorld(load_sim_node_config(PARAMS).scenario),
+                              IannMppiPlanner(load_planner_config(PARAMS),
+                                              make_predictor("student")), 0, "probabilistic")
+    finally:
+        torch.set_num_threads(threads)
+    return [(float(c[0]), float(c[1])) for c in episode.log.commands]
+
+
+@pytest.fixture(scope="module")
+def student_run(tmp_path_factory, ros_domain) -> StackRun:
+    run = run_stack(tmp_path_factory.mktemp("student"), ros_domain + DOMAIN_OFFSET)
+    assert set(run.codes.values()) == {0}, {n.name: n.log_tail() for n in run.stack.processes}
+    return run
+
+
+def test_stack_episode_is_recorded_completely(student_run: StackRun, headless) -> None:
+    from iann_mppi_ros.bag import open_bag, read_bag
+
+    bag = student_run.bag
+    assert bag is not None and TOPICS <= {t.name for t in open_bag(bag).info.topics}
     by_topic: dict[str, list] = {}
     for m in read_bag(bag, topics=sorted(TOPICS)):
         by_topic.setdefault(m.topic, []).append(m.msg)
@@ -73,37 +171,103 @@ def test_stack_episode_is_recorded_completely(tmp_path: Path, ros_domain) -> Non
     final = by_topic["/episode_status"][-1]
     steps = int(final.step)
     assert final.done and steps >= 30
+    assert (final.sim_fallback_steps, final.planner_fallback_steps,
+            final.predictor_fallback_steps) == (0, 0, 0)
     states = [int(m.step) for m in by_topic["/traffic_state"]]
     assert states == list(range(steps + 1))  # one per simulated step, 0..final, no gaps
-    commands = sorted(int(m.step) for m in by_topic["/control_command"])
-    assert commands == states  # exactly one answer per state
+    assert sorted(int(m.step) for m in by_topic["/control_command"]) == states
     applied = by_topic["/applied_command"]
     assert [int(m.step) for m in applied] == list(range(steps))
-    assert all(m.status == 0 for m in applied)  # the simulator never had to fall back
-    statuses = {int(m.step): int(m.status) for m in by_topic["/control_command"]}
-    assert all(statuses[k] == 0 for k in range(3, steps + 1))  # service predictions throughout
-    assert {int(m.step) for m in by_topic["/planner_diagnostics"]} == set(states)
+    # Every command planned with the student, from step 0 on, and applied as planned.
+    assert [int(m.status) for m in by_topic["/control_command"]] == [0] * (steps + 1)
+    assert [int(m.status) for m in applied] == [0] * steps
+    diagnostics = by_topic["/planner_diagnostics"]
+    assert {int(m.step) for m in diagnostics} == set(states)
+    assert {m.predictor_name for m in diagnostics} == {"service"}
     assert len(by_topic["/road_geometry"]) == 1
+    # Exactly the headless student episode: the same floats, not merely close.
+    assert commands(applied) == headless
+    assert "ended WITH FALLBACKS" not in student_run.log("sim_node")
+    assert "fallback episode" not in student_run.log("planner_node")
 
-    # The stack drove exactly like the headless loop with the same parameters and seed (the
-    # nodes run torch with one thread; so does this comparison).
-    import torch
 
-    from iann_mppi_ros.core.planner import IannMppiPlanner
-    from iann_mppi_ros.core.planner_config import load_planner_config
-    from iann_mppi_ros.tools.closed_loop import run_episode
-    from sim_node.config import load_sim_node_config
-    from sim_node.world import TrafficWorld
+def test_first_answers_late_give_the_same_episode(tmp_path: Path, ros_domain, headless) -> None:
+    """The predictor's first four answers 150-500 ms late (beyond the realtime deadline of
+    100 ms): lockstep waits, so the episode is the same. The planner and the predictor reach
+    the proxy in between through their command-line remaps."""
+    from ros_helpers import DelayedProxy
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        headless = run_episode(TrafficWorld(load_sim_node_config(PARAMS).scenario),
-                               IannMppiPlanner(load_planner_config(PARAMS)), 0, "probabilistic")
-    finally:
-        torch.set_num_threads(threads)
-    recorded = [(m.steering_angle, m.acceleration) for m in applied]
-    assert len(recorded) == len(headless.log.commands)
-    for (steering, acceleration), expected in zip(recorded, headless.log.commands, strict=True):
-        assert steering == pytest.approx(expected[0], abs=1e-9)
-        assert acceleration == pytest.approx(expected[1], abs=1e-9)
+    delays = [0.5, 0.3, 0.15, 0.25]
+    proxies: list[DelayedProxy] = []
+
+    def proxy(context: Any) -> DelayedProxy:
+        proxies.append(DelayedProxy(context, "predict_delayed", "predict_real", delays))
+        return proxies[-1]
+
+    run = run_stack(tmp_path, ros_domain + DOMAIN_OFFSET + 1, record=False, between=proxy,
+                    remaps={"planner_node": {"predict_batch": "predict_delayed"},
+                            "predictor_node": {"predict_batch": "predict_real"}},
+                    overrides={"sim_node": {"min_subscribers": 2}})
+    assert set(run.codes.values()) == {0}, {n.name: n.log_tail() for n in run.stack.processes}
+    # The warm-up probe took the first delay; the episode's steps the rest, and more.
+    assert proxies[0].answered >= len(headless) + 1
+    assert "service=/predict_real" in run.log("predictor_node")
+    assert "predictor=service:/predict_delayed" in run.log("planner_node")
+    assert [int(m.status) for m in run.applied] == [0] * len(headless)
+    assert commands(run.applied) == headless
+    final = run.statuses[-1]
+    assert final.done and final.planner_fallback_steps == 0
+
+
+def test_bag_replan_with_a_service_predictor_reproduces_the_run(student_run: StackRun,
+                                                                tmp_path: Path) -> None:
+    from iann_mppi_ros.bag import read_bag
+    from iann_mppi_ros.tools.replan import replan
+
+    assert student_run.bag is not None
+    out = tmp_path / "replanned"
+    result = replan(student_run.bag, out, planner_params=PARAMS, predictor_params=PARAMS)
+    assert result.missing_steps == [] and result.planner_exit_code == 0
+    recorded = sorted(read_bag(student_run.bag, ["/control_command"]), key=lambda m: m.msg.step)
+    replanned = sorted(read_bag(out, ["/control_command"]), key=lambda m: m.msg.step)
+    assert [m.msg.step for m in replanned] == [m.msg.step for m in recorded]
+    assert [m.msg.status for m in replanned] == [0] * len(recorded)
+    assert commands([m.msg for m in replanned]) == commands([m.msg for m in recorded])
+
+
+def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
+                                                              ros_domain) -> None:
+    from iann_mppi_ros.tools.demo import fallback_verdict
+
+    killed_at: list[int] = []
+
+    def kill_at_step_10(stack: Stack, statuses: list[Any]) -> None:
+        if not killed_at and statuses and statuses[-1].step >= 10:
+            predictor = next(p for p in stack.processes if p.name == "predictor_node")
+            predictor.process.send_signal(signal.SIGKILL)
+            killed_at.append(int(statuses[-1].step))
+
+    run = run_stack(tmp_path, ros_domain + DOMAIN_OFFSET + 2, record=False,
+                    during=kill_at_step_10,
+                    overrides={"planner_node": {"predictor.lockstep_timeout_s": 1.0,
+                                                "predictor.lockstep_retry_steps": 5},
+                               "sim_node": {"min_subscribers": 2}})
+    assert killed_at and run.codes["sim_node"] == 0 and run.codes["planner_node"] == 0
+    statuses = [int(m.status) for m in run.applied]
+    steps = len(statuses)
+    fallback = 3  # ControlCommand.STATUS_FALLBACK_PREDICTOR
+    assert steps >= 30 and statuses[: killed_at[0]] == [0] * killed_at[0]
+    count = statuses.count(fallback)
+    assert count > 0 and set(statuses) <= {0, fallback}
+    # After the kill every step falls back (the liveness limit, then 5 skipped steps, again).
+    assert statuses[killed_at[0] + 1:] == [fallback] * (steps - killed_at[0] - 1)
+    final = run.statuses[-1]
+    assert final.done and (final.sim_fallback_steps, final.planner_fallback_steps,
+                           final.predictor_fallback_steps) == (0, count, count)
+    sim_log = run.log("sim_node")
+    assert "ended WITH FALLBACKS" in sim_log and f'"predictor_fallback_steps": {count}' in sim_log
+    planner_log = run.log("planner_node")
+    assert "fallback episode started: constant-velocity predictor fallback" in planner_log
+    assert f"constant-velocity predictor fallback: {count} commands" in planner_log
+    line, fell_back = fallback_verdict(final, "student")
+    assert fell_back and line.startswith("  FALLBACKS:") and f"{count} with constant" in line

@@ -102,6 +102,9 @@ def _samples():
             merge_time=21.3,
             behavior_model="probabilistic",
             termination_reason="collision",
+            sim_fallback_steps=2,
+            planner_fallback_steps=7,
+            predictor_fallback_steps=5,
         ),
     ]
 
@@ -234,9 +237,11 @@ def test_predict_batch_service_round_trip(two_nodes):
     vehicle_ids = [5, 8]
     seen_steps = []
     seen_ids = []
+    seen_warm_up = []
 
     def handle(request, response):
         seen_steps.append(request.step)
+        seen_warm_up.append(request.warm_up)
         seen_ids.append(list(request.vehicle_ids))
         ego = msg_field_to_array(request, "ego_futures", request.ego_futures_shape)
         n = len(vehicle_ids)
@@ -258,14 +263,14 @@ def test_predict_batch_service_round_trip(two_nodes):
 
     rng = np.random.default_rng(3)
     ego = rng.normal(size=(3, 8, 4)).astype(np.float32)
-    request = PredictBatch.Request(step=77, vehicle_ids=[8, 5])
+    request = PredictBatch.Request(step=77, vehicle_ids=[8, 5], warm_up=True)
     request.ego_futures_shape = list(array_to_msg_field(request, "ego_futures", ego))
     future = client.call_async(request)
     executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
     assert future.done(), "no PredictBatch response"
     response = future.result()
 
-    assert seen_steps == [77] and seen_ids == [[8, 5]]
+    assert seen_steps == [77] and seen_ids == [[8, 5]] and seen_warm_up == [True]
     assert response.success and response.message == "ok"
     assert list(response.predictions_shape) == [3, 2, 8, 4]
     assert list(response.vehicle_ids) == vehicle_ids
@@ -273,3 +278,15 @@ def test_predict_batch_service_round_trip(two_nodes):
     predictions = msg_field_to_array(response, "predictions", response.predictions_shape)
     assert predictions.dtype == np.float32
     np.testing.assert_allclose(predictions, _expected_predictions(ego, 2), rtol=0, atol=1e-6)
+
+
+def test_metrics_status_codes_match_control_command():
+    """sim_node.metrics is ROS-free and mirrors the ControlCommand status codes it counts."""
+    from sim_node import metrics
+
+    assert metrics.STATUS_OK == ControlCommand.STATUS_OK
+    assert metrics.STATUS_FALLBACK_PREDICTOR == ControlCommand.STATUS_FALLBACK_PREDICTOR
+    assert metrics.STATUS_FALLBACK_TIMEOUT == ControlCommand.STATUS_FALLBACK_TIMEOUT
+    assert set(metrics.PLANNER_FALLBACK_STATUSES) == {
+        ControlCommand.STATUS_FALLBACK_STALE_STATE, ControlCommand.STATUS_FALLBACK_INVALID_INPUT,
+        ControlCommand.STATUS_FALLBACK_PREDICTOR}

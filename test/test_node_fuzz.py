@@ -120,6 +120,7 @@ def test_random_traffic_states_never_crash_or_emit_nan(planner, states, roads) -
 def predictor(ros_context):
     node = PredictorNode(context=ros_context, use_global_arguments=False,
                          parameter_overrides=parameters({"max_candidates": 64, "max_horizon": 12,
+                                                         "warmup_candidates": 64,
                                                          "max_vehicles": MAX_VEHICLES,
                                                          "history_wait_s": 0.0}))
     world = TrafficWorld(SimConfig())
@@ -144,7 +145,8 @@ def predict_request(draw, known_ids: list[int]) -> PredictBatch.Request:
     ids = draw(st.lists(st.one_of(st.sampled_from(known_ids), st.integers(-2**31, 2**31 - 1)),
                         max_size=MAX_VEHICLES + 2))
     request = PredictBatch.Request(step=draw(st.sampled_from([0, 0, 1, 2**64 - 1])),
-                                   ego_futures_shape=shape, vehicle_ids=ids)
+                                   ego_futures_shape=shape, vehicle_ids=ids,
+                                   warm_up=draw(st.booleans()))
     if count < 50:  # both ways a caller may fill the field
         request.ego_futures = values.tolist()
     else:

@@ -22,6 +22,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ros_helpers import (  # noqa: E402
     SMALL_PLANNER,
     BackgroundSpin,
+    DelayedProxy,
     Peer,
     parameters,
     spin_until,
@@ -184,22 +185,29 @@ class SlowServer:
         self.node.destroy_node()
 
 
-def test_predictor_service_down_late_then_up(stack, ros_context) -> None:
-    planner, peer, executor = stack(**{"predictor.mode": "service",
+def _step_once(world, peer, executor, state: dict):
+    """Publish ``state["obs"]``, wait for its command, step the world; the command."""
+    obs = state["obs"]
+    peer.publish_state(obs)
+    assert spin_until(executor, lambda s=obs.step: peer.commands_for(s), 10.0)
+    command = peer.commands_for(obs.step)[-1]
+    state["obs"], _ = world.step((command.steering_angle, command.acceleration))
+    return command
+
+
+def test_realtime_predictor_service_down_late_then_up(stack, ros_context) -> None:
+    """Realtime keeps its deadline: late is a failure, then a back-off in seconds."""
+    planner, peer, executor = stack(**{"node.mode": "realtime",
+                                       "predictor.mode": "service",
                                        "predictor.service_timeout_s": 0.15,
                                        "predictor.retry_period_s": 0.3})
     world = TrafficWorld(SimConfig())
-    obs = world.reset(0, "probabilistic")
-    peer.publish_road(world.road, obs.reference_speed)
+    state = {"obs": world.reset(0, "probabilistic")}
+    peer.publish_road(world.road, state["obs"].reference_speed)
     fallback = ControlCommand.STATUS_FALLBACK_PREDICTOR
 
     def step_once():
-        nonlocal obs
-        peer.publish_state(obs)
-        assert spin_until(executor, lambda s=obs.step: peer.commands_for(s), 5.0)
-        command = peer.commands_for(obs.step)[-1]
-        obs, _ = world.step((command.steering_angle, command.acceleration))
-        return command
+        return _step_once(world, peer, executor, state)
 
     down = step_once()  # nobody serves predict_batch
     assert down.status == fallback and "not available" in down.status_text
@@ -207,11 +215,12 @@ def test_predictor_service_down_late_then_up(stack, ros_context) -> None:
 
     slow = SlowServer(ros_context, delay_s=0.5)
     try:
-        spin_until(executor, lambda: planner._service._client.service_is_ready(), 5.0)
+        spin_until(executor, lambda: planner._service.service_is_ready(), 5.0)
         late = step_once()
         assert late.status == fallback and "did not answer" in late.status_text
         backing_off = step_once()  # within retry_period_s: not even tried
-        assert backing_off.status == fallback and "retrying" in backing_off.status_text
+        assert backing_off.status == fallback and "retrying in" in backing_off.status_text
+        assert " s" in backing_off.status_text.split("retrying in")[1]  # seconds, realtime
     finally:
         slow.close()
 
@@ -238,6 +247,69 @@ def test_predictor_service_down_late_then_up(stack, ros_context) -> None:
     diagnostics = [d for d in peer.diagnostics if d.status == OK]
     assert diagnostics and all(d.predictor_name == "service" for d in diagnostics)
     assert all("fallback" in d.predictor_name for d in peer.diagnostics[:3])
+
+
+def test_lockstep_waits_for_a_slow_predictor_through_a_remap(ros_context) -> None:
+    """Lockstep: a missing predictor costs the liveness limit once, then a back-off counted in
+    steps; a predictor answering 150-400 ms late (beyond the realtime deadline) is waited for.
+    The planner's ``-r predict_batch:=predict_slow`` reaches its service client."""
+    planner = PlannerNode(
+        context=ros_context, use_global_arguments=False,
+        cli_args=["--ros-args", "-r", "predict_batch:=predict_slow"],
+        parameter_overrides=parameters({**SMALL_PLANNER, "predictor.mode": "service",
+                                        "predictor.lockstep_timeout_s": 1.0,
+                                        "predictor.lockstep_retry_steps": 2}))
+    peer = Peer(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(planner)
+    executor.add_node(peer)
+    predictor = spin = proxy = None
+    try:
+        assert planner._service.service_name == "/predict_slow"
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig())
+        state = {"obs": world.reset(0, "probabilistic")}
+        peer.publish_road(world.road, state["obs"].reference_speed)
+        fallback = ControlCommand.STATUS_FALLBACK_PREDICTOR
+
+        start = time.monotonic()
+        down = _step_once(world, peer, executor, state)  # nobody serves it: waited for
+        assert time.monotonic() - start >= 1.0
+        assert down.status == fallback and "not available" in down.status_text
+        skipped = [_step_once(world, peer, executor, state) for _ in range(2)]
+        assert [c.status for c in skipped] == [fallback, fallback]
+        assert [c.status_text.split(";")[-1].strip() for c in skipped] == [
+            "retrying in 2 steps", "retrying in 1 steps"]
+
+        predictor = PredictorNode(context=ros_context, use_global_arguments=False,
+                                  parameter_overrides=parameters({"model": "cv",
+                                                                  "service_name": "predict_real"}))
+        spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
+        spin.executor.add_node(predictor)
+        proxy = DelayedProxy(ros_context, "predict_slow", "predict_real", [0.4, 0.25, 0.15])
+        late = []
+        for _ in range(3):
+            start = time.monotonic()
+            late.append(_step_once(world, peer, executor, state))
+            assert time.monotonic() - start >= 0.15
+        assert [c.status for c in late] == [OK, OK, OK], [c.status_text for c in late]
+        assert proxy.answered == 3
+    finally:
+        if proxy is not None:
+            proxy.close()
+        if spin is not None:
+            spin.stop()
+        executor.shutdown()
+        planner.close()
+        planner.destroy_node()
+        peer.destroy_node()
+        if predictor is not None:
+            predictor.destroy_node()
+    # One fallback episode, logged with its count when it ended (planner.close() ends none).
+    episodes = planner.fallback_log.finished
+    assert [(e.status, e.first_step, e.last_step, e.count) for e in episodes] == [
+        (ControlCommand.STATUS_FALLBACK_PREDICTOR, 0, 2, 3)]
+    assert planner.fallbacks[ControlCommand.STATUS_FALLBACK_PREDICTOR] == 3
 
 
 @pytest.mark.parametrize(

@@ -24,7 +24,10 @@ from iann_mppi_ros.nodes.predictor_node import PredictorNode, prediction_context
 from iann_mppi_ros.predictors import available_predictors, make_predictor  # noqa: E402
 from iann_mppi_ros.ros import conversions as conv  # noqa: E402
 from iann_mppi_ros.ros.predict_batch import encode_request  # noqa: E402
-from iann_mppi_ros.ros.service_predictor import ServicePredictor  # noqa: E402
+from iann_mppi_ros.ros.service_predictor import (  # noqa: E402
+    ServicePolicy,
+    ServicePredictor,
+)
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
@@ -84,7 +87,8 @@ def test_service_predictions_equal_in_process(served, ros_context, model: str,
                                                                  samples_per_spline=50))
     ctx, ego = _candidates(obs, 300, config)
     assert ctx.num_vehicles >= 2
-    client = ServicePredictor("predict_batch", context=ros_context, timeout_s=5.0)
+    client = ServicePredictor("predict_batch", context=ros_context,
+                              policy=ServicePolicy("wait", 5.0))
     try:
         assert client.wait_for_service(10.0)
         remote = client.predict(ctx, ego)
@@ -113,7 +117,7 @@ def _call(ros_context, request, timeout_s: float = 5.0) -> PredictBatch.Response
 
 
 def test_bad_payloads_get_success_false_and_the_node_keeps_serving(served, ros_context) -> None:
-    node, _, _, obs = served(max_candidates=100, history_wait_s=0.05)
+    node, _, _, obs = served(max_candidates=100, warmup_candidates=100, history_wait_s=0.05)
     ids = list(obs.vehicle_ids[:2])
     good = np.zeros((4, 8, 4))
     cases = {
@@ -192,3 +196,36 @@ def test_request_takes_a_state_the_executor_has_not_dispatched_yet(ros_context) 
         executor.shutdown()
         node.destroy_node()
         peer.destroy_node()
+
+
+@pytest.mark.parametrize("model", [m for m in ("cv", "student") if m in MODELS])
+def test_warm_before_serving_and_warm_up_probes_need_no_traffic(ros_context, model: str) -> None:
+    """Before its service exists the node has run full-size requests (K, N, H as configured);
+    a warm-up probe through the service is answered from its own scene, with no traffic_state
+    ever published, at the probe's size."""
+    node = PredictorNode(context=ros_context, use_global_arguments=False,
+                         parameter_overrides=parameters({"model": model,
+                                                         "warmup_candidates": 600,
+                                                         "warmup_vehicles": 4}))
+    spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
+    spin.executor.add_node(node)
+    client = ServicePredictor("predict_batch", context=ros_context,
+                              policy=ServicePolicy("wait", 10.0))
+    try:
+        assert len(node.warm_up_times_ms) == 2 and node.requests == 0
+        assert node.last_inference_ms > 0  # the warm-up went through the request path
+        probe = client.probe(700, 3, 8)
+        assert probe.round_trip_ms >= probe.inference_ms > 0
+        assert node.requests == 1 and node.failed_requests == 0
+        assert node.history.last_step is None  # no traffic was needed
+        request = encode_request(0, [5, 9], np.zeros((20, 8, 4)))
+        request.warm_up = True
+        response = client.call(request)
+        shape = list(response.predictions_shape)
+        assert response.success and shape[1:] == [2, 8, 4] and shape[0] in (1, 20)
+        assert list(response.vehicle_ids) == [5, 9]
+        assert shape[0] == (20 if node.model.interactive else 1)
+    finally:
+        client.close()
+        spin.stop()
+        node.destroy_node()

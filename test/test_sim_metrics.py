@@ -69,6 +69,21 @@ def test_hand_built_log_metrics_are_exact() -> None:
     assert math.isnan(m.planning_cost)
 
 
+def test_planner_fallbacks_are_counted_from_the_command_status() -> None:
+    log = hand_log(Y, YAW, COMMANDS)
+    headless = episode_metrics(log)  # no node ran: no statuses, nothing the planner flagged
+    assert (headless.planner_fallback_steps, headless.predictor_fallback_steps) == (0, 0)
+    assert headless.any_fallback  # the hand log has one simulator fallback
+    log.command_status = [0, 3, 3, 1, 2, 0, 0, 4]  # 4: the simulator's own, not the planner's
+    m = episode_metrics(log)
+    assert (m.fallback_steps, m.planner_fallback_steps, m.predictor_fallback_steps) == (1, 4, 2)
+    assert m.as_dict()["planner_fallback_steps"] == 4
+    assert m.as_dict()["predictor_fallback_steps"] == 2
+    log.fallback = [False] * 8
+    log.command_status = [0] * 8
+    assert not episode_metrics(log).any_fallback
+
+
 def test_a_stretch_shorter_than_the_hold_is_not_a_merge() -> None:
     # In the band at k = 6, 7 only (0.5 s), then out again.
     y = [0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 4.0, 4.0, 3.0]

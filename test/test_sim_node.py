@@ -39,10 +39,11 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 class Planner(Node):
     """Records what the simulator publishes; answers each TrafficState via ``policy``.
 
-    ``policy(step) -> (steering, acceleration) | None``; None = do not answer this step.
+    ``policy(step) -> (steering, acceleration[, status]) | None``; None = do not answer this
+    step; ``status`` (default ok) is the ControlCommand status the answer carries.
     """
 
-    def __init__(self, context, policy: Callable[[int], tuple[float, float] | None]) -> None:
+    def __init__(self, context, policy: Callable[[int], tuple | None]) -> None:
         super().__init__("fake_planner", context=context)
         self.policy = policy
         self.states: list[tuple[float, int]] = []  # (wall time, step)
@@ -74,11 +75,11 @@ class Planner(Node):
         if command is not None:
             self.answer(msg.step, *command)
 
-    def answer(self, step: int, steering: float, acceleration: float) -> None:
+    def answer(self, step: int, steering: float, acceleration: float, status: int = 0) -> None:
         self.answers.append((time.monotonic(), step))
-        self.pub.publish(
-            ControlCommand(step=step, steering_angle=steering, acceleration=acceleration)
-        )
+        self.pub.publish(ControlCommand(step=step, steering_angle=steering,
+                                        acceleration=acceleration, status=status,
+                                        status_text=f"status {status}" if status else ""))
 
 
 def sim_parameters(**overrides) -> list[Parameter]:
@@ -125,7 +126,7 @@ def test_lockstep_one_state_per_step_and_advances_only_on_answers(ros_context) -
             return None
         return (0.01 * step, 0.1)
 
-    sim, planner, executor = make(ros_context, policy, command_timeout_s=10.0)
+    sim, planner, executor = make(ros_context, policy, lockstep_timeout_s=10.0)
     try:
         spin_until(executor, lambda: "held" in held, 15.0)
         assert "held" in held
@@ -160,7 +161,7 @@ def test_lockstep_one_state_per_step_and_advances_only_on_answers(ros_context) -
 def test_missing_answer_triggers_fallback_after_timeout(ros_context) -> None:
     timeout = 0.3
     sim, planner, executor = make(
-        ros_context, lambda step: None if step == 2 else (0.02, 0.3), command_timeout_s=timeout
+        ros_context, lambda step: None if step == 2 else (0.02, 0.3), lockstep_timeout_s=timeout
     )
     try:
         spin_until(executor, lambda: sim.finished, 20.0)
@@ -182,11 +183,69 @@ def test_missing_answer_triggers_fallback_after_timeout(ros_context) -> None:
     assert sim.world.metrics().fallback_steps == 1
 
 
+def test_a_slow_planner_is_waited_for_not_replaced(ros_context) -> None:
+    """Lockstep: an answer 1.3 s late (beyond the realtime command_timeout_s of 1 s) is still
+    applied: only lockstep_timeout_s (a dead planner) brings the simulator's fallback."""
+    held: dict[str, bool] = {}
+
+    def policy(step: int):
+        if step == 2 and not held:
+            held["step 2"] = True
+            return None
+        return (0.01, 0.2)
+
+    sim, planner, executor = make(ros_context, policy)  # the defaults
+    try:
+        spin_until(executor, lambda: held, 10.0)
+        spin_until(executor, lambda: False, 1.3)
+        assert sim.world.status.step == 2 and sim.fallback_steps == 0
+        planner.answer(2, 0.02, 0.1)
+        spin_until(executor, lambda: sim.finished, 15.0)
+    finally:
+        teardown(sim, planner, executor)
+    assert sim.finished and sim.config.command_timeout_s < 1.3
+    assert not any(sim.world.log.fallback) and sim.world.log.commands[2].tolist() == [0.02, 0.1]
+
+
+def test_planner_fallbacks_reach_the_log_metrics_and_status(ros_context) -> None:
+    """The planner's own fallback statuses are applied as its commands but counted everywhere
+    the episode is reported: log, metrics, applied_command, episode_status."""
+    statuses = {3: ControlCommand.STATUS_FALLBACK_PREDICTOR,
+                4: ControlCommand.STATUS_FALLBACK_PREDICTOR,
+                7: ControlCommand.STATUS_FALLBACK_STALE_STATE}
+    sim, planner, executor = make(
+        ros_context, lambda step: (0.0, 0.1 * step, statuses.get(step, 0)),
+        lockstep_timeout_s=10.0)
+    try:
+        spin_until(executor, lambda: sim.finished, 20.0)
+        spin_until(executor, lambda: planner.statuses and planner.statuses[-1].done
+                   and len(planner.applied) >= 10, 2.0)
+    finally:
+        teardown(sim, planner, executor)
+    assert sim.finished
+    assert sim.world.log.command_status == [statuses.get(k, 0) for k in range(10)]
+    metrics = sim.world.metrics()
+    assert (metrics.fallback_steps, metrics.planner_fallback_steps,
+            metrics.predictor_fallback_steps) == (0, 3, 2)
+    assert metrics.any_fallback
+    assert sim.episode_metrics[0]["planner_fallback_steps"] == 3
+    assert sim.episode_metrics[0]["predictor_fallback_steps"] == 2
+    assert [c.status for c in planner.applied] == [statuses.get(k, 0) for k in range(10)]
+    assert planner.applied[3].status_text == "status 3"
+    assert sim.world.log.commands[4].tolist() == pytest.approx([0.0, 0.4])  # still applied
+    final = planner.statuses[-1]
+    assert (final.sim_fallback_steps, final.planner_fallback_steps,
+            final.predictor_fallback_steps) == (0, 3, 2)
+    # Each status message counts the commands applied so far.
+    by_step = {int(m.step): m for m in planner.statuses}
+    assert by_step[4].predictor_fallback_steps == 1 and by_step[5].predictor_fallback_steps == 2
+
+
 def test_non_finite_and_stale_commands_are_rejected(ros_context) -> None:
     def policy(step: int):
         return (math.nan, 0.0) if step == 1 else (0.0, 0.2)
 
-    sim, planner, executor = make(ros_context, policy, command_timeout_s=0.2)
+    sim, planner, executor = make(ros_context, policy, lockstep_timeout_s=0.2)
     try:
         spin_until(executor, lambda: len(planner.states) >= 3, 10.0)
         planner.answer(0, 0.0, 0.5)  # stale: step 0 is long done
@@ -257,7 +316,7 @@ def test_invalid_params_exit_non_zero_naming_the_key(
 def test_node_process_runs_an_episode_and_exits_zero(tmp_path: Path, ros_domain) -> None:
     params = {
         "wait_for_peers_s": 0.0,
-        "command_timeout_s": 0.01,
+        "lockstep_timeout_s": 0.01,
         "scenario": {"episode": {"time_limit": 1.5}},
     }
     result = run_node(params, tmp_path)

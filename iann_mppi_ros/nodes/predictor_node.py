@@ -201,6 +201,7 @@ class PredictorNode(Node):
         self._steps_by_stamp: dict[tuple[int, int], int] = {}
         self._selection: dict[int, np.ndarray] = {}  # step -> ids the planner asked about
         self._latest_stamp = (0, 0)
+        self.warm_up_times_ms: list[float] = []
         self._warm_up()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -242,7 +243,7 @@ class PredictorNode(Node):
         futures[..., 3] = 2.5
         request = encode_request(0, np.arange(cfg.warmup_vehicles), futures)
         request.warm_up = True
-        times = []
+        times = self.warm_up_times_ms
         for _ in range(cfg.warmup_requests):
             start = time.perf_counter()
             response = self._answer(request, PredictBatch.Response())

@@ -119,7 +119,7 @@ class ServicePredictor:
             return None
         return f"service '{self.service_name}' timed out recently; retrying in {wait:.1f} s"
 
-    def _call(self, request: PredictBatch.Request) -> PredictBatch.Response:
+    def call(self, request: PredictBatch.Request) -> PredictBatch.Response:
         """One request under the policy; the response (success or not) or PredictorUnavailable."""
         limit = self.policy.timeout_s
         waits = self.policy.kind == "wait"
@@ -148,7 +148,7 @@ class ServicePredictor:
             raise PredictorUnavailable(skipped)
         start = time.perf_counter()
         request = encode_request(context.step, ids, ego_futures.detach().to("cpu").numpy())
-        response = self._call(request)
+        response = self.call(request)
         try:
             predictions = decode_response(response, k, ids, horizon)
         except PayloadError as err:
@@ -169,7 +169,7 @@ class ServicePredictor:
         request = encode_request(0, ids, futures)
         request.warm_up = True
         start = time.perf_counter()
-        response = self._call(request)
+        response = self.call(request)
         try:
             decode_response(response, k, ids, horizon)
         except PayloadError as err:

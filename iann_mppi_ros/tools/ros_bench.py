@@ -82,7 +82,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     from iann_mppi_ros.core.planner_config import PlannerConfig
     from iann_mppi_ros.core.predictor import PredictionContext
     from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.ros.service_predictor import ServicePredictor
+    from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
     from iann_mppi_ros.tools.stack import shipped_params
     from sim_node import messages
 
@@ -98,7 +98,8 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     state_pub = node.create_publisher(TrafficState, "traffic_state", 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    client = ServicePredictor("predict_batch", context=context, timeout_s=2.0)
+    client = ServicePredictor("predict_batch", context=context,
+                              policy=ServicePolicy("wait", 2.0))
     if not client.wait_for_service(60.0):
         raise RuntimeError("predictor_node did not come up:\n" + stack.processes[-1].log_tail())
     deadline = time.monotonic() + 30.0

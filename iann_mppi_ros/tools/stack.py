@@ -103,14 +103,17 @@ class Stack:
 
     def start(self, script: str, node_name: str, overrides: Mapping[str, Any] | None = None,
               params_file: Path | str | None = None, extra_args: list[str] | None = None,
-              ) -> NodeProcess:
+              remaps: Mapping[str, str] | None = None) -> NodeProcess:
         """Start console script ``script`` (node ``node_name``) with ``params_file`` (e.g.
-        :func:`shipped_params`) and then ``overrides`` (dotted keys) on top."""
+        :func:`shipped_params`) and then ``overrides`` (dotted keys) on top, and the name
+        ``remaps`` (``-r old:=new``)."""
         path = executable(script)
         if path is None:
             raise FileNotFoundError(f"console script '{script}' not found in {bin_dir()}")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         command = [str(path), *(extra_args or []), "--ros-args"]
+        for old, new in (remaps or {}).items():
+            command += ["-r", f"{old}:={new}"]
         if params_file is not None:
             command += ["--params-file", str(params_file)]
         if overrides:

@@ -7,7 +7,7 @@ sim_node:
     behavior: probabilistic
     min_subscribers: 3          # planner, predictor, bag recorder
     wait_for_peers_s: 30.0
-    command_timeout_s: 5.0      # generous: a loaded CI machine must not trigger the fallback
+    lockstep_timeout_s: 60.0    # a dead planner only; a slow one is waited for
     scenario:
       episode:
         time_limit: 9.6         # 32 steps
@@ -19,9 +19,9 @@ planner_node:
         num_samples: 500
         samples_per_spline: 100
     predictor:
-      mode: service
-      service_timeout_s: 1.0
+      mode: service             # lockstep: waits for every answer (lockstep_timeout_s: 10 s)
 predictor_node:
   ros__parameters:
-    model: cv
+    model: student
     device: cpu
+    warmup_candidates: 500      # the planner's K above
