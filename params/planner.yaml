@@ -77,6 +77,12 @@ planner_node:
       mode: inprocess           # inprocess | service (PredictBatch of predictor_node)
       model: student            # inprocess model from the registry (student, cv, idm, teacher)
       service_name: predict_batch
-      service_timeout_s: 0.1    # [s] a later answer is a failure: constant velocity this step
-      retry_period_s: 1.0       # [s] after a timeout, plan with constant velocity this long
-                                # before calling the service again
+      # Lockstep waits for the answer to each step, whatever it takes: the outcome never
+      # depends on how fast the nodes are. Only a dead predictor ends the wait:
+      lockstep_timeout_s: 10.0  # [s] lockstep: no answer this long -> constant velocity this step
+      lockstep_retry_steps: 10  # lockstep: then this many steps with constant velocity before
+                                # calling again (counted in steps, not seconds)
+      # Realtime has a deadline instead:
+      service_timeout_s: 0.1    # [s] realtime: a later answer is a failure: constant velocity
+      retry_period_s: 1.0       # [s] realtime: after a timeout, plan with constant velocity this
+                                # long before calling the service again

@@ -12,7 +12,11 @@ predictor_node:
     ego_length: 4.5             # [m] warm-up scene only; requests use the TrafficState's sizes
     ego_width: 2.0
     service_name: predict_batch
-    history_wait_s: 0.05        # [s] a request for a step not seen yet waits this long for it
+    history_wait_s: 1.0         # [s] a request for a step not seen yet waits this long for it
+                                # (a liveness limit: the state is on its way)
+    warmup_candidates: 1500     # before serving: full-size requests at the planner's K,
+    warmup_vehicles: 5          # N (planner.num_vehicles) and prediction_horizon,
+    warmup_requests: 2          # this many (the first pays the one-time costs)
     observations_kept: 16       # recent steps a request may refer to
     max_candidates: 4096        # requests above these limits get success=false
     max_horizon: 64

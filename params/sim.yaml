@@ -8,7 +8,10 @@ sim_node:
     seed: 0                   # episode e uses seed + e
     behavior: probabilistic   # probabilistic | uncooperative | cooperative
     num_episodes: 1           # stop after this many; 0 = until shut down
-    command_timeout_s: 1.0    # lockstep: wall time to wait for a command before the fallback
+    lockstep_timeout_s: 30.0  # lockstep: step k waits for its command however long it takes;
+                              # only after this long (a dead planner: keep it above the planner's
+                              # predictor.lockstep_timeout_s) the fallback is applied
+    command_timeout_s: 1.0    # realtime: a command older than this is not applied (fallback)
     fallback_acceleration: -0.5  # fallback command: zero steering, this acceleration
     realtime_factor: 1.0      # realtime: sim seconds per wall second
     wait_for_peers_s: 5.0     # wait this long at start for traffic_state subscribers (and, in

@@ -61,11 +61,12 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
               remaps: Mapping[str, Mapping[str, str]] | None = None,
               overrides: Mapping[str, Mapping[str, Any]] | None = None,
               between: Callable[[Any], Any] | None = None,
-              during: Callable[[Stack, list[Any]], None] | None = None) -> StackRun:
+              on_status: Callable[[Stack, Any], None] | None = None) -> StackRun:
     """One episode of the stack with PARAMS (+ per-node ``overrides`` and ``remaps``).
     ``between(context)`` runs once the planner and the predictor answer (it may return something
-    to ``close()`` afterwards); ``during(stack, statuses)`` is called while the episode runs."""
-    from iann_mppi_msgs.msg import ControlCommand
+    to ``close()`` afterwards); ``on_status(stack, msg)`` is called for each EpisodeStatus as
+    it arrives, while the episode runs."""
+    from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -81,10 +82,14 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
                   fastdds_profile=fastdds_profile())
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
-    monitor = Monitor(context)
+    # The service the planner calls (the proxy's, when it is remapped to one).
+    monitor = Monitor(context, remaps.get("planner_node", {}).get("predict_batch", "predict_batch"))
     applied: list[Any] = []
-    monitor.node.create_subscription(ControlCommand, "applied_command", applied.append,
-                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    monitor.node.create_subscription(ControlCommand, "applied_command", applied.append, qos)
+    if on_status is not None:
+        monitor.node.create_subscription(EpisodeStatus, "episode_status",
+                                         lambda msg: on_status(stack, msg), qos)
     extra = None
     try:
         if record:
@@ -108,8 +113,6 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
         sim = stack.start("sim_node", "sim_node", sim_overrides, params_file=PARAMS)
         while sim.returncode is None:
             monitor.spin(0.1)
-            if during is not None:
-                during(stack, monitor.statuses)
             assert not [p for p in stack.failed() if p.name != "predictor_node"], (
                 stack.failed()[0].log_tail())
             assert time.monotonic() < deadline + 120.0, "the episode did not finish"
@@ -241,14 +244,15 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
 
     killed_at: list[int] = []
 
-    def kill_at_step_10(stack: Stack, statuses: list[Any]) -> None:
-        if not killed_at and statuses and statuses[-1].step >= 10:
+    def kill_at_step_10(stack: Stack, status: Any) -> None:
+        # In the subscription callback: the kill lands while the episode runs.
+        if not killed_at and status.step >= 10:
             predictor = next(p for p in stack.processes if p.name == "predictor_node")
             predictor.process.send_signal(signal.SIGKILL)
-            killed_at.append(int(statuses[-1].step))
+            killed_at.append(int(status.step))
 
     run = run_stack(tmp_path, ros_domain + DOMAIN_OFFSET + 2, record=False,
-                    during=kill_at_step_10,
+                    on_status=kill_at_step_10,
                     overrides={"planner_node": {"predictor.lockstep_timeout_s": 1.0,
                                                 "predictor.lockstep_retry_steps": 5},
                                "sim_node": {"min_subscribers": 2}})
@@ -256,11 +260,13 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
     statuses = [int(m.status) for m in run.applied]
     steps = len(statuses)
     fallback = 3  # ControlCommand.STATUS_FALLBACK_PREDICTOR
-    assert steps >= 30 and statuses[: killed_at[0]] == [0] * killed_at[0]
     count = statuses.count(fallback)
-    assert count > 0 and set(statuses) <= {0, fallback}
-    # After the kill every step falls back (the liveness limit, then 5 skipped steps, again).
-    assert statuses[killed_at[0] + 1:] == [fallback] * (steps - killed_at[0] - 1)
+    assert steps >= 30 and count > 0
+    # Planned with the student until the kill (a step or two in flight may still have been
+    # answered), then every step falls back: the liveness limit, 5 skipped steps, again.
+    first = statuses.index(fallback)
+    assert killed_at[0] <= first < steps - 5
+    assert statuses == [0] * first + [fallback] * (steps - first)
     final = run.statuses[-1]
     assert final.done and (final.sim_fallback_steps, final.planner_fallback_steps,
                            final.predictor_fallback_steps) == (0, count, count)
@@ -268,6 +274,9 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
     assert "ended WITH FALLBACKS" in sim_log and f'"predictor_fallback_steps": {count}' in sim_log
     planner_log = run.log("planner_node")
     assert "fallback episode started: constant-velocity predictor fallback" in planner_log
-    assert f"constant-velocity predictor fallback: {count} commands" in planner_log
+    # The planner also answered the final state (step `steps`), which ends the episode and is
+    # never applied: one command more than the simulator counted.
+    assert (f"fallback episode ended: constant-velocity predictor fallback: {count + 1} "
+            f"commands (steps {first}-{steps})") in planner_log
     line, fell_back = fallback_verdict(final, "student")
     assert fell_back and line.startswith("  FALLBACKS:") and f"{count} with constant" in line

@@ -217,7 +217,8 @@ class PredictorNode(Node):
                                                      "predicted_trajectories", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
         self.get_logger().info(f"model={cfg.model} (interactive={self.model.interactive}) "
-                               f"device={self.device} service={cfg.service_name}")
+                               f"device={self.device} "
+                               f"service={self.resolve_service_name(cfg.service_name)}")
 
     def _device(self) -> torch.device:
         try:

@@ -117,7 +117,7 @@ def run_headless(args: argparse.Namespace) -> int:
 class Monitor:
     """This process's window on the run: episode status, diagnostics, graph readiness."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, service_name: str = "predict_batch") -> None:
         import rclpy
         from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics
         from rclpy.executors import SingleThreadedExecutor
@@ -133,7 +133,7 @@ class Monitor:
         self.node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
                                       self.diagnostics.append, qos)
         # The warm-up probes wait (a liveness limit of 30 s), as a lockstep planner does.
-        self.predictor = ServicePredictor(self.node.resolve_service_name("predict_batch"),
+        self.predictor = ServicePredictor(self.node.resolve_service_name(service_name),
                                           context=context, node_name="demo_monitor_probe",
                                           policy=ServicePolicy("wait", 30.0))
         self.executor = SingleThreadedExecutor(context=context)
@@ -256,14 +256,16 @@ def run_stack(args: argparse.Namespace) -> int:
         if record:
             stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
                         params_file=default_params("bag_recorder.yaml"))
-        stack.start("predictor_node", "predictor_node",
-                    {"model": args.predictor, "device": args.device,
-                     "torch_threads": args.threads},
-                    params_file=shipped_params("predictor_node"))
         planner_overrides = {"predictor.mode": "service", "planner.device": args.device,
                              "planner.seed": args.seed, "node.torch_threads": args.threads}
         planner_params = args.planner_params or shipped_params("planner_node")
         planner_config = load_planner_node_config(planner_params, planner_overrides)
+        # The predictor warms up at the planner's K (its N and H_pred are the shipped ones).
+        stack.start("predictor_node", "predictor_node",
+                    {"model": args.predictor, "device": args.device,
+                     "torch_threads": args.threads,
+                     "warmup_candidates": planner_config.planner.sampling.num_samples},
+                    params_file=shipped_params("predictor_node"))
         stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
         # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node
         # starts; sim_node itself waits for all three before step 0.

@@ -11,7 +11,10 @@ Two measurements, each against its in-process twin on the same inputs:
 - ``lockstep``: this process plays the simulator (the real ``TrafficWorld``): it publishes
   TrafficState k, waits for ControlCommand k from a ``planner_node`` process and steps the
   world with it; latency = state published -> command received. The reference is the same
-  planner's ``plan`` time in this process over the same observations (headless).
+  planner with the same predictor model (``--model``), ``plan`` in this process over the same
+  observations (headless). In service mode the first step waits for a warm full-size answer
+  from predictor_node (as the demo does), and the planner waits for every answer (lockstep), so
+  ``command_status_counts`` should be all ok.
 
 Results print as a table and go to ``--json``. Keep the machine otherwise idle for numbers
 worth recording; medians are reported because the CPU here is shared.
@@ -88,6 +91,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
 
     stack.start("predictor_node", "predictor_node",
                 {"model": args.model, "broadcast_non_interactive": False,
+                 "warmup_candidates": args.samples,
                  "publish_plan_predictions": False, "torch_threads": args.threads},
                 params_file=shipped_params("predictor_node"))
     obs = _observations(1, args.samples)[0]
@@ -158,6 +162,7 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
 
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import shipped_params
     from sim_node import messages
@@ -170,7 +175,8 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
                                  "node.torch_threads": args.threads}
     if args.predictor_mode == "service":
         stack.start("predictor_node", "predictor_node",
-                    {"model": args.model, "torch_threads": args.threads},
+                    {"model": args.model, "torch_threads": args.threads,
+                     "warmup_candidates": args.samples},
                     params_file=shipped_params("predictor_node"))
     else:
         overrides["predictor.model"] = args.model
@@ -209,7 +215,19 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         if stack.failed():
             raise RuntimeError("a node failed:\n" + stack.failed()[0].log_tail())
     if args.predictor_mode == "service":
-        time.sleep(2.0)  # planner's client discovers the service
+        from iann_mppi_ros.nodes.predictor_probe import (
+            load_planner_node_config,
+            wait_for_warm_predictor,
+        )
+        from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
+
+        probe = ServicePredictor("predict_batch", context=context, node_name="bench_ros_probe",
+                                 policy=ServicePolicy("wait", 60.0))
+        try:
+            wait_for_warm_predictor(probe, load_planner_node_config(
+                shipped_params("planner_node"), overrides), 60.0)
+        finally:
+            probe.close()
 
     world = TrafficWorld(SimConfig())
     seed, total = 0, args.warmup + args.steps
@@ -243,7 +261,7 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     # The reference: the same planner in this process on the same observations.
     config = load_planner_config(default_params("planner.yaml"),
                                  {"device": "cpu", "sampling": {"num_samples": args.samples}})
-    planner = IannMppiPlanner(config)
+    planner = IannMppiPlanner(config, make_predictor(args.model))
     plan_times: list[float] = []
     for i, obs in enumerate(observations):
         if obs.step == 0:
