@@ -163,6 +163,7 @@ def student_run(tmp_path_factory, ros_domain) -> StackRun:
 
 def test_stack_episode_is_recorded_completely(student_run: StackRun, headless) -> None:
     from iann_mppi_ros.bag import open_bag, read_bag
+    from iann_mppi_ros.tools.demo import fallback_verdict
 
     bag = student_run.bag
     assert bag is not None and TOPICS <= {t.name for t in open_bag(bag).info.topics}
@@ -190,6 +191,9 @@ def test_stack_episode_is_recorded_completely(student_run: StackRun, headless) -
     assert len(by_topic["/road_geometry"]) == 1
     # Exactly the headless student episode: the same floats, not merely close.
     assert commands(applied) == headless
+    line, fell_back = fallback_verdict(final, "student")
+    assert not fell_back and line == (f"  fallbacks: none; all {steps} commands were planned "
+                                      "with 'student' through PredictBatch")
     assert "ended WITH FALLBACKS" not in student_run.log("sim_node")
     assert "fallback episode" not in student_run.log("planner_node")
 
