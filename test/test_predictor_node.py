@@ -229,3 +229,42 @@ def test_warm_before_serving_and_warm_up_probes_need_no_traffic(ros_context, mod
         client.close()
         spin.stop()
         node.destroy_node()
+
+
+def test_predictor_probe_exits_0_once_warm_and_1_without_a_predictor(ros_context,
+                                                                     tmp_path) -> None:
+    """What launch/merge.launch.py waits for before sim_node: a full-size answer (the planner
+    params' K, N, H_pred) within the realtime deadline."""
+    import yaml
+
+    from iann_mppi_ros.nodes.predictor_probe import PredictorProbe
+
+    planner_params = tmp_path / "planner.yaml"
+    planner_params.write_text(yaml.safe_dump({"planner_node": {"ros__parameters": {
+        "planner": {"sampling": {"num_samples": 400, "samples_per_spline": 50},
+                    "num_vehicles": 3},
+        "predictor": {"service_timeout_s": 5.0}}}}))
+    alone = PredictorProbe(context=ros_context, use_global_arguments=False,
+                           parameter_overrides=parameters({"planner_params": str(planner_params),
+                                                           "service_name": "probe_nobody",
+                                                           "timeout_s": 0.5}))
+    assert alone.finished and alone.exit_code == 1
+    alone.destroy_node()
+
+    node = PredictorNode(context=ros_context, use_global_arguments=False,
+                         parameter_overrides=parameters({"model": "cv",
+                                                         "service_name": "probe_me"}))
+    spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
+    spin.executor.add_node(node)
+    try:
+        probe = PredictorProbe(context=ros_context, use_global_arguments=False,
+                               parameter_overrides=parameters({
+                                   "planner_params": str(planner_params),
+                                   "service_name": "probe_me", "timeout_s": 20.0}))
+        assert probe.finished and probe.exit_code == 0
+        assert probe.planner_config.planner.sampling.num_samples == 400
+        probe.destroy_node()
+        assert node.requests >= 1 and node.failed_requests == 0
+    finally:
+        spin.stop()
+        node.destroy_node()
