@@ -240,7 +240,7 @@ class PredictorNode(Node):
         pays no start-up cost (lazy allocations, first-call kernels)."""
         cfg = self.config
         futures = np.zeros((cfg.warmup_candidates, cfg.prediction_horizon, 4), dtype=np.float32)
-        futures[..., 0] = np.arange(1, cfg.prediction_horizon + 1)
+        futures[..., 0] = 2.5 * cfg.dt * np.arange(1, cfg.prediction_horizon + 1)  # 2.5 m/s
         futures[..., 3] = 2.5
         request = encode_request(0, np.arange(cfg.warmup_vehicles), futures)
         request.warm_up = True
