@@ -31,7 +31,7 @@ from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
-MAX_VEHICLES = 9
+MAX_VEHICLES = 25  # the scenario: 24 platoon vehicles (+ the optional lead)
 OK = ControlCommand.STATUS_OK
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 BYTES = settings(max_examples=150, deadline=None, derandomize=True,
