@@ -287,6 +287,9 @@ def test_lockstep_waits_for_a_slow_predictor_through_a_remap(ros_context) -> Non
         spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
         spin.executor.add_node(predictor)
         proxy = DelayedProxy(ros_context, "predict_slow", "predict_real", [0.4, 0.25, 0.15])
+        # The predictor joins mid-episode: let discovery match it to the state and road topics
+        # first (under load it took longer than the first step), as a real late start would.
+        peer.wait_for_subscribers(executor, count=2)
         late = []
         for _ in range(3):
             start = time.monotonic()
