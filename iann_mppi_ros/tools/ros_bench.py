@@ -11,7 +11,10 @@ Two measurements, each against its in-process twin on the same inputs:
 - ``lockstep``: this process plays the simulator (the real ``TrafficWorld``): it publishes
   TrafficState k, waits for ControlCommand k from a ``planner_node`` process and steps the
   world with it; latency = state published -> command received. The reference is the same
-  planner's ``plan`` time in this process over the same observations (headless).
+  planner with the same predictor model (``--model``), ``plan`` in this process over the same
+  observations (headless). In service mode the first step waits for a warm full-size answer
+  from predictor_node (as the demo does), and the planner waits for every answer (lockstep), so
+  ``command_status_counts`` should be all ok.
 
 Results print as a table and go to ``--json``. Keep the machine otherwise idle for numbers
 worth recording; medians are reported because the CPU here is shared.
@@ -28,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from iann_mppi_ros.output_path import claim_output
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench-ros", help="PredictBatch round trip and lockstep latency over ROS",
@@ -36,6 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=1500, help="K")
     p.add_argument("--model", default="cv", help="predictor model of predictor_node")
     p.add_argument("--calls", type=int, default=100, help="timed round trips")
+    p.add_argument("--junk-hz", type=float, default=0.0,
+                   help="predict: also send this many requests/s for a step that never comes "
+                        "(the starvation attack of issue 13)")
     p.add_argument("--steps", type=int, default=100, help="timed lockstep steps")
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--profile", type=Path, default=None,
@@ -49,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="torch threads here and in the nodes (the nodes' default is 1)")
     p.add_argument("--out", type=Path, default=Path("out/bench_ros"), help="logs folder")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--force", action="store_true", help="replace an existing --json file")
     p.set_defaults(func=run)
 
 
@@ -68,6 +77,46 @@ def _observations(count: int, samples: int) -> list[Any]:
     return collect_observations(config, count)
 
 
+class JunkRequests:
+    """PredictBatch requests for a step that never comes, ``rate_hz`` of them per second, sent
+    from a thread of their own without waiting for the answers (issue 13, item 5)."""
+
+    def __init__(self, context: Any, rate_hz: float) -> None:
+        import threading
+
+        import rclpy
+        from iann_mppi_msgs.srv import PredictBatch
+        from rclpy.executors import SingleThreadedExecutor
+
+        from iann_mppi_ros.ros.predict_batch import encode_request
+
+        self._node = rclpy.create_node("bench_ros_junk", context=context)
+        self._client = self._node.create_client(PredictBatch, "predict_batch")
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self._node)
+        self._request = encode_request(10**9, [], np.zeros((1, 8, 4), dtype=np.float32))
+        self._period_s = 1.0 / rate_hz
+        self._stop = threading.Event()
+        self.sent = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        due = time.monotonic()
+        while not self._stop.is_set():
+            if time.monotonic() >= due:
+                self._client.call_async(self._request)
+                self.sent += 1
+                due += self._period_s
+            self._executor.spin_once(timeout_sec=0.002)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._executor.shutdown()
+        self._node.destroy_node()
+
+
 def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
     """Round trip through predictor_node vs the model in this process."""
     import rclpy
@@ -78,16 +127,18 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     from iann_mppi_ros.core.bicycle_model import bicycle_rollout
+    from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import PlannerConfig
     from iann_mppi_ros.core.predictor import PredictionContext
     from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.ros.service_predictor import ServicePredictor
+    from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
     from iann_mppi_ros.tools.stack import shipped_params
     from sim_node import messages
 
     stack.start("predictor_node", "predictor_node",
                 {"model": args.model, "broadcast_non_interactive": False,
+                 "warmup_candidates": args.samples,
                  "publish_plan_predictions": False, "torch_threads": args.threads},
                 params_file=shipped_params("predictor_node"))
     obs = _observations(1, args.samples)[0]
@@ -98,7 +149,8 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     state_pub = node.create_publisher(TrafficState, "traffic_state", 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    client = ServicePredictor("predict_batch", context=context, timeout_s=2.0)
+    client = ServicePredictor("predict_batch", context=context,
+                              policy=ServicePolicy("wait", 2.0))
     if not client.wait_for_service(60.0):
         raise RuntimeError("predictor_node did not come up:\n" + stack.processes[-1].log_tail())
     deadline = time.monotonic() + 30.0
@@ -122,18 +174,31 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     futures = ego[:, : config.prediction_horizon].contiguous()
 
     model = make_predictor(args.model)
+    junk = JunkRequests(context, args.junk_hz) if args.junk_hz > 0 else None
     local, remote, server = [], [], []
-    for i in range(args.warmup + args.calls):
-        t0 = time.perf_counter()
-        reference = model.predict(ctx, futures)
-        reference = reference.contiguous()  # what an interactive model materializes
-        t1 = time.perf_counter()
-        answer = client.predict(ctx, futures)
-        t2 = time.perf_counter()
-        if i >= args.warmup:
-            local.append(1e3 * (t1 - t0))
-            remote.append(1e3 * (t2 - t1))
-            server.append(client.last_inference_ms)
+    failed = 0  # calls not answered within the client's 2 s (or refused while it backs off)
+    answer = None
+    try:
+        for i in range(args.warmup + args.calls):
+            t0 = time.perf_counter()
+            reference = model.predict(ctx, futures)
+            reference = reference.contiguous()  # what an interactive model materializes
+            t1 = time.perf_counter()
+            try:
+                answer = client.predict(ctx, futures)
+            except PredictorUnavailable:
+                failed += 1
+                continue
+            t2 = time.perf_counter()
+            if i >= args.warmup:
+                local.append(1e3 * (t1 - t0))
+                remote.append(1e3 * (t2 - t1))
+                server.append(client.last_inference_ms)
+    finally:
+        if junk is not None:
+            junk.close()
+    if answer is None or not remote:
+        raise RuntimeError(f"predictor_node answered none of {args.warmup + args.calls} calls")
     max_error = float((answer - reference).abs().max())
     payload = 4 * (futures.numel() + reference.numel())
     client.close()
@@ -141,6 +206,8 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     node.destroy_node()
     result = {"K": args.samples, "N": ctx.num_vehicles, "H_pred": config.prediction_horizon,
               "payload_bytes": payload, "model": args.model, "max_abs_error": max_error,
+              "junk_hz": args.junk_hz, "junk_requests_sent": junk.sent if junk else 0,
+              "failed_calls": failed,
               "in_process": _summary(local), "round_trip": _summary(remote),
               "server_side": _summary(server)}
     result["added_ms"] = result["round_trip"]["median_ms"] - result["in_process"]["median_ms"]
@@ -157,6 +224,7 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
 
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import shipped_params
     from sim_node import messages
@@ -169,7 +237,8 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
                                  "node.torch_threads": args.threads}
     if args.predictor_mode == "service":
         stack.start("predictor_node", "predictor_node",
-                    {"model": args.model, "torch_threads": args.threads},
+                    {"model": args.model, "torch_threads": args.threads,
+                     "warmup_candidates": args.samples},
                     params_file=shipped_params("predictor_node"))
     else:
         overrides["predictor.model"] = args.model
@@ -208,7 +277,19 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         if stack.failed():
             raise RuntimeError("a node failed:\n" + stack.failed()[0].log_tail())
     if args.predictor_mode == "service":
-        time.sleep(2.0)  # planner's client discovers the service
+        from iann_mppi_ros.nodes.predictor_probe import (
+            load_planner_node_config,
+            wait_for_warm_predictor,
+        )
+        from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
+
+        probe = ServicePredictor("predict_batch", context=context, node_name="bench_ros_probe",
+                                 policy=ServicePolicy("wait", 60.0))
+        try:
+            wait_for_warm_predictor(probe, load_planner_node_config(
+                shipped_params("planner_node"), overrides), 60.0)
+        finally:
+            probe.close()
 
     world = TrafficWorld(SimConfig())
     seed, total = 0, args.warmup + args.steps
@@ -242,7 +323,7 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     # The reference: the same planner in this process on the same observations.
     config = load_planner_config(default_params("planner.yaml"),
                                  {"device": "cpu", "sampling": {"num_samples": args.samples}})
-    planner = IannMppiPlanner(config)
+    planner = IannMppiPlanner(config, make_predictor(args.model))
     plan_times: list[float] = []
     for i, obs in enumerate(observations):
         if obs.step == 0:
@@ -269,6 +350,8 @@ def run(args: argparse.Namespace) -> int:
 
     from iann_mppi_ros.tools.stack import Stack
 
+    if args.json:  # refused before hours of measuring, not after
+        claim_output(args.json, kind="file", force=args.force)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     stack = Stack(log_dir=args.out, fastdds_profile=args.profile)
