@@ -88,7 +88,12 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
         "mean_abs_steering_rate": m.mean_abs_steering_rate, "steps": m.steps,
         "mean_plan_time_ms": episode.mean_plan_time_ms,
         "termination_reason": episode.status.termination_reason,
-        "fallback_steps": m.fallback_steps, "wall_s": time.perf_counter() - start,
+        "fallback_steps": m.fallback_steps,
+        # The headless runner plans in process: a predictor that fails raises, never falls
+        # back, so these are 0 here; ROS-run rows carry the node's counts.
+        "planner_fallback_steps": m.planner_fallback_steps,
+        "predictor_fallback_steps": m.predictor_fallback_steps,
+        "wall_s": time.perf_counter() - start,
     }
 
 

@@ -28,7 +28,8 @@ BEHAVIORS = ("probabilistic", "uncooperative", "cooperative")
 CSV_COLUMNS = (
     "seed", "behavior", "predictor", "spline_prior", "success", "collision", "planning_cost",
     "merge_time", "mean_abs_acceleration", "mean_abs_steering_rate", "steps",
-    "mean_plan_time_ms", "termination_reason", "fallback_steps", "wall_s",
+    "mean_plan_time_ms", "termination_reason", "fallback_steps", "planner_fallback_steps",
+    "predictor_fallback_steps", "wall_s",
 )
 Z_95 = 1.959963984540054  # standard normal 97.5 % quantile
 BOOTSTRAP_RESAMPLES = 10_000
@@ -84,6 +85,8 @@ def _parse_row(raw: dict[str, str]) -> dict[str, Any]:
     row: dict[str, Any] = dict(raw)
     for name in ("seed", "success", "collision", "steps", "fallback_steps"):
         row[name] = int(raw[name])
+    for name in ("planner_fallback_steps", "predictor_fallback_steps"):  # absent before issue 12
+        row[name] = int(raw.get(name) or 0)
     for name in ("planning_cost", "merge_time", "mean_abs_acceleration",
                  "mean_abs_steering_rate", "mean_plan_time_ms", "wall_s"):
         row[name] = float(raw[name])

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The results tables of results/README.md, in the order they were run, from committed code,
+# weights and seeds. Each command resumes where it stopped if interrupted. About 1.5 h on the
+# project's 2-core machine (the timings of each step are in results/README.md).
+#   bash scripts/reproduce_results.sh            # everything
+#   bash scripts/reproduce_results.sh table1     # one step (table1, teacher, literal, table2)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+EVAL=".venv/bin/iann-mppi eval --workers 2"
+LITERAL="--set planner.sampling.sigma_order=steering_acceleration"
+step="${1:-all}"
+
+# Seed a Table II folder with the spline-prior-on rows of a Table I folder: they are the same
+# episodes (same seeds, same configuration), so the eval's resume skips them instead of
+# running them again. Only rows of the given predictor are copied.
+seed_from() {  # seed_from SOURCE_DIR TARGET_DIR PREDICTOR
+    mkdir -p "$2"
+    [ -s "$2/episodes.csv" ] && return 0
+    .venv/bin/python - "$1/episodes.csv" "$2/episodes.csv" "$3" <<'PY'
+import csv, sys
+src, dst, predictor = sys.argv[1:]
+with open(src, newline="") as f:
+    reader = csv.DictReader(f)
+    rows = [r for r in reader if r["predictor"] == predictor and r["spline_prior"] == "on"]
+    fields = reader.fieldnames
+with open(dst, "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+PY
+}
+
+if [[ $step == all || $step == table1 ]]; then
+    $EVAL --predictors student,cv,idm --runs 100 --out results/table1 --plots
+fi
+if [[ $step == all || $step == teacher ]]; then
+    # The SGAN teacher costs ~10x the student per step on a CPU: fewer runs (results/README.md).
+    $EVAL --predictors teacher --runs 30 --out results/table1_teacher
+fi
+if [[ $step == all || $step == literal ]]; then
+    $EVAL --predictors student,cv --runs 100 --out results/table1_sigma_literal $LITERAL
+fi
+if [[ $step == all || $step == table2 ]]; then
+    seed_from results/table1 results/table2 student
+    $EVAL --predictors student --spline-prior both --runs 100 --out results/table2
+    $EVAL --predictors student --spline-prior off --runs 100 --out results/table2_importance \
+        --set planner.sampling.weighting=importance
+    seed_from results/table1_sigma_literal results/table2_sigma_literal student
+    $EVAL --predictors student --spline-prior both --runs 100 --out results/table2_sigma_literal \
+        $LITERAL
+fi
