@@ -258,3 +258,12 @@ def test_shipped_student_reacts_to_a_cut_in_only_when_it_matters(shipped):
     probe = interaction_probe(shipped["student"])
     assert probe.margin > 0.5  # m/s^2 more deceleration for the cut-in
     assert abs(probe.far_margin) < 0.25 * probe.margin
+
+
+def test_ego_speed_probe_separates_an_accelerating_from_a_braking_cut_in():
+    from iann_mppi_ros.predictors.evaluation import ego_speed_probe
+
+    accelerating, braking = ego_speed_probe(IdmPredictor(IdmParams()))
+    assert accelerating > braking + 0.5  # IDM follows the ego as its leader: 0.97 m/s apart
+    same = ego_speed_probe(ConstantVelocityPredictor())
+    assert same[0] == pytest.approx(same[1])  # no interaction, no reaction

@@ -150,3 +150,22 @@ def interaction_probe(predictor: Predictor, ego_ahead: float = 3.0,
     keep, cut = decel(context, futures)
     far_keep, far_cut = decel(*_shifted(context, futures, far_offset))
     return ProbeResult(cut, keep, far_cut, far_keep)
+
+
+def ego_speed_probe(predictor: Predictor, ego_ahead: float = 6.0,
+                    accel: float = 0.5) -> tuple[float, float]:
+    """Does the prediction react to the ego's *speed* during a cut-in? In :func:`probe_scene`,
+    the cut-in candidate once accelerating at ``+accel`` and once braking at ``-accel``:
+    the target-lane vehicle's predicted final speeds ``(v_H accelerating, v_H braking)``
+    [m/s]. A driver yielding to the ego as its leader must end slower behind a braking ego.
+    6 m ahead by default: at 3 m every model has the vehicle stop for either candidate."""
+    context, futures = probe_scene(ego_ahead)
+    controls = torch.zeros(2, futures.shape[1], 2)
+    controls[:, :, 0] = 0.1 * math.copysign(1.0, context.road.lane_centers_y[
+        context.road.target_lane] - context.road.lane_centers_y[context.road.source_lane])
+    controls[0, :, 1], controls[1, :, 1] = accel, -accel
+    candidates = bicycle_rollout(context.ego_history[-1].expand(2, 4), controls, context.dt,
+                                 BicycleParams())
+    with torch.inference_mode():
+        predicted = predictor.predict(context, candidates)  # [2, 1, H, 4]
+    return float(predicted[0, 0, -1, V]), float(predicted[1, 0, -1, V])
