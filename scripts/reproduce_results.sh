@@ -3,7 +3,8 @@
 # weights and seeds. Each command resumes where it stopped if interrupted. About 1.5 h on the
 # project's 2-core machine (the timings of each step are in results/README.md).
 #   bash scripts/reproduce_results.sh            # everything
-#   bash scripts/reproduce_results.sh table1     # one step (table1, teacher, literal, table2)
+#   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, teacher,
+#                                                # literal, table2 (= all of Table II)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL=".venv/bin/iann-mppi eval --workers 2"
@@ -35,14 +36,16 @@ if [[ $step == all || $step == table1 ]]; then
 fi
 if [[ $step == all || $step == teacher ]]; then
     # The SGAN teacher costs ~10x the student per step on a CPU: fewer runs (results/README.md).
-    $EVAL --predictors teacher --runs 30 --out results/table1_teacher
+    $EVAL --predictors teacher --runs 10 --out results/table1_teacher
 fi
 if [[ $step == all || $step == literal ]]; then
     $EVAL --predictors student,cv --runs 100 --out results/table1_sigma_literal $LITERAL
 fi
-if [[ $step == all || $step == table2 ]]; then
+if [[ $step == all || $step == table2 || $step == table2_biased ]]; then
     seed_from results/table1 results/table2 student
     $EVAL --predictors student --spline-prior both --runs 100 --out results/table2
+fi
+if [[ $step == all || $step == table2 ]]; then
     $EVAL --predictors student --spline-prior off --runs 100 --out results/table2_importance \
         --set planner.sampling.weighting=importance
     seed_from results/table1_sigma_literal results/table2_sigma_literal student

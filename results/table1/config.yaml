@@ -1,5 +1,6 @@
-command: iann-mppi eval --predictors cv,idm --runs 100 --workers 1 --out results/table1
-git_revision: d6a9b08f361cf260b02444dd87fd53b63f9d5126
+command: iann-mppi eval --predictors student,cv,idm --runs 100 --workers 2 --out results/table1
+  --plots
+git_revision: e17c916394af8df41ae6b050a52e30e31ec31e41-dirty
 machine: Intel(R) Xeon(R) Processor (x86_64), 2 cores
 fingerprint: d8d4579c23933244
 planner:
