@@ -137,3 +137,36 @@ class DelayedProxy:
         self.spin.stop()
         self.forward.close()
         self.node.destroy_node()
+
+
+# The scenario's 24 platoon vehicles (+ the optional lead): a planner that must accept them all.
+MAX_SCENARIO_VEHICLES = 25
+
+
+class Spy:
+    """Stands in for a publisher: keeps what the node publishes."""
+
+    def __init__(self) -> None:
+        self.messages: list = []
+
+    def publish(self, msg) -> None:
+        self.messages.append(msg)
+
+
+def spied_planner(ros_context):
+    """A small planner_node with the road of episode 0 received and its command publisher
+    replaced by a Spy: ``(node, world, obs)``, closed after the ``yield``."""
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+    from sim_node.config import SimConfig
+    from sim_node.world import TrafficWorld
+
+    node = PlannerNode(context=ros_context, use_global_arguments=False,
+                       parameter_overrides=parameters({**SMALL_PLANNER,
+                                                       "node.max_vehicles": MAX_SCENARIO_VEHICLES}))
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
+    node.command_pub = Spy()
+    yield node, world, obs
+    node.close()
+    node.destroy_node()

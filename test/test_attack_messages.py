@@ -23,7 +23,15 @@ from hypothesis import strategies as st  # noqa: E402
 from iann_mppi_msgs.msg import ControlCommand, TrafficState  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
-from ros_helpers import RELIABLE, SMALL_PLANNER, Peer, parameters, spin_until  # noqa: E402
+from ros_helpers import (  # noqa: E402
+    MAX_SCENARIO_VEHICLES,
+    RELIABLE,
+    SMALL_PLANNER,
+    Peer,
+    parameters,
+    spied_planner,
+    spin_until,
+)
 
 from iann_mppi_ros.nodes.planner_node import PlannerNode  # noqa: E402
 from iann_mppi_ros.ros import conversions as conv  # noqa: E402
@@ -31,20 +39,12 @@ from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
-MAX_VEHICLES = 25  # the scenario: 24 platoon vehicles (+ the optional lead)
+MAX_VEHICLES = MAX_SCENARIO_VEHICLES
 OK = ControlCommand.STATUS_OK
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 BYTES = settings(max_examples=150, deadline=None, derandomize=True,
                  suppress_health_check=[HealthCheck.function_scoped_fixture,
                                         HealthCheck.too_slow])
-
-
-class Spy:
-    def __init__(self) -> None:
-        self.messages: list = []
-
-    def publish(self, msg) -> None:
-        self.messages.append(msg)
 
 
 def _finite(command: ControlCommand) -> bool:
@@ -53,16 +53,7 @@ def _finite(command: ControlCommand) -> bool:
 
 @pytest.fixture
 def planner(ros_context):
-    node = PlannerNode(context=ros_context, use_global_arguments=False,
-                       parameter_overrides=parameters({**SMALL_PLANNER,
-                                                       "node.max_vehicles": MAX_VEHICLES}))
-    world = TrafficWorld(SimConfig())
-    obs = world.reset(0, "probabilistic")
-    node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
-    node.command_pub = Spy()
-    yield node, world, obs
-    node.close()
-    node.destroy_node()
+    yield from spied_planner(ros_context)
 
 
 def _state_bytes(obs, stamp_s: float = 0.0, frame: str = "map") -> bytes:

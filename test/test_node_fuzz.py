@@ -23,16 +23,19 @@ from hypothesis import strategies as st  # noqa: E402
 from iann_mppi_msgs.msg import ControlCommand, TrafficState, VehicleState  # noqa: E402
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg  # noqa: E402
 from iann_mppi_msgs.srv import PredictBatch  # noqa: E402
-from ros_helpers import SMALL_PLANNER, parameters  # noqa: E402
+from ros_helpers import (  # noqa: E402
+    MAX_SCENARIO_VEHICLES,
+    parameters,
+    spied_planner,
+)
 
-from iann_mppi_ros.nodes.planner_node import PlannerNode  # noqa: E402
 from iann_mppi_ros.nodes.predictor_node import PredictorNode  # noqa: E402
 from iann_mppi_ros.ros.arrays import array_to_msg_field  # noqa: E402
 from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
-MAX_VEHICLES = 25  # the scenario has 24 surrounding vehicles
+MAX_VEHICLES = MAX_SCENARIO_VEHICLES
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
@@ -75,26 +78,9 @@ def road(draw) -> RoadGeometryMsg:
                            reference_speed=draw(st.one_of(st.floats(0, 5), any_float)))
 
 
-class Spy:
-    def __init__(self) -> None:
-        self.messages: list = []
-
-    def publish(self, msg) -> None:
-        self.messages.append(msg)
-
-
 @pytest.fixture
 def planner(ros_context):
-    node = PlannerNode(context=ros_context, use_global_arguments=False,
-                       parameter_overrides=parameters({**SMALL_PLANNER,
-                                                       "node.max_vehicles": MAX_VEHICLES}))
-    world = TrafficWorld(SimConfig())
-    obs = world.reset(0, "probabilistic")
-    node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
-    node.command_pub = Spy()
-    yield node, world, obs
-    node.close()
-    node.destroy_node()
+    yield from spied_planner(ros_context)
 
 
 def _finite(command: ControlCommand) -> bool:
