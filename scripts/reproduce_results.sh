@@ -3,8 +3,8 @@
 # weights and seeds. Each command resumes where it stopped if interrupted. About 1.5 h on the
 # project's 2-core machine (the timings of each step are in results/README.md).
 #   bash scripts/reproduce_results.sh            # everything
-#   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, teacher,
-#                                                # literal, table2 (= all of Table II)
+#   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, literal,
+#                                      # centering, teacher, table2 (= all of Table II)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL=".venv/bin/iann-mppi eval --workers 2"
@@ -40,6 +40,11 @@ if [[ $step == all || $step == teacher ]]; then
 fi
 if [[ $step == all || $step == literal ]]; then
     $EVAL --predictors student,cv --runs 100 --out results/table1_sigma_literal $LITERAL
+fi
+if [[ $step == all || $step == centering ]]; then
+    # Ablation of the reading choice that fixes the stall: the paper's nearest-lane centering.
+    $EVAL --predictors student,cv --behaviors probabilistic,uncooperative --runs 100 \
+        --out results/ablation_lane_centering --set planner.cost.lane_centering=nearest
 fi
 if [[ $step == all || $step == table2 || $step == table2_biased ]]; then
     seed_from results/table1 results/table2 student
