@@ -43,17 +43,17 @@ if [[ $step == all || $step == literal ]]; then
 fi
 if [[ $step == all || $step == centering ]]; then
     # Ablation of the reading choice that fixes the stall: the paper's nearest-lane centering.
-    $EVAL --predictors student,cv --behaviors probabilistic,uncooperative --runs 100 \
+    $EVAL --predictors student,cv --behaviors probabilistic --runs 100 \
         --out results/ablation_lane_centering --set planner.cost.lane_centering=nearest
 fi
 if [[ $step == all || $step == table2 || $step == table2_biased ]]; then
     seed_from results/table1 results/table2 student
     $EVAL --predictors student --spline-prior both --runs 100 --out results/table2
 fi
-if [[ $step == all || $step == table2 ]]; then
-    $EVAL --predictors student --spline-prior off --runs 100 --out results/table2_importance \
-        --set planner.sampling.weighting=importance
-    seed_from results/table1_sigma_literal results/table2_sigma_literal student
-    $EVAL --predictors student --spline-prior both --runs 100 --out results/table2_sigma_literal \
-        $LITERAL
+if [[ $step == all || $step == table2 || $step == table2_variants ]]; then
+    # The no-spline variants in probabilistic traffic only (machine time; results/README.md).
+    $EVAL --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
+        --out results/table2_importance --set planner.sampling.weighting=importance
+    $EVAL --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
+        --out results/table2_sigma_literal $LITERAL
 fi
