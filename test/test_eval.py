@@ -164,3 +164,19 @@ def test_resume_refuses_a_folder_of_another_configuration(tmp_path, capsys):
     with pytest.raises(SystemExit, match="another configuration"):
         evaluate.run(other)
     assert len(evaluate.read_rows(tmp_path / "episodes.csv")) == 2
+
+
+def test_plain_mppi_weights_are_accepted_with_the_spline_prior_off_only():
+    args = build_parser().parse_args(["eval", "--predictors", "cv", "--runs", "1",
+                                      "--spline-prior", "off", "--set",
+                                      "planner.sampling.weighting=importance"])
+    tasks = evaluate.build_tasks(args)
+    assert {t.planner["sampling"]["weighting"] for t in tasks} == {"importance"}
+    assert not any(t.spline_prior for t in tasks)
+    both = build_parser().parse_args(["eval", "--predictors", "cv", "--runs", "1",
+                                      "--spline-prior", "both", "--set",
+                                      "planner.sampling.weighting=importance"])
+    from iann_mppi_ros.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="weighting"):
+        evaluate.build_tasks(both)

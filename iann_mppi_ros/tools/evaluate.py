@@ -33,6 +33,7 @@ import yaml
 from iann_mppi_ros.core.config import (
     ConfigError,
     config_to_dict,
+    flatten,
     parse_assignments,
     unflatten,
 )
@@ -98,17 +99,21 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
         if name not in available_predictors():
             raise SystemExit(f"unknown predictor '{name}' "
                              f"(available: {', '.join(available_predictors())})")
-    planner = load_planner_config(args.planner_params or default_params("planner.yaml"),
-                                  parse_overrides(args.set))
+    flags = {"on": [True], "off": [False], "both": [True, False]}[args.spline_prior]
+    params = args.planner_params or default_params("planner.yaml")
+    overrides = parse_overrides(args.set)
+    # Each spline setting is validated as it runs (plain MPPI weights need the prior off).
+    configs = {flag: load_planner_config(params, unflatten({**flatten(overrides),
+                                                             "sampling.use_spline_prior": flag}))
+               for flag in flags}
     sim_params = str((args.sim_params or default_params("sim.yaml")).resolve())
     sim_overrides = tuple(sorted((key, tuple(value) if isinstance(value, list) else value)
                                  for key, value in parse_assignments(args.sim_set).items()))
     probe = EpisodeTask(0, "", "", True, {}, sim_params, sim_overrides)
     sim_config(probe)  # a bad override stops here, before any episode runs
-    flags = {"on": [True], "off": [False], "both": [True, False]}[args.spline_prior]
     tasks = []
     for flag in flags:
-        values = config_to_dict(planner)
+        values = config_to_dict(configs[flag])
         values["sampling"]["use_spline_prior"] = flag
         for behavior in behaviors:
             for predictor in predictors:
