@@ -175,8 +175,9 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
                 if planner.returncode is not None:
                     break
         total_answered += len(answered)
-        # Let the recorder take the last answers before it stops.
-        spin_until(lambda: recording.message_count >= 2 * total_answered, 2.0)
+        # Let the recorder take the last answers before it stops (a bound for a loaded machine:
+        # the diagnostics of the last step follow its command and took over 2 s under load).
+        spin_until(lambda: recording.message_count >= 2 * total_answered, 10.0)
     finally:
         if recording is not None:
             recording.stop()
