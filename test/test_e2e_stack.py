@@ -265,7 +265,8 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
     steps = len(statuses)
     fallback = 3  # ControlCommand.STATUS_FALLBACK_PREDICTOR
     count = statuses.count(fallback)
-    assert steps >= 30 and count > 0
+    # The episode goes on well past the kill (its length depends on the traffic's outcome).
+    assert steps > killed_at[0] + 5 and count > 0
     # Planned with the student until the kill (a step or two in flight may still have been
     # answered), then every step falls back: the liveness limit, 5 skipped steps, again.
     first = statuses.index(fallback)
