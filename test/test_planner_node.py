@@ -290,6 +290,10 @@ def test_lockstep_waits_for_a_slow_predictor_through_a_remap(ros_context) -> Non
         # The predictor joins mid-episode: let discovery match it to the state and road topics
         # first (under load it took longer than the first step), as a real late start would.
         peer.wait_for_subscribers(executor, count=2)
+        limit = time.monotonic() + 10.0  # and the latched road to reach it (a late joiner)
+        while predictor.road is None and time.monotonic() < limit:
+            time.sleep(0.01)
+        assert predictor.road is not None
         late = []
         for _ in range(3):
             start = time.monotonic()
