@@ -257,7 +257,8 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
 
     run = run_stack(tmp_path, ros_domain + DOMAIN_OFFSET + 2, record=False,
                     on_status=kill_at_step_10,
-                    overrides={"planner_node": {"predictor.lockstep_timeout_s": 1.0,
+                    # 3 s: a dead predictor, not a slow first answer on a cold, loaded machine.
+                    overrides={"planner_node": {"predictor.lockstep_timeout_s": 3.0,
                                                 "predictor.lockstep_retry_steps": 5},
                                "sim_node": {"min_subscribers": 2}})
     assert killed_at and run.codes["sim_node"] == 0 and run.codes["planner_node"] == 0
