@@ -18,19 +18,17 @@ seed_from() {  # seed_from SOURCE_DIR TARGET_DIR PREDICTOR
     mkdir -p "$2"
     [ -s "$2/episodes.csv" ] && return 0
     .venv/bin/python - "$1/episodes.csv" "$2/episodes.csv" "$3" <<'PY'
-import csv, sys
+import sys
+from pathlib import Path
+from iann_mppi_ros.tools.eval_results import CsvAppender, read_rows
 src, dst, predictor = sys.argv[1:]
-with open(src, newline="") as f:
-    reader = csv.DictReader(f)
-    rows = [r for r in reader if r["predictor"] == predictor and r["spline_prior"] == "on"]
-    fields = reader.fieldnames
-with open(dst, "w", newline="") as f:
-    writer = csv.DictWriter(f, fieldnames=fields)
-    writer.writeheader()
-    writer.writerows(rows)
+out = CsvAppender(Path(dst))
+for row in read_rows(Path(src)):
+    if row["predictor"] == predictor and row["spline_prior"] == "on":
+        out.write(row)
+out.close()
 PY
 }
-
 if [[ $step == all || $step == table1 ]]; then
     $EVAL --predictors student,cv,idm --runs 100 --out results/table1 --plots
 fi

@@ -130,9 +130,10 @@ def surrounding_accelerations(
 ) -> np.ndarray:
     """IDM accelerations ``[N]``: follow the lane leader and, where yielding, the ego too.
 
-    Without ``behavior`` a yield is uncapped (``b_max``) and nobody closes gaps, the bare law
-    the IDM predictor also uses; with it, the behavior's yield cap, emergency rule and gap
-    closing apply (``zones`` is then required: they say who is in which zone).
+    Without ``behavior`` a yield is uncapped (``b_max``) and nobody closes gaps: the bare IDM
+    law. With it (as the world always calls it), the behavior's yield cap and emergency rule
+    (``core.idm.yield_braking_floor``, which the IDM predictor applies too) and its gap closing
+    apply; ``zones`` is then required: they say who is in which zone.
     """
     speed = vehicle_states[:, V]
     gap, leader_speed = lane_leaders(vehicle_states, vehicle_lengths, vehicle_lanes, pace)

@@ -101,6 +101,12 @@ class ProbeResult:
         return self.far_cut_in_decel - self.far_keep_lane_decel
 
 
+def cut_in_steering(road: RoadGeometry) -> float:
+    """The probes' cut-in: the steering bound (0.1 rad) toward the target lane."""
+    return 0.1 * math.copysign(1.0, road.lane_centers_y[road.target_lane]
+                               - road.lane_centers_y[road.source_lane])
+
+
 def probe_scene(ego_ahead: float, speed: float = 2.5, horizon: int = 8, dt: float = 0.3,
                 road: RoadGeometry = DEFAULT_ROAD, history: int = 8,
                 ) -> tuple[PredictionContext, torch.Tensor]:
@@ -118,7 +124,7 @@ def probe_scene(ego_ahead: float, speed: float = 2.5, horizon: int = 8, dt: floa
         return rows
     ego_history = steady(ego_ahead, y_source)
     vehicle_history = steady(0.0, y_target)[None]
-    steer = 0.1 * math.copysign(1.0, y_target - y_source)
+    steer = cut_in_steering(road)
     controls = torch.zeros(2, horizon, 2)
     controls[1, :, 0] = steer
     futures = bicycle_rollout(ego_history[-1].expand(2, 4), controls, dt, BicycleParams())
@@ -161,8 +167,7 @@ def ego_speed_probe(predictor: Predictor, ego_ahead: float = 6.0,
     6 m ahead by default: at 3 m every model has the vehicle stop for either candidate."""
     context, futures = probe_scene(ego_ahead)
     controls = torch.zeros(2, futures.shape[1], 2)
-    controls[:, :, 0] = 0.1 * math.copysign(1.0, context.road.lane_centers_y[
-        context.road.target_lane] - context.road.lane_centers_y[context.road.source_lane])
+    controls[:, :, 0] = cut_in_steering(context.road)
     controls[0, :, 1], controls[1, :, 1] = accel, -accel
     candidates = bicycle_rollout(context.ego_history[-1].expand(2, 4), controls, context.dt,
                                  BicycleParams())

@@ -113,8 +113,7 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
     sim_config(probe)  # a bad override stops here, before any episode runs
     tasks = []
     for flag in flags:
-        values = config_to_dict(configs[flag])
-        values["sampling"]["use_spline_prior"] = flag
+        values = config_to_dict(configs[flag])  # its use_spline_prior is the flag already
         for behavior in behaviors:
             for predictor in predictors:
                 for i in range(args.runs):
