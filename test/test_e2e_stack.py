@@ -109,7 +109,7 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
         wait_for_warm_predictor(monitor.predictor, config, 60.0)
         sim_overrides = dict(overrides.get("sim_node", {}))
         if not record:
-            sim_overrides["min_subscribers"] = 2
+            sim_overrides["min_subscribers"] = 3  # planner, predictor, the monitor
         sim = stack.start("sim_node", "sim_node", sim_overrides, params_file=PARAMS)
         while sim.returncode is None:
             monitor.spin(0.1)
@@ -214,12 +214,14 @@ def test_first_answers_late_give_the_same_episode(tmp_path: Path, ros_domain, he
     run = run_stack(tmp_path, ros_domain + DOMAIN_OFFSET + 1, record=False, between=proxy,
                     remaps={"planner_node": {"predict_batch": "predict_delayed"},
                             "predictor_node": {"predict_batch": "predict_real"}},
-                    overrides={"sim_node": {"min_subscribers": 2}})
+                    overrides={"sim_node": {"min_subscribers": 3}})
     assert set(run.codes.values()) == {0}, {n.name: n.log_tail() for n in run.stack.processes}
     # The warm-up probe took the first delay; the episode's steps the rest, and more.
     assert proxies[0].answered >= len(headless) + 1
     assert "service=/predict_real" in run.log("predictor_node")
     assert "predictor=service:/predict_delayed" in run.log("planner_node")
+    # Every step's command reached the monitor (none lost before it was matched), all planned.
+    assert [int(m.step) for m in run.applied] == list(range(len(headless)))
     assert [int(m.status) for m in run.applied] == [0] * len(headless)
     assert commands(run.applied) == headless
     final = run.statuses[-1]
@@ -260,10 +262,11 @@ def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
                     # 3 s: a dead predictor, not a slow first answer on a cold, loaded machine.
                     overrides={"planner_node": {"predictor.lockstep_timeout_s": 3.0,
                                                 "predictor.lockstep_retry_steps": 5},
-                               "sim_node": {"min_subscribers": 2}})
+                               "sim_node": {"min_subscribers": 3}})
     assert killed_at and run.codes["sim_node"] == 0 and run.codes["planner_node"] == 0
     statuses = [int(m.status) for m in run.applied]
     steps = len(statuses)
+    assert [int(m.step) for m in run.applied] == list(range(steps))  # none lost, none late
     fallback = 3  # ControlCommand.STATUS_FALLBACK_PREDICTOR
     count = statuses.count(fallback)
     # The episode goes on well past the kill (its length depends on the traffic's outcome).

@@ -127,7 +127,7 @@ class Monitor:
 
     def __init__(self, context: Any, service_name: str = "predict_batch") -> None:
         import rclpy
-        from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics
+        from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics, TrafficState
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -140,6 +140,12 @@ class Monitor:
         self.node.create_subscription(EpisodeStatus, "episode_status", self.statuses.append, qos)
         self.node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
                                       self.diagnostics.append, qos)
+        # A traffic_state subscriber of its own: sim_node counts it among ``min_subscribers``,
+        # so step 0 waits until this process is discovered too. Without it the episode could
+        # start before the monitor's other subscriptions are matched and the first statuses
+        # and commands would be lost (seen on CI: 3-7 leading commands missing).
+        self.states_seen = 0
+        self.node.create_subscription(TrafficState, "traffic_state", self._count_state, qos)
         # The warm-up probes wait (a liveness limit of 30 s), as a lockstep planner does.
         self.predictor = ServicePredictor(self.node.resolve_service_name(service_name),
                                           context=context, node_name="demo_monitor_probe",
@@ -152,8 +158,13 @@ class Monitor:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
+    def _count_state(self, _msg: Any) -> None:
+        self.states_seen += 1
+
     def ready(self, state_subscribers: int) -> bool:
-        return (self.node.count_subscribers("/traffic_state") >= state_subscribers
+        """``state_subscribers`` traffic_state subscribers besides this monitor, a
+        control_command publisher and the predictor's service."""
+        return (self.node.count_subscribers("/traffic_state") >= state_subscribers + 1
                 and self.node.count_publishers("/control_command") > 0
                 and self.predictor.service_is_ready())
 
@@ -276,8 +287,9 @@ def run_stack(args: argparse.Namespace) -> int:
                     params_file=shipped_params("predictor_node"))
         stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
         # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node
-        # starts; sim_node itself waits for all three before step 0.
-        subscribers = 3 if record else 2
+        # starts; sim_node itself waits for all of them (planner, predictor, this monitor and
+        # the recorder) before step 0.
+        subscribers = 4 if record else 3
         deadline = time.monotonic() + 120.0
         while not monitor.ready(2):
             monitor.spin(0.1)

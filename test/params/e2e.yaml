@@ -5,7 +5,7 @@ sim_node:
     num_episodes: 1
     seed: 0
     behavior: probabilistic
-    min_subscribers: 3          # planner, predictor, bag recorder
+    min_subscribers: 4          # planner, predictor, bag recorder, the test's monitor
     wait_for_peers_s: 30.0
     lockstep_timeout_s: 60.0    # a dead planner only; a slow one is waited for
     scenario:
