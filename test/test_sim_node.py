@@ -175,8 +175,10 @@ def test_missing_answer_triggers_fallback_after_timeout(ros_context) -> None:
     assert log.commands[2].tolist() == [0.0, -0.5]
     assert log.commands[1].tolist() == [0.02, 0.3]
     times = dict((s, t) for t, s in planner.states)
+    # Measured where the states arrive, not where the simulator's deadline runs: state 2's
+    # delivery may lag state 3's by some ms on a loaded machine (seen: 0.295 s), hence 50 ms.
     waited = times[3] - times[2]
-    assert timeout <= waited < timeout + 0.5
+    assert timeout - 0.05 <= waited < timeout + 0.5
     fallback = [c for c in planner.applied if c.step == 2]
     assert len(fallback) == 1 and fallback[0].status == ControlCommand.STATUS_FALLBACK_TIMEOUT
     assert fallback[0].acceleration == -0.5 and fallback[0].steering_angle == 0.0
