@@ -312,11 +312,12 @@ class TrafficWorld:
         return Observation(
             time=log.times[-1],
             step=self._step,
+            dt=self.config.episode.dt,
             ego_history=ego_hist,
-            ego_size=log.ego_size,
             vehicle_ids=log.vehicle_ids.copy(),
             vehicle_history=np.moveaxis(veh_hist, 0, -2),  # [T, N, 4] -> [N, T, 4]
             vehicle_size=self._sizes.copy(),
             road=self._road,
             reference_speed=self._v_ref,
+            ego_size=log.ego_size,
         )

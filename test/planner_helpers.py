@@ -23,13 +23,12 @@ def observation(ego, vehicles=(), ego_history=None, step=0, reference_speed=2.5)
     vehicles = [np.asarray(v, dtype=np.float64) for v in vehicles]
     n = len(vehicles)
     return Observation(
-        time=0.3 * step, step=step,
+        time=0.3 * step, step=step, dt=0.3,
         ego_history=padded_history(np.asarray(ego, float)) if ego_history is None
         else ego_history,
-        ego_size=(4.5, 2.0),
         vehicle_ids=np.arange(n),
         vehicle_history=np.stack([padded_history(v) for v in vehicles]) if n
         else np.zeros((0, 8, 4)),
         vehicle_size=np.tile([4.5, 2.0], (n, 1)),
-        road=ROAD, reference_speed=reference_speed,
+        road=ROAD, reference_speed=reference_speed, ego_size=(4.5, 2.0),
     )

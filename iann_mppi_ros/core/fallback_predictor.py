@@ -34,6 +34,16 @@ class FallbackPredictor:
         return getattr(self.primary, "prediction_horizon", None)
 
     @property
+    def history_steps(self) -> int | None:
+        """The primary's history length, if it was trained on one (the planner checks it)."""
+        return getattr(self.primary, "history_steps", None)
+
+    @property
+    def sample_period_s(self) -> float | None:
+        """The primary's history period, if it was trained on one (the planner checks it)."""
+        return getattr(self.primary, "sample_period_s", None)
+
+    @property
     def name(self) -> str:
         if self._last_ok:
             return self.primary.name

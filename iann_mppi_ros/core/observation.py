@@ -7,7 +7,7 @@ The simulator produces it headlessly; the nodes assemble it from ``TrafficState`
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,22 +52,31 @@ class RoadGeometry:
 
 @dataclass
 class Observation:
-    """One planning-step input.
+    """One planning-step input, in the road frame (``docs/integration.md``).
 
-    Histories are ``[T_hist, 4]`` rows of ``[x, y, psi, v]``, oldest first, the last row the
-    current state. At the start of an episode the simulator pads them by extrapolating the
-    first state backwards at its own speed and heading, so ``T_hist`` is always full.
+    Histories are ``[T_hist, 4]`` rows of ``[x, y, psi, v]`` (m, m, rad from +x, m/s), oldest
+    first, the last row the current state, one row every ``dt`` seconds. A predictor trained on
+    histories (the neural ones) is refused another ``dt`` or ``T_hist``. At the start of an
+    episode pad them with :func:`padded_history` (the simulator and the nodes do), so ``T_hist``
+    is always full.
+
+    ``time`` [s] is the time of the last row: within an episode it never goes back, and the
+    planner takes a step back (or a jump of the ego) as the start of a new episode.
+    ``reference_speed`` [m/s] and ``ego_size`` (length, width) [m] are optional: ``None``
+    means the planner's configuration (``planner.reference_speed``, ``planner.ego_length`` and
+    ``planner.ego_width``) applies.
     """
 
     time: float
     step: int
+    dt: float  # [s] sampling period of the history rows
     ego_history: np.ndarray  # [T_hist, 4]
-    ego_size: tuple[float, float]  # (length, width) [m]
     vehicle_ids: np.ndarray  # [N] int
     vehicle_history: np.ndarray  # [N, T_hist, 4]
     vehicle_size: np.ndarray  # [N, 2] (length, width) [m]
     road: RoadGeometry
-    reference_speed: float = field(default=2.5)
+    reference_speed: float | None = None  # [m/s]; None: planner.reference_speed
+    ego_size: tuple[float, float] | None = None  # (length, width) [m]; None: the config's
 
     @property
     def ego_state(self) -> np.ndarray:

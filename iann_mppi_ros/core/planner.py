@@ -1,7 +1,8 @@
 """IANN-MPPI planner (paper Algorithm 1 "Interaction-aware MPPI"), usable without ROS.
 
-    planner = IannMppiPlanner(load_planner_config("params/planner.yaml"))
-    result = planner.plan(observation)      # -> PlanResult
+    planner = IannMppiPlanner(config, predictor)   # or iann_mppi_ros.planning.planner_from_params
+    planner.reset(seed)                            # at the start of each episode
+    result = planner.plan(observation)             # -> PlanResult
     apply(result.steering, result.acceleration)
 
 Each call: (1) samples M control sequences around each spline prior and the rest around the
@@ -12,7 +13,9 @@ and takes the Biased-MPPI weighted mean. Deterministic for a given seed and inpu
 
 from __future__ import annotations
 
+import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -20,7 +23,8 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.biased_mppi import BiasedMppi, MppiUpdate, SamplingMode
-from iann_mppi_ros.core.bicycle_model import X, Y, bicycle_rollout
+from iann_mppi_ros.core.bicycle_model import V, X, Y, bicycle_rollout
+from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner_config import PlannerConfig
@@ -28,10 +32,19 @@ from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionCo
 from iann_mppi_ros.core.spline_prior import SplinePrior
 
 MODE_NAMES = ("left_spline", "right_spline", "nominal")
+# A new episode is assumed when the ego is farther from its previous position than it could
+# have driven since (at the faster of its two speeds, over at least one history period) plus
+# this much: the simulator's ego moves at most 0.07 m more than that in a 0.3 s step.
+EPISODE_JUMP_M = 2.0
 
 
 class InvalidObservation(ValueError):
-    """The observation has non-finite values or inconsistent shapes."""
+    """The observation has non-finite values, inconsistent shapes, or a history its predictor
+    was not trained on."""
+
+
+class NewEpisodeWarning(UserWarning):
+    """The planner saw a new episode it was not told about (no ``reset``) and reset itself."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -79,6 +92,9 @@ class PlanResult:
     sample_trajectories: np.ndarray | None = None  # [K', H, 4] when requested
     sample_costs: np.ndarray | None = None  # [K']
     extras: dict = field(default_factory=dict)
+    # Why this step started a new episode the caller had not announced with reset(); None
+    # otherwise (see IannMppiPlanner.plan).
+    new_episode: str | None = None
     evaluate: Callable[[], PlanEvaluation] | None = field(default=None, repr=False)
     _evaluation: PlanEvaluation | None = field(default=None, repr=False)
 
@@ -113,7 +129,12 @@ class PlanResult:
 
 
 class IannMppiPlanner:
-    """Interaction-aware MPPI with spline prior and Biased-MPPI weights."""
+    """Interaction-aware MPPI with spline prior and Biased-MPPI weights.
+
+    ``predictor`` defaults to constant velocity; the planner a params file names, predictor
+    included, comes from :func:`iann_mppi_ros.planning.planner_from_params`. Inputs and their
+    conventions: :class:`~iann_mppi_ros.core.observation.Observation`, ``docs/integration.md``.
+    """
 
     def __init__(self, config: PlannerConfig, predictor: Predictor | None = None) -> None:
         self.config = config
@@ -121,10 +142,17 @@ class IannMppiPlanner:
         self.dtype = torch.float32
         self.predictor: Predictor = predictor or ConstantVelocityPredictor()
         fixed = getattr(self.predictor, "prediction_horizon", None)
+        # ConfigError (a ValueError) names the planner key that does not fit the predictor.
         if fixed is not None and fixed != config.prediction_horizon:
-            raise ValueError(
-                f"predictor '{self.predictor.name}' predicts {fixed} steps but "
-                f"prediction_horizon is {config.prediction_horizon}")
+            raise ConfigError("prediction_horizon",
+                              f"predictor '{self.predictor.name}' predicts {fixed} steps but "
+                              f"prediction_horizon is {config.prediction_horizon}")
+        period = getattr(self.predictor, "sample_period_s", None)
+        if period is not None and not math.isclose(period, config.dt, rel_tol=1e-6):
+            # Its futures come at the planner's dt, and it learnt motion per row at its own.
+            raise ConfigError("dt", f"predictor '{self.predictor.name}' was trained at "
+                                    f"{period} s per step but dt is {config.dt} s")
+        self.episodes_detected = 0  # new episodes plan() found without a reset()
         self.objective = MergeObjective(config.cost)
         self.spline_prior = SplinePrior(config)
         self.lower = torch.tensor([config.steering_min, config.accel_min], device=self.device,
@@ -141,9 +169,46 @@ class IannMppiPlanner:
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the warm start and reseed (start of an episode)."""
+        """Start an episode: forget the warm start (the previous solution, shifted, is the
+        nominal distribution's mean at every step) and reseed the sampling with ``seed``
+        (default ``planner.seed``).
+
+        Call it before each episode's first ``plan``: an episode then depends only on its seed
+        and its observations, whatever the planner planned before. A new episode that was not
+        announced this way is detected by ``plan`` (time going back, the ego jumping) and reset
+        with the default seed, with a :class:`NewEpisodeWarning`.
+        """
         self.generator.manual_seed(self.config.seed if seed is None else seed)
         self.mean = torch.zeros(self.config.horizon, 2, device=self.device, dtype=self.dtype)
+        self._previous: tuple[float, np.ndarray] | None = None  # (time, ego state) last planned
+
+    def reference_speed(self, obs: Observation) -> float:
+        """The ego's reference speed v_ref [m/s] for ``obs``: its own, else the config's."""
+        if obs.reference_speed is None:
+            return self.config.reference_speed
+        return float(obs.reference_speed)
+
+    def ego_size(self, obs: Observation) -> tuple[float, float]:
+        """The ego's (length, width) [m] for ``obs``: its own, else the config's."""
+        if obs.ego_size is None:
+            return (self.config.ego_length, self.config.ego_width)
+        return (float(obs.ego_size[0]), float(obs.ego_size[1]))
+
+    def _new_episode(self, obs: Observation) -> str | None:
+        """Why ``obs`` cannot continue the episode planned so far (None if it can)."""
+        if self._previous is None:
+            return None
+        then, ego = self._previous
+        now = obs.ego_state
+        if obs.time < then:
+            return f"time went back from {then:.3f} s to {float(obs.time):.3f} s"
+        elapsed = max(float(obs.time) - then, float(obs.dt))
+        reach = max(float(ego[V]), float(now[V])) * elapsed + EPISODE_JUMP_M
+        moved = math.hypot(float(now[X] - ego[X]), float(now[Y] - ego[Y]))
+        if moved > reach:
+            return (f"the ego moved {moved:.1f} m in {elapsed:.2f} s, farther than it can "
+                    f"drive ({reach:.1f} m)")
+        return None
 
     # -- inputs -------------------------------------------------------------------------------
     def select_vehicles(self, obs: Observation) -> np.ndarray:
@@ -165,16 +230,37 @@ class IannMppiPlanner:
         n = len(obs.vehicle_ids)
         if obs.ego_history.ndim != 2 or obs.ego_history.shape[1] != 4:
             raise InvalidObservation(f"ego_history must be [T, 4], got {obs.ego_history.shape}")
-        if obs.vehicle_history.shape[0] != n or (n and obs.vehicle_history.shape[2] != 4):
-            raise InvalidObservation(
-                f"vehicle_history must be [N={n}, T, 4], got {obs.vehicle_history.shape}")
+        length = obs.ego_history.shape[0]
+        if obs.vehicle_history.shape[0] != n or (
+                n and obs.vehicle_history.shape[1:] != (length, 4)):
+            raise InvalidObservation(f"vehicle_history must be [N={n}, T={length}, 4] like "
+                                     f"ego_history, got {obs.vehicle_history.shape}")
         if obs.vehicle_size.shape != (n, 2):
             raise InvalidObservation(f"vehicle_size must be [{n}, 2], got {obs.vehicle_size.shape}")
         for name in ("ego_history", "vehicle_history", "vehicle_size"):
             if not np.isfinite(getattr(obs, name)).all():
                 raise InvalidObservation(f"{name} contains NaN or inf")
-        if not np.isfinite(obs.reference_speed):
-            raise InvalidObservation("reference_speed is not finite")
+        if not (math.isfinite(obs.time) and math.isfinite(obs.dt) and obs.dt > 0.0):
+            raise InvalidObservation(f"time must be finite and dt > 0, got time={obs.time}, "
+                                     f"dt={obs.dt}")
+        name = self.predictor.name
+        period = getattr(self.predictor, "sample_period_s", None)
+        if period is not None and not math.isclose(obs.dt, period, rel_tol=1e-6):
+            raise InvalidObservation(
+                f"history sampled every dt = {obs.dt} s, but predictor '{name}' was trained on "
+                f"histories sampled every {period} s: resample the history")
+        steps = getattr(self.predictor, "history_steps", None)
+        if steps is not None and length != steps:
+            raise InvalidObservation(
+                f"history of {length} rows, but predictor '{name}' was trained on {steps} "
+                f"(pad a short one with padded_history)")
+        speed = obs.reference_speed
+        if speed is not None and not (math.isfinite(speed) and speed >= 0.0):
+            raise InvalidObservation(f"reference_speed must be finite and >= 0, got {speed}")
+        size = obs.ego_size
+        if size is not None and not (len(size) == 2 and all(
+                math.isfinite(v) and v > 0.0 for v in size)):
+            raise InvalidObservation(f"ego_size must be (length, width) > 0, got {size}")
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype, device=self.device)
@@ -205,17 +291,33 @@ class IannMppiPlanner:
 
     # -- the planning step --------------------------------------------------------------------
     def plan(self, obs: Observation, keep_samples: int = 0) -> PlanResult:
-        """One IANN-MPPI step. ``keep_samples`` > 0 returns that many sampled trajectories."""
+        """One IANN-MPPI step. ``keep_samples`` > 0 returns that many sampled trajectories.
+
+        Raises :class:`InvalidObservation` (nothing planned, state unchanged) for an input it
+        cannot use. An observation that cannot follow the previous one (its time is earlier,
+        or the ego is farther away than it could have driven) starts a new episode: the
+        planner resets itself with the default seed, warns (:class:`NewEpisodeWarning`), counts
+        it in ``episodes_detected`` and says why in ``PlanResult.new_episode``.
+        """
         self._validate(obs)
+        new_episode = self._new_episode(obs)
+        if new_episode is not None:
+            warnings.warn(f"step {obs.step}: new episode without reset(): {new_episode}; "
+                          "the planner resets itself (planner.seed)", NewEpisodeWarning,
+                          stacklevel=2)
+            self.reset()
+            self.episodes_detected += 1
+        self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
         cfg = self.config
         start = time.perf_counter()
-        reference_speed = float(obs.reference_speed)
+        reference_speed = self.reference_speed(obs)
+        ego_size = self.ego_size(obs)
         selected = self.select_vehicles(obs)
         context = PredictionContext(
             ego_history=self._tensor(obs.ego_history),
             vehicle_history=self._tensor(obs.vehicle_history[selected]),
             vehicle_size=self._tensor(obs.vehicle_size[selected]),
-            ego_size=(cfg.ego_length, cfg.ego_width),
+            ego_size=ego_size,
             road=obs.road,
             dt=cfg.dt,
             vehicle_ids=tuple(int(i) for i in np.asarray(obs.vehicle_ids)[selected]),
@@ -230,7 +332,7 @@ class IannMppiPlanner:
             lane_centers_y=tuple(float(c) for c in road.lane_centers_y),
             boundary_low_y=road.boundary_low_y,
             boundary_high_y=road.boundary_high_y,
-            ego_size=(cfg.ego_length, cfg.ego_width),
+            ego_size=ego_size,
             vehicle_size=context.vehicle_size,
         )
 
@@ -283,6 +385,7 @@ class IannMppiPlanner:
             solve_time_ms=1e3 * solve_time,
             prediction_time_ms=1e3 * prediction_time,
             predictor_name=self.predictor.name,
+            new_episode=new_episode,
             evaluate=evaluate,
         )
         if keep_samples > 0:

@@ -45,7 +45,11 @@ class Predictor(Protocol):
     """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``.
 
     A model that can only predict one horizon exposes it as ``prediction_horizon`` (an int);
-    the planner then refuses a configuration with another ``H_pred`` at construction.
+    the planner then refuses a configuration with another ``H_pred`` at construction. A model
+    trained on histories of one shape exposes ``history_steps`` (``T_hist``, an int) and
+    ``sample_period_s`` (their ``dt`` [s], which is also the step of its futures): the planner
+    refuses a configuration with another ``dt`` at construction and an observation with
+    another ``dt`` or ``T_hist`` at each step. Models without them accept any history.
     """
 
     name: str

@@ -66,7 +66,7 @@ from iann_mppi_ros.core.planner_config import (
     PlannerConfig,
 )
 from iann_mppi_ros.core.predictor import Predictor
-from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
@@ -154,39 +154,14 @@ class NodeSettings:
               f"must be >= 0, got {self.torch_threads}")
 
 
-@dataclass(frozen=True)
-class PredictorSettings:
-    """``predictor.*``: where the interactive predictions come from."""
-
-    mode: Literal["inprocess", "service"] = "inprocess"
-    model: str = "student"  # inprocess: a name from the predictor registry
-    service_name: str = "predict_batch"
-    service_timeout_s: float = 0.1  # realtime: a later answer is a failure (fallback: cv)
-    retry_period_s: float = 1.0  # realtime: after a timeout, no call for this long
-    lockstep_timeout_s: float = 10.0  # lockstep: liveness limit; longer = the predictor is dead
-    lockstep_retry_steps: int = 10  # lockstep: after that, this many steps without a call
-
-    def __post_init__(self) -> None:
-        known = available_predictors()
-        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
-        check(bool(self.service_name), "service_name", "must not be empty")
-        check(self.service_timeout_s > 0.0, "service_timeout_s",
-              f"must be > 0, got {self.service_timeout_s}")
-        check(self.retry_period_s >= 0.0, "retry_period_s",
-              f"must be >= 0, got {self.retry_period_s}")
-        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
-              f"must be > 0, got {self.lockstep_timeout_s}")
-        check(self.lockstep_retry_steps >= 0, "lockstep_retry_steps",
-              f"must be >= 0, got {self.lockstep_retry_steps}")
-
-    def policy(self, mode: str) -> ServicePolicy:
-        """The service call policy of planner mode ``mode`` (lockstep waits, realtime has a
-        deadline)."""
-        if mode == "lockstep":
-            return ServicePolicy("wait", self.lockstep_timeout_s,
-                                 retry_steps=self.lockstep_retry_steps)
-        return ServicePolicy("deadline", self.service_timeout_s,
-                             retry_period_s=self.retry_period_s)
+def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
+    """The PredictBatch call policy of planner mode ``mode``: lockstep waits for the answer,
+    realtime has a deadline."""
+    if mode == "lockstep":
+        return ServicePolicy("wait", settings.lockstep_timeout_s,
+                             retry_steps=settings.lockstep_retry_steps)
+    return ServicePolicy("deadline", settings.service_timeout_s,
+                         retry_period_s=settings.retry_period_s)
 
 
 @dataclass(frozen=True)
@@ -220,8 +195,13 @@ class PlannerNode(Node):
                 self.planner = IannMppiPlanner(planner_cfg, self.predictor)
             except RuntimeError as err:  # e.g. device 'cuda' without a GPU
                 raise ConfigError("planner.device", str(err)) from None
-            except ValueError as err:  # e.g. a predictor that cannot serve this horizon
-                raise ConfigError("planner.prediction_horizon", str(err)) from None
+            except ConfigError as err:  # a predictor that cannot serve this horizon or dt
+                raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
+            steps = self.predictor.history_steps
+            # Checked here too, not only per step: else every step would be a fallback.
+            check(steps is None or steps == cfg.node.history_steps, "node.history_steps",
+                  f"predictor '{primary.name}' was trained on {steps}-row histories, got "
+                  f"{cfg.node.history_steps}")
         except ConfigError:
             self.destroy_node()
             raise
@@ -274,10 +254,10 @@ class PlannerNode(Node):
             self._service = ServicePredictor(
                 self.resolve_service_name(settings.service_name), context=self.context,
                 namespace=self.get_namespace(), node_name=f"{self.get_name()}_predict_client",
-                policy=settings.policy(self.config.node.mode))
+                policy=service_policy(settings, self.config.node.mode))
             return self._service
         try:
-            return make_predictor(settings.model)
+            return make_configured_predictor(settings)
         except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'predictor.model': {message}")
@@ -380,8 +360,8 @@ class PlannerNode(Node):
     # -- planning and outputs -------------------------------------------------------------------
     def _plan_and_publish(self, step: int, stamp: Time) -> None:
         assert self.road is not None
-        reference_speed = self.reference_speed or self.planner.config.reference_speed
-        obs = self.history.observation(self.road, reference_speed)
+        # 0 in the road message: not known; the planner then uses planner.reference_speed.
+        obs = self.history.observation(self.road, self.reference_speed or None)
         node = self.config.node
         markers = node.publish_markers and self.marker_pub.get_subscription_count() > 0
         try:
@@ -393,6 +373,9 @@ class PlannerNode(Node):
             self.get_logger().error(f"step {step}: planning failed: {err!r}")
             self._publish_fallback(step, INVALID, f"planning failed: {err}")
             return
+        if result.new_episode is not None:  # a jump the message history took for a step
+            self.get_logger().warning(f"step {step}: the planner reset itself: "
+                                      f"{result.new_episode}")
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
         sent = self._publish_command(conv.control_command(

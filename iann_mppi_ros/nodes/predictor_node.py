@@ -179,8 +179,10 @@ def warm_up_observation(ids: np.ndarray, history_steps: int, dt: float,
     n = len(ids)
     xs = 8.0 * (np.arange(n) - n // 2)
     vehicles = np.stack([history(x, 4.0) for x in xs]) if n else np.zeros((0, history_steps, 4))
-    return Observation(0.0, 0, history(0.0, 0.0), ego_size, np.asarray(ids, dtype=np.int64),
-                       vehicles, np.tile([[4.5, 2.0]], (n, 1)), road)
+    return Observation(time=0.0, step=0, dt=dt, ego_history=history(0.0, 0.0),
+                       vehicle_ids=np.asarray(ids, dtype=np.int64), vehicle_history=vehicles,
+                       vehicle_size=np.tile([[4.5, 2.0]], (n, 1)), road=road,
+                       ego_size=ego_size)
 
 
 class PredictorNode(Node):
@@ -337,7 +339,8 @@ class PredictorNode(Node):
     def _store(self, step: int, stamp: tuple[int, int]) -> None:
         """Keep the latest observation under its step."""
         assert self.road is not None
-        self._observations[step] = self.history.observation(self.road, self.reference_speed)
+        self._observations[step] = self.history.observation(self.road,
+                                                            self.reference_speed or None)
         self._waited_out.clear()  # a state came: the next steps may be waited for again
         self._observations.move_to_end(step)
         self._steps_by_stamp[stamp] = step

@@ -20,16 +20,16 @@ from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
 
 def _teacher(weights: str | Path | None = None) -> Predictor:
     from iann_mppi_ros.predictors.sgan import TeacherPredictor
-    from iann_mppi_ros.predictors.weights import load_teacher
+    from iann_mppi_ros.predictors.weights import load_teacher, trained_inputs
 
-    return TeacherPredictor(load_teacher(weights))
+    return TeacherPredictor(load_teacher(weights), *trained_inputs(weights, "teacher"))
 
 
 def _student(weights: str | Path | None = None) -> Predictor:
     from iann_mppi_ros.predictors.student import StudentPredictor
-    from iann_mppi_ros.predictors.weights import load_student
+    from iann_mppi_ros.predictors.weights import load_student, trained_inputs
 
-    return StudentPredictor(load_student(weights))
+    return StudentPredictor(load_student(weights), *trained_inputs(weights, "student"))
 
 
 _FACTORIES: dict[str, Callable[..., Predictor]] = {

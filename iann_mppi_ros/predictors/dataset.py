@@ -27,6 +27,7 @@ import torch
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.observation import RoadGeometry, padded_history
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
+from iann_mppi_ros.predictors.features import HISTORY_STEPS
 
 BEHAVIOR_IDS = {"probabilistic": 0, "uncooperative": 1, "cooperative": 2, "unknown": 3}
 
@@ -169,8 +170,9 @@ def interaction_flags(ego: np.ndarray, vehicles: np.ndarray, lengths: np.ndarray
 
 
 def build_windows(
-    episodes: list[EpisodeTracks], history: int = 8, horizon: int = 8, max_vehicles: int = 5,
-    vehicle_range: float = 40.0, stride: int = 1, zones: YieldZoneGeometry | None = None,
+    episodes: list[EpisodeTracks], history: int = HISTORY_STEPS, horizon: int = 8,
+    max_vehicles: int = 5, vehicle_range: float = 40.0, stride: int = 1,
+    zones: YieldZoneGeometry | None = None,
 ) -> WindowSet:
     """Every ``stride``-th step with ``horizon`` future steps and at least one vehicle."""
     zones = zones or YieldZoneGeometry()

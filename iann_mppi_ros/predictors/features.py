@@ -18,6 +18,10 @@ STEP_SCALE = 1.0  # [m] displacement per dt (0.75 m at 2.5 m/s, dt = 0.3 s)
 SPEED_SCALE = 3.0  # [m/s]
 HEADING_SCALE = 0.1  # [rad] headings stay within the steering-limited +-0.2 rad
 MOTION_FEATURES = 5  # dx, dy, psi, v, lateral offset
+# The training windows' history by default: 8 rows 0.3 s apart (the simulator's history_steps
+# and dt). Motion enters as displacement per row, so a network is only valid at its own dt.
+HISTORY_STEPS = 8
+SAMPLE_PERIOD_S = 0.3
 
 
 def motion_features(states: torch.Tensor, lane_y: torch.Tensor,

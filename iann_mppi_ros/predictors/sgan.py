@@ -31,7 +31,13 @@ from torch import nn
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.predictor import PredictionContext
-from iann_mppi_ros.predictors.features import MOTION_FEATURES, motion_features, relative_kinematics
+from iann_mppi_ros.predictors.features import (
+    HISTORY_STEPS,
+    MOTION_FEATURES,
+    SAMPLE_PERIOD_S,
+    motion_features,
+    relative_kinematics,
+)
 
 ACCEL_SCALE = 2.0  # [m/s^2] per unit of network output
 YAW_RATE_SCALE = 0.1  # [rad/s]
@@ -240,8 +246,12 @@ class TeacherPredictor:
     name = "teacher"
     interactive = True
 
-    def __init__(self, generator: SganGenerator) -> None:
+    def __init__(self, generator: SganGenerator, history_steps: int = HISTORY_STEPS,
+                 sample_period_s: float = SAMPLE_PERIOD_S) -> None:
         self._generator = ModuleOnDevice(generator)
+        # The history shape it was trained on (the manifest's ``inputs``): the planner checks.
+        self.history_steps = history_steps
+        self.sample_period_s = sample_period_s
 
     @property
     def generator(self) -> SganGenerator:

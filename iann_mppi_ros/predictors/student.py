@@ -30,7 +30,9 @@ from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.predictor import PredictionContext, constant_velocity
 from iann_mppi_ros.predictors.features import (
     HEADING_SCALE,
+    HISTORY_STEPS,
     POSITION_SCALE,
+    SAMPLE_PERIOD_S,
     SPEED_SCALE,
     relative_kinematics,
 )
@@ -160,8 +162,12 @@ class StudentPredictor:
     name = "student"
     interactive = True
 
-    def __init__(self, net: StudentNet) -> None:
+    def __init__(self, net: StudentNet, history_steps: int = HISTORY_STEPS,
+                 sample_period_s: float = SAMPLE_PERIOD_S) -> None:
         self._net = ModuleOnDevice(net)
+        # The history shape it was trained on (the manifest's ``inputs``): the planner checks.
+        self.history_steps = history_steps
+        self.sample_period_s = sample_period_s
         self._cached: tuple[PredictionContext, torch.device, StudentEncoding,
                             torch.Tensor] | None = None
 

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from iann_mppi_ros.predictors.features import HISTORY_STEPS, SAMPLE_PERIOD_S
 from iann_mppi_ros.predictors.sgan import SganConfig, SganGenerator
 from iann_mppi_ros.predictors.student import StudentConfig, StudentNet
 
@@ -101,6 +102,19 @@ def load_state(directory: Path | str | None, name: str) -> tuple[dict[str, torch
     except (RuntimeError, EOFError, OSError) as err:
         raise WeightsError(f"cannot load {file}: {str(err).splitlines()[0]}") from None
     return state, entry
+
+
+# Every run before the manifest recorded its ``inputs`` (the shipped weights included) was
+# trained on the default windows (model card).
+LEGACY_INPUTS = {"history_steps": HISTORY_STEPS, "sample_period_s": SAMPLE_PERIOD_S}
+
+
+def trained_inputs(directory: Path | str | None, name: str) -> tuple[int, float]:
+    """``(history_steps, sample_period_s)`` model ``name`` was trained on."""
+    directory = Path(directory) if directory is not None else SHIPPED_WEIGHTS
+    entry = read_manifest(directory).get("models", {}).get(name, {})
+    inputs = {**LEGACY_INPUTS, **entry.get("inputs", {})}
+    return int(inputs["history_steps"]), float(inputs["sample_period_s"])
 
 
 def _build(module: nn.Module, state: dict[str, torch.Tensor], file: str) -> nn.Module:

@@ -275,8 +275,9 @@ class TrafficHistory:
         for vid in [vid for vid, history in self._vehicles.items() if not history]:
             del self._vehicles[vid]
 
-    def observation(self, road: RoadGeometry, reference_speed: float) -> Observation:
-        """The observation at the latest step (ValueError before the first message)."""
+    def observation(self, road: RoadGeometry, reference_speed: float | None) -> Observation:
+        """The observation at the latest step (ValueError before the first message);
+        ``reference_speed`` None: not known (the planner's configured one applies)."""
         if self.last_step is None:
             raise ValueError("no TrafficState received yet")
         length = self.history_steps
@@ -288,13 +289,14 @@ class TrafficHistory:
         return Observation(
             time=self.stamp_s,
             step=self.last_step,
+            dt=self.dt,
             ego_history=padded_history(list(self._ego), length, self.dt),
-            ego_size=self._ego_size,
             vehicle_ids=np.asarray(self._order, dtype=np.int64),
             vehicle_history=vehicle_history,
             vehicle_size=self._sizes.copy(),
             road=road,
             reference_speed=reference_speed,
+            ego_size=self._ego_size,
         )
 
 

@@ -69,9 +69,7 @@ def run_headless(args: argparse.Namespace) -> int:
 
     import torch
 
-    from iann_mppi_ros.core.planner import IannMppiPlanner
-    from iann_mppi_ros.core.planner_config import load_planner_config
-    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.planning import planner_from_params
     from iann_mppi_ros.tools.closed_loop import run_episode
     from iann_mppi_ros.tools.paths import default_params
     from sim_node.config import load_sim_node_config
@@ -81,17 +79,20 @@ def run_headless(args: argparse.Namespace) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     try:  # everything a user can get wrong, refused in one line before the episode
-        planner_config = load_planner_config(
-            args.planner_params or default_params("planner.yaml"), {"device": args.device})
         sim = load_sim_node_config(args.sim_params or default_params("sim.yaml"))
         scenario = sim.scenario
         if args.time_limit is not None:
             scenario = dataclasses.replace(scenario, episode=dataclasses.replace(
                 scenario.episode, time_limit=args.time_limit))
         world = TrafficWorld(scenario)
-        # WeightsError (tampered or unsafe weights), ValueError (a horizon the predictor
-        # cannot serve), RuntimeError (device cuda without a GPU).
-        planner = IannMppiPlanner(planner_config, make_predictor(args.predictor))
+        # ConfigError (a bad key), WeightsError (tampered or unsafe weights), ValueError (a
+        # horizon the predictor cannot serve), RuntimeError (device cuda without a GPU). In
+        # process whatever the file's predictor.mode: there is no predictor_node here.
+        planner = planner_from_params(
+            args.planner_params or default_params("planner.yaml"),
+            {"planner": {"device": args.device},
+             "predictor": {"model": args.predictor, "mode": "inprocess"}})
+        planner_config = planner.config
     except (ValueError, RuntimeError) as err:
         print(f"iann-mppi demo: error: {err}", file=sys.stderr)
         return EXIT_REFUSED

@@ -44,15 +44,15 @@ _WORKER_CACHE: dict[Any, Any] = {}
 def simulate_episode(task: EpisodeTask):
     """Run ``task``'s episode with this process's cached planner and world: an
     ``EpisodeResult``. Deterministic: the planner and the world are reset from the seed."""
-    from iann_mppi_ros.core.planner import IannMppiPlanner
-    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.planning import PlannerSetup, PredictorSettings, planner_from_config
     from iann_mppi_ros.tools.closed_loop import run_episode
     from sim_node.world import TrafficWorld
 
     planner_key = ("planner", task.predictor, repr(sorted(_flat_items(task.planner))))
     if planner_key not in _WORKER_CACHE:
         config = build_config(PlannerConfig, task.planner, prefix="planner")
-        _WORKER_CACHE[planner_key] = IannMppiPlanner(config, make_predictor(task.predictor))
+        _WORKER_CACHE[planner_key] = planner_from_config(
+            PlannerSetup(config, PredictorSettings(model=task.predictor)))
     world_key = ("world", task.sim_params, task.sim_overrides)
     if world_key not in _WORKER_CACHE:
         _WORKER_CACHE[world_key] = TrafficWorld(sim_config(task).scenario)

@@ -255,7 +255,10 @@ def run(args: argparse.Namespace) -> int:
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
-                         "train_windows": len(train), "validation_windows": len(validation)}}
+                         "train_windows": len(train), "validation_windows": len(validation)},
+            # The history shape the models learnt; the planner refuses any other.
+            "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),
+                       "sample_period_s": float(train.dt)}}
     weights = out / "weights"
     write_weights(weights, "teacher", generator, sgan_config.as_dict(),
                   {**info, "best_validation": teacher_result.best_validation})

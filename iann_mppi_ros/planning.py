@@ -1,0 +1,110 @@
+"""The planner a params file describes, predictor included: the library's constructors.
+
+    from iann_mppi_ros.planning import planner_from_params
+    planner = planner_from_params("params/planner.yaml")            # planner.* + predictor.model
+    planner = planner_from_params("params/planner.yaml", {"predictor": {"model": "cv"}})
+    planner = planner_from_config(PlannerSetup(PlannerConfig(), PredictorSettings("idm")))
+
+One path for every user of a planner params file: the headless tools, ``planner_node`` (which
+builds its predictor with :func:`make_configured_predictor` and wraps it in its fallback) and
+a stack of your own. The file's ``predictor`` section is validated whole (the same typed
+:class:`PredictorSettings` the node reads); ``node.*`` configures ``planner_node`` only and is
+not read here. Conventions of the inputs: ``docs/integration.md``.
+
+This module sits above the core and the predictor implementations (the core's planner does not
+know the registry of predictors by name); it imports no ROS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from iann_mppi_ros.core.config import build_config, check, deep_update, read_ros_params
+from iann_mppi_ros.core.planner import IannMppiPlanner
+from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
+from iann_mppi_ros.core.predictor import Predictor
+from iann_mppi_ros.predictors import available_predictors, make_predictor
+
+
+@dataclass(frozen=True)
+class PredictorSettings:
+    """``predictor.*`` of a planner params file: where the interactive predictions come from.
+
+    ``inprocess`` runs ``model`` from the predictor registry; ``service`` (``planner_node``
+    only) asks ``predictor_node`` over PredictBatch with the timeouts below (the node's module
+    docstring explains them).
+    """
+
+    model: str = "student"  # inprocess: a name from the predictor registry
+    mode: Literal["inprocess", "service"] = "inprocess"
+    service_name: str = "predict_batch"
+    service_timeout_s: float = 0.1  # realtime: a later answer is a failure (fallback: cv)
+    retry_period_s: float = 1.0  # realtime: after a timeout, no call for this long
+    lockstep_timeout_s: float = 10.0  # lockstep: liveness limit; longer = the predictor is dead
+    lockstep_retry_steps: int = 10  # lockstep: after that, this many steps without a call
+
+    def __post_init__(self) -> None:
+        known = available_predictors()
+        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
+        check(bool(self.service_name), "service_name", "must not be empty")
+        check(self.service_timeout_s > 0.0, "service_timeout_s",
+              f"must be > 0, got {self.service_timeout_s}")
+        check(self.retry_period_s >= 0.0, "retry_period_s",
+              f"must be >= 0, got {self.retry_period_s}")
+        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
+              f"must be > 0, got {self.lockstep_timeout_s}")
+        check(self.lockstep_retry_steps >= 0, "lockstep_retry_steps",
+              f"must be >= 0, got {self.lockstep_retry_steps}")
+
+
+@dataclass(frozen=True)
+class PlannerSetup:
+    """What a planner params file says about the planner: its configuration and predictor."""
+
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    predictor: PredictorSettings = field(default_factory=PredictorSettings)
+
+
+def load_planner_setup(path: str | Path,
+                       overrides: Mapping[str, Any] | None = None) -> PlannerSetup:
+    """``planner.*`` and ``predictor.*`` of the ``planner_node`` section of ``path``, with
+    ``overrides`` (nested, e.g. ``{"predictor": {"model": "cv"}}``) merged over them.
+    ConfigError names a bad key; ParamsFileError an unusable file."""
+    params = read_ros_params(path, PLANNER_NODE_NAME)
+    values = {key: dict(params.get(key, {})) for key in ("planner", "predictor")}
+    if overrides:
+        deep_update(values, overrides)
+    return build_config(PlannerSetup, values)
+
+
+def make_configured_predictor(settings: PredictorSettings, **kwargs: Any) -> Predictor:
+    """The in-process predictor ``settings`` name (``kwargs`` go to its factory, e.g.
+    ``weights=``). A ``service`` setting needs the ROS node: ValueError."""
+    if settings.mode != "inprocess":
+        raise ValueError(
+            f"predictor.mode '{settings.mode}' asks predictor_node over ROS: only planner_node "
+            "does that; in a library use set predictor.mode: inprocess, or pass the predictor")
+    return make_predictor(settings.model, **kwargs)
+
+
+def planner_from_config(setup: PlannerSetup | PlannerConfig,
+                        predictor: Predictor | None = None) -> IannMppiPlanner:
+    """The planner ``setup`` describes, its predictor built from ``setup.predictor`` unless
+    ``predictor`` is given. A bare PlannerConfig means the default predictor settings
+    (``student``, like ``params/planner.yaml``)."""
+    if isinstance(setup, PlannerConfig):
+        setup = PlannerSetup(planner=setup)
+    if predictor is None:
+        predictor = make_configured_predictor(setup.predictor)
+    return IannMppiPlanner(setup.planner, predictor)
+
+
+def planner_from_params(path: str | Path, overrides: Mapping[str, Any] | None = None,
+                        predictor: Predictor | None = None) -> IannMppiPlanner:
+    """The planner params file ``path`` describes, predictor included (see
+    :func:`load_planner_setup` for ``overrides``, :func:`planner_from_config` for
+    ``predictor``)."""
+    return planner_from_config(load_planner_setup(path, overrides), predictor)
