@@ -327,6 +327,9 @@ def test_lockstep_waits_for_a_slow_predictor_through_a_remap(ros_context) -> Non
         ({"node.marker_sample": 3}, "node.marker_sample"),
         ({"predictor.model": "crystal_ball"}, "predictor.model"),
         ({"predictor.service_timeout_s": 0.0}, "predictor.service_timeout_s"),
+        # The student was trained on 8 rows 0.3 s apart: refused at start-up, not per step.
+        ({"node.history_steps": 6}, "node.history_steps"),
+        ({"planner.dt": 0.2}, "planner.dt"),
     ],
 )
 def test_invalid_parameters_name_the_key(overrides: dict, key: str, ros_context) -> None:
