@@ -15,12 +15,12 @@ planner_node:
       accel_max: 0.5
       temperature: 1.0          # lambda
       eta: 1.0
-      reference_speed: 2.5      # [m/s] used only when the road message carries none
+      reference_speed: 2.5      # [m/s] v_ref when the observation carries none (road message: 0)
       seed: 0
       device: auto              # auto | cpu | cuda
       report_predictions: true  # predict once more for the executed plan (markers, diagnostics)
-      ego_length: 4.5           # [m]
-      ego_width: 2.0            # [m]
+      ego_length: 4.5           # [m] the ego's box when the observation carries none
+      ego_width: 2.0            # [m] (TrafficState and the simulator always do)
       bicycle:
         l_f: 1.4                # [m] centre of mass to front axle
         l_r: 1.4                # [m] centre of mass to rear axle

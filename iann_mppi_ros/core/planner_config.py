@@ -183,7 +183,7 @@ class PlannerConfig:
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     report_predictions: bool = True
-    ego_length: float = 4.5
+    ego_length: float = 4.5  # used when the observation carries no ego_size
     ego_width: float = 2.0
     bicycle: BicycleParams = field(default_factory=BicycleParams)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
