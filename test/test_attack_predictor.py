@@ -84,6 +84,18 @@ def test_empty_vehicle_ids_get_an_empty_answer(predictor) -> None:
     assert len(response.predictions) == 0 and math.isfinite(response.inference_time_ms)
 
 
+@pytest.mark.parametrize(("overrides", "key", "text"), [
+    ({"history_steps": 6}, "history_steps", "trained on 8-row histories, not 6"),
+    ({"dt": 0.1}, "dt", "trained on histories 0.3 s apart, not 0.1 s"),
+])
+def test_a_history_the_model_was_not_trained_on_is_refused(overrides, key, text,
+                                                            ros_context) -> None:
+    with pytest.raises(ConfigError) as err:
+        PredictorNode(context=ros_context, use_global_arguments=False,
+                      parameter_overrides=parameters({"model": "student", **overrides}))
+    assert err.value.key == key and text in str(err.value)
+
+
 def test_a_horizon_the_model_cannot_serve_is_refused(ros_context) -> None:
     with pytest.raises(ConfigError) as err:  # item 12: once only a warm-up warning
         PredictorNode(context=ros_context, use_global_arguments=False,

@@ -28,7 +28,12 @@ from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner_config import PlannerConfig
-from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext, Predictor
+from iann_mppi_ros.core.predictor import (
+    ConstantVelocityPredictor,
+    PredictionContext,
+    Predictor,
+    history_mismatch,
+)
 from iann_mppi_ros.core.spline_prior import SplinePrior
 
 MODE_NAMES = ("left_spline", "right_spline", "nominal")
@@ -147,11 +152,10 @@ class IannMppiPlanner:
             raise ConfigError("prediction_horizon",
                               f"predictor '{self.predictor.name}' predicts {fixed} steps but "
                               f"prediction_horizon is {config.prediction_horizon}")
-        period = getattr(self.predictor, "sample_period_s", None)
-        if period is not None and not math.isclose(period, config.dt, rel_tol=1e-6):
-            # Its futures come at the planner's dt, and it learnt motion per row at its own.
-            raise ConfigError("dt", f"predictor '{self.predictor.name}' was trained at "
-                                    f"{period} s per step but dt is {config.dt} s")
+        # Its futures come at the planner's dt, and it learnt motion per row at its own.
+        mismatch = history_mismatch(self.predictor, dt=config.dt)
+        if mismatch is not None:
+            raise ConfigError(*mismatch)
         self.episodes_detected = 0  # new episodes plan() found without a reset()
         self.objective = MergeObjective(config.cost)
         self.spline_prior = SplinePrior(config)
@@ -243,17 +247,11 @@ class IannMppiPlanner:
         if not (math.isfinite(obs.time) and math.isfinite(obs.dt) and obs.dt > 0.0):
             raise InvalidObservation(f"time must be finite and dt > 0, got time={obs.time}, "
                                      f"dt={obs.dt}")
-        name = self.predictor.name
-        period = getattr(self.predictor, "sample_period_s", None)
-        if period is not None and not math.isclose(obs.dt, period, rel_tol=1e-6):
-            raise InvalidObservation(
-                f"history sampled every dt = {obs.dt} s, but predictor '{name}' was trained on "
-                f"histories sampled every {period} s: resample the history")
-        steps = getattr(self.predictor, "history_steps", None)
-        if steps is not None and length != steps:
-            raise InvalidObservation(
-                f"history of {length} rows, but predictor '{name}' was trained on {steps} "
-                f"(pad a short one with padded_history)")
+        mismatch = history_mismatch(self.predictor, length, float(obs.dt))
+        if mismatch is not None:
+            raise InvalidObservation(f"observation history of {length} rows, dt = {obs.dt} s: "
+                                     f"{mismatch[1]} (resample it, or pad a short one with "
+                                     "padded_history)")
         speed = obs.reference_speed
         if speed is not None and not (math.isfinite(speed) and speed >= 0.0):
             raise InvalidObservation(f"reference_speed must be finite and >= 0, got {speed}")

@@ -7,6 +7,7 @@ care which model sits behind this interface.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -56,6 +57,23 @@ class Predictor(Protocol):
     interactive: bool
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor: ...
+
+
+def history_mismatch(predictor: Predictor, history_steps: int | None = None,
+                     dt: float | None = None) -> tuple[str, str] | None:
+    """``(key, reason)`` when histories of ``history_steps`` rows ``dt`` [s] apart (None: not
+    checked) are not what ``predictor`` was trained on, with ``key`` the one that differs
+    (``history_steps`` or ``dt``); None when they fit or it declares no training shape."""
+    name = getattr(predictor, "name", type(predictor).__name__)
+    period = getattr(predictor, "sample_period_s", None)
+    if dt is not None and period is not None and not math.isclose(dt, period, rel_tol=1e-6):
+        return "dt", (f"predictor '{name}' was trained on histories {period} s apart, not "
+                      f"{dt} s")
+    steps = getattr(predictor, "history_steps", None)
+    if history_steps is not None and steps is not None and history_steps != steps:
+        return "history_steps", (f"predictor '{name}' was trained on {steps}-row histories, "
+                                 f"not {history_steps}")
+    return None
 
 
 class ConstantVelocityPredictor:

@@ -65,7 +65,7 @@ from iann_mppi_ros.core.planner_config import (
     PLANNER_NODE_NAME,
     PlannerConfig,
 )
-from iann_mppi_ros.core.predictor import Predictor
+from iann_mppi_ros.core.predictor import Predictor, history_mismatch
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.params import read_node_config, run_node
@@ -197,11 +197,10 @@ class PlannerNode(Node):
                 raise ConfigError("planner.device", str(err)) from None
             except ConfigError as err:  # a predictor that cannot serve this horizon or dt
                 raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
-            steps = self.predictor.history_steps
             # Checked here too, not only per step: else every step would be a fallback.
-            check(steps is None or steps == cfg.node.history_steps, "node.history_steps",
-                  f"predictor '{primary.name}' was trained on {steps}-row histories, got "
-                  f"{cfg.node.history_steps}")
+            mismatch = history_mismatch(primary, cfg.node.history_steps)
+            if mismatch is not None:
+                raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
         except ConfigError:
             self.destroy_node()
             raise

@@ -59,7 +59,7 @@ from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import resolve_device
 from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
-from iann_mppi_ros.core.predictor import PredictionContext, Predictor
+from iann_mppi_ros.core.predictor import PredictionContext, Predictor, history_mismatch
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.arrays import array_to_msg_field
@@ -265,6 +265,11 @@ class PredictorNode(Node):
             self.get_logger().error(f"invalid parameters: parameter 'prediction_horizon': "
                                     f"{message}")
             raise ConfigError("prediction_horizon", message)
+        mismatch = history_mismatch(model, cfg.history_steps, cfg.dt)
+        if mismatch is not None:
+            self.get_logger().error(f"invalid parameters: parameter '{mismatch[0]}': "
+                                    f"{mismatch[1]}")
+            raise ConfigError(*mismatch)
         return model
 
     def _warm_up(self) -> None:
