@@ -39,7 +39,8 @@ from iann_mppi_ros.core.spline_prior import SplinePrior
 MODE_NAMES = ("left_spline", "right_spline", "nominal")
 # A new episode is assumed when the ego is farther from its previous position than it could
 # have driven since (at the faster of its two speeds, over at least one history period) plus
-# this much: the simulator's ego moves at most 0.07 m more than that in a 0.3 s step.
+# this much: accelerating at 0.5 m/s^2 adds 0.02 m per 0.3 s step; the rest is room for a
+# noisy position estimate.
 EPISODE_JUMP_M = 2.0
 
 
