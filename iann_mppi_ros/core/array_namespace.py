@@ -34,3 +34,17 @@ def clip_(a: Any, low: float | None = None, high: float | None = None) -> Any:
     if isinstance(a, torch.Tensor):
         return a.clamp_(low, high)
     return np.clip(a, low, high, out=a)
+
+
+def to_device(values: Any, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """Host values (numbers, a numpy array) as a ``dtype`` tensor on ``device``.
+
+    On a CUDA device without waiting: torch's default (blocking) host-to-device copy
+    synchronizes the stream, i.e. waits for every kernel queued before it, in the middle of a
+    planning step; a non-blocking copy from pageable memory is staged before it returns, so
+    the source may go away at once. On the CPU simply the tensor.
+    """
+    host = torch.as_tensor(values, dtype=dtype)
+    if device.type == "cpu":
+        return host
+    return host.to(device, non_blocking=True)

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import torch
 
+from iann_mppi_ros.core.array_namespace import to_device
+
 
 @dataclass(frozen=True)
 class SamplingMode:
@@ -51,6 +53,36 @@ class MppiUpdate:
     best_index: int
     effective_sample_size: float
     mode_weight_share: dict[str, float]
+
+
+@dataclass(frozen=True)
+class WeightedMean:
+    """:meth:`BiasedMppi.weigh`'s result, every field a tensor on the samples' device."""
+
+    mean: torch.Tensor  # [H, D]
+    weights: torch.Tensor  # [K]
+    best_index: torch.Tensor  # 0-dim int64
+    best_cost: torch.Tensor  # 0-dim, the smallest cost (inf when none is finite)
+    weight_square_sum: torch.Tensor  # 0-dim, sum w^2 = 1 / effective sample size
+    mode_weight_share: torch.Tensor  # [modes]
+
+    def on_host(self, mode_names: list[str]) -> MppiUpdate:
+        """The diagnostics as Python numbers (a host round trip); raises FloatingPointError
+        when no sample has a finite cost."""
+        if not math.isfinite(float(self.best_cost)):
+            raise FloatingPointError("every MPPI sample has a non-finite cost")
+        return finish_update(self, mode_names, int(self.best_index),
+                             float(self.weight_square_sum), self.mode_weight_share.tolist())
+
+
+def finish_update(weighed: WeightedMean, mode_names: list[str], best_index: int,
+                  weight_square_sum: float, share: list[float]) -> MppiUpdate:
+    """An :class:`MppiUpdate` from :class:`WeightedMean` and its diagnostics read on the host
+    (by :meth:`WeightedMean.on_host`, or by the planner in one copy together with the mean)."""
+    return MppiUpdate(
+        mean=weighed.mean, weights=weighed.weights, best_index=best_index,
+        effective_sample_size=1.0 / weight_square_sum,
+        mode_weight_share=dict(zip(mode_names, share, strict=True)))
 
 
 class BiasedMppi:
@@ -95,33 +127,37 @@ class BiasedMppi:
         key = (counts, device)
         if self._mode_index_cache[0] != key:
             index = torch.repeat_interleave(torch.arange(len(counts), device=device),
-                                            torch.tensor(counts, device=device))
+                                            to_device(counts, torch.int64, device))
             self._mode_index_cache = (key, index)
         return self._mode_index_cache[1]
 
     @staticmethod
     def importance_weight_offset(
         controls: torch.Tensor, mean: torch.Tensor, variance: torch.Tensor,
+        on_device: bool = False,
     ) -> torch.Tensor:
         """``sum_k mu_k' Sigma^-1 u_k - 1/2 sum_k mu_k' Sigma^-1 mu_k`` per sample ``[K]``
         (diagonal ``Sigma``, ``variance [D] > 0``); subtracted in the exponent of eq.
-        importance-weight."""
-        if not bool((variance > 0.0).all()):
+        importance-weight. ``on_device``: computed without reading anything on the host, the
+        variance check left to the caller."""
+        if not on_device and not bool((variance > 0.0).all()):
             raise ValueError("the importance weight needs every sampling variance > 0")
         scaled = mean / variance  # [H, D]: Sigma^-1 mu_k
         linear = (controls * scaled).sum((1, 2))  # [K]
-        return linear - 0.5 * float((scaled * mean).sum())
+        constant = (scaled * mean).sum()
+        # on_device: no host round trip (the caller has checked the variances on the host).
+        return linear - 0.5 * (constant if on_device else float(constant))
 
-    def update(
+    def weigh(
         self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
-        mode_names: list[str], weight_offset: torch.Tensor | None = None,
-    ) -> MppiUpdate:
-        """Weights ``exp(-(C - C_min)/lambda)`` normalized (with ``weight_offset [K]`` added to
-        ``C / lambda``: plain MPPI's importance weight); weighted mean; diagnostics."""
+        mode_count: int, weight_offset: torch.Tensor | None = None,
+    ) -> WeightedMean:
+        """The update as tensors on the samples' device, no host round trip: weights
+        ``exp(-(C - C_min)/lambda)`` normalized (with ``weight_offset [K]`` added to
+        ``C / lambda``: plain MPPI's importance weight), the weighted mean, its diagnostics.
+        Non-finite costs are not refused here (:meth:`update` and the planner do it)."""
         costs = torch.nan_to_num(costs, nan=float("inf"), posinf=float("inf"))
-        best = int(torch.argmin(costs))
-        if not math.isfinite(float(costs[best])):
-            raise FloatingPointError("every MPPI sample has a non-finite cost")
+        best = torch.argmin(costs)
         exponent = costs * (-1.0 / self.temperature)
         if weight_offset is not None:
             exponent = exponent - weight_offset
@@ -129,13 +165,20 @@ class BiasedMppi:
         weights = torch.softmax(exponent, 0)
         # [D, H, K] @ [K] -> [D, H]: one matrix-vector product over the sample axis.
         mean = (controls.permute(2, 1, 0) @ weights).T
-        share = torch.zeros(len(mode_names), dtype=weights.dtype, device=weights.device)
+        share = torch.zeros(mode_count, dtype=weights.dtype, device=weights.device)
         share.index_add_(0, mode_index, weights)
-        ess = 1.0 / float(weights @ weights)
-        return MppiUpdate(
-            mean=mean, weights=weights, best_index=best, effective_sample_size=ess,
-            mode_weight_share=dict(zip(mode_names, share.tolist(), strict=True)),
-        )
+        # (index_select: indexing with a 0-dim device tensor may read it on the host)
+        return WeightedMean(mean=mean, weights=weights, best_index=best,
+                            best_cost=costs.index_select(0, best.reshape(1))[0],
+                            weight_square_sum=weights @ weights, mode_weight_share=share)
+
+    def update(
+        self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
+        mode_names: list[str], weight_offset: torch.Tensor | None = None,
+    ) -> MppiUpdate:
+        """:meth:`weigh` with its diagnostics on the host; refuses all-non-finite costs."""
+        weighed = self.weigh(controls, costs, mode_index, len(mode_names), weight_offset)
+        return weighed.on_host(mode_names)
 
     @staticmethod
     def shift(mean: torch.Tensor) -> torch.Tensor:

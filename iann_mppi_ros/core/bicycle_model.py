@@ -56,7 +56,8 @@ def bicycle_step(state: Any, control: Any, dt: float, params: BicycleParams) -> 
     return xp.stack([x_next, y_next, psi_next, v_next], -1)
 
 
-def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams) -> Any:
+def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams,
+                    host_check: bool = True) -> Any:
     """Roll ``controls [..., H, 2]`` out from ``state0 [..., 4]``: states ``x_{t+1..t+H}``.
 
     Exactly the recursion of :func:`bicycle_step`, evaluated in closed form with prefix sums so
@@ -70,6 +71,10 @@ def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams
     Internally time-major (``[H, ...]``): for the planner's controls, which live in ``[2, H, K]``
     memory, every op then sweeps the long contiguous sample axis, and the result is a
     ``[..., H, 4]`` view of ``[4, H, ...]`` memory, the layout the cost wants.
+
+    ``host_check``: look on the host whether the speed floor binds anywhere and take the
+    cheaper form when it does not (one device-to-host read); off, the general form always
+    (the same recursion, equal up to float rounding), with no host round trip.
     """
     xp = namespace(state0, controls)
     u = xp.moveaxis(controls, (-1, -2), (0, 1))  # [2, H, ...]
@@ -79,7 +84,8 @@ def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams
 
     v0 = s0[V]
     excess = (v0 - params.min_speed) + _prefix_sum(accel_dt)  # unclamped speed above the floor
-    if float(excess.min()) >= 0.0:  # the floor never binds: v_k + a_k dt is the next speed
+    # The floor never binds: v_k + a_k dt is the next speed.
+    if host_check and float(excess.min()) >= 0.0:
         v_next = params.min_speed + excess
         v_now = v_next - accel_dt  # v_{t..t+H-1}
     else:

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from iann_mppi_ros.core.array_namespace import clip_, namespace
+from iann_mppi_ros.core.array_namespace import clip_, namespace, to_device
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius, pair_clearance
 from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
@@ -80,7 +80,9 @@ class CostContext:
 
     ``lane_centers_y`` is a few floats (a tuple, or a small array); ``vehicle_size`` is an
     array of the kind J is evaluated on (a device tensor for the K samples, numpy for the
-    host-side evaluation of one plan).
+    host-side evaluation of one plan). ``vehicle_size_host``, when given, is the same sizes as
+    a host array of the same values (float32 for a float32 ``vehicle_size``): the pair
+    screening reads its cutoffs from it instead of copying ``vehicle_size`` off the device.
     """
 
     x_goal: float
@@ -91,12 +93,13 @@ class CostContext:
     boundary_high_y: float
     ego_size: tuple[float, float]
     vehicle_size: Any  # [N, 2]
+    vehicle_size_host: np.ndarray | None = None  # [N, 2], the same values on the host
 
 
 def _constant(values: tuple, like: Any) -> Any:
     """A small constant array of ``like``'s kind, dtype and device."""
     if isinstance(like, torch.Tensor):
-        return torch.tensor(values, dtype=like.dtype, device=like.device)
+        return to_device(values, like.dtype, like.device)
     return np.asarray(values, dtype=like.dtype)
 
 
@@ -118,10 +121,19 @@ def sample_major(states: Any) -> Any:
 
 
 class MergeObjective:
-    """``J(ego_states [K,H,4], controls [K,H,2], vehicle_futures [K,N,H_pred,4])``."""
+    """``J(ego_states [K,H,4], controls [K,H,2], vehicle_futures [K,N,H_pred,4])``.
 
-    def __init__(self, config: CostConfig) -> None:
+    ``device_resident``: the pair screening of the safety terms stays on the tensors' device
+    (every (vehicle, step) pair evaluated, the screened-out ones masked to 0: no host round
+    trip, more arithmetic; what a GPU wants). Off (the default, what a CPU wants), the
+    screening mask is read on the host and only the pairs it keeps are evaluated. Both give
+    the same J up to float rounding (the summation order differs). Numpy input is always
+    screened on the host.
+    """
+
+    def __init__(self, config: CostConfig, device_resident: bool = False) -> None:
         self.config = config
+        self.device_resident = device_resident
         self.weights = config.weights
         self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
         self._constant_cache: dict = {}
@@ -273,36 +285,49 @@ class MergeObjective:
 
         risk = zeros
         if len(risk_pairs[0]):
-            n_idx, h_idx = risk_pairs
+            n_idx, h_idx, keep = risk_pairs
             e = ego_rows[:4, h_idx]  # [4, P, K]
             o = others[:, n_idx, h_idx]  # [4, P, K or 1]
             other_cov = covariance_terms(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None],
                                          cfg.risk_beta_length, cfg.risk_beta_width)
             rho = overlap_density(e[2] - o[X], e[3] - o[Y],
                                   CovarianceTerms(ego_cov.iso, e[0], e[1]), other_cov)
+            if keep is not None:
+                rho = torch.where(keep, rho, 0.0)
             risk = rho.sum(0)
 
         collision = zeros
         if len(collision_pairs[0]) and self.weights.collision != 0.0:
-            n_idx, h_idx = collision_pairs
+            n_idx, h_idx, keep = collision_pairs
             e = ego_rows[2:, h_idx]
             o = others[:, n_idx, h_idx]
             clearance = pair_clearance(
                 e[0] - o[X], e[1] - o[Y], CircleAxis(e[2], e[3], axis.spacing_sq, axis.radius),
                 circle_axis(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None]))
             margin = cfg.collision_margin_m
-            collision = (margin - clearance).clip(min=0.0).sum(0) / margin
+            ramp = (margin - clearance).clip(min=0.0)
+            if keep is not None:
+                ramp = torch.where(keep, ramp, 0.0)
+            collision = ramp.sum(0) / margin
         return risk, collision
 
     def _near_pairs(
         self, ego: Any, others: Any, ctx: CostContext, screen: bool,
-    ) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
-        """``(vehicle index, step index)`` arrays of the pairs to evaluate for rho and for the
-        collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``). The masks
-        are tiny (``[N, H_pred]``): they are made on the host."""
+    ) -> tuple[tuple[Any, Any, Any], tuple[Any, Any, Any]]:
+        """``(vehicle index, step index, keep)`` arrays of the pairs to evaluate for rho and for
+        the collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``).
+
+        On the host path the masks are tiny (``[N, H_pred]``) and made on the host: the
+        indices are the kept pairs only, ``keep`` is None. Device-resident (tensors, with
+        ``device_resident``), the indices are all pairs and ``keep [P, 1]`` (bool, on the
+        device) says which count."""
         n, h_pred = others.shape[1], others.shape[2]
+        device_mask = self.device_resident and isinstance(ego, torch.Tensor)
         if not screen:
-            pairs = self._index_arrays(np.ones((n, h_pred), dtype=bool).nonzero(), ego)
+            if device_mask:
+                pairs = (*self._all_pairs(n, h_pred, ego.device), None)
+                return pairs, pairs
+            pairs = (*self._index_arrays(np.ones((n, h_pred), dtype=bool).nonzero(), ego), None)
             return pairs, pairs
         ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
         if isinstance(ego, torch.Tensor):
@@ -311,14 +336,27 @@ class MergeObjective:
             o_lo, o_hi = (other_xy[..., 0], other_xy[..., 0]) if other_xy.shape[-1] == 1 \
                 else (other_xy.amin(-1), other_xy.amax(-1))  # [2, N, H_pred]
             gap = torch.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).amax(0)
-            gap = gap.cpu().numpy()
+            if not device_mask:
+                gap = gap.cpu().numpy()
         else:
             e_lo, e_hi = ego_xy.min(-1), ego_xy.max(-1)
             o_lo, o_hi = other_xy.min(-1), other_xy.max(-1)
             gap = np.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).max(0)
         risk_cutoff, collision_cutoff = self._screen_distances(ctx, n * h_pred)
-        return (self._index_arrays((gap < risk_cutoff).nonzero(), ego),
-                self._index_arrays((gap < collision_cutoff).nonzero(), ego))
+        if device_mask:
+            n_idx, h_idx = self._all_pairs(n, h_pred, ego.device)  # n-major, like gap's rows
+            return ((n_idx, h_idx, (gap < risk_cutoff).reshape(-1, 1)),
+                    (n_idx, h_idx, (gap < collision_cutoff).reshape(-1, 1)))
+        return ((*self._index_arrays((gap < risk_cutoff).nonzero(), ego), None),
+                (*self._index_arrays((gap < collision_cutoff).nonzero(), ego), None))
+
+    @staticmethod
+    def _all_pairs(n: int, h_pred: int, device: torch.device) -> tuple[Any, Any]:
+        """Vehicle and step index of every (vehicle, step) pair, vehicle-major, made on the
+        device (no host-to-device copy)."""
+        n_idx = torch.arange(n, device=device)[:, None].expand(n, h_pred).reshape(-1)
+        h_idx = torch.arange(h_pred, device=device)[None].expand(n, h_pred).reshape(-1)
+        return n_idx, h_idx
 
     @staticmethod
     def _index_arrays(pairs: tuple[np.ndarray, np.ndarray], like: Any) -> tuple[Any, Any]:
@@ -330,7 +368,8 @@ class MergeObjective:
         """Box gaps beyond which the skipped pairs change the weighted risk by less than
         ``SCREEN_TOLERANCE`` in total, and beyond which the collision ramp is exactly 0."""
         cfg = self.config
-        sizes = ctx.vehicle_size.tolist()  # [N][2], a small host list
+        sizes = (ctx.vehicle_size if ctx.vehicle_size_host is None
+                 else ctx.vehicle_size_host).tolist()  # [N][2], a small host list
         longest = max(s[0] for s in sizes)
         widest = max(s[1] for s in sizes)
         smallest = min(min(s) for s in sizes)

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from iann_mppi_ros.core.biased_mppi import BiasedMppi, MppiUpdate, SamplingMode
+from iann_mppi_ros.core.array_namespace import to_device
+from iann_mppi_ros.core.biased_mppi import BiasedMppi, MppiUpdate, SamplingMode, finish_update
 from iann_mppi_ros.core.bicycle_model import V, X, Y, bicycle_rollout
 from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
@@ -37,6 +38,12 @@ from iann_mppi_ros.core.predictor import (
 from iann_mppi_ros.core.spline_prior import SplinePrior
 
 MODE_NAMES = ("left_spline", "right_spline", "nominal")
+# The stages of a planning step, in order, as PlanResult.extras["stage_ms"] names them when
+# IannMppiPlanner.stage_timing is on: inputs (vehicle selection, the observation's tensors),
+# prior (spline priors through the bicycle model, the sampling modes), sampling (K noisy
+# control sequences), rollout, prediction (the predictor call), cost (J), update (weights,
+# the weighted mean, the one copy of the command and diagnostics to the host, warm start).
+STAGES = ("inputs", "prior", "sampling", "rollout", "prediction", "cost", "update")
 # A new episode is assumed when the ego is farther from its previous position than it could
 # have driven since (at the faster of its two speeds, over at least one history period) plus
 # this much: accelerating at 0.5 m/s^2 adds 0.02 m per 0.3 s step; the rest is room for a
@@ -159,6 +166,16 @@ class IannMppiPlanner:
             raise ConfigError(*mismatch)
         self.episodes_detected = 0  # new episodes plan() found without a reset()
         self.objective = MergeObjective(config.cost)
+        # Device-resident step (default on a GPU): nothing inside the planning step waits for
+        # the device until the one copy of the command and its diagnostics to the host (the
+        # pair screening masks stay on the device, the rollout skips its host check of the
+        # speed floor). Off (the default on the CPU, where a host read is free and the
+        # screened, cheaper forms are faster), the step is the CPU step. Either setting works
+        # on either device; the two give the same plan up to float rounding.
+        self.device_resident = self.device.type != "cpu"
+        # Per-stage wall times in PlanResult.extras["stage_ms"] (STAGES); on a GPU each stage
+        # boundary then synchronizes, so it is off unless a benchmark asks.
+        self.stage_timing = False
         self.spline_prior = SplinePrior(config)
         self.lower = torch.tensor([config.steering_min, config.accel_min], device=self.device,
                                   dtype=self.dtype)
@@ -172,6 +189,15 @@ class IannMppiPlanner:
         self.generator = torch.Generator(device=self.device)
         self.optimizer = BiasedMppi(self.lower, self.upper, config.temperature, self.generator)
         self.reset()
+
+    @property
+    def device_resident(self) -> bool:
+        return self._device_resident
+
+    @device_resident.setter
+    def device_resident(self, value: bool) -> None:
+        self._device_resident = bool(value)
+        self.objective.device_resident = bool(value)
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: forget the warm start (the previous solution, shifted, is the
@@ -262,7 +288,10 @@ class IannMppiPlanner:
             raise InvalidObservation(f"ego_size must be (length, width) > 0, got {size}")
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype, device=self.device)
+        if self.device.type == "cpu":
+            return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype,
+                                   device=self.device)
+        return to_device(np.ascontiguousarray(array), self.dtype, self.device)
 
     def _modes(self, obs: Observation, reference_speed: float) -> list[SamplingMode]:
         cfg = self.config.sampling
@@ -309,6 +338,7 @@ class IannMppiPlanner:
         self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
         cfg = self.config
         start = time.perf_counter()
+        laps = _Laps(self._now, start) if self.stage_timing else None
         reference_speed = self.reference_speed(obs)
         ego_size = self.ego_size(obs)
         selected = self.select_vehicles(obs)
@@ -333,12 +363,23 @@ class IannMppiPlanner:
             boundary_high_y=road.boundary_high_y,
             ego_size=ego_size,
             vehicle_size=context.vehicle_size,
+            # The same float32 values on the host, for the screening cutoffs.
+            vehicle_size_host=obs.vehicle_size[selected].astype(np.float32),
         )
+        if laps:
+            laps("inputs")
 
         # Steps 1-2: sample around the spline priors and the shifted previous solution.
         modes = self._modes(obs, reference_speed)
+        if laps:
+            laps("prior")
         controls, mode_index = self.optimizer.sample(modes)
-        ego_states = bicycle_rollout(ego_now, controls, cfg.dt, cfg.bicycle)  # [K, H, 4]
+        if laps:
+            laps("sampling")
+        ego_states = bicycle_rollout(ego_now, controls, cfg.dt, cfg.bicycle,
+                                     host_check=not self.device_resident)  # [K, H, 4]
+        if laps:
+            laps("rollout")
 
         # Step 3: one batched, ego-conditioned prediction for all K candidates.
         prediction_time = 0.0
@@ -347,29 +388,55 @@ class IannMppiPlanner:
             p0 = self._now()
             futures = self.predictor.predict(context, ego_states[:, : cfg.prediction_horizon])
             prediction_time = self._now() - p0
+        if laps:
+            laps("prediction")
 
         # Step 4: Biased-MPPI update.
         costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
+        if laps:
+            laps("cost")
         offset = None
         if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
-            offset = BiasedMppi.importance_weight_offset(controls, self.mean, self.nominal_std ** 2)
-        update = self.optimizer.update(controls, costs, mode_index, [m.name for m in modes],
-                                       offset)
-        mean = update.mean
-
-        plan_controls = mean.double().cpu().numpy()
+            if self.device_resident and not all(v > 0.0 for v in cfg.sampling.noise_var):
+                raise ValueError("the importance weight needs every sampling variance > 0")
+            offset = BiasedMppi.importance_weight_offset(controls, self.mean,
+                                                         self.nominal_std ** 2,
+                                                         on_device=self.device_resident)
+        names = [m.name for m in modes]
+        weighed = self.optimizer.weigh(controls, costs, mode_index, len(names), offset)
+        mean = weighed.mean
+        # The only device-to-host copy of the step: the plan, its best cost, sum w^2 and the
+        # modes' weight shares together (what float(), tolist() and .cpu() each did before).
+        horizon = mean.shape[0]
+        # (best_cost: J of the best sample as J gave it; weighed.best_cost is the NaN-cleaned
+        # value the update judged, a -inf there reads as the lowest float.)
+        host = self._to_host(torch.cat([
+            mean.reshape(-1), weighed.best_cost.reshape(1),
+            costs.index_select(0, weighed.best_index.reshape(1)),
+            weighed.best_index.to(mean.dtype).reshape(1), weighed.weight_square_sum.reshape(1),
+            weighed.mode_weight_share]))
+        diagnostics = host[2 * horizon:]
+        if not math.isfinite(float(diagnostics[0])):
+            raise FloatingPointError("every MPPI sample has a non-finite cost")
+        best_cost = float(diagnostics[1])
+        update = finish_update(weighed, names, int(diagnostics[2]), float(diagnostics[3]),
+                               diagnostics[4:].tolist())
+        plan_controls = host[:2 * horizon].reshape(horizon, 2).astype(np.float64)
         # Host copies now (the caller may reuse obs); the rest of the evaluation is deferred.
         ego_now_host = obs.ego_history[-1].astype(np.float64)
         sizes_host = obs.vehicle_size[selected].astype(np.float64)
 
         def evaluate() -> PlanEvaluation:
             return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
-                                       replace(cost_ctx, vehicle_size=sizes_host),
+                                       replace(cost_ctx, vehicle_size=sizes_host,
+                                               vehicle_size_host=None),
                                        update, sample_terms, costs)
 
         self.mean = BiasedMppi.shift(mean)
-        command = mean[0].tolist()
+        command = plan_controls[0].tolist()
         solve_time = self._now() - start
+        if laps:
+            laps("update")
 
         share = {name: 0.0 for name in MODE_NAMES}
         share.update(update.mode_weight_share)
@@ -378,7 +445,7 @@ class IannMppiPlanner:
             acceleration=float(command[1]),
             controls=plan_controls,
             vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
-            best_sample_cost=float(costs[update.best_index]),
+            best_sample_cost=best_cost,
             effective_sample_size=update.effective_sample_size,
             mode_weight_share=share,
             solve_time_ms=1e3 * solve_time,
@@ -387,6 +454,8 @@ class IannMppiPlanner:
             new_episode=new_episode,
             evaluate=evaluate,
         )
+        if laps:
+            result.extras["stage_ms"] = laps.ms
         if keep_samples > 0:
             stride = max(1, controls.shape[0] // keep_samples)
             result.sample_trajectories = ego_states[::stride].cpu().numpy()
@@ -438,7 +507,26 @@ class IannMppiPlanner:
             predicted_vehicles=None if plan_futures is None else plan_futures[0],
             time_ms=1e3 * (time.perf_counter() - start))
 
+    @staticmethod
+    def _to_host(packed: torch.Tensor) -> np.ndarray:
+        """The step's one device-to-host copy (waits for the device's queued work)."""
+        return packed.cpu().numpy()
+
     def _now(self) -> float:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         return time.perf_counter()
+
+
+class _Laps:
+    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name."""
+
+    def __init__(self, clock: Callable[[], float], start: float) -> None:
+        self.clock = clock
+        self.last = start
+        self.ms: dict[str, float] = {}
+
+    def __call__(self, stage: str) -> None:
+        now = self.clock()
+        self.ms[stage] = 1e3 * (now - self.last)
+        self.last = now

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from iann_mppi_ros.core.array_namespace import to_device
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.predictor import PredictionContext
 from iann_mppi_ros.predictors.features import (
@@ -221,8 +222,9 @@ def context_tensors(context: PredictionContext, device: torch.device, dtype: tor
     vehicles = context.vehicle_history.to(device=device, dtype=dtype)
     agents = torch.cat([ego[None], vehicles], 0)[None]
     road = context.road
-    lane_y = torch.tensor([road.lane_centers_y[road.target_lane]], device=device, dtype=dtype)
-    lane_width = torch.tensor([road.lane_width], device=device, dtype=dtype)
+    # (to_device: a blocking host-to-GPU copy would wait for the planner's queued kernels)
+    lane_y = to_device([road.lane_centers_y[road.target_lane]], dtype, device)
+    lane_width = to_device([road.lane_width], dtype, device)
     return agents, lane_y, lane_width
 
 
