@@ -32,9 +32,10 @@ CASES = {
 }
 
 
-def planner_for(case: str) -> IannMppiPlanner:
+def planner_for(case: str, device: str = "cpu") -> IannMppiPlanner:
+    """The case's planner (a predictor of its own) on ``device``."""
     predictor, overrides, _, _ = CASES[case]
-    config = load_planner_config(default_params("planner.yaml"), {"device": "cpu"})
+    config = load_planner_config(default_params("planner.yaml"), {"device": device})
     merged = config_to_dict(config)
     for key, value in overrides.items():
         merged[key] = {**merged[key], **value} if isinstance(value, dict) else value

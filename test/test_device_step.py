@@ -1,0 +1,230 @@
+"""The device-resident planning step (issue 16): the CPU step unchanged bit for bit, the
+device-resident form equal to it up to float rounding, no host round trip inside it, and on
+CUDA (when present) the same plans as on the CPU within a stated tolerance."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from plan_reference import CASES, REFERENCE, planner_for, trace
+
+from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
+from iann_mppi_ros.core.planner import STAGES, IannMppiPlanner
+from sim_node.config import SimConfig
+from sim_node.world import TrafficWorld
+
+CUDA = torch.cuda.is_available()
+needs_cuda = pytest.mark.skipif(not CUDA, reason="no CUDA device: torch.cuda.is_available() "
+                                "is False (the CPU tests above cover the same code path)")
+# CUDA vs CPU plans, same noise: within 0.1 % of each control's range (steering [-0.1, 0.1]
+# rad, acceleration [-0.5, 0.5] m/s^2). Float32 kernels round differently on the GPU (its exp,
+# sin, matmul and LSTM), and MPPI's exp(-J / lambda) turns a 1e-6 relative change of J into
+# about 1e-5 of a weight; the CPU's own two forms differ by < 1e-5 of the range (below).
+CUDA_TOLERANCE = {"steering": 2e-4, "acceleration": 1e-3}
+CPU_TOLERANCE = {"steering": 2e-6, "acceleration": 1e-5}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the reference was made with one thread
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cpu_step_is_bit_identical_to_the_stored_reference(case):
+    """Closed loop, so one differing bit in one command changes every later observation."""
+    stored = json.loads(REFERENCE.read_text())
+    if stored["torch"] != torch.__version__:
+        pytest.skip(f"reference made with torch {stored['torch']}, this is {torch.__version__}")
+    assert trace(case) == stored["traces"][case]
+
+
+def test_stage_timing_changes_nothing_and_accounts_for_the_step():
+    timed = planner_for("student")
+    timed.stage_timing = True
+    traced = trace("student", timed)
+    assert traced == trace("student")  # same commands with and without the stage clock
+    timed.reset()
+    result = timed.plan(_observations("student", 1)[0])
+    stages = result.extras["stage_ms"]
+    assert tuple(stages) == STAGES
+    assert all(ms >= 0.0 for ms in stages.values())
+    # The stages tile the step: their sum is the step up to the last lap's few microseconds.
+    assert result.solve_time_ms <= sum(stages.values()) <= result.solve_time_ms + 0.5
+    assert "stage_ms" not in planner_for("cv").plan(_observations("cv", 1)[0]).extras
+
+
+def _observations(case: str, count: int) -> list:
+    """Observations of the host planner's own closed loop (the open-loop inputs below)."""
+    planner = planner_for(case)
+    world = TrafficWorld(SimConfig())
+    seed = CASES[case][3]
+    obs = world.reset(seed, "probabilistic")
+    planner.reset(seed)
+    out = []
+    for _ in range(count):
+        out.append(obs)
+        result = planner.plan(obs)
+        obs, status = world.step((result.steering, result.acceleration))
+        assert not status.done
+    return out
+
+
+def _compare(reference: IannMppiPlanner, other: IannMppiPlanner, observations: list,
+             tolerance: dict[str, float]) -> dict[str, float]:
+    """Both planners on the same observations (each keeps its own warm start); the largest
+    command differences, asserted within ``tolerance``."""
+    worst = {"steering": 0.0, "acceleration": 0.0}
+    for obs in observations:
+        a, b = reference.plan(obs), other.plan(obs)
+        for name in worst:
+            worst[name] = max(worst[name], abs(getattr(a, name) - getattr(b, name)))
+        assert b.best_sample_cost == pytest.approx(a.best_sample_cost, rel=1e-4, abs=1e-4)
+        for mode, share in a.mode_weight_share.items():
+            assert b.mode_weight_share[mode] == pytest.approx(share, abs=1e-3)
+        np.testing.assert_allclose(b.controls[:, 0], a.controls[:, 0],
+                                   atol=tolerance["steering"])
+        np.testing.assert_allclose(b.controls[:, 1], a.controls[:, 1],
+                                   atol=tolerance["acceleration"])
+    return worst
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_device_resident_form_on_cpu_matches_the_host_form(case):
+    """The GPU's code path (masks on the device, no host checks) run on the CPU."""
+    host, resident = planner_for(case), planner_for(case)
+    resident.device_resident = True
+    assert resident.objective.device_resident and not host.objective.device_resident
+    seed = CASES[case][3]
+    host.reset(seed)
+    resident.reset(seed)
+    worst = _compare(host, resident, _observations(case, CASES[case][2]), CPU_TOLERANCE)
+    assert worst["acceleration"] > 0.0 or worst["steering"] > 0.0 or case != "student", \
+        "the two forms round differently: identical plans mean the switch did nothing"
+
+
+class _HostReads:
+    """Counts tensor-to-host reads (float(), int(), bool(), item, tolist, numpy, cpu) outside
+    the planner's one copy (``IannMppiPlanner._to_host``)."""
+
+    NAMES = ("__float__", "__int__", "__bool__", "__index__", "item", "tolist", "numpy", "cpu")
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, planner: IannMppiPlanner) -> None:
+        self.reads: list[str] = []
+        self.copies = 0
+        self.inside_copy = False
+        for name in self.NAMES:
+            monkeypatch.setattr(torch.Tensor, name, self._wrap(name, getattr(torch.Tensor, name)))
+        to_host = planner._to_host
+
+        def counted(packed):
+            self.copies += 1
+            self.inside_copy = True
+            try:
+                return to_host(packed)
+            finally:
+                self.inside_copy = False
+        monkeypatch.setattr(planner, "_to_host", counted)
+
+    def _wrap(self, name, original):
+        def wrapper(tensor, *args, **kwargs):
+            if not self.inside_copy:
+                self.reads.append(name)
+            return original(tensor, *args, **kwargs)
+        return wrapper
+
+
+@pytest.mark.parametrize("case", ["cv", "student"])
+def test_device_resident_step_reads_the_host_only_for_the_command(case, monkeypatch):
+    observations = _observations(case, 3)
+    resident, host = planner_for(case), planner_for(case)
+    resident.device_resident = True
+    for planner in (resident, host):
+        planner.plan(observations[0])  # caches (constants, the model's encoding) warm
+    counter = _HostReads(monkeypatch, resident)
+    for obs in observations[1:]:
+        resident.plan(obs)
+    assert counter.reads == []
+    assert counter.copies == 2
+    counter = _HostReads(monkeypatch, host)  # the host form does read: the test can fail
+    host.plan(observations[1])
+    assert "cpu" in counter.reads and "__float__" in counter.reads
+
+
+def test_device_resident_step_refuses_all_non_finite_costs_like_the_host_step(monkeypatch):
+    obs = _observations("cv", 1)[0]
+    for resident in (False, True):
+        planner = planner_for("cv")
+        planner.device_resident = resident
+        original = type(planner.objective).__call__
+
+        def nan_costs(self, *args, _original=original):
+            costs, terms = _original(self, *args)
+            return costs * float("nan"), terms
+        monkeypatch.setattr(type(planner.objective), "__call__", nan_costs)
+        mean = planner.mean.clone()
+        with pytest.raises(FloatingPointError, match="non-finite cost"):
+            planner.plan(obs)
+        assert torch.equal(planner.mean, mean)  # warm start untouched
+        monkeypatch.undo()
+
+
+def _with_cpu_noise(planner: IannMppiPlanner, seed: int) -> None:
+    """Make a CUDA planner draw its sampling noise from a CPU generator seeded like a CPU
+    planner's (torch's CUDA generator gives other numbers), so their plans can be compared."""
+    generator = torch.Generator().manual_seed(seed)
+    cpu = BiasedMppi(planner.lower.cpu(), planner.upper.cpu(), planner.config.temperature,
+                     generator)
+    device_sample = planner.optimizer.sample
+
+    def sample(modes):
+        controls, _ = cpu.sample([SamplingMode(m.name, m.mean.cpu(), m.std.cpu(), m.count)
+                                  for m in modes])
+        _, mode_index = device_sample(modes)  # the device's own mode index
+        memory = controls.permute(2, 1, 0).contiguous().to(planner.device)  # [D, H, K]
+        return memory.permute(2, 1, 0), mode_index
+    planner.optimizer.sample = sample
+
+
+@needs_cuda
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cuda_plans_match_cpu_plans_within_tolerance(case):
+    cpu = planner_for(case)
+    gpu = planner_for(case, device="cuda")
+    assert gpu.device.type == "cuda" and gpu.device_resident
+    seed = CASES[case][3]
+    cpu.reset(seed)
+    gpu.reset(seed)
+    _with_cpu_noise(gpu, seed)
+    _compare(cpu, gpu, _observations(case, CASES[case][2]), CUDA_TOLERANCE)
+
+
+@needs_cuda
+@pytest.mark.parametrize("case", ["cv", "student"])
+def test_cuda_step_has_no_implicit_synchronization(case, monkeypatch):
+    """torch's sync debug mode raises at any synchronizing op (a blocking copy, .item(),
+    nonzero) but the planner's one copy of the command."""
+    gpu = planner_for(case, device="cuda")
+    observations = _observations(case, 4)
+    gpu.plan(observations[0])  # the model moved to the device, caches filled
+    to_host = gpu._to_host
+
+    def allowed(packed):
+        torch.cuda.set_sync_debug_mode("default")
+        try:
+            return to_host(packed)
+        finally:
+            torch.cuda.set_sync_debug_mode("error")
+    monkeypatch.setattr(gpu, "_to_host", allowed)
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for obs in observations[1:]:
+            result = gpu.plan(obs)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    assert np.isfinite(result.total_cost)  # the evaluation, after the command, may sync
