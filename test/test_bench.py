@@ -45,3 +45,52 @@ def test_bench_json_has_the_issue_fields_and_consistent_ratios(tmp_path):
     assert result["meta"]["N"] == 5 and result["meta"]["H_pred"] == 8
     with pytest.raises(SystemExit, match="--steps must be >= 50"):
         cli_main(["bench", "--steps", "10"])
+
+
+def test_sweep_grids_and_fits():
+    from iann_mppi_ros.tools import bench_sweep as sweep
+
+    axes = sweep.sweep_points("axes")
+    assert len(axes) == 13 and len({tuple(p.values()) for p in axes}) == 13
+    assert all(sum(p[a] != sweep.CENTRE[a] for a in "KNH") <= 1 for p in axes)
+    assert len(sweep.sweep_points("full")) == 8 * 4 * 3
+    assert sweep.fit_exponent([1, 2, 4, 8], [3, 6, 12, 24]) == pytest.approx(1.0)
+    assert sweep.fit_exponent([1, 10, 100], [5, 500, 50000]) == pytest.approx(2.0)
+    # K = 1000 -> 40 ms, 2000 -> 80 ms, 4000 -> 160 ms: 50 ms is crossed at K = 1250 (log-log)
+    rows = [{"K": k, "N": 5, "H": 17, "cv": {"median_ms": 0.04 * k},
+             "student": {"median_ms": 1e9}} for k in (1000, 2000, 4000)]
+    fits = sweep.fits_in_budget(rows)
+    assert fits["cv"]["50ms_N5_H17"] == {"largest_swept_K": 1000, "K_at_budget": 1250}
+    assert fits["cv"]["100ms_N5_H17"]["largest_swept_K"] == 2000
+    assert fits["student"]["50ms_N5_H17"] == {"largest_swept_K": None, "K_at_budget": None}
+
+
+def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch):
+    from iann_mppi_ros.core.planner import STAGES
+    from iann_mppi_ros.tools import bench_sweep as sweep
+
+    monkeypatch.setattr(sweep, "K_VALUES", (250, 1500))
+    monkeypatch.setattr(sweep, "N_VALUES", (1, 5))
+    monkeypatch.setattr(sweep, "H_VALUES", (10, 17))
+    out, plot = tmp_path / "sweep.json", tmp_path / "sweep.png"
+    assert cli_main(["bench", "--sweep", "--steps", "10", "--warmup", "1", "--threads", "1",
+                     "--json", str(out), "--plot", str(plot)]) == 0
+    result = json.loads(out.read_text())
+    points = {(p["K"], p["N"], p["H"]): p for p in result["points"]}
+    assert set(points) == {(250, 5, 17), (1500, 5, 17), (1500, 1, 17), (1500, 5, 10)}
+    for p in points.values():
+        for name in ("cv", "student"):
+            assert p[name]["steps"] == 10 and p[name]["vehicles_considered"] == p["N"]
+            assert tuple(p[name]["stage_ms"]) == STAGES
+            assert sum(p[name]["stage_share"].values()) == pytest.approx(1.0)
+        assert p["peer_ratio_cv"] == pytest.approx(
+            p["pytorch_mppi"]["median_ms"] / p["cv"]["median_ms"])
+    # the student's prediction stage grows with N; the step grows with K
+    assert (points[(1500, 5, 17)]["student"]["stage_ms"]["prediction"]
+            > points[(1500, 1, 17)]["student"]["stage_ms"]["prediction"])
+    assert result["exponents"]["cv"]["K"] is not None
+    assert result["exponents"]["student"]["N"] is not None
+    assert "load_average" in result["meta"]
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit, match="--plot needs --sweep"):
+        cli_main(["bench", "--plot", str(tmp_path / "x.png")])

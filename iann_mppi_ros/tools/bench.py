@@ -52,6 +52,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=None, help="planner params file")
     p.add_argument("--json", type=Path, default=None, help="write results to this JSON file")
     p.add_argument("--force", action="store_true", help="replace an existing --json file")
+    p.add_argument("--sweep", nargs="?", const="axes", choices=["axes", "full"], default=None,
+                   help="time the step over K, N and H instead (axes: one axis at a time "
+                        "around K=1500, N=5, H=17; full: every combination); --steps >= 10")
+    p.add_argument("--plot", type=Path, default=None, help="--sweep: write a log-log plot")
     p.set_defaults(func=run)
 
 
@@ -195,8 +199,12 @@ def summarize(times: list[float]) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     if args.json:  # refused before hours of measuring, not after
         claim_output(args.json, kind="file", force=args.force)
-    if args.steps < 50:
-        raise SystemExit("--steps must be >= 50")
+    if args.steps < (10 if args.sweep else 50):
+        raise SystemExit(f"--steps must be >= {10 if args.sweep else 50}")
+    if args.plot and not args.sweep:
+        raise SystemExit("--plot needs --sweep")
+    if args.plot:
+        claim_output(args.plot, kind="file", force=args.force)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     config = load_planner_config(args.params or default_params("planner.yaml"),
@@ -205,7 +213,24 @@ def run(args: argparse.Namespace) -> int:
     observations = collect_observations(
         load_planner_config(args.params or default_params("planner.yaml"), {"device": "cpu"}),
         args.warmup + args.steps)
-    results: dict[str, object] = {}
+    load_before = os.getloadavg()
+    if args.sweep:
+        from iann_mppi_ros.tools.bench_sweep import plot_sweep, run_sweep
+
+        results: dict[str, object] = run_sweep(config, device, observations, args.warmup,
+                                               args.sweep, with_peer=not args.no_peer)
+        results["meta"] = _meta(config, device, load_before)
+        _write(args, results)
+        if args.plot:
+            meta = results["meta"]
+            plot_sweep(results, args.plot,
+                       f"iann-mppi bench --sweep {args.sweep}: {meta['machine']}, "
+                       f"{meta['torch_threads']} thread(s), {meta['device']}, "
+                       f"git {meta['git_revision']}, {meta['date']}, "
+                       f"load {meta['load_average'][0]:.1f}")
+            print(f"wrote {args.plot}")
+        return 0
+    results = {}
     names = [n for n in args.predictors.split(",") if n]
     for name in names:
         if name == "cv" and not args.no_peer:
@@ -240,7 +265,14 @@ def run(args: argparse.Namespace) -> int:
         results["peer_ratio_same_work"] = ratio
         print(f"ours, same work as the peer: median "
               f"{results['ours_same_work_as_peer']['median_ms']:.2f} ms; ratio {ratio:.2f}")
-    results["meta"] = {
+    results["meta"] = _meta(config, device, load_before)
+    _write(args, results)
+    return 0
+
+
+def _meta(config: PlannerConfig, device: torch.device,
+          load_before: tuple[float, float, float]) -> dict[str, object]:
+    return {
         "date": utc_now(),
         "machine": cpu_model(),
         "git_revision": git_revision(),
@@ -250,9 +282,13 @@ def run(args: argparse.Namespace) -> int:
         "torch": torch.__version__,
         "K": config.sampling.num_samples, "H": config.horizon,
         "H_pred": config.prediction_horizon, "N": config.num_vehicles,
+        # 1, 5, 15 min load averages before and after: the machine's other work, for the record
+        "load_average_before": list(load_before), "load_average": list(os.getloadavg()),
     }
+
+
+def _write(args: argparse.Namespace, results: dict[str, object]) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
         print(f"wrote {args.json}")
-    return 0
