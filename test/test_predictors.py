@@ -283,3 +283,25 @@ def test_ego_speed_probe_separates_an_accelerating_from_a_braking_cut_in():
     assert accelerating > braking + 0.5  # IDM follows the ego as its leader: 0.97 m/s apart
     same = ego_speed_probe(ConstantVelocityPredictor())
     assert same[0] == pytest.approx(same[1])  # no interaction, no reaction
+
+
+@pytest.mark.parametrize("batch,n", [(1, 5), (1, 1), (1, 8), (7, 4)])
+def test_pair_interaction_equals_rectify_mask_and_max_exactly(batch, n):
+    """The student's vehicle-to-vehicle max (issue 16's faster forms) against its definition:
+    every pair rectified, the invalid ones set to 0, the max over j; bit for bit, with and
+    without autograd."""
+    from iann_mppi_ros.predictors.student import StudentEncoding, pair_interaction
+
+    g = torch.Generator().manual_seed(n)
+    k, width = 7 if batch == 7 else 300, 32
+    pair = torch.randn(batch, n, n, width, generator=g)
+    valid = torch.rand(batch, n, n, generator=g) > 0.3
+    valid &= ~torch.eye(n, dtype=torch.bool)
+    from_vehicle = torch.randn(k, n, width, generator=g)
+    encoding = StudentEncoding(torch.zeros(batch, n, 64), torch.zeros(batch, n, 4), pair, valid,
+                               0.3)
+    definition = torch.relu(pair + from_vehicle[:, None]).masked_fill(~valid[..., None], 0.0)
+    definition = definition.amax(2)
+    with torch.no_grad():
+        assert torch.equal(pair_interaction(encoding, from_vehicle), definition)
+    assert torch.equal(pair_interaction(encoding, from_vehicle), definition)  # autograd form

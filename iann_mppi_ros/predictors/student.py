@@ -129,14 +129,40 @@ class StudentNet(nn.Module):
             (ego_path[:, None, :, V, None] / SPEED_SCALE).expand(-1, now.shape[1], -1, -1),
         ], -1)  # [K, N, H+1, 4]
         k, n = ego_rel.shape[0], ego_rel.shape[1]
-        hidden = torch.relu(encoding.context + self.from_ego(ego_rel.reshape(k, n, -1)))
-        hidden = torch.relu(self.layer2(hidden))  # [K, N, hidden]
-        # Vehicle-to-vehicle: pair [B, i, j, I] + what vehicle j does in this candidate.
-        pair = torch.relu(encoding.pair + self.pair_from_vehicle(hidden)[:, None, :, :])
-        pair = pair.masked_fill(~encoding.pair_valid[..., None], 0.0)
-        interaction = pair.amax(2)  # ReLU outputs >= 0, so masked pairs (0) never win wrongly
-        out = self.head(torch.cat([hidden, interaction], -1)).reshape(k, n, horizon, 3)
+        # relu(context + W x): the sum formed in W x's fresh memory, rectified in place (the
+        # same numbers, two fewer [K, N, hidden] arrays).
+        hidden = self.from_ego(ego_rel.reshape(k, n, -1))
+        hidden += encoding.context
+        hidden = self.layer2(hidden.relu_()).relu_()  # [K, N, hidden]
+        interaction = pair_interaction(encoding, self.pair_from_vehicle(hidden))
+        first, _, last = self.head  # Linear, ReLU (applied in place here), Linear
+        out = last(first(torch.cat([hidden, interaction], -1)).relu_()).reshape(
+            k, n, horizon, 3)
         return integrate_sequence(now, out, dt)
+
+
+def pair_interaction(encoding: StudentEncoding, from_vehicle: torch.Tensor) -> torch.Tensor:
+    """``max_j relu(pair[i, j] + from_vehicle[j])`` over the valid ``j != i`` (0 when there is
+    none): ``[K, N, I]`` from ``encoding.pair [B, N, N, I]`` and ``from_vehicle [K, N, I]``.
+
+    Computed as ``relu(max_j (pair[i, j] + from_vehicle[j]))`` with the invalid pairs at -inf:
+    max and relu commute and both are exact, so these are the numbers of rectifying and
+    masking every pair first. Without autograd and with one encoding for all K, the max is a
+    running one over j, so the ``[K, N, N, I]`` array (4.8 MB at K = 1500, N = 5, more than
+    a core's L2) never exists.
+    """
+    pair = encoding.pair.masked_fill(~encoding.pair_valid[..., None], float("-inf"))
+    if torch.is_grad_enabled() or pair.shape[0] != 1:
+        # training (the gradient of amax), or one encoding per candidate: the broadcast form
+        return (pair + from_vehicle[:, None, :, :]).amax(2).clamp_min(0.0)
+    # One encoding for all K: vehicle-major [i, K, I] arrays, each pair row broadcast over
+    # the candidates (an outer broadcast, much cheaper than one over the middle axis).
+    pair = pair[0]  # [i, j, I]
+    by_vehicle = from_vehicle.transpose(0, 1)  # [j, K, I], a view
+    best = pair[:, 0, None] + by_vehicle[0]
+    for j in range(1, pair.shape[1]):
+        torch.maximum(best, pair[:, j, None] + by_vehicle[j], out=best)
+    return best.clamp_min_(0.0).transpose(0, 1)  # [K, N, I], a view
 
 
 def integrate_sequence(now: torch.Tensor, outputs: torch.Tensor, dt: float) -> torch.Tensor:
