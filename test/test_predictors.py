@@ -305,3 +305,30 @@ def test_pair_interaction_equals_rectify_mask_and_max_exactly(batch, n):
     with torch.no_grad():
         assert torch.equal(pair_interaction(encoding, from_vehicle), definition)
     assert torch.equal(pair_interaction(encoding, from_vehicle), definition)  # autograd form
+
+
+@pytest.mark.parametrize("batch", [1, 6])
+def test_integrate_sequence_time_major_equals_the_candidate_major_form(batch):
+    """Issue 16 computes the student's integration on [H, N, K] views and returns a view of
+    [4, H, N, K] memory (the cost's layout); every number must stay what the [K, N, H] form
+    gives."""
+    from iann_mppi_ros.predictors.sgan import ACCEL_SCALE, LATERAL_SCALE, YAW_RATE_SCALE
+    from iann_mppi_ros.predictors.student import integrate_sequence
+
+    g = torch.Generator().manual_seed(batch)
+    k, n, h, dt = 6, 3, 8, 0.3
+    now = torch.rand(batch, n, 4, generator=g) * 5.0
+    outputs = torch.randn(k, n, h, 3, generator=g) * 3.0  # large enough to hit the floor
+    v0 = now[..., V, None]
+    v = (v0 + torch.cumsum(ACCEL_SCALE * outputs[..., 0] * dt, -1)).clamp(min=0.0)
+    psi = now[..., 2, None] + torch.cumsum(YAW_RATE_SCALE * outputs[..., 1] * dt, -1)
+    v_before = torch.cat([v0.expand(k, -1, 1), v[..., :-1]], -1)
+    distance = 0.5 * (v_before + v) * dt
+    x = now[..., X, None] + torch.cumsum(distance * torch.cos(psi), -1)
+    y = now[..., Y, None] + torch.cumsum(distance * torch.sin(psi)
+                                         + LATERAL_SCALE * outputs[..., 2], -1)
+    expected = torch.stack([x, y, psi, v], -1)
+    got = integrate_sequence(now, outputs, dt)
+    assert (v == 0.0).any()
+    assert got.shape == (k, n, h, 4) and torch.equal(got, expected)
+    assert got.permute(3, 2, 1, 0).is_contiguous()

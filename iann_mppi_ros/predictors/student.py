@@ -167,16 +167,24 @@ def pair_interaction(encoding: StudentEncoding, from_vehicle: torch.Tensor) -> t
 
 def integrate_sequence(now: torch.Tensor, outputs: torch.Tensor, dt: float) -> torch.Tensor:
     """``now [B, N, 4]`` and ``outputs [K, N, H, 3]`` -> states ``[K, N, H, 4]`` (constant
-    acceleration per step; the speed floor at 0 is applied to the cumulated speed)."""
-    v0 = now[..., V, None]
-    v = (v0 + torch.cumsum(ACCEL_SCALE * outputs[..., 0] * dt, -1)).clamp(min=0.0)
-    psi = now[..., PSI, None] + torch.cumsum(YAW_RATE_SCALE * outputs[..., 1] * dt, -1)
-    v_before = torch.cat([v0.expand(v.shape[0], -1, 1), v[..., :-1]], -1)
+    acceleration per step; the speed floor at 0 is applied to the cumulated speed).
+
+    Computed time-major, on ``[H, N, K]`` views, and returned as a ``[K, N, H, 4]`` view of
+    ``[4, H, N, K]`` memory: the planner's cost reads predictions in that layout
+    (``cost.sample_major``), so it gets them without a copy, and the stack of the four
+    components is along the outermost axis (a stack along the innermost one interleaves
+    them, 15x slower). Every element is the same number as in the ``[K, N, H]`` form.
+    """
+    o = outputs.permute(3, 2, 1, 0)  # [3, H, N, K]
+    start = now.permute(2, 1, 0)  # [4, N, B]
+    v0 = start[V]
+    v = (v0 + torch.cumsum(ACCEL_SCALE * o[0] * dt, 0)).clamp(min=0.0)
+    psi = start[PSI] + torch.cumsum(YAW_RATE_SCALE * o[1] * dt, 0)
+    v_before = torch.cat([v0.expand(-1, v.shape[-1])[None], v[:-1]], 0)
     distance = 0.5 * (v_before + v) * dt
-    x = now[..., X, None] + torch.cumsum(distance * torch.cos(psi), -1)
-    y = now[..., Y, None] + torch.cumsum(distance * torch.sin(psi)
-                                         + LATERAL_SCALE * outputs[..., 2], -1)
-    return torch.stack([x, y, psi, v], -1)
+    x = start[X] + torch.cumsum(distance * torch.cos(psi), 0)
+    y = start[Y] + torch.cumsum(distance * torch.sin(psi) + LATERAL_SCALE * o[2], 0)
+    return torch.stack([x, y, psi, v], 0).permute(3, 2, 1, 0)
 
 
 class StudentPredictor:
