@@ -83,13 +83,17 @@ def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch
             assert p[name]["steps"] == 10 and p[name]["vehicles_considered"] == p["N"]
             assert tuple(p[name]["stage_ms"]) == STAGES
             assert sum(p[name]["stage_share"].values()) == pytest.approx(1.0)
+            assert 0.0 < p[name]["cpu_median_ms"]
         assert p["peer_ratio_cv"] == pytest.approx(
             p["pytorch_mppi"]["median_ms"] / p["cv"]["median_ms"])
+        assert p["peer_ratio_cv_cpu"] == pytest.approx(
+            p["pytorch_mppi"]["cpu_median_ms"] / p["cv"]["cpu_median_ms"])
     # the student's prediction stage grows with N; the step grows with K
     assert (points[(1500, 5, 17)]["student"]["stage_ms"]["prediction"]
             > points[(1500, 1, 17)]["student"]["stage_ms"]["prediction"])
     assert result["exponents"]["cv"]["K"] is not None
     assert result["exponents"]["student"]["N"] is not None
+    assert result["exponents_cpu_time"]["cv"]["K"] is not None
     assert "load_average" in result["meta"]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit, match="--plot needs --sweep"):

@@ -5,9 +5,12 @@ horizon H; the prediction horizon stays H_pred = 8, the only one the student pre
 point ours with constant velocity, ours with the student and the pytorch-mppi peer (the same
 K and H, the peer of ``iann-mppi bench``) take turns on every observation of the same
 closed-loop episodes, and the per-stage times of our step (``IannMppiPlanner.stage_timing``:
-inputs, prior, sampling, rollout, prediction, cost, update) are recorded with it. The medians,
-the stage shares and the peer ratio of every point go to JSON; the growth exponent along each
-axis is fitted on log-log scale, and ``--plot`` draws it.
+inputs, prior, sampling, rollout, prediction, cost, update) are recorded with it. Besides the
+wall time, each step's CPU time on its thread (``time.thread_time``; the step runs on one
+thread with ``--threads 1``) is recorded: it leaves out the time the process waited for a
+core, so on a loaded machine it is the steadier measure of the work itself. The medians, the
+stage shares and the peer ratio of every point go to JSON; the growth exponent along each axis
+is fitted on log-log scale (wall and CPU time), and ``--plot`` draws it.
 
 Grids: ``axes`` (default) varies one axis at a time around K = 1500, N = 5, H = 17 (13 points);
 ``full`` is every combination (96 points), for the "what fits in a budget" table.
@@ -67,22 +70,39 @@ class StageTimer:
         planner.stage_timing = True
         planner.reset()
 
-    def __call__(self, obs: Observation) -> tuple[float, dict[str, float], int]:
+    def __call__(self, obs: Observation) -> tuple[float, dict[str, float], int, float]:
+        cpu = time.thread_time()
         start = time.perf_counter()
         result = self.planner.plan(obs)
         if self.planner.device.type == "cuda":
             torch.cuda.synchronize(self.planner.device)
         wall = 1e3 * (time.perf_counter() - start)
-        return wall, result.extras["stage_ms"], len(result.vehicle_ids)
+        return (wall, result.extras["stage_ms"], len(result.vehicle_ids),
+                1e3 * (time.thread_time() - cpu))
 
 
-def summarize_stages(times: list[tuple[float, dict[str, float], int]]) -> dict[str, object]:
-    """Median wall time, p95, per-stage medians and their shares of the stages' sum."""
+class CpuTimedPeer:
+    """:class:`~iann_mppi_ros.tools.bench.PeerTimer` with the step's thread CPU time."""
+
+    def __init__(self, peer: PeerTimer) -> None:
+        self.peer = peer
+
+    def __call__(self, obs: Observation) -> tuple[float, float]:
+        cpu = time.thread_time()
+        wall = self.peer(obs)
+        return wall, 1e3 * (time.thread_time() - cpu)
+
+
+def summarize_stages(times: list[tuple[float, dict[str, float], int, float]],
+                     ) -> dict[str, object]:
+    """Median wall time, p95, median CPU time, per-stage medians (wall) and their shares of
+    the stages' sum."""
     walls = [t[0] for t in times]
     stages = {s: statistics.median(t[1][s] for t in times) for s in STAGES}
     total = sum(stages.values())
     return {
         "median_ms": statistics.median(walls), "p95_ms": float(np.percentile(walls, 95)),
+        "cpu_median_ms": statistics.median(t[3] for t in times),
         "steps": len(walls), "stage_ms": stages,
         "stage_share": {s: v / total if total > 0 else 0.0 for s, v in stages.items()},
         "vehicles_considered": statistics.median(t[2] for t in times),
@@ -97,9 +117,11 @@ def fit_exponent(xs: list[float], ys: list[float]) -> float | None:
     return float(slope)
 
 
-def exponents(points: list[dict[str, object]]) -> dict[str, dict[str, float | None]]:
-    """Growth exponent along each axis through the centre, per contender. K is fitted over
-    all K and from K = 1500 up (the issue's target range)."""
+def exponents(points: list[dict[str, object]], measure: str = "median_ms",
+              ) -> dict[str, dict[str, float | None]]:
+    """Growth exponent along each axis through the centre, per contender, of ``measure``
+    (``median_ms``: wall; ``cpu_median_ms``: thread CPU time). K is fitted over all K and from
+    K = 1500 up (the issue's target range)."""
     out: dict[str, dict[str, float | None]] = {}
     for who in (*PREDICTORS, "pytorch_mppi"):
         fits: dict[str, float | None] = {}
@@ -111,7 +133,7 @@ def exponents(points: list[dict[str, object]]) -> dict[str, dict[str, float | No
                 continue  # the peer plans without vehicles
             line.sort(key=lambda p: p[name])
             fits[axis] = fit_exponent([p[name] for p in line],
-                                      [p[who]["median_ms"] for p in line])
+                                      [p[who][measure] for p in line])
         out[who] = fits
     return out
 
@@ -158,24 +180,29 @@ def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Ob
         load = os.getloadavg()[0]
         timers = [StageTimer(IannMppiPlanner(cfg, make_predictor(name))) for name in PREDICTORS]
         if with_peer:
-            timers.append(PeerTimer(cfg, device, observations[0]))
+            timers.append(CpuTimedPeer(PeerTimer(cfg, device, observations[0])))
         results = interleaved(timers, observations, warmup)
         row: dict[str, object] = dict(point)
         for name, times in zip(PREDICTORS, results, strict=False):
             row[name] = summarize_stages(times)
         if with_peer:
-            peer = statistics.median(results[-1])
-            row["pytorch_mppi"] = {"median_ms": peer,
-                                   "p95_ms": float(np.percentile(results[-1], 95))}
+            walls = [t[0] for t in results[-1]]
+            peer = statistics.median(walls)
+            row["pytorch_mppi"] = {"median_ms": peer, "p95_ms": float(np.percentile(walls, 95)),
+                                   "cpu_median_ms": statistics.median(t[1] for t in results[-1])}
             row["peer_ratio_cv"] = peer / row["cv"]["median_ms"]
+            row["peer_ratio_cv_cpu"] = (row["pytorch_mppi"]["cpu_median_ms"]
+                                        / row["cv"]["cpu_median_ms"])
         row["load_average_1min"] = [load, os.getloadavg()[0]]
         points.append(row)
         peer_text = (f", peer {row['pytorch_mppi']['median_ms']:7.2f} ms "
                      f"(ratio {row['peer_ratio_cv']:.2f})") if with_peer else ""
         log(f"K {point['K']:>5} N {point['N']} H {point['H']:>2}: "
-            f"cv {row['cv']['median_ms']:7.2f} ms, student {row['student']['median_ms']:7.2f} ms"
-            f"{peer_text}; load {load:.2f}")
+            f"cv {row['cv']['median_ms']:7.2f} ms (CPU {row['cv']['cpu_median_ms']:.2f}), "
+            f"student {row['student']['median_ms']:7.2f} ms "
+            f"(CPU {row['student']['cpu_median_ms']:.2f}){peer_text}; load {load:.2f}")
     return {"grid": grid, "points": points, "exponents": exponents(points),
+            "exponents_cpu_time": exponents(points, "cpu_median_ms"),
             "fits_in_budget": fits_in_budget(points)}
 
 
@@ -203,6 +230,10 @@ def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
                 label = who if slope is None else f"{who} (slope {slope:.2f})"
                 ax.plot([p[axis] for p in rows], [p[who]["median_ms"] for p in rows],
                         marker=marker, color=colour, label=label)
+                if "cpu_median_ms" in rows[0][who]:
+                    ax.plot([p[axis] for p in rows], [p[who]["cpu_median_ms"] for p in rows],
+                            marker=marker, color=colour, linestyle=":", alpha=0.6,
+                            markerfacecolor="none", label=f"{who}, thread CPU time")
         for budget in BUDGETS_MS:
             ax.axhline(budget, color="k", linestyle="--", linewidth=0.8)
         ax.set_xscale("log")
@@ -215,7 +246,7 @@ def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
                        "H": "H steps (K = 1500, N = 5)"}[axis])
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    axes[0].set_ylabel("planning step, median [ms]")
+    axes[0].set_ylabel("planning step, median [ms] (solid: wall)")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
