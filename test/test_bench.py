@@ -94,6 +94,10 @@ def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch
     assert result["exponents"]["cv"]["K"] is not None
     assert result["exponents"]["student"]["N"] is not None
     assert result["exponents_cpu_time"]["cv"]["K"] is not None
+    for p in points.values():  # the yardstick's own point is the sweep's typical load
+        for name in ("cv", "student", "pytorch_mppi"):
+            assert p[name]["load_corrected_ms"] == pytest.approx(
+                p[name]["median_ms"] * result["yardstick_median_ms"] / p["yardstick_ms"])
     assert "load_average" in result["meta"]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit, match="--plot needs --sweep"):

@@ -10,7 +10,13 @@ wall time, each step's CPU time on its thread (``time.thread_time``; the step ru
 thread with ``--threads 1``) is recorded: it leaves out the time the process waited for a
 core, so on a loaded machine it is the steadier measure of the work itself. The medians, the
 stage shares and the peer ratio of every point go to JSON; the growth exponent along each axis
-is fitted on log-log scale (wall and CPU time), and ``--plot`` draws it.
+is fitted on log-log scale, and ``--plot`` draws it.
+
+Load correction: a loaded machine is slower by a factor that drifts over the minutes a sweep
+takes, so points measured at different times are not comparable as they are. A yardstick,
+ours with constant velocity at the centre point (K = 1500, N = 5, H = 17), takes its turn at
+every point too; ``load_corrected_ms`` is a median scaled by the sweep's median yardstick over
+the point's own (the exponents are fitted on it, and on wall and CPU time as measured).
 
 Grids: ``axes`` (default) varies one axis at a time around K = 1500, N = 5, H = 17 (13 points);
 ``full`` is every combination (96 points), for the "what fits in a budget" table.
@@ -117,10 +123,11 @@ def fit_exponent(xs: list[float], ys: list[float]) -> float | None:
     return float(slope)
 
 
-def exponents(points: list[dict[str, object]], measure: str = "median_ms",
+def exponents(points: list[dict[str, object]], measure: str = "load_corrected_ms",
               ) -> dict[str, dict[str, float | None]]:
     """Growth exponent along each axis through the centre, per contender, of ``measure``
-    (``median_ms``: wall; ``cpu_median_ms``: thread CPU time). K is fitted over all K and from
+    (``load_corrected_ms``, ``median_ms``: wall as measured; ``cpu_median_ms``: thread CPU
+    time). K is fitted over all K and from
     K = 1500 up (the issue's target range)."""
     out: dict[str, dict[str, float | None]] = {}
     for who in (*PREDICTORS, "pytorch_mppi"):
@@ -138,7 +145,8 @@ def exponents(points: list[dict[str, object]], measure: str = "median_ms",
     return out
 
 
-def fits_in_budget(points: list[dict[str, object]]) -> dict[str, dict[str, object]]:
+def fits_in_budget(points: list[dict[str, object]], measure: str = "median_ms",
+                   ) -> dict[str, dict[str, object]]:
     """Per contender, budget and (N, H) present: the largest swept K whose median is within
     the budget, and the K where the log-log line through the two neighbouring points crosses
     it (None when no swept K fits)."""
@@ -153,7 +161,7 @@ def fits_in_budget(points: list[dict[str, object]]) -> dict[str, dict[str, objec
                     if len(line) < 2:
                         continue
                     ks = [p["K"] for p in line]
-                    ms = [p[who]["median_ms"] for p in line]
+                    ms = [p[who][measure] for p in line]
                     inside = [k for k, m in zip(ks, ms, strict=True) if m <= budget]
                     crossing = None
                     for i in range(len(ks) - 1):
@@ -181,7 +189,10 @@ def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Ob
         timers = [StageTimer(IannMppiPlanner(cfg, make_predictor(name))) for name in PREDICTORS]
         if with_peer:
             timers.append(CpuTimedPeer(PeerTimer(cfg, device, observations[0])))
+        timers.append(StageTimer(IannMppiPlanner(point_config(config, CENTRE),
+                                                 make_predictor("cv"))))  # the yardstick
         results = interleaved(timers, observations, warmup)
+        yardstick = results.pop()
         row: dict[str, object] = dict(point)
         for name, times in zip(PREDICTORS, results, strict=False):
             row[name] = summarize_stages(times)
@@ -193,6 +204,7 @@ def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Ob
             row["peer_ratio_cv"] = peer / row["cv"]["median_ms"]
             row["peer_ratio_cv_cpu"] = (row["pytorch_mppi"]["cpu_median_ms"]
                                         / row["cv"]["cpu_median_ms"])
+        row["yardstick_ms"] = statistics.median(t[0] for t in yardstick)
         row["load_average_1min"] = [load, os.getloadavg()[0]]
         points.append(row)
         peer_text = (f", peer {row['pytorch_mppi']['median_ms']:7.2f} ms "
@@ -201,9 +213,17 @@ def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Ob
             f"cv {row['cv']['median_ms']:7.2f} ms (CPU {row['cv']['cpu_median_ms']:.2f}), "
             f"student {row['student']['median_ms']:7.2f} ms "
             f"(CPU {row['student']['cpu_median_ms']:.2f}){peer_text}; load {load:.2f}")
-    return {"grid": grid, "points": points, "exponents": exponents(points),
+    typical = statistics.median(p["yardstick_ms"] for p in points)
+    for p in points:
+        for who in (*PREDICTORS, "pytorch_mppi"):
+            if who in p:
+                p[who]["load_corrected_ms"] = p[who]["median_ms"] * typical / p["yardstick_ms"]
+    return {"grid": grid, "points": points, "yardstick_median_ms": typical,
+            "exponents": exponents(points),
+            "exponents_wall": exponents(points, "median_ms"),
             "exponents_cpu_time": exponents(points, "cpu_median_ms"),
-            "fits_in_budget": fits_in_budget(points)}
+            "fits_in_budget": fits_in_budget(points),
+            "fits_in_budget_load_corrected": fits_in_budget(points, "load_corrected_ms")}
 
 
 def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
@@ -228,12 +248,11 @@ def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
             if rows:
                 slope = sweep["exponents"][who].get(axis)
                 label = who if slope is None else f"{who} (slope {slope:.2f})"
-                ax.plot([p[axis] for p in rows], [p[who]["median_ms"] for p in rows],
+                ax.plot([p[axis] for p in rows], [p[who]["load_corrected_ms"] for p in rows],
                         marker=marker, color=colour, label=label)
-                if "cpu_median_ms" in rows[0][who]:
-                    ax.plot([p[axis] for p in rows], [p[who]["cpu_median_ms"] for p in rows],
-                            marker=marker, color=colour, linestyle=":", alpha=0.6,
-                            markerfacecolor="none", label=f"{who}, thread CPU time")
+                ax.plot([p[axis] for p in rows], [p[who]["median_ms"] for p in rows],
+                        marker=marker, color=colour, linestyle="none", alpha=0.35,
+                        markerfacecolor="none")
         for budget in BUDGETS_MS:
             ax.axhline(budget, color="k", linestyle="--", linewidth=0.8)
         ax.set_xscale("log")
@@ -246,7 +265,7 @@ def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
                        "H": "H steps (K = 1500, N = 5)"}[axis])
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    axes[0].set_ylabel("planning step, median [ms] (solid: wall)")
+    axes[0].set_ylabel("step median [ms], load-corrected (hollow: as measured)")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
