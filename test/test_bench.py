@@ -54,6 +54,9 @@ def test_sweep_grids_and_fits():
     assert len(axes) == 13 and len({tuple(p.values()) for p in axes}) == 13
     assert all(sum(p[a] != sweep.CENTRE[a] for a in "KNH") <= 1 for p in axes)
     assert len(sweep.sweep_points("full")) == 8 * 4 * 3
+    merged = sweep._median_tree([{"a": 1.0, "b": {"c": [1, 5]}}, {"a": 3.0, "b": {"c": [2, 7]}},
+                                 {"a": 2.0, "b": {"c": [9, 6]}}])
+    assert merged == {"a": 2.0, "b": {"c": [2, 6]}}
     assert sweep.fit_exponent([1, 2, 4, 8], [3, 6, 12, 24]) == pytest.approx(1.0)
     assert sweep.fit_exponent([1, 10, 100], [5, 500, 50000]) == pytest.approx(2.0)
     # K = 1000 -> 40 ms, 2000 -> 80 ms, 4000 -> 160 ms: 50 ms is crossed at K = 1250 (log-log)
@@ -74,7 +77,7 @@ def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch
     monkeypatch.setattr(sweep, "H_VALUES", (10, 17))
     out, plot = tmp_path / "sweep.json", tmp_path / "sweep.png"
     assert cli_main(["bench", "--sweep", "--steps", "10", "--warmup", "1", "--threads", "1",
-                     "--json", str(out), "--plot", str(plot)]) == 0
+                     "--repeat", "2", "--json", str(out), "--plot", str(plot)]) == 0
     result = json.loads(out.read_text())
     points = {(p["K"], p["N"], p["H"]): p for p in result["points"]}
     assert set(points) == {(250, 5, 17), (1500, 5, 17), (1500, 1, 17), (1500, 5, 10)}
@@ -84,10 +87,11 @@ def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch
             assert tuple(p[name]["stage_ms"]) == STAGES
             assert sum(p[name]["stage_share"].values()) == pytest.approx(1.0)
             assert 0.0 < p[name]["cpu_median_ms"]
+        # (medians over the 2 passes of each: the ratio of medians is close, not equal)
         assert p["peer_ratio_cv"] == pytest.approx(
-            p["pytorch_mppi"]["median_ms"] / p["cv"]["median_ms"])
+            p["pytorch_mppi"]["median_ms"] / p["cv"]["median_ms"], rel=0.5)
         assert p["peer_ratio_cv_cpu"] == pytest.approx(
-            p["pytorch_mppi"]["cpu_median_ms"] / p["cv"]["cpu_median_ms"])
+            p["pytorch_mppi"]["cpu_median_ms"] / p["cv"]["cpu_median_ms"], rel=0.5)
     # the student's prediction stage grows with N; the step grows with K
     assert (points[(1500, 5, 17)]["student"]["stage_ms"]["prediction"]
             > points[(1500, 1, 17)]["student"]["stage_ms"]["prediction"])
@@ -97,7 +101,9 @@ def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch
     for p in points.values():  # the yardstick's own point is the sweep's typical load
         for name in ("cv", "student", "pytorch_mppi"):
             assert p[name]["load_corrected_ms"] == pytest.approx(
-                p[name]["median_ms"] * result["yardstick_median_ms"] / p["yardstick_ms"])
+                p[name]["median_ms"] * p["yardstick_median_ms"] / p["yardstick_ms"],
+                rel=0.5)  # medians over 2 passes of a product: close, not equal
+    assert result["passes"] == 2
     assert "load_average" in result["meta"]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit, match="--plot needs --sweep"):

@@ -56,6 +56,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="time the step over K, N and H instead (axes: one axis at a time "
                         "around K=1500, N=5, H=17; full: every combination); --steps >= 10")
     p.add_argument("--plot", type=Path, default=None, help="--sweep: write a log-log plot")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="--sweep: passes over the grid, each figure the median over them")
     p.set_defaults(func=run)
 
 
@@ -218,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
         from iann_mppi_ros.tools.bench_sweep import plot_sweep, run_sweep
 
         results: dict[str, object] = run_sweep(config, device, observations, args.warmup,
-                                               args.sweep, with_peer=not args.no_peer)
+                                               args.sweep, with_peer=not args.no_peer,
+                                               passes=max(1, args.repeat))
         results["meta"] = _meta(config, device, load_before)
         _write(args, results)
         if args.plot:

@@ -18,6 +18,8 @@ ours with constant velocity at the centre point (K = 1500, N = 5, H = 17), takes
 every point too; ``load_corrected_ms`` is a median scaled by the sweep's median yardstick over
 the point's own (the exponents are fitted on it, and on wall and CPU time as measured).
 
+``--repeat R`` makes R passes over the grid and keeps each figure's median over them.
+
 Grids: ``axes`` (default) varies one axis at a time around K = 1500, N = 5, H = 17 (13 points);
 ``full`` is every combination (96 points), for the "what fits in a budget" table.
 """
@@ -179,9 +181,38 @@ def fits_in_budget(points: list[dict[str, object]], measure: str = "median_ms",
 
 
 def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Observation],
-              warmup: int, grid: str, with_peer: bool = True,
+              warmup: int, grid: str, with_peer: bool = True, passes: int = 1,
               log=print) -> dict[str, object]:
-    """Every point of ``grid``: ours (cv, student) and the peer, interleaved per observation."""
+    """Every point of ``grid``, ``passes`` times over: ours (cv, student), the peer and the
+    yardstick, interleaved per observation. With several passes each figure of a point is the
+    median over the passes (each pass load-corrected by its own yardstick), so a burst of load
+    during one pass moves it less."""
+    runs = [_one_pass(config, device, observations, warmup, grid, with_peer, log)
+            for _ in range(passes)]
+    points = [_median_tree([run[i] for run in runs]) for i in range(len(runs[0]))]
+    for point, (k, n, h) in zip(points, ((p["K"], p["N"], p["H"]) for p in runs[0]),
+                                strict=True):
+        point.update(K=k, N=n, H=h)
+    return {"grid": grid, "passes": passes, "points": points,
+            "exponents": exponents(points),
+            "exponents_wall": exponents(points, "median_ms"),
+            "exponents_cpu_time": exponents(points, "cpu_median_ms"),
+            "fits_in_budget": fits_in_budget(points),
+            "fits_in_budget_load_corrected": fits_in_budget(points, "load_corrected_ms")}
+
+
+def _median_tree(trees: list) -> object:
+    """The element-wise median of equally shaped nested dicts / lists of numbers."""
+    first = trees[0]
+    if isinstance(first, dict):
+        return {key: _median_tree([t[key] for t in trees]) for key in first}
+    if isinstance(first, list):
+        return [_median_tree([t[i] for t in trees]) for i in range(len(first))]
+    return statistics.median(trees)
+
+
+def _one_pass(config: PlannerConfig, device: torch.device, observations: list[Observation],
+              warmup: int, grid: str, with_peer: bool, log) -> list[dict[str, object]]:
     points: list[dict[str, object]] = []
     for point in sweep_points(grid):
         cfg = point_config(config, point)
@@ -215,15 +246,11 @@ def run_sweep(config: PlannerConfig, device: torch.device, observations: list[Ob
             f"(CPU {row['student']['cpu_median_ms']:.2f}){peer_text}; load {load:.2f}")
     typical = statistics.median(p["yardstick_ms"] for p in points)
     for p in points:
+        p["yardstick_median_ms"] = typical  # of this pass
         for who in (*PREDICTORS, "pytorch_mppi"):
             if who in p:
                 p[who]["load_corrected_ms"] = p[who]["median_ms"] * typical / p["yardstick_ms"]
-    return {"grid": grid, "points": points, "yardstick_median_ms": typical,
-            "exponents": exponents(points),
-            "exponents_wall": exponents(points, "median_ms"),
-            "exponents_cpu_time": exponents(points, "cpu_median_ms"),
-            "fits_in_budget": fits_in_budget(points),
-            "fits_in_budget_load_corrected": fits_in_budget(points, "load_corrected_ms")}
+    return points
 
 
 def plot_sweep(sweep: dict[str, object], path: Path, title: str) -> None:
