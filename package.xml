@@ -22,8 +22,20 @@
   <!-- launch/merge.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- Python libraries, by their rosdep keys (requirements.txt pins them for the venv). -->
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- bags: the mcap package (its ROS 2 support package's key pulls it in) and rosbags -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- Not declared, having no rosdep key: the optional tool extras pytorch-mppi (`iann-mppi
+       bench`'s peer) and ray (`iann-mppi eval --backend ray`); pip install them if wanted. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -45,6 +45,7 @@ setup(
     description="IANN-MPPI interaction-aware MPPI merge planner as ROS 2 nodes",
     license="MIT",
     python_requires=">=3.10",
-    extras_require={"ray": ["ray==2.60.0"]},
+    # "test" is what `colcon test` looks for to run the suite with pytest.
+    extras_require={"test": ["pytest", "hypothesis"], "ray": ["ray==2.60.0"]},
     entry_points={"console_scripts": CONSOLE_SCRIPTS},
 )

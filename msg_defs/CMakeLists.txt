@@ -5,6 +5,8 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+# Lets the package build against the ROS 2 PyPI wheels as well (a no-op elsewhere).
+include(cmake/drop_missing_include_dirs.cmake)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/VehicleState.msg"

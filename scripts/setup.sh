@@ -76,8 +76,8 @@ import importlib.util, sys
 sys.exit(importlib.util.find_spec("iann_mppi_msgs") is None)
 EOF
 }
-# The build also depends on the generator wheels (requirements) and on the CMake fix-ups.
-msg_hash=$(tree_hash msg_defs scripts/wheel_fixups.cmake requirements.txt scripts/setup.sh)
+# The build also depends on the generator wheels (requirements).
+msg_hash=$(tree_hash msg_defs requirements.txt scripts/setup.sh)
 if ! stamp_is msg_defs "$msg_hash" || ! msgs_installed; then
   command -v cmake > /dev/null || die "cmake not found (apt-get install cmake g++)"
   log "building msg_defs (iann_mppi_msgs) into $VENV"
@@ -89,14 +89,13 @@ if ! stamp_is msg_defs "$msg_hash" || ! msgs_installed; then
   generator=()
   command -v ninja > /dev/null && generator=(-G Ninja)
   # PATH first finds the venv's python for any generator script that looks one up itself.
-  # wheel_fixups.cmake drops a non-existent include path that the wheels' exported std_msgs
-  # Python target carries (CMake would otherwise fail its generate step); with it, configure
-  # exits 0, so any configure, build or install error here aborts the script.
+  # msg_defs/CMakeLists.txt itself copes with the wheels' exported targets (see
+  # msg_defs/cmake/drop_missing_include_dirs.cmake), so configure exits 0 and any configure,
+  # build or install error here aborts the script.
   PATH="$VENV/bin:$PATH" cmake -S msg_defs -B "$BUILD_DIR" "${generator[@]}" \
     -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_PREFIX_PATH="$VENV" \
     -DCMAKE_INSTALL_PREFIX="$VENV" \
-    -DCMAKE_PROJECT_INCLUDE="$ROOT/scripts/wheel_fixups.cmake" \
     -DPython3_EXECUTABLE="$PY" \
     -DPYTHON_EXECUTABLE="$PY" \
     -DBUILD_TESTING=OFF \
