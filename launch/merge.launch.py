@@ -1,17 +1,24 @@
 """One merge scenario on a real ROS 2 install: the simulator, the predictor, the planner and a bag.
 
     ros2 launch iann_mppi_ros merge.launch.py [record:=false] [bag:=bags/run1]
+        [namespace:=car1] [use_sim_time:=true] [params_dir:=/path/to/params]
 
 The same four nodes with the same params files as ``iann-mppi demo`` (which starts them as plain
 processes where there is no ``ros2 launch``). The planner gets ``predictor.mode: service`` on
 top of params/planner.yaml, so it asks predictor_node (PredictBatch); the Fast DDS profile
 params/fastdds_shm.xml (large shared-memory segment) is set for every node.
 
+``namespace`` puts every node (and so every relative topic and the predict_batch service) under
+it; the shipped params files are keyed ``/**`` and apply there unchanged. ``use_sim_time``
+goes to every node (sim_node publishes ``/clock``; its own timers run on the steady clock).
+``params_dir`` replaces the installed params folder (it must hold the same file names).
+
 sim_node starts only after ``predictor_probe`` exits 0: it has had a full-size PredictBatch
 answer (the planner's K, N, H_pred) within the planner's realtime deadline through the real
 service, so step 0 never meets a cold predictor. If the probe fails, the launch shuts down.
 sim_node then waits for its three traffic_state subscribers (planner, predictor, recorder)
 before step 0; with record:=false it starts after wait_for_peers_s (params/sim.yaml) instead.
+When sim_node exits (its ``num_episodes`` are done, or it failed), the whole launch shuts down.
 """
 
 import os
@@ -24,44 +31,58 @@ from launch.actions import (
     LogInfo,
     RegisterEventHandler,
     SetEnvironmentVariable,
+    Shutdown,
 )
 from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
-from launch.substitutions import LaunchConfiguration
+from launch.events import Shutdown as ShutdownEvent
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "iann_mppi_ros"
 
 
 def generate_launch_description() -> LaunchDescription:
-    params = os.path.join(get_package_share_directory(PACKAGE), "params")
+    namespace = LaunchConfiguration("namespace")
+    sim_time = {"use_sim_time": ParameterValue(LaunchConfiguration("use_sim_time"),
+                                               value_type=bool)}
 
-    def params_file(name: str) -> str:
-        return os.path.join(params, name)
+    def params_file(name: str) -> PathJoinSubstitution:
+        return PathJoinSubstitution([LaunchConfiguration("params_dir"), name])
 
-    probe = Node(package=PACKAGE, executable="predictor_probe", name="predictor_probe",
-                 output="screen", parameters=[{"planner_params": params_file("planner.yaml")}])
-    sim = Node(package=PACKAGE, executable="sim_node", name="sim_node", output="screen",
-               parameters=[params_file("sim.yaml"), {"min_subscribers": 3}])
+    def node(executable: str, parameters: list, **kwargs) -> Node:
+        return Node(package=PACKAGE, executable=executable, name=executable, output="screen",
+                    namespace=namespace, parameters=[*parameters, sim_time], **kwargs)
+
+    probe = node("predictor_probe", [{"planner_params": params_file("planner.yaml")}])
+    # Its exit ends the launch: the episodes are over (or the simulator failed).
+    sim = node("sim_node", [params_file("sim.yaml"), {"min_subscribers": 3}],
+               on_exit=[Shutdown(reason="sim_node exited: episodes done")])
 
     def after_probe(event, context):
         if event.returncode == 0:
             return [sim]
         return [LogInfo(msg="predictor_probe failed: the predictor never answered; stopping"),
-                EmitEvent(event=Shutdown(reason="predictor not warm"))]
+                EmitEvent(event=ShutdownEvent(reason="predictor not warm"))]
 
     return LaunchDescription([
         DeclareLaunchArgument("record", default_value="true", description="record a bag"),
         DeclareLaunchArgument("bag", default_value="", description="bag directory"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of every node and topic (e.g. car1)"),
+        DeclareLaunchArgument("use_sim_time", default_value="false",
+                              description="every node on sim_node's /clock"),
+        DeclareLaunchArgument(
+            "params_dir", default_value=os.path.join(get_package_share_directory(PACKAGE),
+                                                     "params"),
+            description="params folder (the installed one's file names)"),
         SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", params_file("fastdds_shm.xml")),
-        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", output="screen",
-             parameters=[params_file("bag_recorder.yaml"), {"output": LaunchConfiguration("bag")}],
+        node("bag_recorder", [params_file("bag_recorder.yaml"),
+                              {"output": LaunchConfiguration("bag")}],
              condition=IfCondition(LaunchConfiguration("record"))),
-        Node(package=PACKAGE, executable="predictor_node", name="predictor_node",
-             output="screen", parameters=[params_file("predictor.yaml")]),
-        Node(package=PACKAGE, executable="planner_node", name="planner_node", output="screen",
-             parameters=[params_file("planner.yaml"), {"predictor.mode": "service"}]),
+        node("predictor_node", [params_file("predictor.yaml")]),
+        node("planner_node", [params_file("planner.yaml"), {"predictor.mode": "service"}]),
         probe,
         RegisterEventHandler(OnProcessExit(target_action=probe, on_exit=after_probe)),
     ])

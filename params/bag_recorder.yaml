@@ -4,7 +4,9 @@
 # info/play, rosbags and the mcap tools read. Every key is optional (defaults = the values
 # below); an unknown key or a wrong type stops the node at start-up with the key named.
 # Lists: give at least one element or leave the key out (ROS cannot type an empty list).
-bag_recorder:
+# '/**': applies to bag_recorder under any namespace and node name (-r __ns:=/car1, -r __node:=...);
+# given to another node, its keys are unknown there and stop that node.
+/**:
   ros__parameters:
     output: ""                 # bag directory; "" = bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>
     overwrite: false           # replace an existing bag there (--force); never other files

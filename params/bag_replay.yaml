@@ -3,7 +3,9 @@
 #   iann-mppi bag play BAG [--rate 2] [--loop] [--topics ...] [--remap /a:=/b]
 # Command-line flags override these values. Every key is optional (defaults = the values
 # below); an unknown key or a wrong type stops the node at start-up with the key named.
-bag_replay:
+# '/**': applies to bag_replay under any namespace and node name (-r __ns:=/car1, -r __node:=...);
+# given to another node, its keys are unknown there and stop that node.
+/**:
   ros__parameters:
     bag: ""                    # bag directory or .mcap file (or the positional argument)
     rate: 1.0                  # playback speed factor (2.0 = twice as fast)

@@ -1,7 +1,9 @@
 # planner_node parameters (ROS 2 params file). Every key is validated at start-up: an unknown key
 # or a wrong type stops the node with the key named. Defaults = the paper's Table
 # simulation-params; see iann_mppi_ros/core/planner_config.py for what each value means.
-planner_node:
+# '/**': applies to planner_node under any namespace and node name (-r __ns:=/car1, -r __node:=...);
+# given to another node, its keys are unknown there and stop that node.
+/**:
   ros__parameters:
     planner:
       horizon: 17               # H

@@ -2,7 +2,9 @@
 #   predictor_node --ros-args --params-file params/predictor.yaml
 # Every key is optional (defaults = the values below); an unknown key or a wrong type stops the
 # node at start-up with the key named.
-predictor_node:
+# '/**': applies to predictor_node under any namespace and node name (-r __ns:=/car1, -r __node:=...);
+# given to another node, its keys are unknown there and stop that node.
+/**:
   ros__parameters:
     model: student              # registry name: student, cv, idm, teacher
     device: cpu                 # auto | cpu | cuda

@@ -2,7 +2,9 @@
 #   sim_node --ros-args --params-file params/sim.yaml
 # Every key is optional (defaults = the values below); an unknown key or a wrong type stops the
 # node at start-up with the key named. Units: m, s, rad, m/s, m/s^2.
-sim_node:
+# '/**': applies to sim_node under any namespace and node name (-r __ns:=/car1, -r __node:=...);
+# given to another node, its keys are unknown there and stop that node.
+/**:
   ros__parameters:
     mode: lockstep            # lockstep: step k waits for ControlCommand.step == k; realtime: every dt
     seed: 0                   # episode e uses seed + e

@@ -52,6 +52,7 @@ from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, read_node_config, run_node
 from sim_node import messages
 from sim_node.config import NODE_NAME, SimNodeConfig, sim_node_config
@@ -106,7 +107,7 @@ class SimNode(Node):
         self.command_sub = self.create_subscription(
             ControlCommand, "control_command", self._on_command, reliable
         )
-        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
+        self._watchdog = steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         self._realtime_timer = None
         self.get_logger().info(
             f"mode={cfg.mode} behavior={cfg.behavior} seed={cfg.seed} "
@@ -263,7 +264,8 @@ class SimNode(Node):
                 self._start_episode()
                 if self.config.mode == "realtime":
                     period = self.dt / self.config.realtime_factor
-                    self._realtime_timer = self.create_timer(period, self._on_realtime_tick)
+                    self._realtime_timer = steady_timer(self, period,
+                                                       self._on_realtime_tick)
             return
         if self.config.mode == "lockstep" and now >= self._deadline:
             self._fallback(f"no command within {self.config.lockstep_timeout_s} s "

@@ -23,18 +23,32 @@ def _console_scripts() -> set[str]:
 
 
 def _node_calls(tree: ast.AST) -> list[ast.Call]:
+    """The launch file's ``node(executable, parameters, ...)`` calls, one per node."""
     return [n for n in ast.walk(tree) if isinstance(n, ast.Call)
-            and isinstance(n.func, ast.Name) and n.func.id == "Node"]
+            and isinstance(n.func, ast.Name) and n.func.id == "node"]
+
+
+def _executable(call: ast.Call) -> str:
+    return ast.literal_eval(call.args[0])
+
+
+def _parameters(call: ast.Call) -> ast.List:
+    return call.args[1]
 
 
 def _keyword(call: ast.Call, name: str) -> ast.expr | None:
     return next((k.value for k in call.keywords if k.arg == name), None)
 
 
+def _helper() -> ast.FunctionDef:
+    return next(n for n in ast.walk(ast.parse(LAUNCH.read_text()))
+                if isinstance(n, ast.FunctionDef) and n.name == "node")
+
+
 def test_launch_file_executables_and_params_exist() -> None:
     tree = ast.parse(LAUNCH.read_text())
     calls = _node_calls(tree)
-    executables = {ast.literal_eval(_keyword(c, "executable")) for c in calls}
+    executables = {_executable(c) for c in calls}
     assert executables == {"sim_node", "planner_node", "predictor_node", "bag_recorder",
                            "predictor_probe"}
     assert executables <= _console_scripts()
@@ -45,30 +59,52 @@ def test_launch_file_executables_and_params_exist() -> None:
     for name in names:
         assert (ROOT / "params" / name).is_file(), f"params/{name} is missing"
     for call in calls:  # each node gets its params file
-        params = _keyword(call, "parameters")
+        params = _parameters(call)
         assert isinstance(params, ast.List) and params.elts, ast.unparse(call)
 
 
-def test_launch_node_names_match_the_params_file_sections() -> None:
-    import yaml
+def test_launch_params_files_apply_under_a_namespace_and_another_node_name() -> None:
+    from iann_mppi_ros.core.config import read_ros_params
 
     tree = ast.parse(LAUNCH.read_text())
     for call in _node_calls(tree):
-        name = ast.literal_eval(_keyword(call, "name"))
-        first = _keyword(call, "parameters").elts[0]
+        first = _parameters(call).elts[0]
         if isinstance(first, ast.Dict):  # no params file of its own (predictor_probe)
             continue
-        file = next(n.value for n in ast.walk(_keyword(call, "parameters"))
+        name = _executable(call)
+        file = next(n.value for n in ast.walk(_parameters(call))
                     if isinstance(n, ast.Constant) and str(n.value).endswith(".yaml"))
-        sections = yaml.safe_load((ROOT / "params" / file).read_text())
-        assert name in sections, f"{file} has no section for node '{name}'"
+        own = read_ros_params(ROOT / "params" / file, name)
+        assert own, f"{file} sets nothing for {name}"
+        assert read_ros_params(ROOT / "params" / file, "renamed", "/car1/front") == own
+
+
+def test_launch_arguments_namespace_sim_time_params_dir_and_shutdown() -> None:
+    text = LAUNCH.read_text()
+    tree = ast.parse(text)
+    declared = {ast.literal_eval(n.args[0]) for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and isinstance(n.func, ast.Name) and n.func.id == "DeclareLaunchArgument"}
+    assert declared == {"record", "bag", "namespace", "use_sim_time", "params_dir"}
+    # Every node is made by the helper, which gives it the namespace and use_sim_time.
+    helper = _helper()
+    inner = next(n for n in ast.walk(helper) if isinstance(n, ast.Call)
+                 and isinstance(n.func, ast.Name) and n.func.id == "Node")
+    assert ast.unparse(_keyword(inner, "namespace")) == "namespace"
+    assert "sim_time" in ast.unparse(_keyword(inner, "parameters"))
+    assert 'LaunchConfiguration("use_sim_time")' in text
+    # Every params file comes from params_dir.
+    assert 'PathJoinSubstitution([LaunchConfiguration("params_dir"), name])' in text
+    # The episode's end (sim_node's exit) ends the launch.
+    sim = next(c for c in _node_calls(tree) if _executable(c) == "sim_node")
+    on_exit = _keyword(sim, "on_exit")
+    assert on_exit is not None and "Shutdown(" in ast.unparse(on_exit)
 
 
 def test_sim_node_starts_only_after_the_probe_exits() -> None:
     """Step 0 must not meet a cold predictor: sim_node is not in the launch description itself,
     only in the handler of predictor_probe's exit, and the probe asks at the planner's size."""
     tree = ast.parse(LAUNCH.read_text())
-    calls = {ast.literal_eval(_keyword(c, "executable")): c for c in _node_calls(tree)}
+    calls = {_executable(c): c for c in _node_calls(tree)}
     description = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
                        and isinstance(n.func, ast.Name) and n.func.id == "LaunchDescription")
     listed = {n.id for n in description.args[0].elts if isinstance(n, ast.Name)}
@@ -77,6 +113,6 @@ def test_sim_node_starts_only_after_the_probe_exits() -> None:
                    and n.name == "after_probe")
     assert "sim" in {n.id for n in ast.walk(handler) if isinstance(n, ast.Name)}
     assert "OnProcessExit(target_action=probe, on_exit=after_probe)" in LAUNCH.read_text()
-    probe_params = _keyword(calls["predictor_probe"], "parameters").elts[0]
+    probe_params = _parameters(calls["predictor_probe"]).elts[0]
     assert ast.literal_eval(probe_params.keys[0]) == "planner_params"
     assert "planner.yaml" in ast.unparse(probe_params.values[0])

@@ -73,3 +73,41 @@ def test_planner_node_on_a_missing_gpu_exits_2_naming_the_device(ros_domain) -> 
                            "predictor.model:=cv"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "planner.device" in done.stderr + done.stdout
+
+
+def _shipped_file_under(ros_context, make_node, params: str):
+    args = ["--ros-args", "--params-file", params, "-r", "__ns:=/car1", "-r", "__node:=renamed"]
+    return make_node(context=ros_context, cli_args=args, use_global_arguments=False)
+
+
+def test_shipped_params_files_apply_under_a_namespace_and_another_node_name(
+        ros_context, tmp_path) -> None:
+    """What the node gets from its shipped file as /car1/renamed is what the headless tools
+    read from it; and a changed value in such a file reaches the node (not its default)."""
+    import yaml
+
+    from iann_mppi_ros.core.config import build_config, read_ros_params
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+    from sim_node.config import load_sim_node_config
+    from sim_node.node import SimNode
+
+    cases = [(SimNode, "params/sim.yaml", load_sim_node_config),
+             (PlannerNode, "params/planner.yaml",
+              lambda path: planner_node_config(read_ros_params(path, "planner_node")))]
+    for make_node, params, headless in cases:
+        node = _shipped_file_under(ros_context, make_node, params)
+        try:
+            assert node.get_fully_qualified_name() == "/car1/renamed"
+            assert node.config == headless(params)
+        finally:
+            node.destroy_node()
+    changed = yaml.safe_load(open("params/sim.yaml"))
+    changed["/**"]["ros__parameters"]["seed"] = 17
+    path = tmp_path / "sim.yaml"
+    path.write_text(yaml.safe_dump(changed))
+    node = _shipped_file_under(ros_context, SimNode, str(path))
+    try:
+        assert node.config.seed == 17
+        assert node.config == build_config(type(node.config), read_ros_params(path, "x", "/y"))
+    finally:
+        node.destroy_node()

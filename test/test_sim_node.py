@@ -322,3 +322,18 @@ def test_node_process_runs_an_episode_and_exits_zero(tmp_path: Path, ros_domain)
     result = run_node(params, tmp_path)
     assert result.returncode == 0, result.stderr
     assert '"reason": "time_limit"' in result.stderr + result.stdout
+
+
+def test_use_sim_time_under_a_namespace_and_another_name_runs_an_episode(ros_domain) -> None:
+    """sim_node publishes /clock itself: with use_sim_time its timers must not wait for it
+    (they once did, for good). The shipped params file applies as /car1/renamed too."""
+    result = subprocess.run(
+        [sys.executable, "-m", "sim_node.node", "--ros-args", "--params-file",
+         "params/sim.yaml", "-r", "__ns:=/car1", "-r", "__node:=renamed",
+         "-p", "use_sim_time:=true", "-p", "wait_for_peers_s:=0.0",
+         "-p", "lockstep_timeout_s:=0.01", "-p", "scenario.episode.time_limit:=1.5"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=30)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output
+    assert "[car1.renamed]" in output and '"steps": 5' in output, output

@@ -190,26 +190,29 @@ def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def read_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` mapping for ``node_name`` in a ROS 2 params file.
+def read_ros_params(path: str | Path, node_name: str, namespace: str = "/") -> dict[str, Any]:
+    """The ``ros__parameters`` the node ``namespace/node_name`` gets from a ROS 2 params file.
 
-    Accepts the node's own section and the ``/**`` wildcard section (merged, node wins).
+    What rcl does, so the headless tools read a file as the node does: every section that
+    applies to the node (:func:`section_applies`: its name, ``/**``, ``/**/name``, ...) in
+    file order, a later section's key replacing an earlier one's.
     """
     path = Path(path)
     document = read_params_document(path)
+    fqn = f"{namespace.rstrip('/')}/{node_name}"
     merged: dict[str, Any] = {}
     found = False
-    for section in ("/**", node_name, "/" + node_name):
-        if section in document:
-            body = document[section]
-            if not isinstance(body, Mapping) or "ros__parameters" not in body:
-                raise ConfigError(section, "expected a 'ros__parameters' mapping")
-            # Per key, as ROS does with its dotted parameter names: a node section that sets
-            # planner.horizon keeps the wildcard's planner.dt.
-            merged.update(flatten(body["ros__parameters"] or {}))
-            found = True
+    for section, body in document.items():
+        if not section_applies(str(section), fqn):
+            continue
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ConfigError(str(section), "expected a 'ros__parameters' mapping")
+        # Per key, as ROS does with its dotted parameter names: a node section that sets
+        # planner.horizon keeps the wildcard's planner.dt.
+        merged.update(flatten(body["ros__parameters"] or {}))
+        found = True
     if not found:
-        raise ParamsFileError(path, f"no section for node '{node_name}' (sections: "
+        raise ParamsFileError(path, f"no section for node '{fqn}' (sections: "
                                     f"{sorted(map(str, document))})")
     return unflatten(merged)
 

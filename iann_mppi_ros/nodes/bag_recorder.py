@@ -41,6 +41,7 @@ from iann_mppi_ros.bag.qos import qos_from_rclpy, subscription_qos, to_rclpy
 from iann_mppi_ros.bag.writer import BagWriter
 from iann_mppi_ros.core.config import ConfigError, build_config
 from iann_mppi_ros.output_path import OutputPathError
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import (
     EXIT_INVALID_PARAMS,
     collect_parameters,
@@ -90,8 +91,8 @@ class BagRecorder(Node):
         self.finished = False
         self.exit_code = 0
         self._info: BagInfo | None = None
-        self.create_timer(config.discovery_period_s, self._discover)
-        self.create_timer(config.flush_period_s, self.writer.flush)
+        steady_timer(self, config.discovery_period_s, self._discover)
+        steady_timer(self, config.flush_period_s, self.writer.flush)
         self.get_logger().info(f"recording to '{self.output}'")
         self._discover()
 

@@ -68,6 +68,7 @@ from iann_mppi_ros.core.planner_config import (
 from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
@@ -258,9 +259,9 @@ class PlannerNode(Node):
                                  raw=True)
         self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
                                  raw=True)
-        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
+        steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
-            self.create_timer(planner_cfg.dt, self._on_realtime_tick)
+            steady_timer(self, planner_cfg.dt, self._on_realtime_tick)
         self.get_logger().info(
             f"mode={cfg.node.mode} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
