@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from iann_mppi_ros.core.config import build_config, check, read_ros_params
+from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ros_params
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
@@ -301,38 +301,16 @@ class SimNodeConfig:
     scenario: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
-        check(self.num_episodes >= 0, "num_episodes", f"must be >= 0, got {self.num_episodes}")
-        check(
-            self.command_timeout_s > 0.0,
-            "command_timeout_s",
-            f"must be > 0, got {self.command_timeout_s}",
-        )
-        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
-              f"must be > 0, got {self.lockstep_timeout_s}")
-        check(
-            0.0 < self.realtime_factor <= MAX_REALTIME_FACTOR,
-            "realtime_factor",
-            f"must be in (0, {MAX_REALTIME_FACTOR}] (the step timer's period is "
-            f"dt / realtime_factor), got {self.realtime_factor}",
-        )
-        check(
-            -MAX_FALLBACK_DECELERATION <= self.fallback_acceleration <= 0.0,
-            "fallback_acceleration",
-            f"must be in [-{MAX_FALLBACK_DECELERATION}, 0]: the fallback keeps the lane and "
-            f"slows down, got {self.fallback_acceleration}",
-        )
-        check(
-            self.wait_for_peers_s >= 0.0,
-            "wait_for_peers_s",
-            f"must be >= 0, got {self.wait_for_peers_s}",
-        )
-        check(self.peers_settle_s >= 0.0, "peers_settle_s",
-              f"must be >= 0, got {self.peers_settle_s}")
-        check(
-            self.min_subscribers >= 0,
-            "min_subscribers",
-            f"must be >= 0, got {self.min_subscribers}",
-        )
+        check_bounds(self, "num_episodes", 0)
+        check_bounds(self, "command_timeout_s", 0, low_open=True)
+        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
+        check_bounds(self, "realtime_factor", 0, MAX_REALTIME_FACTOR, low_open=True,
+                     note=" (the step timer's period is dt / realtime_factor)")
+        check_bounds(self, "fallback_acceleration", -MAX_FALLBACK_DECELERATION, 0,
+                     note=" (the fallback keeps the lane and slows down)")
+        check_bounds(self, "wait_for_peers_s", 0)
+        check_bounds(self, "peers_settle_s", 0)
+        check_bounds(self, "min_subscribers", 0)
         check(bool(self.frame_id), "frame_id", "must not be empty")
 
 

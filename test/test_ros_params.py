@@ -111,3 +111,90 @@ def test_shipped_params_files_apply_under_a_namespace_and_another_node_name(
         assert node.config == build_config(type(node.config), read_ros_params(path, "x", "/y"))
     finally:
         node.destroy_node()
+
+
+def _planner(ros_context):
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+
+    return PlannerNode(context=ros_context, use_global_arguments=False, cli_args=[
+        "--ros-args", "--params-file", "params/planner.yaml", "-p", "predictor.model:=cv",
+        "-p", "planner.sampling.num_samples:=64", "-p", "planner.sampling.samples_per_spline:=8"])
+
+
+def test_every_config_field_is_declared_with_its_descriptor(ros_context) -> None:
+    from rcl_interfaces.msg import ParameterType
+
+    from iann_mppi_ros.core.config import config_to_dict, flatten
+
+    node = _planner(ros_context)
+    try:
+        fields = {k for k, v in flatten(config_to_dict(node.config)).items()
+                  if v is not None and v != []}
+        declared = set(node._parameters) - {"use_sim_time", "start_type_description_service"}
+        assert declared == fields and len(fields) > 60
+        temperature = node.describe_parameter("planner.temperature")
+        assert temperature.read_only and temperature.description.startswith("lambda; ")
+        assert temperature.floating_point_range[0].from_value == 0.0
+        assert temperature.additional_constraints == "must be > 0"  # open bound: said in words
+        horizon = node.describe_parameter("planner.horizon")
+        assert (horizon.integer_range[0].from_value, horizon.integer_range[0].to_value) == (2, 1000)
+        assert node.get_parameter("planner.horizon").value == 17  # from the file, not set by -p
+        samples = node.describe_parameter("planner.sampling.num_samples")
+        assert samples.type == ParameterType.PARAMETER_INTEGER and samples.read_only
+        assert node.get_parameter("planner.sampling.num_samples").value == 64
+        mode = node.describe_parameter("node.mode")
+        assert "one of ['lockstep', 'realtime']" in mode.description
+    finally:
+        node.destroy_node()
+
+
+def test_run_time_sets_that_cannot_take_effect_are_refused(ros_context) -> None:
+    """Through the parameter services, as ``ros2 param set`` does: refused (valid value or
+    not), and neither the parameter nor the planner's config changes."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter_client import AsyncParameterClient
+
+    node = _planner(ros_context)
+    caller = Node("param_caller", context=ros_context, use_global_arguments=False)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(caller)
+    try:
+        client = AsyncParameterClient(caller, node.get_fully_qualified_name())
+        assert client.wait_for_services(10.0)
+        for value in (-5.0, 2.0):
+            future = client.set_parameters([Parameter("planner.temperature", value=value)])
+            executor.spin_until_future_complete(future, 10.0)
+            (result,) = future.result().results
+            assert not result.successful and "read-only" in result.reason
+        future = client.set_parameters([Parameter("planner.temprature", value=2.0)])
+        executor.spin_until_future_complete(future, 10.0)
+        assert not future.result().results[0].successful  # an unknown name is refused too
+        assert node.get_parameter("planner.temperature").value == 1.0
+        assert node.config.planner.temperature == 1.0
+        assert node.planner.config.temperature == 1.0
+        # rclpy's own parameter does take effect at run time and stays settable.
+        future = client.set_parameters([Parameter("use_sim_time", value=True)])
+        executor.spin_until_future_complete(future, 10.0)
+        assert future.result().results[0].successful
+    finally:
+        executor.shutdown()
+        caller.destroy_node()
+        node.destroy_node()
+
+
+def test_bounds_validate_and_describe_one_range() -> None:
+    from iann_mppi_ros.core.config import Bounds, field_bounds, field_comments
+    from iann_mppi_ros.core.planner_config import MAX_DT_S, PlannerConfig
+
+    PlannerConfig()
+    assert field_bounds(PlannerConfig, "dt") == Bounds(0, MAX_DT_S, low_open=True)
+    for value, ok in ((0.0, False), (1e-9, True), (MAX_DT_S, True), (MAX_DT_S + 1e-9, False)):
+        assert field_bounds(PlannerConfig, "dt").contains(value) is ok
+        if ok:
+            assert PlannerConfig(dt=value).dt == value
+        else:
+            with pytest.raises(ConfigError, match=r"must be in \(0, 10.0\]"):
+                PlannerConfig(dt=value)
+    assert field_comments(PlannerConfig)["reference_speed"] == (
+        "used when the observation carries none")

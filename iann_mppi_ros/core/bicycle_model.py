@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from iann_mppi_ros.core.array_namespace import namespace
-from iann_mppi_ros.core.config import check
+from iann_mppi_ros.core.config import check_bounds
 
 STATE_DIM = 4
 CONTROL_DIM = 2
@@ -30,8 +30,8 @@ class BicycleParams:
     min_speed: float = 0.0
 
     def __post_init__(self) -> None:
-        check(self.l_f > 0.0, "l_f", f"must be > 0, got {self.l_f}")
-        check(self.l_r > 0.0, "l_r", f"must be > 0, got {self.l_r}")
+        check_bounds(self, "l_f", 0, low_open=True)
+        check_bounds(self, "l_r", 0, low_open=True)
 
 
 def slip_angle(delta: Any, params: BicycleParams) -> Any:

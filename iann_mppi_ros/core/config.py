@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import functools
+import inspect
+import io
 import math
+import tokenize
 import types
 import typing
 from collections.abc import Mapping
@@ -58,6 +62,81 @@ def check(condition: bool, key: str, message: str) -> None:
     """Raise ConfigError for ``key`` unless ``condition`` holds (used in ``__post_init__``)."""
     if not condition:
         raise ConfigError(key, message)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """A plain numeric range of one config field; ``None`` = unbounded on that side."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or (value < self.high if self.high_open else value <= self.high)
+
+    def describe(self) -> str:
+        """``> 0``, ``>= 0``, ``<= 20``, ``in [2, 1000]`` or ``in (0, 10]``."""
+        if self.low is not None and self.high is not None:
+            return (f"in {'(' if self.low_open else '['}{self.low}, {self.high}"
+                    f"{')' if self.high_open else ']'}")
+        if self.low is not None:
+            return f"{'>' if self.low_open else '>='} {self.low}"
+        return f"{'<' if self.high_open else '<='} {self.high}"
+
+
+# (config class, field name) -> the range its check_bounds call enforces; filled as configs
+# are validated, so a node that has built its config can describe its parameters' ranges.
+_BOUNDS: dict[tuple[type, str], Bounds] = {}
+
+
+def check_bounds(config: Any, name: str, low: float | None = None, high: float | None = None,
+                 *, low_open: bool = False, high_open: bool = False, note: str = "") -> None:
+    """check() of a constant range for field ``name`` of ``config`` (in ``__post_init__``).
+
+    The one statement of that range: it validates the value and records the range, which
+    :func:`field_bounds` hands to the ROS layer for the parameter's descriptor.
+    """
+    bounds = Bounds(low, high, low_open, high_open)
+    _BOUNDS[(type(config), name)] = bounds
+    value = getattr(config, name)
+    check(bounds.contains(value), name, f"must be {bounds.describe()}{note}, got {value}")
+
+
+def field_bounds(cls: type, name: str) -> Bounds | None:
+    """The range :func:`check_bounds` enforced on ``cls.name`` (None: no plain range)."""
+    return _BOUNDS.get((cls, name))
+
+
+@functools.cache
+def field_comments(cls: type) -> dict[str, str]:
+    """The comment on each field's line of a config dataclass's source, by field name: the
+    fields' documentation, as the parameters' descriptions (empty where the source is not
+    available or a field has none)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    fields = {f.name for f in dataclasses.fields(cls)}
+    comments: dict[str, str] = {}
+    current: str | None = None  # the field whose declaration this line belongs to
+    depth = 0
+    for token in tokenize.generate_tokens(io.StringIO(source).readline):
+        if token.type == tokenize.OP and token.string in "([{":
+            depth += 1
+        elif token.type == tokenize.OP and token.string in ")]}":
+            depth -= 1
+        elif token.type == tokenize.NAME and depth == 0 and token.start[1] == 4:
+            current = token.string if token.string in fields else None
+        elif token.type == tokenize.COMMENT and current is not None:
+            text = token.string.lstrip("#").strip()
+            comments[current] = f"{comments[current]} {text}" if current in comments else text
+        elif token.type == tokenize.NEWLINE:
+            current = None
+    return comments
 
 
 def _coerce(value: Any, annotation: Any, key: str) -> Any:

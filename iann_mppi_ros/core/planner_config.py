@@ -13,7 +13,13 @@ from pathlib import Path
 from typing import Literal
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams
-from iann_mppi_ros.core.config import build_config, check, deep_update, read_ros_params
+from iann_mppi_ros.core.config import (
+    build_config,
+    check,
+    check_bounds,
+    deep_update,
+    read_ros_params,
+)
 
 # Upper bounds of the sizes and magnitudes: a finite but absurd value (K = 10**9, dt = 1e300)
 # would exhaust memory or overflow the cost instead of failing with the key named.
@@ -55,8 +61,8 @@ class CostWeights:
     collision: float = 50.0
 
     def __post_init__(self) -> None:
-        for name, value in self.__dict__.items():
-            check(value >= 0.0, name, f"cost weights must be >= 0, got {value}")
+        for name in self.__dict__:
+            check_bounds(self, name, 0, note=" (a cost weight)")
 
 
 @dataclass(frozen=True)
@@ -81,8 +87,7 @@ class CostConfig:
     def __post_init__(self) -> None:
         for name in ("goal_epsilon_x", "goal_epsilon_y", "risk_beta_length", "risk_beta_width",
                      "collision_margin_m"):
-            value = getattr(self, name)
-            check(value > 0.0, name, f"must be > 0, got {value}")
+            check_bounds(self, name, 0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -114,10 +119,8 @@ class SamplingConfig:
     weighting: Literal["biased", "importance"] = "biased"
 
     def __post_init__(self) -> None:
-        check(2 <= self.num_samples <= MAX_SAMPLES, "num_samples",
-              f"must be in [2, {MAX_SAMPLES}], got {self.num_samples}")
-        check(self.samples_per_spline >= 1, "samples_per_spline",
-              f"must be >= 1, got {self.samples_per_spline}")
+        check_bounds(self, "num_samples", 2, MAX_SAMPLES)
+        check_bounds(self, "samples_per_spline", 1)
         check(2 * self.samples_per_spline < self.num_samples, "samples_per_spline",
               f"2 * samples_per_spline ({2 * self.samples_per_spline}) must be < num_samples "
               f"({self.num_samples}) so the nominal distribution keeps samples")
@@ -157,11 +160,8 @@ class SplinePriorConfig:
     speed_kd: float = 0.0
 
     def __post_init__(self) -> None:
-        check(self.lane_change_time_s > 0.0, "lane_change_time_s",
-              f"must be > 0, got {self.lane_change_time_s}")
-        check(self.min_length_m > 0.0, "min_length_m", f"must be > 0, got {self.min_length_m}")
-        check(self.stanley_softening > 0.0, "stanley_softening",
-              f"must be > 0, got {self.stanley_softening}")
+        for name in ("lane_change_time_s", "min_length_m", "stanley_softening"):
+            check_bounds(self, name, 0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -191,33 +191,25 @@ class PlannerConfig:
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
-        check(2 <= self.horizon <= MAX_HORIZON, "horizon",
-              f"must be in [2, {MAX_HORIZON}], got {self.horizon}")
+        check_bounds(self, "horizon", 2, MAX_HORIZON)
         check(1 <= self.prediction_horizon <= self.horizon, "prediction_horizon",
               f"must be in [1, horizon={self.horizon}], got {self.prediction_horizon}")
-        check(0.0 < self.dt <= MAX_DT_S, "dt", f"must be in (0, {MAX_DT_S}], got {self.dt}")
-        check(0 <= self.num_vehicles <= MAX_VEHICLES, "num_vehicles",
-              f"must be in [0, {MAX_VEHICLES}], got {self.num_vehicles}")
-        check(self.vehicle_range_m > 0.0, "vehicle_range_m",
-              f"must be > 0, got {self.vehicle_range_m}")
+        check_bounds(self, "dt", 0, MAX_DT_S, low_open=True)
+        check_bounds(self, "num_vehicles", 0, MAX_VEHICLES)
+        check_bounds(self, "vehicle_range_m", 0, low_open=True)
         # The fallback command (steering 0, accel_min) must lie inside the bounds and slow
         # the car down; beyond pi/2 the bicycle model's tan(delta) has no meaning.
-        check(-MAX_STEERING_RAD <= self.steering_min <= 0.0, "steering_min",
-              f"must be in [-{MAX_STEERING_RAD:.4f}, 0], got {self.steering_min}")
-        check(0.0 <= self.steering_max <= MAX_STEERING_RAD, "steering_max",
-              f"must be in [0, {MAX_STEERING_RAD:.4f}], got {self.steering_max}")
+        check_bounds(self, "steering_min", -MAX_STEERING_RAD, 0)
+        check_bounds(self, "steering_max", 0, MAX_STEERING_RAD)
         check(self.steering_min < self.steering_max, "steering_max",
               "steering_min must be below steering_max")
-        check(-MAX_ACCEL <= self.accel_min <= 0.0, "accel_min",
-              f"must be in [-{MAX_ACCEL}, 0] (the fallback decelerates at accel_min), got "
-              f"{self.accel_min}")
-        check(self.accel_max <= MAX_ACCEL, "accel_max",
-              f"must be <= {MAX_ACCEL}, got {self.accel_max}")
+        check_bounds(self, "accel_min", -MAX_ACCEL, 0,
+                     note=" (the fallback decelerates at accel_min)")
+        check_bounds(self, "accel_max", high=MAX_ACCEL)
         check(self.accel_min < self.accel_max, "accel_max", "accel_min must be below accel_max")
-        check(self.temperature > 0.0, "temperature", f"must be > 0, got {self.temperature}")
-        check(self.eta > 0.0, "eta", f"must be > 0, got {self.eta}")
-        check(self.reference_speed >= 0.0, "reference_speed",
-              f"must be >= 0, got {self.reference_speed}")
+        check_bounds(self, "temperature", 0, low_open=True)
+        check_bounds(self, "eta", 0, low_open=True)
+        check_bounds(self, "reference_speed", 0)
 
 
 PLANNER_NODE_NAME = "planner_node"

@@ -45,6 +45,7 @@ from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import (
     EXIT_INVALID_PARAMS,
     collect_parameters,
+    declare_config_parameters,
     own_arguments,
     run_node,
 )
@@ -71,6 +72,7 @@ class BagRecorder(Node):
             if config is None:
                 config = build_config(RecorderConfig, collect_parameters(self, overrides))
             self.config = config
+            declare_config_parameters(self, config)
             output = config.output or default_output()
             try:
                 self.writer = BagWriter(output, overwrite=config.overwrite,

@@ -39,6 +39,7 @@ from iann_mppi_ros.ros.params import (
     EXIT_INVALID_PARAMS,
     check_params_files,
     collect_parameters,
+    declare_config_parameters,
     own_arguments,
 )
 
@@ -66,6 +67,7 @@ class BagPlayer(Node):
         try:
             if config is None:
                 config = build_config(ReplayConfig, collect_parameters(self, overrides))
+            declare_config_parameters(self, config)
             if not config.bag:
                 raise ConfigError("bag", "no bag given (positional argument or parameter)")
         except ConfigError as err:

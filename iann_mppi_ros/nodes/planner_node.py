@@ -55,7 +55,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-from iann_mppi_ros.core.config import ConfigError, build_config, check
+from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
@@ -141,18 +141,13 @@ class NodeSettings:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
-        check(self.state_timeout_s > 0.0, "state_timeout_s",
-              f"must be > 0, got {self.state_timeout_s}")
-        check(self.marker_samples >= 0, "marker_samples",
-              f"must be >= 0, got {self.marker_samples}")
-        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
-              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
-        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
-              f"must be >= 2 (the neural encoders need one displacement), got "
-              f"{self.history_steps}")
+        check_bounds(self, "state_timeout_s", 0, low_open=True)
+        check_bounds(self, "marker_samples", 0)
+        check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
+        check_bounds(self, "history_steps", 2, MAX_HORIZON,
+                     note=" (the neural encoders need one displacement)")
         check(bool(self.frame_id), "frame_id", "must not be empty")
-        check(self.torch_threads >= 0, "torch_threads",
-              f"must be >= 0, got {self.torch_threads}")
+        check_bounds(self, "torch_threads", 0)
 
 
 @dataclass(frozen=True)
@@ -171,14 +166,10 @@ class PredictorSettings:
         known = available_predictors()
         check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
         check(bool(self.service_name), "service_name", "must not be empty")
-        check(self.service_timeout_s > 0.0, "service_timeout_s",
-              f"must be > 0, got {self.service_timeout_s}")
-        check(self.retry_period_s >= 0.0, "retry_period_s",
-              f"must be >= 0, got {self.retry_period_s}")
-        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
-              f"must be > 0, got {self.lockstep_timeout_s}")
-        check(self.lockstep_retry_steps >= 0, "lockstep_retry_steps",
-              f"must be >= 0, got {self.lockstep_retry_steps}")
+        check_bounds(self, "service_timeout_s", 0, low_open=True)
+        check_bounds(self, "retry_period_s", 0)
+        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
+        check_bounds(self, "lockstep_retry_steps", 0)
 
     def policy(self, mode: str) -> ServicePolicy:
         """The service call policy of planner mode ``mode`` (lockstep waits, realtime has a

@@ -11,19 +11,24 @@ exits with :data:`EXIT_INVALID_PARAMS`, so a launcher or CI sees the failure at 
 from __future__ import annotations
 
 import array
+import dataclasses
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any, TypeVar
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from iann_mppi_ros.core.config import (
+    Bounds,
     ConfigError,
     ParamsFileError,
     build_config,
+    field_bounds,
+    field_comments,
     read_params_document,
     section_applies,
     unflatten,
@@ -54,19 +59,85 @@ def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -
 
 
 def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T]) -> T:
-    """The node's typed config from its parameters.
+    """The node's typed config from its parameters, then every field of it declared
+    (:func:`declare_config_parameters`).
 
     ``config`` is a config dataclass (built with ``build_config``) or a builder taking the nested
     mapping. A ConfigError is logged through the node's logger (naming the key) and re-raised.
     """
     values = collect_parameters(node)
     try:
-        if isinstance(config, type):
-            return build_config(config, values)
-        return config(values)
+        built = build_config(config, values) if isinstance(config, type) else config(values)
     except ConfigError as err:
         node.get_logger().error(f"invalid parameters: {err}")
         raise
+    declare_config_parameters(node, built)
+    return built
+
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+READ_ONLY_NOTE = "read once at start-up into the node's typed config; read-only at run time"
+
+
+def _config_fields(config: Any, prefix: str = "") -> Iterator[tuple[type, str, str, Any, Any]]:
+    """(config class, field name, dotted parameter name, annotation, value) of every leaf."""
+    hints = get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        name = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from _config_fields(value, f"{name}.")
+        else:
+            yield type(config), f.name, name, hints[f.name], value
+
+
+def parameter_descriptor(cls: type, field: str, annotation: Any) -> ParameterDescriptor:
+    """The descriptor of config field ``cls.field``: its source comment as the description,
+    the range its ``check_bounds`` enforces, read-only (nothing re-reads a parameter after
+    start-up, so a change at run time could not take effect: ROS refuses it instead).
+    Types stay dynamic: the typed config is where a value's type is checked (an integer for a
+    float field is fine there)."""
+    bounds = field_bounds(cls, field)
+    parts = [field_comments(cls).get(field, "") or f"{cls.__name__}.{field}"]
+    if bounds is not None:
+        parts.append(f"must be {bounds.describe()}")
+    if get_origin(annotation) is Literal:
+        parts.append(f"one of {list(get_args(annotation))}")
+    parts.append(READ_ONLY_NOTE)
+    descriptor = ParameterDescriptor(description="; ".join(parts), read_only=True,
+                                     dynamic_typing=True)
+    if bounds is not None:
+        descriptor.additional_constraints = f"must be {bounds.describe()}"
+        if annotation is int:
+            descriptor.integer_range = [_integer_range(bounds)]
+        elif annotation is float:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=-sys.float_info.max if bounds.low is None else float(bounds.low),
+                to_value=sys.float_info.max if bounds.high is None else float(bounds.high),
+                step=0.0)]
+    return descriptor
+
+
+def _integer_range(bounds: Bounds) -> IntegerRange:
+    low = INT64_MIN if bounds.low is None else int(bounds.low) + int(bounds.low_open)
+    high = INT64_MAX if bounds.high is None else int(bounds.high) - int(bounds.high_open)
+    return IntegerRange(from_value=low, to_value=high, step=0)
+
+
+def declare_config_parameters(node: Node, config: Any) -> None:
+    """Declare every field of ``config`` on ``node`` with its descriptor, so ``ros2 param
+    list/describe`` show what the node runs with; those the params file or ``-p`` set are
+    declared already (with their values) and get the descriptor. A field ROS cannot hold
+    (None, an empty list) stays undeclared: its default applies and nothing can set it."""
+    for cls, field, name, annotation, value in _config_fields(config):
+        descriptor = parameter_descriptor(cls, field, annotation)
+        if node.has_parameter(name):
+            node.set_descriptor(name, descriptor)
+            continue
+        value = list(value) if isinstance(value, tuple) else value
+        if value is None or value == []:
+            continue
+        node.declare_parameter(name, value, descriptor)
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
