@@ -344,3 +344,45 @@ def test_reindex_recovers_flushed_chunks(tmp_path):
     assert steps == [T0 + i * 10_000_000 for i in range(20)]
     with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         assert reader.message_count == 20
+
+
+def test_metadata_yaml_and_mcap_record_byte_for_byte_as_recorded(tmp_path):
+    """The shipped sample bag's metadata.yaml (written by bag_recorder, in yaml-cpp's layout),
+    re-emitted from what it says, is the same bytes; so is its MCAP rosbag2 record, and the
+    QoS strings of its channels."""
+    from iann_mppi_ros.bag.metadata import metadata_yaml, read_metadata, serialized_metadata
+
+    sample = ROOT / "bags" / "sample_merge"
+    info = read_metadata(sample)
+    assert metadata_yaml(info) == (sample / "metadata.yaml").read_text()
+    (mcap_file,) = sample.glob("*.mcap")
+    with mcap_file.open("rb") as f:
+        reader = make_reader(f)
+        record = next(m for m in reader.iter_metadata() if m.name == "rosbag2")
+        channels = list(reader.get_summary().channels.values())
+    assert serialized_metadata(info) == record.metadata["serialized_metadata"]
+    for channel in channels:
+        text = channel.metadata["offered_qos_profiles"]
+        assert dump_qos_profiles(parse_qos_profiles(text)) == text
+
+
+def test_qos_policy_names_round_trip_through_rclpy():
+    """The policy tables (rosbags') name rclpy's enum values as rosbag2 writes them, and every
+    named policy maps back to the same rclpy value."""
+    from rclpy import qos as rq
+
+    from iann_mppi_ros.bag import qos
+
+    pairs = ((qos.HISTORY, rq.HistoryPolicy), (qos.RELIABILITY, rq.ReliabilityPolicy),
+             (qos.DURABILITY, rq.DurabilityPolicy), (qos.LIVELINESS, rq.LivelinessPolicy))
+    for table, enum in pairs:
+        for member in enum:
+            assert table[member.value] == member.name.lower()
+    assert qos.RELIABILITY[2] == "best_effort" and qos.DURABILITY[1] == "transient_local"
+    spec = qos.QosSpec(reliability="best_effort", durability="transient_local",
+                       liveliness="manual_by_topic")
+    profile = qos.to_rclpy(spec)
+    assert profile.reliability == rq.ReliabilityPolicy.BEST_EFFORT
+    assert profile.durability == rq.DurabilityPolicy.TRANSIENT_LOCAL
+    assert profile.liveliness == rq.LivelinessPolicy.MANUAL_BY_TOPIC
+    assert qos.qos_from_rclpy(profile).reliability == "best_effort"

@@ -5,27 +5,32 @@ time): in ``metadata.yaml`` as a YAML list, in the MCAP channel's ``offered_qos_
 metadata as the same list dumped to a YAML string. Version 9 writes the policies as rmw's
 lower-case names ("reliable", "transient_local", ...) and durations as ``{sec, nsec}``;
 older bags (version <= 8) used the rmw enum integers, which :func:`parse_qos_profiles` also
-reads. This module is ROS-free: profiles from rclpy are read duck-typed.
+reads. This module is ROS-free: profiles from rclpy are read duck-typed, and the policy
+tables are rosbags' (its enums carry rmw's values and names).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
+from enum import IntEnum
 from typing import Any
 
 import yaml
+from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReliability
 
 from iann_mppi_ros.bag.yaml_emit import dump_yaml
 
-# rmw enum values (rmw/types.h) <-> the names rmw_qos_*_to_str gives them.
-HISTORY = {0: "system_default", 1: "keep_last", 2: "keep_all", 3: "unknown"}
-RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknown",
-               4: "best_available"}
-DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown",
-              4: "best_available"}
-LIVELINESS = {0: "system_default", 1: "automatic", 3: "manual_by_topic", 4: "unknown",
-              5: "best_available"}
+
+def _names(policy: type[IntEnum]) -> dict[int, str]:
+    """rmw enum value -> the name rosbag2 writes (rmw_qos_*_to_str: the lower-case name)."""
+    return {member.value: member.name.lower() for member in policy}
+
+
+HISTORY = _names(QosHistory)
+RELIABILITY = _names(QosReliability)
+DURABILITY = _names(QosDurability)
+LIVELINESS = _names(QosLiveliness)
 
 NS_PER_S = 1_000_000_000
 # RMW_DURATION_INFINITE (INT64_MAX ns) as rmw_time_t; what Jazzy publishers report by default.
@@ -189,19 +194,18 @@ def to_rclpy(spec: QosSpec) -> Any:
         ReliabilityPolicy,
     )
 
-    def policy(enum: Any, table: dict[int, str], name: str, default: Any) -> Any:
-        value = next((k for k, v in table.items() if v == name), None)
-        return default if value is None or name == "unknown" else enum(value)
+    def policy(enum: Any, name: str, default: Any) -> Any:
+        # By name: rclpy's enums use rmw's names too; "unknown" and names rclpy lacks
+        # (rmw's deprecated manual_by_node) get the default.
+        member = getattr(enum, name.upper(), None)
+        return default if member is None or name == "unknown" else member
 
     profile = QoSProfile(
         history=HistoryPolicy.KEEP_ALL if spec.history == "keep_all" else HistoryPolicy.KEEP_LAST,
         depth=max(1, spec.depth),
-        reliability=policy(ReliabilityPolicy, RELIABILITY, spec.reliability,
-                           ReliabilityPolicy.RELIABLE),
-        durability=policy(DurabilityPolicy, DURABILITY, spec.durability,
-                          DurabilityPolicy.VOLATILE),
-        liveliness=policy(LivelinessPolicy, LIVELINESS, spec.liveliness,
-                          LivelinessPolicy.SYSTEM_DEFAULT),
+        reliability=policy(ReliabilityPolicy, spec.reliability, ReliabilityPolicy.RELIABLE),
+        durability=policy(DurabilityPolicy, spec.durability, DurabilityPolicy.VOLATILE),
+        liveliness=policy(LivelinessPolicy, spec.liveliness, LivelinessPolicy.SYSTEM_DEFAULT),
     )
     for name in ("deadline", "lifespan", "liveliness_lease_duration"):
         value = getattr(spec, name)

@@ -1,88 +1,43 @@
-"""A small YAML emitter with yaml-cpp's block layout (what rosbag2 writes with YAML::Dump).
+"""PyYAML set up to write yaml-cpp's block layout (what rosbag2 writes with YAML::Dump).
 
-PyYAML would write an equivalent document, but not the same text: yaml-cpp indents sequences
-under their key ("key:\\n  - item"), writes ``~`` for null and ``""`` for empty strings, and
-ends without a newline. Matching it keeps our metadata.yaml byte-compatible in layout with
-``ros2 bag record``'s, which makes diffs against real bags readable.
+PyYAML's defaults give an equivalent document, not the same text. yaml-cpp indents a sequence
+under its key ("key:\\n  - item"), writes ``~`` for null, double-quotes a string that cannot be
+plain (``""``, ``"true"``), never folds long lines and ends without a newline. Matching it keeps
+our metadata.yaml byte-compatible in layout with ``ros2 bag record``'s (test_bag_format checks
+the shipped sample bag byte for byte), which makes diffs against real bags readable.
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Mapping, Sequence
+import math
 from typing import Any
 
 import yaml
 
-_INDENT = 2
-# Characters that start a YAML indicator or need quoting anywhere in a plain scalar.
-_BAD_START = set("-?:,[]{}#&*!|>'\"%@`~ ")
+
+class _YamlCppDumper(yaml.SafeDumper):
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        # PyYAML writes a mapping's sequence "indentless" (the "-" under the key's column).
+        super().increase_indent(flow, False)
+
+    def choose_scalar_style(self) -> str:
+        # Where PyYAML would single-quote, yaml-cpp double-quotes.
+        style = super().choose_scalar_style()
+        return '"' if style == "'" else style
 
 
-def _scalar(value: Any) -> str:
-    if value is None:
-        return "~"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    text = str(value)
-    plain = (
-        text != ""
-        and text[0] not in _BAD_START
-        and text[-1] != " "
-        and ": " not in text
-        and " #" not in text
-        and "\n" not in text
-        and text.isprintable()
-    )
-    if plain:
-        try:
-            plain = yaml.safe_load(text) == text  # "true", "1", "null", ... must be quoted
-        except yaml.YAMLError:
-            plain = False
-    # JSON string escapes are valid in YAML double-quoted scalars.
-    return text if plain else json.dumps(text)
+def _represent_none(dumper: yaml.SafeDumper, _: None) -> yaml.ScalarNode:
+    return dumper.represent_scalar("tag:yaml.org,2002:null", "~")
 
 
-def _is_container(value: Any) -> bool:
-    return isinstance(value, Mapping) or (
-        isinstance(value, Sequence) and not isinstance(value, str | bytes)
-    )
-
-
-def _empty(value: Any) -> str:
-    return "{}" if isinstance(value, Mapping) else "[]"
-
-
-def _lines(value: Any, indent: int) -> list[str]:
-    pad = " " * indent
-    if isinstance(value, Mapping):
-        out = []
-        for key, item in value.items():
-            head = f"{pad}{_scalar(key)}:"
-            if _is_container(item) and len(item):
-                out.append(head)
-                out.extend(_lines(item, indent + _INDENT))
-            else:
-                out.append(f"{head} {_empty(item) if _is_container(item) else _scalar(item)}")
-        return out
-    if _is_container(value):
-        out = []
-        for item in value:
-            if _is_container(item) and len(item):
-                # The item's first line shares the "- " line; the rest align under it.
-                inner = _lines(item, indent + _INDENT)
-                out.append(f"{pad}- {inner[0][indent + _INDENT:]}")
-                out.extend(inner[1:])
-            else:
-                out.append(f"{pad}- {_empty(item) if _is_container(item) else _scalar(item)}")
-        return out
-    return [pad + _scalar(value)]
+_YamlCppDumper.add_representer(type(None), _represent_none)
+# Tuples as plain sequences (SafeDumper refuses them).
+_YamlCppDumper.add_representer(tuple, yaml.SafeDumper.represent_list)
 
 
 def dump_yaml(value: Any) -> str:
     """``value`` (nested dicts/lists/scalars) as block YAML, without a trailing newline."""
-    if _is_container(value) and not len(value):
-        return _empty(value)
-    return "\n".join(_lines(value, 0))
+    text = yaml.dump(value, Dumper=_YamlCppDumper, default_flow_style=False, sort_keys=False,
+                     allow_unicode=True, width=math.inf)
+    # A lone scalar ends with the document-end marker ("...\n"); yaml-cpp writes neither.
+    return text.removesuffix("\n...\n").removesuffix("\n")
