@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PREFIX = Path(sys.prefix)  # the venv: where the ROS 2 wheels and colcon are installed
+PREFIX = Path(sys.prefix)  # in the venv: where the ROS 2 wheels and colcon are
 # The README's command (section "colcon"), from the workspace root.
 BUILD_COMMAND = ["colcon", "build", "--base-paths", "src", "src/iann_mppi_ros/msg_defs"]
 TEST_MODULES = ["test/test_interfaces.py", "test/test_sim_config.py"]
@@ -35,12 +35,16 @@ def _clone_files() -> list[str]:
 
 
 def _env(ws: Path) -> dict[str, str]:
-    """A shell with the venv activated and nothing of this process's ROS environment."""
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("AMENT_", "COLCON_", "CMAKE_PREFIX_PATH", "PYTHONPATH"))}
-    env["VIRTUAL_ENV"] = str(PREFIX)
-    env["PATH"] = f"{PREFIX / 'bin'}{os.pathsep}{env.get('PATH', '')}"
-    env["AMENT_PREFIX_PATH"] = str(PREFIX)
+    """In a venv: the venv activated as the underlay and nothing of this process's ROS
+    environment (the README's "In this venv"). In a ROS install (``colcon test`` there): the
+    sourced environment as it is."""
+    env = dict(os.environ)
+    if sys.prefix != sys.base_prefix:
+        env = {k: v for k, v in env.items()
+               if not k.startswith(("AMENT_", "COLCON_", "CMAKE_PREFIX_PATH", "PYTHONPATH"))}
+        env["VIRTUAL_ENV"] = str(PREFIX)
+        env["PATH"] = f"{PREFIX / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+        env["AMENT_PREFIX_PATH"] = str(PREFIX)
     env["ROS_LOG_DIR"] = str(ws / "ros_log")
     return env
 
