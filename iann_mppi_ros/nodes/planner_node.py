@@ -65,8 +65,8 @@ from iann_mppi_ros.core.planner_config import (
     PLANNER_NODE_NAME,
     PlannerConfig,
 )
-from iann_mppi_ros.core.predictor import Predictor
-from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.core.predictor import Predictor, history_mismatch
+from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
@@ -150,35 +150,14 @@ class NodeSettings:
         check_bounds(self, "torch_threads", 0)
 
 
-@dataclass(frozen=True)
-class PredictorSettings:
-    """``predictor.*``: where the interactive predictions come from."""
-
-    mode: Literal["inprocess", "service"] = "inprocess"
-    model: str = "student"  # inprocess: a name from the predictor registry
-    service_name: str = "predict_batch"
-    service_timeout_s: float = 0.1  # realtime: a later answer is a failure (fallback: cv)
-    retry_period_s: float = 1.0  # realtime: after a timeout, no call for this long
-    lockstep_timeout_s: float = 10.0  # lockstep: liveness limit; longer = the predictor is dead
-    lockstep_retry_steps: int = 10  # lockstep: after that, this many steps without a call
-
-    def __post_init__(self) -> None:
-        known = available_predictors()
-        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
-        check(bool(self.service_name), "service_name", "must not be empty")
-        check_bounds(self, "service_timeout_s", 0, low_open=True)
-        check_bounds(self, "retry_period_s", 0)
-        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
-        check_bounds(self, "lockstep_retry_steps", 0)
-
-    def policy(self, mode: str) -> ServicePolicy:
-        """The service call policy of planner mode ``mode`` (lockstep waits, realtime has a
-        deadline)."""
-        if mode == "lockstep":
-            return ServicePolicy("wait", self.lockstep_timeout_s,
-                                 retry_steps=self.lockstep_retry_steps)
-        return ServicePolicy("deadline", self.service_timeout_s,
-                             retry_period_s=self.retry_period_s)
+def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
+    """The PredictBatch call policy of planner mode ``mode``: lockstep waits for the answer,
+    realtime has a deadline."""
+    if mode == "lockstep":
+        return ServicePolicy("wait", settings.lockstep_timeout_s,
+                             retry_steps=settings.lockstep_retry_steps)
+    return ServicePolicy("deadline", settings.service_timeout_s,
+                         retry_period_s=settings.retry_period_s)
 
 
 @dataclass(frozen=True)
@@ -212,8 +191,12 @@ class PlannerNode(Node):
                 self.planner = IannMppiPlanner(planner_cfg, self.predictor)
             except RuntimeError as err:  # e.g. device 'cuda' without a GPU
                 raise ConfigError("planner.device", str(err)) from None
-            except ValueError as err:  # e.g. a predictor that cannot serve this horizon
-                raise ConfigError("planner.prediction_horizon", str(err)) from None
+            except ConfigError as err:  # a predictor that cannot serve this horizon or dt
+                raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
+            # Checked here too, not only per step: else every step would be a fallback.
+            mismatch = history_mismatch(primary, cfg.node.history_steps)
+            if mismatch is not None:
+                raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
         except ConfigError:
             self.destroy_node()
             raise
@@ -266,10 +249,10 @@ class PlannerNode(Node):
             self._service = ServicePredictor(
                 self.resolve_service_name(settings.service_name), context=self.context,
                 namespace=self.get_namespace(), node_name=f"{self.get_name()}_predict_client",
-                policy=settings.policy(self.config.node.mode))
+                policy=service_policy(settings, self.config.node.mode))
             return self._service
         try:
-            return make_predictor(settings.model)
+            return make_configured_predictor(settings)
         except Exception as err:  # noqa: BLE001 - e.g. missing weights: a start-up error
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'predictor.model': {message}")
@@ -372,8 +355,8 @@ class PlannerNode(Node):
     # -- planning and outputs -------------------------------------------------------------------
     def _plan_and_publish(self, step: int, stamp: Time) -> None:
         assert self.road is not None
-        reference_speed = self.reference_speed or self.planner.config.reference_speed
-        obs = self.history.observation(self.road, reference_speed)
+        # 0 in the road message: not known; the planner then uses planner.reference_speed.
+        obs = self.history.observation(self.road, self.reference_speed or None)
         node = self.config.node
         markers = node.publish_markers and self.marker_pub.get_subscription_count() > 0
         try:
@@ -385,6 +368,9 @@ class PlannerNode(Node):
             self.get_logger().error(f"step {step}: planning failed: {err!r}")
             self._publish_fallback(step, INVALID, f"planning failed: {err}")
             return
+        if result.new_episode is not None:  # a jump the message history took for a step
+            self.get_logger().warning(f"step {step}: the planner reset itself: "
+                                      f"{result.new_episode}")
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
         sent = self._publish_command(conv.control_command(
