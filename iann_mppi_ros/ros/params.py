@@ -129,6 +129,7 @@ def declare_config_parameters(node: Node, config: Any) -> None:
     list/describe`` show what the node runs with; those the params file or ``-p`` set are
     declared already (with their values) and get the descriptor. A field ROS cannot hold
     (None, an empty list) stays undeclared: its default applies and nothing can set it."""
+    new: list[tuple[str, Any, ParameterDescriptor]] = []
     for cls, field, name, annotation, value in _config_fields(config):
         descriptor = parameter_descriptor(cls, field, annotation)
         if node.has_parameter(name):
@@ -137,7 +138,9 @@ def declare_config_parameters(node: Node, config: Any) -> None:
         value = list(value) if isinstance(value, tuple) else value
         if value is None or value == []:
             continue
-        node.declare_parameter(name, value, descriptor)
+        new.append((name, value, descriptor))
+    # In one call: one /parameter_events message, not one per parameter.
+    node.declare_parameters("", new)
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
@@ -235,6 +238,11 @@ def run_node(
             spinner.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # rclpy's RCLError when a signal's shutdown lands between rclpy.ok() and the
+        # executor's wait set ("the given context is not valid"): a shutdown all the same.
+        if rclpy.ok():
+            raise
     finally:
         spinner.remove_node(node)
         close = getattr(node, "close", None)
