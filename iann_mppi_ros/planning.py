@@ -22,7 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from iann_mppi_ros.core.config import build_config, check, deep_update, read_ros_params
+from iann_mppi_ros.core.config import (
+    build_config,
+    check,
+    check_bounds,
+    deep_update,
+    read_ros_params,
+)
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
 from iann_mppi_ros.core.predictor import Predictor
@@ -50,14 +56,10 @@ class PredictorSettings:
         known = available_predictors()
         check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
         check(bool(self.service_name), "service_name", "must not be empty")
-        check(self.service_timeout_s > 0.0, "service_timeout_s",
-              f"must be > 0, got {self.service_timeout_s}")
-        check(self.retry_period_s >= 0.0, "retry_period_s",
-              f"must be >= 0, got {self.retry_period_s}")
-        check(self.lockstep_timeout_s > 0.0, "lockstep_timeout_s",
-              f"must be > 0, got {self.lockstep_timeout_s}")
-        check(self.lockstep_retry_steps >= 0, "lockstep_retry_steps",
-              f"must be >= 0, got {self.lockstep_retry_steps}")
+        check_bounds(self, "service_timeout_s", 0, low_open=True)
+        check_bounds(self, "retry_period_s", 0)
+        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
+        check_bounds(self, "lockstep_retry_steps", 0)
 
 
 @dataclass(frozen=True)

@@ -41,9 +41,11 @@ from iann_mppi_ros.bag.qos import qos_from_rclpy, subscription_qos, to_rclpy
 from iann_mppi_ros.bag.writer import BagWriter
 from iann_mppi_ros.core.config import ConfigError, build_config
 from iann_mppi_ros.output_path import OutputPathError
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import (
     EXIT_INVALID_PARAMS,
     collect_parameters,
+    declare_config_parameters,
     own_arguments,
     run_node,
 )
@@ -70,6 +72,7 @@ class BagRecorder(Node):
             if config is None:
                 config = build_config(RecorderConfig, collect_parameters(self, overrides))
             self.config = config
+            declare_config_parameters(self, config)
             output = config.output or default_output()
             try:
                 self.writer = BagWriter(output, overwrite=config.overwrite,
@@ -90,8 +93,8 @@ class BagRecorder(Node):
         self.finished = False
         self.exit_code = 0
         self._info: BagInfo | None = None
-        self.create_timer(config.discovery_period_s, self._discover)
-        self.create_timer(config.flush_period_s, self.writer.flush)
+        steady_timer(self, config.discovery_period_s, self._discover)
+        steady_timer(self, config.flush_period_s, self.writer.flush)
         self.get_logger().info(f"recording to '{self.output}'")
         self._discover()
 

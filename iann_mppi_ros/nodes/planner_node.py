@@ -55,7 +55,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-from iann_mppi_ros.core.config import ConfigError, build_config, check
+from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
@@ -68,6 +68,7 @@ from iann_mppi_ros.core.planner_config import (
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
@@ -140,18 +141,13 @@ class NodeSettings:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
-        check(self.state_timeout_s > 0.0, "state_timeout_s",
-              f"must be > 0, got {self.state_timeout_s}")
-        check(self.marker_samples >= 0, "marker_samples",
-              f"must be >= 0, got {self.marker_samples}")
-        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
-              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
-        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
-              f"must be >= 2 (the neural encoders need one displacement), got "
-              f"{self.history_steps}")
+        check_bounds(self, "state_timeout_s", 0, low_open=True)
+        check_bounds(self, "marker_samples", 0)
+        check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
+        check_bounds(self, "history_steps", 2, MAX_HORIZON,
+                     note=" (the neural encoders need one displacement)")
         check(bool(self.frame_id), "frame_id", "must not be empty")
-        check(self.torch_threads >= 0, "torch_threads",
-              f"must be >= 0, got {self.torch_threads}")
+        check_bounds(self, "torch_threads", 0)
 
 
 def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
@@ -237,9 +233,9 @@ class PlannerNode(Node):
                                  raw=True)
         self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
                                  raw=True)
-        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog)
+        steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
-            self.create_timer(planner_cfg.dt, self._on_realtime_tick)
+            steady_timer(self, planner_cfg.dt, self._on_realtime_tick)
         self.get_logger().info(
             f"mode={cfg.node.mode} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
