@@ -206,25 +206,39 @@ def test_cuda_plans_match_cpu_plans_within_tolerance(case):
 
 @needs_cuda
 @pytest.mark.parametrize("case", ["cv", "student"])
-def test_cuda_step_has_no_implicit_synchronization(case, monkeypatch):
+def test_cuda_step_has_no_synchronization_before_its_one_copy(case, monkeypatch):
     """torch's sync debug mode raises at any synchronizing op (a blocking copy, .item(),
-    nonzero) but the planner's one copy of the command."""
+    nonzero), and torch.cuda.synchronize is refused, from the start of each step up to the
+    planner's one copy of the command (after it, the deferred work may synchronize)."""
     gpu = planner_for(case, device="cuda")
     observations = _observations(case, 4)
     gpu.plan(observations[0])  # the model moved to the device, caches filled
+    state = {"strict": False}
+    synchronize = torch.cuda.synchronize
+
+    def guarded_synchronize(*args, **kwargs):
+        assert not state["strict"], "torch.cuda.synchronize inside the planning step"
+        return synchronize(*args, **kwargs)
+
+    def relax():
+        state["strict"] = False
+        torch.cuda.set_sync_debug_mode("default")
+
     to_host = gpu._to_host
 
-    def allowed(packed):
-        torch.cuda.set_sync_debug_mode("default")
-        try:
-            return to_host(packed)
-        finally:
-            torch.cuda.set_sync_debug_mode("error")
-    monkeypatch.setattr(gpu, "_to_host", allowed)
-    torch.cuda.set_sync_debug_mode("error")
+    def copy(packed):
+        relax()
+        return to_host(packed)
+
+    monkeypatch.setattr(torch.cuda, "synchronize", guarded_synchronize)
+    monkeypatch.setattr(gpu, "_to_host", copy)
     try:
         for obs in observations[1:]:
+            state["strict"] = True
+            torch.cuda.set_sync_debug_mode("error")
             result = gpu.plan(obs)
+            assert not state["strict"]  # the copy was reached
+            assert result.prediction_time_ms > 0.0  # timed by events
     finally:
-        torch.cuda.set_sync_debug_mode("default")
+        relax()
     assert np.isfinite(result.total_cost)  # the evaluation, after the command, may sync

@@ -41,10 +41,14 @@ def to_device(values: Any, dtype: torch.dtype, device: torch.device) -> torch.Te
 
     On a CUDA device without waiting: torch's default (blocking) host-to-device copy
     synchronizes the stream, i.e. waits for every kernel queued before it, in the middle of a
-    planning step; a non-blocking copy from pageable memory is staged before it returns, so
-    the source may go away at once. On the CPU simply the tensor.
+    planning step, and the driver may do the same for an asynchronous copy from pageable
+    memory. So the values go through pinned memory (torch's caching host allocator, which
+    keeps the block until the copy is done) and are copied asynchronously; the source may go
+    away at once. On the CPU simply the tensor.
     """
     host = torch.as_tensor(values, dtype=dtype)
     if device.type == "cpu":
         return host
+    if device.type == "cuda":
+        host = host.pin_memory()
     return host.to(device, non_blocking=True)

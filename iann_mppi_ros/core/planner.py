@@ -384,10 +384,21 @@ class IannMppiPlanner:
         # Step 3: one batched, ego-conditioned prediction for all K candidates.
         prediction_time = 0.0
         futures = None
+        prediction_events = None
         if context.num_vehicles > 0:
-            p0 = self._now()
-            futures = self.predictor.predict(context, ego_states[:, : cfg.prediction_horizon])
-            prediction_time = self._now() - p0
+            if self.device.type == "cuda" and self.device_resident and not self.stage_timing:
+                # Timed by CUDA events, read after the step's one copy: no synchronization.
+                prediction_events = (torch.cuda.Event(enable_timing=True),
+                                     torch.cuda.Event(enable_timing=True))
+                prediction_events[0].record()
+                futures = self.predictor.predict(context,
+                                                 ego_states[:, : cfg.prediction_horizon])
+                prediction_events[1].record()
+            else:
+                p0 = self._now()
+                futures = self.predictor.predict(context,
+                                                 ego_states[:, : cfg.prediction_horizon])
+                prediction_time = self._now() - p0
         if laps:
             laps("prediction")
 
@@ -416,6 +427,8 @@ class IannMppiPlanner:
             weighed.best_index.to(mean.dtype).reshape(1), weighed.weight_square_sum.reshape(1),
             weighed.mode_weight_share]))
         diagnostics = host[2 * horizon:]
+        if prediction_events is not None:  # complete: the copy waited for them
+            prediction_time = 1e-3 * prediction_events[0].elapsed_time(prediction_events[1])
         if not math.isfinite(float(diagnostics[0])):
             raise FloatingPointError("every MPPI sample has a non-finite cost")
         best_cost = float(diagnostics[1])
