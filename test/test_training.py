@@ -16,8 +16,12 @@ from iann_mppi_ros.predictors.dataset import build_windows
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
 from iann_mppi_ros.predictors.student import StudentNet
 from iann_mppi_ros.predictors.training import (
+    DistillationSet,
     TrainSettings,
     build_distillation_set,
+    candidate_response,
+    final_x_spread,
+    student_candidate_predictions,
     train_student,
     train_teacher,
 )
@@ -164,6 +168,34 @@ def test_student_distillation_runs_on_teacher_targets(windows):
     torch.manual_seed(0)
     result = train_student(StudentNet(), data, val, _tiny_settings(9), log=lambda _: None)
     assert result.history[-1]["validation"] < result.history[0]["validation"]
+
+
+def test_final_x_spread_is_the_std_over_candidates_of_the_last_x():
+    pred = torch.zeros(1, 3, 2, 4, 4)
+    pred[0, :, 0, -1, 0] = torch.tensor([1.0, 2.0, 3.0])  # vehicle 0: std 1 over candidates
+    pred[0, :, 1, 0, 0] = torch.tensor([5.0, 0.0, 9.0])   # vehicle 1: only an earlier step moves
+    torch.testing.assert_close(final_x_spread(pred), torch.tensor([[1.0, 0.0]]))
+
+
+def test_candidate_response_compares_the_student_with_its_targets(windows):
+    generator, _ = _teacher_run(windows, 3)
+    _, validation = windows.split_by_episode(0.25, 0)
+    data = build_distillation_set(generator, validation, 3, 1, progress=False)
+    torch.manual_seed(0)
+    student = StudentNet()
+    with torch.no_grad():
+        own, _ = student_candidate_predictions(student, data, torch.arange(len(validation)))
+    # Targets equal to the student's own predictions: the same spreads, correlation 1.
+    same = candidate_response(student, DistillationSet(validation, data.candidates, own))
+    assert same.teacher_median == pytest.approx(same.student_median)
+    assert same.correlation == pytest.approx(1.0, abs=1e-5)
+    assert same.pairs == int(validation["mask"].sum()) > 0  # every real vehicle-window, once
+    # Targets that ignore the candidate (the recorded one's, repeated): no teacher spread, so no
+    # responsive vehicle, while the untrained student's own spread is unchanged.
+    flat = data.teacher[:, :1].expand_as(data.teacher).clone()
+    ignored = candidate_response(student, DistillationSet(validation, data.candidates, flat))
+    assert ignored.teacher_median == 0.0 and ignored.responsive_share == 0.0
+    assert ignored.student_median == pytest.approx(same.student_median)
 
 
 def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_path):

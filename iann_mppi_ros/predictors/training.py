@@ -294,9 +294,10 @@ def build_distillation_set(generator: SganGenerator, windows: WindowSet, candida
     return DistillationSet(windows, torch.cat(all_candidates), torch.cat(all_teacher))
 
 
-def student_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,
-                   ground_truth_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """(distillation loss over all candidates, ground-truth loss on the recorded future)."""
+def student_candidate_predictions(student: StudentNet, data: DistillationSet,
+                                  index: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """The student's predictions for every candidate of the windows ``index``:
+    ``[B, C, N, H, 4]``, and the windows' agent batch."""
     batch = agents_of(data.windows, index)
     encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
                               batch["lane_width"], data.windows.dt)
@@ -305,7 +306,13 @@ def student_losses(student: StudentNet, data: DistillationSet, index: torch.Tens
     pred = student.decode(repeat_encoding(encoding, c),
                           batch["agents"][:, 0, -1].repeat_interleave(c, 0),
                           futures.reshape(b * c, h, 4))
-    pred = pred.reshape(b, c, *pred.shape[1:])
+    return pred.reshape(b, c, *pred.shape[1:]), batch
+
+
+def student_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,
+                   ground_truth_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(distillation loss over all candidates, ground-truth loss on the recorded future)."""
+    pred, batch = student_candidate_predictions(student, data, index)
     vmask = batch["vehicle_mask"].float()
     distill = masked_mean(trajectory_error(pred, data.teacher[index]).mean(1), vmask)
     truth = masked_mean(trajectory_error(pred[:, 0], batch["veh_fut"]), vmask)
@@ -326,6 +333,57 @@ def student_validation(student: StudentNet, data: DistillationSet,
             batches += len(index)
     student.train()
     return totals[0] / max(batches, 1), totals[1] / max(batches, 1)
+
+
+@dataclass(frozen=True)
+class CandidateResponse:
+    """How much a vehicle's predicted future depends on the ego's candidate, in the data's own
+    scenes: per (window, real vehicle), the spread (standard deviation over the window's
+    candidates) of the predicted final x [m], for the teacher's targets and for the student.
+    The probes of ``evaluation`` build one scene by hand; this is the in-distribution check."""
+
+    pairs: int
+    teacher_median: float
+    student_median: float
+    teacher_q90: float
+    student_q90: float
+    threshold: float  # [m] a "responsive" vehicle: teacher spread above this
+    responsive_share: float
+    responsive_teacher_median: float
+    responsive_student_median: float
+    correlation: float  # Pearson, teacher vs student spread over all pairs
+
+
+def final_x_spread(predictions: torch.Tensor) -> torch.Tensor:
+    """``[W, C, N, H, 4]`` -> ``[W, N]``: std over the C candidates of the final x."""
+    return predictions[..., -1, 0].std(dim=1)
+
+
+def candidate_response(student: StudentNet, data: DistillationSet, threshold: float = 0.2,
+                       batch_size: int = 512) -> CandidateResponse:
+    """:class:`CandidateResponse` of ``student`` against ``data``'s teacher targets."""
+    student.eval()
+    teacher_spread, student_spread = [], []
+    with torch.no_grad():
+        for start in range(0, len(data.windows), batch_size):
+            index = torch.arange(start, min(start + batch_size, len(data.windows)))
+            pred, batch = student_candidate_predictions(student, data, index)
+            real = batch["vehicle_mask"].bool()
+            teacher_spread.append(final_x_spread(data.teacher[index])[real])
+            student_spread.append(final_x_spread(pred)[real])
+    student.train()
+    t, s = torch.cat(teacher_spread), torch.cat(student_spread)
+    if t.numel() < 2:
+        raise ValueError(f"candidate_response needs at least 2 vehicle-windows, got {t.numel()}")
+    big = t > threshold
+    def median(x: torch.Tensor) -> float:
+        return float(x.median()) if x.numel() else float("nan")
+    return CandidateResponse(
+        pairs=int(t.numel()), teacher_median=median(t), student_median=median(s),
+        teacher_q90=float(t.quantile(0.9)), student_q90=float(s.quantile(0.9)),
+        threshold=threshold, responsive_share=float(big.float().mean()),
+        responsive_teacher_median=median(t[big]), responsive_student_median=median(s[big]),
+        correlation=float(torch.corrcoef(torch.stack([t, s]))[0, 1]))
 
 
 def train_student(student: StudentNet, train: DistillationSet, validation: DistillationSet,

@@ -9,8 +9,10 @@ Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
 4. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
-   probe, written to ``evaluation.json``; the weights go to ``<out>/weights`` (manifest with
-   sha256), and ``--install`` copies them into the package (``predictors/weights``).
+   probe, the student's response to the candidates against the teacher's on the validation
+   windows (``candidate_response``), written to ``evaluation.json``; the weights go to
+   ``<out>/weights`` (manifest with sha256), and ``--install`` copies them into the package
+   (``predictors/weights``).
 
 Deterministic for a ``--seed`` (and thread count). ``--quick`` is a tiny run for tests
 (about 20 s); the defaults take about 20 minutes on a 2-core CPU with one thread.
@@ -47,6 +49,7 @@ from iann_mppi_ros.predictors.training import (
     DistillationSet,
     TrainSettings,
     build_distillation_set,
+    candidate_response,
     train_student,
     train_teacher,
 )
@@ -246,9 +249,19 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate([ConstantVelocityPredictor(), IdmPredictor(),
                        TeacherPredictor(generator.eval()), StudentPredictor(student.eval())],
                       test)
+    # The student's response to the candidates against its teacher's, on the validation
+    # windows' own scenes (the probes above use one hand-built scene).
+    response = asdict(candidate_response(student, distill_val))
     timings["evaluation_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     print_report(report)
+    print(f"candidate response (validation, {response['pairs']} vehicle-windows, final-x spread "
+          f"over candidates): teacher / student median {response['teacher_median']:.4f} / "
+          f"{response['student_median']:.4f} m; spread > {response['threshold']} m for "
+          f"{100 * response['responsive_share']:.1f} %, there "
+          f"{response['responsive_teacher_median']:.3f} / "
+          f"{response['responsive_student_median']:.3f} m; correlation "
+          f"{response['correlation']:.3f}")
 
     command = "iann-mppi train" + (" --quick" if args.quick else "") + (
         f" --seed {args.seed}" if args.seed else "")
@@ -265,6 +278,7 @@ def run(args: argparse.Namespace) -> int:
     write_weights(weights, "student", student, student_config.as_dict(),
                   {**info, "best_validation": student_result.best_validation})
     summary = {"plan": asdict(plan), "timings": timings, "evaluation": report,
+               "candidate_response": response,
                "teacher_history": teacher_result.history,
                "student_history": student_result.history,
                "windows": {"train": len(train), "validation": len(validation),
