@@ -55,7 +55,8 @@ class EpisodeTracks:
 class WindowSet:
     """Windows as tensors (float32 states): ``ego_hist [W, T, 4]``, ``ego_fut [W, H, 4]``,
     ``veh_hist [W, N, T, 4]``, ``veh_fut [W, N, H, 4]``, ``mask [W, N]``, ``veh_size [W, N, 2]``,
-    ``interacting [W, N]``, ``lane_y [W]`` (target-lane centre), ``lane_width [W]``,
+    ``interacting [W, N]``, ``vehicle_index [W, N]`` (column of each slot's vehicle in its
+    episode's ``vehicle_states``, -1 where padded), ``lane_y [W]`` (target-lane centre), ``lane_width [W]``,
     ``behavior [W]``, ``episode [W]``, ``step [W]``, and the roads by ``road_index [W]``."""
 
     tensors: dict[str, torch.Tensor]
@@ -176,7 +177,7 @@ def build_windows(
     zones = zones or YieldZoneGeometry()
     rows: dict[str, list] = {k: [] for k in (
         "ego_hist", "ego_fut", "veh_hist", "veh_fut", "mask", "veh_size", "ego_size",
-        "interacting", "lane_y", "lane_width", "behavior", "episode", "step", "road_index")}
+        "interacting", "vehicle_index", "lane_y", "lane_width", "behavior", "episode", "step", "road_index")}
     roads: list[RoadGeometry] = []
     dt = episodes[0].dt if episodes else 0.3
     for e, episode in enumerate(episodes):
@@ -210,6 +211,8 @@ def build_windows(
             mask = np.zeros(max_vehicles, dtype=bool)
             sizes = np.zeros((max_vehicles, 2))
             flags = np.zeros(max_vehicles, dtype=bool)
+            columns = np.full(max_vehicles, -1)
+            columns[:n] = chosen
             for slot, m in enumerate(chosen):
                 veh_hist[slot] = padded_history(padded[: t + 1, m], history, dt)
                 veh_fut[slot] = future[:, m]
@@ -223,7 +226,8 @@ def build_windows(
             for key, value in (("ego_hist", ego_hist), ("ego_fut", ego_fut),
                                ("veh_hist", veh_hist), ("veh_fut", veh_fut), ("mask", mask),
                                ("veh_size", sizes), ("ego_size", np.asarray(episode.ego_size)),
-                               ("interacting", flags), ("lane_y", lane_y),
+                               ("interacting", flags), ("vehicle_index", columns),
+                               ("lane_y", lane_y),
                                ("lane_width", lane_width),
                                ("behavior", BEHAVIOR_IDS.get(episode.behavior, 3)),
                                ("episode", e), ("step", t), ("road_index", e)):
@@ -235,7 +239,7 @@ def build_windows(
         array = np.asarray(values) if np.isscalar(values[0]) else np.stack(values)
         if array.dtype == bool:
             tensors[key] = torch.from_numpy(array)
-        elif key in ("behavior", "episode", "step", "road_index"):
+        elif key in ("behavior", "episode", "step", "road_index", "vehicle_index"):
             tensors[key] = torch.from_numpy(array.astype(np.int64))
         else:
             tensors[key] = torch.from_numpy(array.astype(np.float32))

@@ -141,16 +141,30 @@ def mcnemar_exact(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
-def bootstrap_mean_interval(values: list[float], seed: int = 0,
-                            resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float]:
+def bootstrap_mean_interval(values: list[float] | np.ndarray, seed: int = 0,
+                            resamples: int = BOOTSTRAP_RESAMPLES,
+                            clusters: list | np.ndarray | None = None) -> tuple[float, float]:
     """Percentile-bootstrap 95 % interval of the mean (seeded: the same rows, the same
-    interval); (nan, nan) without values, the value itself for one."""
-    if not values:
+    interval); (nan, nan) without values, the value itself for one. With ``clusters`` (one
+    label per value) whole clusters are resampled, for values that are not independent within
+    a cluster (e.g. overlapping windows of one recorded event); the mean is then over all values
+    of the drawn clusters."""
+    if len(values) == 0:
         return math.nan, math.nan
     data = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    if clusters is not None:
+        labels, index = np.unique(np.asarray(clusters), return_inverse=True)
+        if len(labels) == 1:
+            return float(data.mean()), float(data.mean())
+        sums = np.bincount(index, weights=data, minlength=len(labels))
+        counts = np.bincount(index, minlength=len(labels)).astype(float)
+        draw = rng.integers(0, len(labels), (resamples, len(labels)))
+        means = sums[draw].sum(1) / counts[draw].sum(1)
+        low, high = np.quantile(means, [0.025, 0.975])
+        return float(low), float(high)
     if len(data) == 1:
         return float(data[0]), float(data[0])
-    rng = np.random.default_rng(seed)
     means = data[rng.integers(0, len(data), (resamples, len(data)))].mean(1)
     low, high = np.quantile(means, [0.025, 0.975])
     return float(low), float(high)
