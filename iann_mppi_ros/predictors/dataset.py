@@ -56,8 +56,9 @@ class WindowSet:
     """Windows as tensors (float32 states): ``ego_hist [W, T, 4]``, ``ego_fut [W, H, 4]``,
     ``veh_hist [W, N, T, 4]``, ``veh_fut [W, N, H, 4]``, ``mask [W, N]``, ``veh_size [W, N, 2]``,
     ``interacting [W, N]``, ``vehicle_index [W, N]`` (column of each slot's vehicle in its
-    episode's ``vehicle_states``, -1 where padded), ``lane_y [W]`` (target-lane centre), ``lane_width [W]``,
-    ``behavior [W]``, ``episode [W]``, ``step [W]``, and the roads by ``road_index [W]``."""
+    episode's ``vehicle_states``, -1 where padded), ``lane_y [W]`` (target-lane centre),
+    ``lane_width [W]``, ``behavior [W]``, ``episode [W]``, ``step [W]``, and the roads by
+    ``road_index [W]``."""
 
     tensors: dict[str, torch.Tensor]
     roads: list[RoadGeometry] = field(default_factory=list)
@@ -177,7 +178,8 @@ def build_windows(
     zones = zones or YieldZoneGeometry()
     rows: dict[str, list] = {k: [] for k in (
         "ego_hist", "ego_fut", "veh_hist", "veh_fut", "mask", "veh_size", "ego_size",
-        "interacting", "vehicle_index", "lane_y", "lane_width", "behavior", "episode", "step", "road_index")}
+        "interacting", "vehicle_index", "lane_y", "lane_width", "behavior", "episode", "step",
+        "road_index")}
     roads: list[RoadGeometry] = []
     dt = episodes[0].dt if episodes else 0.3
     for e, episode in enumerate(episodes):

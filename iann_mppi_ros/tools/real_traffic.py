@@ -80,7 +80,7 @@ def event_windows(files: list[Path]) -> EventWindows:
                 events.append(event)
                 continue
             keep = (windows["step"] >= step - HORIZON) & (windows["step"] < step)
-            windows = windows.subset(torch.flatnonzero(keep))
+            windows = windows.subset(torch.nonzero(keep).flatten())
             event["windows"] = len(windows)
             events.append(event)
             if not len(windows):
@@ -207,7 +207,8 @@ def results_markdown(summary: dict) -> str:
     for group, title in (("all", "All predicted vehicles"),
                          ("cut_in", "Cut-in vehicles (the changer's new follower)"),
                          ("interacting", "Interacting vehicles (yield-zone flag)")):
-        lines += [f"## {title}", "", "| predictor | n (events) | ADE | FDE | ADE vs CV | FDE vs CV |",
+        lines += [f"## {title}", "",
+                  "| predictor | n (events) | ADE | FDE | ADE vs CV | FDE vs CV |",
                   "|---|---|---|---|---|---|"]
         for name, rows in summary["results"].items():
             row = rows.get(group)
