@@ -263,3 +263,28 @@ def test_cluster_bootstrap_resamples_whole_clusters() -> None:
     assert iid[1] < 0.5
     # Draws of the two clusters: (0, 0) -> 0, mixed -> 0.1, (1, 1) -> 10 (a quarter of them).
     assert (low, high) == (0.0, pytest.approx(10.0))
+
+
+def test_speed_scaling_commutes_with_constant_velocity_and_compresses_the_scene(
+        scenario_file: Path) -> None:
+    import torch
+
+    from iann_mppi_ros.core.predictor import ConstantVelocityPredictor
+    from iann_mppi_ros.predictors.dataset import build_windows
+    from iann_mppi_ros.predictors.evaluation import window_context
+    from iann_mppi_ros.predictors.speed_scaled import SpeedScaledPredictor, scale_states
+
+    sc = import_scenario(scenario_file)
+    windows = build_windows([sc.episode(1, 0, 1)])
+    context, future = window_context(windows, 12)
+    wrapped = SpeedScaledPredictor(ConstantVelocityPredictor())
+    assert wrapped.scale_factor(context) == pytest.approx(0.25, rel=1e-4)  # 2.5 / 10 m/s
+    torch.testing.assert_close(wrapped.predict(context, future),
+                               ConstantVelocityPredictor().predict(context, future),
+                               atol=1e-4, rtol=0)
+    state = torch.tensor([[8.0, 1.0, 0.3, 10.0]])
+    scaled = scale_states(state, 0.25)
+    vx, vy = 10.0 * math.cos(0.3) * 0.25, 10.0 * math.sin(0.3)
+    torch.testing.assert_close(scaled, torch.tensor([[2.0, 1.0, math.atan2(vy, vx),
+                                                      math.hypot(vx, vy)]]))
+    torch.testing.assert_close(scale_states(scaled, 4.0), state)

@@ -33,6 +33,7 @@ from iann_mppi_ros.tools.commonroad import (
     ScenarioError,
     import_scenario,
 )
+from iann_mppi_ros.tools.real_traffic import DEFAULT_PREDICTORS, run_benchmark
 
 ARCHIVE_PACKAGE = "commonroad-reach"
 ARCHIVE_VERSION = "2025.2.1"
@@ -160,7 +161,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--scenarios", type=Path, default=None,
                    help="folder of USA_US101-*.xml (default: the fetch cache)")
     b.add_argument("--out", type=Path, required=True, help="results folder")
-    b.add_argument("--predictors", default="cv,idm,teacher,student")
+    b.add_argument("--predictors", default=",".join(DEFAULT_PREDICTORS),
+                   help="comma-separated; NAME@speed: NAME speed-normalized")
     b.add_argument("--force", action="store_true", help="replace an earlier run's results")
     b.set_defaults(func=_run_benchmark)
 
@@ -200,8 +202,6 @@ def _run_commonroad(args: argparse.Namespace) -> int:
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
-    from iann_mppi_ros.tools.real_traffic import run_benchmark
-
     folder = args.scenarios or scenarios_dir()
     files = sorted(folder.glob("USA_US101-*.xml"))
     if not files:
@@ -210,5 +210,11 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         return 1
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
                        replaceable=("README.md", "results.json", "errors.csv"))
-    run_benchmark(files, out, [p.strip() for p in args.predictors.split(",") if p.strip()])
+    names = [p.strip() for p in args.predictors.split(",") if p.strip()]
+    command = f"iann-mppi data benchmark --out {args.out}"
+    if args.scenarios is not None:
+        command += f" --scenarios {args.scenarios}"
+    if names != list(DEFAULT_PREDICTORS):
+        command += f" --predictors {','.join(names)}"
+    run_benchmark(files, out, names, command)
     return 0

@@ -31,14 +31,26 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.predictors.dataset import WindowSet, build_windows
 from iann_mppi_ros.predictors.evaluation import prediction_errors
+from iann_mppi_ros.predictors.speed_scaled import SpeedScaledPredictor
 from iann_mppi_ros.tools.commonroad import RAMP, ScenarioError, import_scenario
 from iann_mppi_ros.tools.eval_results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
 HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE = 8, 8, 5, 40.0  # the planner's / predictors'
+SPEED_SUFFIX = "@speed"  # e.g. "student@speed": the predictor behind SpeedScaledPredictor
+DEFAULT_PREDICTORS = ("cv", "idm", "teacher", "student", "idm@speed", "teacher@speed",
+                      "student@speed")
+
+
+def benchmark_predictor(name: str) -> Predictor:
+    """``make_predictor(name)``, or with the suffix ``@speed`` that one speed-normalized."""
+    if name.endswith(SPEED_SUFFIX):
+        return SpeedScaledPredictor(make_predictor(name[: -len(SPEED_SUFFIX)]))
+    return make_predictor(name)
 
 
 @dataclass
@@ -129,7 +141,8 @@ def summarize(errors: dict[str, np.ndarray], groups: dict[str, np.ndarray], even
     return out
 
 
-def run_benchmark(files: list[Path], out: Path, predictors: list[str]) -> dict:
+def run_benchmark(files: list[Path], out: Path, predictors: list[str],
+                  command: str = "iann-mppi data benchmark") -> dict:
     started = time.time()
     data = event_windows(files)
     windows, mask = data.windows, data.windows["mask"]
@@ -142,7 +155,7 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str]) -> dict:
     per_vehicle: dict[str, dict[str, np.ndarray]] = {}
     baseline = None
     for name in (["cv"] + [p for p in predictors if p != "cv"]):
-        errors = prediction_errors(make_predictor(name), windows)
+        errors = prediction_errors(benchmark_predictor(name), windows)
         per_vehicle[name] = errors
         if name == "cv":
             baseline = errors
@@ -150,7 +163,7 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str]) -> dict:
     results = {k: v for k, v in results.items() if k in predictors}
     out.mkdir(parents=True, exist_ok=True)
     summary = {
-        "command": "iann-mppi data benchmark --out " + str(out),
+        "command": command,
         "revision": git_revision(), "date": utc_now(), "machine": cpu_model(),
         "wall_s": round(time.time() - started, 1),
         "files": [p.name for p in files], "refused": data.refused, "events": data.events,
@@ -193,7 +206,8 @@ def results_markdown(summary: dict) -> str:
         " and `iann_mppi_ros/tools/commonroad.py`. ADE / FDE in metres over 2.4 s "
         "(8 steps of 0.3 s), mean over predicted vehicles, [95 % bootstrap interval, events "
         "resampled]; \"vs CV\": paired mean difference to constant velocity on the same "
-        "vehicles (negative = better).",
+        "vehicles (negative = better). `NAME@speed`: the predictor on the scene compressed "
+        "longitudinally to 2.5 m/s (`predictors/speed_scaled.py`).",
         "",
         f"{summary['windows']} windows, {summary['predicted_vehicles']} predicted vehicles, "
         f"{sum(1 for e in summary['events'] if e['windows'])} events with windows; "
