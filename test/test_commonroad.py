@@ -288,3 +288,20 @@ def test_speed_scaling_commutes_with_constant_velocity_and_compresses_the_scene(
     torch.testing.assert_close(scaled, torch.tensor([[2.0, 1.0, math.atan2(vy, vx),
                                                       math.hypot(vx, vy)]]))
     torch.testing.assert_close(scale_states(scaled, 4.0), state)
+
+
+def test_finetuning_fold_lowers_the_truth_loss(scenario_file: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
+    from iann_mppi_ros.tools import real_traffic
+
+    monkeypatch.setattr(real_traffic, "FINETUNE", replace(
+        real_traffic.FINETUNE, iterations=40, eval_every=20, batch_size=32,
+        learning_rate=2e-3))
+    record: dict = {}
+    student = real_traffic.finetuned_student([import_scenario(scenario_file)],
+                                             log=lambda _: None, record=record)
+    assert student.name == "student"
+    assert record["train_windows"] > 0 and record["validation_windows"] > 0
+    assert record["validation_best"] < 0.8 * record["validation_before"]

@@ -14,6 +14,10 @@ Frozen before any result was looked at:
 - Errors: ``evaluation.prediction_errors`` (ADE, FDE over the 2.4 s horizon, z = 0 for the
   neural models); groups: all predicted vehicles, the cut-in vehicles (the changer's new
   follower at the change step, see ``commonroad``), and the project's "interacting" flag.
+- Fine-tuning (``student@finetuned``): leave one file out. For each file with events, the
+  shipped student is fine-tuned on the windows of every other imported US-101 file, every
+  vehicle in turn the ego (``FINETUNE``: truth-only loss on the recorded futures, 20 % of
+  those episodes for model selection), and evaluated on the held-out file's event windows.
 - Intervals: 95 % percentile bootstrap of the mean with whole events resampled
   (``eval_results.bootstrap_mean_interval(clusters=...)``): windows of one event overlap and
   share vehicles, so vehicles are not independent draws. Differences to CV are paired (the same
@@ -36,14 +40,29 @@ from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.predictors.dataset import WindowSet, build_windows
 from iann_mppi_ros.predictors.evaluation import prediction_errors
 from iann_mppi_ros.predictors.speed_scaled import SpeedScaledPredictor
-from iann_mppi_ros.tools.commonroad import RAMP, ScenarioError, import_scenario
+from iann_mppi_ros.predictors.student import StudentPredictor
+from iann_mppi_ros.predictors.training import DistillationSet, TrainSettings, train_student
+from iann_mppi_ros.predictors.weights import load_student
+from iann_mppi_ros.tools.commonroad import (
+    RAMP,
+    ImportedScenario,
+    ScenarioError,
+    import_scenario,
+)
 from iann_mppi_ros.tools.eval_results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
 HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE = 8, 8, 5, 40.0  # the planner's / predictors'
 SPEED_SUFFIX = "@speed"  # e.g. "student@speed": the predictor behind SpeedScaledPredictor
+FINETUNED = "student@finetuned"
 DEFAULT_PREDICTORS = ("cv", "idm", "teacher", "student", "idm@speed", "teacher@speed",
-                      "student@speed")
+                      "student@speed", FINETUNED)
+# Fine-tuning plan (frozen before any result was looked at): a tenth of the shipped run's
+# iterations, a quarter of its learning rate, its batch size.
+FINETUNE = TrainSettings(iterations=400, batch_size=128, learning_rate=5e-4, eval_every=50,
+                         checkpoint_every=10_000, seed=0, candidates=0,
+                         ground_truth_weight=0.0)
+FINETUNE_VALIDATION_FRACTION = 0.2
 
 
 def benchmark_predictor(name: str) -> Predictor:
@@ -55,23 +74,66 @@ def benchmark_predictor(name: str) -> Predictor:
 
 @dataclass
 class EventWindows:
-    """The windows of all events; per window its event, per slot whether it is the cut-in."""
+    """The windows of all events; per window its event, per slot whether it is the cut-in;
+    the imported scenarios by file name (for the fine-tuning folds)."""
 
     windows: WindowSet
     events: list[dict]
     refused: dict[str, str]
     cut_in: torch.Tensor  # [W, N] bool
+    scenarios: dict[str, ImportedScenario]
+
+
+def truth_set(windows: WindowSet) -> DistillationSet:
+    """Windows as a distillation set whose only candidate is the recorded ego future and whose
+    "teacher" is the recorded truth (so the distillation loss is the truth loss)."""
+    return DistillationSet(windows, windows["ego_fut"][:, None], windows["veh_fut"][:, None])
+
+
+def finetuned_student(scenarios: list[ImportedScenario], log=print,
+                      record: dict | None = None) -> StudentPredictor:
+    """The shipped student fine-tuned on ``scenarios`` (every vehicle the ego; ``FINETUNE``);
+    ``record`` receives the window counts and validation losses."""
+    episodes = [e for sc in scenarios for e in scenario_episodes_all(sc)]
+    windows = build_windows(episodes, HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE)
+    train, validation = windows.split_by_episode(FINETUNE_VALIDATION_FRACTION, FINETUNE.seed)
+    student = load_student()
+    torch.manual_seed(FINETUNE.seed)
+    result = train_student(student, truth_set(train), truth_set(validation), FINETUNE, log=log)
+    student.eval()
+    if record is not None:
+        record.update(train_windows=len(train), validation_windows=len(validation),
+                      validation_before=result.history[0]["validation"],
+                      validation_best=result.best_validation,
+                      files=[sc.benchmark_id for sc in scenarios])
+    log(f"fine-tuned on {len(train)} windows ({len(validation)} for model selection) from "
+        + ", ".join(sc.benchmark_id for sc in scenarios))
+    return StudentPredictor(student)
+
+
+def scenario_episodes_all(scenario: ImportedScenario) -> list:
+    out = []
+    for m in range(len(scenario.vehicle_ids)):
+        first, last = scenario.recorded_steps(m)
+        if last - first >= HORIZON + 1:
+            try:
+                out.append(scenario.episode(m))
+            except ScenarioError:
+                continue  # a vehicle with gaps or off the road: not a training ego
+    return out
 
 
 def event_windows(files: list[Path]) -> EventWindows:
     parts, events, cut_flags = [], [], []
     refused: dict[str, str] = {}
+    scenarios: dict[str, ImportedScenario] = {}
     for path in files:
         try:
             scenario = import_scenario(path)
         except ScenarioError as err:
             refused[path.name] = str(err)
             continue
+        scenarios[scenario.benchmark_id] = scenario
         for change in scenario.lane_changes():
             source = 0 if change.from_lane == RAMP else change.from_lane
             episode = scenario.episode(change.vehicle, source, change.to_lane)
@@ -110,7 +172,30 @@ def event_windows(files: list[Path]) -> EventWindows:
     merged = WindowSet.concatenate(parts)
     # concatenate offsets episodes by part; put the event index back.
     merged.tensors["episode"] = torch.cat([p["episode"] for p in parts])
-    return EventWindows(merged, events, refused, torch.cat(cut_flags))
+    return EventWindows(merged, events, refused, torch.cat(cut_flags), scenarios)
+
+
+def finetuned_errors(data: EventWindows,
+                     folds: list[dict] | None = None) -> dict[str, np.ndarray]:
+    """``prediction_errors`` of the leave-one-file-out fine-tuned students, in the order of
+    all event windows (each window predicted by the student that never saw its file)."""
+    windows, mask = data.windows, data.windows["mask"]
+    event_file = np.asarray([data.events[int(e)]["file"] for e in windows["episode"]])
+    flat_file = np.repeat(event_file, mask.sum(1).numpy())
+    out: dict[str, np.ndarray] = {}
+    for held_out in sorted(set(event_file)):
+        record: dict = {"held_out": held_out}
+        student = finetuned_student([sc for name, sc in data.scenarios.items()
+                                     if name != held_out], record=record)
+        if folds is not None:
+            folds.append(record)
+        index = torch.from_numpy(np.flatnonzero(event_file == held_out))
+        errors = prediction_errors(student, windows.subset(index))
+        for key, values in errors.items():
+            if key not in out:
+                out[key] = np.zeros(int(mask.sum()), dtype=values.dtype)
+            out[key][flat_file == held_out] = values
+    return out
 
 
 def _flat(values: torch.Tensor, mask: torch.Tensor) -> np.ndarray:
@@ -154,8 +239,12 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
     results: dict[str, dict] = {}
     per_vehicle: dict[str, dict[str, np.ndarray]] = {}
     baseline = None
+    folds: list[dict] = []
     for name in (["cv"] + [p for p in predictors if p != "cv"]):
-        errors = prediction_errors(benchmark_predictor(name), windows)
+        if name == FINETUNED:
+            errors = finetuned_errors(data, folds)
+        else:
+            errors = prediction_errors(benchmark_predictor(name), windows)
         per_vehicle[name] = errors
         if name == "cv":
             baseline = errors
@@ -171,7 +260,9 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
         "vehicle_speed_m_s": {"p5": float(np.percentile(speeds, 5)),
                               "median": float(np.median(speeds)),
                               "p95": float(np.percentile(speeds, 95))},
-        "results": results,
+        "results": results, "finetune_folds": folds,
+        "finetune_settings": {k: getattr(FINETUNE, k) for k in (
+            "iterations", "batch_size", "learning_rate", "eval_every", "seed")},
     }
     (out / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
     with (out / "errors.csv").open("w", newline="") as f:
@@ -235,6 +326,17 @@ def results_markdown(summary: dict) -> str:
                           for m in ("ade", "fde")]
             lines.append(f"| {name} | {row['vehicles']} ({row['events']}) | {_ci(row, 'ade')} | "
                          f"{_ci(row, 'fde')} | {versus[0]} | {versus[1]} |")
+        lines.append("")
+    if summary.get("finetune_folds"):
+        lines += ["## Fine-tuning folds (student@finetuned)", "",
+                  f"Settings: {summary['finetune_settings']}, truth-only loss, shipped student "
+                  "as the start.", "",
+                  "| held-out file | training windows | model-selection windows | "
+                  "validation loss before / best |", "|---|---|---|---|"]
+        for fold in summary["finetune_folds"]:
+            lines.append(f"| {fold['held_out']} | {fold['train_windows']} | "
+                         f"{fold['validation_windows']} | {fold['validation_before']:.3f} / "
+                         f"{fold['validation_best']:.3f} |")
         lines.append("")
     lines += ["## Events", "", "| file | vehicle | t [s] | lane | cut-in vehicle | speed [m/s] "
               "| windows |", "|---|---|---|---|---|---|---|"]
