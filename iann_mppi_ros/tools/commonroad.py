@@ -5,41 +5,48 @@ lanelets' bound polylines and the dynamic obstacles' rectangles and states, so i
 pull in ``commonroad-io`` and its geometry stack (shapely, matplotlib, protobuf, ...) for a
 few dozen lines of parsing; the elements read are those of the CommonRoad 2020a format.
 
-Road frame. The driving direction is the length-weighted mean direction of all lanelets'
-bounds (first to last point); the scenario is rotated so that it points along +x (a rotation
-keeps left as left, so the planner's "left = +y" holds). Lanelets are grouped into lanes by
-the lateral offset of their centre lines (offsets closer than half a lane width are one lane);
-a lane's centre is the mean lateral offset of its lanelets' centre-line points, lanes in
-ascending y; the lane width is the median of the lanelets' mean widths; the origin is the
-lowest road edge (y) and the first lanelet point (x).
+Road frame (curvilinear). The driving direction is the mean direction of the lanelets' bounds
+(first to last point). A cubic ``v(u)`` in that rotated frame is fitted by least squares
+through all lanelets' centre-line points, with one lateral offset per lanelet fitted jointly,
+so it follows the road's bend (the NGSIM US-101 segments turn by about 0.1 rad over 130 m,
+which a plain rotation would leave as 1.5 m of lateral drift); the planner's x is the arc
+length along it, y the signed lateral offset from it (left = +y, as in the planner), shifted
+so that the lowest road edge is y = 0 and the first lanelet point x = 0. Headings are relative
+to the curve's local direction. Lanelets are grouped into lanes by their centre lines' mean
+offset (closer than half a lane width: one lane); a lane's centre is the mean offset of its
+lanelets' centre-line points, lanes ascending in y; the lane width is the median of the
+lanelets' mean widths.
 
-"Straight enough" (frozen before any result was looked at): every centre-line point of every
-lanelet lies within ``STRAIGHT_TOLERANCE_LANES`` (a quarter) of a lane width of its lane's
-straight centre. With that, a vehicle driving on a real lane centre is assigned to the right
-straight lane by the planner's nearest-centre rule with a margin of at least a quarter lane
-width, and the planner's lane-centering cost is off by at most that much. A scenario that
-fails is refused with a :class:`ScenarioError` naming the file, the lanelet and the deviation;
-so is one with no lanelets, no vehicles, a time step the planner's ``dt`` is not a whole
-multiple of, or a vehicle without a rectangle shape.
+"Straight enough" (frozen before any prediction result was looked at): every centre-line point
+of every lanelet lies, in that frame, within ``STRAIGHT_TOLERANCE_LANES`` (a quarter) of a lane
+width of its lane's straight centre, and the frame's curvature times the largest lateral offset
+(how much it stretches distances at the road edge) is at most ``MAX_STRETCH`` (5 %). With that,
+a vehicle driving on a real lane centre is assigned to the right straight lane by the planner's
+nearest-centre rule with a margin of at least a quarter lane width, the planner's lane-
+centering cost is off by at most that much, and gaps are within 5 % of the recorded ones. A
+scenario that fails is refused with a :class:`ScenarioError` naming the file, the lanelet and
+the deviation; so is one with no lanelets, no vehicles, a time step the planner's ``dt`` is not
+a whole multiple of, or a vehicle without a rectangle shape.
 
 Vehicles. States ``[x, y, psi, v]`` of the shape centre (the project's reference point, see
-``core.footprint``) in the road frame, heading relative to the driving direction (wrapped to
+``core.footprint``) in the road frame, heading relative to the frame's local direction (wrapped to
 ``(-pi, pi]``); sampled every ``dt / timeStepSize``-th time step of the recording (the planner's
 0.3 s grid on the scenario's 0.1 s steps: t = 0, 0.3, 0.6, ...); a vehicle is NaN on the grid
 where it was not recorded. Sizes (rectangle length, width) are kept per vehicle.
 
-Lane changes (frozen before any result was looked at): on a vehicle's 0.3 s track, its lane
-is the nearest lane centre (``RoadGeometry.lane_of``); a lane change is a step where that lane
+Lane changes (frozen before any result was looked at): on a vehicle's 0.3 s track, its lane is
+the nearest lane centre (``RoadGeometry.lane_of``); a lane change is a step where that lane
 differs from the previous one and both the old lane held for the ``LANE_HOLD_STEPS`` steps
 before and the new one for the ``LANE_HOLD_STEPS`` steps from it (0.9 s each), so a vehicle
-wavering on a lane line is not counted. A vehicle below the road's lowest edge is on an entry
-ramp (lane code ``RAMP``); a change from the ramp into the lowest lane is a ramp merge. Entry
-ramps (lanelets with a successor but neither a predecessor nor a lateral neighbour: the
-NGSIM US-101 on-ramp) are left out of the road frame and its straightness check; vehicles on
-them lie below the road's edge. Its "cut-in" vehicle is the nearest vehicle in the new
-lane behind the changer (centre to centre, within ``CUT_IN_RANGE`` m) at the change step: the
-driver the changer cuts in front of.
-"""
+wavering on a lane line is counted only once it holds a lane. A vehicle below the road's lowest
+edge is on an entry ramp (lane code ``RAMP``); a change from the ramp into the lowest lane is a
+ramp merge. Entry ramps (lanelets with a successor but neither a predecessor nor a lateral
+neighbour: the NGSIM US-101 on-ramp) are left out of the road frame and its straightness check;
+vehicles on them lie below the road's edge where the ramp is more than half a lane below the
+lowest lane. A lane change's "cut-in" vehicle is the nearest vehicle in the new lane behind the
+changer (centre to centre, within ``CUT_IN_RANGE`` m) at the change step: the driver the
+changer cuts in front of. (A first version mapped the road by a plain rotation and refused 8 of
+the 9 US-101 files for their bend; no prediction had been run then.)"""
 
 from __future__ import annotations
 
@@ -277,8 +284,11 @@ class CurvilinearFrame:
     """Arc length ``s`` along a reference curve and signed lateral offset ``d`` (left = +d):
     the reference is a dense polyline in the world frame."""
 
-    def __init__(self, points: np.ndarray) -> None:
+    def __init__(self, points: np.ndarray, arc_origin: float = 0.0,
+                 lateral_origin: float = 0.0) -> None:
         self.points = points  # [P, 2]
+        self.arc_origin = arc_origin  # [m] s of the planner's x = 0
+        self.lateral_origin = lateral_origin  # [m] d of the planner's y = 0
         seg = np.diff(points, axis=0)
         self.seg = seg
         self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
@@ -286,8 +296,8 @@ class CurvilinearFrame:
         self.seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
 
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``xy [N, 2]`` -> (s [N], d [N], reference heading at s [N]); points beyond the
-        ends are extrapolated along the end segments."""
+        """``xy [N, 2]`` -> (s - arc_origin [N], d [N], reference heading at s [N]); points
+        beyond the ends are extrapolated along the end segments."""
         rel = xy[:, None, :] - self.points[None, :-1, :]  # [N, P-1, 2]
         t = (rel * self.seg[None]).sum(-1) / self.seg_len[None] ** 2
         t_clip = np.clip(t, 0.0, 1.0)
@@ -299,7 +309,7 @@ class CurvilinearFrame:
         # Only the end segments extrapolate; inside, the foot stays on the segment.
         tk = np.where((k == 0) & (tk < 0.0) | (k == len(self.seg) - 1) & (tk > 1.0), tk,
                       np.clip(tk, 0.0, 1.0))
-        along = self.arc[k] + tk * self.seg_len[k]
+        along = self.arc[k] + tk * self.seg_len[k] - self.arc_origin
         r = rel[rows, k]
         cross = (self.seg[k, 0] * r[:, 1] - self.seg[k, 1] * r[:, 0]) / self.seg_len[k]
         return along, cross, self.seg_heading[k]
@@ -387,10 +397,9 @@ def road_frame(raw: RawScenario) -> tuple[RoadGeometry, CurvilinearFrame, float]
             f"{raw.path}: road too curved for the planner's frame: curvature {curvature:.2e} "
             f"1/m stretches distances at the road edge by {100 * stretch:.1f} % "
             f"(limit {100 * MAX_STRETCH:.0f} %)")
-    start = float(min(np.min(p[:, 0]) for p in centres.values()))
-    frame.arc = frame.arc - start
-    road = RoadGeometry(tuple(y - low for y in lane_y), lane_width, 0.0, high - low, 0, 0)
+    frame.arc_origin = float(min(np.min(p[:, 0]) for p in centres.values()))
     frame.lateral_origin = low
+    road = RoadGeometry(tuple(y - low for y in lane_y), lane_width, 0.0, high - low, 0, 0)
     return road, frame, worst
 
 
