@@ -305,3 +305,19 @@ def test_finetuning_fold_lowers_the_truth_loss(scenario_file: Path,
     assert student.name == "student"
     assert record["train_windows"] > 0 and record["validation_windows"] > 0
     assert record["validation_best"] < 0.8 * record["validation_before"]
+
+
+def test_files_sharing_a_vehicle_are_one_fine_tuning_group(scenario_file: Path) -> None:
+    import copy
+
+    from iann_mppi_ros.tools.real_traffic import file_groups
+
+    sc = import_scenario(scenario_file)
+    other = copy.copy(sc)
+    other.vehicle_ids = [f"9{v}" for v in sc.vehicle_ids]
+    bridge = copy.copy(sc)  # shares vehicle "1" with "a" only when its size matches too
+    bridge.vehicle_ids = ["1", "81", "82", "83"]
+    bridge.vehicle_sizes = sc.vehicle_sizes.copy()
+    assert file_groups({"a": sc, "b": other, "c": bridge}) == [["a", "c"], ["b"]]
+    bridge.vehicle_sizes[0, 0] += 1.0
+    assert file_groups({"a": sc, "b": other, "c": bridge}) == [["a"], ["b"], ["c"]]

@@ -14,10 +14,13 @@ Frozen before any result was looked at:
 - Errors: ``evaluation.prediction_errors`` (ADE, FDE over the 2.4 s horizon, z = 0 for the
   neural models); groups: all predicted vehicles, the cut-in vehicles (the changer's new
   follower at the change step, see ``commonroad``), and the project's "interacting" flag.
-- Fine-tuning (``student@finetuned``): leave one file out. For each file with events, the
-  shipped student is fine-tuned on the windows of every other imported US-101 file, every
-  vehicle in turn the ego (``FINETUNE``: truth-only loss on the recorded futures, 20 % of
-  those episodes for model selection), and evaluated on the held-out file's event windows.
+- Fine-tuning (``student@finetuned``): leave one group of files out. Files that share a
+  vehicle (the same obstacle id and size: NGSIM vehicle ids are unique within a recording, so
+  those files cut overlapping or adjacent pieces of one recording) form one group
+  (:func:`file_groups`). For each group holding events, the shipped student is fine-tuned on
+  the windows of the files outside the group, every vehicle in turn the ego (``FINETUNE``:
+  truth-only loss on the recorded futures, 20 % of those episodes for model selection), and
+  evaluated on the group's event windows.
 - Intervals: 95 % percentile bootstrap of the mean with whole events resampled
   (``eval_results.bootstrap_mean_interval(clusters=...)``): windows of one event overlap and
   share vehicles, so vehicles are not independent draws. Differences to CV are paired (the same
@@ -175,26 +178,50 @@ def event_windows(files: list[Path]) -> EventWindows:
     return EventWindows(merged, events, refused, torch.cat(cut_flags), scenarios)
 
 
+def file_groups(scenarios: dict[str, ImportedScenario]) -> list[list[str]]:
+    """Scenario names grouped by shared vehicles (same id, length and width), transitively;
+    groups and their members sorted."""
+    names = sorted(scenarios)
+    parent = {n: n for n in names}
+    def root(n: str) -> str:
+        while parent[n] != n:
+            n = parent[n]
+        return n
+    keys = {n: {(vid, round(float(size[0]), 3), round(float(size[1]), 3)) for vid, size in
+                zip(scenarios[n].vehicle_ids, scenarios[n].vehicle_sizes, strict=True)}
+            for n in names}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if keys[a] & keys[b]:
+                parent[root(b)] = root(a)
+    groups: dict[str, list[str]] = {}
+    for n in names:
+        groups.setdefault(root(n), []).append(n)
+    return sorted(groups.values())
+
+
 def finetuned_errors(data: EventWindows,
                      folds: list[dict] | None = None) -> dict[str, np.ndarray]:
-    """``prediction_errors`` of the leave-one-file-out fine-tuned students, in the order of
-    all event windows (each window predicted by the student that never saw its file)."""
+    """``prediction_errors`` of the leave-one-group-out fine-tuned students, in the order of
+    all event windows (each window predicted by a student that saw none of its file's group)."""
     windows, mask = data.windows, data.windows["mask"]
     event_file = np.asarray([data.events[int(e)]["file"] for e in windows["episode"]])
     flat_file = np.repeat(event_file, mask.sum(1).numpy())
     out: dict[str, np.ndarray] = {}
-    for held_out in sorted(set(event_file)):
-        record: dict = {"held_out": held_out}
+    for group in file_groups(data.scenarios):
+        if not np.isin(event_file, group).any():
+            continue
+        record: dict = {"held_out": group}
         student = finetuned_student([sc for name, sc in data.scenarios.items()
-                                     if name != held_out], record=record)
+                                     if name not in group], record=record)
         if folds is not None:
             folds.append(record)
-        index = torch.from_numpy(np.flatnonzero(event_file == held_out))
+        index = torch.from_numpy(np.flatnonzero(np.isin(event_file, group)))
         errors = prediction_errors(student, windows.subset(index))
         for key, values in errors.items():
             if key not in out:
                 out[key] = np.zeros(int(mask.sum()), dtype=values.dtype)
-            out[key][flat_file == held_out] = values
+            out[key][np.isin(flat_file, group)] = values
     return out
 
 
@@ -330,11 +357,14 @@ def results_markdown(summary: dict) -> str:
     if summary.get("finetune_folds"):
         lines += ["## Fine-tuning folds (student@finetuned)", "",
                   f"Settings: {summary['finetune_settings']}, truth-only loss, shipped student "
-                  "as the start.", "",
-                  "| held-out file | training windows | model-selection windows | "
-                  "validation loss before / best |", "|---|---|---|---|"]
+                  "as the start; held out: the files sharing vehicles with an event's file "
+                  "(one recording). Validation loss: the training code's sum of its two "
+                  "terms, here both the truth loss.", "",
+                  "| held-out files | trained on | training windows | model-selection windows "
+                  "| validation loss before / best |", "|---|---|---|---|---|"]
         for fold in summary["finetune_folds"]:
-            lines.append(f"| {fold['held_out']} | {fold['train_windows']} | "
+            lines.append(f"| {', '.join(fold['held_out'])} | {', '.join(fold['files'])} | "
+                         f"{fold['train_windows']} | "
                          f"{fold['validation_windows']} | {fold['validation_before']:.3f} / "
                          f"{fold['validation_best']:.3f} |")
         lines.append("")
