@@ -200,7 +200,9 @@ def test_realtime_predictor_service_down_late_then_up(stack, ros_context) -> Non
     planner, peer, executor = stack(**{"node.mode": "realtime",
                                        "predictor.mode": "service",
                                        "predictor.service_timeout_s": 0.15,
-                                       "predictor.retry_period_s": 0.3})
+                                       # Long enough that the next step comes within it
+                                       # on a loaded machine (0.3 s failed there once).
+                                       "predictor.retry_period_s": 1.5})
     world = TrafficWorld(SimConfig())
     state = {"obs": world.reset(0, "probabilistic")}
     peer.publish_road(world.road, state["obs"].reference_speed)
