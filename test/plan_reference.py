@@ -23,6 +23,13 @@ from sim_node.config import SimConfig
 from sim_node.world import TrafficWorld
 
 REFERENCE = Path(__file__).parent / "data" / "cpu_plan_reference.json"
+MANIFEST = Path(__file__).parents[1] / "iann_mppi_ros" / "predictors" / "weights" / "manifest.json"
+
+
+def student_weights_sha256() -> str:
+    """The shipped student weights' sha256 (from their manifest): the student trace holds for
+    these weights only."""
+    return json.loads(MANIFEST.read_text())["models"]["student"]["sha256"]
 # (predictor, planner overrides, steps, world seed)
 CASES = {
     "cv": ("cv", {}, 30, 3),
@@ -70,7 +77,8 @@ if __name__ == "__main__":
     import torch
 
     torch.set_num_threads(1)
-    data = {"torch": torch.__version__, "traces": {case: trace(case) for case in CASES}}
+    data = {"torch": torch.__version__, "student_sha256": student_weights_sha256(),
+            "traces": {case: trace(case) for case in CASES}}
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else REFERENCE
     path.write_text(json.dumps(data, indent=1) + "\n")
     print(f"wrote {path}")

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from plan_reference import CASES, REFERENCE, planner_for, trace
+from plan_reference import CASES, REFERENCE, planner_for, student_weights_sha256, trace
 
 from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
 from iann_mppi_ros.core.planner import STAGES, IannMppiPlanner
@@ -41,6 +41,10 @@ def test_cpu_step_is_bit_identical_to_the_stored_reference(case):
     stored = json.loads(REFERENCE.read_text())
     if stored["torch"] != torch.__version__:
         pytest.skip(f"reference made with torch {stored['torch']}, this is {torch.__version__}")
+    if CASES[case][0] == "student" and stored["student_sha256"] != student_weights_sha256():
+        pytest.skip("the shipped student weights changed since the reference was made: "
+                    "remake it with `python test/plan_reference.py` on the revision before "
+                    "the planner change under test")
     assert trace(case) == stored["traces"][case]
 
 
