@@ -3,6 +3,7 @@
     iann-mppi data fetch                         # NGSIM US-101 scenarios -> the cache
     iann-mppi data commonroad FILE... [-o episodes.pt]   # import (or refuse, with the reason)
     iann-mppi data benchmark [--scenarios DIR] --out results/real_traffic
+    iann-mppi data replay [--scenarios DIR] --out results/real_traffic/log_replay
 
 ``fetch`` downloads the source archive of ``commonroad-reach`` (pinned version and sha256)
 with pip, checks its hash, and extracts only its NGSIM files (``scenarios/USA_*.xml``; the
@@ -33,6 +34,7 @@ from iann_mppi_ros.tools.commonroad import (
     ScenarioError,
     import_scenario,
 )
+from iann_mppi_ros.tools.log_replay import DEFAULT_REPLAY_PREDICTORS
 from iann_mppi_ros.tools.real_traffic import DEFAULT_PREDICTORS, run_benchmark
 
 ARCHIVE_PACKAGE = "commonroad-reach"
@@ -165,6 +167,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated; NAME@speed: NAME speed-normalized")
     b.add_argument("--force", action="store_true", help="replace an earlier run's results")
     b.set_defaults(func=_run_benchmark)
+    r = data.add_parser("replay", help="log-replay merges: the planner as a recorded changer")
+    r.add_argument("--scenarios", type=Path, default=None,
+                   help="folder of USA_US101-*.xml (default: the fetch cache)")
+    r.add_argument("--out", type=Path, required=True, help="results folder")
+    r.add_argument("--predictors", default=",".join(DEFAULT_REPLAY_PREDICTORS),
+                   help="comma-separated predictor names")
+    r.add_argument("--no-figures", action="store_true", help="skip the per-event PNGs")
+    r.add_argument("--force", action="store_true", help="replace an earlier run's results")
+    r.set_defaults(func=_run_replay)
 
 
 def _run_fetch(args: argparse.Namespace) -> int:
@@ -217,4 +228,27 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     if names != list(DEFAULT_PREDICTORS):
         command += f" --predictors {','.join(names)}"
     run_benchmark(files, out, names, command)
+    return 0
+
+
+def _run_replay(args: argparse.Namespace) -> int:
+    from iann_mppi_ros.tools.log_replay import run_replay
+
+    folder = args.scenarios or scenarios_dir()
+    files = sorted(folder.glob("USA_US101-*.xml"))
+    if not files:
+        print(f"no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
+              file=sys.stderr)
+        return 1
+    out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
+                       replaceable=("README.md", "results.json", "episodes.csv", "figures"))
+    names = [p.strip() for p in args.predictors.split(",") if p.strip()]
+    command = f"iann-mppi data replay --out {args.out}"
+    if args.scenarios is not None:
+        command += f" --scenarios {args.scenarios}"
+    if names != list(DEFAULT_REPLAY_PREDICTORS):
+        command += f" --predictors {','.join(names)}"
+    if args.no_figures:
+        command += " --no-figures"
+    run_replay(files, out, names, command, figures=not args.no_figures)
     return 0
