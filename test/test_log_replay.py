@@ -68,6 +68,7 @@ def test_replay_starts_from_the_recording_and_merges(scene: ReplayScene, planner
     assert np.abs(ego[~held][-1, Y] - 1.5 * WIDTH) >= 0.5 or abs(ego[~held][-1, 2]) >= 0.05
     assert result.steps == len(times) - 1 and 0.0 < result.merge_time_s < 5.0
     assert result.min_gap_m > 0.0 and math.isfinite(result.recorded_min_gap_m)
+    assert result.final_lane == 1
 
 
 def test_recorded_vehicles_move_exactly_as_recorded(scene: ReplayScene, planner) -> None:
@@ -139,7 +140,7 @@ def test_replay_command_writes_table_and_figures(tmp_path: Path) -> None:
     assert saved["meta"]["command"].startswith("iann-mppi data replay --out")
     figures = sorted(p.name for p in (out / "figures").iterdir())
     assert figures == ["SYN-1_2_3.3s.png"]
-    assert "| cv | 1 | 1 | 0 (0 / 0) |" in (out / "README.md").read_text()
+    assert "| cv | 1 | 1 | 0 (0 / 0) | 0 (0) |" in (out / "README.md").read_text()
     # An existing result folder is replaced only with --force.
     assert cli.main(["data", "replay", "--scenarios", str(folder), "--out", str(out),
                      "--predictors", "cv", "--no-figures"]) == 2

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from iann_mppi_ros.core.bicycle_model import V, X, Y, bicycle_step
+from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y, bicycle_step
 from iann_mppi_ros.core.footprint import three_circle_clearance
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import IannMppiPlanner
@@ -114,6 +114,8 @@ class ReplayResult:
     recorded_merge_time_s: float = math.nan  # the changer's own, by the same rule [s]
     min_gap_m: float = math.nan
     recorded_min_gap_m: float = math.nan
+    final_lane: int = -1  # the ego's lane at the end (nearest centre; -1 off the road)
+    max_abs_heading: float = math.nan  # [rad] largest |heading| of the ego
     steps: int = 0
     duration_s: float = 0.0  # simulated time [s]
     plan_ms: float = math.nan  # mean planning time per step
@@ -286,6 +288,8 @@ def replay_event(scene: ReplayScene, change: LaneChange, planner: IannMppiPlanne
         behind = other[X] < ego[X] and abs(other[Y] - ego[Y]) < 0.5 * road.lane_width
         result.collision_kind = "rear" if behind else "ego"
     result.min_gap_m = min_gap
+    result.final_lane = road.lane_of(float(ego[Y]))
+    result.max_abs_heading = float(np.max(np.abs(log.ego_array()[:, PSI])))
     result.steps = len(log.commands)
     result.duration_s = round(result.steps * dt, 3)
     result.plan_ms = 1000.0 * plan_seconds / result.steps if result.steps else math.nan
@@ -386,6 +390,8 @@ def summarize(results: list[ReplayResult], predictors: list[str]) -> dict[str, d
             "collisions_rear": sum(r.collision_kind == "rear" for r in rs),
             "collisions_ego": sum(r.collision_kind == "ego" for r in rs),
             "recording_end": sum(r.outcome == "recording_end" for r in rs),
+            "recording_end_in_target_lane": sum(r.outcome == "recording_end"
+                                                and r.final_lane == r.to_lane for r in rs),
             "merge_time_mean_s": float(np.mean(merged)) if merged else math.nan,
             "min_gap_min_m": float(np.min(gaps)) if gaps else math.nan,
             "min_gap_median_m": float(np.median(gaps)) if gaps else math.nan,
@@ -402,19 +408,22 @@ def results_markdown(results: list[ReplayResult], summary: dict, meta: dict) -> 
     lines = ["# Log-replay merges (NGSIM US-101)", "",
              f"Command: `{meta['command']}`, git {meta['git']}, {meta['date']}, {meta['cpu']}, "
              f"{meta['seconds']} s. Definitions: `iann_mppi_ros/tools/log_replay.py`.", "",
-             "| predictor | attempted | merged | collisions (rear / ego) | recording ended | "
+             "| predictor | attempted | merged | collisions (rear / ego) | recording ended "
+             "(of them in the target lane) | "
              "mean merge time [s] | min gap: smallest / median [m] | plan [ms] |",
              "|---|---|---|---|---|---|---|---|"]
     for name, s in summary.items():
         lines.append(
             f"| {name} | {s['attempted']} | {s['merged']} | {s['collisions']} "
-            f"({s['collisions_rear']} / {s['collisions_ego']}) | {s['recording_end']} | "
+            f"({s['collisions_rear']} / {s['collisions_ego']}) | {s['recording_end']} "
+            f"({s['recording_end_in_target_lane']}) | "
             f"{_f(s['merge_time_mean_s'])} | {_f(s['min_gap_min_m'])} / "
             f"{_f(s['min_gap_median_m'])} | {_f(s['plan_ms_mean'], 0)} |")
     lines += ["", "## Episodes", "",
               "| file | vehicle | lanes | lead [s] | v_ref [m/s] | predictor | outcome | "
-              "merge time [s] (recorded) | min gap [m] (recorded) | steps |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "merge time [s] (recorded) | min gap [m] (recorded) | final lane | max abs(yaw) "
+              "[rad] | steps |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         outcome = r.outcome + (f" ({r.collision_kind}, vehicle {r.collision_vehicle})"
                                if r.collision else "") + (f": {r.reason}" if r.reason else "")
@@ -422,7 +431,8 @@ def results_markdown(results: list[ReplayResult], summary: dict, meta: dict) -> 
             f"| {r.file} | {r.vehicle} | {r.from_lane} -> {r.to_lane} | {r.lead_time_s:.1f} | "
             f"{r.reference_speed:.1f} | {r.predictor} | {outcome} | {_f(r.merge_time_s, 1)} "
             f"({_f(r.recorded_merge_time_s, 1)}) | {_f(r.min_gap_m)} "
-            f"({_f(r.recorded_min_gap_m)}) | {r.steps} |")
+            f"({_f(r.recorded_min_gap_m)}) | {r.final_lane if r.attempted else '-'} | "
+            f"{_f(r.max_abs_heading)} | {r.steps} |")
     if meta["refused"]:
         lines += ["", "Refused files:", ""] + [f"- {k}: {v}" for k, v in meta["refused"].items()]
     return "\n".join(lines) + "\n"

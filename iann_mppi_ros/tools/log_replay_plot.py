@@ -34,6 +34,6 @@ def render_event(results: list, path: Path, recorded: np.ndarray | None = None) 
             ax.legend(loc="upper left", fontsize=7)
         fig.colorbar(points, ax=ax, label="time [s]", pad=0.01)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=70)
     plt.close(fig)
     return path
