@@ -379,4 +379,18 @@ def results_markdown(summary: dict) -> str:
         reason = summary["refused"].get(name)
         lines.append(f"- {name}: " + (f"refused: {reason.split(': ', 1)[1]}" if reason
                                       else "imported"))
+    lines += ["", *LOG_REPLAY_POINTER]
     return "\n".join(lines) + "\n"
+
+
+# Log-replay merges live in a folder of their own (this command replaces its whole output
+# folder with --force, so a nested one would be deleted or block it).
+LOG_REPLAY_POINTER = (
+    "## Log-replay merges",
+    "",
+    "The planner itself in these scenarios (the ego replacing each lane changer, the recorded "
+    "traffic non-reactive): `iann-mppi data replay --out results/log_replay` "
+    "(`tools/log_replay.py`); per-episode table, revision and date in "
+    "[../log_replay/README.md](../log_replay/README.md), summary and discussion in "
+    "[../README.md](../README.md#log-replay-merges-issue-18-item-3).",
+)
