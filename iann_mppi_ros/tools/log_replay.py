@@ -19,7 +19,8 @@ run:
 - Reference speed: the changer's recorded speed at the start step (what the driver was doing;
   no future information).
 - Plant: the planner's own kinematic bicycle (``planner.config.bicycle``) with the command held
-  over three 0.1 s substeps (as the simulator); the recorded vehicles are taken at the
+  over the recording's own steps within each planner step (three 0.1 s substeps for the
+  US-101 files, as the simulator); the recorded vehicles are taken at the
   recording's own 0.1 s steps at each substep.
 - Planner: ``params/planner.yaml`` (the shipped configuration, CPU), the predictor named; it is
   reset with seed 0 before each episode. It sees, each 0.3 s step, every recorded vehicle that
@@ -69,7 +70,6 @@ from sim_node.metrics import EpisodeLog, MergeRule, merge_start_time, scene_coll
 
 START_STEPS = 8  # planner steps before the recorded change (the benchmark's horizon)
 HISTORY_STEPS = 8  # the planner's / neural predictors' history rows
-SUBSTEPS = 3  # plant substeps per 0.3 s step (= the recording's 0.1 s steps)
 DEFAULT_REPLAY_PREDICTORS = ("cv", "idm", "student", "teacher")
 
 
@@ -270,7 +270,9 @@ def replay_event(scene: ReplayScene, change: LaneChange, planner: IannMppiPlanne
         log.fallback.append(False)
         log.times.append(round((k - start) * dt, 9))
         log.ego_states.append(ego.copy())
-        log.vehicle_states.append(sc.vehicle_states[k, others].copy())
+        # As in the simulator, a collision's last state is the colliding substep's (both).
+        log.vehicle_states.append((contact_states if outcome == "collision"
+                                   else sc.vehicle_states[k, others]).copy())
         if outcome == "collision":
             break
         merged_at = merge_start_time(np.asarray(log.times), log.ego_array(), rule)
