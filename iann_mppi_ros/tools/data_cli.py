@@ -240,6 +240,9 @@ def _run_replay(args: argparse.Namespace) -> int:
         print(f"no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
               file=sys.stderr)
         return 1
+    from iann_mppi_ros.tools.provenance import git_revision
+
+    revision = git_revision()  # before a tracked results folder is cleared
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
                        replaceable=("README.md", "results.json", "episodes.csv", "figures"))
     names = [p.strip() for p in args.predictors.split(",") if p.strip()]
@@ -250,5 +253,5 @@ def _run_replay(args: argparse.Namespace) -> int:
         command += f" --predictors {','.join(names)}"
     if args.no_figures:
         command += " --no-figures"
-    run_replay(files, out, names, command, figures=not args.no_figures)
+    run_replay(files, out, names, command, figures=not args.no_figures, revision=revision)
     return 0

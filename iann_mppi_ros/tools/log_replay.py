@@ -325,9 +325,13 @@ def replay_planner(predictor: str) -> IannMppiPlanner:
 
 
 def run_replay(files: list[Path], out: Path, predictors: list[str], command: str,
-               figures: bool = True, log=print) -> list[ReplayResult]:
+               figures: bool = True, log=print, revision: str | None = None
+               ) -> list[ReplayResult]:
     """Every event of ``files`` under every predictor: ``episodes.csv``, ``results.json``,
-    ``README.md`` (the table) and, with ``figures``, one PNG per event under ``figures/``."""
+    ``README.md`` (the table) and, with ``figures``, one PNG per event under ``figures/``.
+    ``revision``: the source tree's, taken before the output folder was cleared (a tracked
+    results folder being replaced is not a change of the code); default: now."""
+    revision = revision or git_revision()
     began = time.perf_counter()
     scenes: list[tuple[ReplayScene, LaneChange]] = []
     refused: dict[str, str] = {}
@@ -355,7 +359,7 @@ def run_replay(files: list[Path], out: Path, predictors: list[str], command: str
         writer.writeheader()
         writer.writerows(rows)
     summary = summarize(results, predictors)
-    meta = {"command": command, "git": git_revision(), "date": utc_now(), "cpu": cpu_model(),
+    meta = {"command": command, "git": revision, "date": utc_now(), "cpu": cpu_model(),
             "seconds": round(time.perf_counter() - began, 1), "refused": refused,
             "start_steps": START_STEPS}
     (out / "results.json").write_text(json.dumps(
