@@ -144,3 +144,24 @@ def test_replay_command_writes_table_and_figures(tmp_path: Path) -> None:
     # An existing result folder is replaced only with --force.
     assert cli.main(["data", "replay", "--scenarios", str(folder), "--out", str(out),
                      "--predictors", "cv", "--no-figures"]) == 2
+
+
+def test_collisions_are_checked_at_the_recordings_own_steps(tmp_path: Path, planner) -> None:
+    """A block across the road recorded only at 0.1 s steps 31-32, between the planner's
+    0.3 s grid points 30 and 33: the planner never sees it, the substep check hits it."""
+    from test_commonroad import _vehicle
+
+    block = _vehicle(9, [(31, 61.0, 5.25, 0.0, 0.0), (32, 61.0, 5.25, 0.0, 0.0)], 8.0, 10.5)
+    path = tmp_path / "USA_US101-SYN_1_T-1.xml"
+    path.write_text(scenario_xml().replace("</commonRoad>", block + "</commonRoad>"))
+    scene = load_scene(path)
+    column = scene.coarse.vehicle_ids.index("9")
+    assert np.isnan(scene.coarse.vehicle_states[:, column]).all()
+    change = _change(scene, "2")
+    result = replay_event(scene, change, planner, "cv")
+    assert result.outcome == "collision" and result.collision_vehicle == "9"
+    # Start at grid step 3 (0.1 s step 9); step 31 is the first substep of planner step 11.
+    assert result.steps == 31 // 3 - event_start(scene, change) + 1 == 8
+    others = [m for m in range(len(scene.coarse.vehicle_ids)) if m != change.vehicle]
+    np.testing.assert_allclose(result.log.vehicle_array()[-1],
+                               scene.fine.vehicle_states[31, others])
