@@ -159,22 +159,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--dt", type=float, default=0.3, help="resampled step [s] (the planner's)")
     c.add_argument("--force", action="store_true", help="replace an existing --out")
     c.set_defaults(func=_run_commonroad)
-    b = data.add_parser("benchmark", help="real-data prediction benchmark (ADE/FDE)")
-    b.add_argument("--scenarios", type=Path, default=None,
-                   help="folder of USA_US101-*.xml (default: the fetch cache)")
-    b.add_argument("--out", type=Path, required=True, help="results folder")
-    b.add_argument("--predictors", default=",".join(DEFAULT_PREDICTORS),
-                   help="comma-separated; NAME@speed: NAME speed-normalized")
-    b.add_argument("--force", action="store_true", help="replace an earlier run's results")
+    def scenario_run(name: str, help_text: str, predictors: str,
+                     predictors_help: str) -> argparse.ArgumentParser:
+        """The arguments the benchmark and the replay share."""
+        q = data.add_parser(name, help=help_text)
+        q.add_argument("--scenarios", type=Path, default=None,
+                       help="folder of USA_US101-*.xml (default: the fetch cache)")
+        q.add_argument("--out", type=Path, required=True, help="results folder")
+        q.add_argument("--predictors", default=predictors, help=predictors_help)
+        q.add_argument("--force", action="store_true", help="replace an earlier run's results")
+        return q
+
+    b = scenario_run("benchmark", "real-data prediction benchmark (ADE/FDE)",
+                     ",".join(DEFAULT_PREDICTORS),
+                     "comma-separated; NAME@speed: NAME speed-normalized")
     b.set_defaults(func=_run_benchmark)
-    r = data.add_parser("replay", help="log-replay merges: the planner as a recorded changer")
-    r.add_argument("--scenarios", type=Path, default=None,
-                   help="folder of USA_US101-*.xml (default: the fetch cache)")
-    r.add_argument("--out", type=Path, required=True, help="results folder")
-    r.add_argument("--predictors", default=",".join(DEFAULT_REPLAY_PREDICTORS),
-                   help="comma-separated predictor names")
+    r = scenario_run("replay", "log-replay merges: the planner as a recorded changer",
+                     ",".join(DEFAULT_REPLAY_PREDICTORS), "comma-separated predictor names")
     r.add_argument("--no-figures", action="store_true", help="skip the per-event PNGs")
-    r.add_argument("--force", action="store_true", help="replace an earlier run's results")
     r.set_defaults(func=_run_replay)
 
 
