@@ -143,9 +143,12 @@ def _box(
 
 
 def markers(obs: Observation, clock_s: float, frame_id: str) -> MarkerArray:
-    """Vehicle boxes (ns ``ego``/``vehicles``, id = vehicle id) and lane lines (ns ``road``)."""
+    """DELETEALL first, then the vehicle boxes (ns ``ego``/``vehicles``, id = vehicle id) and
+    lane lines (ns ``road``): a vehicle that is gone (another episode's, another count) does
+    not stay drawn, as planner_markers and predictor_markers do it."""
     hdr = header(clock_s, frame_id)
-    out = [_box("ego", EGO_ID, obs.ego_state, obs.ego_size, EGO_RGBA, hdr)]
+    out = [Marker(header=hdr, action=Marker.DELETEALL),
+           _box("ego", EGO_ID, obs.ego_state, obs.ego_size, EGO_RGBA, hdr)]
     out += [_box("vehicles", i, s, tuple(size), TRAFFIC_RGBA, hdr) for i, s, size in _vehicles(obs)]
     road = obs.road
     x0 = float(obs.ego_state[0]) - LANE_MARKER_BEHIND

@@ -207,6 +207,21 @@ def test_plan_result_to_command_diagnostics_path_and_markers() -> None:
     assert sorted(m.id for m in by_ns["predictions"]) == sorted(result.vehicle_ids.tolist())
 
 
+def test_sim_markers_clear_what_the_previous_array_drew() -> None:
+    """A vehicle of an earlier episode (or any vehicle that is gone) must not stay drawn: the
+    array starts with DELETEALL, then one box per vehicle now on the road, ids = vehicle ids."""
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    out = messages.markers(obs, 1.5, "map").markers
+    assert out[0].action == Marker.DELETEALL and out[0].header.frame_id == "map"
+    assert all(m.action == Marker.ADD for m in out[1:])
+    boxes = {m.ns: [] for m in out[1:]}
+    for m in out[1:]:
+        boxes[m.ns].append(m.id)
+    assert sorted(boxes["vehicles"]) == sorted(int(i) for i in obs.vehicle_ids)
+    assert len(boxes["ego"]) == 1 and sorted(boxes["road"]) == [0, 1]
+
+
 def test_cost_colours_go_from_green_to_red() -> None:
     colours = conv.cost_colour(np.array([1.0, 3.0, 2.0, np.nan]))
     assert colours[0, 1] == 1.0 and colours[0, 0] == 0.0  # cheapest: green
