@@ -214,45 +214,51 @@ def _run_commonroad(args: argparse.Namespace) -> int:
     return 1 if refused else 0
 
 
-def _run_benchmark(args: argparse.Namespace) -> int:
+def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str, ...],
+                  replaceable: tuple[str, ...]
+                  ) -> tuple[list[Path], Path, list[str], str, str] | None:
+    """What ``data benchmark`` and ``data replay`` share: the scenario files (None, with the
+    reason printed, when there are none), the claimed output folder, the predictor names, the
+    command line as recorded, and the source revision, taken before a tracked results folder
+    is cleared (replacing it is not a change of the code)."""
+    from iann_mppi_ros.tools.provenance import git_revision
+
     folder = args.scenarios or scenarios_dir()
     files = sorted(folder.glob("USA_US101-*.xml"))
     if not files:
         print(f"no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
               file=sys.stderr)
-        return 1
+        return None
+    revision = git_revision()
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
-                       replaceable=("README.md", "results.json", "errors.csv"))
+                       replaceable=replaceable)
     names = [p.strip() for p in args.predictors.split(",") if p.strip()]
-    command = f"iann-mppi data benchmark --out {args.out}"
+    command = f"iann-mppi data {subcommand} --out {args.out}"
     if args.scenarios is not None:
         command += f" --scenarios {args.scenarios}"
-    if names != list(DEFAULT_PREDICTORS):
+    if names != list(defaults):
         command += f" --predictors {','.join(names)}"
-    run_benchmark(files, out, names, command)
+    return files, out, names, command, revision
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    run = _scenario_run(args, "benchmark", DEFAULT_PREDICTORS,
+                        ("README.md", "results.json", "errors.csv"))
+    if run is None:
+        return 1
+    files, out, names, command, revision = run
+    run_benchmark(files, out, names, command, revision=revision)
     return 0
 
 
 def _run_replay(args: argparse.Namespace) -> int:
     from iann_mppi_ros.tools.log_replay import run_replay
 
-    folder = args.scenarios or scenarios_dir()
-    files = sorted(folder.glob("USA_US101-*.xml"))
-    if not files:
-        print(f"no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
-              file=sys.stderr)
+    run = _scenario_run(args, "replay", DEFAULT_REPLAY_PREDICTORS,
+                        ("README.md", "results.json", "episodes.csv", "figures"))
+    if run is None:
         return 1
-    from iann_mppi_ros.tools.provenance import git_revision
-
-    revision = git_revision()  # before a tracked results folder is cleared
-    out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
-                       replaceable=("README.md", "results.json", "episodes.csv", "figures"))
-    names = [p.strip() for p in args.predictors.split(",") if p.strip()]
-    command = f"iann-mppi data replay --out {args.out}"
-    if args.scenarios is not None:
-        command += f" --scenarios {args.scenarios}"
-    if names != list(DEFAULT_REPLAY_PREDICTORS):
-        command += f" --predictors {','.join(names)}"
+    files, out, names, command, revision = run
     if args.no_figures:
         command += " --no-figures"
     run_replay(files, out, names, command, figures=not args.no_figures, revision=revision)

@@ -254,7 +254,11 @@ def summarize(errors: dict[str, np.ndarray], groups: dict[str, np.ndarray], even
 
 
 def run_benchmark(files: list[Path], out: Path, predictors: list[str],
-                  command: str = "iann-mppi data benchmark") -> dict:
+                  command: str = "iann-mppi data benchmark",
+                  revision: str | None = None) -> dict:
+    """``revision``: the source tree's, taken before the output folder was cleared (default:
+    now), as ``log_replay.run_replay`` takes it."""
+    revision = revision or git_revision()
     started = time.time()
     data = event_windows(files)
     windows, mask = data.windows, data.windows["mask"]
@@ -280,7 +284,7 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
     out.mkdir(parents=True, exist_ok=True)
     summary = {
         "command": command,
-        "revision": git_revision(), "date": utc_now(), "machine": cpu_model(),
+        "revision": revision, "date": utc_now(), "machine": cpu_model(),
         "wall_s": round(time.time() - started, 1),
         "files": [p.name for p in files], "refused": data.refused, "events": data.events,
         "windows": len(windows), "predicted_vehicles": int(mask.sum()),
