@@ -338,7 +338,7 @@ class IannMppiPlanner:
         self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
         cfg = self.config
         start = time.perf_counter()
-        laps = _Laps(self._now, start) if self.stage_timing else None
+        laps = _Laps(self._now if self.stage_timing else None, start)
         reference_speed = self.reference_speed(obs)
         ego_size = self.ego_size(obs)
         selected = self.select_vehicles(obs)
@@ -366,20 +366,16 @@ class IannMppiPlanner:
             # The same float32 values on the host, for the screening cutoffs.
             vehicle_size_host=obs.vehicle_size[selected].astype(np.float32),
         )
-        if laps:
-            laps("inputs")
+        laps("inputs")
 
         # Steps 1-2: sample around the spline priors and the shifted previous solution.
         modes = self._modes(obs, reference_speed)
-        if laps:
-            laps("prior")
+        laps("prior")
         controls, mode_index = self.optimizer.sample(modes)
-        if laps:
-            laps("sampling")
+        laps("sampling")
         ego_states = bicycle_rollout(ego_now, controls, cfg.dt, cfg.bicycle,
                                      host_check=not self.device_resident)  # [K, H, 4]
-        if laps:
-            laps("rollout")
+        laps("rollout")
 
         # Step 3: one batched, ego-conditioned prediction for all K candidates.
         prediction_time = 0.0
@@ -399,13 +395,11 @@ class IannMppiPlanner:
                 futures = self.predictor.predict(context,
                                                  ego_states[:, : cfg.prediction_horizon])
                 prediction_time = self._now() - p0
-        if laps:
-            laps("prediction")
+        laps("prediction")
 
         # Step 4: Biased-MPPI update.
         costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
-        if laps:
-            laps("cost")
+        laps("cost")
         offset = None
         if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
             if self.device_resident and not all(v > 0.0 for v in cfg.sampling.noise_var):
@@ -448,8 +442,7 @@ class IannMppiPlanner:
         self.mean = BiasedMppi.shift(mean)
         command = plan_controls[0].tolist()
         solve_time = self._now() - start
-        if laps:
-            laps("update")
+        laps("update")
 
         share = {name: 0.0 for name in MODE_NAMES}
         share.update(update.mode_weight_share)
@@ -467,7 +460,7 @@ class IannMppiPlanner:
             new_episode=new_episode,
             evaluate=evaluate,
         )
-        if laps:
+        if self.stage_timing:
             result.extras["stage_ms"] = laps.ms
         if keep_samples > 0:
             stride = max(1, controls.shape[0] // keep_samples)
@@ -532,14 +525,17 @@ class IannMppiPlanner:
 
 
 class _Laps:
-    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name."""
+    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name. Without a
+    clock (stage timing off) a lap does nothing: no clock read, so no CUDA synchronization."""
 
-    def __init__(self, clock: Callable[[], float], start: float) -> None:
+    def __init__(self, clock: Callable[[], float] | None, start: float) -> None:
         self.clock = clock
         self.last = start
         self.ms: dict[str, float] = {}
 
     def __call__(self, stage: str) -> None:
+        if self.clock is None:
+            return
         now = self.clock()
         self.ms[stage] = 1e3 * (now - self.last)
         self.last = now
