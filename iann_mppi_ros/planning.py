@@ -88,7 +88,7 @@ def make_configured_predictor(settings: PredictorSettings, **kwargs: Any) -> Pre
     if settings.mode != "inprocess":
         raise ValueError(
             f"predictor.mode '{settings.mode}' asks predictor_node over ROS: only planner_node "
-            "does that; in a library use set predictor.mode: inprocess, or pass the predictor")
+            "does that; in a library, set predictor.mode: inprocess or pass the predictor")
     return make_predictor(settings.model, **kwargs)
 
 
