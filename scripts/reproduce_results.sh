@@ -55,3 +55,18 @@ if [[ $step == all || $step == table2 || $step == table2_variants ]]; then
     $EVAL --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
         --out results/table2_sigma_literal $LITERAL
 fi
+if [[ $step == all || $step == table3 ]]; then
+    # Table III (issue 15): the stochastic student's risk over S sampled futures. The
+    # deterministic column is Table I's student (the same episodes and seeds). Probabilistic
+    # and uncooperative traffic first (the target), cooperative after; CVaR at 0.9 with S <= 10
+    # is the worst scenario (core/planner_config.py: RiskConfig).
+    STOCHASTIC="--predictors student_stochastic --runs 100"
+    for behaviors in probabilistic,uncooperative cooperative; do
+        for s in 4 8; do
+            for aggregate in expectation cvar; do
+                $EVAL $STOCHASTIC --behaviors $behaviors --out results/table3/s${s}_${aggregate} \
+                    --set planner.risk.samples=$s --set planner.risk.aggregate=$aggregate
+            done
+        done
+    done
+fi

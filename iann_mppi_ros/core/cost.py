@@ -42,6 +42,14 @@ and only the safety terms hold it back.
 
 "Planning cost" (results tables) is J without the safety terms (risk and collision).
 
+Risk over sampled futures (``RiskConfig``, issue 15; beyond the paper): with S > 1 scenarios
+the vehicle futures are ``[K, S * N, H_pred, 4]``, scenario-major along the vehicle axis. The
+pairwise terms are evaluated per (vehicle, step) pair exactly as for one future, summed per
+scenario into ``[S, K]``, and each candidate's S scenario totals (weighted risk + collision)
+are combined by ``scenario_weights``: the mean (expectation), the mean of the worst
+``1 - alpha`` (CVaR), or the worst. The risk and collision columns are the same weighted
+combination of their per-scenario sums, so the columns still add up to J. S = 1 is today's J.
+
 Speed: a planning step on a CPU is bound by the number of tensor operations, not by
 arithmetic (K x H is only 25,500 elements), so J is written as few, wide operations: the goal,
 control and rate terms of x and y (or steering and acceleration) in one go, all terms stacked
@@ -64,7 +72,7 @@ from iann_mppi_ros.core.array_namespace import clip_, namespace, to_device
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius, pair_clearance
 from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
-from iann_mppi_ros.core.planner_config import CostConfig
+from iann_mppi_ros.core.planner_config import CostConfig, RiskConfig
 
 COST_TERMS = (
     "goal_x", "goal_y", "lane_centering", "velocity", "steering", "acceleration",
@@ -131,8 +139,10 @@ class MergeObjective:
     screened on the host.
     """
 
-    def __init__(self, config: CostConfig, device_resident: bool = False) -> None:
+    def __init__(self, config: CostConfig, device_resident: bool = False,
+                 risk: RiskConfig | None = None) -> None:
         self.config = config
+        self.risk_config = risk or RiskConfig()
         self.device_resident = device_resident
         self.weights = config.weights
         self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
@@ -140,9 +150,12 @@ class MergeObjective:
 
     def term_matrix(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+        scenarios: int = 1,
     ) -> Any:
         """Weighted per-sample cost of every term: ``[K, len(COST_TERMS)]``, columns in
-        ``COST_TERMS`` order."""
+        ``COST_TERMS`` order. ``scenarios`` S: ``vehicle_futures`` holds S futures per vehicle
+        (``[K, S * N, H_pred, 4]``, ``ctx.vehicle_size`` ``[S * N, 2]``), aggregated as the
+        ``RiskConfig`` says."""
         xp = namespace(ego_states, controls)
         states = sample_major(ego_states)  # [4, H, K]
         u = sample_major(controls)  # [2, H, K]: steering, acceleration
@@ -180,7 +193,7 @@ class MergeObjective:
         overshoot += 0.5 * ctx.ego_size[1]
         clip_(overshoot, low=0.0)
         overshoot *= overshoot
-        risk, collision = self._safety(states, vehicle_futures, ctx)
+        risk, collision = self._safety(states, vehicle_futures, ctx, scenarios=scenarios)
         rows = xp.concatenate([
             off_goal,  # goal_x, goal_y
             lane_offset.sum(0)[None],
@@ -209,15 +222,18 @@ class MergeObjective:
 
     def terms(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+        scenarios: int = 1,
     ) -> dict[str, Any]:
         """Weighted per-sample cost of every term: name -> ``[K]``."""
-        return self._columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx))
+        return self._columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
+                                              scenarios))
 
     def __call__(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
+        scenarios: int = 1,
     ) -> tuple[Any, dict[str, Any]]:
         """Total ``[K]`` and the per-term breakdown."""
-        matrix = self.term_matrix(ego_states, controls, vehicle_futures, ctx)
+        matrix = self.term_matrix(ego_states, controls, vehicle_futures, ctx, scenarios)
         return matrix.sum(-1), self._columns(matrix)
 
     @staticmethod
@@ -235,7 +251,7 @@ class MergeObjective:
 
     def safety(
         self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext,
-        screen: bool = True,
+        screen: bool = True, scenarios: int = 1,
     ) -> tuple[Any, Any]:
         """Unweighted ``(sum rho, sum collision ramp)`` over vehicles and H_pred: ``[K]`` each.
 
@@ -250,10 +266,11 @@ class MergeObjective:
         ramp of exactly 0. In a dense merge this leaves about a third of the pairs for rho and
         a few for the ramp.
         """
-        return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen)
+        return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen, scenarios)
 
     def _safety(
         self, states: Any, vehicle_futures: Any | None, ctx: CostContext, screen: bool = True,
+        scenarios: int = 1,
     ) -> tuple[Any, Any]:
         """:meth:`safety` on sample-major ego states ``[4, H, K]``.
 
@@ -268,6 +285,10 @@ class MergeObjective:
             return zeros, zeros
         cfg = self.config
         h_pred = vehicle_futures.shape[2]
+        if vehicle_futures.shape[1] % scenarios:
+            raise ValueError(f"{vehicle_futures.shape[1]} vehicle futures are not {scenarios} "
+                             "scenarios of the same vehicles")
+        per_scenario = vehicle_futures.shape[1] // scenarios  # N
         ego = states[:, :h_pred]  # [4, H_pred, K]
         shared = vehicle_futures[:1] if _shared_over_candidates(vehicle_futures) \
             else vehicle_futures
@@ -294,7 +315,7 @@ class MergeObjective:
                                   CovarianceTerms(ego_cov.iso, e[0], e[1]), other_cov)
             if keep is not None:
                 rho = torch.where(keep, rho, 0.0)
-            risk = rho.sum(0)
+            risk = _by_scenario(rho, n_idx, per_scenario, scenarios)
 
         collision = zeros
         if len(collision_pairs[0]) and self.weights.collision != 0.0:
@@ -308,8 +329,54 @@ class MergeObjective:
             ramp = (margin - clearance).clip(min=0.0)
             if keep is not None:
                 ramp = torch.where(keep, ramp, 0.0)
-            collision = ramp.sum(0) / margin
-        return risk, collision
+            collision = _by_scenario(ramp, n_idx, per_scenario, scenarios) / margin
+        if scenarios == 1:
+            return risk, collision
+        return self._aggregate(xp, risk, collision, scenarios, k)
+
+    def _aggregate(self, xp: Any, risk: Any, collision: Any, scenarios: int,
+                   k: int) -> tuple[Any, Any]:
+        """The per-scenario sums (``[S, K]``, or ``[K]`` zeros where no pair counted) combined
+        with :meth:`scenario_weights` of their weighted totals."""
+        shape = (scenarios, k)
+
+        def full(values: Any) -> Any:
+            if values.ndim == 2:
+                return values
+            return values.new_zeros(shape) if xp is torch else np.zeros(shape, values.dtype)
+
+        risk, collision = full(risk), full(collision)
+        weights = self.scenario_weights(self.weights.risk * risk
+                                        + self.weights.collision * collision)
+        if weights is None:  # expectation
+            return risk.mean(0), collision.mean(0)
+        return (weights * risk).sum(0), (weights * collision).sum(0)
+
+    def scenario_weights(self, totals: Any) -> Any | None:
+        """``[S, K]`` weights over the scenarios of each candidate (each column sums to 1)
+        that turn the scenarios' ``totals [S, K]`` into the configured aggregate (None: the
+        plain mean, ``expectation``). CVaR_alpha of S equally likely scenarios: sorted worst
+        first, each takes up to 1/S of the tail mass 1 - alpha until it is spent, divided by
+        1 - alpha; ``worst`` is all the weight on the worst."""
+        risk = self.risk_config
+        if risk.aggregate == "expectation":
+            return None
+        s = totals.shape[0]
+        tail = 1.0 - risk.cvar_alpha if risk.aggregate == "cvar" else 0.0
+        if tail * s <= 1.0:
+            ranked = [1.0] + [0.0] * (s - 1)  # the worst alone
+        else:
+            ranked = [min(max(tail - i / s, 0.0), 1.0 / s) / tail for i in range(s)]
+        if isinstance(totals, torch.Tensor):
+            order = torch.sort(totals, dim=0, descending=True, stable=True).indices
+            by_rank = to_device(tuple((w,) for w in ranked), totals.dtype, totals.device)
+            return torch.zeros_like(totals).scatter_(0, order, by_rank.expand_as(totals))
+        order = np.argsort(-totals, axis=0, kind="stable")
+        weights = np.zeros_like(totals)
+        np.put_along_axis(weights, order,
+                          np.broadcast_to(np.asarray(ranked, totals.dtype)[:, None],
+                                          totals.shape), axis=0)
+        return weights
 
     def _near_pairs(
         self, ego: Any, others: Any, ctx: CostContext, screen: bool,
@@ -387,6 +454,21 @@ class MergeObjective:
 
         return (risk_cutoff,
                 reach(*ctx.ego_size) + reach(longest, widest) + cfg.collision_margin_m)
+
+
+def _by_scenario(values: Any, vehicle_index: Any, per_scenario: int, scenarios: int) -> Any:
+    """Pair values ``[P, K]`` summed over the pairs: ``[K]`` for one scenario (the plain sum,
+    today's J), ``[S, K]`` per scenario for more (pair p belongs to scenario
+    ``vehicle_index[p] // per_scenario``)."""
+    if scenarios == 1:
+        return values.sum(0)
+    scenario = vehicle_index // per_scenario
+    if isinstance(values, torch.Tensor):
+        out = values.new_zeros(scenarios, values.shape[1])
+        return out.index_add_(0, scenario, values)
+    out = np.zeros((scenarios, values.shape[1]), dtype=values.dtype)
+    np.add.at(out, scenario, values)
+    return out
 
 
 def _soft_edge(xp: Any, distance: Any) -> Any:

@@ -49,6 +49,9 @@ STAGES = ("inputs", "prior", "sampling", "rollout", "prediction", "cost", "updat
 # this much: accelerating at 0.5 m/s^2 adds 0.02 m per 0.3 s step; the rest is room for a
 # noisy position estimate.
 EPISODE_JUMP_M = 2.0
+# The scenario noise generator's seed is the episode seed plus this (a separate stream from
+# the control samples'; any fixed offset would do).
+SCENARIO_SEED_OFFSET = 1_000_003
 
 
 class InvalidObservation(ValueError):
@@ -164,8 +167,15 @@ class IannMppiPlanner:
         mismatch = history_mismatch(self.predictor, dt=config.dt)
         if mismatch is not None:
             raise ConfigError(*mismatch)
+        self.scenarios = config.risk.samples
+        if self.scenarios > 1 and not (hasattr(self.predictor, "predict_scenarios")
+                                       and getattr(self.predictor, "noise_size", 0) > 0):
+            raise ConfigError("risk.samples",
+                              f"risk.samples = {self.scenarios} needs a predictor that samples "
+                              f"futures (such as student_stochastic, in process); "
+                              f"'{self.predictor.name}' gives one future per candidate")
         self.episodes_detected = 0  # new episodes plan() found without a reset()
-        self.objective = MergeObjective(config.cost)
+        self.objective = MergeObjective(config.cost, risk=config.risk)
         # Device-resident step (default on a GPU): nothing inside the planning step waits for
         # the device until the one copy of the command and its diagnostics to the host (the
         # pair screening masks stay on the device, the rollout skips its host check of the
@@ -187,6 +197,9 @@ class IannMppiPlanner:
         self.spline_std = torch.tensor(s.spline_var,
                                        device=self.device, dtype=self.dtype).sqrt()
         self.generator = torch.Generator(device=self.device)
+        # The scenarios' noise has its own stream, so S > 1 leaves the control samples as
+        # they are for a seed.
+        self.scenario_generator = torch.Generator(device=self.device)
         self.optimizer = BiasedMppi(self.lower, self.upper, config.temperature, self.generator)
         self.reset()
 
@@ -209,7 +222,9 @@ class IannMppiPlanner:
         announced this way is detected by ``plan`` (time going back, the ego jumping) and reset
         with the default seed, with a :class:`NewEpisodeWarning`.
         """
-        self.generator.manual_seed(self.config.seed if seed is None else seed)
+        seed = self.config.seed if seed is None else seed
+        self.generator.manual_seed(seed)
+        self.scenario_generator.manual_seed(SCENARIO_SEED_OFFSET + seed)
         self.mean = torch.zeros(self.config.horizon, 2, device=self.device, dtype=self.dtype)
         self._previous: tuple[float, np.ndarray] | None = None  # (time, ego state) last planned
 
@@ -377,28 +392,36 @@ class IannMppiPlanner:
                                      host_check=not self.device_resident)  # [K, H, 4]
         laps("rollout")
 
-        # Step 3: one batched, ego-conditioned prediction for all K candidates.
+        # Step 3: one batched, ego-conditioned prediction for all K candidates (S futures each
+        # with risk.samples > 1: one noise draw per scenario and vehicle, for all K).
         prediction_time = 0.0
         futures = None
         prediction_events = None
+        scenarios = self.scenarios if context.num_vehicles > 0 else 1
+        noise = None
+        if scenarios > 1:
+            noise = torch.randn(scenarios, context.num_vehicles, self.predictor.noise_size,
+                                generator=self.scenario_generator, device=self.device,
+                                dtype=self.dtype)
+            cost_ctx = replace(cost_ctx, vehicle_size=context.vehicle_size.repeat(scenarios, 1),
+                               vehicle_size_host=np.tile(cost_ctx.vehicle_size_host,
+                                                         (scenarios, 1)))
         if context.num_vehicles > 0:
             if self.device.type == "cuda" and self.device_resident and not self.stage_timing:
                 # Timed by CUDA events, read after the step's one copy: no synchronization.
                 prediction_events = (torch.cuda.Event(enable_timing=True),
                                      torch.cuda.Event(enable_timing=True))
                 prediction_events[0].record()
-                futures = self.predictor.predict(context,
-                                                 ego_states[:, : cfg.prediction_horizon])
+                futures = self._predict(context, ego_states[:, : cfg.prediction_horizon], noise)
                 prediction_events[1].record()
             else:
                 p0 = self._now()
-                futures = self.predictor.predict(context,
-                                                 ego_states[:, : cfg.prediction_horizon])
+                futures = self._predict(context, ego_states[:, : cfg.prediction_horizon], noise)
                 prediction_time = self._now() - p0
         laps("prediction")
 
         # Step 4: Biased-MPPI update.
-        costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
+        costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx, scenarios)
         laps("cost")
         offset = None
         if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
@@ -431,13 +454,13 @@ class IannMppiPlanner:
         plan_controls = host[:2 * horizon].reshape(horizon, 2).astype(np.float64)
         # Host copies now (the caller may reuse obs); the rest of the evaluation is deferred.
         ego_now_host = obs.ego_history[-1].astype(np.float64)
-        sizes_host = obs.vehicle_size[selected].astype(np.float64)
+        sizes_host = np.tile(obs.vehicle_size[selected].astype(np.float64), (scenarios, 1))
 
         def evaluate() -> PlanEvaluation:
             return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
                                        replace(cost_ctx, vehicle_size=sizes_host,
                                                vehicle_size_host=None),
-                                       update, sample_terms, costs)
+                                       update, sample_terms, costs, noise)
 
         self.mean = BiasedMppi.shift(mean)
         command = plan_controls[0].tolist()
@@ -468,10 +491,18 @@ class IannMppiPlanner:
             result.sample_costs = costs[::stride].cpu().numpy()
         return result
 
+    def _predict(self, context: PredictionContext, ego_futures: torch.Tensor,
+                 noise: torch.Tensor | None) -> torch.Tensor:
+        """One future per candidate (``noise`` None), or S per candidate: ``[K, S * N, ...]``."""
+        if noise is None:
+            return self.predictor.predict(context, ego_futures)
+        return self.predictor.predict_scenarios(context, ego_futures, noise)  # type: ignore[attr-defined]
+
     def _evaluate_plan(
         self, context: PredictionContext, ego_now: np.ndarray, plan_controls: np.ndarray,
         futures: torch.Tensor | None, host_ctx: CostContext, update: MppiUpdate,
         sample_terms: dict[str, torch.Tensor], costs: torch.Tensor,
+        noise: torch.Tensor | None = None,
     ) -> PlanEvaluation:
         """Roll the executed plan out from ``ego_now`` and score it, for diagnostics.
 
@@ -485,15 +516,19 @@ class IannMppiPlanner:
         cfg = self.config
         trajectory = bicycle_rollout(ego_now, plan_controls[None], cfg.dt, cfg.bicycle)
         plan_futures = None
+        reported = None  # the predictions reported for the plan: its zero-noise future
+        scenarios = 1 if noise is None else noise.shape[0]
         if cfg.report_predictions and futures is not None:
             if self.predictor.interactive:
-                plan_futures = self.predictor.predict(
-                    context, self._tensor(trajectory[:, : cfg.prediction_horizon]))
+                plan_ego = self._tensor(trajectory[:, : cfg.prediction_horizon])
+                plan_futures = self._predict(context, plan_ego, noise).double().cpu().numpy()
+                reported = plan_futures if noise is None else self.predictor.predict(
+                    context, plan_ego).double().cpu().numpy()
             else:
-                plan_futures = futures[:1]
-            plan_futures = plan_futures.double().cpu().numpy()
+                plan_futures = reported = futures[:1].double().cpu().numpy()
         if cfg.report_predictions or futures is None:
-            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx)
+            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx,
+                                          scenarios if plan_futures is not None else 1)
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])
@@ -510,7 +545,7 @@ class IannMppiPlanner:
         return PlanEvaluation(
             trajectory=trajectory[0], cost_breakdown=breakdown, total_cost=total_cost,
             planning_cost=plan_cost,
-            predicted_vehicles=None if plan_futures is None else plan_futures[0],
+            predicted_vehicles=None if reported is None else reported[0],
             time_ms=1e3 * (time.perf_counter() - start))
 
     @staticmethod

@@ -164,6 +164,35 @@ class SplinePriorConfig:
             check_bounds(self, name, 0, low_open=True)
 
 
+MAX_SCENARIOS = 64
+
+
+@dataclass(frozen=True)
+class RiskConfig:
+    """Risk over sampled futures (issue 15; beyond the paper, which scores one prediction per
+    candidate). With ``samples`` S > 1 the predictor gives S futures per candidate and vehicle
+    (a stochastic model: ``student_stochastic``; one noise draw per scenario and vehicle for
+    all K candidates), J's safety terms (risk, collision) are computed per scenario, and
+    ``aggregate`` combines the S scenario totals of each candidate:
+
+    - ``expectation``: their mean;
+    - ``cvar``: CVaR at ``cvar_alpha``, the mean of the worst ``1 - cvar_alpha`` of the
+      scenarios (equally likely; the scenario on the boundary counts with its fraction). With
+      ``(1 - cvar_alpha) S <= 1`` that is the worst scenario alone (alpha = 0.9 and S <= 10);
+    - ``worst``: the worst scenario (CVaR as alpha -> 1).
+
+    ``samples: 1`` is the paper's planner: one zero-noise prediction per candidate, J unchanged.
+    """
+
+    samples: int = 1  # S futures per candidate and vehicle (1: one zero-noise prediction)
+    aggregate: Literal["expectation", "cvar", "worst"] = "expectation"  # over the S scenarios
+    cvar_alpha: float = 0.9  # CVaR level: the mean of the worst 1 - alpha of the scenarios
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "samples", 1, MAX_SCENARIOS)
+        check_bounds(self, "cvar_alpha", 0, 1, high_open=True)
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """IANN-MPPI planner. Defaults: the paper's Table simulation-params."""
@@ -189,6 +218,7 @@ class PlannerConfig:
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     spline: SplinePriorConfig = field(default_factory=SplinePriorConfig)
     cost: CostConfig = field(default_factory=CostConfig)
+    risk: RiskConfig = field(default_factory=RiskConfig)
 
     def __post_init__(self) -> None:
         check_bounds(self, "horizon", 2, MAX_HORIZON)

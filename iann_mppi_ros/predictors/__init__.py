@@ -32,11 +32,21 @@ def _student(weights: str | Path | None = None) -> Predictor:
     return StudentPredictor(load_student(weights), *trained_inputs(weights, "student"))
 
 
+def _student_stochastic(weights: str | Path | None = None) -> Predictor:
+    from iann_mppi_ros.predictors.student import StudentPredictor
+    from iann_mppi_ros.predictors.weights import load_student, trained_inputs
+
+    name = "student_stochastic"
+    return StudentPredictor(load_student(weights, name), *trained_inputs(weights, name),
+                            name=name)
+
+
 _FACTORIES: dict[str, Callable[..., Predictor]] = {
     "cv": ConstantVelocityPredictor,
     "idm": IdmPredictor,
     "teacher": _teacher,
     "student": _student,
+    "student_stochastic": _student_stochastic,
 }
 
 

@@ -174,3 +174,109 @@ def ego_speed_probe(predictor: Predictor, ego_ahead: float = 6.0,
     with torch.inference_mode():
         predicted = predictor.predict(context, candidates)  # [2, 1, H, 4]
     return float(predicted[0, 0, -1, V]), float(predicted[1, 0, -1, V])
+
+
+# -- calibration of sampled futures (issue 15) -------------------------------------------------
+def nominal_range_coverage(samples: int) -> float:
+    """How often one more draw from a distribution falls between the min and max of ``samples``
+    independent draws from it (any continuous distribution): ``(S - 1) / (S + 1)``. A
+    calibrated sampler's truth lies in its samples' range this often."""
+    return (samples - 1) / (samples + 1)
+
+
+def scenario_calibration(futures: torch.Tensor, windows: WindowSet) -> dict[str, dict]:
+    """minADE_S, minFDE_S and range coverage of sampled futures ``[S, W, N, H, 4]`` (for the
+    windows' recorded ego futures) against the windows' truth, per group of vehicles: all,
+    interacting, and both per behavior.
+
+    ``coverage_x`` / ``coverage_v``: share of vehicles whose true final x / final speed lies
+    within the S samples' range (nominal: :func:`nominal_range_coverage`, printed alongside);
+    ``spread_x``: median std over the samples of the final x [m]."""
+    count = futures.shape[0]
+    mask = windows["mask"]
+    truth = windows["veh_fut"]
+    error = (futures[..., :2] - truth[None, ..., :2]).norm(dim=-1)  # [S, W, N, H]
+    min_ade = error.mean(-1).amin(0)
+    min_fde = error[..., -1].amin(0)
+    final = futures[..., -1, :]  # [S, W, N, 4]
+    true_final = truth[..., -1, :]
+
+    def covered(axis: int) -> torch.Tensor:
+        lo, hi = final[..., axis].amin(0), final[..., axis].amax(0)
+        return (true_final[..., axis] >= lo) & (true_final[..., axis] <= hi)
+
+    cover_x, cover_v = covered(0), covered(V)
+    spread = final[..., 0].std(0) if count > 1 else torch.zeros_like(min_ade)
+    behavior = windows["behavior"][:, None].expand_as(mask)
+    interacting = windows["interacting"] & mask
+    groups = {"all": mask, "interacting": interacting}
+    for name, code in BEHAVIOR_IDS.items():
+        groups[name] = mask & (behavior == code)
+        groups[f"interacting/{name}"] = interacting & (behavior == code)
+    out: dict[str, dict] = {}
+    for name, selected in groups.items():
+        n = int(selected.sum())
+        if n == 0:
+            continue
+        out[name] = {"min_ade": float(min_ade[selected].mean()),
+                     "min_fde": float(min_fde[selected].mean()),
+                     "coverage_x": float(cover_x[selected].float().mean()),
+                     "coverage_v": float(cover_v[selected].float().mean()),
+                     "spread_x": float(spread[selected].median()), "count": n}
+    return {"samples": count, "nominal_coverage": nominal_range_coverage(count),
+            "groups": out}
+
+
+@dataclass(frozen=True)
+class ScenarioProbe:
+    """The cut-in probe (:func:`probe_scene`, the ego 3 m ahead) under ``samples`` noise draws:
+    quantiles of the target-lane vehicle's mean deceleration [m/s^2] for the cut-in and the
+    lane-keeping candidate, the zero-noise cut-in value, and Sarle's bimodality coefficient of
+    the cut-in decelerations (above 5/9, the uniform distribution's, suggests two modes: yield
+    and no yield)."""
+
+    samples: int
+    cut_in_q05: float
+    cut_in_q25: float
+    cut_in_q50: float
+    cut_in_q75: float
+    cut_in_q95: float
+    keep_lane_q05: float
+    keep_lane_q50: float
+    keep_lane_q95: float
+    zero_noise_cut_in: float
+    bimodality: float
+
+
+def bimodality_coefficient(values: np.ndarray) -> float:
+    """Sarle's ``(skewness^2 + 1) / (excess kurtosis + 3 (n-1)^2 / ((n-2)(n-3)))`` with the
+    sample (bias-corrected) skewness and kurtosis; nan for fewer than 4 values or no spread."""
+    x = np.asarray(values, dtype=np.float64)
+    n = x.size
+    if n < 4 or x.std() == 0.0:
+        return float("nan")
+    d = x - x.mean()
+    m2, m3, m4 = (d**2).mean(), (d**3).mean(), (d**4).mean()
+    skew = math.sqrt(n * (n - 1)) / (n - 2) * m3 / m2**1.5
+    kurt = (n - 1) / ((n - 2) * (n - 3)) * ((n + 1) * (m4 / m2**2 - 3) + 6)
+    return float((skew**2 + 1) / (kurt + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3))))
+
+
+def scenario_probe(predictor: Predictor, samples: int = 256, seed: int = 0,
+                   ego_ahead: float = 3.0) -> ScenarioProbe:
+    """:class:`ScenarioProbe` of a predictor with ``predict_scenarios`` and ``noise_size``."""
+    context, futures = probe_scene(ego_ahead)
+    noise = torch.randn(samples, 1, predictor.noise_size,  # type: ignore[attr-defined]
+                        generator=torch.Generator().manual_seed(seed))
+    with torch.inference_mode():
+        sampled = predictor.predict_scenarios(context, futures, noise)  # type: ignore[attr-defined]
+        central = predictor.predict(context, futures)
+    v_now = float(context.vehicle_history[0, -1, V])
+    span = futures.shape[1] * context.dt
+    decel = ((v_now - sampled[:, :, -1, V]) / span).numpy()  # [2, S]: keep lane, cut in
+    keep, cut = decel[0], decel[1]
+    q = np.quantile(cut, [0.05, 0.25, 0.5, 0.75, 0.95])
+    k = np.quantile(keep, [0.05, 0.5, 0.95])
+    return ScenarioProbe(samples, *map(float, q), *map(float, k),
+                         float((v_now - central[1, 0, -1, V]) / span),
+                         bimodality_coefficient(cut))

@@ -274,3 +274,35 @@ class TeacherPredictor:
             noise = ego_futures.new_zeros(k, n, net.config.noise)
             return net.rollout(encoded, agents.expand(k, -1, -1, -1), mask, ego_futures,
                                lane_y.expand(k), lane_width.expand(k), noise, context.dt)
+
+    @property
+    def noise_size(self) -> int:
+        """Size of z per (scenario, vehicle)."""
+        return self.generator.config.noise
+
+    def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
+                          noise: torch.Tensor) -> torch.Tensor:
+        """``noise [S, N, Z]`` (one z per scenario and vehicle, held over the rollout and shared
+        by all K candidates) -> ``[K, S * N, H, 4]``, row ``s * N + i`` vehicle i in scenario
+        s: K x S rollouts."""
+        k, horizon = ego_futures.shape[0], ego_futures.shape[1]
+        n = context.num_vehicles
+        if n == 0:
+            return ego_futures.new_zeros(k, 0, horizon, 4)
+        s = noise.shape[0]
+        if tuple(noise.shape[1:]) != (n, self.noise_size):
+            raise ValueError(f"noise must be [S, N={n}, Z={self.noise_size}], got "
+                             f"{tuple(noise.shape)}")
+        device = ego_futures.device
+        net = self._generator.on(device)
+        agents, lane_y, lane_width = context_tensors(context, device, ego_futures.dtype)
+        b = k * s
+        with torch.inference_mode():
+            h, c = net.encode_history(agents, lane_y, lane_width)
+            encoded = (h.expand(b, -1, -1), c.expand(b, -1, -1))
+            mask = torch.ones(b, n + 1, dtype=torch.bool, device=device)
+            z = noise.to(device, ego_futures.dtype).repeat_interleave(k, 0)  # [S*K, N, Z]
+            out = net.rollout(encoded, agents.expand(b, -1, -1, -1), mask,
+                              ego_futures.repeat(s, 1, 1), lane_y.expand(b),
+                              lane_width.expand(b), z, context.dt)  # [S*K, N, H, 4]
+        return out.reshape(s, k, n, horizon, 4).transpose(0, 1).reshape(k, s * n, horizon, 4)

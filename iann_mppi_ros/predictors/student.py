@@ -17,6 +17,17 @@ So the interaction with the ego's future is learned by a feed-forward map, not o
 rolling a one-step model: this is not the teacher with fewer steps. Training
 (``training.py``) regresses the teacher's z = 0 rollouts on real histories with sampled ego
 candidates, plus the recorded futures.
+
+Stochastic student (``StudentConfig.noise > 0``, issue 15): S futures per (candidate,
+vehicle) from a noise vector ``z ~ N(0, I)`` per (scenario, vehicle), shared by all K
+candidates (common random numbers: every candidate is scored against the same S intentions
+of the drivers). The noise enters at the head's hidden layer, after everything that does not
+depend on it, so the K x N encoder-to-head work is done once and only the head's last layer
+and the integration run S times: ``relu(a + g(a) * W_z z)`` with ``a`` the deterministic
+pre-activation and ``g = softplus(W_g relu(a) + b_g)`` a per-candidate, per-vehicle gain (the
+spread can grow where the ego's candidate makes the driver's reaction uncertain). ``W_z z``
+is 0 at z = 0, so the zero-noise future is the deterministic student's, bit for bit, and the
+deterministic weights stay frozen while the noise pathway trains (``train_student_noise``).
 """
 
 from __future__ import annotations
@@ -57,6 +68,7 @@ class StudentConfig:
     pool_out: int = 32
     hidden: int = 64
     interaction: int = 32
+    noise: int = 0  # size of z (0: the deterministic student)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -90,6 +102,19 @@ class StudentNet(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(config.hidden + config.interaction, config.hidden), nn.ReLU(),
             nn.Linear(config.hidden, 3 * config.horizon))
+        if config.noise > 0:
+            # No bias: z = 0 adds exactly nothing to the head's pre-activation.
+            self.noise_in = nn.Linear(config.noise, config.hidden, bias=False)
+            self.noise_gain = nn.Linear(config.hidden, config.hidden)
+            nn.init.normal_(self.noise_in.weight, std=0.1)
+            nn.init.zeros_(self.noise_gain.weight)
+            nn.init.constant_(self.noise_gain.bias, -2.0)  # softplus(-2) = 0.13: small at first
+
+    def noise_parameters(self) -> list[nn.Parameter]:
+        """The noise pathway's parameters (empty for a deterministic student)."""
+        if self.config.noise == 0:
+            return []
+        return [*self.noise_in.parameters(), *self.noise_gain.parameters()]
 
     def encode(self, agents: torch.Tensor, agent_mask: torch.Tensor, lane_y: torch.Tensor,
                lane_width: torch.Tensor, dt: float) -> StudentEncoding:
@@ -110,10 +135,11 @@ class StudentNet(nn.Module):
         pair_valid = agent_mask[:, None, 1:] & agent_mask[:, 1:, None] & not_self
         return StudentEncoding(context, vehicles, pair, pair_valid, dt)
 
-    def decode(self, encoding: StudentEncoding, ego_now: torch.Tensor,
-               ego_future: torch.Tensor) -> torch.Tensor:
-        """``ego_now [B, 4]`` and ``ego_future [K, H, 4]`` (B = K, or B = 1 shared by all K)
-        -> vehicle futures ``[K, N, H, 4]``."""
+    def head_input(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+                   ego_future: torch.Tensor) -> torch.Tensor:
+        """The head's hidden-layer pre-activation ``[K, N, hidden]``: everything of a
+        candidate's prediction before the noise can enter (``ego_now [B, 4]``, ``ego_future
+        [K, H, 4]``; B = K, or B = 1 shared by all K)."""
         cfg = self.config
         now, dt = encoding.now, encoding.dt
         horizon = ego_future.shape[1]
@@ -135,10 +161,69 @@ class StudentNet(nn.Module):
         hidden += encoding.context
         hidden = self.layer2(hidden.relu_()).relu_()  # [K, N, hidden]
         interaction = pair_interaction(encoding, self.pair_from_vehicle(hidden))
-        first, _, last = self.head  # Linear, ReLU (applied in place here), Linear
-        out = last(first(torch.cat([hidden, interaction], -1)).relu_()).reshape(
-            k, n, horizon, 3)
-        return integrate_sequence(now, out, dt)
+        return self.head[0](torch.cat([hidden, interaction], -1))
+
+    def decode(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+               ego_future: torch.Tensor) -> torch.Tensor:
+        """``ego_now [B, 4]`` and ``ego_future [K, H, 4]`` (B = K, or B = 1 shared by all K)
+        -> vehicle futures ``[K, N, H, 4]`` (the zero-noise future of a stochastic student)."""
+        pre = self.head_input(encoding, ego_now, ego_future)
+        k, n, horizon = pre.shape[0], pre.shape[1], ego_future.shape[1]
+        out = self.head[2](pre.relu_()).reshape(k, n, horizon, 3)  # Linear, ReLU, Linear
+        return integrate_sequence(encoding.now, out, encoding.dt)
+
+    def scenario_outputs(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Head outputs ``[S, K, N, 3 H]`` of ``pre [K, N, hidden]`` (:meth:`head_input`) under
+        ``noise [S, B, N, Z]`` (B = 1: one z per scenario and vehicle for all K candidates;
+        B = K: one per candidate too, as in training)."""
+        if self.config.noise == 0:
+            raise ValueError("this student is deterministic (StudentConfig.noise = 0)")
+        if noise.shape[-1] != self.config.noise:
+            raise ValueError(f"noise must have {self.config.noise} components, got "
+                             f"{noise.shape[-1]}")
+        gain = torch.nn.functional.softplus(self.noise_gain(pre.relu()))  # [K, N, hidden]
+        hidden = self.noise_in(noise) * gain  # [S, K, N, hidden]
+        hidden += pre
+        return self.head[2](hidden.relu_())
+
+    def decode_scenarios(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+                         ego_future: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """S futures per candidate and vehicle: ``noise [S, N, Z]`` (shared by all K) ->
+        ``[K, S * N, H, 4]``, scenario-major along the vehicle axis (row ``s * N + i`` is
+        vehicle i in scenario s), in the layout J reads (``integrate_sequence``).
+
+        The same numbers as :meth:`scenario_outputs` up to float rounding, computed
+        candidate-innermost: the head's last layer writes its outputs as ``[H, 3, S N, K]``
+        (one matrix product with the weights on the left), which is the time-major layout
+        ``integrate_sequence`` sweeps; in the candidate-major layout of the deterministic
+        path the S-fold arrays outgrow the cache and the integration is 9x slower."""
+        if self.config.noise == 0:
+            raise ValueError("this student is deterministic (StudentConfig.noise = 0)")
+        pre = self.head_input(encoding, ego_now, ego_future).transpose(0, 1).contiguous()
+        n, k, width = pre.shape  # [N, K, hidden]
+        horizon = ego_future.shape[1]
+        s = noise.shape[0]
+        gain = torch.nn.functional.softplus(self.noise_gain(pre.relu()))  # [N, K, hidden]
+        hidden = self.noise_in(noise)[:, :, None] * gain  # [S, N, K, hidden]
+        hidden += pre
+        last = self.head[2]
+        out = torch.addmm(last.bias[:, None], last.weight, hidden.relu_().view(-1, width).T)
+        out = out.view(horizon, 3, s * n, k).permute(3, 2, 0, 1)  # [K, S*N, H, 3], a view
+        return integrate_sequence(encoding.now.repeat(1, s, 1), out, encoding.dt)
+
+
+def stochastic_student(base: StudentNet, noise: int = 8) -> StudentNet:
+    """A stochastic student with ``base``'s deterministic weights (copied) and a fresh noise
+    pathway of size ``noise`` (to be trained by ``training.train_student_noise``)."""
+    if noise <= 0:
+        raise ValueError(f"noise must be > 0, got {noise}")
+    net = StudentNet(StudentConfig(**{**base.config.as_dict(), "noise": noise}))
+    state = {k: v for k, v in base.state_dict().items()
+             if not k.startswith(("noise_in.", "noise_gain."))}
+    missing = net.load_state_dict(state, strict=False).missing_keys
+    if sorted(missing) != ["noise_gain.bias", "noise_gain.weight", "noise_in.weight"]:
+        raise ValueError(f"base student does not fit: missing {missing}")
+    return net
 
 
 def pair_interaction(encoding: StudentEncoding, from_vehicle: torch.Tensor) -> torch.Tensor:
@@ -197,7 +282,8 @@ class StudentPredictor:
     interactive = True
 
     def __init__(self, net: StudentNet, history_steps: int = HISTORY_STEPS,
-                 sample_period_s: float = SAMPLE_PERIOD_S) -> None:
+                 sample_period_s: float = SAMPLE_PERIOD_S, name: str = "student") -> None:
+        self.name = name
         self._net = ModuleOnDevice(net)
         # The history shape it was trained on (the manifest's ``inputs``): the planner checks.
         self.history_steps = history_steps
@@ -239,3 +325,24 @@ class StudentPredictor:
             return ego_futures.new_zeros(ego_futures.shape[0], 0, ego_futures.shape[1], 4)
         encoding, ego_now = self.encode(context, ego_futures.device)
         return self.predict_encoded(encoding, ego_now, ego_futures.to(torch.float32))
+
+    @property
+    def noise_size(self) -> int:
+        """Size of z per (scenario, vehicle); 0 for a deterministic student, which has no
+        :meth:`predict_scenarios`."""
+        return self.net.config.noise
+
+    def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
+                          noise: torch.Tensor) -> torch.Tensor:
+        """``noise [S, N, Z]`` -> ``[K, S * N, H, 4]`` (see ``StudentNet.decode_scenarios``).
+        One z per scenario and vehicle for all K candidates."""
+        k, horizon = ego_futures.shape[0], ego_futures.shape[1]
+        if context.num_vehicles == 0:
+            return ego_futures.new_zeros(k, 0, horizon, 4)
+        if noise.shape[:2] != (noise.shape[0], context.num_vehicles):
+            raise ValueError(f"noise must be [S, N={context.num_vehicles}, Z], got "
+                             f"{tuple(noise.shape)}")
+        encoding, ego_now = self.encode(context, ego_futures.device)
+        with torch.inference_mode():
+            return self.net.decode_scenarios(encoding, ego_now, ego_futures.to(torch.float32),
+                                             noise.to(ego_futures.device, torch.float32))

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
 from iann_mppi_ros.predictors.dataset import WindowSet
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
-from iann_mppi_ros.predictors.student import StudentEncoding, StudentNet
+from iann_mppi_ros.predictors.student import StudentEncoding, StudentNet, integrate_sequence
 
 ERROR_SCALE = 0.1  # [m] errors are measured in units of 10 cm (loss ~ 1 at CV-level error)
 SPEED_ERROR_WEIGHT = 0.25  # speed errors [m/s] count a quarter of position errors [m]
@@ -432,6 +432,145 @@ def train_student(student: StudentNet, train: DistillationSet, validation: Disti
             return result
     bar.close()
     return _finish(student, checkpoint, settings, models, optimizers, result, best_state, begin)
+
+
+# -- stochastic student (noise pathway) ------------------------------------------------------
+def trajectory_features(states: torch.Tensor) -> torch.Tensor:
+    """``[..., H, 4]`` -> ``[..., 3 H]``: positions and speed in the units of
+    :func:`trajectory_error` (ERROR_SCALE, speed weighted by sqrt(SPEED_ERROR_WEIGHT)), so a
+    Euclidean distance between two rows is the error that loss measures."""
+    scaled = torch.cat([states[..., :2],
+                        math.sqrt(SPEED_ERROR_WEIGHT) * states[..., V, None]], -1)
+    return (scaled / ERROR_SCALE).flatten(-2)
+
+
+def energy_score(samples: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """Energy score ``E|X - y| - E|X - X'| / 2`` (a strictly proper scoring rule: its expectation
+    is lowest when the samples' distribution is the truth's) of ``samples [S, ..., D]`` against
+    ``truth [..., D]``: ``[...]``. The second term over the S (S - 1) distinct pairs (unbiased)."""
+    count = samples.shape[0]
+    if count < 2:
+        raise ValueError("the energy score needs at least 2 samples")
+    eps = 1e-6  # the norm's gradient at 0
+    to_truth = ((samples - truth[None]) ** 2).sum(-1).add(eps).sqrt().mean(0)
+    diff = samples[:, None] - samples[None]
+    between = (diff**2).sum(-1).add(eps).sqrt().sum((0, 1)) - count * math.sqrt(eps)
+    return to_truth - 0.5 * between / (count * (count - 1))
+
+
+@dataclass
+class NoiseTrainingSet:
+    """What the frozen deterministic part computes for the recorded ego futures, once: the
+    head's pre-activation ``pre [W, N, hidden]``, ``now [W, N, 4]``, the truth ``[W, N, H, 4]``
+    and the vehicle mask ``[W, N]``."""
+
+    pre: torch.Tensor
+    now: torch.Tensor
+    truth: torch.Tensor
+    mask: torch.Tensor
+    dt: float
+
+
+def noise_training_set(student: StudentNet, windows: WindowSet,
+                       batch_size: int = 1024) -> NoiseTrainingSet:
+    pres, nows = [], []
+    with torch.no_grad():
+        for start in range(0, len(windows), batch_size):
+            batch = agents_of(windows, torch.arange(start, min(start + batch_size,
+                                                                len(windows))))
+            encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
+                                      batch["lane_width"], windows.dt)
+            pres.append(student.head_input(encoding, batch["agents"][:, 0, -1],
+                                           batch["ego_fut"]))
+            nows.append(encoding.now)
+    return NoiseTrainingSet(torch.cat(pres), torch.cat(nows), windows["veh_fut"],
+                            windows["mask"], windows.dt)
+
+
+def scenario_futures(student: StudentNet, data: NoiseTrainingSet, index: torch.Tensor,
+                     noise: torch.Tensor) -> torch.Tensor:
+    """``noise [S, B, N, Z]`` for the windows ``index`` -> futures ``[S, B, N, H, 4]``."""
+    pre, now = data.pre[index], data.now[index]
+    out = student.scenario_outputs(pre, noise)  # [S, B, N, 3H]
+    s, b, n = out.shape[:3]
+    horizon = student.config.horizon
+    flat = out.permute(1, 0, 2, 3).reshape(b, s * n, horizon, 3)
+    futures = integrate_sequence(now.repeat(1, s, 1), flat, data.dt)  # [B, S*N, H, 4]
+    return futures.reshape(b, s, n, horizon, 4).transpose(0, 1)
+
+
+def noise_loss(student: StudentNet, data: NoiseTrainingSet, index: torch.Tensor,
+               samples: int, rng: torch.Generator) -> torch.Tensor:
+    """Mean energy score over the real vehicles of the windows ``index``."""
+    b, n = len(index), data.mask.shape[1]
+    noise = torch.randn(samples, b, n, student.config.noise, generator=rng)
+    futures = scenario_futures(student, data, index, noise)
+    score = energy_score(trajectory_features(futures), trajectory_features(data.truth[index]))
+    return masked_mean(score, data.mask[index].float())
+
+
+def train_student_noise(student: StudentNet, train: NoiseTrainingSet,
+                        validation: NoiseTrainingSet, settings: TrainSettings,
+                        samples: int = 8, log: Callable[[str], None] = print) -> TrainResult:
+    """Fit the noise pathway of a stochastic student (``StudentConfig.noise > 0``) whose
+    deterministic part is frozen: the energy score of its S futures against the recorded
+    truth (the simulator's own draws of yield / no-yield), on the recorded ego futures. Only
+    ``noise_parameters`` change, so the zero-noise future stays the deterministic student's.
+    Model selection on the validation energy score (fixed noise, seed 1)."""
+    params = student.noise_parameters()
+    if not params:
+        raise ValueError("train_student_noise needs a student with StudentConfig.noise > 0")
+    frozen = {name: p.detach().clone() for name, p in student.named_parameters()
+              if all(p is not q for q in params)}
+    for p in student.parameters():
+        p.requires_grad_(False)
+    for p in params:
+        p.requires_grad_(True)
+    opt = torch.optim.Adam(params, lr=settings.learning_rate)
+    result = TrainResult()
+    val_rng = _generator(settings.seed + 1, 0)
+    val_index = torch.arange(len(validation.pre))
+    val_noise = torch.randn(samples, len(val_index), validation.mask.shape[1],
+                            student.config.noise, generator=val_rng)
+
+    def validate() -> float:
+        with torch.no_grad():
+            futures = scenario_futures(student, validation, val_index, val_noise)
+            score = energy_score(trajectory_features(futures),
+                                 trajectory_features(validation.truth))
+            return float(masked_mean(score, validation.mask.float()))
+
+    result.history.append({"iteration": 0, "validation": validate()})
+    best_state = {k: v.clone() for k, v in student.state_dict().items()}
+    result.best_validation = result.history[0]["validation"]
+    schedule = _cosine(settings)
+    begin = time.perf_counter()
+    for it in range(settings.iterations):
+        _set_lr((opt,), schedule(it))
+        index = _batches(len(train.pre), settings.batch_size, settings.seed, it)
+        loss = noise_loss(student, train, index, samples, _generator(settings.seed, it))
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(params, 5.0)
+        opt.step()
+        done = it + 1
+        if done % settings.eval_every == 0 or done == settings.iterations:
+            val = validate()
+            result.history.append({"iteration": done, "energy_score": loss.item(),
+                                   "validation": val})
+            if val < result.best_validation:
+                result.best_validation = val
+                best_state = {k: v.clone() for k, v in student.state_dict().items()}
+            log(f"noise it {done}: train energy score {loss.item():.4f}, validation {val:.4f} "
+                f"(best {result.best_validation:.4f})")
+    student.load_state_dict(best_state)
+    for name, p in student.named_parameters():
+        p.requires_grad_(True)
+        if name in frozen and not torch.equal(p.detach(), frozen[name]):
+            raise RuntimeError(f"the frozen parameter {name} changed")  # a bug, never data
+    result.seconds = time.perf_counter() - begin
+    result.iterations = settings.iterations
+    return result
 
 
 # -- shared ------------------------------------------------------------------------------------

@@ -131,6 +131,7 @@ def load_teacher(directory: Path | str | None = None) -> SganGenerator:
     return _build(SganGenerator(SganConfig(**entry["config"])), state, entry["file"])
 
 
-def load_student(directory: Path | str | None = None) -> StudentNet:
-    state, entry = load_state(directory, "student")
+def load_student(directory: Path | str | None = None, name: str = "student") -> StudentNet:
+    """The deterministic student, or with ``name="student_stochastic"`` the stochastic one."""
+    state, entry = load_state(directory, name)
     return _build(StudentNet(StudentConfig(**entry["config"])), state, entry["file"])

@@ -8,11 +8,14 @@ Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
-4. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
+4. stochastic student: the student's weights frozen, a noise pathway trained on the energy
+   score of its sampled futures against the recorded truth (``train_student_noise``);
+5. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
    probe, the student's response to the candidates against the teacher's on the validation
-   windows (``candidate_response``), written to ``evaluation.json``; the weights go to
-   ``<out>/weights`` (manifest with sha256), and ``--install`` copies them into the package
-   (``predictors/weights``).
+   windows (``candidate_response``), the sampled futures' calibration (minADE_S, minFDE_S,
+   range coverage; stochastic student and the teacher's own noise) and their cut-in probe,
+   written to ``evaluation.json``; the weights go to ``<out>/weights`` (manifest with
+   sha256), and ``--install`` copies them into the package (``predictors/weights``).
 
 Deterministic for a ``--seed`` (and thread count). ``--quick`` is a tiny run for tests
 (about 20 s); the defaults take about 20 minutes on a 2-core CPU with one thread.
@@ -35,6 +38,8 @@ from iann_mppi_ros.predictors.dataset import WindowSet, build_windows
 from iann_mppi_ros.predictors.evaluation import (
     interaction_probe,
     prediction_errors,
+    scenario_calibration,
+    scenario_probe,
     summarize_errors,
 )
 from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
@@ -44,13 +49,23 @@ from iann_mppi_ros.predictors.sgan import (
     SganGenerator,
     TeacherPredictor,
 )
-from iann_mppi_ros.predictors.student import StudentConfig, StudentNet, StudentPredictor
+from iann_mppi_ros.predictors.student import (
+    StudentConfig,
+    StudentNet,
+    StudentPredictor,
+    stochastic_student,
+)
 from iann_mppi_ros.predictors.training import (
     DistillationSet,
     TrainSettings,
+    agents_of,
     build_distillation_set,
     candidate_response,
+    noise_training_set,
+    scenario_futures,
+    teacher_rollouts,
     train_student,
+    train_student_noise,
     train_teacher,
 )
 from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
@@ -72,14 +87,20 @@ class Plan:
     batch_size: int
     candidates: int
     eval_every: int
+    noise_iterations: int  # the stochastic student's noise pathway
+    noise_batch_size: int
+    noise_samples: int  # S of its energy score in training
 
 
 DEFAULT_PLAN = Plan(train_episodes=420, validation_episodes=30, test_episodes=60,
                     window_stride=1, teacher_iterations=4000, student_iterations=4000,
-                    batch_size=128, candidates=4, eval_every=250)
+                    batch_size=128, candidates=4, eval_every=250, noise_iterations=1500,
+                    noise_batch_size=256, noise_samples=8)
 QUICK_PLAN = Plan(train_episodes=18, validation_episodes=3, test_episodes=3, window_stride=3,
                   teacher_iterations=50, student_iterations=60, batch_size=64, candidates=2,
-                  eval_every=25)
+                  eval_every=25, noise_iterations=30, noise_batch_size=64, noise_samples=4)
+NOISE_SIZE = 8  # z per (scenario, vehicle) of the stochastic student, as the teacher's
+CALIBRATION_SAMPLES = (4, 8)  # S of the reported calibration (the planner's Table III values)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -190,6 +211,50 @@ def evaluate(predictors: list[Predictor], test: WindowSet) -> dict[str, dict]:
     return report
 
 
+def stochastic_report(stochastic: StudentNet, generator: SganGenerator, test: WindowSet,
+                      seed: int) -> dict[str, dict]:
+    """Calibration of sampled futures on the test windows (recorded ego futures): the
+    stochastic student and, for reference, the teacher with z ~ N(0, I) (the noise it was
+    trained with), S in CALIBRATION_SAMPLES; and both on the cut-in probe."""
+    data = noise_training_set(stochastic, test)
+    index = torch.arange(len(test))
+    n = test["mask"].shape[1]
+    report: dict[str, dict] = {"student_stochastic": {}, "teacher": {}}
+    for count in CALIBRATION_SAMPLES:
+        rng = torch.Generator().manual_seed(seed * 1_000_003 + 77 + count)
+        noise = torch.randn(count, len(test), n, NOISE_SIZE, generator=rng)
+        with torch.no_grad():
+            futures = scenario_futures(stochastic, data, index, noise)
+            teacher = torch.cat([
+                teacher_rollouts(generator, agents_of(test, chunk), count,
+                                 noise[:, chunk].transpose(0, 1), test.dt).transpose(0, 1)
+                for chunk in index.split(512)], 1)
+        report["student_stochastic"][f"S{count}"] = scenario_calibration(futures, test)
+        report["teacher"][f"S{count}"] = scenario_calibration(teacher, test)
+    report["student_stochastic"]["probe"] = asdict(scenario_probe(
+        StudentPredictor(stochastic), seed=seed))
+    report["teacher"]["probe"] = asdict(scenario_probe(TeacherPredictor(generator), seed=seed))
+    return report
+
+
+def print_stochastic(report: dict[str, dict]) -> None:
+    print(f"{'sampled':>18} {'S':>2} {'minADE int.':>11} {'minFDE int.':>11} "
+          f"{'cover x int.':>12} {'nominal':>7}  [m]")
+    for name in ("student_stochastic", "teacher"):
+        for key, entry in report[name].items():
+            if key == "probe":
+                continue
+            group = entry["groups"]["interacting"]
+            print(f"{name:>18} {entry['samples']:2d} {group['min_ade']:11.4f} "
+                  f"{group['min_fde']:11.4f} {group['coverage_x']:12.3f} "
+                  f"{entry['nominal_coverage']:7.3f}")
+        probe = report[name]["probe"]
+        print(f"{name:>18} cut-in probe: decel quantiles 5/50/95 % "
+              f"{probe['cut_in_q05']:.3f} / {probe['cut_in_q50']:.3f} / "
+              f"{probe['cut_in_q95']:.3f} m/s^2 (keep lane median {probe['keep_lane_q50']:.3f}); "
+              f"bimodality coefficient {probe['bimodality']:.2f}")
+
+
 def print_report(report: dict[str, dict]) -> None:
     print(f"{'predictor':>10} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
           f"{'cut-in':>7} {'keep':>7} {'far':>7}  [m, m/s^2]")
@@ -245,6 +310,19 @@ def run(args: argparse.Namespace) -> int:
                       **common), out / "student.ckpt")
     timings["student_s"] = time.perf_counter() - t0
 
+    # Stochastic student: the student above, frozen, plus a trained noise pathway.
+    t0 = time.perf_counter()
+    torch.manual_seed(args.seed + 3)  # the noise pathway's initialization
+    stochastic = stochastic_student(student.eval(), NOISE_SIZE)
+    noise_result = train_student_noise(
+        stochastic, noise_training_set(stochastic, train),
+        noise_training_set(stochastic, validation),
+        TrainSettings(iterations=plan.noise_iterations, batch_size=plan.noise_batch_size,
+                      learning_rate=3e-3, eval_every=plan.eval_every, seed=args.seed),
+        samples=plan.noise_samples)
+    stochastic.eval()
+    timings["noise_s"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     report = evaluate([ConstantVelocityPredictor(), IdmPredictor(),
                        TeacherPredictor(generator.eval()), StudentPredictor(student.eval())],
@@ -252,9 +330,11 @@ def run(args: argparse.Namespace) -> int:
     # The student's response to the candidates against its teacher's, on the validation
     # windows' own scenes (the probes above use one hand-built scene).
     response = asdict(candidate_response(student, distill_val))
+    sampled = stochastic_report(stochastic, generator.eval(), test, args.seed)
     timings["evaluation_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     print_report(report)
+    print_stochastic(sampled)
     print(f"candidate response (validation, {response['pairs']} vehicle-windows, final-x spread "
           f"over candidates): teacher / student median {response['teacher_median']:.4f} / "
           f"{response['student_median']:.4f} m; spread > {response['threshold']} m for "
@@ -277,8 +357,12 @@ def run(args: argparse.Namespace) -> int:
                   {**info, "best_validation": teacher_result.best_validation})
     write_weights(weights, "student", student, student_config.as_dict(),
                   {**info, "best_validation": student_result.best_validation})
+    write_weights(weights, "student_stochastic", stochastic, stochastic.config.as_dict(),
+                  {**info, "best_validation": noise_result.best_validation,
+                   "base": "student (frozen: the same tensors)"})
     summary = {"plan": asdict(plan), "timings": timings, "evaluation": report,
-               "candidate_response": response,
+               "candidate_response": response, "sampled_futures": sampled,
+               "noise_history": noise_result.history,
                "teacher_history": teacher_result.history,
                "student_history": student_result.history,
                "windows": {"train": len(train), "validation": len(validation),
