@@ -47,6 +47,23 @@ def test_bench_json_has_the_issue_fields_and_consistent_ratios(tmp_path):
         cli_main(["bench", "--steps", "10"])
 
 
+def test_bench_scenarios_times_the_sampled_risk_against_the_student(tmp_path):
+    out = tmp_path / "scenarios.json"
+    assert cli_main(["bench", "--steps", "50", "--warmup", "1", "--scenarios", "1,4",
+                     "--json", str(out)]) == 0
+    result = json.loads(out.read_text())["scenarios"]
+    base = result["student"]["median_ms"]
+    assert result["aggregate"] == "expectation"
+    for s in ("1", "4"):
+        entry = result["by_samples"][s]
+        assert entry["steps"] == 50
+        assert entry["ratio_to_student"] == pytest.approx(entry["median_ms"] / base)
+    # Four futures per candidate and vehicle are more work than one.
+    assert result["by_samples"]["4"]["median_ms"] > result["by_samples"]["1"]["median_ms"]
+    with pytest.raises(SystemExit, match="not an integer"):
+        cli_main(["bench", "--scenarios", "1,x"])
+
+
 def test_sweep_grids_and_fits():
     from iann_mppi_ros.tools import bench_sweep as sweep
 

@@ -80,7 +80,8 @@ def all_predictors(untrained, shipped):
 
 
 def test_registry_names():
-    assert {"cv", "idm", "teacher", "student"} <= set(available_predictors())
+    assert {"cv", "idm", "teacher", "student", "student_stochastic"} <= set(
+        available_predictors())
     with pytest.raises(ValueError, match="available"):
         make_predictor("sgan_typo")
 
@@ -215,7 +216,7 @@ def test_dataset_selection_is_the_planners():
 # -- shipped weights ---------------------------------------------------------------------------
 def test_shipped_manifest_matches_files():
     manifest = read_manifest(SHIPPED_WEIGHTS)
-    for name in ("teacher", "student"):
+    for name in ("teacher", "student", "student_stochastic"):
         entry = manifest["models"][name]
         path = SHIPPED_WEIGHTS / entry["file"]
         assert sha256_of(path) == entry["sha256"]

@@ -204,16 +204,28 @@ def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_p
     assert isinstance(args, argparse.Namespace)
     assert train_tool.run(args) == 0
     summary = json.loads((out / "evaluation.json").read_text())
-    for stage in ("teacher_history", "student_history"):
+    for stage in ("teacher_history", "student_history", "noise_history"):
         history = summary[stage]
         assert history[0]["iteration"] == 0
         assert min(h["validation"] for h in history[1:]) < history[0]["validation"], stage
     assert set(summary["evaluation"]) == {"cv", "idm", "teacher", "student"}
     manifest = json.loads((out / "weights" / "manifest.json").read_text())
-    assert set(manifest["models"]) == {"teacher", "student"}
+    assert set(manifest["models"]) == {"teacher", "student", "student_stochastic"}
     student = make_predictor("student", weights=out / "weights")
     teacher = make_predictor("teacher", weights=out / "weights")
     assert student.name == "student" and teacher.name == "teacher"
+    # The stochastic student: the student's tensors, frozen, and a trained noise pathway.
+    stochastic = make_predictor("student_stochastic", weights=out / "weights")
+    assert stochastic.name == "student_stochastic" and stochastic.noise_size == 8
+    base = student.net.state_dict()
+    for name, tensor in stochastic.net.state_dict().items():
+        if name in base:
+            assert torch.equal(tensor, base[name]), name
+    sampled = summary["sampled_futures"]["student_stochastic"]
+    for key, count in (("S4", 4), ("S8", 8)):
+        assert sampled[key]["samples"] == count
+        assert sampled[key]["nominal_coverage"] == pytest.approx((count - 1) / (count + 1))
+        assert 0.0 <= sampled[key]["groups"]["all"]["coverage_x"] <= 1.0
 
 
 def test_from_bag_feeds_the_training_data(tmp_path, episodes):

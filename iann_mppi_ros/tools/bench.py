@@ -12,6 +12,11 @@ predictor and the risk term on: ours does strictly more work. ``peer_ratio_same_
 our planner doing only what the peer does (no vehicles, hence no prediction and no safety
 terms, no spline prior). Ours, the peer and ours-on-the-peer's-work take turns on every
 observation, so load from other jobs slows all three alike.
+
+``--scenarios 1,4,8`` times the risk over sampled futures instead (issue 15): the stochastic
+student with ``planner.risk.samples`` = each S (the aggregate given by ``--aggregate``),
+interleaved with the deterministic student on the same observations, and reports each
+median and its ratio to the deterministic step.
 """
 
 from __future__ import annotations
@@ -58,7 +63,51 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", type=Path, default=None, help="--sweep: write a log-log plot")
     p.add_argument("--repeat", type=int, default=1,
                    help="--sweep: passes over the grid, each figure the median over them")
+    p.add_argument("--scenarios", default=None, metavar="S,S,...",
+                   help="time student_stochastic with planner.risk.samples = each S against "
+                        "the deterministic student (e.g. 1,4,8)")
+    p.add_argument("--aggregate", default="expectation",
+                   choices=["expectation", "cvar", "worst"],
+                   help="--scenarios: planner.risk.aggregate")
     p.set_defaults(func=run)
+
+
+def parse_scenarios(text: str) -> list[int]:
+    """``"1,4,8"`` -> [1, 4, 8]; a SystemExit naming the bad item otherwise."""
+    counts = []
+    for item in text.split(","):
+        try:
+            counts.append(int(item))
+        except ValueError:
+            raise SystemExit(f"--scenarios: '{item}' is not an integer") from None
+    if not counts or min(counts) < 1:
+        raise SystemExit(f"--scenarios needs counts >= 1, got {text}")
+    return counts
+
+
+def run_scenarios(config: PlannerConfig, observations: list[Observation], warmup: int,
+                  counts: list[int], aggregate: str) -> dict[str, object]:
+    """The stochastic student at each S, interleaved with the deterministic student."""
+    from dataclasses import replace
+
+    from iann_mppi_ros.core.planner_config import RiskConfig
+
+    stochastic = make_predictor("student_stochastic")
+    timers = [PlannerTimer(IannMppiPlanner(config, make_predictor("student")))]
+    timers += [PlannerTimer(IannMppiPlanner(replace(config, risk=RiskConfig(
+        samples=s, aggregate=aggregate, cvar_alpha=config.risk.cvar_alpha)), stochastic))
+        for s in counts]
+    times = interleaved(timers, observations, warmup)
+    base = summarize_planner(times[0])
+    _report("student", base)
+    out: dict[str, object] = {"student": base, "aggregate": aggregate, "by_samples": {}}
+    for s, result in zip(counts, times[1:], strict=True):
+        summary = summarize_planner(result)
+        summary["ratio_to_student"] = summary["median_ms"] / base["median_ms"]
+        out["by_samples"][str(s)] = summary  # type: ignore[index]
+        _report(f"S={s}", summary)
+        print(f"{'':>12}  {summary['ratio_to_student']:.2f}x the deterministic student")
+    return out
 
 
 def collect_observations(config: PlannerConfig, count: int, seed: int = 0) -> list[Observation]:
@@ -216,6 +265,12 @@ def run(args: argparse.Namespace) -> int:
         load_planner_config(args.params or default_params("planner.yaml"), {"device": "cpu"}),
         args.warmup + args.steps)
     load_before = os.getloadavg()
+    if args.scenarios:
+        results = {"scenarios": run_scenarios(config, observations, args.warmup,
+                                              parse_scenarios(args.scenarios), args.aggregate)}
+        results["meta"] = _meta(config, device, load_before)
+        _write(args, results)
+        return 0
     if args.sweep:
         from iann_mppi_ros.tools.bench_sweep import plot_sweep, run_sweep
 
