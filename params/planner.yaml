@@ -68,6 +68,11 @@
           risk: 1000.0
           off_road: 50.0
           collision: 50.0        # three-circle clearance ramp (project addition; 0 = paper)
+      risk:                     # beyond the paper (issue 15): risk over S sampled futures
+        samples: 1              # S per candidate and vehicle; 1 = the paper (one prediction).
+                                # > 1 needs predictor.model: student_stochastic (in process)
+        aggregate: expectation  # expectation | cvar | worst, over the S scenarios' safety cost
+        cvar_alpha: 0.9         # cvar: mean of the worst 1 - alpha (S <= 10: the worst one)
     node:
       mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
                                 # plan at 1/dt on the latest state

@@ -56,17 +56,19 @@ if [[ $step == all || $step == table2 || $step == table2_variants ]]; then
         --out results/table2_sigma_literal $LITERAL
 fi
 if [[ $step == all || $step == table3 ]]; then
-    # Table III (issue 15): the stochastic student's risk over S sampled futures. The
-    # deterministic column is Table I's student (the same episodes and seeds). Probabilistic
-    # and uncooperative traffic first (the target), cooperative after; CVaR at 0.9 with S <= 10
-    # is the worst scenario (core/planner_config.py: RiskConfig).
-    STOCHASTIC="--predictors student_stochastic --runs 100"
-    for behaviors in probabilistic,uncooperative cooperative; do
-        for s in 4 8; do
-            for aggregate in expectation cvar; do
-                $EVAL $STOCHASTIC --behaviors $behaviors --out results/table3/s${s}_${aggregate} \
-                    --set planner.risk.samples=$s --set planner.risk.aggregate=$aggregate
-            done
+    # Table III (issue 15): the stochastic student's risk over S sampled futures, every
+    # behavior. The deterministic column is Table I's student (the same episodes and seeds).
+    # CVaR at 0.9 with S <= 10 is the worst scenario (core/planner_config.py: RiskConfig).
+    for s in 4 8; do
+        for aggregate in expectation cvar; do
+            $EVAL --predictors student_stochastic --runs 100 --out results/table3/s${s}_${aggregate} \
+                --set planner.risk.samples=$s --set planner.risk.aggregate=$aggregate
         done
     done
+    .venv/bin/iann-mppi eval-compare --out results/table3/summary.md \
+        "student (S = 1)=results/table1:student" \
+        "S = 4, expectation=results/table3/s4_expectation:student_stochastic" \
+        "S = 4, CVaR 0.9=results/table3/s4_cvar:student_stochastic" \
+        "S = 8, expectation=results/table3/s8_expectation:student_stochastic" \
+        "S = 8, CVaR 0.9=results/table3/s8_cvar:student_stochastic"
 fi

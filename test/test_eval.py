@@ -180,3 +180,33 @@ def test_plain_mppi_weights_are_accepted_with_the_spline_prior_off_only():
 
     with pytest.raises(ConfigError, match="weighting"):
         evaluate.build_tasks(both)
+
+
+def test_eval_compare_pairs_variants_of_several_folders(tmp_path):
+    from iann_mppi_ros.tools.cli import main as cli_main
+    from iann_mppi_ros.tools.eval_results import CSV_COLUMNS, CsvAppender
+
+    def folder(name, predictor, successes):
+        out = CsvAppender(tmp_path / name / "episodes.csv")
+        for seed, success in enumerate(successes):
+            row = {k: 0 for k in CSV_COLUMNS}
+            row.update(seed=seed, behavior="probabilistic", predictor=predictor,
+                       spline_prior="on", success=int(success), collision=0, merge_time=10.0,
+                       termination_reason="merged" if success else "time_limit")
+            out.write(row)
+        out.close()
+
+    folder("base", "student", [1] * 5 + [0] * 15)
+    folder("variant", "student_stochastic", [1] * 17 + [0] * 3)
+    md = tmp_path / "summary.md"
+    assert cli_main(["eval-compare", "--out", str(md), f"det={tmp_path / 'base'}:student",
+                     f"S4={tmp_path / 'variant'}:student_stochastic"]) == 0
+    text = md.read_text()
+    assert "| probabilistic | det | 20 | 25.0 [" in text
+    assert "| probabilistic | S4 | 20 | 85.0 [" in text
+    # 12 seeds where only S4 merged, none the other way: p = 2 / 2^12.
+    assert "| probabilistic | S4 | det | success | 20 | 12 | 0 | 0.000488 * |" in text
+    with pytest.raises(SystemExit, match="no spline-prior-on rows"):
+        cli_main(["eval-compare", f"det={tmp_path / 'base'}:cv"])
+    with pytest.raises(SystemExit, match="LABEL=FOLDER"):
+        cli_main(["eval-compare", "nolabel"])
