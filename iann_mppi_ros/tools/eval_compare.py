@@ -42,8 +42,8 @@ class Variant:
 
 
 def parse_variant(text: str) -> Variant:
-    """``LABEL=FOLDER[:PREDICTOR]``."""
-    label, sep, rest = text.partition("=")
+    """``LABEL=FOLDER[:PREDICTOR]`` (split at the last "=")."""
+    label, sep, rest = text.rpartition("=")  # a label may hold "=", a folder rarely
     if not sep or not label or not rest:
         raise SystemExit(f"eval-compare: '{text}' is not LABEL=FOLDER[:PREDICTOR]")
     folder, _, predictor = rest.partition(":")
