@@ -4,7 +4,9 @@
 #   1. create .venv with python3.11 (recreated if it holds another Python version);
 #   2. pip install -r requirements.txt          (only when requirements.txt changed);
 #   3. build msg_defs/ (iann_mppi_msgs) with the system cmake against the ROS 2 wheels and
-#      install it into the venv prefix          (only when msg_defs/ changed);
+#      install it into the venv prefix          (only when msg_defs/ changed); the same for
+#      vendor_msgs/tf2_msgs and vendor_msgs/ackermann_msgs, only where the interpreter cannot
+#      import tf2_msgs / ackermann_msgs already (a real ROS install's are never shadowed);
 #   4. pip install -e . (the iann_mppi_ros package and its console scripts into .venv/bin)
 #                                               (only when the packaging files changed).
 #
@@ -22,7 +24,6 @@ cd "$ROOT"
 PYTHON=${PYTHON:-python3.11}
 VENV=${VENV:-$ROOT/.venv}
 case "$VENV" in /*) ;; *) VENV=$ROOT/$VENV ;; esac
-BUILD_DIR=$ROOT/build/msg_defs
 STAMPS=$VENV/.setup-stamps
 
 log() { echo "[setup] $*"; }
@@ -58,72 +59,94 @@ if ! stamp_is requirements "$req_hash"; then
   stamp_set requirements "$req_hash"
 fi
 
-# --- 3. interface package iann_mppi_msgs -----------------------------------------------
+# --- 3. interface packages ------------------------------------------------------------
 SITE=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
-MSG_ARTIFACTS=(
-  "$VENV/lib/libiann_mppi_msgs__rosidl_generator_c.so"
-  "$VENV/lib/libiann_mppi_msgs__rosidl_generator_py.so"
-  "$VENV/lib/libiann_mppi_msgs__rosidl_typesupport_c.so"
-  "$VENV/lib/libiann_mppi_msgs__rosidl_typesupport_fastrtps_c.so"
-  "$VENV/lib/libiann_mppi_msgs__rosidl_typesupport_introspection_c.so"
-  "$VENV/share/ament_index/resource_index/packages/iann_mppi_msgs"
-)
+# msgs_installed PKG: its libraries, its ament index entry and its Python package are there.
 msgs_installed() {
-  local f
-  for f in "${MSG_ARTIFACTS[@]}"; do [ -e "$f" ] || return 1; done
-  "$PY" - <<'EOF' 2>/dev/null
-import importlib.util, sys
-sys.exit(importlib.util.find_spec("iann_mppi_msgs") is None)
-EOF
+  local pkg=$1 lib
+  for lib in rosidl_generator_c rosidl_generator_py rosidl_typesupport_c \
+      rosidl_typesupport_fastrtps_c rosidl_typesupport_introspection_c; do
+    [ -e "$VENV/lib/lib${pkg}__${lib}.so" ] || return 1
+  done
+  [ -e "$VENV/share/ament_index/resource_index/packages/$pkg" ] || return 1
+  "$PY" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('$pkg') is None)" \
+    2>/dev/null
 }
-# The build also depends on the generator wheels (requirements).
-msg_hash=$(tree_hash msg_defs requirements.txt scripts/setup.sh)
-if ! stamp_is msg_defs "$msg_hash" || ! msgs_installed; then
+# build_msgs PKG SRC STAMP CHECK: build the rosidl package in SRC with the system cmake against
+# the ROS 2 wheels, install it into the venv prefix, and run the Python CHECK (it must load
+# the C type support for real: serializing needs the generated .so files).
+build_msgs() {
+  local pkg=$1 src=$2 stamp=$3 check=$4 build_dir=$ROOT/build/$1
   command -v cmake > /dev/null || die "cmake not found (apt-get install cmake g++)"
-  log "building msg_defs (iann_mppi_msgs) into $VENV"
+  log "building $src ($pkg) into $VENV"
   # Remove what a previous build installed, so deleted interfaces do not linger.
-  if [ -f "$STAMPS/msg_defs.manifest" ]; then
-    tr '\n' '\0' < "$STAMPS/msg_defs.manifest" | xargs -0 rm -f
+  if [ -f "$STAMPS/$stamp.manifest" ]; then
+    tr '\n' '\0' < "$STAMPS/$stamp.manifest" | xargs -0 rm -f
   fi
-  rm -rf "$BUILD_DIR"
-  generator=()
+  rm -rf "$build_dir"
+  local generator=()
   command -v ninja > /dev/null && generator=(-G Ninja)
   # PATH first finds the venv's python for any generator script that looks one up itself.
-  # msg_defs/CMakeLists.txt itself copes with the wheels' exported targets (see
-  # msg_defs/cmake/drop_missing_include_dirs.cmake), so configure exits 0 and any configure,
-  # build or install error here aborts the script.
-  PATH="$VENV/bin:$PATH" cmake -S msg_defs -B "$BUILD_DIR" "${generator[@]}" \
+  # msg_defs/cmake/drop_missing_include_dirs.cmake copes with the wheels' exported targets, so
+  # configure exits 0 and any configure, build or install error here aborts the script.
+  PATH="$VENV/bin:$PATH" cmake -S "$src" -B "$build_dir" "${generator[@]}" \
     -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_PREFIX_PATH="$VENV" \
     -DCMAKE_INSTALL_PREFIX="$VENV" \
     -DPython3_EXECUTABLE="$PY" \
     -DPYTHON_EXECUTABLE="$PY" \
+    -DIANN_MPPI_CMAKE_DIR="$ROOT/msg_defs/cmake" \
     -DBUILD_TESTING=OFF \
-    > "$BUILD_DIR.configure.log" 2>&1 \
-    || { tail -n 40 "$BUILD_DIR.configure.log" >&2; die "cmake configure failed (log: $BUILD_DIR.configure.log)"; }
-  PATH="$VENV/bin:$PATH" cmake --build "$BUILD_DIR" --parallel "$(nproc)" \
-    > "$BUILD_DIR.build.log" 2>&1 \
-    || { tail -n 40 "$BUILD_DIR.build.log" >&2; die "msg_defs build failed (log: $BUILD_DIR.build.log)"; }
-  cmake --install "$BUILD_DIR" > "$BUILD_DIR.install.log" 2>&1 \
-    || { tail -n 40 "$BUILD_DIR.install.log" >&2; die "msg_defs install failed"; }
-  cp "$BUILD_DIR/install_manifest.txt" "$STAMPS/msg_defs.manifest"
+    > "$build_dir.configure.log" 2>&1 \
+    || { tail -n 40 "$build_dir.configure.log" >&2; die "cmake configure of $src failed (log: $build_dir.configure.log)"; }
+  PATH="$VENV/bin:$PATH" cmake --build "$build_dir" --parallel "$(nproc)" \
+    > "$build_dir.build.log" 2>&1 \
+    || { tail -n 40 "$build_dir.build.log" >&2; die "$src build failed (log: $build_dir.build.log)"; }
+  cmake --install "$build_dir" > "$build_dir.install.log" 2>&1 \
+    || { tail -n 40 "$build_dir.install.log" >&2; die "$src install failed"; }
+  cp "$build_dir/install_manifest.txt" "$STAMPS/$stamp.manifest"
   # ament installs Python packages to <prefix>/lib/pythonX.Y/site-packages, which is the
   # venv's own site-packages; if some interpreter layout differs, point a .pth file there.
-  pkg_init=$(grep -m1 '/iann_mppi_msgs/__init__.py$' "$BUILD_DIR/install_manifest.txt" || true)
-  [ -n "$pkg_init" ] || die "msg_defs install did not produce the iann_mppi_msgs Python package"
+  local pkg_init pkg_parent
+  pkg_init=$(grep -m1 "/$pkg/__init__.py\$" "$build_dir/install_manifest.txt" || true)
+  [ -n "$pkg_init" ] || die "$src install did not produce the $pkg Python package"
   pkg_parent=$(dirname "$(dirname "$pkg_init")")
   if [ "$(cd "$pkg_parent" && pwd -P)" != "$(cd "$SITE" && pwd -P)" ]; then
-    echo "$pkg_parent" > "$SITE/iann_mppi_msgs_prefix.pth"
+    echo "$pkg_parent" > "$SITE/${pkg}_prefix.pth"
   fi
-  msgs_installed || die "msg_defs installed, but artifacts are missing: ${MSG_ARTIFACTS[*]}"
-  # Load the C type support for real: serializing needs the generated .so files.
-  "$PY" -c 'from rclpy.serialization import serialize_message
+  msgs_installed "$pkg" || die "$src installed, but some of its artifacts are missing"
+  "$PY" -c "$check" || die "$pkg was installed but cannot be used from $PY"
+}
+
+# iann_mppi_msgs (msg_defs/). The build also depends on the generator wheels (requirements).
+msg_hash=$(tree_hash msg_defs requirements.txt scripts/setup.sh)
+if ! stamp_is msg_defs "$msg_hash" || ! msgs_installed iann_mppi_msgs; then
+  build_msgs iann_mppi_msgs msg_defs msg_defs 'from rclpy.serialization import serialize_message
 from iann_mppi_msgs.msg import TrafficState
 from iann_mppi_msgs.srv import PredictBatch
-serialize_message(TrafficState()); serialize_message(PredictBatch.Request())' \
-    || die "iann_mppi_msgs was installed but cannot be used from $PY"
+serialize_message(TrafficState()); serialize_message(PredictBatch.Request())'
   stamp_set msg_defs "$msg_hash"
 fi
+
+# Standard interfaces without PyPI wheels (vendor_msgs/README.md): built only where the
+# interpreter cannot import them already, so a real ROS install's (a sourced /opt/ros/jazzy)
+# are used as they are and never shadowed. Once built here, they are kept up to date.
+for vendor in tf2_msgs:TFMessage ackermann_msgs:AckermannDriveStamped; do
+  pkg=${vendor%%:*}
+  msg=${vendor##*:}
+  vendor_hash=$(tree_hash "vendor_msgs/$pkg" requirements.txt scripts/setup.sh)
+  if [ -f "$STAMPS/vendor_$pkg" ]; then
+    # Ours: rebuild when the definitions (or the generators) changed or a file went missing.
+    stamp_is "vendor_$pkg" "$vendor_hash" && msgs_installed "$pkg" && continue
+  elif "$PY" -c "import $pkg.msg" 2>/dev/null; then
+    log "$pkg: using the installed one ($("$PY" -c "import $pkg; print($pkg.__path__[0])"))"
+    continue
+  fi
+  build_msgs "$pkg" "vendor_msgs/$pkg" "vendor_$pkg" "from rclpy.serialization import serialize_message
+from $pkg.msg import $msg
+serialize_message($msg())"
+  stamp_set "vendor_$pkg" "$vendor_hash"
+done
 
 # --- 4. the project itself (editable) --------------------------------------------------
 # Editable installs map top-level packages when installed, so new ones (e.g. sim_node/)

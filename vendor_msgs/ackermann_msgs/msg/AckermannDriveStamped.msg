@@ -1,0 +1,3 @@
+# An AckermannDrive command with a time stamp and frame.
+std_msgs/Header header
+AckermannDrive drive
