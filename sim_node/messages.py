@@ -11,11 +11,12 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, TransformStamped
 from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, TrafficState, VehicleState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Odometry
 from std_msgs.msg import ColorRGBA, Header
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
@@ -30,6 +31,16 @@ LANE_RGBA = (0.6, 0.6, 0.6, 1.0)
 BOUNDARY_RGBA = (0.1, 0.1, 0.1, 1.0)
 MARKER_HEIGHT = 1.5  # [m], boxes are drawn this tall
 LANE_MARKER_BEHIND, LANE_MARKER_AHEAD = 60.0, 120.0  # road drawn around the ego [m]
+
+
+EGO_FRAME = "ego"
+
+
+def frame_prefix(namespace: str) -> str:
+    """The tf prefix of a node namespace: ``/car1`` -> ``car1/``, the root ``/`` -> ``""``
+    (frame ids carry no leading slash in ROS 2)."""
+    stripped = namespace.strip("/")
+    return f"{stripped}/" if stripped else ""
 
 
 def stamp(seconds: float) -> Time:
@@ -113,15 +124,27 @@ def applied_command(
     )
 
 
-def odometry(obs: Observation, yaw_rate: float, clock_s: float, frame_id: str) -> Odometry:
+def odometry(obs: Observation, yaw_rate: float, clock_s: float, frame_id: str,
+             child_frame_id: str = EGO_FRAME) -> Odometry:
     x, y, yaw, speed = (float(v) for v in obs.ego_state)
-    msg = Odometry(header=header(clock_s, frame_id), child_frame_id="ego")
+    msg = Odometry(header=header(clock_s, frame_id), child_frame_id=child_frame_id)
     msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
     msg.pose.pose.orientation.z = math.sin(0.5 * yaw)
     msg.pose.pose.orientation.w = math.cos(0.5 * yaw)
     msg.twist.twist.linear.x = speed  # body frame: along the heading
     msg.twist.twist.angular.z = float(yaw_rate)
     return msg
+
+
+def ego_transform(obs: Observation, clock_s: float, frame_id: str,
+                  child_frame_id: str = EGO_FRAME) -> TFMessage:
+    """``frame_id -> child_frame_id`` (``map -> car1/ego``) at the ego's pose, for ``/tf``."""
+    x, y, yaw, _ = (float(v) for v in obs.ego_state)
+    transform = TransformStamped(header=header(clock_s, frame_id), child_frame_id=child_frame_id)
+    transform.transform.translation.x, transform.transform.translation.y = x, y
+    transform.transform.rotation.z = math.sin(0.5 * yaw)
+    transform.transform.rotation.w = math.cos(0.5 * yaw)
+    return TFMessage(transforms=[transform])
 
 
 def _rgba(rgba: tuple[float, float, float, float]) -> ColorRGBA:
@@ -142,14 +165,17 @@ def _box(
     return marker
 
 
-def markers(obs: Observation, clock_s: float, frame_id: str) -> MarkerArray:
+def markers(obs: Observation, clock_s: float, frame_id: str, prefix: str = "") -> MarkerArray:
     """DELETEALL first, then the vehicle boxes (ns ``ego``/``vehicles``, id = vehicle id) and
     lane lines (ns ``road``): a vehicle that is gone (another episode's, another count) does
-    not stay drawn, as planner_markers and predictor_markers do it."""
+    not stay drawn, as planner_markers and predictor_markers do it. ``prefix`` (the stack's
+    :func:`frame_prefix`, ``car1/``) goes before each marker namespace, so the stacks of
+    several vehicles drawn in one ``map`` keep apart (``car1/ego``, ``car2/vehicles``)."""
     hdr = header(clock_s, frame_id)
     out = [Marker(header=hdr, action=Marker.DELETEALL),
-           _box("ego", EGO_ID, obs.ego_state, obs.ego_size, EGO_RGBA, hdr)]
-    out += [_box("vehicles", i, s, tuple(size), TRAFFIC_RGBA, hdr) for i, s, size in _vehicles(obs)]
+           _box(f"{prefix}ego", EGO_ID, obs.ego_state, obs.ego_size, EGO_RGBA, hdr)]
+    out += [_box(f"{prefix}vehicles", i, s, tuple(size), TRAFFIC_RGBA, hdr)
+            for i, s, size in _vehicles(obs)]
     road = obs.road
     x0 = float(obs.ego_state[0]) - LANE_MARKER_BEHIND
     x1 = float(obs.ego_state[0]) + LANE_MARKER_AHEAD
@@ -160,7 +186,7 @@ def markers(obs: Observation, clock_s: float, frame_id: str) -> MarkerArray:
             (tuple(lane_lines), LANE_RGBA, 0.1),
         ]
     ):
-        line = Marker(header=hdr, ns="road", id=marker_id, type=Marker.LINE_LIST)
+        line = Marker(header=hdr, ns=f"{prefix}road", id=marker_id, type=Marker.LINE_LIST)
         line.action = Marker.ADD
         line.pose.orientation.w = 1.0
         line.scale.x = width

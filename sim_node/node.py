@@ -2,8 +2,10 @@
 
     sim_node --ros-args --params-file params/sim.yaml
 
-Publishes ``/clock``, ``traffic_state``, ``road_geometry`` (transient local, once per
-episode), ``episode_status``, ``ego_odom``, ``sim_markers`` and ``applied_command`` (the
+Publishes ``/clock``, ``/tf`` (``map -> <ns>/ego``: ``ego`` at the root, ``car1/ego`` under
+``/car1``), ``traffic_state``, ``road_geometry`` (transient local, once per
+episode), ``episode_status``, ``ego_odom`` (child frame ``<ns>/ego``), ``sim_markers``
+(marker namespaces prefixed ``<ns>/``) and ``applied_command`` (the
 command actually applied to step k, with the planner's status, or ``STATUS_FALLBACK_TIMEOUT``
 when the simulator substituted its fallback); subscribes ``control_command``.
 
@@ -49,6 +51,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError
@@ -97,6 +100,15 @@ class SimNode(Node):
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
+        # Frames of this stack: the ego is <namespace>/ego (car1/ego) in the shared map frame.
+        self.frame_prefix = messages.frame_prefix(self.get_namespace())
+        self.ego_frame = f"{self.frame_prefix}{messages.EGO_FRAME}"
+        # tf2's dynamic broadcaster QoS (reliable, volatile, depth 100); /tf is absolute,
+        # shared by every stack (the frames are prefixed).
+        self.tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        # Absolute, as ROS time expects it; several stacks on one graph remap it
+        # (-r /clock:=clock) so that one of them owns /clock (iann-mppi multi, README).
         self.clock_pub = self.create_publisher(Clock, "/clock", reliable)
         self.state_pub = self.create_publisher(TrafficState, "traffic_state", reliable)
         self.road_pub = self.create_publisher(RoadGeometry, "road_geometry", latched)
@@ -134,8 +146,9 @@ class SimNode(Node):
         )
         ego = self.world.log.ego_array()
         yaw_rate = (ego[-1, 2] - ego[-2, 2]) / self.dt if len(ego) > 1 else 0.0
-        self.odom_pub.publish(messages.odometry(obs, yaw_rate, clock_s, frame))
-        self.marker_pub.publish(messages.markers(obs, clock_s, frame))
+        self.odom_pub.publish(messages.odometry(obs, yaw_rate, clock_s, frame, self.ego_frame))
+        self.tf_pub.publish(messages.ego_transform(obs, clock_s, frame, self.ego_frame))
+        self.marker_pub.publish(messages.markers(obs, clock_s, frame, self.frame_prefix))
 
     # -- episodes --------------------------------------------------------------------------
     def _start_episode(self) -> None:

@@ -28,7 +28,10 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
+from tf2_msgs.msg import TFMessage  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from sim_node.node import EXIT_INVALID_PARAMS, SimNode  # noqa: E402
 
@@ -43,10 +46,18 @@ class Planner(Node):
     step; ``status`` (default ok) is the ControlCommand status the answer carries.
     """
 
-    def __init__(self, context, policy: Callable[[int], tuple | None]) -> None:
-        super().__init__("fake_planner", context=context)
+    def __init__(self, context, policy: Callable[[int], tuple | None],
+                 namespace: str | None = None) -> None:
+        super().__init__("fake_planner", context=context, namespace=namespace)
         self.policy = policy
         self.states: list[tuple[float, int]] = []  # (wall time, step)
+        self.state_msgs: list[TrafficState] = []
+        self.tf: list[TFMessage] = []
+        self.odom: list[Odometry] = []
+        self.markers: list[MarkerArray] = []
+        self.create_subscription(TFMessage, "/tf", self.tf.append, RELIABLE)
+        self.create_subscription(Odometry, "ego_odom", self.odom.append, RELIABLE)
+        self.create_subscription(MarkerArray, "sim_markers", self.markers.append, RELIABLE)
         self.statuses: list[EpisodeStatus] = []
         self.applied: list[ControlCommand] = []
         self.clock: list[float] = []
@@ -71,6 +82,7 @@ class Planner(Node):
 
     def _on_state(self, msg: TrafficState) -> None:
         self.states.append((time.monotonic(), msg.step))
+        self.state_msgs.append(msg)
         command = self.policy(msg.step)
         if command is not None:
             self.answer(msg.step, *command)
@@ -98,12 +110,13 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float) -> None:
         executor.spin_once(timeout_sec=0.01)
 
 
-def make(ros_context, policy, **overrides):
-    planner = Planner(ros_context, policy)
+def make(ros_context, policy, namespace: str | None = None, **overrides):
+    planner = Planner(ros_context, policy, namespace)
     sim = SimNode(
         context=ros_context,
         parameter_overrides=sim_parameters(**overrides),
         use_global_arguments=False,
+        namespace=namespace,
     )
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(sim)
@@ -339,3 +352,39 @@ def test_use_sim_time_under_a_namespace_and_another_name_runs_an_episode(ros_dom
     output = result.stdout + result.stderr
     assert result.returncode == 0, output
     assert "[car1.renamed]" in output and '"steps": 5' in output, output
+
+
+@pytest.mark.parametrize(("namespace", "ego_frame", "prefix"),
+                         [(None, "ego", ""), ("/car1", "car1/ego", "car1/")])
+def test_tf_odometry_and_markers_carry_the_namespaced_ego_frame(
+        ros_context, namespace, ego_frame, prefix) -> None:
+    """Every step: /tf has map -> <ns>/ego at the TrafficState's ego pose and stamp, ego_odom
+    names the same child frame, and the markers' namespaces are prefixed per stack."""
+    sim, planner, executor = make(ros_context, lambda step: (0.0, 0.0), namespace=namespace,
+                                  lockstep_timeout_s=5.0)
+    try:
+        spin_until(executor, lambda: sim.finished and len(planner.tf) >= 10, 20.0)
+        assert sim.finished
+        assert len(planner.state_msgs) >= 10  # the episode's 10 steps (0 may race discovery)
+        # One transform and one odometry per published step, paired by stamp.
+        stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)  # noqa: E731
+        tf_by_stamp = {stamp(m.transforms[0]): m for m in planner.tf}
+        odom_by_stamp = {stamp(m): m for m in planner.odom}
+        for state in planner.state_msgs:
+            tf, odom = tf_by_stamp[stamp(state)], odom_by_stamp[stamp(state)]
+            (transform,) = tf.transforms
+            assert transform.header.frame_id == "map"
+            assert transform.child_frame_id == ego_frame == odom.child_frame_id
+            assert transform.header.stamp == state.header.stamp == odom.header.stamp
+            assert transform.transform.translation.x == pytest.approx(state.ego.x)
+            assert transform.transform.translation.y == pytest.approx(state.ego.y)
+            q = transform.transform.rotation
+            yaw = math.atan2(2.0 * q.w * q.z, 1.0 - 2.0 * q.z * q.z)
+            assert yaw == pytest.approx(state.ego.yaw, abs=1e-9)
+        # The ego moves: the transform follows it (not a constant).
+        first, last = planner.tf[0].transforms[0], planner.tf[-1].transforms[0]
+        assert last.transform.translation.x > first.transform.translation.x + 1.0
+        namespaces = {m.ns for m in planner.markers[-1].markers if m.action != Marker.DELETEALL}
+        assert namespaces == {f"{prefix}ego", f"{prefix}vehicles", f"{prefix}road"}
+    finally:
+        teardown(sim, planner, executor)
