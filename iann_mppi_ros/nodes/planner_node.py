@@ -47,10 +47,11 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import torch
+from ackermann_msgs.msg import AckermannDriveStamped
 from builtin_interfaces.msg import Time
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
@@ -129,7 +130,19 @@ class NodeSettings:
     """``node.*``: how the node runs (see the module docstring for the modes)."""
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    state_timeout_s: float = 1.0  # realtime: stale after this; lockstep: wait for the road
+    # Where the ego state and the road come from: traffic_state (TrafficState.ego and the
+    # road_geometry topic, as sim_node publishes them) or odometry (the ego from nav_msgs/
+    # Odometry on ego_odom, as a localization module publishes it; the road from road.*).
+    input: Literal["traffic_state", "odometry"] = "traffic_state"
+    # odometry input, realtime: a TrafficState whose latest odometry is older than this is
+    # answered by the stale-state fallback (lockstep waits for the odometry of its stamp)
+    odometry_max_age_s: float = 0.5
+    # QoS reliability of the ego_odom subscription: reliable matches reliable publishers only
+    # (rclcpp's default), best_effort matches both (a sensor-data publisher too)
+    odometry_reliability: Literal["reliable", "best_effort"] = "reliable"
+    publish_ackermann: bool = False  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
+    ackermann_frame_id: str = "base_link"  # header.frame_id of the Ackermann commands
+    state_timeout_s: float = 1.0  # realtime: stale after this; lockstep: wait for road/odometry
     marker_samples: int = 20  # sampled trajectories drawn in planner_markers (0 = none)
     publish_markers: bool = True
     max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
@@ -148,6 +161,52 @@ class NodeSettings:
                      note=" (the neural encoders need one displacement)")
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check_bounds(self, "torch_threads", 0)
+        check_bounds(self, "odometry_max_age_s", 0, low_open=True)
+
+
+@dataclass(frozen=True)
+class RoadSettings:
+    """``road.*``: the road with ``node.input: odometry`` (there is no road_geometry topic then).
+    A straight road along +x in ``node.frame_id``, as :class:`RoadGeometry` describes it."""
+
+    lane_centers_y: tuple[float, ...] = ()  # [m] lane centres, ascending y (odometry: required)
+    lane_width: float = 4.0  # [m]
+    boundary_low_y: float | None = None  # [m] road edge (unset: lowest centre - lane_width / 2)
+    boundary_high_y: float | None = None  # [m] (unset: highest centre + lane_width / 2)
+    source_lane: int = 0  # index into lane_centers_y of the lane the ego merges from
+    target_lane: int = 1  # the lane it merges into
+    reference_speed: float = 0.0  # [m/s] v_ref (0: planner.reference_speed)
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "lane_width", 0, 100.0, low_open=True)
+        check_bounds(self, "reference_speed", 0, conv.MAX_ABS_SPEED_MPS)
+        centres = self.lane_centers_y
+        if not centres:
+            return
+        check(len(centres) >= 2, "lane_centers_y", f"needs at least 2 lanes, got {list(centres)}")
+        check(all(b > a for a, b in zip(centres, centres[1:], strict=False)), "lane_centers_y",
+              f"must be strictly ascending, got {list(centres)}")
+        check(all(abs(y) <= conv.MAX_ABS_POSITION_M for y in centres), "lane_centers_y",
+              f"must be within +-{conv.MAX_ABS_POSITION_M} m")
+        low, high = self.boundaries()
+        check(low <= centres[0], "boundary_low_y", f"{low} is above the lowest lane centre")
+        check(high >= centres[-1], "boundary_high_y", f"{high} is below the highest lane centre")
+        for key in ("source_lane", "target_lane"):
+            check(0 <= getattr(self, key) < len(centres), key,
+                  f"{getattr(self, key)} is not an index of lane_centers_y")
+        check(self.source_lane != self.target_lane, "target_lane", "must differ from source_lane")
+
+    def boundaries(self) -> tuple[float, float]:
+        centres, half = self.lane_centers_y, 0.5 * self.lane_width
+        low = centres[0] - half if self.boundary_low_y is None else self.boundary_low_y
+        high = centres[-1] + half if self.boundary_high_y is None else self.boundary_high_y
+        return low, high
+
+    def geometry(self) -> RoadGeometry:
+        low, high = self.boundaries()
+        return RoadGeometry(lane_centers_y=self.lane_centers_y, lane_width=self.lane_width,
+                            boundary_low_y=low, boundary_high_y=high,
+                            source_lane=self.source_lane, target_lane=self.target_lane)
 
 
 def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
@@ -165,6 +224,19 @@ class PlannerNodeConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     node: NodeSettings = field(default_factory=NodeSettings)
     predictor: PredictorSettings = field(default_factory=PredictorSettings)
+    road: RoadSettings = field(default_factory=RoadSettings)
+
+    def __post_init__(self) -> None:
+        if self.node.input == "odometry":
+            check(bool(self.road.lane_centers_y), "road.lane_centers_y",
+                  "is required with node.input: odometry (the road comes from road.*)")
+            return
+        # traffic_state: the road comes from road_geometry; a road.* set here would be ignored.
+        default = RoadSettings()
+        given = [f.name for f in dataclasses.fields(RoadSettings)
+                 if getattr(self.road, f.name) != getattr(default, f.name)]
+        check(not given, f"road.{given[0] if given else ''}",
+              "applies only with node.input: odometry (else the road is road_geometry's)")
 
 
 def planner_node_config(values: Mapping[str, Any]) -> PlannerNodeConfig:
@@ -207,6 +279,11 @@ class PlannerNode(Node):
         self._max_state_bytes = conv.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
+        self.odometry: conv.EgoOdometry | None = None  # the latest accepted ego odometry
+        self._odom_pending: tuple[TrafficState, float] | None = None  # lockstep: (msg, since)
+        odometry_input = cfg.node.input == "odometry"
+        if odometry_input:
+            self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
@@ -225,19 +302,30 @@ class PlannerNode(Node):
         self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, "planner_diagnostics",
                                                      reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
-        # The road first: the executor serves ready subscriptions in creation order, and a new
-        # episode's RoadGeometry (its reference speed) must be in before its step 0 is planned.
-        # Raw (CDR bytes) and decoded here: an oversized or undecodable payload is counted and
-        # answered instead of being dropped, or deserialized in full first, inside rclpy.
-        self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, latched,
-                                 raw=True)
+        self.ackermann_pub = (
+            self.create_publisher(AckermannDriveStamped, "ackermann_cmd", reliable)
+            if cfg.node.publish_ackermann else None)
+        # The road (or the odometry) first: the executor serves ready subscriptions in creation
+        # order, and a new episode's RoadGeometry (its reference speed) must be in before its
+        # step 0 is planned. Raw (CDR bytes) and decoded here: an oversized or undecodable
+        # payload is counted and answered instead of being dropped, or deserialized in full
+        # first, inside rclpy.
+        if odometry_input:
+            reliability = (ReliabilityPolicy.BEST_EFFORT
+                           if cfg.node.odometry_reliability == "best_effort"
+                           else ReliabilityPolicy.RELIABLE)
+            self.create_subscription(Odometry, "ego_odom", self._on_odometry_data,
+                                     QoSProfile(depth=10, reliability=reliability), raw=True)
+        else:
+            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
+                                     latched, raw=True)
         self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
                                  raw=True)
         steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
             steady_timer(self, planner_cfg.dt, self._on_realtime_tick)
         self.get_logger().info(
-            f"mode={cfg.node.mode} predictor={cfg.predictor.mode}:"
+            f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
@@ -294,8 +382,32 @@ class PlannerNode(Node):
         self.rejected_messages += 1
         self.get_logger().warning(f"rejected road_geometry: {reason}")
 
+    def _on_odometry_data(self, data: bytes) -> None:
+        try:
+            msg = conv.decode_message(data, Odometry, conv.MAX_ODOMETRY_BYTES)
+            odometry = conv.ego_from_odometry(msg, self.config.node.frame_id)
+        except conv.MessageRejected as err:
+            # No step to answer: counted (diagnostics' rejected_messages) and logged; a state
+            # waiting for its odometry falls back after state_timeout_s if no valid one comes.
+            self.rejected_messages += 1
+            self.get_logger().warning(f"rejected ego_odom: {err.reason}; "
+                                      f"{self.rejected_messages} rejected so far",
+                                      throttle_duration_sec=1.0)
+            return
+        self.odometry = odometry
+        pending = self._odom_pending
+        if pending is not None and odometry.stamp_s >= conv.stamp_to_seconds(
+                pending[0].header.stamp):
+            self._odom_pending = None
+            self._on_state(pending[0])
+
     def _on_state(self, msg: TrafficState) -> None:
         self._last_state_wall = time.monotonic()
+        if self.config.node.input == "odometry":
+            replaced = self._ego_from_odometry(msg)
+            if replaced is None:
+                return
+            msg = replaced
         step, stamp = int(msg.step), msg.header.stamp
         try:
             new_episode = self.history.add(msg, self.road)
@@ -318,6 +430,31 @@ class PlannerNode(Node):
         else:
             self._plan_and_publish(step, stamp)
 
+    def _ego_from_odometry(self, msg: TrafficState) -> TrafficState | None:
+        """``msg`` with the latest odometry as its ego, or None when it cannot be planned yet:
+        in lockstep it waits for an odometry at least as new as its stamp (the one published
+        with it), in realtime an odometry older than ``node.odometry_max_age_s`` is stale."""
+        assert self.road is not None  # from road.* with this input
+        step, stamp_s = int(msg.step), conv.stamp_to_seconds(msg.header.stamp)
+        odometry, node = self.odometry, self.config.node
+        if node.mode == "lockstep" and (odometry is None or odometry.stamp_s < stamp_s):
+            if self._odom_pending is not None:  # superseded before its odometry came
+                self._publish_fallback(int(self._odom_pending[0].step), INVALID,
+                                       "no ego_odom for this state's stamp")
+            self._odom_pending = (msg, time.monotonic())
+            return None
+        if odometry is None:
+            self._publish_fallback(step, STALE, "no ego_odom received yet")
+            return None
+        age = stamp_s - odometry.stamp_s
+        if age > node.odometry_max_age_s:
+            self._publish_fallback(step, STALE, f"the latest ego_odom is {age:.3f} s older "
+                                   f"than the traffic_state (odometry_max_age_s "
+                                   f"{node.odometry_max_age_s})")
+            return None
+        size = (self.planner.config.ego_length, self.planner.config.ego_width)
+        return conv.with_ego(msg, odometry, size, self.road)
+
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
             self.road, self.reference_speed = conv.road_from_msg(msg)
@@ -330,6 +467,13 @@ class PlannerNode(Node):
             self._plan_and_publish(step, stamp)
 
     def _on_watchdog(self) -> None:
+        if self._odom_pending is not None:
+            msg, since = self._odom_pending
+            if time.monotonic() - since > self.config.node.state_timeout_s:
+                self._odom_pending = None
+                self._publish_fallback(int(msg.step), INVALID,
+                                       f"no ego_odom for this state's stamp within "
+                                       f"{self.config.node.state_timeout_s} s")
         if self._pending is not None:
             step, stamp, since = self._pending
             if time.monotonic() - since > self.config.node.state_timeout_s:
@@ -428,6 +572,10 @@ class PlannerNode(Node):
             self.fallbacks[command.status] = self.fallbacks.get(command.status, 0) + 1
         self.fallback_log.record(int(command.step), int(command.status), command.status_text)
         self.command_pub.publish(command)
+        if self.ackermann_pub is not None:
+            self.ackermann_pub.publish(conv.ackermann_command(
+                command, self.history.ego_speed, self.planner.config.dt,
+                self.config.node.ackermann_frame_id))
         self.commands_sent += 1
         return command
 

@@ -1,6 +1,8 @@
 """Messages <-> core types for the planner side of the stack (planner_node, predictor_node).
 
-In: ``TrafficState`` messages accumulate in a :class:`TrafficHistory` that yields the core
+In: ``TrafficState`` messages (with ``node.input: odometry`` their ego replaced by the latest
+``nav_msgs/Odometry``, :func:`ego_from_odometry`, :func:`with_ego`) accumulate in a
+:class:`TrafficHistory` that yields the core
 :class:`~iann_mppi_ros.core.observation.Observation` (histories padded exactly like the
 simulator's own observation); ``RoadGeometry`` messages become the core ``RoadGeometry`` plus
 the episode's reference speed. Everything that comes in is validated first: a message that
@@ -18,14 +20,16 @@ import functools
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from ackermann_msgs.msg import AckermannDrive, AckermannDriveStamped
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, PoseStamped, Vector3
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState, VehicleState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -140,6 +144,62 @@ def road_geometry_to_msg(
     )
 
 
+# -- ego odometry -------------------------------------------------------------------------------
+MAX_ODOMETRY_BYTES = 2048 + 2 * MAX_FRAME_ID_CHARS  # the message is ~700 bytes plus frame ids
+UNIT_QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round-trips)
+
+
+@dataclass(frozen=True)
+class EgoOdometry:
+    """The ego's planar state from one accepted Odometry message."""
+
+    stamp_s: float
+    x: float
+    y: float
+    yaw: float
+    speed: float
+
+
+def ego_from_odometry(msg: Odometry, frame_id: str | None) -> EgoOdometry:
+    """Validate a localization ``nav_msgs/Odometry`` and read the planar ego state from it.
+
+    Pose in ``header.frame_id`` (must be ``frame_id``, the planner's road frame): x, y and the
+    yaw of the orientation quaternion (which must be a unit quaternion; roll and pitch are
+    ignored: the road is flat). Speed: ``twist.twist.linear.x``, the forward speed in the body
+    frame ``child_frame_id`` (REP 105). NaN/inf, absurd values, a bad stamp or another frame
+    raise MessageRejected.
+    """
+    if frame_id is not None and msg.header.frame_id != frame_id:
+        raise MessageRejected(f"Odometry frame_id '{msg.header.frame_id[:64]}' is not "
+                              f"'{frame_id}'")
+    stamp = msg.header.stamp
+    if not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+        raise MessageRejected(f"Odometry stamp {stamp.sec}.{stamp.nanosec} is invalid")
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    speed = msg.twist.twist.linear.x
+    values = (p.x, p.y, p.z, q.x, q.y, q.z, q.w, speed)
+    if not all(math.isfinite(v) for v in values):
+        raise MessageRejected("Odometry pose or twist has NaN or inf")
+    if max(abs(p.x), abs(p.y)) > MAX_ABS_POSITION_M or abs(speed) > MAX_ABS_SPEED_MPS:
+        raise MessageRejected("Odometry has a position or speed out of range")
+    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+        raise MessageRejected(f"Odometry orientation is not a unit quaternion (|q| = {norm:.6g})")
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return EgoOdometry(stamp_to_seconds(stamp), float(p.x), float(p.y), yaw, float(speed))
+
+
+def with_ego(msg: TrafficState, ego: EgoOdometry, size: tuple[float, float],
+             road: RoadGeometry) -> TrafficState:
+    """A copy of ``msg`` whose ego is the odometry's state, with footprint ``size`` (length,
+    width) and its lane on ``road``; the ego id is kept (it must differ from the vehicles')."""
+    out = copy.copy(msg)
+    out.ego = VehicleState(id=int(msg.ego.id), x=ego.x, y=ego.y, yaw=ego.yaw, speed=ego.speed,
+                           length=float(size[0]), width=float(size[1]),
+                           lane_index=road.lane_of(ego.y))
+    return out
+
+
 # -- traffic state ------------------------------------------------------------------------------
 def _vehicle_row(v: VehicleState) -> tuple[float, float, float, float, float, float]:
     return (v.x, v.y, v.yaw, v.speed, v.length, v.width)
@@ -215,6 +275,11 @@ class TrafficHistory:
 
     def __len__(self) -> int:
         return len(self._ego)
+
+    @property
+    def ego_speed(self) -> float | None:
+        """The ego's speed in the latest accepted state (None before the first)."""
+        return float(self._ego[-1][3]) if self._ego else None
 
     def add(self, msg: TrafficState, road: RoadGeometry | None = None) -> bool:
         """Validate and append ``msg``; True when it started a new episode.
@@ -313,6 +378,20 @@ def control_command(
         status=int(status),
         status_text=text,
     )
+
+
+def ackermann_command(command: ControlCommand, ego_speed: float | None, dt: float,
+                      frame_id: str) -> AckermannDriveStamped:
+    """``command`` as ``ackermann_msgs/AckermannDriveStamped`` (float32 fields): the steering
+    angle [rad], the acceleration [m/s^2], and as the speed the one the command reaches after
+    one planning period, ``max(0, v + a * dt)`` [m/s] (``ego_speed`` None, no state yet: 0,
+    stop). steering_angle_velocity and jerk are 0: "as fast as possible" in AckermannDrive."""
+    acceleration = float(command.acceleration)
+    speed = 0.0 if ego_speed is None else max(0.0, ego_speed + acceleration * dt)
+    return AckermannDriveStamped(
+        header=Header(stamp=command.header.stamp, frame_id=frame_id),
+        drive=AckermannDrive(steering_angle=float(command.steering_angle), speed=speed,
+                             acceleration=acceleration))
 
 
 def is_finite_command(msg: ControlCommand) -> bool:
