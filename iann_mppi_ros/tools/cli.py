@@ -6,7 +6,16 @@ import argparse
 import sys
 
 from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError
-from iann_mppi_ros.tools import bag_cli, bench, data_cli, demo, evaluate, ros_bench, train
+from iann_mppi_ros.tools import (
+    bag_cli,
+    bench,
+    data_cli,
+    demo,
+    evaluate,
+    multi_vehicle,
+    ros_bench,
+    train,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="IANN-MPPI interaction-aware merge planner: tools.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for tool in (demo, evaluate, bench, ros_bench, bag_cli, train, data_cli):
+    for tool in (demo, multi_vehicle, evaluate, bench, ros_bench, bag_cli, train, data_cli):
         tool.add_parser(sub)
     return parser
 

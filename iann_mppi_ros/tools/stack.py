@@ -103,25 +103,33 @@ class Stack:
 
     def start(self, script: str, node_name: str, overrides: Mapping[str, Any] | None = None,
               params_file: Path | str | None = None, extra_args: list[str] | None = None,
-              remaps: Mapping[str, str] | None = None) -> NodeProcess:
+              remaps: Mapping[str, str] | None = None, namespace: str | None = None,
+              label: str | None = None) -> NodeProcess:
         """Start console script ``script`` (node ``node_name``) with ``params_file`` (e.g.
         :func:`shipped_params`) and then ``overrides`` (dotted keys) on top, and the name
-        ``remaps`` (``-r old:=new``)."""
+        ``remaps`` (``-r old:=new``), in ``namespace`` (``/car1``; None: the root). ``label``
+        names its log and overrides files (default ``script``; several stacks need their own,
+        e.g. ``car1.sim_node``)."""
         path = executable(script)
         if path is None:
             raise FileNotFoundError(f"console script '{script}' not found in {bin_dir()}")
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        label = label or script
         command = [str(path), *(extra_args or []), "--ros-args"]
+        if namespace:
+            command += ["-r", f"__ns:={namespace}"]
         for old, new in (remaps or {}).items():
             command += ["-r", f"{old}:={new}"]
         if params_file is not None:
             command += ["--params-file", str(params_file)]
         if overrides:
-            override_file = self.log_dir / f"{script}.overrides.yaml"
+            override_file = self.log_dir / f"{label}.overrides.yaml"
+            # '/**/<name>': the node under any namespace (the root one included).
             override_file.write_text(yaml.safe_dump(
-                {node_name: {"ros__parameters": unflatten(overrides)}}, sort_keys=False))
+                {f"/**/{node_name}": {"ros__parameters": unflatten(overrides)}},
+                sort_keys=False))
             command += ["--params-file", str(override_file)]
-        log_path = self.log_dir / f"{script}.log"
+        log_path = self.log_dir / f"{label}.log"
         log = log_path.open("w")
         # Own session: a Ctrl-C in the terminal reaches only us, and we stop the nodes in order.
         # SIGINT back to its default: a shell's background job inherits it ignored, and then
@@ -130,7 +138,7 @@ class Stack:
             command, stdout=log, stderr=subprocess.STDOUT, env=self.env(), start_new_session=True,
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         log.close()
-        node = NodeProcess(script, command, process, log_path)
+        node = NodeProcess(label, command, process, log_path)
         self.processes.append(node)
         return node
 
