@@ -2,6 +2,7 @@
 
     ros2 launch iann_mppi_ros merge.launch.py [record:=false] [bag:=bags/run1]
         [namespace:=car1] [use_sim_time:=true] [params_dir:=/path/to/params]
+        [clock_topic:=/car2/clock]
 
 The same four nodes with the same params files as ``iann-mppi demo`` (which starts them as plain
 processes where there is no ``ros2 launch``). The planner gets ``predictor.mode: service`` on
@@ -12,6 +13,11 @@ params/fastdds_shm.xml (large shared-memory segment) is set for every node.
 it; the shipped params files are keyed ``/**`` and apply there unchanged. ``use_sim_time``
 goes to every node (sim_node publishes ``/clock``; its own timers run on the steady clock).
 ``params_dir`` replaces the installed params folder (it must hold the same file names).
+``clock_topic`` remaps ``/clock`` on every node of the stack: several stacks on one graph
+(``namespace:=car1``, ``namespace:=car2 clock_topic:=/car2/clock``, one launch each) keep one
+``/clock`` (car1's) that never runs backwards, while each stack's simulator publishes, and its
+``use_sim_time`` follows, its own clock (``iann-mppi multi`` does the same with processes).
+Frames: the ego is ``<namespace>/ego`` in the shared ``map`` (``/tf``, ``ego_odom``).
 
 sim_node starts only after ``predictor_probe`` exits 0: it has had a full-size PredictBatch
 answer (the planner's K, N, H_pred) within the planner's realtime deadline through the real
@@ -53,7 +59,8 @@ def generate_launch_description() -> LaunchDescription:
 
     def node(executable: str, parameters: list, **kwargs) -> Node:
         return Node(package=PACKAGE, executable=executable, name=executable, output="screen",
-                    namespace=namespace, parameters=[*parameters, sim_time], **kwargs)
+                    namespace=namespace, parameters=[*parameters, sim_time],
+                    remappings=[("/clock", LaunchConfiguration("clock_topic"))], **kwargs)
 
     probe = node("predictor_probe", [{"planner_params": params_file("planner.yaml")}])
     # Its exit ends the launch: the episodes are over (or the simulator failed).
@@ -73,6 +80,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="namespace of every node and topic (e.g. car1)"),
         DeclareLaunchArgument("use_sim_time", default_value="false",
                               description="every node on sim_node's /clock"),
+        DeclareLaunchArgument("clock_topic", default_value="/clock",
+                              description="where this stack's /clock goes (several stacks: "
+                              "one keeps /clock, the others e.g. /car2/clock)"),
         DeclareLaunchArgument(
             "params_dir", default_value=os.path.join(get_package_share_directory(PACKAGE),
                                                      "params"),

@@ -84,7 +84,8 @@ def test_launch_arguments_namespace_sim_time_params_dir_and_shutdown() -> None:
     tree = ast.parse(text)
     declared = {ast.literal_eval(n.args[0]) for n in ast.walk(tree) if isinstance(n, ast.Call)
                 and isinstance(n.func, ast.Name) and n.func.id == "DeclareLaunchArgument"}
-    assert declared == {"record", "bag", "namespace", "use_sim_time", "params_dir"}
+    assert declared == {"record", "bag", "namespace", "use_sim_time", "params_dir",
+                        "clock_topic"}
     # Every node is made by the helper, which gives it the namespace and use_sim_time.
     helper = _helper()
     inner = next(n for n in ast.walk(helper) if isinstance(n, ast.Call)
@@ -92,6 +93,9 @@ def test_launch_arguments_namespace_sim_time_params_dir_and_shutdown() -> None:
     assert ast.unparse(_keyword(inner, "namespace")) == "namespace"
     assert "sim_time" in ast.unparse(_keyword(inner, "parameters"))
     assert 'LaunchConfiguration("use_sim_time")' in text
+    # ... and the clock_topic remap of /clock (several stacks: one /clock source).
+    assert ast.unparse(_keyword(inner, "remappings")) == \
+        "[('/clock', LaunchConfiguration('clock_topic'))]"
     # Every params file comes from params_dir.
     assert 'PathJoinSubstitution([LaunchConfiguration("params_dir"), name])' in text
     # The episode's end (sim_node's exit) ends the launch.
