@@ -35,7 +35,7 @@ PARAMS = Path(__file__).resolve().parent / "params" / "e2e.yaml"
 TOPICS = {
     "/traffic_state", "/road_geometry", "/clock", "/episode_status", "/ego_odom", "/sim_markers",
     "/applied_command", "/control_command", "/planned_path", "/planner_diagnostics",
-    "/planner_markers", "/predicted_trajectories", "/predictor_markers",
+    "/planner_markers", "/predicted_trajectories", "/predictor_markers", "/tf",
 }
 # Away from the session's own domain and from other ROS tests of this checkout.
 DOMAIN_OFFSET = 17
@@ -226,6 +226,25 @@ def test_first_answers_late_give_the_same_episode(tmp_path: Path, ros_domain, he
     assert commands(run.applied) == headless
     final = run.statuses[-1]
     assert final.done and final.planner_fallback_steps == 0
+
+
+def test_foxglove_layout_topics_and_ego_transform_are_in_the_demo_bag(
+        student_run: StackRun) -> None:
+    """docs/foxglove/merge_layout.json shows what a demo bag holds: every topic its panels
+    use is in the bag, and /tf carries map -> ego at every step for its 3D panel to follow."""
+    import foxglove_layout
+
+    from iann_mppi_ros.bag import open_bag, read_bag
+
+    bag = student_run.bag
+    assert bag is not None
+    layout_topics = foxglove_layout.topics(foxglove_layout.load())
+    assert layout_topics <= {t.name for t in open_bag(bag).info.topics}
+    transforms = [t for m in read_bag(bag, topics=["/tf"]) for t in m.msg.transforms]
+    states = read_bag(bag, topics=["/traffic_state"])
+    assert {(t.header.frame_id, t.child_frame_id) for t in transforms} == {("map", "ego")}
+    assert len(transforms) == len(states)
+    assert transforms[-1].transform.translation.x == pytest.approx(states[-1].msg.ego.x)
 
 
 def test_bag_replan_with_a_service_predictor_reproduces_the_run(student_run: StackRun,
