@@ -261,3 +261,29 @@ def test_odometry_without_a_road_stops_the_process_naming_the_key(tmp_path: Path
     stack.stop_all()
     assert node.returncode == 2
     assert "parameter 'road.lane_centers_y'" in node.log_tail(40)
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        (lambda m: setattr(m.header, "frame_id", "odom"), "frame_id 'odom' is not 'map'"),
+        (lambda m: setattr(m.pose.pose.orientation, "w", 0.5), "not a unit quaternion"),
+        (lambda m: setattr(m.twist.twist.linear, "x", math.inf), "NaN or inf"),
+        (lambda m: setattr(m.twist.twist.linear, "x", 250.0), "out of range"),
+        (lambda m: setattr(m.pose.pose.position, "y", -2e6), "out of range"),
+        (lambda m: setattr(m.header.stamp, "nanosec", 1_000_000_000), "stamp"),
+    ],
+)
+def test_odometry_validation_rejects_with_a_reason(change, reason: str) -> None:
+    from iann_mppi_ros.ros import conversions as conv
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    good = messages.odometry(obs, 0.0, 1.5, "map")
+    ego = conv.ego_from_odometry(good, "map")
+    assert (ego.stamp_s, ego.x, ego.y, ego.speed) == pytest.approx(
+        (1.5, *obs.ego_state[[0, 1, 3]]))
+    assert ego.yaw == pytest.approx(obs.ego_state[2], abs=1e-12)
+    change(good)
+    with pytest.raises(conv.MessageRejected, match=reason):
+        conv.ego_from_odometry(good, "map")
