@@ -4,8 +4,16 @@
 
 Subscribes ``traffic_state`` and ``road_geometry`` (transient local); publishes
 ``control_command``, ``planned_path`` (nav_msgs/Path), ``planner_diagnostics`` and
-``planner_markers``. Parameters: ``planner.*`` (the core :class:`PlannerConfig`), ``node.*``
-and ``predictor.*`` (below, and ``params/planner.yaml``).
+``planner_markers``, and with ``node.publish_ackermann`` the same commands as
+ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``. Parameters: ``planner.*`` (the core
+:class:`PlannerConfig`), ``node.*``, ``predictor.*`` and ``road.*`` (below, and
+``params/planner.yaml``).
+
+Inputs (``node.input``): ``traffic_state`` takes the ego from ``TrafficState.ego`` and the road
+from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego from a
+localization module's nav_msgs/Odometry on ``ego_odom`` (validated; a rejected one is counted
+and never used) and the road from the ``road.*`` parameters, so the node runs without sim_node.
+The contract (topics, frames, units, QoS): ``docs/integration.md``, "In a ROS stack".
 
 Modes (``node.mode``):
 - ``lockstep``: every accepted TrafficState is answered by exactly one ControlCommand carrying
