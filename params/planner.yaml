@@ -78,6 +78,13 @@
       max_vehicles: 64          # TrafficStates with more surrounding vehicles are rejected
       history_steps: 8          # observed history T_hist (match sim_node's history_steps)
       frame_id: map
+      input: traffic_state      # traffic_state: ego from TrafficState, road from road_geometry;
+                                # odometry: ego from nav_msgs/Odometry on ego_odom, road from
+                                # road.* (required then; docs/integration.md "In a ROS stack")
+      odometry_max_age_s: 0.5   # [s] odometry input, realtime: older -> stale-state fallback
+      odometry_reliability: reliable # ego_odom QoS: reliable | best_effort (sensor-data pubs)
+      publish_ackermann: false  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
+      ackermann_frame_id: base_link
       torch_threads: 1          # torch CPU threads (0 = one per core). 1: the stack's processes
                                 # share the CPU and torch's spin-waiting threads oversubscribe it
     predictor:
