@@ -13,6 +13,7 @@ from iann_mppi_ros.tools import (
     demo,
     eval_compare,
     evaluate,
+    multi_vehicle,
     ros_bench,
     train,
 )
@@ -24,7 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="IANN-MPPI interaction-aware merge planner: tools.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for tool in (demo, evaluate, eval_compare, bench, ros_bench, bag_cli, train, data_cli):
+    for tool in (demo, multi_vehicle, evaluate, eval_compare, bench, ros_bench, bag_cli, train,
+                 data_cli):
         tool.add_parser(sub)
     return parser
 
