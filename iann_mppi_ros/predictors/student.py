@@ -196,7 +196,8 @@ class StudentNet(nn.Module):
         candidate-innermost: the head's last layer writes its outputs as ``[H, 3, S N, K]``
         (one matrix product with the weights on the left), which is the time-major layout
         ``integrate_sequence`` sweeps; in the candidate-major layout of the deterministic
-        path the S-fold arrays outgrow the cache and the integration is 9x slower."""
+        path the S-fold arrays outgrow the cache: at S = 4 its integration took 9x the
+        deterministic one, in this layout 3x."""
         if self.config.noise == 0:
             raise ValueError("this student is deterministic (StudentConfig.noise = 0)")
         pre = self.head_input(encoding, ego_now, ego_future).transpose(0, 1).contiguous()
