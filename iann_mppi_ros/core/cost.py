@@ -96,6 +96,34 @@ class CostContext:
     vehicle_size_host: np.ndarray | None = None  # [N, 2], the same values on the host
 
 
+@dataclass(frozen=True)
+class EgoSide:
+    """The ego's side of the safety terms over the first ``h_pred`` steps (arrays ``[.., K]``):
+    its covariance's isotropic part, circle spacing and radius, the rows ``[dev_cos, dev_sin,
+    x, y, ux, uy]`` ``[6, H_pred, K]``, and the box around all candidates per step
+    ``(low, high)`` ``[2, H_pred]`` each (None: not screened)."""
+
+    h_pred: int
+    iso: Any
+    spacing_sq: Any
+    radius: Any
+    rows: Any
+    bounds: tuple[Any, Any] | None
+
+
+@dataclass(frozen=True)
+class PreparedTerms:
+    """:meth:`MergeObjective.prepare`'s part of J: the sample-major states ``[4, H, K]``, the
+    unweighted rows of the terms before risk (``COST_TERMS`` order, ``[R, K]`` each), the
+    off_road row, the weights ``[12, 1]`` and the ego's side of the safety terms."""
+
+    states: Any
+    rows: list[Any]
+    off_road: Any
+    weights: Any
+    ego: EgoSide | None
+
+
 def _constant(values: tuple, like: Any) -> Any:
     """A small constant array of ``like``'s kind, dtype and device."""
     if isinstance(like, torch.Tensor):
@@ -143,6 +171,17 @@ class MergeObjective:
     ) -> Any:
         """Weighted per-sample cost of every term: ``[K, len(COST_TERMS)]``, columns in
         ``COST_TERMS`` order."""
+        h_pred = None if vehicle_futures is None else vehicle_futures.shape[2]
+        return self.finish(self.prepare(ego_states, controls, ctx, h_pred), vehicle_futures, ctx)
+
+    def prepare(
+        self, ego_states: Any, controls: Any, ctx: CostContext, h_pred: int | None = None,
+    ) -> PreparedTerms:
+        """Everything of J that the predictions do not enter: every term but the safety terms,
+        and the ego's side of those for the first ``h_pred`` steps (None: not needed). Then
+        :meth:`finish` with the predictions; ``term_matrix`` is the two in a row, so the
+        planner can compute this part while a remote predictor works, with the same result
+        bit for bit (the same operations on the same values, only earlier)."""
         xp = namespace(ego_states, controls)
         states = sample_major(ego_states)  # [4, H, K]
         u = sample_major(controls)  # [2, H, K]: steering, acceleration
@@ -180,19 +219,32 @@ class MergeObjective:
         overshoot += 0.5 * ctx.ego_size[1]
         clip_(overshoot, low=0.0)
         overshoot *= overshoot
-        risk, collision = self._safety(states, vehicle_futures, ctx)
-        rows = xp.concatenate([
+        rows = [
             off_goal,  # goal_x, goal_y
             lane_offset.sum(0)[None],
             speed_error.sum(0)[None],
             (u * u).sum(1),  # steering, acceleration
             change.sum(1),  # steering_rate, jerk
             _soft_edge(xp, to_edge).sum((0, 1))[None],
+        ]
+        ego = None
+        if h_pred is not None:
+            ego = self._ego_side(states, h_pred, ctx, screen=states.shape[-1] > 1)
+        return PreparedTerms(states, rows, overshoot.sum((0, 1))[None], weights, ego)
+
+    def finish(self, prepared: PreparedTerms, vehicle_futures: Any | None,
+               ctx: CostContext) -> Any:
+        """:meth:`term_matrix` from :meth:`prepare`'s part and the predictions."""
+        xp = namespace(prepared.states)
+        risk, collision = self._safety(prepared.states, vehicle_futures, ctx,
+                                       ego_side=prepared.ego)
+        rows = xp.concatenate([
+            *prepared.rows,
             risk[None],
-            overshoot.sum((0, 1))[None],
+            prepared.off_road,
             collision[None],
         ], 0)  # [12, K], term-major: contiguous rows, much cheaper than a [K, 12] stack
-        return (rows * weights).T
+        return (rows * prepared.weights).T
 
     def _constants(self, like: Any) -> tuple[Any, Any, Any]:
         """Goal epsilons ``[2, 1, 1]``, edge signs ``[2, 1, 1]``, weights ``[12, 1]`` as arrays
@@ -217,7 +269,15 @@ class MergeObjective:
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
     ) -> tuple[Any, dict[str, Any]]:
         """Total ``[K]`` and the per-term breakdown."""
-        matrix = self.term_matrix(ego_states, controls, vehicle_futures, ctx)
+        h_pred = None if vehicle_futures is None else vehicle_futures.shape[2]
+        return self.complete(self.prepare(ego_states, controls, ctx, h_pred), vehicle_futures,
+                             ctx)
+
+    def complete(
+        self, prepared: PreparedTerms, vehicle_futures: Any | None, ctx: CostContext,
+    ) -> tuple[Any, dict[str, Any]]:
+        """What ``__call__`` returns, from :meth:`prepare`'s part and the predictions."""
+        matrix = self.finish(prepared, vehicle_futures, ctx)
         return matrix.sum(-1), self._columns(matrix)
 
     @staticmethod
@@ -252,15 +312,37 @@ class MergeObjective:
         """
         return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen)
 
+    def _ego_side(self, states: Any, h_pred: int, ctx: CostContext, screen: bool) -> EgoSide:
+        """The ego's side of the safety terms for the first ``h_pred`` steps of ``states``
+        ``[4, H, K]``: nothing of it depends on the predictions."""
+        xp = namespace(states)
+        cfg = self.config
+        ego = states[:, :h_pred]  # [4, H_pred, K]
+        ego_psi = ego[PSI]
+        ego_cov = covariance_terms(ego_psi, ctx.ego_size[0], ctx.ego_size[1],
+                                   cfg.risk_beta_length, cfg.risk_beta_width)
+        axis = circle_axis(ego_psi, *ctx.ego_size)
+        # [6, H_pred, K]: rows 0-3 for rho, rows 2-5 for the ramp.
+        rows = xp.stack([ego_cov.dev_cos, ego_cov.dev_sin, ego[X], ego[Y], axis.ux, axis.uy])
+        bounds = None
+        if screen:  # the box around all K candidates per step, [2, H_pred] each
+            ego_xy = ego[X:Y + 1]
+            # (amin and amax: torch.aminmax is several times slower than the two here)
+            bounds = ((ego_xy.amin(-1), ego_xy.amax(-1)) if isinstance(ego, torch.Tensor)
+                      else (ego_xy.min(-1), ego_xy.max(-1)))
+        return EgoSide(h_pred, ego_cov.iso, axis.spacing_sq, axis.radius, rows, bounds)
+
     def _safety(
         self, states: Any, vehicle_futures: Any | None, ctx: CostContext, screen: bool = True,
+        ego_side: EgoSide | None = None,
     ) -> tuple[Any, Any]:
         """:meth:`safety` on sample-major ego states ``[4, H, K]``.
 
         Pairwise arrays are ``[P, K]`` over the P screened (vehicle, step) pairs, sample axis
         innermost. The ego's side (position, covariance, circle axis) is computed once per
-        step and candidate and gathered per pair; a vehicle's side once per pair (``[P, 1]``
-        when the prediction is shared by all candidates)."""
+        step and candidate and gathered per pair (``ego_side``: already computed, by
+        :meth:`prepare`); a vehicle's side once per pair (``[P, 1]`` when the prediction is
+        shared by all candidates)."""
         xp = namespace(states)
         k = states.shape[-1]
         zeros = states.new_zeros(k) if xp is torch else np.zeros(k, dtype=states.dtype)
@@ -268,20 +350,18 @@ class MergeObjective:
             return zeros, zeros
         cfg = self.config
         h_pred = vehicle_futures.shape[2]
-        ego = states[:, :h_pred]  # [4, H_pred, K]
+        # A single trajectory (the executed plan) is cheaper to score whole than to screen.
+        screen = screen and k > 1
+        if ego_side is None or ego_side.h_pred != h_pred or (screen and ego_side.bounds is None):
+            ego_side = self._ego_side(states, h_pred, ctx, screen)
         shared = vehicle_futures[:1] if _shared_over_candidates(vehicle_futures) \
             else vehicle_futures
         others = sample_major(shared)  # [4, H_pred, N, K or 1]
         others = others.transpose(0, 2, 1, 3) if xp is np else others.permute(0, 2, 1, 3)
         sizes = ctx.vehicle_size  # [N, 2]
-        # A single trajectory (the executed plan) is cheaper to score whole than to screen.
-        risk_pairs, collision_pairs = self._near_pairs(ego, others, ctx, screen and k > 1)
-        ego_psi = ego[PSI]
-        ego_cov = covariance_terms(ego_psi, ctx.ego_size[0], ctx.ego_size[1],
-                                   cfg.risk_beta_length, cfg.risk_beta_width)
-        axis = circle_axis(ego_psi, *ctx.ego_size)
-        # The ego's side of both terms, [6, H_pred, K]: rows 0-3 for rho, rows 2-5 for the ramp.
-        ego_rows = xp.stack([ego_cov.dev_cos, ego_cov.dev_sin, ego[X], ego[Y], axis.ux, axis.uy])
+        risk_pairs, collision_pairs = self._near_pairs(ego_side, others, ctx, screen,
+                                                       states.device if xp is torch else None)
+        ego_rows = ego_side.rows
 
         risk = zeros
         if len(risk_pairs[0]):
@@ -291,7 +371,7 @@ class MergeObjective:
             other_cov = covariance_terms(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None],
                                          cfg.risk_beta_length, cfg.risk_beta_width)
             rho = overlap_density(e[2] - o[X], e[3] - o[Y],
-                                  CovarianceTerms(ego_cov.iso, e[0], e[1]), other_cov)
+                                  CovarianceTerms(ego_side.iso, e[0], e[1]), other_cov)
             if keep is not None:
                 rho = torch.where(keep, rho, 0.0)
             risk = rho.sum(0)
@@ -302,7 +382,8 @@ class MergeObjective:
             e = ego_rows[2:, h_idx]
             o = others[:, n_idx, h_idx]
             clearance = pair_clearance(
-                e[0] - o[X], e[1] - o[Y], CircleAxis(e[2], e[3], axis.spacing_sq, axis.radius),
+                e[0] - o[X], e[1] - o[Y],
+                CircleAxis(e[2], e[3], ego_side.spacing_sq, ego_side.radius),
                 circle_axis(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None]))
             margin = cfg.collision_margin_m
             ramp = (margin - clearance).clip(min=0.0)
@@ -312,43 +393,44 @@ class MergeObjective:
         return risk, collision
 
     def _near_pairs(
-        self, ego: Any, others: Any, ctx: CostContext, screen: bool,
+        self, ego: EgoSide, others: Any, ctx: CostContext, screen: bool, device: Any,
     ) -> tuple[tuple[Any, Any, Any], tuple[Any, Any, Any]]:
         """``(vehicle index, step index, keep)`` arrays of the pairs to evaluate for rho and for
-        the collision ramp (``ego [4, H_pred, K]``, ``others [4, N, H_pred, K or 1]``).
+        the collision ramp (the ego's side ``ego``, ``others [4, N, H_pred, K or 1]``;
+        ``device``: the tensors' device, None for numpy).
 
         On the host path the masks are tiny (``[N, H_pred]``) and made on the host: the
         indices are the kept pairs only, ``keep`` is None. Device-resident (tensors, with
         ``device_resident``), the indices are all pairs and ``keep [P, 1]`` (bool, on the
         device) says which count."""
         n, h_pred = others.shape[1], others.shape[2]
-        device_mask = self.device_resident and isinstance(ego, torch.Tensor)
+        device_mask = self.device_resident and device is not None
         if not screen:
             if device_mask:
-                pairs = (*self._all_pairs(n, h_pred, ego.device), None)
+                pairs = (*self._all_pairs(n, h_pred, device), None)
                 return pairs, pairs
-            pairs = (*self._index_arrays(np.ones((n, h_pred), dtype=bool).nonzero(), ego), None)
+            pairs = (*self._index_arrays(np.ones((n, h_pred), dtype=bool).nonzero(), device),
+                     None)
             return pairs, pairs
-        ego_xy, other_xy = ego[X:Y + 1], others[X:Y + 1]
-        if isinstance(ego, torch.Tensor):
-            # (amin and amax: torch.aminmax is several times slower than the two here)
-            e_lo, e_hi = ego_xy.amin(-1), ego_xy.amax(-1)  # [2, H_pred]
+        other_xy = others[X:Y + 1]
+        assert ego.bounds is not None
+        e_lo, e_hi = ego.bounds  # [2, H_pred]
+        if device is not None:
             o_lo, o_hi = (other_xy[..., 0], other_xy[..., 0]) if other_xy.shape[-1] == 1 \
                 else (other_xy.amin(-1), other_xy.amax(-1))  # [2, N, H_pred]
             gap = torch.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).amax(0)
             if not device_mask:
                 gap = gap.cpu().numpy()
         else:
-            e_lo, e_hi = ego_xy.min(-1), ego_xy.max(-1)
             o_lo, o_hi = other_xy.min(-1), other_xy.max(-1)
             gap = np.maximum(o_lo - e_hi[:, None], e_lo[:, None] - o_hi).max(0)
         risk_cutoff, collision_cutoff = self._screen_distances(ctx, n * h_pred)
         if device_mask:
-            n_idx, h_idx = self._all_pairs(n, h_pred, ego.device)  # n-major, like gap's rows
+            n_idx, h_idx = self._all_pairs(n, h_pred, device)  # n-major, like gap's rows
             return ((n_idx, h_idx, (gap < risk_cutoff).reshape(-1, 1)),
                     (n_idx, h_idx, (gap < collision_cutoff).reshape(-1, 1)))
-        return ((*self._index_arrays((gap < risk_cutoff).nonzero(), ego), None),
-                (*self._index_arrays((gap < collision_cutoff).nonzero(), ego), None))
+        return ((*self._index_arrays((gap < risk_cutoff).nonzero(), device), None),
+                (*self._index_arrays((gap < collision_cutoff).nonzero(), device), None))
 
     @staticmethod
     def _all_pairs(n: int, h_pred: int, device: torch.device) -> tuple[Any, Any]:
@@ -359,9 +441,9 @@ class MergeObjective:
         return n_idx, h_idx
 
     @staticmethod
-    def _index_arrays(pairs: tuple[np.ndarray, np.ndarray], like: Any) -> tuple[Any, Any]:
-        if isinstance(like, torch.Tensor):
-            return tuple(torch.from_numpy(i).to(like.device) for i in pairs)
+    def _index_arrays(pairs: tuple[np.ndarray, np.ndarray], device: Any) -> tuple[Any, Any]:
+        if device is not None:
+            return tuple(torch.from_numpy(i).to(device) for i in pairs)
         return pairs
 
     def _screen_distances(self, ctx: CostContext, pair_count: int) -> tuple[float, float]:

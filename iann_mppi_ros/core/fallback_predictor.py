@@ -9,9 +9,26 @@ planner recovers as soon as the primary does; any back-off is the primary's own 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numpy as np
 import torch
 
-from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext, Predictor
+from iann_mppi_ros.core.predictor import (
+    ConstantVelocityPredictor,
+    PendingPrediction,
+    PredictionContext,
+    Predictor,
+)
+
+
+def all_finite(values: torch.Tensor) -> bool:
+    """Whether every element is finite. On the CPU through numpy (a view, no copy): torch's
+    ``isfinite(x).all()`` takes 0.8 - 1.6 ms for a [1500, 5, 8, 4] float32 answer on one
+    thread, numpy's 0.05 ms, and this check runs on every planning step."""
+    if values.device.type == "cpu" and values.dtype in (torch.float32, torch.float64):
+        return bool(np.isfinite(values.detach().numpy()).all())
+    return bool(torch.isfinite(values).all())
 
 
 class PredictorUnavailable(RuntimeError):
@@ -55,19 +72,42 @@ class FallbackPredictor:
         return reasons
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        return self._checked(context, ego_futures,
+                             lambda: self.primary.predict(context, ego_futures))
+
+    def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
+        """:func:`submit_prediction` of the primary (a request sent now, when it can), with the
+        same checks and fallback as :meth:`predict` when its answer is taken."""
+        submit = getattr(self.primary, "submit", None)
+        if submit is None:
+            futures = self.predict(context, ego_futures)
+            return lambda: futures
+        try:
+            pending = submit(context, ego_futures)
+        except Exception as err:  # noqa: BLE001 - as in predict: fall back
+            futures = self._fall_back(context, ego_futures, err)
+            return lambda: futures
+        return lambda: self._checked(context, ego_futures, pending)
+
+    def _checked(self, context: PredictionContext, ego_futures: torch.Tensor,
+                 primary: Callable[[], torch.Tensor]) -> torch.Tensor:
         expected = (ego_futures.shape[0], context.num_vehicles, ego_futures.shape[1], 4)
         try:
-            futures = self.primary.predict(context, ego_futures)
+            futures = primary()
             if tuple(futures.shape) != expected:
                 raise ValueError(f"returned shape {tuple(futures.shape)}, expected {expected}")
             # A broadcast answer (stride 0 over K, e.g. constant velocity) is one future:
             # check that one instead of K views of it.
             distinct = futures[:1] if futures.stride(0) == 0 else futures
-            if not bool(torch.isfinite(distinct).all()):
+            if not all_finite(distinct):
                 raise ValueError("returned NaN or inf")
         except Exception as err:  # noqa: BLE001 - any failure of the primary means: fall back
-            self._reasons.append(f"{self.primary.name}: {err}")
-            self._last_ok = False
-            return self.fallback.predict(context, ego_futures)
+            return self._fall_back(context, ego_futures, err)
         self._last_ok = True
         return futures
+
+    def _fall_back(self, context: PredictionContext, ego_futures: torch.Tensor,
+                   err: Exception) -> torch.Tensor:
+        self._reasons.append(f"{self.primary.name}: {err}")
+        self._last_ok = False
+        return self.fallback.predict(context, ego_futures)

@@ -34,6 +34,7 @@ from iann_mppi_ros.core.predictor import (
     PredictionContext,
     Predictor,
     history_mismatch,
+    submit_prediction,
 )
 from iann_mppi_ros.core.spline_prior import SplinePrior
 
@@ -377,9 +378,12 @@ class IannMppiPlanner:
                                      host_check=not self.device_resident)  # [K, H, 4]
         laps("rollout")
 
-        # Step 3: one batched, ego-conditioned prediction for all K candidates.
+        # Step 3: one batched, ego-conditioned prediction for all K candidates. A predictor
+        # behind a transport (PredictBatch) is sent the request here and answers while the part
+        # of J that needs no predictions is computed (submit_prediction); any other predicts now.
         prediction_time = 0.0
         futures = None
+        pending = None
         prediction_events = None
         if context.num_vehicles > 0:
             if self.device.type == "cuda" and self.device_resident and not self.stage_timing:
@@ -392,13 +396,23 @@ class IannMppiPlanner:
                 prediction_events[1].record()
             else:
                 p0 = self._now()
-                futures = self.predictor.predict(context,
-                                                 ego_states[:, : cfg.prediction_horizon])
+                pending = submit_prediction(self.predictor, context,
+                                            ego_states[:, : cfg.prediction_horizon])
                 prediction_time = self._now() - p0
         laps("prediction")
 
-        # Step 4: Biased-MPPI update.
-        costs, sample_terms = self.objective(ego_states, controls, futures, cost_ctx)
+        # Step 4: Biased-MPPI update. J's terms from the samples alone first, then the safety
+        # terms with the predictions: the same operations as one call, in the same order.
+        prepared = self.objective.prepare(
+            ego_states, controls, cost_ctx,
+            cfg.prediction_horizon if context.num_vehicles > 0 else None)
+        laps("cost")
+        if pending is not None:
+            p0 = self._now()
+            futures = pending()
+            prediction_time += self._now() - p0
+            laps("prediction")
+        costs, sample_terms = self.objective.complete(prepared, futures, cost_ctx)
         laps("cost")
         offset = None
         if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
@@ -525,7 +539,8 @@ class IannMppiPlanner:
 
 
 class _Laps:
-    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name. Without a
+    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name (summed when a
+    stage comes back: the prediction's answer is waited for after part of the cost). Without a
     clock (stage timing off) a lap does nothing: no clock read, so no CUDA synchronization."""
 
     def __init__(self, clock: Callable[[], float] | None, start: float) -> None:
@@ -537,5 +552,5 @@ class _Laps:
         if self.clock is None:
             return
         now = self.clock()
-        self.ms[stage] = 1e3 * (now - self.last)
+        self.ms[stage] = self.ms.get(stage, 0.0) + 1e3 * (now - self.last)
         self.last = now

@@ -8,6 +8,7 @@ care which model sits behind this interface.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -51,12 +52,32 @@ class Predictor(Protocol):
     ``sample_period_s`` (their ``dt`` [s], which is also the step of its futures): the planner
     refuses a configuration with another ``dt`` at construction and an observation with
     another ``dt`` or ``T_hist`` at each step. Models without them accept any history.
+    A predictor that works elsewhere may also have ``submit`` (see :func:`submit_prediction`).
     """
 
     name: str
     interactive: bool
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor: ...
+
+
+PendingPrediction = Callable[[], torch.Tensor]
+"""An answer on its way: call it (once) for ``vehicle_futures`` (it waits, or raises as
+``predict`` would)."""
+
+
+def submit_prediction(predictor: Predictor, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> PendingPrediction:
+    """Start ``predictor.predict(context, ego_futures)``; its result comes from the returned
+    callable. A predictor that works elsewhere (a ``submit`` method with ``predict``'s
+    arguments that returns a :data:`PendingPrediction`, e.g. the PredictBatch client) sends
+    its request now, so the caller can compute what does not need the answer meanwhile; any
+    other predicts now. The answer is the same either way."""
+    submit = getattr(predictor, "submit", None)
+    if submit is not None:
+        return submit(context, ego_futures)
+    futures = predictor.predict(context, ego_futures)
+    return lambda: futures
 
 
 def history_mismatch(predictor: Predictor, history_steps: int | None = None,

@@ -4,6 +4,7 @@ rosidl's Python messages store unbounded numeric sequences (e.g. ``float32[] sta
 ``array.array``. Assigning a numpy array or a list makes the generated setter check every
 element in Python, which costs milliseconds for a [1500, 8, 4] float32 payload. These helpers
 go through the buffer protocol instead: one contiguous copy in, a zero-copy view out.
+(rclpy's own conversion then copies ``array.array`` fields with memcpy, not per element.)
 
 Messages carry flat data plus an explicit shape field (e.g. ``PredictBatch`` has
 ``ego_futures_shape`` / ``ego_futures``), so :func:`array_to_msg_field` returns the shape of
@@ -62,7 +63,10 @@ def array_to_msg_field(msg: Any, field: str, values: Any) -> tuple[int, ...]:
     if isinstance(current, np.ndarray):
         setattr(msg, field, data.reshape(-1))
     else:
-        setattr(msg, field, array.array(current.typecode, data.tobytes()))
+        # One copy, straight from the array's buffer (not tobytes() and then a second copy).
+        stored = array.array(current.typecode)
+        stored.frombytes(memoryview(data.reshape(-1)).cast("B"))
+        setattr(msg, field, stored)
     return tuple(int(n) for n in data.shape)
 
 

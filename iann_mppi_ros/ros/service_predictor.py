@@ -20,6 +20,11 @@ Two policies (:class:`ServicePolicy`), one per planner mode:
 
 Failures raise :class:`PredictorUnavailable` (the node's ``FallbackPredictor`` then uses
 constant velocity for the step). Recovery is automatic once the service answers again.
+
+``submit`` sends the request and returns a callable that waits for the answer (``predict`` is
+the two at once): the planner computes the part of its cost that needs no predictions while
+predictor_node works (``core.predictor.submit_prediction``). ``last_round_trip_ms`` is then
+from encoding the request to the decoded answer, the planner's work in between included.
 """
 
 from __future__ import annotations
@@ -34,9 +39,10 @@ from iann_mppi_msgs.srv import PredictBatch
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.task import Future
 
 from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
-from iann_mppi_ros.core.predictor import PredictionContext
+from iann_mppi_ros.core.predictor import PendingPrediction, PredictionContext
 from iann_mppi_ros.ros.predict_batch import PayloadError, decode_response, encode_request
 
 
@@ -121,6 +127,11 @@ class ServicePredictor:
 
     def call(self, request: PredictBatch.Request) -> PredictBatch.Response:
         """One request under the policy; the response (success or not) or PredictorUnavailable."""
+        return self._wait(*self._send(request))
+
+    def _send(self, request: PredictBatch.Request) -> tuple[Future, float]:
+        """Send ``request`` (waiting for the service first under the wait policy); the future
+        and the monotonic time the policy's limit counts from."""
         limit = self.policy.timeout_s
         waits = self.policy.kind == "wait"
         start = time.monotonic()
@@ -129,8 +140,15 @@ class ServicePredictor:
             raise self._fail(f"service '{self.service_name}' is not available", back_off=waits)
         self.calls += 1
         future = self._client.call_async(request)
-        remaining = max(0.0, limit - (time.monotonic() - start)) if waits else limit
-        self._executor.spin_until_future_complete(future, timeout_sec=remaining)
+        return future, (start if waits else time.monotonic())
+
+    def _wait(self, future: Future, start: float) -> PredictBatch.Response:
+        """The answer to a sent request, within the policy's limit counted from ``start``
+        (an answer already here is taken however late the caller comes for it)."""
+        limit = self.policy.timeout_s
+        if not future.done():
+            remaining = max(0.0, limit - (time.monotonic() - start))
+            self._executor.spin_until_future_complete(future, timeout_sec=remaining)
         if not future.done():
             # Drop the call: a late answer must not be taken for the next step's.
             self._client.remove_pending_request(future)
@@ -139,6 +157,12 @@ class ServicePredictor:
         return future.result()
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        return self.submit(context, ego_futures)()
+
+    def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
+        """Send the request now; the returned callable waits for the answer and decodes it (or
+        raises PredictorUnavailable), so the planner computes the part of its cost that needs
+        no predictions while predictor_node works (:func:`submit_prediction`)."""
         k, horizon = int(ego_futures.shape[0]), int(ego_futures.shape[1])
         ids = np.asarray(context.vehicle_ids, dtype=np.int64)
         if len(ids) != context.num_vehicles:
@@ -148,16 +172,22 @@ class ServicePredictor:
             raise PredictorUnavailable(skipped)
         start = time.perf_counter()
         request = encode_request(context.step, ids, ego_futures.detach().to("cpu").numpy())
-        response = self.call(request)
-        try:
-            predictions = decode_response(response, k, ids, horizon)
-        except PayloadError as err:
-            raise self._fail(f"service '{self.service_name}': {err}", back_off=False) from None
-        self.last_round_trip_ms = 1e3 * (time.perf_counter() - start)
-        self.last_inference_ms = float(response.inference_time_ms)
-        # A view on the response buffer; torch.from_numpy keeps it alive.
-        out = torch.from_numpy(predictions).to(ego_futures.device)
-        return out.expand(k, -1, -1, -1) if out.shape[0] == 1 else out
+        sent = self._send(request)
+
+        def answer() -> torch.Tensor:
+            response = self._wait(*sent)
+            try:
+                predictions = decode_response(response, k, ids, horizon)
+            except PayloadError as err:
+                raise self._fail(f"service '{self.service_name}': {err}",
+                                 back_off=False) from None
+            self.last_round_trip_ms = 1e3 * (time.perf_counter() - start)
+            self.last_inference_ms = float(response.inference_time_ms)
+            # A view on the response buffer; torch.from_numpy keeps it alive.
+            out = torch.from_numpy(predictions).to(ego_futures.device)
+            return out.expand(k, -1, -1, -1) if out.shape[0] == 1 else out
+
+        return answer
 
     def probe(self, k: int, n: int, horizon: int) -> ProbeResult:
         """One full-size warm-up request (``PredictBatch.Request.warm_up``: the server's own
