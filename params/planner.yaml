@@ -71,8 +71,10 @@
     node:
       mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
                                 # plan at 1/dt on the latest state
-      state_timeout_s: 1.0      # [s] realtime: no TrafficState this long -> stale-state fallback;
-                                # lockstep: how long a state waits for road_geometry
+      state_timeout_s: 1.0      # [s] realtime: no TrafficState this long -> stale-state fallback
+      lockstep_road_timeout_s: 10.0  # [s] lockstep: a state waits this long for road_geometry
+                                # (a liveness limit for a simulator that sends none; then the
+                                # invalid-input fallback); below sim_node's lockstep_timeout_s
       marker_samples: 20        # sampled trajectories drawn in planner_markers (cost-coloured)
       publish_markers: true
       max_vehicles: 64          # TrafficStates with more surrounding vehicles are rejected

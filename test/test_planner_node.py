@@ -112,6 +112,31 @@ def test_state_before_road_is_planned_when_the_road_arrives(stack) -> None:
     assert peer.commands[0].status == OK and peer.commands[0].step == 0
 
 
+def test_lockstep_road_wait_is_a_liveness_limit_not_the_realtime_staleness(stack) -> None:
+    # Issue 12: lockstep outcomes must not depend on wall time. A road later than the realtime
+    # state_timeout_s is still waited for; only lockstep_road_timeout_s (a dead simulator's
+    # limit) gives the fallback.
+    _, peer, executor = stack(**{"node.state_timeout_s": 0.05})
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    peer.publish_state(obs)
+    spin_until(executor, lambda: False, 0.4)
+    assert peer.commands == []
+    peer.publish_road(world.road, obs.reference_speed)
+    assert spin_until(executor, lambda: peer.commands, 5.0)
+    assert peer.commands[0].status == OK and peer.commands[0].step == 0
+
+
+def test_lockstep_state_without_any_road_gets_the_fallback_after_the_road_limit(stack) -> None:
+    _, peer, executor = stack(**{"node.lockstep_road_timeout_s": 0.2})
+    obs = TrafficWorld(SimConfig()).reset(0, "probabilistic")
+    peer.publish_state(obs)
+    assert spin_until(executor, lambda: peer.commands, 5.0)
+    command = peer.commands[0]
+    assert command.step == 0 and command.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+    assert "no road_geometry" in command.status_text
+
+
 def test_invalid_state_gives_a_counted_finite_fallback(stack) -> None:
     _, peer, executor = stack()
     world = TrafficWorld(SimConfig())

@@ -10,7 +10,9 @@ and ``predictor.*`` (below, and ``params/planner.yaml``).
 Modes (``node.mode``):
 - ``lockstep``: every accepted TrafficState is answered by exactly one ControlCommand carrying
   its ``step``, planned inside the subscription callback. A state that arrives before the road
-  is held until the road comes (or ``state_timeout_s`` passes: fallback).
+  is held until the road comes; only a simulator that never sends one ends the wait
+  (``lockstep_road_timeout_s``, a liveness limit like ``predictor.lockstep_timeout_s``: then the
+  invalid-input fallback).
 - ``realtime``: a timer at 1/dt plans on the latest state when a new one came since the last
   plan; when none came for ``state_timeout_s`` it publishes the stale-state fallback instead.
 
@@ -129,7 +131,11 @@ class NodeSettings:
     """``node.*``: how the node runs (see the module docstring for the modes)."""
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    state_timeout_s: float = 1.0  # realtime: stale after this; lockstep: wait for the road
+    state_timeout_s: float = 1.0  # realtime: a state older than this is stale
+    # Lockstep: how long a state waits for road_geometry. A liveness limit for a simulator that
+    # never sends one (the road is latched and on its way), not a deadline: far above any
+    # delivery time, below sim_node's lockstep_timeout_s (30 s).
+    lockstep_road_timeout_s: float = 10.0
     marker_samples: int = 20  # sampled trajectories drawn in planner_markers (0 = none)
     publish_markers: bool = True
     max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
@@ -142,6 +148,7 @@ class NodeSettings:
 
     def __post_init__(self) -> None:
         check_bounds(self, "state_timeout_s", 0, low_open=True)
+        check_bounds(self, "lockstep_road_timeout_s", 0, low_open=True)
         check_bounds(self, "marker_samples", 0)
         check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
         check_bounds(self, "history_steps", 2, MAX_HORIZON,
@@ -332,7 +339,7 @@ class PlannerNode(Node):
     def _on_watchdog(self) -> None:
         if self._pending is not None:
             step, stamp, since = self._pending
-            if time.monotonic() - since > self.config.node.state_timeout_s:
+            if time.monotonic() - since > self.config.node.lockstep_road_timeout_s:
                 self._pending = None
                 self._publish_fallback(step, INVALID, "no road_geometry received")
 

@@ -12,9 +12,10 @@ Two measurements, each against its in-process twin on the same inputs:
   TrafficState k, waits for ControlCommand k from a ``planner_node`` process and steps the
   world with it; latency = state published -> command received. The reference is the same
   planner with the same predictor model (``--model``), ``plan`` in this process over the same
-  observations (headless). In service mode the first step waits for a warm full-size answer
-  from predictor_node (as the demo does), and the planner waits for every answer (lockstep), so
-  ``command_status_counts`` should be all ok.
+  observations (headless), each timed right after its lockstep step, so that a change of the
+  machine's load during the run reaches both alike. In service mode the first step waits for a
+  warm full-size answer from predictor_node (as the demo does), and the planner waits for every
+  answer (lockstep), so ``command_status_counts`` should be all ok.
 
 Results print as a table and go to ``--json``. Keep the machine otherwise idle for numbers
 worth recording; medians are reported because the CPU here is shared.
@@ -291,6 +292,14 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         finally:
             probe.close()
 
+    # The reference: the same planner and model in this process on the same observations,
+    # each planned right after its lockstep step (the node is idle then), so both see the
+    # same machine state even when another job's load changes during the run.
+    config = load_planner_config(default_params("planner.yaml"),
+                                 {"device": "cpu", "sampling": {"num_samples": args.samples}})
+    planner = IannMppiPlanner(config, make_predictor(args.model))
+    plan_times: list[float] = []
+
     world = TrafficWorld(SimConfig())
     seed, total = 0, args.warmup + args.steps
     latencies: list[float] = []
@@ -313,25 +322,18 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
                 raise RuntimeError(f"no command for step {obs.step}")
             t1, command = received[obs.step]
             statuses[command.status] = statuses.get(command.status, 0) + 1
+            if obs.step == 0:
+                planner.reset()
+            t2 = time.perf_counter()
+            planner.plan(obs)
+            t3 = time.perf_counter()
             if len(observations) > args.warmup:
                 latencies.append(1e3 * (t1 - t0))
+                plan_times.append(1e3 * (t3 - t2))
             obs, status = world.step((command.steering_angle, command.acceleration))
         seed += 1
     executor.shutdown()
     node.destroy_node()
-
-    # The reference: the same planner in this process on the same observations.
-    config = load_planner_config(default_params("planner.yaml"),
-                                 {"device": "cpu", "sampling": {"num_samples": args.samples}})
-    planner = IannMppiPlanner(config, make_predictor(args.model))
-    plan_times: list[float] = []
-    for i, obs in enumerate(observations):
-        if obs.step == 0:
-            planner.reset()
-        t0 = time.perf_counter()
-        planner.plan(obs)
-        if i >= args.warmup:
-            plan_times.append(1e3 * (time.perf_counter() - t0))
     result = {"K": args.samples, "predictor_mode": args.predictor_mode, "model": args.model,
               "outputs_subscribed": args.subscribe_outputs,
               "latency": _summary(latencies), "in_process_plan": _summary(plan_times),
