@@ -19,7 +19,9 @@ Modes (``node.mode``):
 Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
 registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
 per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports
-the predictions for the executed plan). In lockstep the planner waits for the answer to step k
+the predictions for the executed plan), sent before the part of the cost that needs no
+predictions and taken after it, so the two processes work at the same time (same commands).
+In lockstep the planner waits for the answer to step k
 (``predictor.lockstep_timeout_s`` is only a liveness limit for a dead predictor, and the
 back-off after it is ``predictor.lockstep_retry_steps`` steps), so the commands do not depend
 on how fast either node is; in realtime an answer later than ``predictor.service_timeout_s``
