@@ -118,7 +118,7 @@ def run(tmp_path_factory, ros_domain) -> Run:
     world = TrafficWorld(SimConfig())
     obs = world.reset(SEED, "probabilistic")
     overrides = {**SMALL_PLANNER, "node.torch_threads": 1, "node.input": "odometry",
-                 "node.publish_ackermann": True, "node.state_timeout_s": 0.5,
+                 "node.publish_ackermann": True, "node.lockstep_input_timeout_s": 0.5,
                  "planner.seed": SEED, **road_parameters(world, obs.reference_speed)}
     stack = Stack(log_dir=tmp_path_factory.mktemp("odometry") / "logs",
                   domain_id=ros_domain + DOMAIN_OFFSET)
@@ -145,7 +145,7 @@ def run(tmp_path_factory, ros_domain) -> Run:
             command = script.command(obs.step)
             obs, _ = world.step((command.steering_angle, command.acceleration))
         # A NaN odometry for the next state: rejected, counted; the state waits for a valid
-        # one, none comes, and after state_timeout_s it is answered by the fallback.
+        # one, none comes, and after lockstep_input_timeout_s it is answered by the fallback.
         bad = messages.odometry(obs, 0.0, dt * obs.step, "map")
         bad.pose.pose.position.x = math.nan
         script.publish(obs, dt * obs.step, odometry=bad)

@@ -18,14 +18,18 @@ The contract (topics, frames, units, QoS): ``docs/integration.md``, "In a ROS st
 Modes (``node.mode``):
 - ``lockstep``: every accepted TrafficState is answered by exactly one ControlCommand carrying
   its ``step``, planned inside the subscription callback. A state that arrives before the road
-  is held until the road comes (or ``state_timeout_s`` passes: fallback).
+  is held until the road comes; only a simulator that never sends one ends the wait
+  (``lockstep_input_timeout_s``, a liveness limit like ``predictor.lockstep_timeout_s``: then the
+  invalid-input fallback).
 - ``realtime``: a timer at 1/dt plans on the latest state when a new one came since the last
   plan; when none came for ``state_timeout_s`` it publishes the stale-state fallback instead.
 
 Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
 registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
 per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports
-the predictions for the executed plan). In lockstep the planner waits for the answer to step k
+the predictions for the executed plan), sent before the part of the cost that needs no
+predictions and taken after it, so the two processes work at the same time (same commands).
+In lockstep the planner waits for the answer to step k
 (``predictor.lockstep_timeout_s`` is only a liveness limit for a dead predictor, and the
 back-off after it is ``predictor.lockstep_retry_steps`` steps), so the commands do not depend
 on how fast either node is; in realtime an answer later than ``predictor.service_timeout_s``
@@ -150,7 +154,12 @@ class NodeSettings:
     odometry_reliability: Literal["reliable", "best_effort"] = "reliable"
     publish_ackermann: bool = False  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
     ackermann_frame_id: str = "base_link"  # header.frame_id of the Ackermann commands
-    state_timeout_s: float = 1.0  # realtime: stale after this; lockstep: wait for road/odometry
+    state_timeout_s: float = 1.0  # realtime: a state older than this is stale
+    # Lockstep: how long a state waits for its road_geometry (or, with input: odometry, for an
+    # odometry as new as it). A liveness limit for a peer that never sends one (the road is
+    # latched and on its way), not a deadline: far above any delivery time, below sim_node's
+    # lockstep_timeout_s (30 s).
+    lockstep_input_timeout_s: float = 10.0
     marker_samples: int = 20  # sampled trajectories drawn in planner_markers (0 = none)
     publish_markers: bool = True
     max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
@@ -163,6 +172,7 @@ class NodeSettings:
 
     def __post_init__(self) -> None:
         check_bounds(self, "state_timeout_s", 0, low_open=True)
+        check_bounds(self, "lockstep_input_timeout_s", 0, low_open=True)
         check_bounds(self, "marker_samples", 0)
         check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
         check_bounds(self, "history_steps", 2, MAX_HORIZON,
@@ -396,7 +406,7 @@ class PlannerNode(Node):
             odometry = conv.ego_from_odometry(msg, self.config.node.frame_id)
         except conv.MessageRejected as err:
             # No step to answer: counted (diagnostics' rejected_messages) and logged; a state
-            # waiting for its odometry falls back after state_timeout_s if no valid one comes.
+            # waiting for its odometry falls back after lockstep_input_timeout_s if none comes.
             self.rejected_messages += 1
             self.get_logger().warning(f"rejected ego_odom: {err.reason}; "
                                       f"{self.rejected_messages} rejected so far",
@@ -477,14 +487,14 @@ class PlannerNode(Node):
     def _on_watchdog(self) -> None:
         if self._odom_pending is not None:
             msg, since = self._odom_pending
-            if time.monotonic() - since > self.config.node.state_timeout_s:
+            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
                 self._odom_pending = None
                 self._publish_fallback(int(msg.step), INVALID,
                                        f"no ego_odom for this state's stamp within "
-                                       f"{self.config.node.state_timeout_s} s")
+                                       f"{self.config.node.lockstep_input_timeout_s} s")
         if self._pending is not None:
             step, stamp, since = self._pending
-            if time.monotonic() - since > self.config.node.state_timeout_s:
+            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
                 self._pending = None
                 self._publish_fallback(step, INVALID, "no road_geometry received")
 
