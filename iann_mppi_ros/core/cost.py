@@ -286,17 +286,19 @@ class MergeObjective:
         scenarios: int = 1,
     ) -> tuple[Any, dict[str, Any]]:
         """Total ``[K]`` and the per-term breakdown."""
-        h_pred = None if vehicle_futures is None else vehicle_futures.shape[2]
-        return self.complete(self.prepare(ego_states, controls, ctx, h_pred), vehicle_futures,
-                             ctx, scenarios)
+        return self._totals(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
+                                             scenarios))
 
     def complete(
         self, prepared: PreparedTerms, vehicle_futures: Any | None, ctx: CostContext,
         scenarios: int = 1,
     ) -> tuple[Any, dict[str, Any]]:
         """What ``__call__`` returns, from :meth:`prepare`'s part and the predictions."""
-        matrix = self.finish(prepared, vehicle_futures, ctx, scenarios)
-        return matrix.sum(-1), self._columns(matrix)
+        return self._totals(self.finish(prepared, vehicle_futures, ctx, scenarios))
+
+    @classmethod
+    def _totals(cls, matrix: Any) -> tuple[Any, dict[str, Any]]:
+        return matrix.sum(-1), cls._columns(matrix)
 
     @staticmethod
     def _columns(matrix: Any) -> dict[str, Any]:
@@ -460,7 +462,6 @@ class MergeObjective:
                           np.broadcast_to(np.asarray(ranked, totals.dtype)[:, None],
                                           totals.shape), axis=0)
         return weights
-
 
     def _near_pairs(
         self, ego: EgoSide, others: Any, ctx: CostContext, screen: bool, device: Any,

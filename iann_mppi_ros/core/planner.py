@@ -548,7 +548,7 @@ class IannMppiPlanner:
                 plan_futures = reported = futures[:1].double().cpu().numpy()
         if cfg.report_predictions or futures is None:
             total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx,
-                                          scenarios if plan_futures is not None else 1)
+                                          scenarios)
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])

@@ -10,6 +10,7 @@ node can hold one and call it from any planner configuration.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -25,18 +26,12 @@ def _teacher(weights: str | Path | None = None) -> Predictor:
     return TeacherPredictor(load_teacher(weights), *trained_inputs(weights, "teacher"))
 
 
-def _student(weights: str | Path | None = None) -> Predictor:
+def _student(weights: str | Path | None = None, *, name: str = "student") -> Predictor:
+    """The student whose weights are model ``name`` of the directory (the stochastic one is
+    ``student_stochastic``)."""
     from iann_mppi_ros.predictors.student import StudentPredictor
     from iann_mppi_ros.predictors.weights import load_student, trained_inputs
 
-    return StudentPredictor(load_student(weights), *trained_inputs(weights, "student"))
-
-
-def _student_stochastic(weights: str | Path | None = None) -> Predictor:
-    from iann_mppi_ros.predictors.student import StudentPredictor
-    from iann_mppi_ros.predictors.weights import load_student, trained_inputs
-
-    name = "student_stochastic"
     return StudentPredictor(load_student(weights, name), *trained_inputs(weights, name),
                             name=name)
 
@@ -46,7 +41,7 @@ _FACTORIES: dict[str, Callable[..., Predictor]] = {
     "idm": IdmPredictor,
     "teacher": _teacher,
     "student": _student,
-    "student_stochastic": _student_stochastic,
+    "student_stochastic": functools.partial(_student, name="student_stochastic"),
 }
 
 

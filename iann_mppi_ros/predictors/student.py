@@ -26,8 +26,10 @@ depend on it, so the K x N encoder-to-head work is done once and only the head's
 and the integration run S times: ``relu(a + g(a) * W_z z)`` with ``a`` the deterministic
 pre-activation and ``g = softplus(W_g relu(a) + b_g)`` a per-candidate, per-vehicle gain (the
 spread can grow where the ego's candidate makes the driver's reaction uncertain). ``W_z z``
-is 0 at z = 0, so the zero-noise future is the deterministic student's, bit for bit, and the
-deterministic weights stay frozen while the noise pathway trains (``train_student_noise``).
+is 0 at z = 0, so the zero-noise future is the deterministic student's (to float rounding:
+the scenario path multiplies in another layout; a planner with one sample uses ``decode``
+itself), and the deterministic weights stay frozen while the noise pathway trains
+(``train_student_noise``).
 """
 
 from __future__ import annotations
@@ -172,19 +174,25 @@ class StudentNet(nn.Module):
         out = self.head[2](pre.relu_()).reshape(k, n, horizon, 3)  # Linear, ReLU, Linear
         return integrate_sequence(encoding.now, out, encoding.dt)
 
-    def scenario_outputs(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Head outputs ``[S, K, N, 3 H]`` of ``pre [K, N, hidden]`` (:meth:`head_input`) under
-        ``noise [S, B, N, Z]`` (B = 1: one z per scenario and vehicle for all K candidates;
-        B = K: one per candidate too, as in training)."""
+    def noisy_hidden(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The head's hidden layer under noise: ``relu(pre + g(pre) * W_z z)`` for a
+        pre-activation ``pre [..., hidden]`` (:meth:`head_input`, in any layout) and ``noise
+        [S, ..., Z]`` that broadcasts against it after ``W_z`` -> ``[S, ..., hidden]``."""
         if self.config.noise == 0:
             raise ValueError("this student is deterministic (StudentConfig.noise = 0)")
         if noise.shape[-1] != self.config.noise:
             raise ValueError(f"noise must have {self.config.noise} components, got "
                              f"{noise.shape[-1]}")
-        gain = torch.nn.functional.softplus(self.noise_gain(pre.relu()))  # [K, N, hidden]
-        hidden = self.noise_in(noise) * gain  # [S, K, N, hidden]
+        gain = torch.nn.functional.softplus(self.noise_gain(pre.relu()))
+        hidden = self.noise_in(noise) * gain
         hidden += pre
-        return self.head[2](hidden.relu_())
+        return hidden.relu_()
+
+    def scenario_outputs(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Head outputs ``[S, K, N, 3 H]`` of ``pre [K, N, hidden]`` (:meth:`head_input`) under
+        ``noise [S, B, N, Z]`` (B = 1: one z per scenario and vehicle for all K candidates;
+        B = K: one per candidate too, as in training)."""
+        return self.head[2](self.noisy_hidden(pre, noise))
 
     def decode_scenarios(self, encoding: StudentEncoding, ego_now: torch.Tensor,
                          ego_future: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
@@ -198,17 +206,13 @@ class StudentNet(nn.Module):
         ``integrate_sequence`` sweeps; in the candidate-major layout of the deterministic
         path the S-fold arrays outgrow the cache: at S = 4 its integration took 9x the
         deterministic one, in this layout 3x."""
-        if self.config.noise == 0:
-            raise ValueError("this student is deterministic (StudentConfig.noise = 0)")
         pre = self.head_input(encoding, ego_now, ego_future).transpose(0, 1).contiguous()
         n, k, width = pre.shape  # [N, K, hidden]
         horizon = ego_future.shape[1]
         s = noise.shape[0]
-        gain = torch.nn.functional.softplus(self.noise_gain(pre.relu()))  # [N, K, hidden]
-        hidden = self.noise_in(noise)[:, :, None] * gain  # [S, N, K, hidden]
-        hidden += pre
+        hidden = self.noisy_hidden(pre, noise[:, :, None])  # [S, N, K, hidden]
         last = self.head[2]
-        out = torch.addmm(last.bias[:, None], last.weight, hidden.relu_().view(-1, width).T)
+        out = torch.addmm(last.bias[:, None], last.weight, hidden.view(-1, width).T)
         out = out.view(horizon, 3, s * n, k).permute(3, 2, 0, 1)  # [K, S*N, H, 3], a view
         return integrate_sequence(encoding.now.repeat(1, s, 1), out, encoding.dt)
 
@@ -340,7 +344,7 @@ class StudentPredictor:
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]
         if context.num_vehicles == 0:
             return ego_futures.new_zeros(k, 0, horizon, 4)
-        if noise.shape[:2] != (noise.shape[0], context.num_vehicles):
+        if noise.dim() != 3 or noise.shape[1] != context.num_vehicles:
             raise ValueError(f"noise must be [S, N={context.num_vehicles}, Z], got "
                              f"{tuple(noise.shape)}")
         encoding, ego_now = self.encode(context, ego_futures.device)

@@ -26,6 +26,7 @@ import json
 import os
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from iann_mppi_ros.core.bicycle_model import BicycleParams, bicycle_step
 from iann_mppi_ros.core.config import build_config, config_to_dict
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
-from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
+from iann_mppi_ros.core.planner_config import PlannerConfig, RiskConfig, load_planner_config
 from iann_mppi_ros.output_path import claim_output
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.tools.paths import default_params
@@ -88,10 +89,6 @@ def parse_scenarios(text: str) -> list[int]:
 def run_scenarios(config: PlannerConfig, observations: list[Observation], warmup: int,
                   counts: list[int], aggregate: str) -> dict[str, object]:
     """The stochastic student at each S, interleaved with the deterministic student."""
-    from dataclasses import replace
-
-    from iann_mppi_ros.core.planner_config import RiskConfig
-
     stochastic = make_predictor("student_stochastic")
     timers = [PlannerTimer(IannMppiPlanner(config, make_predictor("student")))]
     timers += [PlannerTimer(IannMppiPlanner(replace(config, risk=RiskConfig(
