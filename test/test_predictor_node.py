@@ -23,7 +23,7 @@ from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig  # n
 from iann_mppi_ros.nodes.predictor_node import PredictorNode, prediction_context  # noqa: E402
 from iann_mppi_ros.predictors import available_predictors, make_predictor  # noqa: E402
 from iann_mppi_ros.ros import conversions as conv  # noqa: E402
-from iann_mppi_ros.ros.predict_batch import encode_request  # noqa: E402
+from iann_mppi_ros.ros.predict_batch import encode_request, encode_response  # noqa: E402
 from iann_mppi_ros.ros.service_predictor import (  # noqa: E402
     ServicePolicy,
     ServicePredictor,
@@ -98,6 +98,89 @@ def test_service_predictions_equal_in_process(served, ros_context, model: str,
     assert remote.shape == local.shape == (300, ctx.num_vehicles, 8, 4)
     torch.testing.assert_close(remote, local, rtol=0, atol=1e-5)
     assert node.requests == 1 and node.failed_requests == 0 and node.last_inference_ms > 0
+
+
+def test_next_steps_encoding_is_ready_before_its_request(served, ros_context) -> None:
+    """A new state is encoded for the vehicles of the previous request as soon as it is in
+    (issue 12: off the lockstep step's critical path): the next request for them finds the
+    encoding, its answer is the in-process one, and a request for other vehicles still gets
+    its own."""
+    node, peer, executor, obs = served(model="student")
+    config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
+                                                                 samples_per_spline=8))
+    client = ServicePredictor("predict_batch", context=ros_context,
+                              policy=ServicePolicy("wait", 5.0))
+    net = node.model.net
+    encodes = []
+    original = net.encode
+    net.encode = lambda *a, **k: encodes.append(1) or original(*a, **k)
+    try:
+        ctx, ego = _candidates(obs, 64, config)
+        assert client.wait_for_service(10.0)
+        client.predict(ctx, ego)  # the node learns which vehicles the planner asks about
+        assert node.encoded_ahead == 0 and len(encodes) == 1
+        world = TrafficWorld(SimConfig())
+        world.reset(1, "probabilistic")
+        for _ in range(4):  # the served fixture's episode, one step further
+            following, _ = world.step((0.03, 0.2))
+        assert following.step == obs.step + 1
+        peer.publish_state(following)
+        assert spin_until(executor, lambda: following.step in node._observations, 5.0)
+        assert spin_until(executor, lambda: node.encoded_ahead == 1, 5.0)
+        assert len(encodes) == 2  # the new state, encoded before any request for it
+        ctx, ego = _candidates(following, 64, config)
+        remote = client.predict(ctx, ego)
+        assert len(encodes) == 2  # the request used it
+        local = make_predictor("student").predict(ctx, ego)
+        torch.testing.assert_close(remote, local, rtol=0, atol=1e-5)
+        others = ctx.vehicle_ids[:1]
+        ctx_other = type(ctx)(**{**ctx.__dict__, "vehicle_ids": others,
+                                 "vehicle_history": ctx.vehicle_history[:1],
+                                 "vehicle_size": ctx.vehicle_size[:1]})
+        remote = client.predict(ctx_other, ego)
+        assert len(encodes) == 3  # other vehicles: encoded for this request
+        torch.testing.assert_close(remote, make_predictor("student").predict(ctx_other, ego),
+                                   rtol=0, atol=1e-5)
+    finally:
+        net.encode = original
+        client.close()
+
+
+def test_an_answer_given_up_on_is_not_taken_for_the_next_call(ros_context) -> None:
+    """Realtime deadline: the first call's answer comes after the client gave up; when it
+    arrives it must be dropped, and the next call gets its own answer (told apart here by
+    the values, each answer is filled with its call's number)."""
+    server = rclpy.create_node("slow_predict_server", context=ros_context)
+    calls = []
+
+    def answer(request, response):
+        calls.append(request.step)
+        if len(calls) == 1:
+            time.sleep(0.5)
+        k, h = int(request.ego_futures_shape[0]), int(request.ego_futures_shape[1])
+        predictions = np.full((k, len(request.vehicle_ids), h, 4), float(len(calls)),
+                              dtype=np.float32)
+        return encode_response(response, predictions, np.asarray(request.vehicle_ids), 1.0)
+
+    server.create_service(PredictBatch, "predict_batch_slow", answer)
+    spin = BackgroundSpin(SingleThreadedExecutor(context=ros_context))
+    spin.executor.add_node(server)
+    client = ServicePredictor("predict_batch_slow", context=ros_context,
+                              policy=ServicePolicy("deadline", 0.1, retry_period_s=0.0))
+    obs = TrafficWorld(SimConfig()).reset(0, "probabilistic")
+    ctx = prediction_context(obs, np.asarray(obs.vehicle_ids[:2]), torch.device("cpu"), 0.3)
+    try:
+        assert client.wait_for_service(10.0)
+        with pytest.raises(PredictorUnavailable, match="did not answer within 100 ms"):
+            client.predict(ctx, torch.zeros(3, 8, 4))
+        time.sleep(0.8)  # the late answer is here now
+        second = client.predict(ctx, torch.zeros(3, 8, 4))
+        assert len(calls) == 2 and float(second.min()) == float(second.max()) == 2.0
+        assert client.failures == 1 and client.calls == 2
+    finally:
+        client.close()
+        spin.stop()
+        server.destroy_node()
 
 
 def _call(ros_context, request, timeout_s: float = 5.0) -> PredictBatch.Response:

@@ -220,6 +220,11 @@ class PredictorNode(Node):
         self.timed_out_waits = 0
         self.refused_waits = 0
         self.warm_up_times_ms: list[float] = []
+        # (observation, vehicle ids, context) last used (see _request_context), and the ids
+        # the planner asked about last (see _encode_ahead)
+        self._last_context: tuple[Observation, tuple[int, ...], PredictionContext] | None = None
+        self._last_request_ids: np.ndarray | None = None
+        self.encoded_ahead = 0  # history encodings computed before their request came
         self._warm_up()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -347,6 +352,7 @@ class PredictorNode(Node):
         self._observations[step] = self.history.observation(self.road,
                                                             self.reference_speed or None)
         self._waited_out.clear()  # a state came: the next steps may be waited for again
+        self._encode_ahead(self._observations[step])
         self._observations.move_to_end(step)
         self._steps_by_stamp[stamp] = step
         while len(self._observations) > self.config.observations_kept:
@@ -435,7 +441,8 @@ class PredictorNode(Node):
                 raise LookupError(f"no observation for step {step} (road received: "
                                   f"{self.road is not None})")
             self._selection[step] = ids
-        context = prediction_context(obs, ids, self.device, cfg.dt)
+            self._last_request_ids = ids
+        context = self._request_context(obs, ids)
         if len(ids) == 0:
             predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
         else:
@@ -449,6 +456,41 @@ class PredictorNode(Node):
         elapsed = 1e3 * (time.perf_counter() - start)
         self.last_inference_ms = elapsed
         return encode_response(response, predictions, ids, elapsed)
+
+    def _request_context(self, obs: Observation, ids: np.ndarray) -> PredictionContext:
+        """The prediction context of ``ids`` in ``obs``: the one last used when it was for the
+        same vehicles of the same observation, so a model that caches its history encoding per
+        context object (Student-SGAN) finds it (see :meth:`_encode_ahead`; the executed plan's
+        prediction of ``_on_path`` reuses the request's)."""
+        key = tuple(int(i) for i in ids)
+        cached = self._last_context
+        if cached is not None and cached[0] is obs and cached[1] == key:
+            return cached[2]
+        context = prediction_context(obs, ids, self.device, self.config.dt)
+        self._last_context = (obs, key, context)
+        return context
+
+    def _encode_ahead(self, obs: Observation) -> None:
+        """Encode the history of a new observation before its request comes, for the vehicles
+        the planner asked about at its previous request (its selection of the nearest ones
+        rarely changes from one step to the next). Student-SGAN's encoding (the LSTMs and the
+        pooling, about 1 ms) then runs while the planner samples and rolls out its candidates,
+        off the step's critical path. Only a model with a per-context encoding cache
+        (``encode(context, device)``) gains; a request for other vehicles builds its own
+        context, so the answer never depends on the guess, only its time."""
+        encode = getattr(self.model, "encode", None)
+        ids = self._last_request_ids
+        if encode is None or ids is None or len(ids) == 0:
+            return
+        present = {int(v) for v in obs.vehicle_ids}
+        if not all(int(i) in present for i in ids):
+            return
+        try:
+            encode(self._request_context(obs, ids), self.device)
+        except Exception as err:  # noqa: BLE001 - a guess only: the request will say what fails
+            self.get_logger().warning(f"encoding ahead failed: {err}", throttle_duration_sec=2.0)
+            return
+        self.encoded_ahead += 1
 
     # -- the executed plan ----------------------------------------------------------------------
     def _on_path(self, msg: Path) -> None:
@@ -475,7 +517,7 @@ class PredictorNode(Node):
         states = conv.path_to_states(msg, self.config.dt)[1: horizon + 1]
         if len(ids) == 0 or not np.isfinite(states).all():
             return
-        context = prediction_context(obs, ids, self.device, self.config.dt)
+        context = self._request_context(obs, ids)
         future = torch.as_tensor(states, dtype=torch.float32, device=self.device)[None]
         predicted = self.model.predict(context, future)[0].detach().to("cpu").numpy()
         out = PredictedTrajectories(header=Header(stamp=stamp, frame_id=self.config.frame_id),

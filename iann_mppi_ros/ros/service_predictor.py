@@ -3,10 +3,13 @@
 The planner calls it like any in-process predictor, once per planning step with all K
 candidates; it sends one request (the step, the selected vehicle ids, the ``[K, H_pred, 4]``
 float32 candidates) and blocks until the answer or the policy's limit. It owns a small client
-node with its own executor, spun only inside :meth:`predict`, so the calling node can stay on a
-single-threaded executor and plan inside its subscription callback. The service name is used
-as given: the planner passes the name resolved through its own node (namespace and remaps),
-because this client node ignores the command line.
+node and waits for the answer on a wait set of its own that holds only the client, taking the
+response itself (no executor: rclpy's executor machinery of futures, tasks and a wait set
+rebuilt per spin cost about 1 ms per answer, on the lockstep step's critical path), so the
+calling node can stay on a single-threaded executor and plan inside its subscription callback.
+An answer to a call it gave up on (a timeout) is recognized by its sequence number and
+dropped. The service name is used as given: the planner passes the name resolved through its
+own node (namespace and remaps), because this client node ignores the command line.
 
 Two policies (:class:`ServicePolicy`), one per planner mode:
 
@@ -37,13 +40,14 @@ import numpy as np
 import torch
 from iann_mppi_msgs.srv import PredictBatch
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.task import Future
 
 from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
 from iann_mppi_ros.core.predictor import PendingPrediction, PredictionContext
 from iann_mppi_ros.ros.predict_batch import PayloadError, decode_response, encode_request
+
+WAIT_SLICE_S = 0.1  # the longest single block of a wait (then shutdown is checked)
 
 
 @dataclass(frozen=True)
@@ -84,8 +88,9 @@ class ServicePredictor:
         self._node = Node(node_name, context=context, namespace=namespace,
                           use_global_arguments=False, start_parameter_services=False)
         self._client = self._node.create_client(PredictBatch, service_name)
-        self._executor = SingleThreadedExecutor(context=context)
-        self._executor.add_node(self._node)
+        with self._node.context.handle:
+            # One client, nothing else: what _wait blocks on.
+            self._wait_set = _rclpy.WaitSet(0, 0, 0, 1, 0, 0, self._node.context.handle)
         self._retry_at = 0.0  # deadline policy: monotonic time of the next try
         self._skip_calls = 0  # wait policy: calls left to skip
         self.calls = 0
@@ -100,8 +105,7 @@ class ServicePredictor:
         return self._client.service_is_ready()
 
     def close(self) -> None:
-        self._executor.remove_node(self._node)
-        self._executor.shutdown()
+        self._wait_set.destroy_when_not_in_use()
         self._node.destroy_client(self._client)
         self._node.destroy_node()
 
@@ -129,9 +133,9 @@ class ServicePredictor:
         """One request under the policy; the response (success or not) or PredictorUnavailable."""
         return self._wait(*self._send(request))
 
-    def _send(self, request: PredictBatch.Request) -> tuple[Future, float]:
-        """Send ``request`` (waiting for the service first under the wait policy); the future
-        and the monotonic time the policy's limit counts from."""
+    def _send(self, request: PredictBatch.Request) -> tuple[int, float]:
+        """Send ``request`` (waiting for the service first under the wait policy); its sequence
+        number and the monotonic time the policy's limit counts from."""
         limit = self.policy.timeout_s
         waits = self.policy.kind == "wait"
         start = time.monotonic()
@@ -139,22 +143,41 @@ class ServicePredictor:
                 waits and self._client.wait_for_service(timeout_sec=limit)):
             raise self._fail(f"service '{self.service_name}' is not available", back_off=waits)
         self.calls += 1
-        future = self._client.call_async(request)
-        return future, (start if waits else time.monotonic())
+        with self._client.handle:
+            sequence = self._client.handle.send_request(request)
+        return sequence, (start if waits else time.monotonic())
 
-    def _wait(self, future: Future, start: float) -> PredictBatch.Response:
-        """The answer to a sent request, within the policy's limit counted from ``start``
-        (an answer already here is taken however late the caller comes for it)."""
+    def _wait(self, sequence: int, start: float) -> PredictBatch.Response:
+        """The answer to the request ``sequence``, within the policy's limit counted from
+        ``start`` (an answer already here is taken however late the caller comes for it)."""
         limit = self.policy.timeout_s
-        if not future.done():
-            remaining = max(0.0, limit - (time.monotonic() - start))
-            self._executor.spin_until_future_complete(future, timeout_sec=remaining)
-        if not future.done():
-            # Drop the call: a late answer must not be taken for the next step's.
-            self._client.remove_pending_request(future)
-            raise self._fail(f"service '{self.service_name}' did not answer within "
-                             f"{limit * 1e3:.0f} ms", back_off=True)
-        return future.result()
+        context = self._node.context
+        while True:
+            response = self._take(sequence)
+            if response is not None:
+                return response
+            remaining = limit - (time.monotonic() - start)
+            if remaining <= 0.0 or not context.ok():
+                break
+            # In slices, so a shutdown (Ctrl-C) ends a long lockstep wait promptly.
+            with self._client.handle, context.handle:
+                self._wait_set.clear_entities()
+                self._wait_set.add_client(self._client.handle)
+                self._wait_set.wait(int(1e9 * min(remaining, WAIT_SLICE_S)))
+        # Given up: its answer, should it still come, is dropped by _take (sequence number).
+        raise self._fail(f"service '{self.service_name}' did not answer within "
+                         f"{limit * 1e3:.0f} ms", back_off=True)
+
+    def _take(self, sequence: int) -> PredictBatch.Response | None:
+        """The response to ``sequence`` if it is here; responses to earlier calls, given up
+        on, are taken and dropped."""
+        while True:
+            with self._client.handle:
+                header, response = self._client.handle.take_response(PredictBatch.Response)
+            if header is None:
+                return None
+            if header.request_id.sequence_number == sequence:
+                return response
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
         return self.submit(context, ego_futures)()
