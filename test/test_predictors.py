@@ -333,3 +333,39 @@ def test_integrate_sequence_time_major_equals_the_candidate_major_form(batch):
     assert (v == 0.0).any()
     assert got.shape == (k, n, h, 4) and torch.equal(got, expected)
     assert got.permute(3, 2, 1, 0).is_contiguous()
+
+
+@pytest.mark.parametrize("k,n", [(13, 5), (64, 1), (300, 3), (1500, 5), (2000, 8)])
+def test_student_vehicle_major_decode_equals_the_candidate_major_form(shipped, k, n):
+    """Planning's student decode (one encoding for all K: vehicle-major, the first layer's
+    operand read transposed, the last layer's outputs time-major) against the candidate-major
+    form training uses, on the shipped weights and a real scene: every number the same. Below
+    VEHICLE_MAJOR_MIN_ROWS rows (the executed plan alone) the planner keeps the candidate-major
+    form, since the BLAS rounds small transposed products differently."""
+    from iann_mppi_ros.core.planner import IannMppiPlanner
+    from iann_mppi_ros.core.planner_config import PlannerConfig
+    from iann_mppi_ros.predictors.student import VEHICLE_MAJOR_MIN_ROWS
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(3, "probabilistic")
+    for _ in range(8):
+        obs, _ = world.step((0.02, 0.1))
+    rows = IannMppiPlanner(PlannerConfig(device="cpu", num_vehicles=n)).select_vehicles(obs)
+    assert len(rows) == n
+
+    def tensor(a):
+        return torch.as_tensor(a, dtype=torch.float32)
+
+    ctx = PredictionContext(tensor(obs.ego_history), tensor(obs.vehicle_history[rows]),
+                            tensor(obs.vehicle_size[rows]), obs.ego_size, obs.road, 0.3)
+    student = shipped["student"]
+    g = torch.Generator().manual_seed(k)
+    ego = ctx.ego_history[-1] + torch.cumsum(0.3 * torch.rand(k, 8, 4, generator=g), 1)
+    encoding, ego_now = student.encode(ctx, torch.device("cpu"))
+    assert k * n >= VEHICLE_MAJOR_MIN_ROWS or k == 13
+    with torch.no_grad():
+        fast = student.net.decode(encoding, ego_now, ego)
+    with torch.enable_grad():  # autograd: the candidate-major form, as in training
+        reference = student.net.decode(encoding, ego_now, ego).detach()
+    assert torch.equal(fast, reference)
+    assert fast.permute(3, 2, 1, 0).is_contiguous()  # the cost's layout, no copy

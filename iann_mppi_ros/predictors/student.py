@@ -60,6 +60,12 @@ from iann_mppi_ros.predictors.sgan import (
     context_tensors,
 )
 
+# The vehicle-major form of the head's input (StudentNet._head_input_by_vehicle) reads the
+# first layer's operand transposed; below this many rows the BLAS takes its small-matrix
+# paths, which round a transposed operand differently (seen for 2 - 7 rows), so smaller
+# batches (the executed plan alone: N rows) keep the candidate-major form and its numbers.
+VEHICLE_MAJOR_MIN_ROWS = 64
+
 
 @dataclass(frozen=True)
 class StudentConfig:
@@ -141,7 +147,13 @@ class StudentNet(nn.Module):
                    ego_future: torch.Tensor) -> torch.Tensor:
         """The head's hidden-layer pre-activation ``[K, N, hidden]``: everything of a
         candidate's prediction before the noise can enter (``ego_now [B, 4]``, ``ego_future
-        [K, H, 4]``; B = K, or B = 1 shared by all K)."""
+        [K, H, 4]``; B = K, or B = 1 shared by all K).
+
+        With one encoding for all K, no autograd and at least ``VEHICLE_MAJOR_MIN_ROWS``
+        (candidate, vehicle) rows (planning's sample batch) it is computed vehicle-major and
+        returned as a ``[K, N, hidden]`` view of ``[N, K, hidden]`` memory (see
+        :meth:`_head_input_by_vehicle`); otherwise (training, the executed plan alone)
+        candidate-major. Both give every element the same number."""
         cfg = self.config
         now, dt = encoding.now, encoding.dt
         horizon = ego_future.shape[1]
@@ -151,6 +163,8 @@ class StudentNet(nn.Module):
         cv = constant_velocity(now, horizon, dt)  # [B, N, H, 4]
         cv = torch.cat([now[:, :, None], cv], 2)
         ego_path = torch.cat([ego_now.expand(ego_future.shape[0], 4)[:, None], ego_future], 1)
+        if _by_vehicle(encoding, ego_future):
+            return self._head_input_by_vehicle(encoding, cv[0], ego_path).transpose(0, 1)
         ego_rel = torch.cat([
             (ego_path[:, None, :, :2] - cv[..., :2]) / POSITION_SCALE,
             (ego_path[:, None, :, PSI, None] / HEADING_SCALE).expand(-1, now.shape[1], -1, -1),
@@ -165,13 +179,54 @@ class StudentNet(nn.Module):
         interaction = pair_interaction(encoding, self.pair_from_vehicle(hidden))
         return self.head[0](torch.cat([hidden, interaction], -1))
 
+    def _head_input_by_vehicle(self, encoding: StudentEncoding, cv: torch.Tensor,
+                               ego_path: torch.Tensor) -> torch.Tensor:
+        """:meth:`head_input` for one encoding shared by all K, vehicle-major: ``cv [N, H+1,
+        4]`` (each vehicle's constant-velocity path from now), ``ego_path [K, H+1, 4]`` ->
+        ``[N, K, hidden]``.
+
+        The ego's path seen from each vehicle is built as ``[H+1, 4, N, K]`` (candidates
+        innermost, so every elementwise op sweeps long rows; the candidate-major ``[K, N, H+1,
+        4]`` form interleaves four components and took about 1 ms, more than its matrix
+        product) and enters the first layer as the transposed operand of one product, which
+        reads it in place; every later layer works on ``[N K, width]`` rows in vehicle-major
+        order, which the interaction max and the time-major integration read without a
+        transpose. The operations per element are those of the candidate-major form, in the
+        same order, so the numbers are the same (tests compare them bit for bit).
+        """
+        n, k, steps = cv.shape[0], ego_path.shape[0], ego_path.shape[1]
+        path = ego_path.permute(1, 2, 0)  # [H+1, 4, K], a view
+        rel = ego_path.new_empty(steps, 4, n, k)
+        torch.sub(path[:, :2, None], cv.permute(1, 2, 0)[:, :2, :, None], out=rel[:, :2])
+        rel[:, :2] /= POSITION_SCALE
+        rel[:, 2].copy_((path[:, PSI] / HEADING_SCALE)[:, None])
+        rel[:, 3].copy_((path[:, V] / SPEED_SCALE)[:, None])
+        # [N K, 4 (H+1)] with its columns in the (step, component) order of from_ego's inputs
+        hidden = torch.mm(rel.view(steps * 4, n * k).T, self.from_ego.weight.T)
+        hidden.view(n, k, -1).add_(encoding.context[0][:, None])
+        hidden = self.layer2(hidden.relu_()).relu_()  # [N K, hidden]
+        width = hidden.shape[1]
+        by_vehicle = hidden.view(n, k, width)
+        interaction = pair_interaction(encoding, self.pair_from_vehicle(by_vehicle)
+                                       .transpose(0, 1))  # [K, N, I] view of [N, K, I]
+        joined = torch.cat([by_vehicle, interaction.transpose(0, 1)], -1)  # [N, K, hidden + I]
+        return self.head[0](joined)
+
     def decode(self, encoding: StudentEncoding, ego_now: torch.Tensor,
                ego_future: torch.Tensor) -> torch.Tensor:
         """``ego_now [B, 4]`` and ``ego_future [K, H, 4]`` (B = K, or B = 1 shared by all K)
         -> vehicle futures ``[K, N, H, 4]`` (the zero-noise future of a stochastic student)."""
         pre = self.head_input(encoding, ego_now, ego_future)
         k, n, horizon = pre.shape[0], pre.shape[1], ego_future.shape[1]
-        out = self.head[2](pre.relu_()).reshape(k, n, horizon, 3)  # Linear, ReLU, Linear
+        last = self.head[2]  # Linear, ReLU, Linear
+        if _by_vehicle(encoding, ego_future):  # pre is vehicle-major (planning)
+            # The weights on the left: the outputs come as [H, 3, N, K], the time-major layout
+            # integrate_sequence sweeps (the same numbers as the row-wise product).
+            rows = pre.transpose(0, 1).relu_().view(n * k, -1)
+            out = torch.addmm(last.bias[:, None], last.weight, rows.T)
+            out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
+        else:
+            out = last(pre.relu_()).reshape(k, n, horizon, 3)
         return integrate_sequence(encoding.now, out, encoding.dt)
 
     def noisy_hidden(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
@@ -215,6 +270,12 @@ class StudentNet(nn.Module):
         out = torch.addmm(last.bias[:, None], last.weight, hidden.view(-1, width).T)
         out = out.view(horizon, 3, s * n, k).permute(3, 2, 0, 1)  # [K, S*N, H, 3], a view
         return integrate_sequence(encoding.now.repeat(1, s, 1), out, encoding.dt)
+
+
+def _by_vehicle(encoding: StudentEncoding, ego_future: torch.Tensor) -> bool:
+    """Whether :meth:`StudentNet.head_input` takes its vehicle-major form for these inputs."""
+    return (encoding.context.shape[0] == 1 and not torch.is_grad_enabled()
+            and ego_future.shape[0] * encoding.now.shape[1] >= VEHICLE_MAJOR_MIN_ROWS)
 
 
 def stochastic_student(base: StudentNet, noise: int = 8) -> StudentNet:
