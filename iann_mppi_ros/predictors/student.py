@@ -65,6 +65,13 @@ from iann_mppi_ros.predictors.sgan import (
 # paths, which round a transposed operand differently (seen for 2 - 7 rows), so smaller
 # batches (the executed plan alone: N rows) keep the candidate-major form and its numbers.
 VEHICLE_MAJOR_MIN_ROWS = 64
+# Planning's decode goes through the candidates in chunks of about this many (candidate,
+# vehicle) rows: a chunk's widest array ([rows, hidden + interaction] float32, 0.8 MB) and the
+# layers' others stay in a core's L2 (2 MB on the project's machine) from layer to layer; the
+# whole K = 1500, N = 5 batch (2.9 MB for that array alone) went through L3, which other jobs
+# share. Measured in the planning step: 4 chunks 10.5 ms against 12.3 ms in one (same
+# commands). At least 2 x VEHICLE_MAJOR_MIN_ROWS, so every chunk stays vehicle-major.
+DECODE_CHUNK_ROWS = 2048
 
 
 @dataclass(frozen=True)
@@ -216,17 +223,33 @@ class StudentNet(nn.Module):
                ego_future: torch.Tensor) -> torch.Tensor:
         """``ego_now [B, 4]`` and ``ego_future [K, H, 4]`` (B = K, or B = 1 shared by all K)
         -> vehicle futures ``[K, N, H, 4]`` (the zero-noise future of a stochastic student)."""
+        if _by_vehicle(encoding, ego_future):
+            return self._decode_by_vehicle(encoding, ego_now, ego_future)
         pre = self.head_input(encoding, ego_now, ego_future)
         k, n, horizon = pre.shape[0], pre.shape[1], ego_future.shape[1]
+        out = self.head[2](pre.relu_()).reshape(k, n, horizon, 3)  # Linear, ReLU, Linear
+        return integrate_sequence(encoding.now, out, encoding.dt)
+
+    def _decode_by_vehicle(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+                           ego_future: torch.Tensor) -> torch.Tensor:
+        """:meth:`decode` of planning's batch: the candidates in chunks of about
+        ``DECODE_CHUNK_ROWS`` (candidate, vehicle) rows, each through the vehicle-major head
+        input, the last layer with the weights on the left so that its outputs land in the
+        time-major ``[H, 3, N, K]`` layout the integration sweeps (the same numbers as the
+        row-wise product), and one integration for all K. Every candidate's prediction
+        depends on its own future only, so the chunks change no number (tests)."""
+        k, horizon = ego_future.shape[0], ego_future.shape[1]
+        n = encoding.now.shape[1]
         last = self.head[2]  # Linear, ReLU, Linear
-        if _by_vehicle(encoding, ego_future):  # pre is vehicle-major (planning)
-            # The weights on the left: the outputs come as [H, 3, N, K], the time-major layout
-            # integrate_sequence sweeps (the same numbers as the row-wise product).
-            rows = pre.transpose(0, 1).relu_().view(n * k, -1)
-            out = torch.addmm(last.bias[:, None], last.weight, rows.T)
-            out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
-        else:
-            out = last(pre.relu_()).reshape(k, n, horizon, 3)
+        out = ego_future.new_empty(horizon * 3, n, k)
+        chunks = -(-k * n // DECODE_CHUNK_ROWS)
+        bounds = [round(i * k / chunks) for i in range(chunks + 1)]
+        for first, end in zip(bounds[:-1], bounds[1:], strict=True):
+            pre = self.head_input(encoding, ego_now, ego_future[first:end]).transpose(0, 1)
+            rows = pre.relu_().reshape(n * (end - first), -1)  # [N kc, hidden], a view
+            out[:, :, first:end] = torch.addmm(last.bias[:, None], last.weight,
+                                               rows.T).view(-1, n, end - first)
+        out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
         return integrate_sequence(encoding.now, out, encoding.dt)
 
     def noisy_hidden(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
