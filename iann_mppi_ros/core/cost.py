@@ -381,8 +381,10 @@ class MergeObjective:
             ego_side = self._ego_side(states, h_pred, ctx, screen)
         shared = vehicle_futures[:1] if _shared_over_candidates(vehicle_futures) \
             else vehicle_futures
-        others = sample_major(shared)  # [4, H_pred, N, K or 1]
-        others = others.transpose(0, 2, 1, 3) if xp is np else others.permute(0, 2, 1, 3)
+        by_step = sample_major(shared)  # [4, H_pred, N, K or 1]
+        others = by_step.transpose(0, 2, 1, 3) if xp is np else by_step.permute(0, 2, 1, 3)
+        n = by_step.shape[2]
+        by_step = by_step.reshape(4, h_pred * n, by_step.shape[3])  # row h N + i, a view
         sizes = ctx.vehicle_size  # [N, 2]
         risk_pairs, collision_pairs = self._near_pairs(ego_side, others, ctx, screen,
                                                        states.device if xp is torch else None)
@@ -391,8 +393,8 @@ class MergeObjective:
         risk = zeros
         if len(risk_pairs[0]):
             n_idx, h_idx, keep = risk_pairs
-            e = ego_rows[:4, h_idx]  # [4, P, K]
-            o = others[:, n_idx, h_idx]  # [4, P, K or 1]
+            e = _rows(ego_rows[:4], h_idx)  # [4, P, K]
+            o = _rows(by_step, h_idx * n + n_idx)  # [4, P, K or 1]
             other_cov = covariance_terms(o[PSI], sizes[n_idx, 0, None], sizes[n_idx, 1, None],
                                          cfg.risk_beta_length, cfg.risk_beta_width)
             rho = overlap_density(e[2] - o[X], e[3] - o[Y],
@@ -404,8 +406,8 @@ class MergeObjective:
         collision = zeros
         if len(collision_pairs[0]) and self.weights.collision != 0.0:
             n_idx, h_idx, keep = collision_pairs
-            e = ego_rows[2:, h_idx]
-            o = others[:, n_idx, h_idx]
+            e = _rows(ego_rows[2:], h_idx)
+            o = _rows(by_step, h_idx * n + n_idx)
             clearance = pair_clearance(
                 e[0] - o[X], e[1] - o[Y],
                 CircleAxis(e[2], e[3], ego_side.spacing_sq, ego_side.radius),
@@ -540,6 +542,15 @@ class MergeObjective:
 
         return (risk_cutoff,
                 reach(*ctx.ego_size) + reach(longest, widest) + cfg.collision_margin_m)
+
+
+def _rows(table: Any, index: Any) -> Any:
+    """``table[:, index]`` (``[D, R, K]`` -> ``[D, P, K]``): the pairs' rows, copied row by row
+    (torch's ``index_select``: 3 - 5x faster on the CPU than the general advanced indexing
+    here, the same values)."""
+    if isinstance(table, torch.Tensor):
+        return table.index_select(1, index)
+    return np.take(table, index, axis=1)
 
 
 def _by_scenario(values: Any, vehicle_index: Any, per_scenario: int, scenarios: int) -> Any:
