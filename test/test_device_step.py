@@ -165,12 +165,11 @@ def test_device_resident_step_refuses_all_non_finite_costs_like_the_host_step(mo
     for resident in (False, True):
         planner = planner_for("cv")
         planner.device_resident = resident
-        original = type(planner.objective).complete  # J of the samples, as the step takes it
+        original = type(planner.objective).finish  # the samples' J terms, as the step takes them
 
         def nan_costs(self, *args, _original=original):
-            costs, terms = _original(self, *args)
-            return costs * float("nan"), terms
-        monkeypatch.setattr(type(planner.objective), "complete", nan_costs)
+            return _original(self, *args) * float("nan")
+        monkeypatch.setattr(type(planner.objective), "finish", nan_costs)
         mean = planner.mean.clone()
         with pytest.raises(FloatingPointError, match="non-finite cost"):
             planner.plan(obs)

@@ -94,12 +94,18 @@ def bicycle_rollout(state0: Any, controls: Any, dt: float, params: BicycleParams
         v_now = xp.concatenate([v0 + 0.0 * v_next[:1], v_next[:-1]], 0)
 
     yaw_rate_dt = v_now * xp.sin(beta) * (dt / params.l_r)
-    psi_next = s0[PSI] + _prefix_sum(yaw_rate_dt)
-    heading = psi_next - yaw_rate_dt + beta  # psi_k + beta_k
+    states = xp.empty((4, *v_next.shape), dtype=v_next.dtype) if xp is np else \
+        v_next.new_empty((4, *v_next.shape))  # [4, H, ...], the result's memory
+    xp.add(s0[PSI], _prefix_sum(yaw_rate_dt), out=states[PSI])
+    heading = states[PSI] - yaw_rate_dt + beta  # psi_k + beta_k
     travel = v_now * dt
-    x_next = s0[X] + _prefix_sum(travel * xp.cos(heading))
-    y_next = s0[Y] + _prefix_sum(travel * xp.sin(heading))
-    return xp.moveaxis(xp.stack([x_next, y_next, psi_next, v_next], 0), (0, 1), (-1, -2))
+    # The x and y increments side by side [H, 2, ...]: one prefix sum for both.
+    moves = xp.stack([travel * xp.cos(heading), travel * xp.sin(heading)], 1)
+    path = _prefix_sum(moves)
+    xp.add(s0[X], path[:, 0], out=states[X])
+    xp.add(s0[Y], path[:, 1], out=states[Y])
+    states[V] = v_next
+    return xp.moveaxis(states, (0, 1), (-1, -2))
 
 
 _LOWER_TRIANGLES: dict[tuple, Any] = {}

@@ -206,8 +206,10 @@ class MergeObjective:
         to_goal = states[X:Y + 1] - _constant(((ctx.x_goal,), (ctx.y_goal,)), states)[..., None]
         to_goal *= to_goal
         off_band = to_goal >= eps  # [2, H, K]
-        steps = off_band.sum(1)  # integer counts [2, K]
-        off_goal = steps.to(y.dtype) if xp is torch else steps.astype(y.dtype)
+        # Step counts [2, K], summed in the float dtype (whole numbers <= H: exact; torch's
+        # sum of a bool array over a middle axis into int64 took twice as long).
+        off_goal = off_band.to(y.dtype).sum(1) if xp is torch else \
+            off_band.sum(1).astype(y.dtype)
         # The per-step quantities below are fresh arrays, squared and reduced in place: fewer
         # passes over freshly allocated memory, which is what a CPU step is made of here.
         lane_offset = None  # distance to the nearest lane centre
@@ -278,8 +280,8 @@ class MergeObjective:
         scenarios: int = 1,
     ) -> dict[str, Any]:
         """Weighted per-sample cost of every term: name -> ``[K]``."""
-        return self._columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
-                                              scenarios))
+        return self.columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
+                                             scenarios))
 
     def __call__(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
@@ -289,19 +291,13 @@ class MergeObjective:
         return self._totals(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
                                              scenarios))
 
-    def complete(
-        self, prepared: PreparedTerms, vehicle_futures: Any | None, ctx: CostContext,
-        scenarios: int = 1,
-    ) -> tuple[Any, dict[str, Any]]:
-        """What ``__call__`` returns, from :meth:`prepare`'s part and the predictions."""
-        return self._totals(self.finish(prepared, vehicle_futures, ctx, scenarios))
-
     @classmethod
     def _totals(cls, matrix: Any) -> tuple[Any, dict[str, Any]]:
-        return matrix.sum(-1), cls._columns(matrix)
+        return matrix.sum(-1), cls.columns(matrix)
 
     @staticmethod
-    def _columns(matrix: Any) -> dict[str, Any]:
+    def columns(matrix: Any) -> dict[str, Any]:
+        """A :meth:`term_matrix` (or :meth:`finish`) result as name -> ``[K]`` (views)."""
         rows = matrix.T  # contiguous per term
         return {name: rows[i] for i, name in enumerate(COST_TERMS)}
 

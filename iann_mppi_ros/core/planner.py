@@ -305,8 +305,9 @@ class IannMppiPlanner:
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         if self.device.type == "cpu":
-            return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype,
-                                   device=self.device)
+            # numpy's float64 -> float32 cast (the same rounding) is several times cheaper
+            # than torch's on these small arrays; no copy when they already are float32.
+            return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
         return to_device(np.ascontiguousarray(array), self.dtype, self.device)
 
     def _modes(self, obs: Observation, reference_speed: float) -> list[SamplingMode]:
@@ -441,7 +442,9 @@ class IannMppiPlanner:
             futures = pending()
             prediction_time += self._now() - p0
             laps("prediction")
-        costs, sample_terms = self.objective.complete(prepared, futures, cost_ctx, scenarios)
+        # [K, 12] weighted terms; their per-term views only if the diagnostics ask (evaluate)
+        sample_matrix = self.objective.finish(prepared, futures, cost_ctx, scenarios)
+        costs = sample_matrix.sum(-1)
         laps("cost")
         offset = None
         if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
@@ -480,7 +483,7 @@ class IannMppiPlanner:
             return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
                                        replace(cost_ctx, vehicle_size=sizes_host,
                                                vehicle_size_host=None),
-                                       update, sample_terms, costs, noise)
+                                       update, sample_matrix, costs, noise)
 
         self.mean = BiasedMppi.shift(mean)
         command = plan_controls[0].tolist()
@@ -521,7 +524,7 @@ class IannMppiPlanner:
     def _evaluate_plan(
         self, context: PredictionContext, ego_now: np.ndarray, plan_controls: np.ndarray,
         futures: torch.Tensor | None, host_ctx: CostContext, update: MppiUpdate,
-        sample_terms: dict[str, torch.Tensor], costs: torch.Tensor,
+        sample_matrix: torch.Tensor, costs: torch.Tensor,
         noise: torch.Tensor | None = None,
     ) -> PlanEvaluation:
         """Roll the executed plan out from ``ego_now`` and score it, for diagnostics.
@@ -559,6 +562,7 @@ class IannMppiPlanner:
             def average(values: torch.Tensor) -> float:
                 return float(update.weights[weighted] @ values[weighted])
 
+            sample_terms = MergeObjective.columns(sample_matrix)
             breakdown = {name: average(value) for name, value in sample_terms.items()}
             plan_cost = average(planning_cost(sample_terms))
             total_cost = average(costs)
