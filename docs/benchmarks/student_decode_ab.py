@@ -1,11 +1,15 @@
-"""In-process A/B of the student planning step (issue 16): the decode of git 1d8a18b against
-this revision's, with the pytorch-mppi peer and ours-cv taking turns on each observation.
+"""In-process A/B of the student planning step (issue 16): the student network of an earlier
+revision (its whole ``StudentNet``, loaded from that revision's ``predictors/student.py``, with
+the shipped weights) against this revision's, with the pytorch-mppi peer and ours-cv taking
+turns on each observation.
 
-    .venv/bin/python docs/benchmarks/student_decode_ab.py [runs]
+    .venv/bin/python docs/benchmarks/student_decode_ab.py [runs] [revision]
 
-Both student planners must give the same command at every step (asserted): the speed-up
-changes the arithmetic's layout, not its numbers. Prints one JSON line per run (medians [ms]
-of 50 timed steps after 5, the ratios and the 1, 5, 15 min load averages)."""
+``revision`` defaults to 1d8a18b (main before issue 16); cfd00f9 is the start of session 6's
+vehicle-major, chunked decode. Both student planners must give the same command at every step
+(asserted): the speed-ups change the arithmetic's layout, not its numbers. Prints one JSON line
+per run (medians [ms] of 50 timed steps after 5, the ratios and the 1, 5, 15 min load
+averages)."""
 
 from __future__ import annotations
 
@@ -25,17 +29,18 @@ import torch
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.predictors import make_predictor
+from iann_mppi_ros.predictors.sgan import ModuleOnDevice
 from iann_mppi_ros.tools.bench import PeerTimer, collect_observations, interleaved
 from iann_mppi_ros.tools.paths import default_params
 
 BEFORE = "1d8a18b"  # main before issue 16
 
 
-def old_student_module() -> types.ModuleType:
-    """``predictors/student.py`` as of ``BEFORE``, imported under another name."""
+def old_student_module(revision: str = BEFORE) -> types.ModuleType:
+    """``predictors/student.py`` as of ``revision``, imported under another name."""
     root = Path(__file__).resolve().parents[2]
     source = subprocess.run(["git", "-C", str(root), "show",
-                             f"{BEFORE}:iann_mppi_ros/predictors/student.py"],
+                             f"{revision}:iann_mppi_ros/predictors/student.py"],
                             check=True, capture_output=True, text=True).stdout
     path = Path(tempfile.mkdtemp()) / "student_before.py"
     path.write_text(source)
@@ -57,15 +62,20 @@ class Timer:
         return 1e3 * (time.perf_counter() - start), result.steering
 
 
-def main(runs: int) -> None:
+def main(runs: int, revision: str) -> None:
     torch.set_num_threads(1)
-    old = old_student_module()
+    old = old_student_module(revision)
     config = load_planner_config(default_params("planner.yaml"), {"device": "cpu"})
     observations = collect_observations(config, 55)
     for _ in range(runs):
         before_predictor, after_predictor = make_predictor("student"), make_predictor("student")
-        before_predictor.net.decode = types.MethodType(old.StudentNet.decode,
-                                                       before_predictor.net)
+        # The earlier revision's network, with the same weights, inside today's predictor.
+        fields = old.StudentConfig.__dataclass_fields__  # (older ones have no noise field)
+        before_net = old.StudentNet(old.StudentConfig(**{
+            k: v for k, v in after_predictor.net.config.as_dict().items() if k in fields}))
+        before_net.load_state_dict(after_predictor.net.state_dict())
+        before_net.eval()
+        before_predictor._net = ModuleOnDevice(before_net)
         load = os.getloadavg()
         before, after, peer, cv = interleaved(
             [Timer(IannMppiPlanner(config, before_predictor)),
@@ -80,8 +90,10 @@ def main(runs: int) -> None:
             "peer_ms": round(p, 3), "cv_ms": round(c, 3), "speedup": round(b / a, 3),
             "peer_over_student_before": round(p / b, 3),
             "peer_over_student_after": round(p / a, 3), "peer_ratio_cv": round(p / c, 3),
-            "load_before": load, "load_after": os.getloadavg()}), flush=True)
+            "before": revision, "load_before": load, "load_after": os.getloadavg()}),
+            flush=True)
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3,
+         sys.argv[2] if len(sys.argv) > 2 else BEFORE)
