@@ -232,7 +232,7 @@ class StudentNet(nn.Module):
 
     def _decode_by_vehicle(self, encoding: StudentEncoding, ego_now: torch.Tensor,
                            ego_future: torch.Tensor) -> torch.Tensor:
-        """:meth:`decode` of planning's batch: the candidates in chunks of about
+        """:meth:`decode` of planning's batch: the candidates (on a CPU) in chunks of about
         ``DECODE_CHUNK_ROWS`` (candidate, vehicle) rows, each through the vehicle-major head
         input, the last layer with the weights on the left so that its outputs land in the
         time-major ``[H, 3, N, K]`` layout the integration sweeps (the same numbers as the
@@ -242,7 +242,8 @@ class StudentNet(nn.Module):
         n = encoding.now.shape[1]
         last = self.head[2]  # Linear, ReLU, Linear
         out = ego_future.new_empty(horizon * 3, n, k)
-        chunks = -(-k * n // DECODE_CHUNK_ROWS)
+        # (On a GPU one batch: the chunks are for a CPU core's cache, and each costs launches.)
+        chunks = -(-k * n // DECODE_CHUNK_ROWS) if ego_future.device.type == "cpu" else 1
         bounds = [round(i * k / chunks) for i in range(chunks + 1)]
         for first, end in zip(bounds[:-1], bounds[1:], strict=True):
             pre = self.head_input(encoding, ego_now, ego_future[first:end]).transpose(0, 1)
