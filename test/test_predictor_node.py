@@ -148,15 +148,18 @@ def test_next_steps_encoding_is_ready_before_its_request(served, ros_context) ->
 
 def test_an_answer_given_up_on_is_not_taken_for_the_next_call(ros_context) -> None:
     """Realtime deadline: the first call's answer comes after the client gave up; when it
-    arrives it must be dropped, and the next call gets its own answer (told apart here by
-    the values, each answer is filled with its call's number)."""
+    arrives it must be dropped, and the next calls get their own answers (told apart by the
+    values: each answer is filled with its call's number)."""
+    import threading
+
     server = rclpy.create_node("slow_predict_server", context=ros_context)
     calls = []
+    release = threading.Event()
 
     def answer(request, response):
         calls.append(request.step)
         if len(calls) == 1:
-            time.sleep(0.5)
+            release.wait(10.0)  # answers only after the client has given up
         k, h = int(request.ego_futures_shape[0]), int(request.ego_futures_shape[1])
         predictions = np.full((k, len(request.vehicle_ids), h, 4), float(len(calls)),
                               dtype=np.float32)
@@ -173,11 +176,19 @@ def test_an_answer_given_up_on_is_not_taken_for_the_next_call(ros_context) -> No
         assert client.wait_for_service(10.0)
         with pytest.raises(PredictorUnavailable, match="did not answer within 100 ms"):
             client.predict(ctx, torch.zeros(3, 8, 4))
-        time.sleep(0.8)  # the late answer is here now
+        release.set()
+        time.sleep(1.0)  # the late answer is on its way or here
+        # A generous deadline from here on (a loaded machine must not fail the test): what is
+        # tested is which answer each call takes.
+        client.policy = ServicePolicy("deadline", 10.0, retry_period_s=0.0)
         second = client.predict(ctx, torch.zeros(3, 8, 4))
-        assert len(calls) == 2 and float(second.min()) == float(second.max()) == 2.0
-        assert client.failures == 1 and client.calls == 2
+        third = client.predict(ctx, torch.zeros(3, 8, 4))
+        assert len(calls) == 3
+        assert float(second.min()) == float(second.max()) == 2.0
+        assert float(third.min()) == float(third.max()) == 3.0
+        assert client.failures == 1 and client.calls == 3
     finally:
+        release.set()
         client.close()
         spin.stop()
         server.destroy_node()
