@@ -70,7 +70,8 @@ VEHICLE_MAJOR_MIN_ROWS = 64
 # layers' others stay in a core's L2 (2 MB on the project's machine) from layer to layer; the
 # whole K = 1500, N = 5 batch (2.9 MB for that array alone) went through L3, which other jobs
 # share. Measured in the planning step: 4 chunks 10.5 ms against 12.3 ms in one (same
-# commands). At least 2 x VEHICLE_MAJOR_MIN_ROWS, so every chunk stays vehicle-major.
+# commands). At least 2 x VEHICLE_MAJOR_MIN_ROWS, so every chunk has the rows the
+# vehicle-major form needs to give the candidate-major numbers.
 DECODE_CHUNK_ROWS = 2048
 
 
@@ -161,15 +162,8 @@ class StudentNet(nn.Module):
         returned as a ``[K, N, hidden]`` view of ``[N, K, hidden]`` memory (see
         :meth:`_head_input_by_vehicle`); otherwise (training, the executed plan alone)
         candidate-major. Both give every element the same number."""
-        cfg = self.config
-        now, dt = encoding.now, encoding.dt
-        horizon = ego_future.shape[1]
-        if horizon != cfg.horizon:
-            raise ValueError(f"the student predicts {cfg.horizon} steps, got a {horizon}-step "
-                             "ego future")
-        cv = constant_velocity(now, horizon, dt)  # [B, N, H, 4]
-        cv = torch.cat([now[:, :, None], cv], 2)
-        ego_path = torch.cat([ego_now.expand(ego_future.shape[0], 4)[:, None], ego_future], 1)
+        now = encoding.now
+        cv, ego_path = self._paths(encoding, ego_now, ego_future)
         if _by_vehicle(encoding, ego_future):
             return self._head_input_by_vehicle(encoding, cv[0], ego_path).transpose(0, 1)
         ego_rel = torch.cat([
@@ -185,6 +179,20 @@ class StudentNet(nn.Module):
         hidden = self.layer2(hidden.relu_()).relu_()  # [K, N, hidden]
         interaction = pair_interaction(encoding, self.pair_from_vehicle(hidden))
         return self.head[0](torch.cat([hidden, interaction], -1))
+
+    def _paths(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+               ego_future: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The paths the head input compares, from now: each vehicle's constant-velocity one
+        ``[B, N, H+1, 4]`` and the ego's candidates ``[K, H+1, 4]``."""
+        cfg = self.config
+        now, horizon = encoding.now, ego_future.shape[1]
+        if horizon != cfg.horizon:
+            raise ValueError(f"the student predicts {cfg.horizon} steps, got a {horizon}-step "
+                             "ego future")
+        cv = constant_velocity(now, horizon, encoding.dt)  # [B, N, H, 4]
+        cv = torch.cat([now[:, :, None], cv], 2)
+        ego_path = torch.cat([ego_now.expand(ego_future.shape[0], 4)[:, None], ego_future], 1)
+        return cv, ego_path
 
     def _head_input_by_vehicle(self, encoding: StudentEncoding, cv: torch.Tensor,
                                ego_path: torch.Tensor) -> torch.Tensor:
@@ -241,13 +249,14 @@ class StudentNet(nn.Module):
         k, horizon = ego_future.shape[0], ego_future.shape[1]
         n = encoding.now.shape[1]
         last = self.head[2]  # Linear, ReLU, Linear
+        cv, ego_path = self._paths(encoding, ego_now, ego_future)
         out = ego_future.new_empty(horizon * 3, n, k)
         # (On a GPU one batch: the chunks are for a CPU core's cache, and each costs launches.)
         chunks = -(-k * n // DECODE_CHUNK_ROWS) if ego_future.device.type == "cpu" else 1
         bounds = [round(i * k / chunks) for i in range(chunks + 1)]
         for first, end in zip(bounds[:-1], bounds[1:], strict=True):
-            pre = self.head_input(encoding, ego_now, ego_future[first:end]).transpose(0, 1)
-            rows = pre.relu_().reshape(n * (end - first), -1)  # [N kc, hidden], a view
+            pre = self._head_input_by_vehicle(encoding, cv[0], ego_path[first:end])
+            rows = pre.relu_().view(n * (end - first), -1)  # [N kc, hidden]
             out[:, :, first:end] = torch.addmm(last.bias[:, None], last.weight,
                                                rows.T).view(-1, n, end - first)
         out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
