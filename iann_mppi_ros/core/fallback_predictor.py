@@ -19,6 +19,7 @@ from iann_mppi_ros.core.predictor import (
     PendingPrediction,
     PredictionContext,
     Predictor,
+    submit_prediction,
 )
 
 
@@ -78,12 +79,8 @@ class FallbackPredictor:
     def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
         """:func:`submit_prediction` of the primary (a request sent now, when it can), with the
         same checks and fallback as :meth:`predict` when its answer is taken."""
-        submit = getattr(self.primary, "submit", None)
-        if submit is None:
-            futures = self.predict(context, ego_futures)
-            return lambda: futures
         try:
-            pending = submit(context, ego_futures)
+            pending = submit_prediction(self.primary, context, ego_futures)
         except Exception as err:  # noqa: BLE001 - as in predict: fall back
             futures = self._fall_back(context, ego_futures, err)
             return lambda: futures
