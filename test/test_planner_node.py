@@ -100,27 +100,19 @@ def test_lockstep_one_command_per_state_equal_to_the_headless_planner(stack) -> 
         assert command.acceleration == pytest.approx(result.acceleration, abs=1e-9)
 
 
-def test_state_before_road_is_planned_when_the_road_arrives(stack) -> None:
-    _, peer, executor = stack()
-    world = TrafficWorld(SimConfig())
-    obs = world.reset(0, "probabilistic")
-    peer.publish_state(obs)
-    spin_until(executor, lambda: False, 0.3)
-    assert peer.commands == []
-    peer.publish_road(world.road, obs.reference_speed)
-    assert spin_until(executor, lambda: peer.commands, 5.0)
-    assert peer.commands[0].status == OK and peer.commands[0].step == 0
-
-
-def test_lockstep_road_wait_is_a_liveness_limit_not_the_realtime_staleness(stack) -> None:
+@pytest.mark.parametrize("overrides,held_s", [
+    ({}, 0.3),
     # Issue 12: lockstep outcomes must not depend on wall time. A road later than the realtime
     # state_timeout_s is still waited for; only lockstep_input_timeout_s (a dead simulator's
     # limit) gives the fallback.
-    _, peer, executor = stack(**{"node.state_timeout_s": 0.05})
+    ({"node.state_timeout_s": 0.05}, 0.4),
+])
+def test_state_before_road_is_planned_when_the_road_arrives(stack, overrides, held_s) -> None:
+    _, peer, executor = stack(**overrides)
     world = TrafficWorld(SimConfig())
     obs = world.reset(0, "probabilistic")
     peer.publish_state(obs)
-    spin_until(executor, lambda: False, 0.4)
+    spin_until(executor, lambda: False, held_s)
     assert peer.commands == []
     peer.publish_road(world.road, obs.reference_speed)
     assert spin_until(executor, lambda: peer.commands, 5.0)
