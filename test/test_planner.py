@@ -178,6 +178,30 @@ def test_executed_plan_evaluation_is_deferred_and_equals_scoring_the_plan_direct
     assert evaluation.time_ms > 0.0
 
 
+def test_the_step_runs_in_inference_mode_and_its_caches_serve_callers_outside_it():
+    # plan() runs without autograd bookkeeping (its tensors are inference tensors); the caches
+    # it fills (the rollout's prefix-sum matrix, J's constants) then serve a caller outside
+    # inference mode, with the values a fresh process gets there.
+    vehicles = [[-6.0, 4.0, 0.0, 2.5], [5.0, 4.0, 0.02, 2.4]]
+    obs = observation([0.0, 0.5, 0.03, 2.5], vehicles)
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    result = planner.plan(obs)
+    assert planner.mean.is_inference() and not torch.is_inference_mode_enabled()
+    controls = torch.tensor(result.controls, dtype=torch.float32)[None]
+    ego = torch.tensor(obs.ego_history[-1], dtype=torch.float32)
+    traj = bicycle_rollout(ego, controls, 0.3, BicycleParams())
+    assert not traj.is_inference()
+    ctx = CostContext(x_goal=12.75, y_goal=4.0, reference_speed=2.5, lane_centers_y=(0.0, 4.0),
+                      boundary_low_y=-2.0, boundary_high_y=6.0, ego_size=(4.5, 2.0),
+                      vehicle_size=torch.tensor([[4.5, 2.0]] * 2))
+    total, _ = planner.objective(traj, controls, None, ctx)
+    total.add_(0.0)  # in place: refused on an inference tensor outside inference mode
+    with torch.inference_mode():
+        inside = planner.objective(bicycle_rollout(ego, controls, 0.3, BicycleParams()),
+                                   controls, None, ctx)[0]
+    assert torch.equal(total, inside)
+
+
 def test_command_does_not_depend_on_whether_the_evaluation_is_read():
     obs = observation([0.0, 0.2, 0.01, 2.4], [[-8.0, 4.0, 0.0, 2.5], [6.0, 4.0, 0.0, 2.5]])
     a = IannMppiPlanner(PlannerConfig(device="cpu", seed=3))

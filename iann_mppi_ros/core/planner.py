@@ -353,6 +353,14 @@ class IannMppiPlanner:
             self.reset()
             self.episodes_detected += 1
         self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
+        # Inference mode: no autograd bookkeeping (version counters, views' grad metadata) on
+        # any of the step's ~400 tensor ops, 8 - 12 % of a CPU step with the CV predictor; the
+        # same kernels, so the same numbers bit for bit. Nothing of a step is differentiated.
+        with torch.inference_mode():
+            return self._step(obs, keep_samples, new_episode)
+
+    def _step(self, obs: Observation, keep_samples: int, new_episode: str | None) -> PlanResult:
+        """:meth:`plan` after its checks, in inference mode."""
         cfg = self.config
         start = time.perf_counter()
         laps = _Laps(self._now if self.stage_timing else None, start)
@@ -480,10 +488,11 @@ class IannMppiPlanner:
         sizes_host = np.tile(obs.vehicle_size[selected].astype(np.float64), (scenarios, 1))
 
         def evaluate() -> PlanEvaluation:
-            return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
-                                       replace(cost_ctx, vehicle_size=sizes_host,
-                                               vehicle_size_host=None),
-                                       update, sample_matrix, costs, noise)
+            with torch.inference_mode():
+                return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
+                                           replace(cost_ctx, vehicle_size=sizes_host,
+                                                   vehicle_size_host=None),
+                                           update, sample_matrix, costs, noise)
 
         self.mean = BiasedMppi.shift(mean)
         command = plan_controls[0].tolist()
