@@ -30,7 +30,7 @@ def test_bench_json_has_the_issue_fields_and_consistent_ratios(tmp_path):
     assert cli_main(["bench", "--steps", "50", "--warmup", "2", "--predictors", "cv",
                      "--json", str(out)]) == 0
     result = json.loads(out.read_text())
-    for name in ("cv", "pytorch_mppi", "ours_same_work_as_peer"):
+    for name in ("cv", "pytorch_mppi", "ours_same_work_as_peer", "pytorch_mppi_inference_mode"):
         assert result[name]["steps"] == 50
         assert 0.0 < result[name]["median_ms"] <= result[name]["p95_ms"]
     cv = result["cv"]
@@ -41,6 +41,8 @@ def test_bench_json_has_the_issue_fields_and_consistent_ratios(tmp_path):
         peer / cv["with_diagnostics"]["median_ms"])
     assert result["peer_ratio_same_work"] == pytest.approx(
         peer / result["ours_same_work_as_peer"]["median_ms"])
+    assert result["peer_ratio_peer_in_inference_mode"] == pytest.approx(
+        result["pytorch_mppi_inference_mode"]["median_ms"] / cv["median_ms"])
     assert result["meta"]["K"] == 1500 and result["meta"]["H"] == 17
     assert result["meta"]["N"] == 5 and result["meta"]["H_pred"] == 8
     with pytest.raises(SystemExit, match="--steps must be >= 50"):

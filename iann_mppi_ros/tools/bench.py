@@ -10,8 +10,12 @@ terms fed by the previous action carried in its state), the same K, H, lambda an
 same observations. ``peer_ratio`` = peer median / our median with the constant-velocity
 predictor and the risk term on: ours does strictly more work. ``peer_ratio_same_work`` times
 our planner doing only what the peer does (no vehicles, hence no prediction and no safety
-terms, no spline prior). Ours, the peer and ours-on-the-peer's-work take turns on every
-observation, so load from other jobs slows all three alike.
+terms, no spline prior). Our planning step runs in torch's inference mode (no autograd
+bookkeeping); the peer runs as its library ships it, and once more wrapped in inference mode
+(``pytorch_mppi_inference_mode``, ``peer_ratio_peer_in_inference_mode``), so the share of the
+ratio that any torch code could get that way is on record. Ours, the peer (both ways) and
+ours-on-the-peer's-work take turns on every observation, so load from other jobs slows all
+alike.
 
 ``--scenarios 1,4,8`` times the risk over sampled futures instead (issue 15): the stochastic
 student with ``planner.risk.samples`` = each S (the aggregate given by ``--aggregate``),
@@ -197,9 +201,11 @@ def make_peer(config: PlannerConfig, device: torch.device, obs: Observation):
 class PeerTimer:
     """Times ``pytorch_mppi.MPPI.command`` per observation (warm start carries over)."""
 
-    def __init__(self, config: PlannerConfig, device: torch.device, first: Observation) -> None:
+    def __init__(self, config: PlannerConfig, device: torch.device, first: Observation,
+                 inference_mode: bool = False) -> None:
         self.config = config
         self.device = device
+        self.inference_mode = inference_mode
         self.peer, self.goal = make_peer(config, device, first)
 
     def __call__(self, obs: Observation) -> float:
@@ -207,8 +213,9 @@ class PeerTimer:
         self.goal["x"] = float(ego[0]) + obs.reference_speed * self.config.horizon * self.config.dt
         state = torch.tensor([*ego, 0.0, 0.0, 0.0, 0.0], dtype=torch.float32, device=self.device)
         start = time.perf_counter()
-        action = self.peer.command(state)
-        float(action[0])  # forces completion on any device
+        with torch.inference_mode(self.inference_mode):
+            action = self.peer.command(state)
+            float(action[0])  # forces completion on any device
         return 1e3 * (time.perf_counter() - start)
 
 
@@ -300,10 +307,12 @@ def run(args: argparse.Namespace) -> int:
         same_work = build_config(PlannerConfig, {
             **config_to_dict(config), "num_vehicles": 0, "report_predictions": False,
             "sampling": {**config_to_dict(config.sampling), "use_spline_prior": False}})
-        ours, peer_times, same = interleaved(
+        ours, peer_times, same, peer_inference = interleaved(
             [PlannerTimer(IannMppiPlanner(config, make_predictor("cv"))),
              PeerTimer(config, device, observations[0]),
-             PlannerTimer(IannMppiPlanner(same_work))], observations, args.warmup)
+             PlannerTimer(IannMppiPlanner(same_work)),
+             PeerTimer(config, device, observations[0], inference_mode=True)],
+            observations, args.warmup)
         cv = summarize_planner(ours)
         if "cv" in names:
             results["cv"] = cv
@@ -320,6 +329,11 @@ def run(args: argparse.Namespace) -> int:
         results["peer_ratio_same_work"] = ratio
         print(f"ours, same work as the peer: median "
               f"{results['ours_same_work_as_peer']['median_ms']:.2f} ms; ratio {ratio:.2f}")
+        results["pytorch_mppi_inference_mode"] = summarize(peer_inference)
+        peer_inf = results["pytorch_mppi_inference_mode"]["median_ms"]
+        results["peer_ratio_peer_in_inference_mode"] = peer_inf / cv["median_ms"]
+        print(f"pytorch_mppi in inference mode: median {peer_inf:.2f} ms; ratio "
+              f"{results['peer_ratio_peer_in_inference_mode']:.2f}")
     results["meta"] = _meta(config, device, load_before)
     _write(args, results)
     return 0
