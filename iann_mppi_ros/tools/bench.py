@@ -252,6 +252,9 @@ def summarize(times: list[float]) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The revision measured, read before the outputs are claimed: replacing a committed result
+    # file (--force) would otherwise mark the run "-dirty" by its own output.
+    revision = git_revision()
     if args.json:  # refused before hours of measuring, not after
         claim_output(args.json, kind="file", force=args.force)
     if args.steps < (10 if args.sweep else 50):
@@ -272,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scenarios:
         results = {"scenarios": run_scenarios(config, observations, args.warmup,
                                               parse_scenarios(args.scenarios), args.aggregate)}
-        results["meta"] = _meta(config, device, load_before)
+        results["meta"] = _meta(config, device, load_before, revision)
         _write(args, results)
         return 0
     if args.sweep:
@@ -281,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
         results: dict[str, object] = run_sweep(config, device, observations, args.warmup,
                                                args.sweep, with_peer=not args.no_peer,
                                                passes=max(1, args.repeat))
-        results["meta"] = _meta(config, device, load_before)
+        results["meta"] = _meta(config, device, load_before, revision)
         _write(args, results)
         if args.plot:
             meta = results["meta"]
@@ -334,17 +337,17 @@ def run(args: argparse.Namespace) -> int:
         results["peer_ratio_peer_in_inference_mode"] = peer_inf / cv["median_ms"]
         print(f"pytorch_mppi in inference mode: median {peer_inf:.2f} ms; ratio "
               f"{results['peer_ratio_peer_in_inference_mode']:.2f}")
-    results["meta"] = _meta(config, device, load_before)
+    results["meta"] = _meta(config, device, load_before, revision)
     _write(args, results)
     return 0
 
 
 def _meta(config: PlannerConfig, device: torch.device,
-          load_before: tuple[float, float, float]) -> dict[str, object]:
+          load_before: tuple[float, float, float], revision: str) -> dict[str, object]:
     return {
         "date": utc_now(),
         "machine": cpu_model(),
-        "git_revision": git_revision(),
+        "git_revision": revision,
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "device": str(device),
