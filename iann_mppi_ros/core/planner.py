@@ -343,6 +343,10 @@ class IannMppiPlanner:
         or the ego is farther away than it could have driven) starts a new episode: the
         planner resets itself with the default seed, warns (:class:`NewEpisodeWarning`), counts
         it in ``episodes_detected`` and says why in ``PlanResult.new_episode``.
+
+        The step runs in ``torch.inference_mode()``: the tensors it keeps (the warm start
+        ``mean``) are inference tensors, which code outside inference mode may read but not
+        modify in place (``reset()`` replaces them).
         """
         self._validate(obs)
         new_episode = self._new_episode(obs)
