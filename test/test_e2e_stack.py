@@ -100,7 +100,7 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
         if between is not None:
             extra = between(context)
         deadline = time.monotonic() + 90.0
-        while not monitor.ready(2):
+        while not monitor.ready(2, recorded=record):
             monitor.spin(0.1)
             assert not stack.failed(), stack.failed()[0].log_tail()
             assert time.monotonic() < deadline, "planner/predictor did not come up"

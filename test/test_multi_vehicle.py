@@ -37,8 +37,8 @@ def multi(tmp_path_factory, ros_domain) -> MultiRun:
     folder = tmp_path_factory.mktemp("multi")
     run = run_stacks(2, behavior=BEHAVIOR, predictor="cv", seed=0, log_dir=folder / "logs",
                      bag=folder / "bag", timeout_s=300.0, domain_id=ros_domain + DOMAIN_OFFSET)
-    assert run.clean, {name: (folder / "logs" / f"{name}.log").read_text()[-1500:]
-                       for name, code in run.codes.items()}
+    assert run.clean, (run.problem, {name: (folder / "logs" / f"{name}.log").read_text()[-1500:]
+                                     for name, code in run.codes.items()})
     return run
 
 
@@ -132,3 +132,32 @@ def test_topics_frames_and_markers_are_per_namespace(bag_messages: dict) -> None
                      if m.ns}
         assert marker_ns == {f"{ns}/ego", f"{ns}/vehicles", f"{ns}/road"}
     assert all(math.isfinite(m.acceleration) for m in bag_messages["/car2/control_command"])
+
+
+def test_planner_outputs_ready_needs_every_output_published_and_recorded() -> None:
+    """The wait before the simulators start (a once-seen race: a bag without car1's planner
+    topics, the recorder's discovery having missed a one-second episode)."""
+    from iann_mppi_ros.tools.stack import PLANNER_OUTPUTS, planner_outputs_ready
+
+    class Graph:
+        def __init__(self, publishers: dict, subscribers: dict) -> None:
+            self.publishers, self.subscribers = publishers, subscribers
+
+        def count_publishers(self, topic: str) -> int:
+            return self.publishers.get(topic, 0)
+
+        def count_subscribers(self, topic: str) -> int:
+            return self.subscribers.get(topic, 0)
+
+    published = {f"/car1/{t}": 1 for t in PLANNER_OUTPUTS}
+    recorded = {f"/car1/{t}": 1 for t in PLANNER_OUTPUTS}
+    assert planner_outputs_ready(Graph(published, recorded), "/car1", recorded=True)
+    assert planner_outputs_ready(Graph(published, {}), "/car1/")  # no bag: publishers suffice
+    assert not planner_outputs_ready(Graph(published, {}), "/car1", recorded=True)
+    assert not planner_outputs_ready(Graph(published, recorded), "/car2")
+    for topic in published:
+        assert not planner_outputs_ready(Graph({**published, topic: 0}, recorded), "/car1")
+        assert not planner_outputs_ready(Graph(published, {**recorded, topic: 0}), "/car1",
+                                         recorded=True)
+    root = {f"/{t}": 1 for t in PLANNER_OUTPUTS}
+    assert planner_outputs_ready(Graph(root, root), recorded=True)  # the demo's root namespace

@@ -31,6 +31,7 @@ from typing import Any
 
 from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
+from iann_mppi_ros.tools.stack import planner_outputs_ready
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
@@ -162,11 +163,12 @@ class Monitor:
     def _count_state(self, _msg: Any) -> None:
         self.states_seen += 1
 
-    def ready(self, state_subscribers: int) -> bool:
-        """``state_subscribers`` traffic_state subscribers besides this monitor, a
-        control_command publisher and the predictor's service."""
+    def ready(self, state_subscribers: int, recorded: bool = False) -> bool:
+        """``state_subscribers`` traffic_state subscribers besides this monitor, the planner's
+        outputs published (with ``recorded``, and subscribed by the recorder) and the
+        predictor's service."""
         return (self.node.count_subscribers("/traffic_state") >= state_subscribers + 1
-                and self.node.count_publishers("/control_command") > 0
+                and planner_outputs_ready(self.node, recorded=recorded)
                 and self.predictor.service_is_ready())
 
     def close(self) -> None:
@@ -292,7 +294,7 @@ def run_stack(args: argparse.Namespace) -> int:
         # the recorder) before step 0.
         subscribers = 4 if record else 3
         deadline = time.monotonic() + 120.0
-        while not monitor.ready(2):
+        while not monitor.ready(2, recorded=record):
             monitor.spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
                 return _abort(stack, "the planner and predictor did not come up")

@@ -82,10 +82,12 @@ class MultiRun:
     bag: Path | None
     log_dir: Path
     wall_s: float = 0.0
+    problem: str | None = None  # why the simulators were not started
 
     @property
     def clean(self) -> bool:
-        return all(v.final is not None for v in self.vehicles) and set(self.codes.values()) <= {0}
+        return (self.problem is None and all(v.final is not None for v in self.vehicles)
+                and set(self.codes.values()) <= {0})
 
 
 def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = "cv",
@@ -101,7 +103,12 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack import (
+        Stack,
+        fastdds_profile,
+        planner_outputs_ready,
+        shipped_params,
+    )
 
     if count < 1:
         raise ValueError("--vehicles must be at least 1")
@@ -129,6 +136,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
 
     start = time.monotonic()
     sims = []
+    problem = None
     try:
         if bag is not None:
             stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
@@ -141,7 +149,19 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
             stack.start("planner_node", "planner_node", overrides,
                         params_file=shipped_params("planner_node"), namespace=vehicle.namespace,
                         remaps=clock_remap(i, vehicle.namespace), label=f"{label}.planner_node")
-        for i, vehicle in enumerate(vehicles):
+        # Every planner up, and with a bag the recorder subscribed to its outputs, before any
+        # simulator starts: a lockstep episode can be over within a second.
+        deadline = time.monotonic() + min(120.0, timeout_s)
+        while not all(planner_outputs_ready(monitor, v.namespace, recorded=bag is not None)
+                      for v in vehicles):
+            spin(0.1)
+            if stack.failed() or time.monotonic() > deadline:
+                problem = ("a planner_node failed to start" if stack.failed() else
+                           "the planners' outputs were not published"
+                           + (" and recorded" if bag is not None else "") + " within "
+                           f"{deadline - start:.0f} s")
+                break
+        for i, vehicle in enumerate(vehicles if problem is None else []):
             label = vehicle.namespace.strip("/")
             sim_overrides: dict[str, Any] = {
                 "mode": "lockstep", "num_episodes": 1, "seed": vehicle.seed,
@@ -165,7 +185,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
         executor.shutdown()
         monitor.destroy_node()
         context.try_shutdown()
-    return MultiRun(vehicles, codes, bag, stack.log_dir, time.monotonic() - start)
+    return MultiRun(vehicles, codes, bag, stack.log_dir, time.monotonic() - start, problem)
 
 
 def clock_runs_backwards(times: list[float]) -> int:
@@ -204,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
                         seed=args.seed, time_limit=args.time_limit,
                         planner_overrides=parse_assignments(args.planner_set),
                         log_dir=args.out / "logs", bag=bag, timeout_s=args.timeout)
+    if result.problem is not None:
+        print(f"  no episode ran: {result.problem}")
     for vehicle in result.vehicles:
         final = vehicle.final
         if final is None:

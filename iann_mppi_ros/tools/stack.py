@@ -179,3 +179,22 @@ def shipped_params(script: str) -> Path:
     name = {"sim_node": "sim", "planner_node": "planner", "predictor_node": "predictor"}.get(
         script, script)
     return default_params(f"{name}.yaml")
+
+
+# What a planner_node publishes on every step; a recorder must have subscribed to these before
+# the simulator's step 0, or a short lockstep episode can end before the recorder's periodic
+# discovery sees the planner (the simulator only waits for traffic_state's subscribers).
+PLANNER_OUTPUTS = ("control_command", "planned_path", "planner_diagnostics")
+
+
+def planner_outputs_ready(node: Any, namespace: str = "", recorded: bool = False) -> bool:
+    """Whether ``node``'s graph shows the planner in ``namespace`` publishing each of
+    :data:`PLANNER_OUTPUTS` and, with ``recorded``, somebody subscribed to each (before the
+    simulator starts, the planner's outputs have no subscriber but the recorder)."""
+    for name in PLANNER_OUTPUTS:
+        topic = f"{namespace.rstrip('/')}/{name}"
+        if node.count_publishers(topic) == 0:
+            return False
+        if recorded and node.count_subscribers(topic) == 0:
+            return False
+    return True
