@@ -137,7 +137,9 @@ def test_topics_frames_and_markers_are_per_namespace(bag_messages: dict) -> None
 def test_planner_outputs_ready_needs_every_output_published_and_recorded() -> None:
     """The wait before the simulators start (a once-seen race: a bag without car1's planner
     topics, the recorder's discovery having missed a one-second episode)."""
-    from iann_mppi_ros.tools.stack import PLANNER_OUTPUTS, planner_outputs_ready
+    from types import SimpleNamespace
+
+    from iann_mppi_ros.tools.stack import PLANNER_OUTPUTS, RECORDER_NODE, planner_outputs_ready
 
     class Graph:
         def __init__(self, publishers: dict, subscribers: dict) -> None:
@@ -146,18 +148,22 @@ def test_planner_outputs_ready_needs_every_output_published_and_recorded() -> No
         def count_publishers(self, topic: str) -> int:
             return self.publishers.get(topic, 0)
 
-        def count_subscribers(self, topic: str) -> int:
-            return self.subscribers.get(topic, 0)
+        def get_subscriptions_info_by_topic(self, topic: str) -> list:
+            return [SimpleNamespace(node_name=n) for n in self.subscribers.get(topic, [])]
 
     published = {f"/car1/{t}": 1 for t in PLANNER_OUTPUTS}
-    recorded = {f"/car1/{t}": 1 for t in PLANNER_OUTPUTS}
+    recorded = {f"/car1/{t}": [RECORDER_NODE] for t in PLANNER_OUTPUTS}
     assert planner_outputs_ready(Graph(published, recorded), "/car1", recorded=True)
     assert planner_outputs_ready(Graph(published, {}), "/car1/")  # no bag: publishers suffice
     assert not planner_outputs_ready(Graph(published, {}), "/car1", recorded=True)
     assert not planner_outputs_ready(Graph(published, recorded), "/car2")
+    # Another node's subscription (the demo's monitor, the predictor node) is not the recorder's.
+    others = {topic: ["demo_monitor", "predictor_node"] for topic in published}
+    assert not planner_outputs_ready(Graph(published, others), "/car1", recorded=True)
     for topic in published:
         assert not planner_outputs_ready(Graph({**published, topic: 0}, recorded), "/car1")
-        assert not planner_outputs_ready(Graph(published, {**recorded, topic: 0}), "/car1",
+        assert not planner_outputs_ready(Graph(published, {**recorded, topic: ["x"]}), "/car1",
                                          recorded=True)
     root = {f"/{t}": 1 for t in PLANNER_OUTPUTS}
-    assert planner_outputs_ready(Graph(root, root), recorded=True)  # the demo's root namespace
+    assert planner_outputs_ready(Graph(root, {t: [RECORDER_NODE] for t in root}),
+                                 recorded=True)  # the demo's root namespace

@@ -22,16 +22,18 @@ declare -A hogs=(
 a = np.ones(2**26, np.float32); b = np.empty_like(a)
 while True: np.copyto(b, a); np.copyto(a, b)"
 )
+hog_pid=""
+stop_hog() { [[ -n "$hog_pid" ]] && kill "$hog_pid" 2>/dev/null && wait "$hog_pid" 2>/dev/null; hog_pid=""; }
+trap stop_hog EXIT  # a failed bench run must not leave the hog running
 for condition in idle python_loop memory_256MB; do
   for run in $(seq 1 "$runs"); do
-    hog_pid=""
     if [[ -n "${hogs[$condition]}" ]]; then
       taskset -c 1 "$py" -c "${hogs[$condition]}" & hog_pid=$!
       sleep 2
     fi
     taskset -c 0 "$root/.venv/bin/iann-mppi" bench --predictors cv,student --steps 50 \
       --threads 1 --json "$out/${condition}_$run.json" --force > /dev/null
-    [[ -n "$hog_pid" ]] && kill "$hog_pid" && wait "$hog_pid" 2>/dev/null || true
+    stop_hog || true
   done
 done
 "$py" - "$out" <<'PY'

@@ -5,7 +5,8 @@ step with autograd bookkeeping on, taking turns on the same observations (issue 
 
 The "before" planner runs its step body (``IannMppiPlanner._step``) directly, outside inference
 mode, which is what ``plan`` did before; commands and plans are asserted equal at every step.
-One torch thread, 200 timed steps per run after 10 warm-up steps; prints each run's medians and
+One torch thread; the observations of one closed-loop episode (up to 210, cut at the first
+episode's end: 200 with the shipped params), the first 10 untimed; prints each run's medians and
 their ratio, then one JSON line with all runs.
 """
 

@@ -345,8 +345,9 @@ class IannMppiPlanner:
         it in ``episodes_detected`` and says why in ``PlanResult.new_episode``.
 
         The step runs in ``torch.inference_mode()``: the tensors it keeps (the warm start
-        ``mean``) are inference tensors, which code outside inference mode may read but not
-        modify in place (``reset()`` replaces them).
+        ``mean``, and the constants its rollout, cost and predictor cache on first use) are
+        inference tensors, which code outside inference mode may read but not modify in place
+        (``reset()`` replaces the warm start; nothing here modifies the caches).
         """
         self._validate(obs)
         new_episode = self._new_episode(obs)
@@ -358,7 +359,7 @@ class IannMppiPlanner:
             self.episodes_detected += 1
         self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
         # Inference mode: no autograd bookkeeping (version counters, views' grad metadata) on
-        # any of the step's ~400 tensor ops, 8 - 12 % of a CPU step with the CV predictor; the
+        # any of the step's ~360 tensor ops, 8 - 10 % of a CPU step with the CV predictor; the
         # same kernels, so the same numbers bit for bit. Nothing of a step is differentiated.
         with torch.inference_mode():
             return self._step(obs, keep_samples, new_episode)

@@ -31,7 +31,7 @@ from typing import Any
 
 from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
-from iann_mppi_ros.tools.stack import planner_outputs_ready
+from iann_mppi_ros.tools.stack import RECORDER_NODE, planner_outputs_ready
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
@@ -276,7 +276,7 @@ def run_stack(args: argparse.Namespace) -> int:
     code = 0
     try:
         if record:
-            stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
+            stack.start("bag_recorder", RECORDER_NODE, {"output": str(bag)},
                         params_file=default_params("bag_recorder.yaml"))
         planner_overrides = {"predictor.mode": "service", "planner.device": args.device,
                              "planner.seed": args.seed, "node.torch_threads": args.threads}
@@ -289,15 +289,18 @@ def run_stack(args: argparse.Namespace) -> int:
                      "warmup_candidates": planner_config.planner.sampling.num_samples},
                     params_file=shipped_params("predictor_node"))
         stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
-        # The recorder subscribes to a topic once it has a publisher, i.e. after sim_node
-        # starts; sim_node itself waits for all of them (planner, predictor, this monitor and
-        # the recorder) before step 0.
+        # The recorder subscribes to a topic once it has a publisher: to the planner's outputs
+        # before sim_node starts (waited for here), to sim_node's after; sim_node itself waits
+        # for traffic_state's subscribers (planner, predictor, this monitor and the recorder)
+        # before step 0.
         subscribers = 4 if record else 3
         deadline = time.monotonic() + 120.0
         while not monitor.ready(2, recorded=record):
             monitor.spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
-                return _abort(stack, "the planner and predictor did not come up")
+                return _abort(stack, "the planner and predictor did not come up" + (
+                    ", or the recorder did not subscribe to the planner's outputs"
+                    if record else ""))
         try:
             print("  " + describe(wait_for_warm_predictor(monitor.predictor, planner_config,
                                                           60.0), planner_config))

@@ -104,6 +104,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
 
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import (
+        RECORDER_NODE,
         Stack,
         fastdds_profile,
         planner_outputs_ready,
@@ -139,7 +140,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     problem = None
     try:
         if bag is not None:
-            stack.start("bag_recorder", "bag_recorder", {"output": str(bag)},
+            stack.start("bag_recorder", RECORDER_NODE, {"output": str(bag)},
                         params_file=default_params("bag_recorder.yaml"))
         for i, vehicle in enumerate(vehicles):
             label = vehicle.namespace.strip("/")
@@ -156,10 +157,11 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
                       for v in vehicles):
             spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
-                problem = ("a planner_node failed to start" if stack.failed() else
+                failed = stack.failed()
+                problem = (f"{failed[0].name} exited before the episodes" if failed else
                            "the planners' outputs were not published"
-                           + (" and recorded" if bag is not None else "") + " within "
-                           f"{deadline - start:.0f} s")
+                           + (" and subscribed by the recorder" if bag is not None else "")
+                           + f" within {deadline - start:.0f} s")
                 break
         for i, vehicle in enumerate(vehicles if problem is None else []):
             label = vehicle.namespace.strip("/")

@@ -185,16 +185,19 @@ def shipped_params(script: str) -> Path:
 # the simulator's step 0, or a short lockstep episode can end before the recorder's periodic
 # discovery sees the planner (the simulator only waits for traffic_state's subscribers).
 PLANNER_OUTPUTS = ("control_command", "planned_path", "planner_diagnostics")
+RECORDER_NODE = "bag_recorder"  # the recorder's node name, as the tools start it
 
 
 def planner_outputs_ready(node: Any, namespace: str = "", recorded: bool = False) -> bool:
     """Whether ``node``'s graph shows the planner in ``namespace`` publishing each of
-    :data:`PLANNER_OUTPUTS` and, with ``recorded``, somebody subscribed to each (before the
-    simulator starts, the planner's outputs have no subscriber but the recorder)."""
+    :data:`PLANNER_OUTPUTS` and, with ``recorded``, the recorder (a node named
+    :data:`RECORDER_NODE`) subscribed to each. Other subscribers do not count: the demo's
+    monitor reads the diagnostics and the predictor node the planned path."""
     for name in PLANNER_OUTPUTS:
         topic = f"{namespace.rstrip('/')}/{name}"
         if node.count_publishers(topic) == 0:
             return False
-        if recorded and node.count_subscribers(topic) == 0:
+        if recorded and not any(info.node_name == RECORDER_NODE
+                                for info in node.get_subscriptions_info_by_topic(topic)):
             return False
     return True
