@@ -26,6 +26,7 @@ import math
 import statistics
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -125,9 +126,14 @@ def run_headless(args: argparse.Namespace) -> int:
 
 # -- the node stack -----------------------------------------------------------------------------
 class Monitor:
-    """This process's window on the run: episode status, diagnostics, graph readiness."""
+    """This process's window on a run: episode status, diagnostics, graph readiness, per stack.
 
-    def __init__(self, context: Any, service_name: str = "predict_batch") -> None:
+    ``namespaces``: the stacks watched (``""``: the root, the demo's one stack; ``/car1``, ...:
+    ``iann-mppi multi``'s). ``service_name`` (None: no predictor service, the stacks predict in
+    process): the PredictBatch service probed for readiness and warm-up."""
+
+    def __init__(self, context: Any, service_name: str | None = "predict_batch",
+                 namespaces: Sequence[str] = ("",), node_name: str = "demo_monitor") -> None:
         import rclpy
         from iann_mppi_msgs.msg import EpisodeStatus, PlannerDiagnostics, TrafficState
         from rclpy.executors import SingleThreadedExecutor
@@ -135,23 +141,32 @@ class Monitor:
 
         from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
-        self.node = rclpy.create_node("demo_monitor", context=context)
+        self.node = rclpy.create_node(node_name, context=context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.statuses: list[Any] = []
-        self.diagnostics: list[Any] = []
-        self.node.create_subscription(EpisodeStatus, "episode_status", self.statuses.append, qos)
-        self.node.create_subscription(PlannerDiagnostics, "planner_diagnostics",
-                                      self.diagnostics.append, qos)
-        # A traffic_state subscriber of its own: sim_node counts it among ``min_subscribers``,
-        # so step 0 waits until this process is discovered too. Without it the episode could
-        # start before the monitor's other subscriptions are matched and the first statuses
-        # and commands would be lost (seen on CI: 3-7 leading commands missing).
+        self.namespaces = tuple(namespaces)
+        self.statuses_by_namespace: dict[str, list[Any]] = {ns: [] for ns in self.namespaces}
+        self.diagnostics_by_namespace: dict[str, list[Any]] = {ns: [] for ns in self.namespaces}
         self.states_seen = 0
-        self.node.create_subscription(TrafficState, "traffic_state", self._count_state, qos)
+        for ns in self.namespaces:
+            prefix = f"{ns.rstrip('/')}/" if ns else ""
+            self.node.create_subscription(EpisodeStatus, prefix + "episode_status",
+                                          self.statuses_by_namespace[ns].append, qos)
+            self.node.create_subscription(PlannerDiagnostics, prefix + "planner_diagnostics",
+                                          self.diagnostics_by_namespace[ns].append, qos)
+            # A traffic_state subscriber of its own: sim_node counts it among
+            # ``min_subscribers``, so step 0 waits until this process is discovered too.
+            # Without it the episode could start before the monitor's other subscriptions are
+            # matched and the first statuses and commands would be lost (seen on CI: 3-7
+            # leading commands missing).
+            self.node.create_subscription(TrafficState, prefix + "traffic_state",
+                                          self._count_state, qos)
+        # The first stack's, by their old names (the demo's one stack).
+        self.statuses = self.statuses_by_namespace[self.namespaces[0]]
+        self.diagnostics = self.diagnostics_by_namespace[self.namespaces[0]]
         # The warm-up probes wait (a liveness limit of 30 s), as a lockstep planner does.
-        self.predictor = ServicePredictor(self.node.resolve_service_name(service_name),
-                                          context=context, node_name="demo_monitor_probe",
-                                          policy=ServicePolicy("wait", 30.0))
+        self.predictor = None if service_name is None else ServicePredictor(
+            self.node.resolve_service_name(service_name), context=context,
+            node_name=f"{node_name}_probe", policy=ServicePolicy("wait", 30.0))
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 
@@ -164,15 +179,19 @@ class Monitor:
         self.states_seen += 1
 
     def ready(self, state_subscribers: int, recorded: bool = False) -> bool:
-        """``state_subscribers`` traffic_state subscribers besides this monitor, the planner's
-        outputs published (with ``recorded``, and subscribed by the recorder) and the
-        predictor's service."""
-        return (self.node.count_subscribers("/traffic_state") >= state_subscribers + 1
-                and planner_outputs_ready(self.node, recorded=recorded)
-                and self.predictor.service_is_ready())
+        """In every watched namespace: ``state_subscribers`` traffic_state subscribers besides
+        this monitor and the planner's outputs published (with ``recorded``, and subscribed by
+        the recorder); and the predictor's service, when there is one."""
+        for ns in self.namespaces:
+            topic = f"{ns.rstrip('/')}/traffic_state"
+            if not (self.node.count_subscribers(topic) >= state_subscribers + 1
+                    and planner_outputs_ready(self.node, ns, recorded=recorded)):
+                return False
+        return self.predictor is None or self.predictor.service_is_ready()
 
     def close(self) -> None:
-        self.predictor.close()
+        if self.predictor is not None:
+            self.predictor.close()
         self.executor.shutdown()
         self.node.destroy_node()
 

@@ -97,19 +97,11 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
                domain_id: int | None = None) -> MultiRun:
     """Run ``count`` stacks to the end of one episode each (see the module docstring)."""
     import rclpy
-    from iann_mppi_msgs.msg import EpisodeStatus, TrafficState
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+    from iann_mppi_ros.tools.demo import Monitor
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack import (
-        RECORDER_NODE,
-        Stack,
-        fastdds_profile,
-        planner_outputs_ready,
-        shipped_params,
-    )
+    from iann_mppi_ros.tools.stack import RECORDER_NODE, Stack, fastdds_profile, shipped_params
 
     if count < 1:
         raise ValueError("--vehicles must be at least 1")
@@ -119,21 +111,13 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     vehicles = [VehicleRun(ns, seed + i) for i, ns in enumerate(namespaces(count))]
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
-    monitor = rclpy.create_node("multi_monitor", context=context)
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    # Its traffic_state subscriptions are counted among each simulator's min_subscribers:
+    # step 0 waits for this monitor too. No predictor service: the planners predict in process.
+    monitor = Monitor(context, service_name=None, namespaces=[v.namespace for v in vehicles],
+                      node_name="multi_monitor")
     for vehicle in vehicles:
-        monitor.create_subscription(EpisodeStatus, f"{vehicle.namespace}/episode_status",
-                                    vehicle.statuses.append, qos)
-        # Counted among each simulator's min_subscribers: step 0 waits for this monitor too.
-        monitor.create_subscription(TrafficState, f"{vehicle.namespace}/traffic_state",
-                                    lambda _msg: None, qos)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(monitor)
-
-    def spin(seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        vehicle.statuses = monitor.statuses_by_namespace[vehicle.namespace]
+    spin = monitor.spin
 
     start = time.monotonic()
     sims = []
@@ -153,15 +137,14 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
         # Every planner up, and with a bag the recorder subscribed to its outputs, before any
         # simulator starts: a lockstep episode can be over within a second.
         deadline = time.monotonic() + min(120.0, timeout_s)
-        while not all(planner_outputs_ready(monitor, v.namespace, recorded=bag is not None)
-                      for v in vehicles):
+        while not monitor.ready(1, recorded=bag is not None):  # each planner subscribed
             spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
                 failed = stack.failed()
                 problem = (f"{failed[0].name} exited before the episodes" if failed else
-                           "the planners' outputs were not published"
-                           + (" and subscribed by the recorder" if bag is not None else "")
-                           + f" within {deadline - start:.0f} s")
+                           "the planners did not subscribe to traffic_state and publish their "
+                           "outputs" + (" (subscribed by the recorder)" if bag is not None
+                                        else "") + f" within {deadline - start:.0f} s")
                 break
         for i, vehicle in enumerate(vehicles if problem is None else []):
             label = vehicle.namespace.strip("/")
@@ -184,8 +167,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
         spin(0.5)  # the last statuses
     finally:
         codes = stack.stop_all()
-        executor.shutdown()
-        monitor.destroy_node()
+        monitor.close()
         context.try_shutdown()
     return MultiRun(vehicles, codes, bag, stack.log_dir, time.monotonic() - start, problem)
 
