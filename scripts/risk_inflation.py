@@ -20,9 +20,8 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.bicycle_model import Y
-from iann_mppi_ros.core.cost import CostContext, MergeObjective
+from iann_mppi_ros.core.cost import MergeObjective
 from iann_mppi_ros.core.planner_config import RiskConfig, load_planner_config
-from iann_mppi_ros.core.predictor import PredictionContext
 from iann_mppi_ros.planning import PlannerSetup, PredictorSettings, planner_from_config
 from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.tools.eval_episodes import EpisodeTask, sim_config
@@ -60,24 +59,17 @@ def main() -> int:
         status = world.status
         while not status.done:
             result = planner.plan(obs)
-            selected = planner.select_vehicles(obs)
+            # The step's own inputs: the vehicles it considered, the predictor's input, J's
+            # context (with S futures per vehicle).
+            selected, context, cost_ctx = planner.contexts(obs)
             n = len(selected)
             det = result.cost_breakdown["risk"] + result.cost_breakdown["collision"]
             if n and det > args.threshold:
-                context = PredictionContext(
-                    torch.as_tensor(obs.ego_history, dtype=torch.float32),
-                    torch.as_tensor(obs.vehicle_history[selected], dtype=torch.float32),
-                    torch.as_tensor(obs.vehicle_size[selected], dtype=torch.float32),
-                    planner.ego_size(obs), obs.road, config.dt)
                 plan = torch.as_tensor(result.trajectory[None], dtype=torch.float32)
                 noise = torch.randn(args.samples, n, stochastic.noise_size, generator=noise_rng)
                 futures = stochastic.predict_scenarios(
                     context, plan[:, : config.prediction_horizon], noise)
-                sizes = torch.as_tensor(np.tile(obs.vehicle_size[selected], (args.samples, 1)),
-                                        dtype=torch.float32)
-                ctx = CostContext(0.0, 0.0, 0.0, tuple(obs.road.lane_centers_y),
-                                  obs.road.boundary_low_y, obs.road.boundary_high_y,
-                                  planner.ego_size(obs), sizes, sizes.numpy())
+                ctx = cost_ctx.for_scenarios(args.samples)
                 target = obs.road.lane_centers_y[obs.road.target_lane]
                 source = obs.road.lane_centers_y[obs.road.source_lane]
                 crossed = abs(obs.ego_state[Y] - target) < abs(obs.ego_state[Y] - source)

@@ -208,3 +208,19 @@ def test_screened_pairs_change_the_weighted_risk_by_less_than_the_tolerance(offs
     full = obj.safety(ego, futures, ctx, screen=False)[0]
     weight = obj.weights.risk
     assert float((weight * (full - screened)).abs().max()) <= SCREEN_TOLERANCE
+
+
+def test_a_context_for_scenarios_tiles_the_sizes_scenario_major():
+    import numpy as np
+
+    sizes = torch.tensor([[4.5, 2.0], [5.0, 2.2]])
+    ctx = CostContext(0.0, 0.0, 2.5, (0.0, 4.0), -2.0, 6.0, (4.5, 2.0), sizes,
+                      sizes.numpy().copy())
+    assert ctx.for_scenarios(1) is ctx
+    three = ctx.for_scenarios(3)
+    assert torch.equal(three.vehicle_size, torch.cat([sizes] * 3))  # [S * N, 2], scenario-major
+    np.testing.assert_array_equal(three.vehicle_size_host, np.tile(sizes.numpy(), (3, 1)))
+    assert three.ego_size == ctx.ego_size and three.lane_centers_y == ctx.lane_centers_y
+    host = CostContext(0.0, 0.0, 2.5, (0.0, 4.0), -2.0, 6.0, (4.5, 2.0), sizes.double().numpy())
+    tiled = host.for_scenarios(2)
+    assert tiled.vehicle_size.shape == (4, 2) and tiled.vehicle_size_host is None

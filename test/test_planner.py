@@ -202,6 +202,22 @@ def test_the_step_runs_in_inference_mode_and_its_caches_serve_callers_outside_it
     assert torch.equal(total, inside)
 
 
+def test_contexts_are_the_inputs_of_the_step():
+    # What plan() scores with: its considered vehicles, the predictor's input and J's context.
+    vehicles = [[-6.0, 4.0, 0.0, 2.5], [5.0, 4.0, 0.02, 2.4], [80.0, 4.0, 0.0, 2.5]]
+    obs = observation([0.0, 0.5, 0.03, 2.5], vehicles)
+    planner = IannMppiPlanner(PlannerConfig(device="cpu"))
+    selected, context, ctx = planner.contexts(obs)
+    result = planner.plan(obs)
+    np.testing.assert_array_equal(np.asarray(obs.vehicle_ids)[selected], result.vehicle_ids)
+    assert len(selected) == 2  # the vehicle 80 m ahead is out of range
+    assert context.vehicle_ids == tuple(int(i) for i in result.vehicle_ids)
+    np.testing.assert_array_equal(context.vehicle_history.numpy(),
+                                  obs.vehicle_history[selected].astype(np.float32))
+    assert ctx.x_goal == pytest.approx(0.0 + 2.5 * 17 * 0.3) and ctx.y_goal == 4.0
+    assert ctx.vehicle_size is context.vehicle_size
+
+
 def test_command_does_not_depend_on_whether_the_evaluation_is_read():
     obs = observation([0.0, 0.2, 0.01, 2.4], [[-8.0, 4.0, 0.0, 2.5], [6.0, 4.0, 0.0, 2.5]])
     a = IannMppiPlanner(PlannerConfig(device="cpu", seed=3))

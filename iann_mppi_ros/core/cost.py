@@ -62,7 +62,7 @@ plan on the host (a small array costs ~1 us per numpy op against ~4 us per torch
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -102,6 +102,18 @@ class CostContext:
     ego_size: tuple[float, float]
     vehicle_size: Any  # [N, 2]
     vehicle_size_host: np.ndarray | None = None  # [N, 2], the same values on the host
+
+    def for_scenarios(self, scenarios: int) -> CostContext:
+        """This context for ``scenarios`` futures per vehicle (scenario-major ``[S * N, 2]``
+        sizes, as J takes them with ``scenarios`` S)."""
+        if scenarios == 1:
+            return self
+        sizes = self.vehicle_size
+        tiled = (sizes.repeat(scenarios, 1) if isinstance(sizes, torch.Tensor)
+                 else np.tile(sizes, (scenarios, 1)))
+        host = None if self.vehicle_size_host is None else np.tile(self.vehicle_size_host,
+                                                                    (scenarios, 1))
+        return replace(self, vehicle_size=tiled, vehicle_size_host=host)
 
 
 @dataclass(frozen=True)

@@ -364,11 +364,12 @@ class IannMppiPlanner:
         with torch.inference_mode():
             return self._step(obs, keep_samples, new_episode)
 
-    def _step(self, obs: Observation, keep_samples: int, new_episode: str | None) -> PlanResult:
-        """:meth:`plan` after its checks, in inference mode."""
+    def contexts(self, obs: Observation) -> tuple[np.ndarray, PredictionContext, CostContext]:
+        """What a planning step for ``obs`` works with: the indices of the vehicles it
+        considers (:meth:`select_vehicles`), the predictor's input for them and J's context
+        (goal, lanes, edges, sizes). The step builds its own with this; a tool that scores
+        plans or predictions as the planner would uses it too (``scripts/risk_inflation.py``)."""
         cfg = self.config
-        start = time.perf_counter()
-        laps = _Laps(self._now if self.stage_timing else None, start)
         reference_speed = self.reference_speed(obs)
         ego_size = self.ego_size(obs)
         selected = self.select_vehicles(obs)
@@ -382,7 +383,6 @@ class IannMppiPlanner:
             vehicle_ids=tuple(int(i) for i in np.asarray(obs.vehicle_ids)[selected]),
             step=int(obs.step),
         )
-        ego_now = context.ego_history[-1]
         road = obs.road
         cost_ctx = CostContext(
             x_goal=float(obs.ego_state[X]) + reference_speed * cfg.horizon * cfg.dt,
@@ -396,10 +396,19 @@ class IannMppiPlanner:
             # The same float32 values on the host, for the screening cutoffs.
             vehicle_size_host=obs.vehicle_size[selected].astype(np.float32),
         )
+        return selected, context, cost_ctx
+
+    def _step(self, obs: Observation, keep_samples: int, new_episode: str | None) -> PlanResult:
+        """:meth:`plan` after its checks, in inference mode."""
+        cfg = self.config
+        start = time.perf_counter()
+        laps = _Laps(self._now if self.stage_timing else None, start)
+        selected, context, cost_ctx = self.contexts(obs)
+        ego_now = context.ego_history[-1]
         laps("inputs")
 
         # Steps 1-2: sample around the spline priors and the shifted previous solution.
-        modes = self._modes(obs, reference_speed)
+        modes = self._modes(obs, cost_ctx.reference_speed)
         laps("prior")
         controls, mode_index = self.optimizer.sample(modes)
         laps("sampling")
@@ -422,9 +431,7 @@ class IannMppiPlanner:
             noise = torch.randn(scenarios, context.num_vehicles, self.predictor.noise_size,
                                 generator=self.scenario_generator, device=self.device,
                                 dtype=self.dtype)
-            cost_ctx = replace(cost_ctx, vehicle_size=context.vehicle_size.repeat(scenarios, 1),
-                               vehicle_size_host=np.tile(cost_ctx.vehicle_size_host,
-                                                         (scenarios, 1)))
+            cost_ctx = cost_ctx.for_scenarios(scenarios)
         if context.num_vehicles > 0:
             if self.device.type == "cuda" and self.device_resident and not self.stage_timing:
                 # Timed by CUDA events, read after the step's one copy: no synchronization.
