@@ -32,7 +32,7 @@ from typing import Any
 
 from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
-from iann_mppi_ros.tools.stack import RECORDER_NODE, planner_outputs_ready
+from iann_mppi_ros.tools.stack import RECORDER_NODE, namespaced, planner_outputs_ready
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
@@ -148,17 +148,17 @@ class Monitor:
         self.diagnostics_by_namespace: dict[str, list[Any]] = {ns: [] for ns in self.namespaces}
         self.states_seen = 0
         for ns in self.namespaces:
-            prefix = f"{ns.rstrip('/')}/" if ns else ""
-            self.node.create_subscription(EpisodeStatus, prefix + "episode_status",
+            self.node.create_subscription(EpisodeStatus, namespaced(ns, "episode_status"),
                                           self.statuses_by_namespace[ns].append, qos)
-            self.node.create_subscription(PlannerDiagnostics, prefix + "planner_diagnostics",
+            self.node.create_subscription(PlannerDiagnostics,
+                                          namespaced(ns, "planner_diagnostics"),
                                           self.diagnostics_by_namespace[ns].append, qos)
             # A traffic_state subscriber of its own: sim_node counts it among
             # ``min_subscribers``, so step 0 waits until this process is discovered too.
             # Without it the episode could start before the monitor's other subscriptions are
             # matched and the first statuses and commands would be lost (seen on CI: 3-7
             # leading commands missing).
-            self.node.create_subscription(TrafficState, prefix + "traffic_state",
+            self.node.create_subscription(TrafficState, namespaced(ns, "traffic_state"),
                                           self._count_state, qos)
         # The first stack's, by their old names (the demo's one stack).
         self.statuses = self.statuses_by_namespace[self.namespaces[0]]
@@ -183,7 +183,7 @@ class Monitor:
         this monitor and the planner's outputs published (with ``recorded``, and subscribed by
         the recorder); and the predictor's service, when there is one."""
         for ns in self.namespaces:
-            topic = f"{ns.rstrip('/')}/traffic_state"
+            topic = namespaced(ns, "traffic_state")
             if not (self.node.count_subscribers(topic) >= state_subscribers + 1
                     and planner_outputs_ready(self.node, ns, recorded=recorded)):
                 return False

@@ -188,13 +188,19 @@ PLANNER_OUTPUTS = ("control_command", "planned_path", "planner_diagnostics")
 RECORDER_NODE = "bag_recorder"  # the recorder's node name, as the tools start it
 
 
+def namespaced(namespace: str, name: str) -> str:
+    """The absolute name of topic ``name`` in ``namespace`` (``""`` or ``/``: the root;
+    ``/car1`` or ``/car1/``)."""
+    return f"{namespace.rstrip('/')}/{name}"
+
+
 def planner_outputs_ready(node: Any, namespace: str = "", recorded: bool = False) -> bool:
     """Whether ``node``'s graph shows the planner in ``namespace`` publishing each of
     :data:`PLANNER_OUTPUTS` and, with ``recorded``, the recorder (a node named
     :data:`RECORDER_NODE`) subscribed to each. Other subscribers do not count: the demo's
     monitor reads the diagnostics and the predictor node the planned path."""
     for name in PLANNER_OUTPUTS:
-        topic = f"{namespace.rstrip('/')}/{name}"
+        topic = namespaced(namespace, name)
         if node.count_publishers(topic) == 0:
             return False
         if recorded and not any(info.node_name == RECORDER_NODE
