@@ -497,14 +497,14 @@ class IannMppiPlanner:
         plan_controls = host[:2 * horizon].reshape(horizon, 2).astype(np.float64)
         # Host copies now (the caller may reuse obs); the rest of the evaluation is deferred.
         ego_now_host = obs.ego_history[-1].astype(np.float64)
-        sizes_host = np.tile(obs.vehicle_size[selected].astype(np.float64), (scenarios, 1))
+        sizes_host = obs.vehicle_size[selected].astype(np.float64)
 
         def evaluate() -> PlanEvaluation:
+            host_ctx = replace(cost_ctx, vehicle_size=sizes_host,
+                               vehicle_size_host=None).for_scenarios(scenarios)
             with torch.inference_mode():
                 return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
-                                           replace(cost_ctx, vehicle_size=sizes_host,
-                                                   vehicle_size_host=None),
-                                           update, sample_matrix, costs, noise)
+                                           host_ctx, update, sample_matrix, costs, noise)
 
         self.mean = BiasedMppi.shift(mean)
         command = plan_controls[0].tolist()
