@@ -20,6 +20,7 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ackermann_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- launch/merge.launch.py -->
   <exec_depend>launch</exec_depend>
@@ -33,11 +34,14 @@
   <!-- bags: the mcap package (its ROS 2 support package's key pulls it in) and rosbags -->
   <exec_depend>mcap-ros2-support</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- Not declared, having no rosdep key: the optional tool extras pytorch-mppi (`iann-mppi
-       bench`'s peer) and ray (`iann-mppi eval --backend ray`); pip install them if wanted. -->
+  <!-- Not declared, having no rosdep key: the optional tool extras pytorch-mppi (the peer
+       of the bench tool) and ray (the eval tool's ray backend); pip install them if wanted.
+       XML forbids two hyphens in a row inside a comment: write none here. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- test/test_colcon.py parses this file as rosdep does -->
+  <test_depend>python3-catkin-pkg</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -11,6 +11,7 @@ that colcon finds and runs the pytest suite, on two of its modules to keep the t
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -138,3 +139,26 @@ def test_colcon_test_runs_the_pytest_suite(workspace: Path) -> None:
     assert counts == {"tests": expected, "failures": 0, "errors": 0, "skipped": 0}, counts
     result = _in_workspace(workspace, "colcon test-result --all", timeout=120)
     assert "0 errors, 0 failures" in result.stdout, result.stdout
+
+
+def test_the_ament_index_finds_the_package_and_every_file_its_launch_file_names(
+        workspace: Path) -> None:
+    """What ``ros2 launch iann_mppi_ros merge.launch.py`` needs: the share directory through the
+    ament index (only a package colcon built as ``ros.ament_python`` is registered there), and
+    each params file and executable the launch file names, installed."""
+    script = ROOT / "test" / "launch_file_names.py"
+    found = json.loads(_in_workspace(workspace, f"python {script}", timeout=120).stdout)
+    share = workspace / "install" / "iann_mppi_ros" / "share" / "iann_mppi_ros"
+    assert Path(found["share"]).resolve() == share.resolve()
+    if found["real_launch"]:
+        return  # a real install: the launch package itself is what the user runs
+    assert found["packages"] == ["iann_mppi_ros"]
+    names = {Path(f).name for f in found["files"]}
+    assert names == {"sim.yaml", "planner.yaml", "predictor.yaml", "bag_recorder.yaml",
+                     "fastdds_shm.xml"}, names
+    for file in found["files"]:
+        assert Path(file).is_file(), f"the launch file names {file}, which is not installed"
+    assert {Path(e).name for e in found["executables"]} == {
+        "sim_node", "planner_node", "predictor_node", "bag_recorder", "predictor_probe"}
+    for exe in found["executables"]:
+        assert os.access(exe, os.X_OK), f"the launch file starts {exe}, which is not installed"
