@@ -1,15 +1,30 @@
-"""The device-resident planning step (issue 16): the CPU step unchanged bit for bit, the
-device-resident form equal to it up to float rounding, no host round trip inside it, and on
-CUDA (when present) the same plans as on the CPU within a stated tolerance."""
+"""The CPU planning step against stored references (bit for bit on a machine like the one that
+made a reference, within the measured float32 rounding tolerance on any machine), the
+device-resident form equal to the host form within that tolerance, no host round trip inside
+it, and on CUDA (when present) the same plans as on the CPU within a stated tolerance."""
 
 from __future__ import annotations
 
-import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from plan_reference import CASES, REFERENCE, planner_for, student_weights_sha256, trace
+from plan_reference import (
+    CASES,
+    deviation,
+    machine,
+    mismatches,
+    open_loop,
+    planner_for,
+    references,
+    replayed_observations,
+    student_weights_sha256,
+    trace,
+)
 
 from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
 from iann_mppi_ros.core.planner import STAGES, IannMppiPlanner
@@ -22,9 +37,16 @@ needs_cuda = pytest.mark.skipif(not CUDA, reason="no CUDA device: torch.cuda.is_
 # CUDA vs CPU plans, same noise: within 0.1 % of each control's range (steering [-0.1, 0.1]
 # rad, acceleration [-0.5, 0.5] m/s^2). Float32 kernels round differently on the GPU (its exp,
 # sin, matmul and LSTM), and MPPI's exp(-J / lambda) turns a 1e-6 relative change of J into
-# about 1e-5 of a weight; the CPU's own two forms differ by < 1e-5 of the range (below).
+# about 1e-5 of a weight.
 CUDA_TOLERANCE = {"steering": 2e-4, "acceleration": 1e-3}
-CPU_TOLERANCE = {"steering": 2e-6, "acceleration": 1e-5}
+REFERENCES = references()
+
+
+def float32_tolerance(case: str) -> dict[str, float]:
+    """How far float32 rounding alone moves this case's plans: the largest of the stored
+    references' measured tolerances (test/plan_reference.py: measure_tolerance)."""
+    cases = [ref["tolerance"]["cases"][case] for ref in REFERENCES.values()]
+    return {key: max(c[key] for c in cases) for key in cases[0]}
 
 
 @pytest.fixture(autouse=True)
@@ -35,17 +57,73 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_cpu_step_is_bit_identical_to_the_stored_reference(case):
-    """Closed loop, so one differing bit in one command changes every later observation."""
-    stored = json.loads(REFERENCE.read_text())
-    if stored["torch"] != torch.__version__:
-        pytest.skip(f"reference made with torch {stored['torch']}, this is {torch.__version__}")
-    if CASES[case][0] == "student" and stored["student_sha256"] != student_weights_sha256():
+def _skip_if_student_weights_changed(case: str, reference: dict) -> None:
+    if CASES[case][0] == "student" and reference["student_sha256"] != student_weights_sha256():
         pytest.skip("the shipped student weights changed since the reference was made: "
                     "remake it with `python test/plan_reference.py` on the revision before "
                     "the planner change under test")
-    assert trace(case) == stored["traces"][case]
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cpu_step_is_bit_identical_to_the_stored_reference(case):
+    """Closed loop, so one differing bit in one command changes every later observation. Only
+    against a reference made on a machine like this one: float32 kernels round differently on
+    other CPUs, so elsewhere the open-loop test below holds instead."""
+    here = machine()
+    mine = [r for r in REFERENCES.values() if not mismatches(r["machine"], here)]
+    if not mine:
+        differing = {name: mismatches(r["machine"], here) for name, r in REFERENCES.items()}
+        pytest.skip(f"no stored reference was made on a machine like this one "
+                    f"(torch CPU capability {here['torch_cpu_capability']}, "
+                    f"{here['cpu_vendor']}); the recorded fields that differ: {differing}. "
+                    "Make one with `python test/plan_reference.py` on the revision before "
+                    "the change under test")
+    for reference in mine:
+        _skip_if_student_weights_changed(case, reference)
+        assert trace(case) == reference["traces"][case]
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCES))
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cpu_step_matches_every_stored_reference_open_loop(case, name):
+    """On any machine: each reference's observations (its commands replayed through the
+    simulator), planned on here in turn, give its commands and control sequences within the
+    float32 rounding tolerance measured for it."""
+    reference = REFERENCES[name]
+    _skip_if_student_weights_changed(case, reference)
+    if reference["machine"]["torch"].split(".")[:2] != torch.__version__.split(".")[:2]:
+        pytest.skip(f"{name} was made with torch {reference['machine']['torch']}, this is "
+                    f"{torch.__version__} (its sampling noise may differ)")
+    stored = reference["traces"][case]
+    worst = deviation(open_loop(case, replayed_observations(case, stored)), stored)
+    tolerance = reference["tolerance"]["cases"][case]
+    assert all(worst[k] <= tolerance[k] for k in tolerance), (worst, tolerance)
+
+
+def test_the_open_loop_tolerance_catches_a_planner_change():
+    """The tolerance is tight: a 1 % change of the MPPI temperature lambda, far below what any
+    behaviour change does, takes the cv case outside it."""
+    name, reference = next(iter(REFERENCES.items()))
+    stored = reference["traces"]["cv"]
+    changed = planner_for("cv")
+    changed.optimizer.temperature *= 1.01
+    worst = deviation(open_loop("cv", replayed_observations("cv", stored), changed), stored)
+    tolerance = reference["tolerance"]["cases"]["cv"]
+    assert any(worst[k] > tolerance[k] for k in tolerance), (name, worst, tolerance)
+
+
+@pytest.mark.skipif(torch.backends.cpu.get_cpu_capability() == "DEFAULT",
+                    reason="torch already runs its default (non-vectorized) kernels here")
+def test_the_open_loop_comparison_holds_under_torch_default_kernels():
+    """ATEN_CPU_CAPABILITY=default swaps torch's vectorized kernels for its scalar ones, which
+    round differently: the comparison must not depend on which ones run."""
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": "default"}
+    result = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__,
+         "-k", "matches_every_stored_reference_open_loop"],
+        cwd=Path(__file__).parents[1], env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
+    assert f"{len(CASES) * len(REFERENCES)} passed" in result.stdout, result.stdout[-2000:]
 
 
 def test_stage_timing_changes_nothing_and_accounts_for_the_step():
@@ -107,7 +185,8 @@ def test_device_resident_form_on_cpu_matches_the_host_form(case):
     seed = CASES[case][3]
     host.reset(seed)
     resident.reset(seed)
-    worst = _compare(host, resident, _observations(case, CASES[case][2]), CPU_TOLERANCE)
+    worst = _compare(host, resident, _observations(case, CASES[case][2]),
+                     float32_tolerance(case))
     assert worst["acceleration"] > 0.0 or worst["steering"] > 0.0 or case != "student", \
         "the two forms round differently: identical plans mean the switch did nothing"
 
