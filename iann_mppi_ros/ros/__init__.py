@@ -1,1 +1,1 @@
-"""ROS layer: thin rclpy wrappers and message conversions (see ARCHITECTURE.md, section 2)."""
+"""ROS layer: thin rclpy wrappers and message conversions (layers: README.md, "Architecture")."""

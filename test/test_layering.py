@@ -1,0 +1,110 @@
+"""The layers import one way only (README, "Architecture"): the core knows no ROS, no predictor
+and no simulator; the predictors and the simulator's world know only the core; the ROS layer
+knows no node or tool; nothing but the tools imports a tool. Every import counts, including
+those inside functions."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ROS = {"rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
+       "rosgraph_msgs", "tf2_msgs", "ackermann_msgs", "builtin_interfaces", "rcl_interfaces",
+       "launch", "launch_ros", "ament_index_python"}
+# Layer -> the layers of this repository it may import (ROS: the ROS Python packages).
+ALLOWED = {
+    "core": {"core"},
+    "predictors": {"core", "predictors"},
+    "planning": {"core", "predictors"},
+    "output_path": set(),
+    "package": set(),  # iann_mppi_ros/__init__.py
+    "sim_world": {"core", "sim_world"},
+    "bag": {"bag", "core", "output_path", "ROS"},
+    "ros": {"ros", "core", "ROS"},
+    "sim_ros": {"core", "ros", "sim_world", "sim_ros", "ROS"},
+    "nodes": {"core", "predictors", "planning", "output_path", "bag", "ros", "nodes", "ROS"},
+    "tools": {"core", "predictors", "planning", "output_path", "bag", "ros", "nodes", "tools",
+              "sim_world", "sim_ros", "ROS"},
+}
+SIM_ROS = {"node.py", "messages.py"}  # sim_node's ROS wrapper; the rest is its world
+
+
+def layer_of_file(path: Path) -> str:
+    rel = path.relative_to(ROOT)
+    if rel.parts[0] == "sim_node":
+        return "sim_ros" if rel.name in SIM_ROS else "sim_world"
+    if len(rel.parts) == 2:  # iann_mppi_ros/<module>.py
+        return rel.stem if rel.stem != "__init__" else "package"
+    return rel.parts[1]
+
+
+def layer_of_import(name: str) -> str | None:
+    parts = name.split(".")
+    if parts[0] in ROS:
+        return "ROS"
+    if parts[0] == "sim_node":
+        return "sim_ros" if len(parts) > 1 and f"{parts[1]}.py" in SIM_ROS else "sim_world"
+    if parts[0] == "iann_mppi_ros" and len(parts) > 1:
+        return parts[1]
+    return None  # stdlib or a third-party library
+
+
+def imports(path: Path) -> list[str]:
+    names = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.append(node.module)
+            if node.module == "iann_mppi_ros":  # from iann_mppi_ros import planning
+                names += [f"iann_mppi_ros.{alias.name}" for alias in node.names]
+    return names
+
+
+def violations(path: Path) -> list[str]:
+    own = layer_of_file(path)
+    return [f"{path.relative_to(ROOT)} ({own}) imports {name}"
+            for name in imports(path)
+            if (layer := layer_of_import(name)) is not None and layer not in ALLOWED[own]]
+
+
+FILES = sorted([*(ROOT / "iann_mppi_ros").rglob("*.py"), *(ROOT / "sim_node").rglob("*.py")])
+
+
+def test_every_file_belongs_to_a_layer() -> None:
+    assert {layer_of_file(f) for f in FILES} <= set(ALLOWED)
+
+
+def test_imports_run_one_way_only() -> None:
+    found = [v for f in FILES for v in violations(f)]
+    assert not found, "\n".join(found)
+
+
+def test_the_rule_can_fail(tmp_path: Path) -> None:
+    core = ROOT / "iann_mppi_ros" / "core" / "planner.py"
+    assert layer_of_file(core) == "core"
+    assert layer_of_import("rclpy.node") == "ROS"
+    assert layer_of_import("iann_mppi_ros.predictors.student") == "predictors"
+    assert layer_of_import("sim_node.world") == "sim_world"
+    assert "ROS" not in ALLOWED["core"] and "predictors" not in ALLOWED["core"]
+
+
+@pytest.mark.parametrize("modules", [
+    ["iann_mppi_ros.core." + p.stem for p in sorted((ROOT / "iann_mppi_ros" / "core").glob("*.py"))
+     if p.stem != "__init__"]
+    + ["iann_mppi_ros.planning", "iann_mppi_ros.predictors", "sim_node.world",
+       "sim_node.behaviors", "sim_node.metrics"],
+], ids=["core, predictors, planning, simulator world"])
+def test_the_ros_free_layers_import_without_rclpy(modules: list[str]) -> None:
+    """Transitively too: importing them (in a fresh interpreter) loads no ROS package."""
+    code = (f"import importlib, sys\nfor m in {modules!r}: importlib.import_module(m)\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {sorted(ROS)!r}))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]", out.stdout
