@@ -7,6 +7,11 @@ from iann_mppi_ros.core.cost import COST_TERMS, CostContext, MergeObjective, pla
 from iann_mppi_ros.core.planner_config import CostConfig, CostWeights
 
 
+def _terms(objective: MergeObjective, *args, **kwargs) -> dict:
+    """The weighted terms of J by name (``MergeObjective.breakdown``'s second part)."""
+    return objective.breakdown(*args, **kwargs)[1]
+
+
 def _ctx(vehicle_size=None):
     return CostContext(
         x_goal=10.0, y_goal=4.0, reference_speed=2.5,
@@ -29,50 +34,50 @@ def _traj(xs, ys, vs=None):
 
 
 def test_every_paper_term_is_present():
-    terms = MergeObjective(CostConfig()).terms(
-        _traj([0, 1, 2], [0, 0, 0]), torch.zeros(1, 3, 2), None, _ctx())
+    terms = MergeObjective(CostConfig()).breakdown(
+        _traj([0, 1, 2], [0, 0, 0]), torch.zeros(1, 3, 2), None, _ctx())[1]
     assert set(terms) == set(COST_TERMS)
 
 
 def test_goal_indicator_charges_while_not_within_epsilon():
     obj = _unit("goal_y", goal_epsilon_y=1.0)
     # y = 0 (far), 3.5 (within 1 m^2 of 4), 4.0 (at goal), 2.9 (outside: 1.21 >= 1)
-    terms = obj.terms(_traj([0, 1, 2, 3], [0.0, 3.5, 4.0, 2.9]), torch.zeros(1, 4, 2), None,
+    terms = _terms(obj, _traj([0, 1, 2, 3], [0.0, 3.5, 4.0, 2.9]), torch.zeros(1, 4, 2), None,
                       _ctx())
     assert float(terms["goal_y"][0]) == 2.0
     obj_x = _unit("goal_x", goal_epsilon_x=4.0)
-    terms = obj_x.terms(_traj([0.0, 8.5, 10.0, 13.0], [0, 0, 0, 0]), torch.zeros(1, 4, 2), None,
+    terms = _terms(obj_x, _traj([0.0, 8.5, 10.0, 13.0], [0, 0, 0, 0]), torch.zeros(1, 4, 2), None,
                         _ctx())
     assert float(terms["goal_x"][0]) == 2.0  # x = 0 and x = 13 are >= 2 m from x_goal = 10
 
 
 def test_lane_centering_uses_the_lane_the_ego_is_in():
     obj = _unit("lane_centering")
-    terms = obj.terms(_traj([0, 1], [0.5, 3.0]), torch.zeros(1, 2, 2), None, _ctx())
+    terms = _terms(obj, _traj([0, 1], [0.5, 3.0]), torch.zeros(1, 2, 2), None, _ctx())
     assert float(terms["lane_centering"][0]) == pytest.approx(0.25 + 1.0)
 
 
 def test_velocity_control_rate_and_jerk_terms():
     controls = torch.tensor([[[0.1, 0.5], [-0.1, 0.0], [0.0, 0.5]]])
     traj = _traj([0, 1, 2], [0, 0, 0], [2.0, 2.5, 3.5])
-    assert float(_unit("velocity").terms(traj, controls, None, _ctx())["velocity"]) == \
+    assert float(_terms(_unit("velocity"), traj, controls, None, _ctx())["velocity"]) == \
         pytest.approx(0.25 + 0 + 1.0)
-    assert float(_unit("steering").terms(traj, controls, None, _ctx())["steering"]) == \
+    assert float(_terms(_unit("steering"), traj, controls, None, _ctx())["steering"]) == \
         pytest.approx(0.02)
-    assert float(_unit("acceleration").terms(traj, controls, None, _ctx())["acceleration"]) == \
+    assert float(_terms(_unit("acceleration"), traj, controls, None, _ctx())["acceleration"]) == \
         pytest.approx(0.5)
-    assert float(_unit("steering_rate").terms(traj, controls, None, _ctx())["steering_rate"]) == \
+    assert float(_terms(_unit("steering_rate"), traj, controls, None, _ctx())["steering_rate"]) == \
         pytest.approx(0.04 + 0.01)
-    assert float(_unit("jerk").terms(traj, controls, None, _ctx())["jerk"]) == \
+    assert float(_terms(_unit("jerk"), traj, controls, None, _ctx())["jerk"]) == \
         pytest.approx(0.25 + 0.25)
 
 
 def test_road_boundary_is_the_paper_softplus_and_off_road_penalizes_leaving():
     obj = _unit("road_boundary")
-    terms = obj.terms(_traj([0], [5.0]), torch.zeros(1, 1, 2), None, _ctx())
+    terms = _terms(obj, _traj([0], [5.0]), torch.zeros(1, 1, 2), None, _ctx())
     expected = math.log(1 + math.exp(-49.0)) + math.log(1 + math.exp(-1.0))
     assert float(terms["road_boundary"][0]) == pytest.approx(expected, rel=1e-5)
-    off = _unit("off_road").terms(_traj([0, 1], [5.5, 4.0]), torch.zeros(1, 2, 2), None, _ctx())
+    off = _terms(_unit("off_road"), _traj([0, 1], [5.5, 4.0]), torch.zeros(1, 2, 2), None, _ctx())
     assert float(off["off_road"][0]) == pytest.approx(0.25)  # side at 6.5, edge at 6.0
 
 
@@ -81,9 +86,9 @@ def test_risk_sums_over_vehicles_and_horizon_and_planning_cost_excludes_safety_t
     traj = _traj([0, 1, 2, 3], [0, 0, 0, 0])
     futures = torch.tensor([[[[2.0, 0.0, 0.0, 2.5]] * 2, [[0.0, 4.0, 0.0, 2.5]] * 2]])
     sizes = torch.tensor([[4.5, 2.0], [4.5, 2.0]])
-    total, terms = obj(traj, torch.zeros(1, 4, 2), futures, _ctx(sizes))
+    total, terms = obj.breakdown(traj, torch.zeros(1, 4, 2), futures, _ctx(sizes))
     assert float(terms["risk"][0]) > 0.0
-    one = obj(traj, torch.zeros(1, 4, 2), futures[:, :1], _ctx(sizes[:1]))[1]["risk"]
+    one = obj.breakdown(traj, torch.zeros(1, 4, 2), futures[:, :1], _ctx(sizes[:1]))[1]["risk"]
     assert float(terms["risk"][0]) > float(one[0])
     safety = terms["risk"][0] + terms["collision"][0]
     assert float(planning_cost(terms)[0]) == pytest.approx(float(total[0] - safety), rel=1e-4)
@@ -98,9 +103,9 @@ def test_collision_term_is_a_clearance_ramp_on_the_three_circle_footprint():
     def beside(dy):
         return torch.tensor([[[[0.0, dy, 0.0, 2.5]] * 3]])
 
-    far = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach + 0.6), _ctx(sizes))["collision"]
-    touching = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach), _ctx(sizes))["collision"]
-    overlap = obj.terms(traj, torch.zeros(1, 3, 2), beside(reach - 0.5), _ctx(sizes))["collision"]
+    far = _terms(obj, traj, torch.zeros(1, 3, 2), beside(reach + 0.6), _ctx(sizes))["collision"]
+    touching = _terms(obj, traj, torch.zeros(1, 3, 2), beside(reach), _ctx(sizes))["collision"]
+    overlap = _terms(obj, traj, torch.zeros(1, 3, 2), beside(reach - 0.5), _ctx(sizes))["collision"]
     assert float(far[0]) == 0.0
     assert float(touching[0]) == pytest.approx(3.0, rel=1e-5)  # 1 per step, 3 steps
     assert float(overlap[0]) == pytest.approx(6.0, rel=1e-5)
@@ -161,11 +166,11 @@ def test_host_numpy_evaluation_equals_the_torch_batch():
     futures = constant_velocity(now, hp, 0.3)[None].expand(k, -1, -1, -1)
     sizes = torch.tensor([[4.5, 2.0], [5.0, 2.2], [4.0, 1.8]], dtype=torch.float64)
     obj = MergeObjective(CostConfig())
-    total, terms = obj(ego, controls, futures, _ctx(sizes))
+    total, terms = obj.breakdown(ego, controls, futures, _ctx(sizes))
     assert float(terms["risk"].max()) > 1e-3 and float(terms["collision"].max()) > 0.0
     host_ctx = _ctx(sizes.numpy())
     for i in range(k):
-        host_total, host_terms = obj(ego[i:i + 1].numpy(), controls[i:i + 1].numpy(),
+        host_total, host_terms = obj.breakdown(ego[i:i + 1].numpy(), controls[i:i + 1].numpy(),
                                      futures[:1].numpy(), host_ctx)
         assert host_total[0] == pytest.approx(float(total[i]), rel=1e-9)
         for name in COST_TERMS:
@@ -180,8 +185,8 @@ def test_cost_is_independent_of_the_memory_layout_of_its_inputs():
     futures = torch.randn(40, 2, 8, 4, generator=gen)  # interactive: one future per sample
     ctx = _ctx(torch.tensor([[4.5, 2.0], [4.5, 2.0]]))
     obj = MergeObjective(CostConfig())
-    standard = obj(ego, controls, futures, ctx)[0]
-    sample_major = obj(ego.permute(2, 1, 0).contiguous().permute(2, 1, 0),
+    standard = obj.breakdown(ego, controls, futures, ctx)[0]
+    sample_major = obj.breakdown(ego.permute(2, 1, 0).contiguous().permute(2, 1, 0),
                        controls.permute(2, 1, 0).contiguous().permute(2, 1, 0), futures, ctx)[0]
     torch.testing.assert_close(standard, sample_major)
 
@@ -224,3 +229,27 @@ def test_a_context_for_scenarios_tiles_the_sizes_scenario_major():
     host = CostContext(0.0, 0.0, 2.5, (0.0, 4.0), -2.0, 6.0, (4.5, 2.0), sizes.double().numpy())
     tiled = host.for_scenarios(2)
     assert tiled.vehicle_size.shape == (4, 2) and tiled.vehicle_size_host is None
+
+
+def test_each_term_is_declared_once_with_its_weight_and_rows():
+    """COST_TERMS, the weight vector and the matrix columns all come from TERM_GROUPS: one
+    weight per declared term, each group's rows function giving one row per term it names."""
+    from dataclasses import fields
+
+    from iann_mppi_ros.core.cost import SAFETY_TERMS, TERM_GROUPS
+
+    assert COST_TERMS == tuple(n for g in TERM_GROUPS for n in g.names)
+    assert len(set(COST_TERMS)) == len(COST_TERMS)
+    assert {f.name for f in fields(CostWeights)} == set(COST_TERMS)
+    assert SAFETY_TERMS == ("risk", "collision")
+    obj = MergeObjective(CostConfig())
+    prepared = obj.prepare(_traj([0, 1, 2], [0, 1, 2]), torch.zeros(1, 3, 2), _ctx())
+    for group, rows in zip(TERM_GROUPS, prepared.rows, strict=True):
+        assert (rows is None) == (group.rows is None)
+        assert rows is None or rows.shape == (len(group.names), 1), group.names
+    # A weight reaches exactly its own column.
+    for name in COST_TERMS:
+        matrix = _unit(name).score(_traj([0, 1, 2], [0.5, 1.0, 6.0], [1.0, 2.0, 3.0]),
+                                   torch.full((1, 3, 2), 0.1), None, _ctx())
+        others = [i for i, n in enumerate(COST_TERMS) if n != name]
+        assert torch.all(matrix[0, others] == 0.0), name

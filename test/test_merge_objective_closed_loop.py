@@ -85,9 +85,9 @@ def test_hovering_short_of_the_lane_line_is_no_resting_point() -> None:
     the completion is blocked (a car just ahead, or no sample finds a way in), the ego rests
     there. Committed centering makes hovering dearer than both completing and retreating."""
     states, controls = lateral_alternatives()
-    hover, complete, retreat = MergeObjective(CostConfig(lane_centering="nearest"))(
+    hover, complete, retreat = MergeObjective(CostConfig(lane_centering="nearest")).breakdown(
         states, controls, None, _context())[0].tolist()
     assert complete < hover < retreat - 5.0
-    hover, complete, retreat = MergeObjective(CostConfig())(
+    hover, complete, retreat = MergeObjective(CostConfig()).breakdown(
         states, controls, None, _context())[0].tolist()
     assert complete < retreat < hover

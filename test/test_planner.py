@@ -69,8 +69,8 @@ def test_vehicle_alongside_keeps_risk_low():
                               0.3, planner.config.bicycle)
     drifting = bicycle_rollout(torch.tensor(ego), torch.zeros(17, 2), 0.3,
                                planner.config.bicycle)[None]
-    merge_risk = float(planner.objective.risk(merging, vehicle, _risk_ctx()))
-    drift_risk = float(planner.objective.risk(drifting, vehicle, _risk_ctx()))
+    merge_risk = float(planner.objective.safety(merging, vehicle, _risk_ctx())[0])
+    drift_risk = float(planner.objective.safety(drifting, vehicle, _risk_ctx())[0])
     # Measured: plan ~0.040, zero-steering drift ~0.074, spline merge ~0.103.
     assert plan_risk < 0.7 * drift_risk < 0.7 * merge_risk
     assert result.trajectory[:8, 1].max() < 1.7  # it stops closing in on the vehicle
@@ -171,7 +171,7 @@ def test_executed_plan_evaluation_is_deferred_and_equals_scoring_the_plan_direct
     ctx = CostContext(x_goal=0.0 + 2.5 * 17 * 0.3, y_goal=4.0, reference_speed=2.5,
                       lane_centers_y=(0.0, 4.0), boundary_low_y=-2.0, boundary_high_y=6.0,
                       ego_size=(4.5, 2.0), vehicle_size=torch.tensor([[4.5, 2.0]] * len(ids)))
-    total, terms = planner.objective(traj, ctrl, futures, ctx)
+    total, terms = planner.objective.breakdown(traj, ctrl, futures, ctx)
     assert result.total_cost == pytest.approx(float(total[0]), rel=1e-4)
     for name, value in terms.items():
         assert result.cost_breakdown[name] == pytest.approx(float(value[0]), rel=1e-4, abs=1e-5)
@@ -194,10 +194,10 @@ def test_the_step_runs_in_inference_mode_and_its_caches_serve_callers_outside_it
     ctx = CostContext(x_goal=12.75, y_goal=4.0, reference_speed=2.5, lane_centers_y=(0.0, 4.0),
                       boundary_low_y=-2.0, boundary_high_y=6.0, ego_size=(4.5, 2.0),
                       vehicle_size=torch.tensor([[4.5, 2.0]] * 2))
-    total, _ = planner.objective(traj, controls, None, ctx)
+    total, _ = planner.objective.breakdown(traj, controls, None, ctx)
     total.add_(0.0)  # in place: refused on an inference tensor outside inference mode
     with torch.inference_mode():
-        inside = planner.objective(bicycle_rollout(ego, controls, 0.3, BicycleParams()),
+        inside = planner.objective.breakdown(bicycle_rollout(ego, controls, 0.3, BicycleParams()),
                                    controls, None, ctx)[0]
     assert torch.equal(total, inside)
 

@@ -28,6 +28,11 @@ from iann_mppi_ros.predictors.evaluation import (
 from iann_mppi_ros.predictors.training import energy_score
 
 
+def _terms(objective: MergeObjective, *args, **kwargs) -> dict:
+    """The weighted terms of J by name (``MergeObjective.breakdown``'s second part)."""
+    return objective.breakdown(*args, **kwargs)[1]
+
+
 @pytest.fixture(scope="module")
 def stochastic():
     return make_predictor("student_stochastic")
@@ -181,7 +186,7 @@ def _per_scenario_safety(objective, ego, controls, per, sizes):
     k = ego.shape[0]
     rows = []
     for s in range(per.shape[0]):
-        terms = objective.terms(ego, controls, per[s][None].expand(k, -1, -1, -1), _ctx(sizes))
+        terms = _terms(objective, ego, controls, per[s][None].expand(k, -1, -1, -1), _ctx(sizes))
         rows.append(terms["risk"] + terms["collision"])
     return torch.stack(rows)
 
@@ -198,7 +203,7 @@ def test_aggregates_of_the_scenarios(device_resident):
                        ("cvar_09", RiskConfig(4, "cvar", 0.9)),
                        ("worst", RiskConfig(4, "worst"))):
         objective = MergeObjective(CostConfig(), device_resident, risk=risk)
-        terms = objective.terms(ego, controls, futures, tiled, scenarios=4)
+        terms = _terms(objective, ego, controls, futures, tiled, scenarios=4)
         results[name] = terms["risk"] + terms["collision"]
     ordered = alone.sort(0, descending=True).values
     torch.testing.assert_close(results["expectation"], alone.mean(0), rtol=1e-4, atol=1e-4)
@@ -225,10 +230,10 @@ def test_cvar_with_a_fractional_tail():
 def test_host_evaluation_aggregates_like_the_batch():
     ego, controls, futures, sizes, _ = _scene(k=6)
     objective = MergeObjective(CostConfig(), risk=RiskConfig(4, "cvar", 0.5))
-    total, terms = objective(ego, controls, futures, _ctx(sizes.repeat(4, 1)), 4)
+    total, terms = objective.breakdown(ego, controls, futures, _ctx(sizes.repeat(4, 1)), 4)
     host_ctx = _ctx(sizes.repeat(4, 1).double().numpy())
     for i in range(ego.shape[0]):
-        host_total, host_terms = objective(ego[i:i + 1].double().numpy(),
+        host_total, host_terms = objective.breakdown(ego[i:i + 1].double().numpy(),
                                            controls[i:i + 1].double().numpy(),
                                            futures[i:i + 1].double().numpy(), host_ctx, 4)
         assert host_total[0] == pytest.approx(float(total[i]), rel=1e-4, abs=1e-4)

@@ -37,12 +37,12 @@ centering pulls towards the target lane once a sample has crossed into it
 (``|y_k - y_goal|^2 < eps_y``): otherwise the band (2.5 m from the target centre, so 0.5 m
 short of the lane line with 4 m lanes) is a stall, where the goal counts as reached while
 centering pulls back toward the source lane, and an ego can hover there beside an open gap
-until the time limit (issue 11). Committed, the pull leads all the way into the target lane
+until the time limit. Committed, the pull leads all the way into the target lane
 and only the safety terms hold it back.
 
 "Planning cost" (results tables) is J without the safety terms (risk and collision).
 
-Risk over sampled futures (``RiskConfig``, issue 15; beyond the paper): with S > 1 scenarios
+Risk over sampled futures (``RiskConfig``; beyond the paper): with S > 1 scenarios
 the vehicle futures are ``[K, S * N, H_pred, 4]``, scenario-major along the vehicle axis. The
 pairwise terms are evaluated per (vehicle, step) pair exactly as for one future, summed per
 scenario into ``[S, K]``, and each candidate's S scenario totals (weighted risk + collision)
@@ -51,17 +51,19 @@ are combined by ``scenario_weights``: the mean (expectation), the mean of the wo
 combination of their per-scenario sums, so the columns still add up to J. S = 1 is today's J.
 
 Speed: a planning step on a CPU is bound by the number of tensor operations, not by
-arithmetic (K x H is only 25,500 elements), so J is written as few, wide operations: the goal,
-control and rate terms of x and y (or steering and acceleration) in one go, all terms stacked
-into one ``[K, 12]`` matrix weighted by one multiply, and each side of the pairwise safety terms
-(the ego per candidate and step, each vehicle per step) prepared before the ``K x N x H_pred``
-part. The same code runs on numpy arrays, which is how the planner scores its single executed
-plan on the host (a small array costs ~1 us per numpy op against ~4 us per torch op).
+arithmetic (K x H is only 25,500 elements), so J is written as few, wide operations: each term
+is declared once (``TERM_GROUPS``: its name, which is its weight's name, and its rows function),
+the goal, control and rate terms of x and y (or steering and acceleration) in one group each,
+all rows stacked into one ``[K, T]`` matrix weighted by one multiply, and each side of the
+pairwise safety terms (the ego per candidate and step, each vehicle per step) prepared before the
+``K x N x H_pred`` part. The same code runs on numpy arrays, which is how the planner scores its
+single executed plan on the host (numpy is cheaper per op than torch on a small array).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -74,11 +76,6 @@ from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius,
 from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
 from iann_mppi_ros.core.planner_config import CostConfig, RiskConfig
 
-COST_TERMS = (
-    "goal_x", "goal_y", "lane_centering", "velocity", "steering", "acceleration",
-    "steering_rate", "jerk", "road_boundary", "risk", "off_road", "collision",
-)
-SAFETY_TERMS = ("risk", "collision")
 SCREEN_TOLERANCE = 1e-6  # the most the skipped (vehicle, step) pairs may change weighted J
 
 
@@ -133,15 +130,35 @@ class EgoSide:
 
 @dataclass(frozen=True)
 class PreparedTerms:
-    """:meth:`MergeObjective.prepare`'s part of J: the sample-major states ``[4, H, K]``, the
-    unweighted rows of the terms before risk (``COST_TERMS`` order, ``[R, K]`` each), the
-    off_road row, the weights ``[12, 1]`` and the ego's side of the safety terms."""
+    """:meth:`MergeObjective.prepare`'s part of J: the sample-major states ``[4, H, K]``, each
+    term group's unweighted rows (``[R, K]``; None for the safety terms, which
+    :meth:`MergeObjective.finish` adds), the weights ``[T, 1]`` and the ego's side of the
+    safety terms."""
 
     states: Any
-    rows: list[Any]
-    off_road: Any
+    rows: tuple[Any, ...]
     weights: Any
     ego: EgoSide | None
+
+
+@dataclass(frozen=True)
+class SampleQuantities:
+    """What several terms share, computed once per scoring: the samples' states ``[4, H, K]``
+    and controls ``[2, H, K]`` sample-major, their squared distances to the local goal
+    ``[2, H, K]`` (x, y) and whether each is outside the goal's epsilon band, and the signed
+    distances to both road edges ``[2, H, K]`` (y - y_low, y - y_high) with the edges' outward
+    signs ``[2, 1, 1]``."""
+
+    xp: Any
+    states: Any
+    controls: Any
+    to_goal_sq: Any
+    off_band: Any
+    to_edge: Any
+    edge_sign: Any
+
+
+RowsFunction = Callable[[SampleQuantities, CostContext, CostConfig], Any]
 
 
 def _constant(values: tuple, like: Any) -> Any:
@@ -168,6 +185,97 @@ def sample_major(states: Any) -> Any:
     return np.ascontiguousarray(states.T)
 
 
+# -- the terms of J, one rows function each (a group computes its terms in one go) -------------
+# The per-step quantities are fresh arrays, squared and reduced in place: fewer passes over
+# freshly allocated memory, which is what a CPU step is made of here.
+
+def goal_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """goal_x, goal_y: the steps outside epsilon of the local goal, ``[2, K]``. Counted in the
+    float dtype (whole numbers <= H, exact; faster than an integer sum over a middle axis)."""
+    dtype = q.states.dtype
+    return q.off_band.to(dtype).sum(1) if q.xp is torch else q.off_band.sum(1).astype(dtype)
+
+
+def lane_centering_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """lane_centering: squared distance to the nearest lane centre, or with ``committed``
+    inside the lateral goal band to the target lane's centre (module docstring)."""
+    xp, y = q.xp, q.states[Y]
+    lane_offset = None
+    for centre in _host_floats(ctx.lane_centers_y):
+        offset = y - centre
+        xp.abs(offset, out=offset)
+        if lane_offset is None:
+            lane_offset = offset
+        else:
+            xp.minimum(lane_offset, offset, out=lane_offset)
+    lane_offset *= lane_offset
+    if config.lane_centering == "committed":
+        lane_offset = xp.where(q.off_band[1], lane_offset, q.to_goal_sq[1])
+    return lane_offset.sum(0)[None]
+
+
+def velocity_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """velocity: squared deviation from the reference speed."""
+    speed_error = q.states[V] - ctx.reference_speed
+    speed_error *= speed_error
+    return speed_error.sum(0)[None]
+
+
+def control_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """steering, acceleration: squared controls."""
+    return (q.controls * q.controls).sum(1)
+
+
+def control_rate_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """steering_rate, jerk: squared changes between consecutive controls."""
+    change = q.controls[:, 1:] - q.controls[:, :-1]
+    change *= change
+    return change.sum(1)
+
+
+def road_boundary_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """road_boundary: the paper's soft boundary at both edges."""
+    return _soft_edge(q.xp, q.to_edge).sum((0, 1))[None]
+
+
+def off_road_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """off_road: the squared overshoot of the ego's side past either edge, (y_low + w/2) - y
+    below and y + w/2 - y_high above."""
+    overshoot = q.to_edge * q.edge_sign
+    overshoot += 0.5 * ctx.ego_size[1]
+    clip_(overshoot, low=0.0)
+    overshoot *= overshoot
+    return overshoot.sum((0, 1))[None]
+
+
+@dataclass(frozen=True)
+class TermGroup:
+    """Terms of J computed together: their names, in the term matrix's column order, and
+    ``rows(quantities, ctx, config) -> [len(names), K]``, unweighted. Each term is weighed by the
+    ``CostWeights`` field of its name. ``rows`` None: a safety term, from the pairwise
+    evaluation with the predictions (:meth:`MergeObjective.safety`, which gives all of them
+    at once). Adding a term: a rows function, its group here, its weight in ``CostWeights``."""
+
+    names: tuple[str, ...]
+    rows: RowsFunction | None
+
+
+TERM_GROUPS = (
+    TermGroup(("goal_x", "goal_y"), goal_rows),
+    TermGroup(("lane_centering",), lane_centering_rows),
+    TermGroup(("velocity",), velocity_rows),
+    TermGroup(("steering", "acceleration"), control_rows),
+    TermGroup(("steering_rate", "jerk"), control_rate_rows),
+    TermGroup(("road_boundary",), road_boundary_rows),
+    TermGroup(("risk",), None),
+    TermGroup(("off_road",), off_road_rows),
+    TermGroup(("collision",), None),
+)
+COST_TERMS = tuple(name for group in TERM_GROUPS for name in group.names)
+# In the order MergeObjective.safety returns them.
+SAFETY_TERMS = tuple(name for group in TERM_GROUPS if group.rows is None for name in group.names)
+
+
 class MergeObjective:
     """``J(ego_states [K,H,4], controls [K,H,2], vehicle_futures [K,N,H_pred,4])``.
 
@@ -188,14 +296,15 @@ class MergeObjective:
         self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
         self._constant_cache: dict = {}
 
-    def term_matrix(
+    def score(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
         scenarios: int = 1,
     ) -> Any:
-        """Weighted per-sample cost of every term: ``[K, len(COST_TERMS)]``, columns in
-        ``COST_TERMS`` order. ``scenarios`` S: ``vehicle_futures`` holds S futures per vehicle
-        (``[K, S * N, H_pred, 4]``, ``ctx.vehicle_size`` ``[S * N, 2]``), aggregated as the
-        ``RiskConfig`` says."""
+        """The samples scored: the weighted cost of every term, ``[K, len(COST_TERMS)]``, columns
+        in ``COST_TERMS`` order (J of each sample is the row sum). ``scenarios`` S:
+        ``vehicle_futures`` holds S futures per vehicle (``[K, S * N, H_pred, 4]``,
+        ``ctx.vehicle_size`` ``[S * N, 2]``), aggregated as the ``RiskConfig`` says. The same as
+        :meth:`prepare` then :meth:`finish`."""
         h_pred = None if vehicle_futures is None else vehicle_futures.shape[2]
         return self.finish(self.prepare(ego_states, controls, ctx, h_pred), vehicle_futures, ctx,
                            scenarios)
@@ -205,77 +314,40 @@ class MergeObjective:
     ) -> PreparedTerms:
         """Everything of J that the predictions do not enter: every term but the safety terms,
         and the ego's side of those for the first ``h_pred`` steps (None: not needed). Then
-        :meth:`finish` with the predictions; ``term_matrix`` is the two in a row, so the
-        planner can compute this part while a remote predictor works, with the same result
-        bit for bit (the same operations on the same values, only earlier)."""
+        :meth:`finish` with the predictions, which gives :meth:`score`'s result bit for bit (the
+        same operations on the same values, only earlier): the planner computes this part while
+        a remote predictor works."""
         xp = namespace(ego_states, controls)
         states = sample_major(ego_states)  # [4, H, K]
-        u = sample_major(controls)  # [2, H, K]: steering, acceleration
-        y, v = states[Y], states[V]
         eps, edge_sign, weights = self._constants(states)
-
-        # goal_x, goal_y together: steps outside epsilon of the local goal.
         to_goal = states[X:Y + 1] - _constant(((ctx.x_goal,), (ctx.y_goal,)), states)[..., None]
         to_goal *= to_goal
-        off_band = to_goal >= eps  # [2, H, K]
-        # Step counts [2, K], summed in the float dtype (whole numbers <= H: exact; torch's
-        # sum of a bool array over a middle axis into int64 took twice as long).
-        off_goal = off_band.to(y.dtype).sum(1) if xp is torch else \
-            off_band.sum(1).astype(y.dtype)
-        # The per-step quantities below are fresh arrays, squared and reduced in place: fewer
-        # passes over freshly allocated memory, which is what a CPU step is made of here.
-        lane_offset = None  # distance to the nearest lane centre
-        for centre in _host_floats(ctx.lane_centers_y):
-            offset = y - centre
-            xp.abs(offset, out=offset)
-            if lane_offset is None:
-                lane_offset = offset
-            else:
-                xp.minimum(lane_offset, offset, out=lane_offset)
-        lane_offset *= lane_offset
-        if self.config.lane_centering == "committed":
-            # Inside the lateral goal band the ego has committed: centre on the target lane.
-            lane_offset = xp.where(off_band[1], lane_offset, to_goal[1])
-        speed_error = v - ctx.reference_speed
-        speed_error *= speed_error
-        change = u[:, 1:] - u[:, :-1]  # steering rate, jerk
-        change *= change
-        # Both road edges together: the paper's soft boundary, and the off-road overshoot of
-        # the ego's side, (y_low + w/2) - y below and y + w/2 - y_high above.
-        to_edge = y - _constant(((ctx.boundary_low_y,), (ctx.boundary_high_y,)), y)[..., None]
-        overshoot = to_edge * edge_sign
-        overshoot += 0.5 * ctx.ego_size[1]
-        clip_(overshoot, low=0.0)
-        overshoot *= overshoot
-        rows = [
-            off_goal,  # goal_x, goal_y
-            lane_offset.sum(0)[None],
-            speed_error.sum(0)[None],
-            (u * u).sum(1),  # steering, acceleration
-            change.sum(1),  # steering_rate, jerk
-            _soft_edge(xp, to_edge).sum((0, 1))[None],
-        ]
+        y = states[Y]
+        quantities = SampleQuantities(
+            xp, states, sample_major(controls), to_goal_sq=to_goal, off_band=to_goal >= eps,
+            to_edge=y - _constant(((ctx.boundary_low_y,), (ctx.boundary_high_y,)), y)[..., None],
+            edge_sign=edge_sign)
+        rows = tuple(None if group.rows is None else group.rows(quantities, ctx, self.config)
+                     for group in TERM_GROUPS)
         ego = None
         if h_pred is not None:
             ego = self._ego_side(states, h_pred, ctx, screen=states.shape[-1] > 1)
-        return PreparedTerms(states, rows, overshoot.sum((0, 1))[None], weights, ego)
+        return PreparedTerms(states, rows, weights, ego)
 
     def finish(self, prepared: PreparedTerms, vehicle_futures: Any | None,
                ctx: CostContext, scenarios: int = 1) -> Any:
-        """:meth:`term_matrix` from :meth:`prepare`'s part and the predictions."""
+        """:meth:`score` from :meth:`prepare`'s part and the predictions."""
         xp = namespace(prepared.states)
-        risk, collision = self._safety(prepared.states, vehicle_futures, ctx,
-                                       ego_side=prepared.ego, scenarios=scenarios)
-        rows = xp.concatenate([
-            *prepared.rows,
-            risk[None],
-            prepared.off_road,
-            collision[None],
-        ], 0)  # [12, K], term-major: contiguous rows, much cheaper than a [K, 12] stack
+        safety = dict(zip(SAFETY_TERMS, self._safety(
+            prepared.states, vehicle_futures, ctx, ego_side=prepared.ego, scenarios=scenarios),
+            strict=True))
+        rows = xp.concatenate([safety[group.names[0]][None] if r is None else r
+                               for group, r in zip(TERM_GROUPS, prepared.rows, strict=True)], 0)
+        # [T, K] term-major (contiguous rows, much cheaper than a [K, T] stack), one multiply
         return (rows * prepared.weights).T
 
     def _constants(self, like: Any) -> tuple[Any, Any, Any]:
-        """Goal epsilons ``[2, 1, 1]``, edge signs ``[2, 1, 1]``, weights ``[12, 1]`` as arrays
+        """Goal epsilons ``[2, 1, 1]``, edge signs ``[2, 1, 1]``, weights ``[T, 1]`` as arrays
         of ``like``'s kind (cached per dtype and device)."""
         key = (type(like), like.dtype, getattr(like, "device", None))
         cached = self._constant_cache.get(key)
@@ -287,39 +359,19 @@ class MergeObjective:
             self._constant_cache[key] = cached
         return cached
 
-    def terms(
-        self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
-        scenarios: int = 1,
-    ) -> dict[str, Any]:
-        """Weighted per-sample cost of every term: name -> ``[K]``."""
-        return self.columns(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
-                                             scenarios))
-
-    def __call__(
+    def breakdown(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
         scenarios: int = 1,
     ) -> tuple[Any, dict[str, Any]]:
-        """Total ``[K]`` and the per-term breakdown."""
-        return self._totals(self.term_matrix(ego_states, controls, vehicle_futures, ctx,
-                                             scenarios))
-
-    @classmethod
-    def _totals(cls, matrix: Any) -> tuple[Any, dict[str, Any]]:
-        return matrix.sum(-1), cls.columns(matrix)
+        """A plan's (or each sample's) total J ``[K]`` and its weighted terms, name -> ``[K]``."""
+        matrix = self.score(ego_states, controls, vehicle_futures, ctx, scenarios)
+        return matrix.sum(-1), self.columns(matrix)
 
     @staticmethod
     def columns(matrix: Any) -> dict[str, Any]:
-        """A :meth:`term_matrix` (or :meth:`finish`) result as name -> ``[K]`` (views)."""
+        """A :meth:`score` result as name -> ``[K]`` (views)."""
         rows = matrix.T  # contiguous per term
         return {name: rows[i] for i, name in enumerate(COST_TERMS)}
-
-    def risk(self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext) -> Any:
-        """Unweighted sum over vehicles and the prediction horizon of rho: ``[K]``."""
-        return self.safety(ego_states, vehicle_futures, ctx)[0]
-
-    def collision(self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext) -> Any:
-        """Unweighted sum over vehicles and H_pred of the clearance ramp: ``[K]``."""
-        return self.safety(ego_states, vehicle_futures, ctx)[1]
 
     def safety(
         self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext,

@@ -571,8 +571,8 @@ class IannMppiPlanner:
             else:
                 plan_futures = reported = futures[:1].double().cpu().numpy()
         if cfg.report_predictions or futures is None:
-            total, terms = self.objective(trajectory, plan_controls[None], plan_futures, host_ctx,
-                                          scenarios)
+            total, terms = self.objective.breakdown(trajectory, plan_controls[None], plan_futures,
+                                                    host_ctx, scenarios)
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])

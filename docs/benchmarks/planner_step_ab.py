@@ -1,0 +1,94 @@
+"""In-process A/B of the whole planning step against an earlier revision's: that revision's
+``iann_mppi_ros/core/`` (planner, cost, sampling, rollout: every module of the core) loaded
+under another package name, both planners with the same config and the same kind of predictor,
+taking turns on each observation.
+
+    .venv/bin/python docs/benchmarks/planner_step_ab.py [runs] [revision] [predictor ...]
+
+``revision`` defaults to HEAD (the committed step against the working tree's); predictors
+default to ``cv student``. The core imports nothing outside itself, so the old one runs as it
+was; the predictor is this revision's (the predictor interface is unchanged by a core
+refactor). Both planners must give the same command at every step (asserted): a restructuring
+changes no number. Prints one JSON line per run and predictor (medians [ms] of the timed steps
+after 5 of warm-up, after / before as ``ratio``, and the 1-min load average before and after).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from iann_mppi_ros.core.planner import IannMppiPlanner
+from iann_mppi_ros.core.planner_config import load_planner_config
+from iann_mppi_ros.predictors import make_predictor
+from iann_mppi_ros.tools.bench import collect_observations, interleaved
+from iann_mppi_ros.tools.paths import default_params
+
+ROOT = Path(__file__).resolve().parents[2]
+OLD = "core_before"
+
+
+def old_core(revision: str):
+    """``revision``'s core package, importable as ``core_before`` (its absolute imports of
+    ``iann_mppi_ros.core`` rewritten to it); returns its planner module."""
+    folder = Path(tempfile.mkdtemp()) / OLD
+    folder.mkdir()
+    names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", revision,
+                            "iann_mppi_ros/core/"], check=True, capture_output=True,
+                           text=True).stdout.split()
+    for name in names:
+        if not name.endswith(".py"):
+            continue
+        source = subprocess.run(["git", "-C", str(ROOT), "show", f"{revision}:{name}"],
+                                check=True, capture_output=True, text=True).stdout
+        (folder / Path(name).name).write_text(source.replace("iann_mppi_ros.core", OLD))
+    sys.path.insert(0, str(folder.parent))
+    return importlib.import_module(f"{OLD}.planner")
+
+
+class Timer:
+    def __init__(self, planner) -> None:
+        self.planner = planner
+        planner.reset()
+
+    def __call__(self, obs) -> tuple[float, float]:
+        start = time.perf_counter()
+        result = self.planner.plan(obs)
+        return 1e3 * (time.perf_counter() - start), result.steering
+
+
+def main(runs: int, revision: str, predictors: list[str]) -> None:
+    torch.set_num_threads(1)
+    old = old_core(revision)
+    old_config = importlib.import_module(f"{OLD}.planner_config")
+    config = load_planner_config(default_params("planner.yaml"), {"device": "cpu"})
+    before_config = old_config.load_planner_config(default_params("planner.yaml"),
+                                                   {"device": "cpu"})
+    observations = collect_observations(config, 105)
+    for _ in range(runs):
+        for name in predictors:
+            load = os.getloadavg()[0]
+            before, after = interleaved(
+                [Timer(old.IannMppiPlanner(before_config, make_predictor(name))),
+                 Timer(IannMppiPlanner(config, make_predictor(name)))], observations, 5)
+            assert [s for _, s in before] == [s for _, s in after], "the commands differ"
+            b, a = (statistics.median(t for t, _ in r) for r in (before, after))
+            print(json.dumps({"predictor": name, "before_ms": round(b, 3),
+                              "after_ms": round(a, 3), "ratio": round(a / b, 4),
+                              "before": revision, "load": [load, os.getloadavg()[0]]}),
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3,
+         sys.argv[2] if len(sys.argv) > 2 else "HEAD",
+         sys.argv[3:] or ["cv", "student"])
