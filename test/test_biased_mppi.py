@@ -1,11 +1,17 @@
+import pytest
 import torch
 
-from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
+from iann_mppi_ros.core.biased_mppi import BiasedMppi, HostCopy, SamplingMode
 
 
 def _optimizer(seed=0, lower=-1.0, upper=1.0, temperature=0.05):
     gen = torch.Generator().manual_seed(seed)
     return BiasedMppi(torch.full((2,), lower), torch.full((2,), upper), temperature, gen)
+
+
+def _update(opt, controls, costs, mode_index, names):
+    """The update as a planning step reads it: weighed on the device, one copy to the host."""
+    return HostCopy.of(opt.weigh(controls, costs, mode_index, len(names))).update(names)
 
 
 def test_drives_a_quadratic_cost_to_its_minimum():
@@ -16,7 +22,7 @@ def test_drives_a_quadratic_cost_to_its_minimum():
     for _ in range(60):
         controls, mode = opt.sample([SamplingMode("nominal", mean, std, 400)])
         costs = ((controls - target) ** 2).sum((1, 2))
-        mean = opt.update(controls, costs, mode, ["nominal"]).mean
+        mean = _update(opt, controls, costs, mode, ["nominal"]).mean
     assert torch.allclose(mean, target, atol=0.03)
 
 
@@ -25,7 +31,7 @@ def test_weights_are_normalized_exponentials_of_cost():
     controls = torch.zeros(3, 1, 2)
     controls[:, 0, 0] = torch.tensor([0.0, 1.0, 2.0])
     costs = torch.tensor([1.0, 3.0, 5.0])
-    update = opt.update(controls, costs, torch.tensor([0, 0, 1]), ["a", "b"])
+    update = _update(opt, controls, costs, torch.tensor([0, 0, 1]), ["a", "b"])
     expected = torch.exp(-(costs - 1.0) / 2.0)
     expected = expected / expected.sum()
     assert torch.allclose(update.weights, expected)
@@ -39,7 +45,7 @@ def test_weights_are_normalized_exponentials_of_cost():
 def test_non_finite_costs_get_zero_weight():
     opt = _optimizer()
     controls = torch.ones(3, 2, 2)
-    update = opt.update(controls, torch.tensor([float("nan"), 1.0, float("inf")]),
+    update = _update(opt, controls, torch.tensor([float("nan"), 1.0, float("inf")]),
                         torch.zeros(3, dtype=torch.long), ["n"])
     assert update.weights.tolist() == [0.0, 1.0, 0.0]
 
@@ -61,3 +67,13 @@ def test_shift_drops_first_and_repeats_last():
     mean = torch.arange(8.0).reshape(4, 2)
     shifted = BiasedMppi.shift(mean)
     assert shifted.tolist() == [[2, 3], [4, 5], [6, 7], [6, 7]]
+
+
+def test_all_non_finite_costs_are_refused_on_the_host():
+    opt = _optimizer()
+    weighed = opt.weigh(torch.ones(2, 2, 2), torch.tensor([float("nan"), float("inf")]),
+                        torch.zeros(2, dtype=torch.long), 1)
+    copy = HostCopy.of(weighed, extra=[torch.tensor(7.0)])
+    assert copy.extra == [7.0] and copy.mean.shape == (2, 2)
+    with pytest.raises(FloatingPointError, match="non-finite cost"):
+        copy.update(["n"])

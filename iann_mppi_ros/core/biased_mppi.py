@@ -27,8 +27,10 @@ testable on a plain quadratic.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from iann_mppi_ros.core.array_namespace import to_device
@@ -66,23 +68,48 @@ class WeightedMean:
     weight_square_sum: torch.Tensor  # 0-dim, sum w^2 = 1 / effective sample size
     mode_weight_share: torch.Tensor  # [modes]
 
-    def on_host(self, mode_names: list[str]) -> MppiUpdate:
-        """The diagnostics as Python numbers (a host round trip); raises FloatingPointError
-        when no sample has a finite cost."""
-        if not math.isfinite(float(self.best_cost)):
+
+
+@dataclass(frozen=True)
+class HostCopy:
+    """A :class:`WeightedMean`'s plan and diagnostics on the host, read in one device-to-host
+    copy (the one a planning step makes: everything after it is host work). ``extra``: further
+    0-dim tensors packed along, as floats (the planner's: the best sample's cost as J gave it).
+    """
+
+    weighed: WeightedMean
+    mean: np.ndarray  # [H, D] float64
+    best_cost: float  # the update's smallest cost (NaN cleaned: not finite when none is)
+    best_index: int
+    weight_square_sum: float
+    mode_weight_share: list[float]
+    extra: list[float]
+
+    @classmethod
+    def of(cls, weighed: WeightedMean, extra: Sequence[torch.Tensor] = (),
+           copy: Callable[[torch.Tensor], np.ndarray] | None = None) -> HostCopy:
+        """``copy`` (default: ``.cpu().numpy()``) makes the one copy of the packed values."""
+        mean = weighed.mean
+        packed = torch.cat([
+            mean.reshape(-1), weighed.best_cost.reshape(1),
+            weighed.best_index.to(mean.dtype).reshape(1), weighed.weight_square_sum.reshape(1),
+            weighed.mode_weight_share, *(value.reshape(1) for value in extra)])
+        host = packed.cpu().numpy() if copy is None else copy(packed)
+        size, modes = mean.numel(), weighed.mode_weight_share.numel()
+        tail = host[size:]
+        return cls(weighed, host[:size].reshape(mean.shape).astype(np.float64),
+                   float(tail[0]), int(tail[1]), float(tail[2]), tail[3:3 + modes].tolist(),
+                   tail[3 + modes:].tolist())
+
+    def update(self, mode_names: list[str]) -> MppiUpdate:
+        """The update with its diagnostics as Python numbers; raises FloatingPointError when
+        no sample has a finite cost (nothing to take a mean of)."""
+        if not math.isfinite(self.best_cost):
             raise FloatingPointError("every MPPI sample has a non-finite cost")
-        return finish_update(self, mode_names, int(self.best_index),
-                             float(self.weight_square_sum), self.mode_weight_share.tolist())
-
-
-def finish_update(weighed: WeightedMean, mode_names: list[str], best_index: int,
-                  weight_square_sum: float, share: list[float]) -> MppiUpdate:
-    """An :class:`MppiUpdate` from :class:`WeightedMean` and its diagnostics read on the host
-    (by :meth:`WeightedMean.on_host`, or by the planner in one copy together with the mean)."""
-    return MppiUpdate(
-        mean=weighed.mean, weights=weighed.weights, best_index=best_index,
-        effective_sample_size=1.0 / weight_square_sum,
-        mode_weight_share=dict(zip(mode_names, share, strict=True)))
+        return MppiUpdate(
+            mean=self.weighed.mean, weights=self.weighed.weights, best_index=self.best_index,
+            effective_sample_size=1.0 / self.weight_square_sum,
+            mode_weight_share=dict(zip(mode_names, self.mode_weight_share, strict=True)))
 
 
 class BiasedMppi:
@@ -155,7 +182,7 @@ class BiasedMppi:
         """The update as tensors on the samples' device, no host round trip: weights
         ``exp(-(C - C_min)/lambda)`` normalized (with ``weight_offset [K]`` added to
         ``C / lambda``: plain MPPI's importance weight), the weighted mean, its diagnostics.
-        Non-finite costs are not refused here (:meth:`update` and the planner do it)."""
+        Non-finite costs are not refused here (:meth:`HostCopy.update` does it)."""
         costs = torch.nan_to_num(costs, nan=float("inf"), posinf=float("inf"))
         best = torch.argmin(costs)
         exponent = costs * (-1.0 / self.temperature)
@@ -171,14 +198,6 @@ class BiasedMppi:
         return WeightedMean(mean=mean, weights=weights, best_index=best,
                             best_cost=costs.index_select(0, best.reshape(1))[0],
                             weight_square_sum=weights @ weights, mode_weight_share=share)
-
-    def update(
-        self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
-        mode_names: list[str], weight_offset: torch.Tensor | None = None,
-    ) -> MppiUpdate:
-        """:meth:`weigh` with its diagnostics on the host; refuses all-non-finite costs."""
-        weighed = self.weigh(controls, costs, mode_index, len(mode_names), weight_offset)
-        return weighed.on_host(mode_names)
 
     @staticmethod
     def shift(mean: torch.Tensor) -> torch.Tensor:

@@ -5,29 +5,40 @@
     result = planner.plan(observation)             # -> PlanResult
     apply(result.steering, result.acceleration)
 
-Each call: (1) samples M control sequences around each spline prior and the rest around the
-shifted previous solution, (2) rolls all K out through the bicycle model, (3) asks the predictor
-once, batched, for the surrounding vehicles' futures conditioned on each candidate, (4) scores J
-and takes the Biased-MPPI weighted mean. Deterministic for a given seed and input sequence.
+Each call is Algorithm 1, one named stage after another (``_step``): steps 1-2 sample M control
+sequences around each spline prior and the rest around the shifted previous solution
+(``_modes``, ``BiasedMppi.sample``); step 3 rolls all K out through the bicycle model, asks the
+predictor once, batched, for the surrounding vehicles' futures conditioned on each candidate
+(``_request_prediction``) and scores J (``_score``); step 4 takes the Biased-MPPI weighted mean
+(``_weigh``) and copies the plan and its diagnostics to the host in one copy (``HostCopy``).
+The executed plan's evaluation is deferred (``core/plan_evaluation.py``); how the step is timed
+is fixed with the planner's settings (``core/step_timing.py``). Deterministic for a given seed
+and input sequence.
 """
 
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from iann_mppi_ros.core.array_namespace import to_device
-from iann_mppi_ros.core.biased_mppi import BiasedMppi, MppiUpdate, SamplingMode, finish_update
+from iann_mppi_ros.core.biased_mppi import (
+    BiasedMppi,
+    HostCopy,
+    MppiUpdate,
+    SamplingMode,
+    WeightedMean,
+)
 from iann_mppi_ros.core.bicycle_model import V, X, Y, bicycle_rollout
 from iann_mppi_ros.core.config import ConfigError
-from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
+from iann_mppi_ros.core.cost import CostContext, MergeObjective
 from iann_mppi_ros.core.observation import Observation
+from iann_mppi_ros.core.plan_evaluation import ExecutedPlan, PlanEvaluation
 from iann_mppi_ros.core.planner_config import PlannerConfig
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
@@ -37,14 +48,11 @@ from iann_mppi_ros.core.predictor import (
     submit_prediction,
 )
 from iann_mppi_ros.core.spline_prior import SplinePrior
+from iann_mppi_ros.core.step_timing import STAGES, StepTimer, StepTiming
 
 MODE_NAMES = ("left_spline", "right_spline", "nominal")
-# The stages of a planning step, in order, as PlanResult.extras["stage_ms"] names them when
-# IannMppiPlanner.stage_timing is on: inputs (vehicle selection, the observation's tensors),
-# prior (spline priors through the bicycle model, the sampling modes), sampling (K noisy
-# control sequences), rollout, prediction (the predictor call), cost (J), update (weights,
-# the weighted mean, the one copy of the command and diagnostics to the host, warm start).
-STAGES = ("inputs", "prior", "sampling", "rollout", "prediction", "cost", "update")
+__all__ = ["STAGES", "IannMppiPlanner", "InvalidObservation", "NewEpisodeWarning",
+           "PlanEvaluation", "PlanResult", "resolve_device"]
 # A new episode is assumed when the ego is farther from its previous position than it could
 # have driven since (at the faster of its two speeds, over at least one history period) plus
 # this much: accelerating at 0.5 m/s^2 adds 0.02 m per 0.3 s step; the rest is room for a
@@ -71,18 +79,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("device 'cuda' requested but torch.cuda.is_available() is False")
     return torch.device(name)
-
-
-@dataclass(frozen=True)
-class PlanEvaluation:
-    """The executed plan scored: J's terms along it and the predictions conditioned on it."""
-
-    trajectory: np.ndarray  # [H, 4] ego rollout of the optimal controls (float64)
-    cost_breakdown: dict[str, float]  # J terms of the executed plan
-    total_cost: float
-    planning_cost: float  # J without the safety terms
-    predicted_vehicles: np.ndarray | None  # [N, H_pred, 4] conditioned on the trajectory
-    time_ms: float  # what the evaluation took
 
 
 @dataclass
@@ -183,10 +179,8 @@ class IannMppiPlanner:
         # speed floor). Off (the default on the CPU, where a host read is free and the
         # screened, cheaper forms are faster), the step is the CPU step. Either setting works
         # on either device; the two give the same plan up to float rounding.
+        self._stage_timing = False
         self.device_resident = self.device.type != "cpu"
-        # Per-stage wall times in PlanResult.extras["stage_ms"] (STAGES); on a GPU each stage
-        # boundary then synchronizes, so it is off unless a benchmark asks.
-        self.stage_timing = False
         self.spline_prior = SplinePrior(config)
         self.lower = torch.tensor([config.steering_min, config.accel_min], device=self.device,
                                   dtype=self.dtype)
@@ -212,6 +206,20 @@ class IannMppiPlanner:
     def device_resident(self, value: bool) -> None:
         self._device_resident = bool(value)
         self.objective.device_resident = bool(value)
+        self._timing = StepTiming.for_planner(self.device, self._device_resident,
+                                              self._stage_timing)
+
+    @property
+    def stage_timing(self) -> bool:
+        """Per-stage wall times in ``PlanResult.extras["stage_ms"]`` (``STAGES``); on a GPU
+        each stage boundary then synchronizes, so it is off unless a benchmark asks."""
+        return self._stage_timing
+
+    @stage_timing.setter
+    def stage_timing(self, value: bool) -> None:
+        self._stage_timing = bool(value)
+        self._timing = StepTiming.for_planner(self.device, self._device_resident,
+                                              self._stage_timing)
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: forget the warm start (the previous solution, shifted, is the
@@ -399,140 +407,133 @@ class IannMppiPlanner:
         return selected, context, cost_ctx
 
     def _step(self, obs: Observation, keep_samples: int, new_episode: str | None) -> PlanResult:
-        """:meth:`plan` after its checks, in inference mode."""
+        """:meth:`plan` after its checks, in inference mode: Algorithm 1, stage by stage."""
         cfg = self.config
-        start = time.perf_counter()
-        laps = _Laps(self._now if self.stage_timing else None, start)
+        timer = self._timing.start()
         selected, context, cost_ctx = self.contexts(obs)
-        ego_now = context.ego_history[-1]
-        laps("inputs")
-
+        timer.lap("inputs")
         # Steps 1-2: sample around the spline priors and the shifted previous solution.
         modes = self._modes(obs, cost_ctx.reference_speed)
-        laps("prior")
+        timer.lap("prior")
         controls, mode_index = self.optimizer.sample(modes)
-        laps("sampling")
-        ego_states = bicycle_rollout(ego_now, controls, cfg.dt, cfg.bicycle,
+        timer.lap("sampling")
+        # Step 3: roll each candidate out, predict the vehicles' reactions to it, score J.
+        ego_states = bicycle_rollout(context.ego_history[-1], controls, cfg.dt, cfg.bicycle,
                                      host_check=not self.device_resident)  # [K, H, 4]
-        laps("rollout")
-
-        # Step 3: one batched, ego-conditioned prediction for all K candidates (S futures each
-        # with risk.samples > 1: one noise draw per scenario and vehicle, for all K). A
-        # predictor behind a transport (PredictBatch) is sent the request here and answers
-        # while the part of J that needs no predictions is computed (submit_prediction); any
-        # other predicts now.
-        prediction_time = 0.0
-        futures = None
-        pending = None
-        prediction_events = None
-        scenarios = self.scenarios if context.num_vehicles > 0 else 1
-        noise = None
-        if scenarios > 1:
-            noise = torch.randn(scenarios, context.num_vehicles, self.predictor.noise_size,
-                                generator=self.scenario_generator, device=self.device,
-                                dtype=self.dtype)
-            cost_ctx = cost_ctx.for_scenarios(scenarios)
-        if context.num_vehicles > 0:
-            if self.device.type == "cuda" and self.device_resident and not self.stage_timing:
-                # Timed by CUDA events, read after the step's one copy: no synchronization.
-                prediction_events = (torch.cuda.Event(enable_timing=True),
-                                     torch.cuda.Event(enable_timing=True))
-                prediction_events[0].record()
-                futures = self._predict(context, ego_states[:, : cfg.prediction_horizon], noise)
-                prediction_events[1].record()
-            else:
-                p0 = self._now()
-                if noise is None:
-                    pending = submit_prediction(self.predictor, context,
-                                                ego_states[:, : cfg.prediction_horizon])
-                else:
-                    futures = self._predict(context, ego_states[:, : cfg.prediction_horizon],
-                                            noise)
-                prediction_time = self._now() - p0
-        laps("prediction")
-
-        # Step 4: Biased-MPPI update. J's terms from the samples alone first, then the safety
-        # terms with the predictions: the same operations as one call, in the same order.
-        prepared = self.objective.prepare(
-            ego_states, controls, cost_ctx,
-            cfg.prediction_horizon if context.num_vehicles > 0 else None)
-        laps("cost")
-        if pending is not None:
-            p0 = self._now()
-            futures = pending()
-            prediction_time += self._now() - p0
-            laps("prediction")
-        # [K, 12] weighted terms; their per-term views only if the diagnostics ask (evaluate)
-        sample_matrix = self.objective.finish(prepared, futures, cost_ctx, scenarios)
-        costs = sample_matrix.sum(-1)
-        laps("cost")
-        offset = None
-        if cfg.sampling.weighting == "importance":  # plain MPPI: one Gaussian around the mean
-            if self.device_resident and not all(v > 0.0 for v in cfg.sampling.noise_var):
-                raise ValueError("the importance weight needs every sampling variance > 0")
-            offset = BiasedMppi.importance_weight_offset(controls, self.mean,
-                                                         self.nominal_std ** 2,
-                                                         on_device=self.device_resident)
-        names = [m.name for m in modes]
-        weighed = self.optimizer.weigh(controls, costs, mode_index, len(names), offset)
-        mean = weighed.mean
-        # The only device-to-host copy of the step: the plan, its best cost, sum w^2 and the
-        # modes' weight shares together (what float(), tolist() and .cpu() each did before).
-        horizon = mean.shape[0]
-        # (best_cost: J of the best sample as J gave it; weighed.best_cost is the NaN-cleaned
-        # value the update judged, a -inf there reads as the lowest float.)
-        host = self._to_host(torch.cat([
-            mean.reshape(-1), weighed.best_cost.reshape(1),
-            costs.index_select(0, weighed.best_index.reshape(1)),
-            weighed.best_index.to(mean.dtype).reshape(1), weighed.weight_square_sum.reshape(1),
-            weighed.mode_weight_share]))
-        diagnostics = host[2 * horizon:]
-        if prediction_events is not None:  # complete: the copy waited for them
-            prediction_time = 1e-3 * prediction_events[0].elapsed_time(prediction_events[1])
-        if not math.isfinite(float(diagnostics[0])):
-            raise FloatingPointError("every MPPI sample has a non-finite cost")
-        best_cost = float(diagnostics[1])
-        update = finish_update(weighed, names, int(diagnostics[2]), float(diagnostics[3]),
-                               diagnostics[4:].tolist())
-        plan_controls = host[:2 * horizon].reshape(horizon, 2).astype(np.float64)
-        # Host copies now (the caller may reuse obs); the rest of the evaluation is deferred.
-        ego_now_host = obs.ego_history[-1].astype(np.float64)
-        sizes_host = obs.vehicle_size[selected].astype(np.float64)
-
-        def evaluate() -> PlanEvaluation:
-            host_ctx = replace(cost_ctx, vehicle_size=sizes_host,
-                               vehicle_size_host=None).for_scenarios(scenarios)
-            with torch.inference_mode():
-                return self._evaluate_plan(context, ego_now_host, plan_controls, futures,
-                                           host_ctx, update, sample_matrix, costs, noise)
-
-        self.mean = BiasedMppi.shift(mean)
-        command = plan_controls[0].tolist()
-        solve_time = self._now() - start
-        laps("update")
-
-        share = {name: 0.0 for name in MODE_NAMES}
-        share.update(update.mode_weight_share)
-        result = PlanResult(
-            steering=float(command[0]),
-            acceleration=float(command[1]),
-            controls=plan_controls,
-            vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
-            best_sample_cost=best_cost,
-            effective_sample_size=update.effective_sample_size,
-            mode_weight_share=share,
-            solve_time_ms=1e3 * solve_time,
-            prediction_time_ms=1e3 * prediction_time,
-            predictor_name=self.predictor.name,
-            new_episode=new_episode,
-            evaluate=evaluate,
-        )
-        if self.stage_timing:
-            result.extras["stage_ms"] = laps.ms
+        timer.lap("rollout")
+        scenarios, noise, cost_ctx = self._scenarios(context, cost_ctx)
+        answer = self._request_prediction(context, ego_states[:, : cfg.prediction_horizon],
+                                          noise, timer)
+        timer.lap("prediction")
+        futures, sample_matrix, costs = self._score(ego_states, controls, cost_ctx, scenarios,
+                                                    answer, context, timer)
+        # Step 4: the Biased-MPPI weights and weighted mean; the step's one copy to the host.
+        weighed = self._weigh(controls, costs, mode_index, len(modes))
+        host = HostCopy.of(weighed, [costs.index_select(0, weighed.best_index.reshape(1))],
+                           copy=self._to_host)
+        update = host.update([m.name for m in modes])  # raises if no cost is finite
+        executed = ExecutedPlan(
+            self, context, obs.ego_history[-1].astype(np.float64),
+            obs.vehicle_size[selected].astype(np.float64), host.mean, futures, cost_ctx,
+            update, sample_matrix, costs, noise)
+        self.mean = BiasedMppi.shift(weighed.mean)
+        solve_ms = timer.solve_ms()
+        timer.lap("update")
+        result = self._result(obs, selected, host, update, timer, solve_ms, new_episode)
+        result.evaluate = executed.evaluate
         if keep_samples > 0:
             stride = max(1, controls.shape[0] // keep_samples)
             result.sample_trajectories = ego_states[::stride].cpu().numpy()
             result.sample_costs = costs[::stride].cpu().numpy()
+        return result
+
+    def _scenarios(self, context: PredictionContext,
+                   cost_ctx: CostContext) -> tuple[int, torch.Tensor | None, CostContext]:
+        """S futures per candidate with ``risk.samples`` S > 1 (and vehicles to predict): one
+        noise draw per scenario and vehicle, shared by all K, and J's context for them."""
+        scenarios = self.scenarios if context.num_vehicles > 0 else 1
+        if scenarios == 1:
+            return 1, None, cost_ctx
+        noise = torch.randn(scenarios, context.num_vehicles, self.predictor.noise_size,
+                            generator=self.scenario_generator, device=self.device,
+                            dtype=self.dtype)
+        return scenarios, noise, cost_ctx.for_scenarios(scenarios)
+
+    def _request_prediction(
+        self, context: PredictionContext, ego_futures: torch.Tensor,
+        noise: torch.Tensor | None, timer: StepTimer,
+    ) -> Callable[[], torch.Tensor | None]:
+        """Step 3's one batched, ego-conditioned prediction for all K candidates, asked for
+        now; the returned call gives the futures (None: no vehicles). A predictor behind a
+        transport (PredictBatch) answers while J's part without predictions is computed
+        (``submit_prediction``); any other predicts here."""
+        if context.num_vehicles == 0:
+            return lambda: None
+        if noise is not None or timer.timing.events:
+            with timer.predicting():
+                futures = self._predict(context, ego_futures, noise)
+            return lambda: futures
+        with timer.predicting():
+            pending = submit_prediction(self.predictor, context, ego_futures)
+
+        def answer() -> torch.Tensor:
+            with timer.predicting():
+                futures = pending()
+            timer.lap("prediction")
+            return futures
+        return answer
+
+    def _score(
+        self, ego_states: torch.Tensor, controls: torch.Tensor, cost_ctx: CostContext,
+        scenarios: int, answer: Callable[[], torch.Tensor | None], context: PredictionContext,
+        timer: StepTimer,
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        """J of every sample: the terms without predictions first, then (the answer in) the
+        safety terms; the same operations as one :meth:`MergeObjective.score`, in the same
+        order. Returns the futures, the ``[K, T]`` weighted terms and J ``[K]``."""
+        h_pred = self.config.prediction_horizon if context.num_vehicles > 0 else None
+        prepared = self.objective.prepare(ego_states, controls, cost_ctx, h_pred)
+        timer.lap("cost")
+        futures = answer()
+        sample_matrix = self.objective.finish(prepared, futures, cost_ctx, scenarios)
+        costs = sample_matrix.sum(-1)
+        timer.lap("cost")
+        return futures, sample_matrix, costs
+
+    def _weigh(self, controls: torch.Tensor, costs: torch.Tensor, mode_index: torch.Tensor,
+               mode_count: int) -> WeightedMean:
+        """Biased-MPPI weights (or, for the no-spline ablation, plain MPPI's importance weight
+        around the mean) and the weighted mean, on the device."""
+        offset = None
+        if self.config.sampling.weighting == "importance":
+            if self.device_resident and not all(v > 0.0 for v in self.config.sampling.noise_var):
+                raise ValueError("the importance weight needs every sampling variance > 0")
+            offset = BiasedMppi.importance_weight_offset(controls, self.mean,
+                                                         self.nominal_std ** 2,
+                                                         on_device=self.device_resident)
+        return self.optimizer.weigh(controls, costs, mode_index, mode_count, offset)
+
+    def _result(self, obs: Observation, selected: np.ndarray, host: HostCopy,
+                update: MppiUpdate, timer: StepTimer, solve_ms: float,
+                new_episode: str | None) -> PlanResult:
+        share = {name: 0.0 for name in MODE_NAMES}
+        share.update(update.mode_weight_share)
+        command = host.mean[0].tolist()
+        result = PlanResult(
+            steering=float(command[0]),
+            acceleration=float(command[1]),
+            controls=host.mean,
+            vehicle_ids=np.asarray(obs.vehicle_ids)[selected],
+            best_sample_cost=host.extra[0],  # J of the best sample as J gave it
+            effective_sample_size=update.effective_sample_size,
+            mode_weight_share=share,
+            solve_time_ms=solve_ms,
+            prediction_time_ms=timer.prediction_ms(),
+            predictor_name=self.predictor.name,
+            new_episode=new_episode,
+        )
+        if self.stage_timing:
+            result.extras["stage_ms"] = timer.stage_ms
         return result
 
     def _predict(self, context: PredictionContext, ego_futures: torch.Tensor,
@@ -542,81 +543,7 @@ class IannMppiPlanner:
             return self.predictor.predict(context, ego_futures)
         return self.predictor.predict_scenarios(context, ego_futures, noise)  # type: ignore[attr-defined]
 
-    def _evaluate_plan(
-        self, context: PredictionContext, ego_now: np.ndarray, plan_controls: np.ndarray,
-        futures: torch.Tensor | None, host_ctx: CostContext, update: MppiUpdate,
-        sample_matrix: torch.Tensor, costs: torch.Tensor,
-        noise: torch.Tensor | None = None,
-    ) -> PlanEvaluation:
-        """Roll the executed plan out from ``ego_now`` and score it, for diagnostics.
-
-        One trajectory: rolled out and scored on the host in float64 with the same J (a numpy op
-        on a small array costs ~1 us where a torch op costs ~4), after one more predictor call
-        only for an interactive model (a non-interactive one already answered the same future
-        for every candidate). With ``report_predictions`` off, the terms are the weights' average
-        of the samples' terms.
-        """
-        start = time.perf_counter()
-        cfg = self.config
-        trajectory = bicycle_rollout(ego_now, plan_controls[None], cfg.dt, cfg.bicycle)
-        plan_futures = None
-        reported = None  # the predictions reported for the plan: its zero-noise future
-        scenarios = 1 if noise is None else noise.shape[0]
-        if cfg.report_predictions and futures is not None:
-            if self.predictor.interactive:
-                plan_ego = self._tensor(trajectory[:, : cfg.prediction_horizon])
-                plan_futures = self._predict(context, plan_ego, noise).double().cpu().numpy()
-                reported = plan_futures if noise is None else self.predictor.predict(
-                    context, plan_ego).double().cpu().numpy()
-            else:
-                plan_futures = reported = futures[:1].double().cpu().numpy()
-        if cfg.report_predictions or futures is None:
-            total, terms = self.objective.breakdown(trajectory, plan_controls[None], plan_futures,
-                                                    host_ctx, scenarios)
-            breakdown = {name: float(value[0]) for name, value in terms.items()}
-            plan_cost = float(planning_cost(terms)[0])
-            total_cost = float(total[0])
-        else:
-            # Zero-weight samples may have infinite costs: leave them out of the average.
-            weighted = update.weights > 0
-
-            def average(values: torch.Tensor) -> float:
-                return float(update.weights[weighted] @ values[weighted])
-
-            sample_terms = MergeObjective.columns(sample_matrix)
-            breakdown = {name: average(value) for name, value in sample_terms.items()}
-            plan_cost = average(planning_cost(sample_terms))
-            total_cost = average(costs)
-        return PlanEvaluation(
-            trajectory=trajectory[0], cost_breakdown=breakdown, total_cost=total_cost,
-            planning_cost=plan_cost,
-            predicted_vehicles=None if reported is None else reported[0],
-            time_ms=1e3 * (time.perf_counter() - start))
-
     @staticmethod
     def _to_host(packed: torch.Tensor) -> np.ndarray:
         """The step's one device-to-host copy (waits for the device's queued work)."""
         return packed.cpu().numpy()
-
-    def _now(self) -> float:
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-        return time.perf_counter()
-
-
-class _Laps:
-    """Wall time of each stage since the previous lap [ms], in ``ms`` by stage name (summed when a
-    stage comes back: the prediction's answer is waited for after part of the cost). Without a
-    clock (stage timing off) a lap does nothing: no clock read, so no CUDA synchronization."""
-
-    def __init__(self, clock: Callable[[], float] | None, start: float) -> None:
-        self.clock = clock
-        self.last = start
-        self.ms: dict[str, float] = {}
-
-    def __call__(self, stage: str) -> None:
-        if self.clock is None:
-            return
-        now = self.clock()
-        self.ms[stage] = self.ms.get(stage, 0.0) + 1e3 * (now - self.last)
-        self.last = now
