@@ -606,8 +606,8 @@ class MergeObjective:
 
 def _rows(table: Any, index: Any) -> Any:
     """``table[:, index]`` (``[D, R, K]`` -> ``[D, P, K]``): the pairs' rows, copied row by row
-    (torch's ``index_select``: 3 - 5x faster on the CPU than the general advanced indexing
-    here, the same values)."""
+    (torch's ``index_select``: several times faster on the CPU than the general advanced
+    indexing here, the same values; BENCHMARKS.md)."""
     if isinstance(table, torch.Tensor):
         return table.index_select(1, index)
     return np.take(table, index, axis=1)
@@ -631,9 +631,9 @@ def _by_scenario(values: Any, vehicle_index: Any, per_scenario: int, scenarios: 
 def _soft_edge(xp: Any, distance: Any) -> Any:
     """The paper's road-boundary term ``log(1 + exp(-d^2))``.
 
-    Written with log rather than log1p (torch's CPU log1p is not vectorized, 15x slower here):
-    the absolute error is below 6e-8 per step. ``d^2`` is capped at 80 so exp stays a normal
-    float32 (denormals are ~50x slower on x86 CPUs), a change below 1e-34.
+    Written with log rather than log1p (torch's CPU log1p is not vectorized): the absolute
+    error is below 6e-8 per step. ``d^2`` is capped at 80 so exp stays a normal float32
+    (denormals are far slower on x86 CPUs), a change below 1e-34.
     """
     term = distance * distance
     clip_(term, high=80.0)

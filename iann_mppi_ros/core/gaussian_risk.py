@@ -67,7 +67,7 @@ def overlap_density(dx: Any, dy: Any, ego: CovarianceTerms, other: CovarianceTer
     # -1/2 (s_yy dx^2 - 2 s_xy dx dy + s_xx dy^2) with s_xx = iso + p, s_yy = iso - p, s_xy = q.
     half_quad = multiply_add(multiply_add((-0.5 * iso) * (dx2 + dy2), p, dx2 - dy2, 0.5),
                              q, dx * dy)
-    # The exponent is capped at -80 so exp stays a normal float32 (denormals are ~50x slower on
+    # The exponent is capped at -80 so exp stays a normal float32 (denormals are far slower on
     # x86 CPUs): rho of far pairs becomes <= exp(-80) of its peak instead of smaller still.
     exponent = (half_quad / det).clip(min=-80.0)
     return xp.exp(exponent) / ((2.0 * math.pi) * xp.sqrt(det))

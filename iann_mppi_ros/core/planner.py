@@ -367,8 +367,8 @@ class IannMppiPlanner:
             self.episodes_detected += 1
         self._previous = (float(obs.time), obs.ego_state.astype(np.float64))
         # Inference mode: no autograd bookkeeping (version counters, views' grad metadata) on
-        # any of the step's ~360 tensor ops, 8 - 10 % of a CPU step with the CV predictor; the
-        # same kernels, so the same numbers bit for bit. Nothing of a step is differentiated.
+        # the step's tensor ops (BENCHMARKS.md: "inference mode"); the same kernels, so the
+        # same numbers bit for bit. Nothing of a step is differentiated.
         with torch.inference_mode():
             return self._step(obs, keep_samples, new_episode)
 

@@ -169,7 +169,7 @@ MAX_SCENARIOS = 64
 
 @dataclass(frozen=True)
 class RiskConfig:
-    """Risk over sampled futures (issue 15; beyond the paper, which scores one prediction per
+    """Risk over sampled futures (beyond the paper, which scores one prediction per
     candidate). With ``samples`` S > 1 the predictor gives S futures per candidate and vehicle
     (a stochastic model: ``student_stochastic``; one noise draw per scenario and vehicle for
     all K candidates), J's safety terms (risk, collision) are computed per scenario, and
