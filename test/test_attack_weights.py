@@ -58,3 +58,93 @@ def test_headless_demo_refuses_bad_params_in_one_line(tmp_path, capsys) -> None:
                      str(params), "--out", str(tmp_path / "out")])
     _, err = capsys.readouterr()
     assert code == 2 and "'planner.dt'" in err and len(err.splitlines()) == 1
+
+
+# -- every weights failure is one line naming the file (issue 26 item 3) ------------------------
+def _damaged(tmp_path: Path, damage: str) -> Path:
+    """A copy of the shipped weights whose student is damaged by ``damage``, its manifest's
+    sha256 matching the damaged file (so only the loading itself can find the damage)."""
+    import shutil
+
+    directory = tmp_path / "weights"
+    shutil.copytree(weights.SHIPPED_WEIGHTS, directory)
+    file = directory / "student.pt"
+    manifest_path = directory / weights.MANIFEST_NAME
+    manifest = json.loads(manifest_path.read_text())
+    entry = manifest["models"]["student"]
+    if damage == "empty":
+        file.write_bytes(b"")
+    elif damage == "truncated":
+        file.write_bytes(file.read_bytes()[:5000])
+    elif damage == "unknown_key":
+        entry["config"]["hiden"] = 64
+    elif damage == "unbuildable":
+        entry["config"]["hidden"] = -1
+    elif damage == "wrong_shapes":
+        entry["config"]["hidden"] = 48
+    elif damage == "not_a_state_dict":
+        torch.save(torch.zeros(3), file)
+    elif damage == "manifest_not_json":
+        manifest_path.write_text("{not json")
+        return directory
+    entry["sha256"] = weights.sha256_of(file)
+    manifest_path.write_text(json.dumps(manifest))
+    return directory
+
+
+DAMAGES = {  # damage: what the one line says
+    "empty": "the file is empty",
+    "truncated": "cannot load",
+    "unknown_key": "unknown key 'hiden'",
+    "unbuildable": "does not build a StudentNet",
+    "wrong_shapes": "does not fit the StudentNet architecture",
+    "not_a_state_dict": "not a state dict",
+    "manifest_not_json": "not a readable JSON manifest",
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+def test_every_weights_failure_is_one_line_naming_the_file(damage, tmp_path) -> None:
+    directory = _damaged(tmp_path, damage)
+    with pytest.raises(weights.WeightsError) as err:
+        weights.load_student(directory)
+    text = str(err.value)
+    assert len(text.splitlines()) == 1 and DAMAGES[damage] in text, text
+    named = directory / (weights.MANIFEST_NAME if damage == "manifest_not_json" else "student.pt")
+    assert str(named) in text
+
+
+@pytest.mark.parametrize("damage", ["empty", "unknown_key", "wrong_shapes"])
+def test_tools_refuse_damaged_weights_in_one_line(damage, tmp_path, capsys,
+                                                  monkeypatch) -> None:
+    monkeypatch.setattr(weights, "SHIPPED_WEIGHTS", _damaged(tmp_path, damage))
+    runs = {
+        "demo": ["demo", "--headless", "--predictor", "student", "--out", str(tmp_path / "d")],
+        "eval": ["eval", "--predictors", "student", "--runs", "1", "--behaviors",
+                 "probabilistic", "--out", str(tmp_path / "e")],
+        "bag": ["bag", "replan", str(Path(__file__).parents[1] / "bags" / "sample_merge"),
+                "-o", str(tmp_path / "r")],
+    }
+    for command, argv in runs.items():
+        code = cli.main(argv)
+        _, err = capsys.readouterr()
+        assert code == 2, (command, err)
+        prog = "iann-mppi bag replan" if command == "bag" else f"iann-mppi {command}"
+        assert err.startswith(f"{prog}: error: ") and len(err.splitlines()) == 1, err
+        assert DAMAGES[damage] in err and "Traceback" not in err
+    assert not any((tmp_path / name).exists() for name in ("d", "e", "r", "r_logs"))
+
+
+def test_planner_node_refuses_damaged_weights_in_one_line(tmp_path, capsys, monkeypatch,
+                                                          ros_domain) -> None:
+    pytest.importorskip("rclpy")
+    from iann_mppi_ros.nodes import planner_node
+
+    monkeypatch.setattr(weights, "SHIPPED_WEIGHTS", _damaged(tmp_path, "empty"))
+    code = planner_node.main(["--ros-args", "-p", "predictor.model:=student"])
+    _, err = capsys.readouterr()
+    assert code == 2
+    line = next(line for line in err.splitlines() if line.startswith("[planner_node]"))
+    assert "parameter 'predictor.model'" in line and "the file is empty" in line
+    assert str(tmp_path / "weights" / "student.pt") in line
+    assert "list index out of range" not in err and "Traceback" not in err

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError
+from iann_mppi_ros.predictors.weights import WeightsError
 from iann_mppi_ros.tools import (
     bag_cli,
     bench,
@@ -35,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except OutputPathError as err:  # the output-path policy, for every subcommand
+    except (OutputPathError, WeightsError) as err:
+        # The output-path policy and unusable weights, for every subcommand: one line, exit 2.
         print(f"iann-mppi {args.command}: error: {err}", file=sys.stderr)
         return EXIT_REFUSED
 

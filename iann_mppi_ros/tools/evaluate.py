@@ -153,6 +153,12 @@ def run(args: argparse.Namespace) -> int:
         tasks = build_tasks(args)
     except ConfigError as err:
         raise SystemExit(f"iann-mppi eval: {err}") from None
+    from iann_mppi_ros.predictors import make_predictor
+
+    # Each predictor built once here: unusable weights (a WeightsError, one line and exit 2
+    # from the CLI) stop the run before any episode, not as a worker's traceback.
+    for name in sorted({t.predictor for t in tasks}):
+        make_predictor(name)
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "episodes.csv"
     fingerprint = config_fingerprint(tasks)

@@ -27,6 +27,7 @@ from typing import Any
 from iann_mppi_ros.bag.metadata import BagError
 from iann_mppi_ros.core.config import ConfigError, parse_assignments
 from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError, claim_output
+from iann_mppi_ros.predictors.weights import WeightsError
 
 STATE_TOPIC = "/traffic_state"
 ROAD_TOPIC = "/road_geometry"
@@ -68,6 +69,25 @@ def add_subparser(bag_sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def check_predictor(planner_config: Any, predictor_params: Path | None,
+                    predictor_overrides: dict[str, Any] | None) -> None:
+    """Build the model the replay's planner_node (or, in service mode, predictor_node) would
+    run, once, here: unusable weights raise their one-line WeightsError before any node starts
+    instead of a node's exit in its log."""
+    from iann_mppi_ros.core.config import deep_update, read_ros_params, unflatten
+    from iann_mppi_ros.nodes.predictor_node import NODE_NAME, predictor_node_config
+    from iann_mppi_ros.planning import make_configured_predictor
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.tools.stack import shipped_params
+
+    if planner_config.predictor.mode == "inprocess":
+        make_configured_predictor(planner_config.predictor)
+        return
+    values = read_ros_params(predictor_params or shipped_params("predictor_node"), NODE_NAME)
+    deep_update(values, unflatten(predictor_overrides or {}))
+    make_predictor(predictor_node_config(values).model)
+
+
 def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
            overrides: dict[str, Any] | None = None, timeout_s: float = 30.0,
            force: bool = False, predictor_params: Path | None = None,
@@ -100,15 +120,16 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     states = [m for m in inputs if m.topic == STATE_TOPIC]
     if not states or len(states) == len(inputs):
         raise BagError(f"{bag_path} needs {STATE_TOPIC} and {ROAD_TOPIC} messages to re-plan")
+    params = {"node.mode": "lockstep", **(overrides or {})}
+    planner_params = planner_params or shipped_params("planner_node")
+    planner_config = load_planner_node_config(planner_params, params)
+    service = planner_config.predictor.mode == "service"
+    check_predictor(planner_config, predictor_params, predictor_overrides)
     output = claim_output(output, kind="directory", force=force, inputs=[bag_path],
                           replaceable=BAG_FILES)
     log_dir = claim_output(output.parent / f"{output.name}_logs", kind="directory",
                            force=force, inputs=[bag_path], replaceable=STACK_LOG_FILES)
     stack = Stack(log_dir=log_dir, fastdds_profile=fastdds_profile())
-    params = {"node.mode": "lockstep", **(overrides or {})}
-    planner_params = planner_params or shipped_params("planner_node")
-    planner_config = load_planner_node_config(planner_params, params)
-    service = planner_config.predictor.mode == "service"
     if service:
         stack.start("predictor_node", "predictor_node", predictor_overrides,
                     params_file=predictor_params or shipped_params("predictor_node"))
@@ -192,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         result = replan(args.bag, args.output, args.planner_params,
                         parse_assignments(args.set), args.timeout, args.force,
                         args.predictor_params, parse_assignments(args.predictor_set))
-    except (OutputPathError, ConfigError) as err:
+    except (OutputPathError, ConfigError, WeightsError) as err:
         print(f"iann-mppi bag replan: error: {err}", file=sys.stderr)
         return EXIT_REFUSED
     except (BagError, RuntimeError) as err:
