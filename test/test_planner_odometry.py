@@ -144,8 +144,8 @@ def run(tmp_path_factory, ros_domain) -> Run:
                 planner.log_tail()
             command = script.command(obs.step)
             obs, _ = world.step((command.steering_angle, command.acceleration))
-        # A NaN odometry for the next state: rejected, counted; the state waits for a valid
-        # one, none comes, and after lockstep_input_timeout_s it is answered by the fallback.
+        # A NaN odometry for the next state: rejected, counted, and the state, whose odometry
+        # it was, answered at once by the fallback with the reason.
         bad = messages.odometry(obs, 0.0, dt * obs.step, "map")
         bad.pose.pose.position.x = math.nan
         script.publish(obs, dt * obs.step, odometry=bad)
@@ -211,7 +211,8 @@ def test_nan_odometry_is_rejected_counted_and_never_propagated(run: Run) -> None
     fallback, recovered = run.fallback, run.recovered
     assert fallback is not None and recovered is not None
     assert fallback.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
-    assert "no ego_odom for this state's stamp" in fallback.status_text
+    assert fallback.status_text == ("rejected ego_odom for this state's stamp: Odometry pose or "
+                                    "twist has NaN or inf")
     assert (fallback.steering_angle, fallback.acceleration) == (0.0, -0.5)
     assert recovered.status == OK and math.isfinite(recovered.acceleration)
     last = {d.step: d for d in run.diagnostics}
@@ -287,3 +288,182 @@ def test_odometry_validation_rejects_with_a_reason(change, reason: str) -> None:
     change(good)
     with pytest.raises(conv.MessageRejected, match=reason):
         conv.ego_from_odometry(good, "map")
+
+
+# -- stamp order, future stamps and reversing (issue 26 item 1), on the node in process --------
+@pytest.fixture(params=["lockstep", "realtime"])
+def odometry_planner(request, ros_context):
+    """An odometry-input planner_node (``node.mode`` from the param), its command publisher a
+    Spy: ``(node, world, obs)``. Payloads go straight to its raw-data callbacks."""
+    from ros_helpers import Spy, parameters
+
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(SEED, "probabilistic")
+    values = {**SMALL_PLANNER, "node.input": "odometry", "node.mode": request.param,
+              **road_parameters(world, obs.reference_speed)}
+    node = PlannerNode(context=ros_context, use_global_arguments=False,
+                       parameter_overrides=parameters(values))
+    node.command_pub = Spy()
+    yield node, world, obs
+    node.close()
+    node.destroy_node()
+
+
+def _feed(node, obs, clock_s: float, odometry: Odometry | None = None) -> ControlCommand:
+    """Odometry (default: the true one at ``clock_s``), then the TrafficState; the command
+    answering it (realtime: after one planning tick)."""
+    from rclpy.serialization import serialize_message
+
+    sent = len(node.command_pub.messages)
+    odometry = odometry or messages.odometry(obs, 0.0, clock_s, "map")
+    node._on_odometry_data(serialize_message(odometry))
+    state = messages.traffic_state(obs, clock_s, "map")
+    state.ego = wrong_ego()
+    node._on_state_data(serialize_message(state))
+    if node.config.node.mode == "realtime":
+        node._on_realtime_tick()
+    answers = [c for c in node.command_pub.messages[sent:] if c.step == obs.step]
+    assert len(answers) == 1, [(c.step, c.status_text) for c in node.command_pub.messages]
+    return answers[0]
+
+
+def _shifted(obs, clock_s: float, dx: float = 0.0, speed: float | None = None) -> Odometry:
+    odometry = messages.odometry(obs, 0.0, clock_s, "map")
+    odometry.pose.pose.position.x += dx
+    if speed is not None:
+        odometry.twist.twist.linear.x = speed
+    return odometry
+
+
+def test_future_odometry_is_rejected_and_never_planned_on(odometry_planner) -> None:
+    node, world, obs = odometry_planner
+    dt = world.config.episode.dt
+    assert _feed(node, obs, 0.0).status == OK
+    # Stamped 100 s ahead, 30 m off, then the localization stops.
+    obs, _ = world.step((0.0, 0.0))
+    answer = _feed(node, obs, dt, odometry=_shifted(obs, dt + 100.0, dx=30.0))
+    assert answer.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+    assert "100.000 s ahead" in answer.status_text and "odometry_max_future_s" in answer.status_text
+    assert node.rejected_messages == 1
+    assert node.odometry.latest is None  # dropped: the next states cannot use it
+    # The following states have no odometry of their own: none of them is planned (lockstep:
+    # they wait, each superseded one is answered by the fallback; realtime: stale).
+    from rclpy.serialization import serialize_message
+
+    answers = []
+    for k in range(2, 10):
+        obs, _ = world.step((0.0, 0.0))
+        sent = len(node.command_pub.messages)
+        state = messages.traffic_state(obs, k * dt, "map")
+        node._on_state_data(serialize_message(state))
+        if node.config.node.mode == "realtime":
+            node._on_realtime_tick()
+        answers += node.command_pub.messages[sent:]
+    assert answers and all(c.status != OK for c in answers), [c.status_text for c in answers]
+    # A valid odometry again: planned again.
+    obs, _ = world.step((0.0, 0.0))
+    assert _feed(node, obs, 10 * dt).status == OK
+
+
+def test_an_older_odometry_never_replaces_the_held_one(odometry_planner) -> None:
+    node, world, obs = odometry_planner
+    dt = world.config.episode.dt
+    assert _feed(node, obs, 0.0).status == OK
+    obs, _ = world.step((0.0, 0.0))
+    right = messages.odometry(obs, 0.0, dt, "map")
+    from rclpy.serialization import serialize_message
+
+    node._on_odometry_data(serialize_message(right))
+    stale = _shifted(obs, dt - 10.0, dx=30.0)  # 10 s older, sent after the right one
+    node._on_odometry_data(serialize_message(stale))
+    assert node.rejected_messages == 1
+    assert node.odometry.latest.stamp_s == pytest.approx(dt)
+    assert node.odometry.latest.x == pytest.approx(obs.ego_state[0])
+    state = messages.traffic_state(obs, dt, "map")
+    state.ego = wrong_ego()
+    node._on_state_data(serialize_message(state))
+    if node.config.node.mode == "realtime":
+        node._on_realtime_tick()
+    answer = node.command_pub.messages[-1]
+    assert (answer.step, answer.status) == (1, OK)
+    assert node.history.observation(node.road, None).ego_state[0] == pytest.approx(
+        obs.ego_state[0])
+
+
+def test_a_state_whose_odometry_never_comes_falls_back_after_the_timeout(ros_context) -> None:
+    from rclpy.serialization import serialize_message
+    from ros_helpers import Spy, parameters
+
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(SEED, "probabilistic")
+    values = {**SMALL_PLANNER, "node.input": "odometry", "node.lockstep_input_timeout_s": 0.2,
+              **road_parameters(world, obs.reference_speed)}
+    node = PlannerNode(context=ros_context, use_global_arguments=False,
+                       parameter_overrides=parameters(values))
+    node.command_pub = Spy()
+    try:
+        node._on_state_data(serialize_message(messages.traffic_state(obs, 0.0, "map")))
+        node._on_watchdog()
+        assert node.command_pub.messages == []  # waiting for its odometry
+        time.sleep(0.3)
+        node._on_watchdog()
+        (answer,) = node.command_pub.messages
+        assert answer.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+        assert "no ego_odom for this state's stamp within 0.2 s" in answer.status_text
+    finally:
+        node.close()
+        node.destroy_node()
+
+
+def test_odometry_track_restarts_after_older_ones_in_a_row() -> None:
+    from iann_mppi_ros.ros import conversions as conv
+
+    track = conv.OdometryTrack()
+    assert track.add(conv.EgoOdometry(100.0, 0.0, 0.0, 0.0, 1.0)) is False
+    for k in range(1, conv.RESTART_AFTER_DISORDERED):
+        with pytest.raises(conv.MessageRejected, match=f"older than the one held.*{k} in a row"):
+            track.add(conv.EgoOdometry(float(k), 0.0, 0.0, 0.0, 1.0))
+        assert track.latest.stamp_s == 100.0
+    # A restarted localization: the third older one in a row starts the track again.
+    assert track.add(conv.EgoOdometry(5.0, 0.0, 0.0, 0.0, 1.0)) is True
+    assert track.latest.stamp_s == 5.0
+    assert track.add(conv.EgoOdometry(5.0, 1.0, 0.0, 0.0, 1.0)) is False  # equal: re-sent
+
+
+def test_reversing_odometry_is_refused_and_answered(odometry_planner) -> None:
+    node, world, obs = odometry_planner
+    dt = world.config.episode.dt
+    assert _feed(node, obs, 0.0).status == OK
+    obs, _ = world.step((0.0, 0.0))
+    held = node.odometry.latest
+    answer = _feed(node, obs, dt, odometry=_shifted(obs, dt, speed=-50.0))
+    assert node.rejected_messages == 1
+    assert node.odometry.latest == held  # never used
+    if node.config.node.mode == "lockstep":  # its state is answered at once, with the reason
+        assert answer.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+        assert "reversing" in answer.status_text and "-50" in answer.status_text
+    else:  # realtime plans on the latest valid odometry, 0.3 s old (< odometry_max_age_s)
+        assert answer.status == OK
+        assert node.history.observation(node.road, None).ego_state[3] == pytest.approx(
+            held.speed)
+    # Sensor noise around standstill is accepted as it is.
+    obs, _ = world.step((0.0, 0.0))
+    assert _feed(node, obs, 2 * dt, odometry=_shifted(obs, 2 * dt, speed=-0.2)).status == OK
+
+
+@pytest.mark.parametrize("speed", [-50.0, -0.51])
+def test_reversing_speed_is_rejected_with_its_minimum(speed: float) -> None:
+    from iann_mppi_ros.ros import conversions as conv
+
+    world = TrafficWorld(SimConfig())
+    obs = world.reset(0, "probabilistic")
+    odometry = messages.odometry(obs, 0.0, 0.3, "map")
+    odometry.twist.twist.linear.x = speed
+    with pytest.raises(conv.MessageRejected, match=r"reversing.*from -0\.5 m/s"):
+        conv.ego_from_odometry(odometry, "map")
+    odometry.twist.twist.linear.x = conv.MIN_ODOMETRY_SPEED_MPS
+    assert conv.ego_from_odometry(odometry, "map").speed == conv.MIN_ODOMETRY_SPEED_MPS

@@ -149,6 +149,11 @@ class NodeSettings:
     # odometry input, realtime: a TrafficState whose latest odometry is older than this is
     # answered by the stale-state fallback (lockstep waits for the odometry of its stamp)
     odometry_max_age_s: float = 0.5
+    # odometry input: an odometry stamped more than this after the TrafficState it is matched
+    # to is rejected (a clock or stamp fault; its pose is not that state's) and dropped; the
+    # state gets the invalid-input fallback. Lockstep stamps them equal; in realtime the
+    # latest odometry may lead the latest state by a state period and its latency.
+    odometry_max_future_s: float = 1.0
     # QoS reliability of the ego_odom subscription: reliable matches reliable publishers only
     # (rclcpp's default), best_effort matches both (a sensor-data publisher too)
     odometry_reliability: Literal["reliable", "best_effort"] = "reliable"
@@ -180,6 +185,7 @@ class NodeSettings:
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check_bounds(self, "torch_threads", 0)
         check_bounds(self, "odometry_max_age_s", 0, low_open=True)
+        check_bounds(self, "odometry_max_future_s", 0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -297,8 +303,10 @@ class PlannerNode(Node):
         self._max_state_bytes = conv.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
-        self.odometry: conv.EgoOdometry | None = None  # the latest accepted ego odometry
+        self.odometry = conv.OdometryTrack()  # the latest accepted ego odometry
         self._odom_pending: tuple[TrafficState, float] | None = None  # lockstep: (msg, since)
+        # lockstep: (stamp, reason) of the latest rejected odometry, until one is accepted
+        self._odom_rejected: tuple[float, str] | None = None
         odometry_input = cfg.node.input == "odometry"
         if odometry_input:
             self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
@@ -401,18 +409,30 @@ class PlannerNode(Node):
         self.get_logger().warning(f"rejected road_geometry: {reason}")
 
     def _on_odometry_data(self, data: bytes) -> None:
+        msg = None
         try:
             msg = conv.decode_message(data, Odometry, conv.MAX_ODOMETRY_BYTES)
             odometry = conv.ego_from_odometry(msg, self.config.node.frame_id)
+            restarted = self.odometry.add(odometry)
         except conv.MessageRejected as err:
-            # No step to answer: counted (diagnostics' rejected_messages) and logged; a state
-            # waiting for its odometry falls back after lockstep_input_timeout_s if none comes.
+            # Counted (diagnostics' rejected_messages) and logged, never used. A lockstep state
+            # waiting for an odometry of this one's stamp gets the fallback now; one whose
+            # odometry was undecodable (no stamp) after lockstep_input_timeout_s.
             self.rejected_messages += 1
             self.get_logger().warning(f"rejected ego_odom: {err.reason}; "
                                       f"{self.rejected_messages} rejected so far",
                                       throttle_duration_sec=1.0)
+            if msg is not None:
+                self._odom_rejected = (conv.stamp_to_seconds(msg.header.stamp), err.reason)
+                pending = self._odom_pending
+                if pending is not None and self._odometry_refused_for(pending[0]):
+                    self._odom_pending = None
             return
-        self.odometry = odometry
+        self._odom_rejected = None
+        if restarted:
+            self.get_logger().warning(
+                f"ego_odom restarted at stamp {odometry.stamp_s:.3f} s after "
+                f"{conv.RESTART_AFTER_DISORDERED} older odometries in a row")
         pending = self._odom_pending
         if pending is not None and odometry.stamp_s >= conv.stamp_to_seconds(
                 pending[0].header.stamp):
@@ -454,15 +474,24 @@ class PlannerNode(Node):
         with it), in realtime an odometry older than ``node.odometry_max_age_s`` is stale."""
         assert self.road is not None  # from road.* with this input
         step, stamp_s = int(msg.step), conv.stamp_to_seconds(msg.header.stamp)
-        odometry, node = self.odometry, self.config.node
+        odometry, node = self.odometry.latest, self.config.node
         if node.mode == "lockstep" and (odometry is None or odometry.stamp_s < stamp_s):
+            if self._odometry_refused_for(msg):
+                return None
             if self._odom_pending is not None:  # superseded before its odometry came
                 self._publish_fallback(int(self._odom_pending[0].step), INVALID,
                                        "no ego_odom for this state's stamp")
             self._odom_pending = (msg, time.monotonic())
             return None
         if odometry is None:
-            self._publish_fallback(step, STALE, "no ego_odom received yet")
+            self._publish_fallback(step, STALE, "no valid ego_odom held")
+            return None
+        ahead = odometry.stamp_s - stamp_s
+        if ahead > node.odometry_max_future_s:
+            self.odometry.drop()  # counted once: the next states wait for a valid one
+            self._reject(step, f"the latest ego_odom (stamp {odometry.stamp_s:.3f} s) is "
+                               f"{ahead:.3f} s ahead of the traffic_state (odometry_max_future_s "
+                               f"{node.odometry_max_future_s}); dropped")
             return None
         age = stamp_s - odometry.stamp_s
         if age > node.odometry_max_age_s:
@@ -472,6 +501,17 @@ class PlannerNode(Node):
             return None
         size = (self.planner.config.ego_length, self.planner.config.ego_width)
         return conv.with_ego(msg, odometry, size, self.road)
+
+    def _odometry_refused_for(self, msg: TrafficState) -> bool:
+        """Lockstep: whether the latest odometry was rejected and was this state's (stamped at
+        or after it); then the state is answered now by the fallback, with the reason, rather
+        than after ``lockstep_input_timeout_s``."""
+        rejected = self._odom_rejected
+        if rejected is None or rejected[0] < conv.stamp_to_seconds(msg.header.stamp):
+            return False
+        self._publish_fallback(int(msg.step), INVALID,
+                               f"rejected ego_odom for this state's stamp: {rejected[1]}")
+        return True
 
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:

@@ -147,6 +147,9 @@ def road_geometry_to_msg(
 # -- ego odometry -------------------------------------------------------------------------------
 MAX_ODOMETRY_BYTES = 2048 + 2 * MAX_FRAME_ID_CHARS  # the message is ~700 bytes plus frame ids
 UNIT_QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round-trips)
+# The planner plans forward driving (its model never reverses): a reversing ego is refused, but
+# a standing one's sensor noise around 0 is not; such a speed is passed on unchanged.
+MIN_ODOMETRY_SPEED_MPS = -0.5
 
 
 @dataclass(frozen=True)
@@ -166,8 +169,8 @@ def ego_from_odometry(msg: Odometry, frame_id: str | None) -> EgoOdometry:
     Pose in ``header.frame_id`` (must be ``frame_id``, the planner's road frame): x, y and the
     yaw of the orientation quaternion (which must be a unit quaternion; roll and pitch are
     ignored: the road is flat). Speed: ``twist.twist.linear.x``, the forward speed in the body
-    frame ``child_frame_id`` (REP 105). NaN/inf, absurd values, a bad stamp or another frame
-    raise MessageRejected.
+    frame ``child_frame_id`` (REP 105), at least ``MIN_ODOMETRY_SPEED_MPS``. NaN/inf, absurd
+    values, a reversing ego, a bad stamp or another frame raise MessageRejected.
     """
     if frame_id is not None and msg.header.frame_id != frame_id:
         raise MessageRejected(f"Odometry frame_id '{msg.header.frame_id[:64]}' is not "
@@ -182,11 +185,46 @@ def ego_from_odometry(msg: Odometry, frame_id: str | None) -> EgoOdometry:
         raise MessageRejected("Odometry pose or twist has NaN or inf")
     if max(abs(p.x), abs(p.y)) > MAX_ABS_POSITION_M or abs(speed) > MAX_ABS_SPEED_MPS:
         raise MessageRejected("Odometry has a position or speed out of range")
+    if speed < MIN_ODOMETRY_SPEED_MPS:
+        raise MessageRejected(f"Odometry speed {speed:.3g} m/s is reversing: the planner plans "
+                              f"forward driving (speeds from {MIN_ODOMETRY_SPEED_MPS} m/s)")
     norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
     if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
         raise MessageRejected(f"Odometry orientation is not a unit quaternion (|q| = {norm:.6g})")
     yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
     return EgoOdometry(stamp_to_seconds(stamp), float(p.x), float(p.y), yaw, float(speed))
+
+
+class OdometryTrack:
+    """The latest accepted ego odometry. One older than it (a delayed or re-sent message) is
+    refused and never replaces it; ``RESTART_AFTER_DISORDERED`` older ones in a row (a
+    restarted localization, a clock set back) start the track again from the newest of them,
+    so nothing can lock the planner out for good, as in :class:`TrafficHistory`."""
+
+    def __init__(self) -> None:
+        self.latest: EgoOdometry | None = None
+        self._older = 0  # older odometries in a row
+
+    def add(self, odometry: EgoOdometry) -> bool:
+        """Take ``odometry``; True when it restarted the track. MessageRejected (the track
+        unchanged) for one older than the latest."""
+        latest = self.latest
+        if latest is not None and odometry.stamp_s < latest.stamp_s:
+            self._older += 1
+            if self._older < RESTART_AFTER_DISORDERED:
+                raise MessageRejected(
+                    f"Odometry stamp {odometry.stamp_s:.9f} s is older than the one held "
+                    f"({latest.stamp_s:.9f} s) ({self._older} in a row; "
+                    f"{RESTART_AFTER_DISORDERED} restart the odometry)")
+        restarted = self._older >= RESTART_AFTER_DISORDERED
+        self._older = 0
+        self.latest = odometry
+        return restarted
+
+    def drop(self) -> None:
+        """Forget the latest odometry (it was refused when matched to a state)."""
+        self.latest = None
+        self._older = 0
 
 
 def with_ego(msg: TrafficState, ego: EgoOdometry, size: tuple[float, float],
