@@ -90,6 +90,8 @@
                                 # odometry: ego from nav_msgs/Odometry on ego_odom, road from
                                 # road.* (required then; docs/integration.md "In a ROS stack")
       odometry_max_age_s: 0.5   # [s] odometry input, realtime: older -> stale-state fallback
+      odometry_max_future_s: 1.0  # [s] odometry input: stamped later than its TrafficState by
+                                # more -> rejected and dropped (a clock fault), fallback (0-60)
       odometry_reliability: reliable # ego_odom QoS: reliable | best_effort (sensor-data pubs)
       publish_ackermann: false  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
       ackermann_frame_id: base_link

@@ -153,3 +153,132 @@ def test_unparsable_ros_argument_exits_2_without_traceback(script, ros_domain) -
     assert done.returncode == 2, done.stderr[-2000:]
     assert "Traceback" not in done.stderr
     assert "a:=[1," in done.stderr
+
+
+# -- command-line overrides over a params file (issue 26 item 2) --------------------------------
+PARAMS = Path(__file__).parents[1] / "params"
+
+
+@pytest.mark.parametrize(("script", "params_file", "extra", "override", "key"), [
+    ("sim_node", "sim.yaml", [], "seed:=abc", "seed"),
+    ("sim_node", "sim.yaml", [], "num_episodes:=1.5", "num_episodes"),
+    ("planner_node", "planner.yaml", ["-p", "predictor.model:=cv"], "planner.horizon:=abc",
+     "planner.horizon"),
+    ("planner_node", "planner.yaml", ["-p", "predictor.model:=cv"], "planner.horizon:=17.5",
+     "planner.horizon"),
+    ("predictor_node", "predictor.yaml", ["-p", "model:=cv"], "max_candidates:=abc",
+     "max_candidates"),
+    ("bag_recorder", "bag_recorder.yaml", [], "chunk_size:=abc", "chunk_size"),
+])
+def test_wrong_typed_override_over_a_params_file_stops_the_node(
+        script, params_file, extra, override, key, ros_domain) -> None:
+    # rcl keeps the file's value for an override of another type; the node must not run on it.
+    flag = "--param" if script == "predictor_node" else "-p"
+    done = _run([str(BIN / script), "--ros-args", "--params-file", str(PARAMS / params_file),
+                 *extra, flag, override])
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert f"parameter '{key}'" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_node_prefixed_override_over_a_node_section_stops_the_node(tmp_path, ros_domain) -> None:
+    # The section and the prefix name the same node: rcl keeps the section's integer.
+    params = _params_file(tmp_path, {"seed": 0, "num_episodes": 1}, section="sim_node")
+    done = _run([str(BIN / "sim_node"), "--ros-args", "--params-file", str(params),
+                 "-p", "sim_node:seed:=abc"])
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "parameter 'seed'" in done.stderr and "Traceback" not in done.stderr
+
+
+def _params_file(tmp_path: Path, values: dict, section: str = "/**") -> Path:
+    path = tmp_path / f"{section.strip('/*') or 'all'}.yaml"
+    path.write_text(yaml.safe_dump({section: {"ros__parameters": values}}))
+    return path
+
+
+def test_command_line_overrides_follow_rcl_order_and_node_prefix(tmp_path) -> None:
+    from iann_mppi_ros.ros.params import command_line_overrides
+
+    sim = str(_params_file(tmp_path, {"seed": 0, "scenario": {"episode": {"dt": 0.3}}}))
+    other = str(_params_file(tmp_path, {"seed": 4}, section="planner_node"))
+    fqn = "/sim_node"
+
+    def overrides(*argv: str) -> dict:
+        return {name: value for name, (_, value) in command_line_overrides(argv, fqn).items()}
+
+    assert overrides("--ros-args", "--params-file", sim, "-p", "seed:=abc") == {"seed": "abc"}
+    assert overrides("--ros-args", "-p", "seed:=abc", "--params-file", sim) == {}  # file last
+    assert overrides("--ros-args", "-p", "seed:=abc", "--params-file", other) == {"seed": "abc"}
+    assert overrides("--ros-args", "-p", "sim_node:seed:=abc") == {"seed": "abc"}
+    assert overrides("--ros-args", "-p", "planner_node:seed:=abc") == {}
+    assert overrides("--ros-args", "--param", "scenario.episode.dt:=x",
+                     "-p", "seed:=1", "-p", "seed:=2") == {"scenario.episode.dt": "x", "seed": 2}
+    assert overrides("--ros-args", "-r", "-p:=x", "--", "-p", "seed:=abc") == {}
+    assert overrides("-p", "seed:=abc") == {}  # not a ROS argument
+
+
+@pytest.mark.parametrize(("text", "value"), [
+    ("abc", "abc"), ("17", 17), ("17.5", 17.5), ("-3", -3), ("0x10", 16), ("010", 8),
+    ("08", 8.0), ("1e3", 1000.0), ("1e400", "1e400"), ("true", True), ("Off", False),
+    ("'1'", "1"), ('"true"', "true"), (".inf", math.inf), ("-.inf", -math.inf),
+    ("[1, 2]", [1, 2]), ("[0.5, 4.0]", [0.5, 4.0]), ("[a, 'b']", ["a", "b"]),
+    ("[1, 2.5]", None), ("{a: 1}", None), ("", None),
+])
+def test_override_values_are_typed_as_rcl_types_them(text: str, value: Any) -> None:
+    from iann_mppi_ros.ros.params import override_value
+
+    got = override_value(text)
+    assert got == value and type(got) is type(value)
+
+
+def test_dropped_override_that_the_config_accepts_applies_and_is_declared(
+        tmp_path, ros_domain) -> None:
+    """rcl keeps the file's integer 2 for ``-p realtime_factor:=2.5``; a float field takes 2.5,
+    so the node runs with it, and its declared parameter says so."""
+    from rclpy.context import Context
+
+    from iann_mppi_ros.ros.params import register_command_line
+    from sim_node.node import SimNode
+
+    params = _params_file(tmp_path, {"realtime_factor": 2, "seed": 1})
+    argv = ["--ros-args", "--params-file", str(params), "-p", "realtime_factor:=2.5",
+            "-p", "seed:=3"]
+    context = Context()
+    rclpy.init(args=["sim_node", *argv], context=context, domain_id=ros_domain)
+    try:
+        register_command_line(context, argv)
+        node = SimNode(context=context)
+        try:
+            assert node.config.realtime_factor == 2.5 and node.config.seed == 3
+            assert node.get_parameter("realtime_factor").value == 2.5
+            assert node.get_parameter("seed").value == 3
+        finally:
+            node.destroy_node()
+    finally:
+        context.try_shutdown()
+
+
+def test_demo_keeps_the_users_ros_domain_id() -> None:
+    from iann_mppi_ros.tools.demo import demo_domain_id
+    from iann_mppi_ros.tools.stack import MAX_DOMAIN_ID
+
+    assert demo_domain_id({"ROS_DOMAIN_ID": "17"}) == (17, "yours, from ROS_DOMAIN_ID")
+    assert demo_domain_id({"ROS_DOMAIN_ID": "0"})[0] == 0
+    for unset in ({}, {"ROS_DOMAIN_ID": ""}):
+        domain, source = demo_domain_id(unset)
+        assert 1 <= domain <= MAX_DOMAIN_ID and "picked for this run" in source
+    for bad in ("abc", "-1", str(MAX_DOMAIN_ID + 1)):
+        with pytest.raises(ValueError, match="ROS_DOMAIN_ID"):
+            demo_domain_id({"ROS_DOMAIN_ID": bad})
+
+
+def test_dropped_overrides_compare_types_and_leave_rclpys_own_alone(tmp_path) -> None:
+    from iann_mppi_ros.ros.params import dropped_overrides
+
+    sim = str(_params_file(tmp_path, {"seed": 0, "realtime_factor": 2}))
+    argv = ["--ros-args", "--params-file", sim, "-p", "seed:=abc", "-p", "realtime_factor:=2.0",
+            "-p", "use_sim_time:=true", "-p", "mode:=lockstep"]
+    got = {"seed": 0, "realtime_factor": 2, "mode": "lockstep"}  # what rcl gave the node
+    assert dropped_overrides(argv, "/sim_node", got) == {"seed": "abc", "realtime_factor": 2.0}
+    assert dropped_overrides(argv, "/sim_node", {**got, "seed": "abc",
+                                                 "realtime_factor": 2.0}) == {}

@@ -6,19 +6,30 @@ module gathers those values, nests the dotted names and builds the node's typed 
 :func:`iann_mppi_ros.core.config.build_config`. An unknown key, a wrong type or an invalid
 value raises :class:`ConfigError` naming the key: :func:`run_node` logs it and the process
 exits with :data:`EXIT_INVALID_PARAMS`, so a launcher or CI sees the failure at start-up.
+
+Command-line overrides are checked against what rcl made of them (:func:`dropped_overrides`):
+where a params file set a key first, rcl keeps the file's value for a ``-p`` of another type
+(its parameter variant holds both, and the bool, integer, double, string order of reading
+picks the file's), so ``-p seed:=abc`` over a file's ``seed: 0`` would run with 0. Such an
+override is put back and validated like any other value: a wrong type stops the node naming
+the key.
 """
 
 from __future__ import annotations
 
 import array
 import dataclasses
+import math
+import re
 import sys
 import time
+import weakref
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -29,6 +40,7 @@ from iann_mppi_ros.core.config import (
     build_config,
     field_bounds,
     field_comments,
+    flatten,
     read_params_document,
     section_applies,
     unflatten,
@@ -43,9 +55,8 @@ EXIT_INVALID_PARAMS = 2
 ROS_OWNED_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
-def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Every parameter the node was given except rclpy's own, nested by their dots, with the
-    top-level entries of ``overrides`` replacing them."""
+def _flat_parameters(node: Node) -> dict[str, Any]:
+    """Every parameter the node was given except rclpy's own, by dotted name."""
     flat: dict[str, Any] = {}
     for name, parameter in node.get_parameters_by_prefix("").items():
         if name in ROS_OWNED_PARAMETERS:
@@ -53,26 +64,199 @@ def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -
         value = parameter.value
         # Array parameters may come back as array.array; the typed config wants lists.
         flat[name] = list(value) if isinstance(value, array.array) else value
+    return flat
+
+
+def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Every parameter the node was given except rclpy's own, nested by their dots, with the
+    top-level entries of ``overrides`` replacing them.
+
+    A command-line override rcl dropped (:func:`dropped_overrides`) takes the place of the
+    value rcl kept, so the typed config validates what the user asked for; its parameter is
+    undeclared, to be declared again with the config's value (:func:`declare_config_parameters`).
+    """
+    flat = _flat_parameters(node)
+    argv = _COMMAND_LINES.get(node.context)
+    dropped = {} if argv is None else dropped_overrides(argv, node.get_fully_qualified_name(),
+                                                        flat)
+    for name, value in dropped.items():
+        node.get_logger().info(f"parameter '{name}': the command line's {value!r} replaces "
+                               f"the params file's {flat.get(name)!r}, which rcl kept")
+        if node.has_parameter(name):
+            node.undeclare_parameter(name)
+    flat.update(dropped)
     values = unflatten(flat)
     values.update(overrides or {})
     return values
 
 
+# The command line each context was initialised with (run_node registers it): rclpy keeps no
+# copy, and a node's parameters alone cannot show an override rcl dropped.
+_COMMAND_LINES: weakref.WeakKeyDictionary[Context, list[str]] = weakref.WeakKeyDictionary()
+
+
+def register_command_line(context: Context, argv: Sequence[str]) -> None:
+    """Record ``argv`` (without the program name) as ``context``'s command line, so the nodes
+    created in it check their ``-p`` overrides (:func:`collect_parameters`)."""
+    _COMMAND_LINES[context] = list(argv)
+
+
 def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T]) -> T:
-    """The node's typed config from its parameters, then every field of it declared
-    (:func:`declare_config_parameters`).
+    """The node's typed config from its parameters (:func:`collect_parameters`), then every
+    field of it declared (:func:`declare_config_parameters`).
 
     ``config`` is a config dataclass (built with ``build_config``) or a builder taking the nested
     mapping. A ConfigError is logged through the node's logger (naming the key) and re-raised.
     """
-    values = collect_parameters(node)
     try:
+        values = collect_parameters(node)
         built = build_config(config, values) if isinstance(config, type) else config(values)
     except ConfigError as err:
         node.get_logger().error(f"invalid parameters: {err}")
         raise
     declare_config_parameters(node, built)
     return built
+
+
+# -- command-line overrides ---------------------------------------------------------------------
+# rcl flags inside --ros-args that take the next argument as their value.
+_VALUE_FLAGS = frozenset({"-r", "--remap", "-p", "--param", "--params-file", "-e", "--enclave",
+                          "--log-level", "--log-config-file", "--log-file-name"})
+_TRUE = frozenset({"Y", "y", "yes", "Yes", "YES", "true", "True", "TRUE", "on", "On", "ON"})
+_FALSE = frozenset({"N", "n", "no", "No", "NO", "false", "False", "FALSE", "off", "Off", "OFF"})
+_STRTOL = re.compile(r"\s*([+-]?)(?:0[xX]([0-9a-fA-F]+)|(0[0-7]*)|([1-9][0-9]*))")
+_STRTOD = re.compile(r"\s*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+                     r"|inf(?:inity)?|nan(?:\([0-9A-Za-z_]*\))?)", re.IGNORECASE)
+_STRTOD_HEX = re.compile(r"\s*[+-]?0x(?:[0-9a-f]+\.?[0-9a-f]*|\.[0-9a-f]+)(?:p[+-]?[0-9]+)?",
+                         re.IGNORECASE)
+_YAML_SPECIAL_FLOATS = {f"{sign}.{word}": sign_value * math.inf
+                        for sign, sign_value in (("", 1), ("+", 1), ("-", -1))
+                        for word in ("inf", "Inf", "INF")}
+_YAML_SPECIAL_FLOATS.update({f".{word}": math.nan for word in ("nan", "NaN", "NAN")})
+INT64_LIMIT = 2**63
+
+
+def ros_arguments(argv: Sequence[str]) -> list[tuple[str, str]]:
+    """``(flag, value)`` of every value-taking rcl flag inside the ``--ros-args`` parts of
+    ``argv``, in order (``("--params-file", path)``, ``("-p", "name:=value")``, ...)."""
+    found: list[tuple[str, str]] = []
+    in_ros = False
+    items = iter(argv)
+    for arg in items:
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg in _VALUE_FLAGS:
+            found.append((arg, next(items, "")))
+    return found
+
+
+def _scalar_value(text: str, quoted: bool) -> bool | int | float | str:
+    """One YAML scalar as rcl types it (rcl_yaml_param_parser's get_value): a bool word, then
+    a whole-string ``strtol(.., 0)`` integer within int64, then a whole-string ``strtod``
+    double (or ``.inf``/``.nan``), else a string; quoted scalars are strings."""
+    if quoted:
+        return text
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    integer = _STRTOL.fullmatch(text)
+    if integer:
+        sign, hexa, octal, decimal = integer.groups()
+        value = (int(hexa, 16) if hexa is not None
+                 else int(octal, 8) if octal is not None else int(decimal))
+        value = -value if sign == "-" else value
+        if -INT64_LIMIT <= value < INT64_LIMIT:
+            return value
+    if text in _YAML_SPECIAL_FLOATS:
+        return _YAML_SPECIAL_FLOATS[text]
+    if _STRTOD.fullmatch(text):
+        number = float(text.split("(")[0])  # nan(...) is strtod's too
+        if math.isfinite(number) or "inf" in text.lower() or "nan" in text.lower():
+            return number  # an overflow is ERANGE in strtod: a string then
+    elif _STRTOD_HEX.fullmatch(text):
+        number = float.fromhex(text)
+        if math.isfinite(number):
+            return number
+    return text
+
+
+def override_value(text: str) -> Any:
+    """The parameter value rcl gives ``-p name:=text`` (a scalar or a list of one type); None
+    where rcl refuses the value (its init fails then, with its own message) or this reading
+    does not model it (a mapping, an empty list)."""
+    import yaml
+
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError:
+        return None
+    if isinstance(node, yaml.ScalarNode):
+        if not node.value and node.style is None:
+            return None
+        return _scalar_value(node.value, node.style in ("'", '"'))
+    if isinstance(node, yaml.SequenceNode) and node.value:
+        items = []
+        for item in node.value:
+            if not isinstance(item, yaml.ScalarNode):
+                return None
+            items.append(_scalar_value(item.value, item.style in ("'", '"')))
+        if len({type(item) for item in items}) != 1:
+            return None  # rcl: "Sequence should be of same type"
+        return items
+    return None
+
+
+def command_line_overrides(argv: Sequence[str], node_fqn: str) -> dict[str, tuple[str, Any]]:
+    """``{name: (text, value)}`` of the ``-p``/``--param`` overrides that apply to the node
+    ``node_fqn`` and that nothing later on the command line sets again: rcl applies the
+    ``--params-file`` and ``-p`` arguments in their order, so a later one wins. A
+    ``node_name:name:=value`` override applies where a params-file section of that name would.
+    ``value`` is :func:`override_value`'s (None: not modelled)."""
+    last: dict[str, tuple[str, Any] | None] = {}  # None: a params file set it last
+    for flag, argument in ros_arguments(argv):
+        if flag == "--params-file":
+            try:
+                document = read_params_document(argument)
+            except ConfigError:
+                continue  # rcl refused the file already, or check_params_files will
+            for section, body in document.items():
+                if (section_applies(str(section), node_fqn) and isinstance(body, Mapping)
+                        and isinstance(body.get("ros__parameters"), Mapping)):
+                    last.update(dict.fromkeys(flatten(body["ros__parameters"])))
+        elif flag in ("-p", "--param"):
+            rule, separator, text = argument.partition(":=")
+            if not separator:
+                continue
+            prefix, colon, name = rule.rpartition(":")
+            if colon and not section_applies(prefix, node_fqn):
+                continue
+            last[name] = (text, override_value(text))
+    return {name: entry for name, entry in last.items() if entry is not None}
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    """Equal values of the same type (``True`` is not ``1``, NaN is NaN), lists item-wise."""
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b, strict=True))
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float) and math.isnan(a):
+        return math.isnan(b)
+    return a == b
+
+
+def dropped_overrides(argv: Sequence[str], node_fqn: str,
+                      parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """``{name: value}`` of the command-line overrides of ``argv`` that should have set the
+    node's parameter but did not (``parameters``: what the node got, by dotted name, rclpy's
+    own left out, as they are here). rcl drops an override silently when an earlier params
+    file gave the key another type."""
+    return {name: value for name, (_, value) in command_line_overrides(argv, node_fqn).items()
+            if value is not None and name not in ROS_OWNED_PARAMETERS
+            and not _same_value(parameters.get(name), value)}
 
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -139,23 +323,15 @@ def declare_config_parameters(node: Node, config: Any) -> None:
         if value is None or value == []:
             continue
         new.append((name, value, descriptor))
-    # In one call: one /parameter_events message, not one per parameter.
-    node.declare_parameters("", new)
+    # In one call: one /parameter_events message, not one per parameter. Overrides ignored:
+    # every override was declared at construction, but for one rcl dropped, undeclared by
+    # collect_parameters, whose stored override is the value rcl kept, not the config's.
+    node.declare_parameters("", new, ignore_override=True)
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
     """The ``--params-file`` arguments inside the ``--ros-args`` parts of ``argv``."""
-    files: list[str] = []
-    in_ros = False
-    items = iter(argv)
-    for arg in items:
-        if arg == "--ros-args":
-            in_ros = True
-        elif arg == "--":
-            in_ros = False
-        elif in_ros and arg == "--params-file":
-            files.append(next(items, ""))
-    return files
+    return [value for flag, value in ros_arguments(argv) if flag == "--params-file"]
 
 
 def check_params_files(argv: Sequence[str], node: Node) -> None:
@@ -213,6 +389,9 @@ def run_node(
     except Exception as err:  # noqa: BLE001 - e.g. a params file rclpy itself cannot parse
         print(f"[{name}] could not start: {err}", file=sys.stderr)
         return EXIT_INVALID_PARAMS
+    from rclpy.utilities import get_default_context
+
+    register_command_line(get_default_context(), argv)
     try:
         node = make_node()
         try:
