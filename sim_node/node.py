@@ -13,7 +13,9 @@ Fallbacks are counted wherever the episode is reported: each applied command's s
 the episode log (``EpisodeLog.command_status``), so the episode metrics (``fallback_steps``,
 ``planner_fallback_steps``, ``predictor_fallback_steps``), every ``episode_status`` message and
 the end-of-episode log line (a warning naming the counts when there was any) all say whether the
-commands were planned as configured.
+commands were planned as configured. That line ends with the episode's metrics as one JSON
+object (:func:`metrics_json`), ``null`` where a value is undefined: ``merge_time`` when the ego
+did not merge, ``planning_cost`` when no step recorded one.
 
 Modes:
 - ``lockstep``: publish step k, wait for the ControlCommand whose ``step == k``, apply it and
@@ -64,6 +66,12 @@ from sim_node.world import TrafficWorld
 __all__ = ["EXIT_INVALID_PARAMS", "SimNode", "main"]
 
 WATCHDOG_PERIOD_S = 0.005  # lockstep timeout resolution and start-up polling
+
+
+def metrics_json(metrics: dict[str, Any]) -> str:
+    """``metrics`` as strict JSON: a non-finite number (NaN: undefined) becomes ``null``."""
+    return json.dumps({key: None if isinstance(value, float) and not math.isfinite(value)
+                       else value for key, value in metrics.items()}, allow_nan=False)
 
 
 class SimNode(Node):
@@ -177,9 +185,9 @@ class SimNode(Node):
                 f"of {result.steps} commands were the planner's fallback "
                 f"({result.predictor_fallback_steps} planned with constant velocity instead of "
                 f"the configured predictor), {result.fallback_steps} the simulator's: "
-                f"{json.dumps(metrics)}")
+                f"{metrics_json(metrics)}")
         else:
-            self.get_logger().info(f"episode {self.episode} ended: {json.dumps(metrics)}")
+            self.get_logger().info(f"episode {self.episode} ended: {metrics_json(metrics)}")
         if self.config.plot_dir:
             self._plot_episode()
         self._clock_offset += status.time

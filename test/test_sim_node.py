@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -337,6 +338,17 @@ def test_node_process_runs_an_episode_and_exits_zero(tmp_path: Path, ros_domain)
     result = run_node(params, tmp_path)
     assert result.returncode == 0, result.stderr
     assert '"reason": "time_limit"' in result.stderr + result.stdout
+    # The end-of-episode line's metrics are strict JSON: no merge in 1.5 s, so merge_time is
+    # undefined, and that is null, not NaN.
+    line = next(line for line in (result.stderr + result.stdout).splitlines()
+                if "episode 0 ended" in line)
+
+    def no_constants(name: str) -> None:
+        raise ValueError(f"{name} is not JSON")
+
+    metrics = json.loads(line[line.index("{"):], parse_constant=no_constants)
+    assert metrics["merge_time"] is None and metrics["steps"] == 5
+    assert metrics["success"] is False and metrics["reason"] == "time_limit"
 
 
 def test_use_sim_time_under_a_namespace_and_another_name_runs_an_episode(ros_domain) -> None:

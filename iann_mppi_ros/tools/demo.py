@@ -1,19 +1,20 @@
 """``iann-mppi demo``: one closed-loop merge episode, summarized, with a bag and a PNG of it.
 
 Default: the ROS node stack as separate processes, the way a user runs it. ``bag_recorder``
-(when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions through
-the PredictBatch service) start first, in a ROS domain of their own, with the Fast DDS
-shared-memory profile ``params/fastdds_shm.xml``; once the planner and the predictor serve and
-a full-size PredictBatch (the planner's K, N, H_pred) has come back warm through the real
-service (``predictor_probe.wait_for_warm_predictor``), ``sim_node`` runs one lockstep episode
-(probabilistic IDM, seed 0 by default) and exits. Then every node gets SIGINT (SIGTERM, SIGKILL
-if it hangs), and the summary is printed. Its first line says whether any command was a
-fallback (the simulator's counts in the last ``episode_status``); a run with any exits 1, since
-it is not a run of the chosen predictor. Then: merged, merge time, collision, steps, mean
-planning step time and the command statuses (from ``planner_diagnostics``, received by this
-process), the bag and its topics. The PNG is written by sim_node itself
-(``plot_dir``: ``sim_node.plot.render_episode`` of the exact episode log). Node logs:
-``<out>/logs``.
+(when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions
+through the PredictBatch service) start first, in the user's ``ROS_DOMAIN_ID`` when it is set
+(so a tool on that domain can watch them) or else in a domain picked for the run (the first
+line says which), with the Fast DDS shared-memory profile ``params/fastdds_shm.xml``; once the
+planner and the predictor serve and a full-size PredictBatch (the planner's K, N, H_pred) has
+come back warm through the real service (``predictor_probe.wait_for_warm_predictor``),
+``sim_node`` runs one lockstep episode (probabilistic IDM, seed 0 by default) and exits. Then
+every node gets SIGINT (SIGTERM, SIGKILL if it hangs), and the summary is printed. Its first
+line says whether any command was a fallback (the simulator's counts in the last
+``episode_status``); a run with any exits 1, since it is not a run of the chosen predictor.
+Then: merged, merge time, collision, steps, mean planning step time and the command statuses
+(from ``planner_diagnostics``, received by this process), the bag and its topics. The PNG is
+written by sim_node itself (``plot_dir``: ``sim_node.plot.render_episode`` of the exact episode
+log). Node logs: ``<out>/logs``.
 
 ``--headless``: the planner driving the simulator in this one process (no ROS transport).
 """
@@ -23,10 +24,11 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import math
+import os
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -258,6 +260,21 @@ def _summary(monitor: Monitor, wall_s: float, png: Path, bag: Path | None,
     return lines, fell_back
 
 
+def demo_domain_id(environ: Mapping[str, str]) -> tuple[int, str]:
+    """``(domain id, where it comes from)``: the user's ``ROS_DOMAIN_ID`` when it is set (a
+    tool connected to that domain sees the demo), else a free one picked for this run.
+    ValueError for a value that is no domain id Fast DDS can use."""
+    from iann_mppi_ros.tools.stack import MAX_DOMAIN_ID, unique_domain_id
+
+    value = environ.get("ROS_DOMAIN_ID", "").strip()
+    if not value:
+        return unique_domain_id(), "none set: picked for this run"
+    if not value.isdigit() or int(value) > MAX_DOMAIN_ID:
+        raise ValueError(f"ROS_DOMAIN_ID {value!r} is not a domain id from 0 to "
+                         f"{MAX_DOMAIN_ID}; unset it to let the demo pick one")
+    return int(value), "yours, from ROS_DOMAIN_ID"
+
+
 def run_stack(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.context import Context
@@ -271,10 +288,15 @@ def run_stack(args: argparse.Namespace) -> int:
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
 
+    try:
+        domain_id, domain_source = demo_domain_id(os.environ)
+    except ValueError as err:
+        print(f"iann-mppi demo: error: {err}", file=sys.stderr)
+        return EXIT_REFUSED
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     profile = None if args.no_shm_profile else fastdds_profile()
-    stack = Stack(log_dir=out / "logs", fastdds_profile=profile)
+    stack = Stack(log_dir=out / "logs", domain_id=domain_id, fastdds_profile=profile)
     record = not args.no_bag and executable("bag_recorder") is not None
     stamp = dt.datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     bag = (args.bag_dir / f"demo_{args.behavior}_{args.predictor}_seed{args.seed}_{stamp}"
@@ -282,7 +304,8 @@ def run_stack(args: argparse.Namespace) -> int:
     png = out / f"episode000_{args.behavior}_seed{args.seed}.png"
     print(f"iann-mppi demo: sim_node, predictor_node, planner_node"
           f"{', bag_recorder' if record else ''} as separate processes "
-          f"(ROS_DOMAIN_ID={stack.domain_id}, Fast DDS profile: {profile or 'default'})")
+          f"(ROS_DOMAIN_ID={stack.domain_id}, {domain_source}; Fast DDS profile: "
+          f"{profile or 'default'})")
     if not args.no_bag and not record:
         print("  bag_recorder is not installed: no bag this time")
     print(f"  scenario: {args.behavior} IDM traffic, seed {args.seed}, lockstep; predictor "

@@ -28,6 +28,7 @@ from iann_mppi_ros.core.config import unflatten
 from iann_mppi_ros.tools.paths import default_params
 
 # Fast DDS: 7400 + 250 * domain must stay below 65535 (ids 0..232); 0 is everyone's default.
+MAX_DOMAIN_ID = 232
 _DOMAIN_RANGE = (1, 200)
 
 
