@@ -11,7 +11,8 @@ ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``. Parameters: ``planner
 
 Inputs (``node.input``): ``traffic_state`` takes the ego from ``TrafficState.ego`` and the road
 from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego from a
-localization module's nav_msgs/Odometry on ``ego_odom`` (validated; a rejected one is counted
+localization module's nav_msgs/Odometry on ``ego_odom`` (validated, stamps never going back and
+at most ``odometry_max_future_s`` ahead of the state, no reversing; a rejected one is counted
 and never used) and the road from the ``road.*`` parameters, so the node runs without sim_node.
 The contract (topics, frames, units, QoS): ``docs/integration.md``, "In a ROS stack".
 

@@ -198,7 +198,7 @@ def ego_from_odometry(msg: Odometry, frame_id: str | None) -> EgoOdometry:
 class OdometryTrack:
     """The latest accepted ego odometry. One older than it (a delayed or re-sent message) is
     refused and never replaces it; ``RESTART_AFTER_DISORDERED`` older ones in a row (a
-    restarted localization, a clock set back) start the track again from the newest of them,
+    restarted localization, a clock set back) start the track again from the last of them,
     so nothing can lock the planner out for good, as in :class:`TrafficHistory`."""
 
     def __init__(self) -> None:
