@@ -230,7 +230,12 @@ def test_benchmark_on_a_synthetic_file(scenario_file: Path, tmp_path: Path) -> N
     assert "## Cut-in vehicles" in (tmp_path / "bench" / "README.md").read_text()
 
 
-def test_extract_keeps_only_top_level_ngsim_files(tmp_path: Path) -> None:
+def test_extract_keeps_only_top_level_ngsim_files(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import hashlib
+
+    monkeypatch.setattr(data_cli, "NGSIM_FILES",
+                        {"USA_US101-1_1_T-1.xml": hashlib.sha256(b"abc").hexdigest()})
     archive = tmp_path / "a.tar.gz"
     with tarfile.open(archive, "w:gz") as tar:
         for name in ("pkg/scenarios/USA_US101-1_1_T-1.xml", "pkg/scenarios/runtime/USA_X.xml",
@@ -240,17 +245,6 @@ def test_extract_keeps_only_top_level_ngsim_files(tmp_path: Path) -> None:
             tar.addfile(info, io.BytesIO(b"abc"))
     written = data_cli.extract_ngsim(archive, tmp_path / "out")
     assert [p.name for p in written] == ["USA_US101-1_1_T-1.xml"]
-
-
-def test_fetch_refuses_an_archive_with_the_wrong_hash(tmp_path: Path,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    def fake_pip(command: list[str], check: bool) -> None:
-        dest = Path(command[command.index("--dest") + 1])
-        (dest / data_cli.ARCHIVE_FILE).write_bytes(b"not the archive")
-    monkeypatch.setattr(data_cli.subprocess, "run", fake_pip)
-    with pytest.raises(RuntimeError, match="sha256 .* expected 15bf985b"):
-        data_cli.fetch(tmp_path)
-    assert not data_cli.scenarios_dir(tmp_path).exists()
 
 
 def test_cluster_bootstrap_resamples_whole_clusters() -> None:

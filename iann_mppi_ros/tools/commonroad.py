@@ -3,7 +3,12 @@
 Read with the standard library (``xml.etree.ElementTree``): the import needs only the
 lanelets' bound polylines and the dynamic obstacles' rectangles and states, so it does not
 pull in ``commonroad-io`` and its geometry stack (shapely, matplotlib, protobuf, ...) for a
-few dozen lines of parsing; the elements read are those of the CommonRoad 2020a format.
+few dozen lines of parsing; the elements read are those of the CommonRoad 2020a format, and
+of 2018b, whose vehicles are ``<obstacle>`` elements with ``<role>dynamic</role>`` (otherwise
+laid out as 2020a's ``<dynamicObstacle>``: ``<type>``, ``<shape>``, ``<initialState>``,
+``<trajectory>`` of ``<state>``). Every number must be finite and within the limits below
+(``MAX_*``: file size, lanelet count and extent, vehicles, time steps, sizes, speeds, angles),
+checked before anything sized by them is allocated.
 
 Road frame (curvilinear). The driving direction is the mean direction of the lanelets' bounds
 (first to last point). A cubic ``v(u)`` in that rotated frame is fitted by least squares
@@ -41,9 +46,10 @@ before and the new one for the ``LANE_HOLD_STEPS`` steps from it (0.9 s each), s
 wavering on a lane line is counted only once it holds a lane. A vehicle below the road's lowest
 edge is on an entry ramp (lane code ``RAMP``); a change from the ramp into the lowest lane is a
 ramp merge. Entry ramps (lanelets with a successor but neither a predecessor nor a lateral
-neighbour: the NGSIM US-101 on-ramp) are left out of the road frame and its straightness check;
-vehicles on them lie below the road's edge where the ramp is more than half a lane below the
-lowest lane. A lane change's "cut-in" vehicle is the nearest vehicle in the new lane behind the
+neighbour: the NGSIM US-101 on-ramp) and exit ramps (no successor, no lateral neighbour,
+branching off a lanelet that also continues into another: :func:`exit_ramps`) are left out of
+the road frame and its straightness check; vehicles on them lie below the road's edge where the
+ramp is more than half a lane below the lowest lane. A lane change's "cut-in" vehicle is the nearest vehicle in the new lane behind the
 changer (centre to centre, within ``CUT_IN_RANGE`` m) at the change step: the driver the
 changer cuts in front of. (A first version mapped the road by a plain rotation and refused 8 of
 the 9 US-101 files for their bend; no prediction had been run then.)"""
@@ -66,10 +72,25 @@ STRAIGHT_TOLERANCE_LANES = 0.25  # max lateral deviation of a lanelet centre lin
 LANE_HOLD_STEPS = 3  # planner steps a lane must hold before and after a lane change
 MAX_STRETCH = 0.05  # largest |curvature x lateral offset| of the curvilinear frame
 CUT_IN_RANGE = 40.0  # [m] the planner's vehicle_range
+PROJECT_BLOCK_CELLS = 250_000  # (points x curve segments) per block of CurvilinearFrame.project
 
 
 class ScenarioError(ValueError):
     """A CommonRoad file that cannot be imported; the message names the file and the reason."""
+
+
+class NoEventsError(ValueError):
+    """A set of scenario files that holds no usable lane-change event (all refused, or none
+    with a lane change): nothing to benchmark or replay."""
+
+
+def no_events_message(files: list[Path], refused: dict[str, str], kind: str = "") -> str:
+    """One line: how many files, how many refused (the first reason), no event in the rest."""
+    line = f"no {kind + ' ' if kind else ''}lane-change event in {len(files)} scenario file(s)"
+    if refused:
+        first = next(iter(refused.values()))
+        line += f"; {len(refused)} refused (first: {first})"
+    return line
 
 
 @dataclass(frozen=True)
@@ -80,11 +101,28 @@ class Lanelet:
     has_predecessor: bool = False
     has_successor: bool = False
     has_neighbour: bool = False  # an adjacentLeft or adjacentRight
+    predecessors: tuple[str, ...] = ()  # lanelet ids
+    successors: tuple[str, ...] = ()
 
     @property
     def is_ramp(self) -> bool:
         """An entry ramp: leads into a lane but has no predecessor and no lateral neighbour."""
         return self.has_successor and not self.has_predecessor and not self.has_neighbour
+
+
+def exit_ramps(lanelets: list[Lanelet]) -> set[str]:
+    """Ids of the exit ramps: lanelets with neither a successor nor a lateral neighbour that
+    branch off a lanelet which also continues into another one (a fork), so that the last
+    lanelet of a lane whose file omits its neighbours is not taken for a ramp."""
+    branches: dict[str, set[str]] = {}
+    for ll in lanelets:
+        for p in ll.predecessors:
+            branches.setdefault(p, set()).add(ll.id)
+    for ll in lanelets:
+        branches.setdefault(ll.id, set()).update(ll.successors)
+    return {ll.id for ll in lanelets
+            if ll.has_predecessor and not ll.has_successor and not ll.has_neighbour
+            and any(len(branches.get(p, ())) > 1 for p in ll.predecessors)}
 
 
 @dataclass(frozen=True)
@@ -146,6 +184,20 @@ class ImportedScenario:
                                 f"state on the {self.dt} s grid")
         return int(seen[0]), int(seen[-1])
 
+    def check_episode_budget(self, egos: list[int]) -> None:
+        """Refuses (ScenarioError) a set of episodes, one per entry of ``egos`` (columns), that
+        would hold more than ``MAX_EPISODE_CELLS`` vehicle states together (each episode copies
+        every vehicle over its ego's recorded span)."""
+        seen = np.isfinite(self.vehicle_states).all(-1)  # [S, M]
+        cells = 0
+        for m in egos:
+            rows = np.flatnonzero(seen[:, m])
+            if len(rows):
+                cells += int(rows[-1] - rows[0] + 1) * self.vehicle_states.shape[1]
+        if cells > MAX_EPISODE_CELLS:
+            raise ScenarioError(f"{self.path}: {len(egos)} episodes would hold {cells} vehicle "
+                                f"states, more than {MAX_EPISODE_CELLS}")
+
     def episode(self, ego: int, source_lane: int | None = None,
                 target_lane: int | None = None) -> EpisodeTracks:
         """The scenario with vehicle ``ego`` (a column) as the ego, the others around it. The
@@ -175,14 +227,52 @@ class ImportedScenario:
 
 
 # -- parsing ------------------------------------------------------------------------------------
+# Input limits, each far above what the NGSIM files hold, so that no file can make the import
+# allocate more than a few tens of MB (or run for minutes) before it is refused. The largest
+# NGSIM file (USA_US101-24_2) is 2.0 MB, 18 lanelets (Lankershim: 95) with 1260 bound points,
+# 224 m x 200 m, 52 vehicles, time steps 0-129, lengths 2.7-14.6 m, widths 1.2-2.6 m, speeds
+# up to 29 m/s, orientations within 2.7 rad; every vehicle state lies inside the lanelets'
+# bounding box.
+MAX_FILE_BYTES = 8 * 2 ** 20  # 4x the largest file; its parsed tree stays under ~200 MB
+MAX_LANELETS = 300  # the frame's least-squares fit holds (centre points x lanelets) numbers
+MAX_BOUND_POINTS = 20_000  # bound points of all lanelets together
+MAX_ROAD_EXTENT = 2_000.0  # [m] side of the lanelets' bounding box: the frame's 1 m grid
+MAX_OFF_ROAD = 500.0  # [m] how far outside that box a vehicle state may lie
+MAX_VEHICLES = 1_000
+MAX_TIME_STEP = 100_000  # largest <time><exact> (then MAX_GRID_CELLS binds first anyway)
+MAX_GRID_CELLS = 1_000_000  # (time steps of the recording) x vehicles: one state array
+MAX_EPISODE_CELLS = 4_000_000  # states held by one file's episodes together (--ego all)
+TIME_STEP_RANGE = (1e-3, 10.0)  # [s] timeStepSize
+MAX_DT = 60.0  # [s] the resampled step import_scenario is asked for
+MAX_VEHICLE_LENGTH = 40.0  # [m]
+MAX_VEHICLE_WIDTH = 6.0  # [m]
+MAX_SPEED = 100.0  # [m/s] |velocity|
+MAX_ORIENTATION = 16 * math.pi  # [rad] |orientation| (a few turns unwrapped at most)
+LANE_WIDTH_RANGE = (2.0, 8.0)  # [m] the road's median lanelet width
+
+# 2020a: <dynamicObstacle>; 2018b: <obstacle> with <role>dynamic</role> (static ones skipped).
+OBSTACLE_2018B = "obstacle"
+OBSTACLE_2020A = "dynamicObstacle"
+
+
 def _float(element: ET.Element | None, tag: str, path: Path, what: str) -> float:
     node = None if element is None else element.find(tag)
     if node is None or node.text is None:
         raise ScenarioError(f"{path}: {what}: missing <{tag}>")
     try:
-        return float(node.text)
+        value = float(node.text)
     except ValueError:
         raise ScenarioError(f"{path}: {what}: <{tag}> is not a number: {node.text!r}") from None
+    if not math.isfinite(value):
+        raise ScenarioError(f"{path}: {what}: <{tag}> is not finite: {node.text.strip()!r}")
+    return value
+
+
+def _bounded(value: float, low: float, high: float, path: Path, what: str) -> float:
+    """``value`` where ``low < value <= high``; else a ScenarioError naming ``what``."""
+    if not low < value <= high:
+        raise ScenarioError(f"{path}: {what} = {value:g} is outside ({low:g}, {high:g}]")
+    return value
 
 
 def _polyline(bound: ET.Element | None, path: Path, what: str) -> np.ndarray:
@@ -209,58 +299,155 @@ def _state(state: ET.Element, path: Path, what: str) -> tuple[int, tuple[float, 
         raise ScenarioError(f"{path}: {what}: missing <position><point>")
     step = _exact(state, "time", path, what)
     if step != int(step):
-        raise ScenarioError(f"{path}: {what}: time step {step} is not an integer")
+        raise ScenarioError(f"{path}: {what}: time step {step:g} is not an integer")
+    if not 0 <= step <= MAX_TIME_STEP:
+        raise ScenarioError(f"{path}: {what}: time step {step:g} is outside "
+                            f"[0, {MAX_TIME_STEP}]")
+    orientation = _exact(state, "orientation", path, what)
+    if abs(orientation) > MAX_ORIENTATION:
+        raise ScenarioError(f"{path}: {what}: orientation {orientation:g} rad at time step "
+                            f"{int(step)} is not an angle within +-{MAX_ORIENTATION:.1f} rad")
+    velocity = _exact(state, "velocity", path, what)
+    if abs(velocity) > MAX_SPEED:
+        raise ScenarioError(f"{path}: {what}: velocity {velocity:g} m/s at time step "
+                            f"{int(step)} is beyond +-{MAX_SPEED:g} m/s")
     return int(step), (_float(point, "x", path, what), _float(point, "y", path, what),
-                       _exact(state, "orientation", path, what),
-                       _exact(state, "velocity", path, what))
+                       orientation, velocity)
+
+
+def _read_root(path: Path) -> ET.Element:
+    """The file's root element, size-limited and without DTDs (no entity expansion)."""
+    try:
+        if not path.is_file():
+            raise ScenarioError(f"{path}: not a regular file")
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{path}: {size} bytes, more than the {MAX_FILE_BYTES} bytes "
+                                "a CommonRoad scenario may have here")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read ({err.strerror})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{path}: more than the {MAX_FILE_BYTES} bytes a CommonRoad "
+                            "scenario may have here")
+    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+        raise ScenarioError(f"{path}: has a document type declaration (not used by CommonRoad "
+                            "files; refused so that no entity is expanded)")
+    try:
+        return ET.fromstring(data)
+    except (ET.ParseError, ValueError, LookupError) as err:
+        raise ScenarioError(f"{path}: not valid XML ({err})") from None
+
+
+def _vehicle_elements(root: ET.Element, path: Path) -> list[ET.Element]:
+    """The dynamic obstacles of either format, in file order."""
+    elements = []
+    for element in root:
+        if element.tag == OBSTACLE_2020A:
+            elements.append(element)
+        elif element.tag == OBSTACLE_2018B:
+            role = (element.findtext("role") or "").strip()
+            if role == "dynamic":
+                elements.append(element)
+            elif role != "static":
+                raise ScenarioError(f"{path}: obstacle {element.get('id', '?')}: role "
+                                    f"{role!r} is neither 'dynamic' nor 'static'")
+    return elements
+
+
+def _vehicle(element: ET.Element, path: Path) -> RecordedVehicle:
+    vid = element.get("id", "?")
+    what = f"vehicle {vid}"
+    rectangle = element.find("shape/rectangle")
+    if rectangle is None:
+        raise ScenarioError(f"{path}: {what}: shape is not a rectangle")
+    length = _bounded(_float(rectangle, "length", path, what), 0.0, MAX_VEHICLE_LENGTH, path,
+                      f"{what}: rectangle length [m]")
+    width = _bounded(_float(rectangle, "width", path, what), 0.0, MAX_VEHICLE_WIDTH, path,
+                     f"{what}: rectangle width [m]")
+    initial = element.find("initialState")
+    if initial is None:
+        raise ScenarioError(f"{path}: {what}: missing <initialState>")
+    rows = [_state(initial, path, what)]
+    rows += [_state(s, path, what) for s in element.findall("trajectory/state")]
+    rows.sort(key=lambda r: r[0])
+    steps = np.asarray([r[0] for r in rows], dtype=np.int64)
+    if np.any(np.diff(steps) <= 0):
+        raise ScenarioError(f"{path}: {what}: repeated time steps")
+    return RecordedVehicle(vid, element.findtext("type", "unknown"), length, width, steps,
+                           np.asarray([r[1] for r in rows], dtype=float))
 
 
 def parse_scenario(path: str | Path) -> RawScenario:
-    """The lanelets and dynamic obstacles of a CommonRoad XML file (world frame)."""
+    """The lanelets and dynamic obstacles of a CommonRoad XML file (world frame), CommonRoad
+    2020a or 2018b; every number checked against the limits above."""
     path = Path(path)
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as err:
-        raise ScenarioError(f"{path}: not valid XML ({err})") from None
-    except OSError as err:
-        raise ScenarioError(f"{path}: cannot read ({err.strerror})") from None
+    root = _read_root(path)
     if root.tag != "commonRoad":
         raise ScenarioError(f"{path}: root element is <{root.tag}>, not <commonRoad>")
     try:
         time_step = float(root.get("timeStepSize", ""))
     except ValueError:
         raise ScenarioError(f"{path}: missing or bad timeStepSize attribute") from None
-    lanelets = []
-    for element in root.findall("lanelet"):
+    low, high = TIME_STEP_RANGE
+    if not low <= time_step <= high:  # also NaN
+        raise ScenarioError(f"{path}: timeStepSize {root.get('timeStepSize')!r} is not a time "
+                            f"step in [{low:g}, {high:g}] s")
+    lanelet_elements = root.findall("lanelet")
+    if len(lanelet_elements) > MAX_LANELETS:
+        raise ScenarioError(f"{path}: {len(lanelet_elements)} lanelets, more than "
+                            f"{MAX_LANELETS}")
+    lanelets, points = [], 0
+    for element in lanelet_elements:
         lid = element.get("id", "?")
         what = f"lanelet {lid}"
+        points += (len(element.findall("leftBound/point"))
+                   + len(element.findall("rightBound/point")))
+        if points > MAX_BOUND_POINTS:
+            raise ScenarioError(f"{path}: more than {MAX_BOUND_POINTS} lanelet bound points")
+        if any(ll.id == lid for ll in lanelets):
+            raise ScenarioError(f"{path}: {what}: duplicate lanelet id")
         lanelets.append(Lanelet(
             lid, _polyline(element.find("leftBound"), path, what),
             _polyline(element.find("rightBound"), path, what),
             has_predecessor=element.find("predecessor") is not None,
             has_successor=element.find("successor") is not None,
             has_neighbour=(element.find("adjacentLeft") is not None
-                           or element.find("adjacentRight") is not None)))
-    vehicles = []
-    for element in root.findall("dynamicObstacle"):
-        vid = element.get("id", "?")
-        what = f"vehicle {vid}"
-        rectangle = element.find("shape/rectangle")
-        if rectangle is None:
-            raise ScenarioError(f"{path}: {what}: shape is not a rectangle")
-        initial = element.find("initialState")
-        if initial is None:
-            raise ScenarioError(f"{path}: {what}: missing <initialState>")
-        rows = [_state(initial, path, what)]
-        rows += [_state(s, path, what) for s in element.findall("trajectory/state")]
-        rows.sort(key=lambda r: r[0])
-        steps = np.asarray([r[0] for r in rows], dtype=int)
-        if np.any(np.diff(steps) <= 0):
-            raise ScenarioError(f"{path}: {what}: repeated time steps")
-        vehicles.append(RecordedVehicle(
-            vid, element.findtext("type", "unknown"),
-            _float(rectangle, "length", path, what), _float(rectangle, "width", path, what),
-            steps, np.asarray([r[1] for r in rows], dtype=float)))
+                           or element.find("adjacentRight") is not None),
+            predecessors=tuple(e.get("ref", "") for e in element.findall("predecessor")),
+            successors=tuple(e.get("ref", "") for e in element.findall("successor"))))
+    if lanelets:
+        corners = np.concatenate([np.concatenate([ll.left, ll.right]) for ll in lanelets])
+        extent = float(np.max(np.ptp(corners, axis=0)))
+        if extent > MAX_ROAD_EXTENT:
+            raise ScenarioError(f"{path}: the lanelets span {extent:.3g} m, more than the "
+                                f"{MAX_ROAD_EXTENT:g} m a scenario may span here")
+    elements = _vehicle_elements(root, path)
+    if len(elements) > MAX_VEHICLES:
+        raise ScenarioError(f"{path}: {len(elements)} dynamic obstacles, more than "
+                            f"{MAX_VEHICLES}")
+    vehicles, seen = [], set()
+    for element in elements:
+        vehicle = _vehicle(element, path)
+        if vehicle.id in seen:
+            raise ScenarioError(f"{path}: vehicle {vehicle.id}: duplicate obstacle id")
+        seen.add(vehicle.id)
+        vehicles.append(vehicle)
+    if vehicles:
+        steps = max(int(v.steps[-1]) for v in vehicles) + 1
+        if steps * len(vehicles) > MAX_GRID_CELLS:
+            raise ScenarioError(f"{path}: {len(vehicles)} vehicles over {steps} time steps "
+                                f"are more than {MAX_GRID_CELLS} vehicle states")
+    if lanelets and vehicles:
+        low_corner, high_corner = corners.min(0), corners.max(0)
+        for vehicle in vehicles:
+            outside = np.maximum(np.maximum(low_corner - vehicle.states[:, :2],
+                                            vehicle.states[:, :2] - high_corner), 0.0)
+            off = float(np.max(np.hypot(outside[:, 0], outside[:, 1])))
+            if off > MAX_OFF_ROAD:
+                raise ScenarioError(f"{path}: vehicle {vehicle.id}: a position lies {off:.3g} m "
+                                    f"outside the lanelets (limit {MAX_OFF_ROAD:g} m)")
     return RawScenario(path, root.get("benchmarkID", path.stem), root.get("source", ""),
                        time_step, lanelets, vehicles)
 
@@ -297,7 +484,15 @@ class CurvilinearFrame:
 
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``xy [N, 2]`` -> (s - arc_origin [N], d [N], reference heading at s [N]); points
-        beyond the ends are extrapolated along the end segments."""
+        beyond the ends are extrapolated along the end segments. Done in blocks of points, so
+        the [points x segments] intermediates stay small whatever N is."""
+        block = max(1, PROJECT_BLOCK_CELLS // max(1, len(self.seg)))
+        if len(xy) <= block:
+            return self._project(xy)
+        parts = [self._project(xy[i:i + block]) for i in range(0, len(xy), block)]
+        return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
+
+    def _project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rel = xy[:, None, :] - self.points[None, :-1, :]  # [N, P-1, 2]
         t = (rel * self.seg[None]).sum(-1) / self.seg_len[None] ** 2
         t_clip = np.clip(t, 0.0, 1.0)
@@ -349,9 +544,10 @@ def road_frame(raw: RawScenario) -> tuple[RoadGeometry, CurvilinearFrame, float]
     """(road, the curvilinear frame with its origin at the road's start and lowest edge, the
     largest lateral deviation [m]); raises ScenarioError where the road is not straight enough
     (see the module doc)."""
-    lanelets = [ll for ll in raw.lanelets if not ll.is_ramp]
+    exits = exit_ramps(raw.lanelets)
+    lanelets = [ll for ll in raw.lanelets if not ll.is_ramp and ll.id not in exits]
     if not lanelets:
-        raise ScenarioError(f"{raw.path}: no lanelets (other than entry ramps)")
+        raise ScenarioError(f"{raw.path}: no lanelets (other than entry and exit ramps)")
     direction = np.zeros(2)
     for lanelet in lanelets:
         direction += (lanelet.left[-1] - lanelet.left[0]) + (lanelet.right[-1] - lanelet.right[0])
@@ -368,6 +564,9 @@ def road_frame(raw: RawScenario) -> tuple[RoadGeometry, CurvilinearFrame, float]
         raise ScenarioError(f"{raw.path}: lanelet {bad[0]} runs against the driving direction "
                             "(its left bound is right of its right bound): not a one-way road")
     lane_width = float(np.median(list(widths.values())))
+    if not LANE_WIDTH_RANGE[0] <= lane_width <= LANE_WIDTH_RANGE[1]:
+        raise ScenarioError(f"{raw.path}: the lanelets' median width {lane_width:.3g} m is not "
+                            f"a lane width in [{LANE_WIDTH_RANGE[0]:g}, {LANE_WIDTH_RANGE[1]:g}] m")
     offsets = sorted((float(np.mean(p[:, 1])), lid) for lid, p in centres.items())
     groups: list[list[tuple[float, str]]] = [[offsets[0]]]
     for item in offsets[1:]:
@@ -399,12 +598,17 @@ def road_frame(raw: RawScenario) -> tuple[RoadGeometry, CurvilinearFrame, float]
             f"(limit {100 * MAX_STRETCH:.0f} %)")
     frame.arc_origin = float(min(np.min(p[:, 0]) for p in centres.values()))
     frame.lateral_origin = low
-    road = RoadGeometry(tuple(y - low for y in lane_y), lane_width, 0.0, high - low, 0, 0)
+    try:
+        road = RoadGeometry(tuple(y - low for y in lane_y), lane_width, 0.0, high - low, 0, 0)
+    except ValueError as err:
+        raise ScenarioError(f"{raw.path}: the lanelets give no road ({err})") from None
     return road, frame, worst
 
 
 def import_scenario(path: str | Path, dt: float = PLANNER_DT) -> ImportedScenario:
     """A CommonRoad file on the planner's straight road at ``dt`` (see the module doc)."""
+    if not 0.0 < dt <= MAX_DT:  # also NaN
+        raise ValueError(f"dt must be in (0, {MAX_DT:g}] s, got {dt}")
     raw = parse_scenario(path)
     if not raw.vehicles:
         raise ScenarioError(f"{raw.path}: no dynamic obstacles (vehicles)")

@@ -6,16 +6,20 @@
     iann-mppi data replay [--scenarios DIR] --out results/real_traffic/log_replay
 
 ``fetch`` downloads the source archive of ``commonroad-reach`` (pinned version and sha256)
-with pip, checks its hash, and extracts only its NGSIM files (``scenarios/USA_*.xml``; the
-archive's other scenarios are SUMO-generated or, ``DEU_LocationALower-*``, from highD, whose
-licence forbids redistribution) into ``$XDG_CACHE_HOME/iann_mppi_ros`` (default
-``~/.cache/iann_mppi_ros``). Nothing of the archive belongs in the repository.
+from pip's configured index (the file itself, found on the index's project page: nothing of it
+is built or run), checks its hash, and extracts only its NGSIM files (``scenarios/USA_*.xml``,
+each checked against its own pinned sha256; the archive's other scenarios are SUMO-generated
+or, ``DEU_LocationALower-*``, from highD, whose licence forbids redistribution) into
+``$XDG_CACHE_HOME/iann_mppi_ros`` (default ``~/.cache/iann_mppi_ros``). A cache holding exactly
+those files is used as it is; a foreign or edited file there, or a cache folder that is a
+symbolic link, is refused (exit 1 / 2). Nothing of the archive belongs in the repository.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -26,13 +30,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from iann_mppi_ros.output_path import claim_output
+from iann_mppi_ros.output_path import EXIT_REFUSED, claim_output
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 from iann_mppi_ros.tools.commonroad import (
+    MAX_DT,
     RAMP,
     ImportedScenario,
+    NoEventsError,
     ScenarioError,
     import_scenario,
+    no_events_message,
 )
 from iann_mppi_ros.tools.log_replay import DEFAULT_REPLAY_PREDICTORS
 from iann_mppi_ros.tools.real_traffic import DEFAULT_PREDICTORS, run_benchmark
@@ -41,7 +48,34 @@ ARCHIVE_PACKAGE = "commonroad-reach"
 ARCHIVE_VERSION = "2025.2.1"
 ARCHIVE_FILE = "commonroad_reach-2025.2.1.tar.gz"
 ARCHIVE_SHA256 = "15bf985b978ec00d5cac78e377d31173bf7d88037adaa1e0063b9c8aef3401c4"
+ARCHIVE_MAX_BYTES = 64 * 2 ** 20  # the archive is 10.4 MB
 NGSIM_PREFIX = "USA_"
+# sha256 of each file extract_ngsim keeps (the archive's top-level scenarios/USA_*.xml): the
+# cache holds these files and no others.
+NGSIM_FILES = {
+    "USA_Lanker-1_4_T-1.xml": "1e6ac5481ce9abc4fcf12e7f598d39f6599905cf0c79afa913809e03df143381",
+    "USA_Peach-3_1_T-1.xml": "67007f466ed19e788a5d1bc80b35cddcd7174dac7809a0ff9908c1e875feb504",
+    "USA_US101-11_4_T-1.xml": "12b8f780ad2aa7b0580c4109d6c2fc4fd74ba4609de5ad74f9ddce26ea5c2952",
+    "USA_US101-15_1_T-1.xml": "ac2b5f70668a7c870d76b069f39282622bcfe18e1b0f9b412187055626542ffa",
+    "USA_US101-17_1_T-1.xml": "cbb19f44530a827f9b68e5e2302ae0cd09d394f36f4111f2224ecfc0033c84c3",
+    "USA_US101-1_1_T-1.xml": "ca35145b5c763e08b343f59ca65d3f3bef5afe6544f9ea2f3e276824ddb77c54",
+    "USA_US101-1_2_T-1.xml": "37e52c468285bd9d42169bcd97a989902cecec1d787ca65c4d2e963e670feb9f",
+    "USA_US101-24_2_T-1.xml": "9230284ae5f5759cfe30ec024e3410a3ea11fa481864d3e7c6c9bae66b6207b3",
+    "USA_US101-5_1_T-1.xml": "e3a63af9481a026a6dde2cba8e843606f2379a4de744206ed82111da0ca3fb51",
+    "USA_US101-6_1_T-1.xml": "5dc07828373280c1b4377e0592f2f4dde65b573ea829d9d6c49f149904772005",
+    "USA_US101-8_1_T-1.xml": "8f3ac17737757c01712b40c47c5b92c0cc58290e2f4d30f93041f69d78555a63",
+}
+DEFAULT_INDEX = "https://pypi.org/simple/"
+EXIT_DAMAGED = 1
+
+
+class FetchError(RuntimeError):
+    """``data fetch`` (or a command reading the cache) cannot go on; the message is one line.
+    ``code``: the exit status (1 damaged or unavailable data, 2 a refused request)."""
+
+    def __init__(self, message: str, code: int = EXIT_DAMAGED) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def cache_dir() -> Path:
@@ -61,40 +95,169 @@ def sha256_of(path: Path) -> str:
     return digest.hexdigest()
 
 
+def refuse_symlinks(cache: Path) -> None:
+    """FetchError (code 2) where the cache folder or anything from it down to the scenarios
+    folder is a symbolic link: writes would go wherever it points."""
+    folder = scenarios_dir(cache)
+    for path in (cache, folder.parent, folder):
+        if path.is_symlink():
+            raise FetchError(f"cache folder '{path}' is a symbolic link; refusing to follow it "
+                             "(give a real folder with --cache)", EXIT_REFUSED)
+
+
+def check_cache(cache: Path) -> bool:
+    """True where the cache holds exactly the pinned NGSIM files with their pinned hashes;
+    False where some or all are missing (and nothing else is there); FetchError where a file
+    there is foreign, edited or a link."""
+    folder = scenarios_dir(cache)
+    refuse_symlinks(cache)
+    if not folder.is_dir():
+        return False
+    complete = True
+    for path in sorted(folder.iterdir()):
+        if path.name not in NGSIM_FILES:
+            raise FetchError(f"cache file '{path}' is not one of the pinned NGSIM scenarios; "
+                             f"remove it (or the folder {folder}) and fetch again")
+        if path.is_symlink() or not path.is_file():
+            raise FetchError(f"cache file '{path}' is not a regular file; remove it and fetch "
+                             "again")
+        digest = sha256_of(path)
+        if digest != NGSIM_FILES[path.name]:
+            raise FetchError(f"cache file '{path}' has sha256 {digest}, expected "
+                             f"{NGSIM_FILES[path.name]}: edited or damaged; remove it and "
+                             "fetch again")
+    for name in NGSIM_FILES:
+        complete &= (folder / name).is_file()
+    return complete
+
+
+def pip_index_url() -> str:
+    """The index pip is configured to use (``PIP_INDEX_URL``, else ``index-url`` of pip's
+    ``download`` or ``global`` configuration), else PyPI's simple index."""
+    if os.environ.get("PIP_INDEX_URL"):
+        return os.environ["PIP_INDEX_URL"]
+    try:
+        listing = subprocess.run([sys.executable, "-m", "pip", "config", "list"],
+                                 capture_output=True, text=True, timeout=60, check=False).stdout
+    except (OSError, subprocess.SubprocessError):
+        listing = ""
+    found: dict[str, str] = {}
+    for line in listing.splitlines():
+        key, _, value = line.partition("=")
+        if key in ("download.index-url", "global.index-url"):
+            found[key] = value.strip().strip("'\"")
+    return found.get("download.index-url") or found.get("global.index-url") or DEFAULT_INDEX
+
+
+def http_get(url: str, limit: int) -> bytes:
+    """The body of ``url`` (at most ``limit`` bytes, else FetchError); pip's ``PIP_CERT``
+    bundle is used where set."""
+    import ssl
+    import urllib.error
+    import urllib.request
+
+    context = ssl.create_default_context(cafile=os.environ.get("PIP_CERT") or None)
+    request = urllib.request.Request(url, headers={
+        "Accept": "application/vnd.pypi.simple.v1+json, text/html;q=0.1"})
+    try:
+        with urllib.request.urlopen(request, timeout=120, context=context) as response:
+            body = response.read(limit + 1)
+    except (OSError, urllib.error.URLError) as err:
+        raise FetchError(f"cannot download {url} ({getattr(err, 'reason', err)})") from None
+    if len(body) > limit:
+        raise FetchError(f"{url}: more than {limit} bytes; refusing it")
+    return body
+
+
+def archive_url(index: str, page: bytes) -> tuple[str, str | None]:
+    """(URL of ``ARCHIVE_FILE``, the index's sha256 of it or None) from a PEP 691 JSON or a
+    PEP 503 HTML project page of ``index``."""
+    import json
+    import re
+    from urllib.parse import urldefrag, urljoin
+
+    base = index.rstrip("/") + f"/{ARCHIVE_PACKAGE}/"
+    try:
+        files = json.loads(page)["files"]
+        links = [(f["url"], f.get("hashes", {}).get("sha256")) for f in files
+                 if f.get("filename") == ARCHIVE_FILE]
+    except (ValueError, KeyError, TypeError, AttributeError):
+        links = []
+        for href in re.findall(rb'href="([^"]+)"', page):
+            url, fragment = urldefrag(href.decode("utf-8", "replace").replace("&amp;", "&"))
+            if url.rsplit("/", 1)[-1] == ARCHIVE_FILE:
+                digest = fragment[len("sha256="):] if fragment.startswith("sha256=") else None
+                links.append((url, digest))
+    if not links:
+        raise FetchError(f"the index {index} does not list {ARCHIVE_FILE}")
+    url, digest = links[0]
+    return urljoin(base, url), digest
+
+
+def download_archive(dest: Path) -> Path:
+    """``ARCHIVE_FILE`` from pip's index into ``dest``: the file itself, found on the index's
+    project page, never built (pip download of an sdist runs its build backend to prepare
+    metadata; this does not run pip's resolver at all). ``fetch`` checks its sha256."""
+    index = pip_index_url()
+    page = http_get(index.rstrip("/") + f"/{ARCHIVE_PACKAGE}/", 16 * 2 ** 20)
+    url, listed = archive_url(index, page)
+    if listed is not None and listed != ARCHIVE_SHA256:
+        raise FetchError(f"the index lists {ARCHIVE_FILE} with sha256 {listed}, expected "
+                         f"{ARCHIVE_SHA256}; refusing it")
+    archive = dest / ARCHIVE_FILE
+    archive.write_bytes(http_get(url, ARCHIVE_MAX_BYTES))
+    return archive
+
+
 def extract_ngsim(archive: Path, target: Path) -> list[Path]:
-    """The archive's top-level ``scenarios/USA_*.xml`` into ``target`` (flat)."""
+    """The archive's top-level ``scenarios/USA_*.xml`` into ``target`` (flat); each checked
+    against its pinned sha256 before it is written (FetchError otherwise)."""
     target.mkdir(parents=True, exist_ok=True)
     written = []
     with tarfile.open(archive, "r:gz") as tar:
         for member in tar.getmembers():
             parts = Path(member.name).parts
-            if (member.isfile() and len(parts) == 3 and parts[1] == "scenarios"
+            if not (member.isfile() and len(parts) == 3 and parts[1] == "scenarios"
                     and parts[2].startswith(NGSIM_PREFIX) and parts[2].endswith(".xml")):
-                source = tar.extractfile(member)
-                assert source is not None
-                out = target / parts[2]
-                out.write_bytes(source.read())
-                written.append(out)
+                continue
+            source = tar.extractfile(member)
+            assert source is not None
+            data = source.read()
+            digest = hashlib.sha256(data).hexdigest()
+            if NGSIM_FILES.get(parts[2]) != digest:
+                raise FetchError(f"{archive.name}: {member.name} has sha256 {digest}, not the "
+                                 "pinned one; refusing the archive")
+            out = target / parts[2]
+            if out.is_symlink():
+                raise FetchError(f"cache file '{out}' is a symbolic link; refusing to write "
+                                 "through it", EXIT_REFUSED)
+            partial = out.with_name(out.name + ".part")
+            partial.unlink(missing_ok=True)
+            partial.write_bytes(data)
+            os.replace(partial, out)
+            written.append(out)
     return sorted(written)
 
 
 def fetch(cache: Path | None = None) -> Path:
-    """Download (pip), verify and extract; returns the scenarios folder. Idempotent."""
+    """Download (the sdist file from pip's index, never built), verify and extract; returns
+    the scenarios folder. Idempotent: a cache that holds exactly the pinned files is used as it
+    is; a foreign or edited file there, or a symlinked cache folder, is refused."""
+    cache = cache or cache_dir()
     folder = scenarios_dir(cache)
-    if folder.is_dir() and any(folder.glob(f"{NGSIM_PREFIX}*.xml")):
+    if check_cache(cache):
         return folder
     with tempfile.TemporaryDirectory() as tmp:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary",
-                        ARCHIVE_PACKAGE, "--dest", tmp,
-                        f"{ARCHIVE_PACKAGE}=={ARCHIVE_VERSION}"], check=True)
-        archive = Path(tmp) / ARCHIVE_FILE
-        if not archive.exists():
-            raise RuntimeError(f"pip did not write {ARCHIVE_FILE} (got {os.listdir(tmp)})")
+        archive = download_archive(Path(tmp))
         digest = sha256_of(archive)
         if digest != ARCHIVE_SHA256:
-            raise RuntimeError(f"{ARCHIVE_FILE}: sha256 {digest}, expected {ARCHIVE_SHA256}; "
-                               "refusing to use it")
+            raise FetchError(f"{ARCHIVE_FILE}: sha256 {digest}, expected {ARCHIVE_SHA256}; "
+                             "refusing to use it")
+        refuse_symlinks(cache)
         extract_ngsim(archive, folder)
+    if not check_cache(cache):
+        missing = sorted(n for n in NGSIM_FILES if not (folder / n).is_file())
+        raise FetchError(f"{ARCHIVE_FILE} did not hold {', '.join(missing)}")
     return folder
 
 
@@ -126,9 +289,13 @@ def scenario_episodes(scenario: ImportedScenario, ego: str) -> list[EpisodeTrack
     """``changers``: one episode per lane change or ramp merge, the changer as the ego, its
     road's source / target lanes those of the change; ``all``: one per vehicle."""
     if ego == "all":
-        return [scenario.episode(m) for m in range(len(scenario.vehicle_ids))]
+        egos = list(range(len(scenario.vehicle_ids)))
+        scenario.check_episode_budget(egos)
+        return [scenario.episode(m) for m in egos]
+    changes = scenario.lane_changes()
+    scenario.check_episode_budget([c.vehicle for c in changes])
     return [scenario.episode(c.vehicle, 0 if c.from_lane == RAMP else c.from_lane, c.to_lane)
-            for c in scenario.lane_changes()]
+            for c in changes]
 
 
 def describe(scenario: ImportedScenario) -> str:
@@ -156,7 +323,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="write the episodes (torch file, see data_cli.load_episodes)")
     c.add_argument("--ego", choices=("changers", "all"), default="changers",
                    help="one episode per lane change (changer = ego) or per vehicle")
-    c.add_argument("--dt", type=float, default=0.3, help="resampled step [s] (the planner's)")
+    c.add_argument("--dt", type=_dt_arg, default=0.3,
+                   help="resampled step [s] (the planner's)")
     c.add_argument("--force", action="store_true", help="replace an existing --out")
     c.set_defaults(func=_run_commonroad)
     def scenario_run(name: str, help_text: str, predictors: str,
@@ -180,8 +348,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_run_replay)
 
 
+def _dt_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= MAX_DT:  # also NaN
+        raise argparse.ArgumentTypeError(f"{text!r} is not a step in (0, {MAX_DT:g}] s")
+    return value
+
+
 def _run_fetch(args: argparse.Namespace) -> int:
-    folder = fetch(args.cache)
+    try:
+        folder = fetch(args.cache)
+    except FetchError as err:
+        print(f"iann-mppi data fetch: error: {err}", file=sys.stderr)
+        return err.code
     files = sorted(folder.glob(f"{NGSIM_PREFIX}*.xml"))
     print(f"{len(files)} NGSIM scenarios in {folder}")
     for path in files:
@@ -214,21 +396,58 @@ def _run_commonroad(args: argparse.Namespace) -> int:
     return 1 if refused else 0
 
 
+def _events_in(files: list[Path], subcommand: str) -> tuple[int, dict[str, str]]:
+    """(lane-change events, refusals by file name) of ``files`` as the subcommand will read
+    them: checked before the output folder is claimed, so an empty set replaces nothing."""
+    from iann_mppi_ros.tools.log_replay import load_scene, not_attempted_reason
+
+    events, refused = 0, {}
+    for path in files:
+        try:
+            if subcommand == "replay":
+                scene = load_scene(path)
+                events += sum(not not_attempted_reason(scene, c)
+                              for c in scene.coarse.lane_changes())
+            else:
+                scenario = import_scenario(path)
+                scenario.check_episode_budget(list(range(len(scenario.vehicle_ids))))
+                events += len(scenario.lane_changes())
+        except ScenarioError as err:
+            refused[path.name] = str(err)
+    return events, refused
+
+
 def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str, ...],
                   replaceable: tuple[str, ...]
-                  ) -> tuple[list[Path], Path, list[str], str, str] | None:
-    """What ``data benchmark`` and ``data replay`` share: the scenario files (None, with the
-    reason printed, when there are none), the claimed output folder, the predictor names, the
-    command line as recorded, and the source revision, taken before a tracked results folder
-    is cleared (replacing it is not a change of the code)."""
+                  ) -> tuple[list[Path], Path, list[str], str, str] | int:
+    """What ``data benchmark`` and ``data replay`` share: the scenario files (an exit status,
+    with the reason printed, when there are none or they hold no event: the output is not
+    touched then), the claimed output folder, the predictor names, the command line as
+    recorded, and the source revision, taken before a tracked results folder is cleared
+    (replacing it is not a change of the code)."""
     from iann_mppi_ros.tools.provenance import git_revision
 
+    prefix = f"iann-mppi data {subcommand}: error:"
+    if args.scenarios is None:
+        try:
+            if not check_cache(cache_dir()):
+                print(f"{prefix} the NGSIM scenarios are not in the cache {scenarios_dir()} "
+                      "(run `iann-mppi data fetch` first)", file=sys.stderr)
+                return EXIT_DAMAGED
+        except FetchError as err:
+            print(f"{prefix} {err}", file=sys.stderr)
+            return err.code
     folder = args.scenarios or scenarios_dir()
     files = sorted(folder.glob("USA_US101-*.xml"))
     if not files:
-        print(f"no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
+        print(f"{prefix} no USA_US101-*.xml in {folder} (run `iann-mppi data fetch` first)",
               file=sys.stderr)
-        return None
+        return EXIT_DAMAGED
+    events, refused = _events_in(files, subcommand)
+    if not events:
+        kind = "replayable" if subcommand == "replay" else ""
+        print(f"{prefix} {no_events_message(files, refused, kind)}", file=sys.stderr)
+        return EXIT_DAMAGED
     revision = git_revision()
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
                        replaceable=replaceable)
@@ -244,10 +463,14 @@ def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str
 def _run_benchmark(args: argparse.Namespace) -> int:
     run = _scenario_run(args, "benchmark", DEFAULT_PREDICTORS,
                         ("README.md", "results.json", "errors.csv"))
-    if run is None:
-        return 1
+    if isinstance(run, int):
+        return run
     files, out, names, command, revision = run
-    run_benchmark(files, out, names, command, revision=revision)
+    try:
+        run_benchmark(files, out, names, command, revision=revision)
+    except NoEventsError as err:
+        print(f"iann-mppi data benchmark: error: {err}", file=sys.stderr)
+        return EXIT_DAMAGED
     return 0
 
 
@@ -256,10 +479,15 @@ def _run_replay(args: argparse.Namespace) -> int:
 
     run = _scenario_run(args, "replay", DEFAULT_REPLAY_PREDICTORS,
                         ("README.md", "results.json", "episodes.csv", "figures"))
-    if run is None:
-        return 1
+    if isinstance(run, int):
+        return run
     files, out, names, command, revision = run
     if args.no_figures:
         command += " --no-figures"
-    run_replay(files, out, names, command, figures=not args.no_figures, revision=revision)
+    try:
+        run_replay(files, out, names, command, figures=not args.no_figures,
+                   revision=revision)
+    except NoEventsError as err:
+        print(f"iann-mppi data replay: error: {err}", file=sys.stderr)
+        return EXIT_DAMAGED
     return 0

@@ -60,8 +60,10 @@ from iann_mppi_ros.tools.commonroad import (
     RAMP,
     ImportedScenario,
     LaneChange,
+    NoEventsError,
     ScenarioError,
     import_scenario,
+    no_events_message,
     parse_scenario,
 )
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
@@ -186,6 +188,18 @@ def event_start(scene: ReplayScene, change: LaneChange) -> int:
     return max(first, change.step - START_STEPS)
 
 
+def not_attempted_reason(scene: ReplayScene, change: LaneChange) -> str:
+    """Why the event is not replayed ("" when it is): the same for every predictor."""
+    first, last = scene.coarse.recorded_steps(change.vehicle)
+    if change.from_lane == RAMP:
+        return "ramp merge: the ego would start on the on-ramp, off the planner's road"
+    if not np.isfinite(scene.coarse.vehicle_states[first:last + 1, change.vehicle]).all():
+        return "the changer's recording has gaps"
+    if last <= event_start(scene, change):
+        return "no recorded step after the start"
+    return ""
+
+
 def replay_event(scene: ReplayScene, change: LaneChange, planner: IannMppiPlanner,
                  predictor: str = "", seed: int = 0,
                  ego_start: np.ndarray | None = None) -> ReplayResult:
@@ -205,14 +219,8 @@ def replay_event(scene: ReplayScene, change: LaneChange, planner: IannMppiPlanne
         start_time_s=round(start * dt, 3), lead_time_s=round((change.step - start) * dt, 3),
         reference_speed=float(recorded[start, V]), attempted=False, reason="",
         outcome="not_attempted")
-    if change.from_lane == RAMP:
-        result.reason = "ramp merge: the ego would start on the on-ramp, off the planner's road"
-        return result
-    if not np.isfinite(recorded[first:last + 1]).all():
-        result.reason = "the changer's recording has gaps"
-        return result
-    if last <= start:
-        result.reason = "no recorded step after the start"
+    result.reason = not_attempted_reason(scene, change)
+    if result.reason:
         return result
     lanes = sc.road
     road = RoadGeometry(lanes.lane_centers_y, lanes.lane_width, lanes.boundary_low_y,
@@ -342,6 +350,9 @@ def run_replay(files: list[Path], out: Path, predictors: list[str], command: str
             refused[path.name] = str(err)
             continue
         scenes += [(scene, c) for c in scene.coarse.lane_changes()]
+    if not any(not not_attempted_reason(scene, c) for scene, c in scenes):
+        raise NoEventsError(no_events_message(files, refused, "replayable")
+                            + (f"; {len(scenes)} event(s), none replayable" if scenes else ""))
     results: list[ReplayResult] = []
     by_event: dict[tuple[str, str, float], list[ReplayResult]] = {}
     for name in predictors:

@@ -49,8 +49,10 @@ from iann_mppi_ros.predictors.weights import load_student
 from iann_mppi_ros.tools.commonroad import (
     RAMP,
     ImportedScenario,
+    NoEventsError,
     ScenarioError,
     import_scenario,
+    no_events_message,
 )
 from iann_mppi_ros.tools.eval_results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
@@ -115,6 +117,7 @@ def finetuned_student(scenarios: list[ImportedScenario], log=print,
 
 
 def scenario_episodes_all(scenario: ImportedScenario) -> list:
+    scenario.check_episode_budget(list(range(len(scenario.vehicle_ids))))
     out = []
     for m in range(len(scenario.vehicle_ids)):
         first, last = scenario.recorded_steps(m)
@@ -133,6 +136,7 @@ def event_windows(files: list[Path]) -> EventWindows:
     for path in files:
         try:
             scenario = import_scenario(path)
+            scenario.check_episode_budget(list(range(len(scenario.vehicle_ids))))
         except ScenarioError as err:
             refused[path.name] = str(err)
             continue
@@ -171,7 +175,9 @@ def event_windows(files: list[Path]) -> EventWindows:
             parts.append(windows)
             cut_flags.append(flags & windows["mask"])
     if not parts:
-        raise ValueError("no event windows in " + ", ".join(p.name for p in files))
+        raise NoEventsError(no_events_message(files, refused)
+                            + (f"; {len(events)} event(s) without a complete window"
+                               if events else ""))
     merged = WindowSet.concatenate(parts)
     # concatenate offsets episodes by part; put the event index back.
     merged.tensors["episode"] = torch.cat([p["episode"] for p in parts])
