@@ -49,10 +49,11 @@ ramp merge. Entry ramps (lanelets with a successor but neither a predecessor nor
 neighbour: the NGSIM US-101 on-ramp) and exit ramps (no successor, no lateral neighbour,
 branching off a lanelet that also continues into another: :func:`exit_ramps`) are left out of
 the road frame and its straightness check; vehicles on them lie below the road's edge where the
-ramp is more than half a lane below the lowest lane. A lane change's "cut-in" vehicle is the nearest vehicle in the new lane behind the
-changer (centre to centre, within ``CUT_IN_RANGE`` m) at the change step: the driver the
-changer cuts in front of. (A first version mapped the road by a plain rotation and refused 8 of
-the 9 US-101 files for their bend; no prediction had been run then.)"""
+ramp is more than half a lane below the lowest lane. A lane change's "cut-in" vehicle is the
+nearest vehicle in the new lane behind the changer (centre to centre, within ``CUT_IN_RANGE``
+m) at the change step: the driver the changer cuts in front of. (A first version mapped the
+road by a plain rotation and refused 8 of the 9 US-101 files for their bend; no prediction had
+been run then.)"""
 
 from __future__ import annotations
 
