@@ -274,3 +274,25 @@ def test_replay_refuses_a_set_with_no_replayable_event(
     with pytest.raises(commonroad.NoEventsError, match="1 event\\(s\\), none replayable"):
         run_replay([path], out, ["cv"], "test", figures=False)
     assert not out.exists()
+
+
+def test_unused_elements_are_dropped_while_parsing(tmp_path: Path) -> None:
+    base = tmp_path / "base.xml"
+    base.write_text(scenario_xml())
+    junk = '<junk a="1"><deeper>text</deeper></junk>'
+    padded = (scenario_xml().replace("<leftBound>", f"<leftBound>{junk}")
+              .replace("</velocity>", f"</velocity>{junk}")
+              .replace("</x>", f"{junk}</x>").replace(END, junk * 1000 + END))
+    path = tmp_path / "padded.xml"
+    path.write_text(padded)
+    kept = [e.tag for e in commonroad._read_root(path).iter()]
+    assert kept == [e.tag for e in commonroad._read_root(base).iter()]
+    assert not {"junk", "deeper", "laneletType", "acceleration"} & set(kept)
+    a, b = import_scenario(base), import_scenario(path)
+    np.testing.assert_array_equal(a.vehicle_states, b.vehicle_states)
+    assert a.road == b.road
+    deep = tmp_path / "deep.xml"
+    deep.write_text(scenario_xml().replace(END, "<a>" * 40 + "</a>" * 40 + END))
+    with pytest.raises(ScenarioError, match=r"deep\.xml: not valid XML \(elements nested "
+                                            r"deeper than 32\)"):
+        import_scenario(deep)

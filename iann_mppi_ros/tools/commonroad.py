@@ -236,8 +236,9 @@ class ImportedScenario:
 # bounding box.
 MAX_FILE_BYTES = 8 * 2 ** 20  # 4x the largest file; its parsed tree stays under ~200 MB
 MAX_LANELETS = 300  # the frame's least-squares fit holds (centre points x lanelets) numbers
-MAX_BOUND_POINTS = 20_000  # bound points of all lanelets together
-MAX_ROAD_EXTENT = 2_000.0  # [m] side of the lanelets' bounding box: the frame's 1 m grid
+MAX_BOUND_POINTS = 10_000  # bound points of all lanelets together (each projected onto
+MAX_ROAD_EXTENT = 1_000.0  # [m] ... the frame's 1 m grid, spanning the lanelets' bounding box)
+MAX_XML_DEPTH = 32  # element nesting (CommonRoad's deepest element is at depth 7)
 MAX_OFF_ROAD = 500.0  # [m] how far outside that box a vehicle state may lie
 MAX_VEHICLES = 1_000
 MAX_TIME_STEP = 100_000  # largest <time><exact> (then MAX_GRID_CELLS binds first anyway)
@@ -335,10 +336,63 @@ def _read_root(path: Path) -> ET.Element:
     if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
         raise ScenarioError(f"{path}: has a document type declaration (not used by CommonRoad "
                             "files; refused so that no entity is expanded)")
+    parser = ET.XMLParser(target=_PrunedTree())
     try:
-        return ET.fromstring(data)
+        for i in range(0, len(data), 1 << 16):  # in pieces: a refusal stops the parse there
+            parser.feed(data[i:i + (1 << 16)])
+        return parser.close()
     except (ET.ParseError, ValueError, LookupError) as err:
         raise ScenarioError(f"{path}: not valid XML ({err})") from None
+
+
+# The elements the import reads, by parent tag: all others (and their contents) are dropped
+# while parsing, so the tree holds only what is used whatever else a file carries.
+_STATE = {"position", "orientation", "time", "velocity"}
+_OBSTACLE = {"role", "type", "shape", "initialState", "trajectory"}
+_KEPT_CHILDREN: dict[str, set[str]] = {
+    "commonRoad": {"lanelet", OBSTACLE_2020A, OBSTACLE_2018B},
+    "lanelet": {"leftBound", "rightBound", "predecessor", "successor", "adjacentLeft",
+                "adjacentRight"},
+    "leftBound": {"point"}, "rightBound": {"point"}, "point": {"x", "y"},
+    OBSTACLE_2020A: _OBSTACLE, OBSTACLE_2018B: _OBSTACLE, "shape": {"rectangle"},
+    "rectangle": {"length", "width"}, "initialState": _STATE, "state": _STATE,
+    "trajectory": {"state"}, "position": {"point"}, "orientation": {"exact"},
+    "time": {"exact"}, "velocity": {"exact"},
+}
+
+
+class _PrunedTree:
+    """An ``ET.XMLParser`` target that builds only the elements of ``_KEPT_CHILDREN`` (the
+    root whatever its tag, so that a wrong root is reported)."""
+
+    def __init__(self) -> None:
+        self.builder = ET.TreeBuilder()
+        self.open: list[str | None] = []  # tag of each open element; None where dropped
+        self.after_dropped = False  # text after a dropped child is its tail: dropped too
+
+    def start(self, tag: str, attrib: dict[str, str]) -> None:
+        if len(self.open) >= MAX_XML_DEPTH:
+            raise ValueError(f"elements nested deeper than {MAX_XML_DEPTH}")
+        parent = self.open[-1] if self.open else ""
+        keep = not self.open or (parent is not None and tag in _KEPT_CHILDREN.get(parent, ()))
+        self.open.append(tag if keep else None)
+        if keep:
+            self.builder.start(tag, attrib)
+            self.after_dropped = False
+
+    def end(self, tag: str) -> None:
+        if self.open.pop() is not None:
+            self.builder.end(tag)
+            self.after_dropped = False
+        else:
+            self.after_dropped = True
+
+    def data(self, text: str) -> None:
+        if self.open and self.open[-1] is not None and not self.after_dropped:
+            self.builder.data(text)
+
+    def close(self) -> ET.Element:
+        return self.builder.close()
 
 
 def _vehicle_elements(root: ET.Element, path: Path) -> list[ET.Element]:
@@ -668,14 +722,18 @@ def detect_lane_changes(scenario: ImportedScenario) -> list[LaneChange]:
 
 
 def _cut_in(scenario: ImportedScenario, changer: int, step: int, lane: int) -> int | None:
+    """The vehicle recorded at ``step`` in ``lane`` (nearest centre, on the road) behind the
+    changer within ``CUT_IN_RANGE``, the nearest (on a tie the last column); None if none."""
     now = scenario.vehicle_states[step]
-    best, best_gap = None, CUT_IN_RANGE
-    for m in range(now.shape[0]):
-        if m == changer or not np.isfinite(now[m]).all():
-            continue
-        if scenario.road.lane_of(float(now[m, Y])) != lane:
-            continue
-        gap = float(now[changer, X] - now[m, X])
-        if 0.0 < gap <= best_gap:
-            best, best_gap = m, gap
-    return best
+    road = scenario.road
+    y = now[:, Y]
+    centres = np.asarray(road.lane_centers_y)
+    nearest = np.argmin(np.abs(centres[None, :] - y[:, None]), axis=1)
+    gap = now[changer, X] - now[:, X]
+    ok = (np.isfinite(now).all(-1) & (road.boundary_low_y <= y) & (y <= road.boundary_high_y)
+          & (nearest == lane) & (gap > 0.0) & (gap <= CUT_IN_RANGE))
+    ok[changer] = False
+    candidates = np.flatnonzero(ok)
+    if not len(candidates):
+        return None
+    return int(candidates[gap[candidates] == gap[candidates].min()][-1])
