@@ -148,8 +148,8 @@ def test_replay_command_writes_table_and_figures(tmp_path: Path) -> None:
 
 def test_collisions_are_checked_at_the_recordings_own_steps(tmp_path: Path, planner) -> None:
     """A block (6 m wide, the import's limit) across the middle of the road recorded only at
-    0.1 s steps 31-32, between the planner's
-    0.3 s grid points 30 and 33: the planner never sees it, the substep check hits it."""
+    0.1 s steps 31-32, between the planner's 0.3 s grid points 30 and 33: the planner never
+    sees it, the substep check hits it."""
     from test_commonroad import _vehicle
 
     block = _vehicle(9, [(31, 61.0, 5.25, 0.0, 0.0), (32, 61.0, 5.25, 0.0, 0.0)], 8.0, 6.0)
