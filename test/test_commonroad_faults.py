@@ -296,3 +296,26 @@ def test_unused_elements_are_dropped_while_parsing(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match=r"deep\.xml: not valid XML \(elements nested "
                                             r"deeper than 32\)"):
         import_scenario(deep)
+
+
+def test_data_commands_refuse_bad_requests_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    (folder / "USA_US101-SYN_1_T-1.xml").write_text(scenario_xml())
+    out = tmp_path / "results"
+    for command, name in (("benchmark", "bogus@speed"), ("replay", "student@speed")):
+        code = cli.main(["data", command, "--scenarios", str(folder), "--out", str(out),
+                         "--predictors", f"cv,{name}"])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1
+        assert f"--predictors: unknown predictor '{name}' (available: " in err
+        assert not out.exists()
+    # An output that cannot be written (its folder is a file): exit 1, one line.
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    code = cli.main(["data", "commonroad", str(folder / "USA_US101-SYN_1_T-1.xml"), "-o",
+                     str(blocker / "episodes.pt")])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1
+    assert f"iann-mppi data commonroad: error: cannot write '{blocker / 'episodes.pt'}'" in err

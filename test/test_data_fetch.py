@@ -189,3 +189,11 @@ def test_pip_index_url_follows_pip_configuration(monkeypatch: pytest.MonkeyPatch
     assert data_cli.pip_index_url() == data_cli.DEFAULT_INDEX
     monkeypatch.setenv("PIP_INDEX_URL", "https://env.invalid/simple")
     assert data_cli.pip_index_url() == "https://env.invalid/simple"
+
+
+def test_download_failures_are_fetch_errors(monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(data_cli.FetchError, match="cannot download foo://x"):
+        data_cli.http_get("foo://x", 10)
+    monkeypatch.setenv("PIP_CERT", "/nonexistent/bundle.pem")
+    with pytest.raises(data_cli.FetchError, match="cannot download https://x.invalid/"):
+        data_cli.http_get("https://x.invalid/", 10)

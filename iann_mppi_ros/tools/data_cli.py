@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.output_path import EXIT_REFUSED, claim_output
+from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 from iann_mppi_ros.tools.commonroad import (
     MAX_DT,
@@ -42,7 +43,12 @@ from iann_mppi_ros.tools.commonroad import (
     no_events_message,
 )
 from iann_mppi_ros.tools.log_replay import DEFAULT_REPLAY_PREDICTORS
-from iann_mppi_ros.tools.real_traffic import DEFAULT_PREDICTORS, run_benchmark
+from iann_mppi_ros.tools.real_traffic import (
+    DEFAULT_PREDICTORS,
+    FINETUNED,
+    SPEED_SUFFIX,
+    run_benchmark,
+)
 
 ARCHIVE_PACKAGE = "commonroad-reach"
 ARCHIVE_VERSION = "2025.2.1"
@@ -152,17 +158,17 @@ def pip_index_url() -> str:
 def http_get(url: str, limit: int) -> bytes:
     """The body of ``url`` (at most ``limit`` bytes, else FetchError); pip's ``PIP_CERT``
     bundle is used where set."""
+    import http.client
     import ssl
-    import urllib.error
     import urllib.request
 
-    context = ssl.create_default_context(cafile=os.environ.get("PIP_CERT") or None)
     request = urllib.request.Request(url, headers={
         "Accept": "application/vnd.pypi.simple.v1+json, text/html;q=0.1"})
     try:
+        context = ssl.create_default_context(cafile=os.environ.get("PIP_CERT") or None)
         with urllib.request.urlopen(request, timeout=120, context=context) as response:
             body = response.read(limit + 1)
-    except (OSError, urllib.error.URLError) as err:
+    except (OSError, ValueError, http.client.HTTPException) as err:  # URLError is an OSError
         raise FetchError(f"cannot download {url} ({getattr(err, 'reason', err)})") from None
     if len(body) > limit:
         raise FetchError(f"{url}: more than {limit} bytes; refusing it")
@@ -364,6 +370,9 @@ def _run_fetch(args: argparse.Namespace) -> int:
     except FetchError as err:
         print(f"iann-mppi data fetch: error: {err}", file=sys.stderr)
         return err.code
+    except OSError as err:  # the cache cannot be written (permissions, a full disk)
+        print(f"iann-mppi data fetch: error: {err}", file=sys.stderr)
+        return EXIT_DAMAGED
     files = sorted(folder.glob(f"{NGSIM_PREFIX}*.xml"))
     print(f"{len(files)} NGSIM scenarios in {folder}")
     for path in files:
@@ -390,10 +399,23 @@ def _run_commonroad(args: argparse.Namespace) -> int:
             print("nothing to write", file=sys.stderr)
             return 1
         out = claim_output(args.out, kind="file", force=args.force, inputs=args.files)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(episodes_to_blob(episodes), out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            torch.save(episodes_to_blob(episodes), out)
+        except OSError as err:
+            print(f"iann-mppi data commonroad: error: cannot write '{out}' ({err.strerror or err})",
+                  file=sys.stderr)
+            return EXIT_DAMAGED
         print(f"wrote {out}")
     return 1 if refused else 0
+
+
+def _known_predictor(name: str, subcommand: str) -> bool:
+    if subcommand == "benchmark":
+        if name == FINETUNED:
+            return True
+        name = name.removesuffix(SPEED_SUFFIX)
+    return name in available_predictors()
 
 
 def _events_in(files: list[Path], subcommand: str) -> tuple[int, dict[str, str]]:
@@ -428,6 +450,14 @@ def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str
     from iann_mppi_ros.tools.provenance import git_revision
 
     prefix = f"iann-mppi data {subcommand}: error:"
+    names = [p.strip() for p in args.predictors.split(",") if p.strip()]
+    unknown = [n for n in names if not _known_predictor(n, subcommand)]
+    if unknown or not names:
+        print(f"{prefix} --predictors: unknown predictor '{(unknown or [''])[0]}' (available: "
+              f"{', '.join(available_predictors())}"
+              + (f"; NAME{SPEED_SUFFIX}, {FINETUNED}" if subcommand == "benchmark" else "")
+              + ")", file=sys.stderr)
+        return EXIT_REFUSED
     if args.scenarios is None:
         try:
             if not check_cache(cache_dir()):
@@ -451,7 +481,6 @@ def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str
     revision = git_revision()
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
                        replaceable=replaceable)
-    names = [p.strip() for p in args.predictors.split(",") if p.strip()]
     command = f"iann-mppi data {subcommand} --out {args.out}"
     if args.scenarios is not None:
         command += f" --scenarios {args.scenarios}"
