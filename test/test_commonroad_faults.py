@@ -319,3 +319,15 @@ def test_data_commands_refuse_bad_requests_in_one_line(
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1
     assert f"iann-mppi data commonroad: error: cannot write '{blocker / 'episodes.pt'}'" in err
+
+
+def test_a_map_far_from_its_origin_is_refused(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import test_commonroad
+
+    monkeypatch.setattr(test_commonroad, "OFFSET", np.array([3e12, -45.0]))
+    path = tmp_path / "far.xml"
+    path.write_text(scenario_xml())
+    with pytest.raises(ScenarioError, match=r"far\.xml: a lanelet point lies 3e\+12 m from the "
+                                            r"origin \(limit 1e\+07 m"):
+        import_scenario(path)

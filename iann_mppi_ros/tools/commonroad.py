@@ -240,6 +240,7 @@ MAX_BOUND_POINTS = 10_000  # bound points of all lanelets together (each project
 MAX_ROAD_EXTENT = 1_000.0  # [m] ... the frame's 1 m grid, spanning the lanelets' bounding box)
 MAX_XML_DEPTH = 32  # element nesting (CommonRoad's deepest element is at depth 7)
 MAX_OFF_ROAD = 500.0  # [m] how far outside that box a vehicle state may lie
+MAX_COORDINATE = 1e7  # [m] |x|, |y| of a lanelet point (float64 keeps them to 2 nm there)
 MAX_VEHICLES = 1_000
 MAX_TIME_STEP = 100_000  # largest <time><exact> (then MAX_GRID_CELLS binds first anyway)
 MAX_GRID_CELLS = 1_000_000  # (time steps of the recording) x vehicles: one state array
@@ -453,7 +454,7 @@ def parse_scenario(path: str | Path) -> RawScenario:
     if len(lanelet_elements) > MAX_LANELETS:
         raise ScenarioError(f"{path}: {len(lanelet_elements)} lanelets, more than "
                             f"{MAX_LANELETS}")
-    lanelets, points = [], 0
+    lanelets, points, ids = [], 0, set()
     for element in lanelet_elements:
         lid = element.get("id", "?")
         what = f"lanelet {lid}"
@@ -461,8 +462,9 @@ def parse_scenario(path: str | Path) -> RawScenario:
                    + len(element.findall("rightBound/point")))
         if points > MAX_BOUND_POINTS:
             raise ScenarioError(f"{path}: more than {MAX_BOUND_POINTS} lanelet bound points")
-        if any(ll.id == lid for ll in lanelets):
+        if lid in ids:
             raise ScenarioError(f"{path}: {what}: duplicate lanelet id")
+        ids.add(lid)
         lanelets.append(Lanelet(
             lid, _polyline(element.find("leftBound"), path, what),
             _polyline(element.find("rightBound"), path, what),
@@ -475,6 +477,10 @@ def parse_scenario(path: str | Path) -> RawScenario:
     if lanelets:
         corners = np.concatenate([np.concatenate([ll.left, ll.right]) for ll in lanelets])
         extent = float(np.max(np.ptp(corners, axis=0)))
+        far = float(np.max(np.abs(corners)))
+        if far > MAX_COORDINATE:
+            raise ScenarioError(f"{path}: a lanelet point lies {far:.3g} m from the origin "
+                                f"(limit {MAX_COORDINATE:g} m: a local map frame)")
         if extent > MAX_ROAD_EXTENT:
             raise ScenarioError(f"{path}: the lanelets span {extent:.3g} m, more than the "
                                 f"{MAX_ROAD_EXTENT:g} m a scenario may span here")
