@@ -9,8 +9,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "reliability.md"
-# `file.py::test_name` names a file and a test; `::test_name` a test of the last file named.
-REFERENCE = re.compile(r"`((?:test/)?[\w/]+\.py)?::(\w+)")
+# `file.py::test_name` names a file and a test; `::test_name` a test of the last file named,
+# which a bare `test_file.py` names too.
+REFERENCE = re.compile(r"`((?:test/)?[\w/]+\.py)?(?:::(\w+))?")
 PROMISE = re.compile(r"^\s*(\d+)\.\s+\*\*", re.M)
 
 
@@ -24,9 +25,11 @@ def named_tests(text: str) -> list[tuple[int, str, str]]:
     out, current = [], None
     for match in REFERENCE.finditer(text):
         file, test = match.groups()
-        current = file.removeprefix("test/") if file else current
-        assert current, f"`::{test}` names no file before it"
-        out.append((match.start(), current, test))
+        if file and Path(file).name.startswith("test_"):
+            current = file.removeprefix("test/")
+        if test:
+            assert current, f"`::{test}` names no file before it"
+            out.append((match.start(), current, test))
     return out
 
 
@@ -51,7 +54,9 @@ def test_every_promise_names_a_test() -> None:
 
 
 def test_the_checks_can_fail() -> None:
-    named = [(file, test) for _, file, test in named_tests("`a.py::t1`, `::t2`, `b.py::t3`")]
-    assert named == [("a.py", "t1"), ("a.py", "t2"), ("b.py", "t3")]
+    text = "`test_a.py::t1`, `::t2`, `test_b.py::t3`; `test_c.py` (`::t4`)"
+    named = [(file, test) for _, file, test in named_tests(text)]
+    assert named == [("test_a.py", "t1"), ("test_a.py", "t2"), ("test_b.py", "t3"),
+                     ("test_c.py", "t4")]
     assert "test_every_named_test_exists_where_the_page_says" in _tests_in(Path(__file__))
     assert "no_such_test" not in _tests_in(Path(__file__))
