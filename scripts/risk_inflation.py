@@ -66,7 +66,8 @@ def main() -> int:
             det = result.cost_breakdown["risk"] + result.cost_breakdown["collision"]
             if n and det > args.threshold:
                 plan = torch.as_tensor(result.trajectory[None], dtype=torch.float32)
-                noise = torch.randn(args.samples, n, stochastic.noise_size, generator=noise_rng)
+                noise = torch.randn(args.samples, n, stochastic.capabilities.noise_size,
+                                    generator=noise_rng)
                 futures = stochastic.predict_scenarios(
                     context, plan[:, : config.prediction_horizon], noise)
                 ctx = cost_ctx.for_scenarios(args.samples)

@@ -8,14 +8,18 @@ from planner_helpers import ROAD, observation
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor, PredictorUnavailable
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig
-from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, PredictionContext
+from iann_mppi_ros.core.predictor import (
+    ConstantVelocityPredictor,
+    PredictionContext,
+    PredictorCapabilities,
+)
 
 
 class Scripted:
     """A primary whose next answer the test chooses: 'ok', 'raise', 'nan' or 'shape'."""
 
     name = "scripted"
-    interactive = True
+    capabilities = PredictorCapabilities(interactive=True)
 
     def __init__(self) -> None:
         self.mode = "ok"
@@ -71,6 +75,8 @@ def test_planner_plans_through_a_failing_predictor() -> None:
 
 class Remote(Scripted):
     """A primary that works elsewhere: ``submit`` sends, the returned callable answers."""
+
+    capabilities = PredictorCapabilities(interactive=True, submits=True)
 
     def __init__(self) -> None:
         super().__init__()

@@ -38,7 +38,8 @@ def test_params_file_builds_the_predictor_it_names() -> None:
     # params/planner.yaml says predictor.model: student; the bare constructor plans with cv.
     assert planner.predictor.name == "student"
     assert planner.config == load_planner_config(PARAMS, {"device": "cpu"})
-    assert (planner.predictor.history_steps, planner.predictor.sample_period_s) == (8, 0.3)
+    capabilities = planner.predictor.capabilities
+    assert (capabilities.history_steps, capabilities.sample_period_s) == (8, 0.3)
     assert IannMppiPlanner(planner.config).predictor.name == "cv"
     cv = planner_from_params(PARAMS, {**CPU, "predictor": {"model": "cv"}})
     assert cv.predictor.name == "cv" and cv.config == planner.config

@@ -144,7 +144,7 @@ def test_a_predictor_with_a_fixed_horizon_refuses_another_one():
     from iann_mppi_ros.predictors import make_predictor
 
     student = make_predictor("student")
-    assert student.prediction_horizon == 8
+    assert student.capabilities.prediction_horizon == 8
     with pytest.raises(ValueError, match="prediction_horizon"):
         IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6), student)
     IannMppiPlanner(PlannerConfig(device="cpu", prediction_horizon=6))  # CV: any horizon

@@ -406,3 +406,75 @@ def test_final_guard_replaces_a_non_finite_plan(stack) -> None:
         assert command.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
         assert "non-finite" in command.status_text
         assert command.steering_angle == 0.0 and command.acceleration == ACCEL_MIN
+
+
+SCENARIO_STEPS = 6
+SCENARIO_DOMAIN_OFFSET = 53  # away from the session's domain and the other process tests
+
+
+def test_planner_node_process_plans_risk_scenarios_with_the_stochastic_student(
+        tmp_path, ros_domain) -> None:
+    """``planner.risk.samples: 4`` with ``student_stochastic`` in process, through the
+    planner_node executable: the node wraps its predictor in FallbackPredictor, which must
+    keep the scenarios protocol (it was refused with ``ConfigError('risk.samples')``). Every
+    command is planned (status OK, the model's own name, not the fallback's) and equals the
+    library planner's S = 4 commands on the same observations."""
+    import torch
+    from rclpy.context import Context
+
+    from iann_mppi_ros.nodes.predictor_probe import load_planner_node_config
+    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.tools.stack import Stack, executable, shipped_params
+
+    if executable("planner_node") is None:
+        pytest.skip("the planner_node console script is not installed")
+    overrides = {**SMALL_PLANNER, "node.torch_threads": 1, "planner.risk.samples": 4,
+                 "planner.risk.aggregate": "cvar", "predictor.model": "student_stochastic"}
+    stack = Stack(log_dir=tmp_path / "logs", domain_id=ros_domain + SCENARIO_DOMAIN_OFFSET)
+    context = Context()
+    rclpy.init(context=context, domain_id=stack.domain_id)
+    peer = Peer(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(peer)
+    world = TrafficWorld(SimConfig())
+    observations = []
+    try:
+        planner = stack.start("planner_node", "planner_node", overrides,
+                              params_file=shipped_params("planner_node"))
+        assert spin_until(executor, lambda: peer.state_pub.get_subscription_count() > 0
+                          and peer.road_pub.get_subscription_count() > 0
+                          and peer.count_publishers("/planner_diagnostics") > 0, 60.0), \
+            planner.log_tail()
+        spin_until(executor, lambda: False, 0.5)  # the other endpoints match a moment later
+        obs = world.reset(0, "probabilistic")
+        peer.publish_road(world.road, obs.reference_speed)
+        for _ in range(SCENARIO_STEPS):
+            observations.append(obs)
+            peer.publish_state(obs)
+            assert spin_until(executor, lambda s=obs.step: peer.commands_for(s), 30.0), \
+                planner.log_tail()
+            command = peer.commands_for(obs.step)[0]
+            obs, _ = world.step((command.steering_angle, command.acceleration))
+        spin_until(executor, lambda: len(peer.diagnostics) >= SCENARIO_STEPS, 5.0)
+    finally:
+        stack.stop_all()
+        executor.shutdown()
+        peer.destroy_node()
+        context.try_shutdown()
+    commands = peer.commands
+    assert [c.step for c in commands] == list(range(SCENARIO_STEPS))
+    assert all(c.status == OK and c.status_text == "" for c in commands), \
+        [c.status_text for c in commands]
+    assert [d.predictor_name for d in peer.diagnostics] == ["student_stochastic"] * SCENARIO_STEPS
+    config = load_planner_node_config(shipped_params("planner_node"), overrides).planner
+    assert config.risk.samples == 4
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        headless = IannMppiPlanner(config, make_predictor("student_stochastic"))
+        expected = [headless.plan(o) for o in observations]
+    finally:
+        torch.set_num_threads(threads)
+    for command, result in zip(commands, expected, strict=True):
+        assert command.steering_angle == pytest.approx(result.steering, abs=1e-6)
+        assert command.acceleration == pytest.approx(result.acceleration, abs=1e-6)

@@ -318,7 +318,7 @@ def test_warm_before_serving_and_warm_up_probes_need_no_traffic(ros_context, mod
         shape = list(response.predictions_shape)
         assert response.success and shape[1:] == [2, 8, 4] and shape[0] in (1, 20)
         assert list(response.vehicle_ids) == [5, 9]
-        assert shape[0] == (20 if node.model.interactive else 1)
+        assert shape[0] == (20 if node.model.capabilities.interactive else 1)
     finally:
         client.close()
         spin.stop()

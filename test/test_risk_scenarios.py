@@ -50,7 +50,8 @@ def test_shipped_stochastic_student_is_the_student_plus_a_noise_pathway(stochast
     assert set(own) - set(base) == {"noise_in.weight", "noise_gain.weight", "noise_gain.bias"}
     for name, tensor in base.items():
         assert torch.equal(own[name], tensor), name
-    assert stochastic.noise_size == 8 and deterministic.noise_size == 0
+    assert stochastic.capabilities.noise_size == 8
+    assert deterministic.capabilities.noise_size == 0
 
 
 def test_zero_noise_is_the_deterministic_student(stochastic, deterministic):

@@ -216,7 +216,8 @@ def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_p
     assert student.name == "student" and teacher.name == "teacher"
     # The stochastic student: the student's tensors, frozen, and a trained noise pathway.
     stochastic = make_predictor("student_stochastic", weights=out / "weights")
-    assert stochastic.name == "student_stochastic" and stochastic.noise_size == 8
+    assert stochastic.name == "student_stochastic"
+    assert stochastic.capabilities.noise_size == 8
     base = student.net.state_dict()
     for name, tensor in stochastic.net.state_dict().items():
         if name in base:

@@ -10,15 +10,19 @@ planner recovers as soon as the primary does; any back-off is the primary's own 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 import torch
 
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
+    EncodingPredictor,
     PendingPrediction,
     PredictionContext,
     Predictor,
+    ScenarioPredictor,
+    check_capabilities,
     submit_prediction,
 )
 
@@ -37,29 +41,21 @@ class PredictorUnavailable(RuntimeError):
 
 
 class FallbackPredictor:
-    """``primary`` with ``fallback`` (constant velocity by default) when it fails."""
+    """``primary`` with ``fallback`` (constant velocity by default) when it fails.
+
+    Its capabilities are the primary's (:meth:`PredictorCapabilities.forwarded`), so the
+    planner checks and uses the same horizon, history shape, scenarios and request protocol as
+    with the primary itself. A scenarios call (``predict_scenarios``, the primary declaring
+    ``noise_size`` > 0) that fails falls back to the fallback's one future per vehicle for each
+    of the S scenarios: S identical futures, the failure reported as for ``predict``.
+    """
 
     def __init__(self, primary: Predictor, fallback: Predictor | None = None) -> None:
         self.primary = primary
         self.fallback = fallback or ConstantVelocityPredictor()
-        self.interactive = primary.interactive
+        self.capabilities = check_capabilities(primary).forwarded()
         self._reasons: list[str] = []
         self._last_ok = True
-
-    @property
-    def prediction_horizon(self) -> int | None:
-        """The primary's fixed horizon, if it has one."""
-        return getattr(self.primary, "prediction_horizon", None)
-
-    @property
-    def history_steps(self) -> int | None:
-        """The primary's history length, if it was trained on one (the planner checks it)."""
-        return getattr(self.primary, "history_steps", None)
-
-    @property
-    def sample_period_s(self) -> float | None:
-        """The primary's history period, if it was trained on one (the planner checks it)."""
-        return getattr(self.primary, "sample_period_s", None)
 
     @property
     def name(self) -> str:
@@ -76,6 +72,15 @@ class FallbackPredictor:
         return self._checked(context, ego_futures,
                              lambda: self.primary.predict(context, ego_futures))
 
+    def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
+                          noise: torch.Tensor) -> torch.Tensor:
+        """The primary's ``predict_scenarios`` (``[K, S * N, H, 4]``), with the same checks as
+        :meth:`predict`; on a failure the fallback's future repeated for each scenario."""
+        primary = cast(ScenarioPredictor, self.primary)
+        return self._checked(context, ego_futures,
+                             lambda: primary.predict_scenarios(context, ego_futures, noise),
+                             scenarios=int(noise.shape[0]))
+
     def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
         """:func:`submit_prediction` of the primary (a request sent now, when it can), with the
         same checks and fallback as :meth:`predict` when its answer is taken."""
@@ -86,9 +91,15 @@ class FallbackPredictor:
             return lambda: futures
         return lambda: self._checked(context, ego_futures, pending)
 
+    def encode(self, context: PredictionContext, device: torch.device) -> Any:
+        """The primary's ``encode`` (declared with ``encodes``): a cache filled ahead, so a
+        failure here is the primary's to report when it predicts."""
+        return cast(EncodingPredictor, self.primary).encode(context, device)
+
     def _checked(self, context: PredictionContext, ego_futures: torch.Tensor,
-                 primary: Callable[[], torch.Tensor]) -> torch.Tensor:
-        expected = (ego_futures.shape[0], context.num_vehicles, ego_futures.shape[1], 4)
+                 primary: Callable[[], torch.Tensor], scenarios: int = 1) -> torch.Tensor:
+        expected = (ego_futures.shape[0], scenarios * context.num_vehicles, ego_futures.shape[1],
+                    4)
         try:
             futures = primary()
             if tuple(futures.shape) != expected:
@@ -99,12 +110,19 @@ class FallbackPredictor:
             if not all_finite(distinct):
                 raise ValueError("returned NaN or inf")
         except Exception as err:  # noqa: BLE001 - any failure of the primary means: fall back
-            return self._fall_back(context, ego_futures, err)
+            return self._fall_back(context, ego_futures, err, scenarios)
         self._last_ok = True
         return futures
 
     def _fall_back(self, context: PredictionContext, ego_futures: torch.Tensor,
-                   err: Exception) -> torch.Tensor:
+                   err: Exception, scenarios: int = 1) -> torch.Tensor:
         self._reasons.append(f"{self.primary.name}: {err}")
         self._last_ok = False
-        return self.fallback.predict(context, ego_futures)
+        futures = self.fallback.predict(context, ego_futures)
+        if scenarios == 1:
+            return futures
+        # Row s * N + i is vehicle i in scenario s: the one future, once per scenario (still a
+        # broadcast over K when the fallback's answer is one).
+        if futures.stride(0) == 0:
+            return futures[:1].repeat(1, scenarios, 1, 1).expand(futures.shape[0], -1, -1, -1)
+        return futures.repeat(1, scenarios, 1, 1)

@@ -98,7 +98,7 @@ class ExecutedPlan:
         planner, cfg = self.planner, self.planner.config
         if not cfg.report_predictions or self.futures is None:
             return None, None
-        if not planner.predictor.interactive:
+        if not planner.predictor.capabilities.interactive:
             shared = self.futures[:1].double().cpu().numpy()
             return shared, shared
         plan_ego = planner._tensor(trajectory[:, : cfg.prediction_horizon])

@@ -22,6 +22,7 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import torch
@@ -44,6 +45,8 @@ from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
     PredictionContext,
     Predictor,
+    ScenarioPredictor,
+    check_capabilities,
     history_mismatch,
     submit_prediction,
 )
@@ -154,7 +157,8 @@ class IannMppiPlanner:
         self.device = resolve_device(config.device)
         self.dtype = torch.float32
         self.predictor: Predictor = predictor or ConstantVelocityPredictor()
-        fixed = getattr(self.predictor, "prediction_horizon", None)
+        capabilities = check_capabilities(self.predictor)
+        fixed = capabilities.prediction_horizon
         # ConfigError (a ValueError) names the planner key that does not fit the predictor.
         if fixed is not None and fixed != config.prediction_horizon:
             raise ConfigError("prediction_horizon",
@@ -165,8 +169,7 @@ class IannMppiPlanner:
         if mismatch is not None:
             raise ConfigError(*mismatch)
         self.scenarios = config.risk.samples
-        if self.scenarios > 1 and not (hasattr(self.predictor, "predict_scenarios")
-                                       and getattr(self.predictor, "noise_size", 0) > 0):
+        if self.scenarios > 1 and not capabilities.scenarios:
             raise ConfigError("risk.samples",
                               f"risk.samples = {self.scenarios} needs a predictor that samples "
                               f"futures (such as student_stochastic, in process); "
@@ -454,7 +457,8 @@ class IannMppiPlanner:
         scenarios = self.scenarios if context.num_vehicles > 0 else 1
         if scenarios == 1:
             return 1, None, cost_ctx
-        noise = torch.randn(scenarios, context.num_vehicles, self.predictor.noise_size,
+        noise = torch.randn(scenarios, context.num_vehicles,
+                            self.predictor.capabilities.noise_size,
                             generator=self.scenario_generator, device=self.device,
                             dtype=self.dtype)
         return scenarios, noise, cost_ctx.for_scenarios(scenarios)
@@ -541,7 +545,8 @@ class IannMppiPlanner:
         """One future per candidate (``noise`` None), or S per candidate: ``[K, S * N, ...]``."""
         if noise is None:
             return self.predictor.predict(context, ego_futures)
-        return self.predictor.predict_scenarios(context, ego_futures, noise)  # type: ignore[attr-defined]
+        return cast(ScenarioPredictor, self.predictor).predict_scenarios(context, ego_futures,
+                                                                        noise)
 
     @staticmethod
     def _to_host(packed: torch.Tensor) -> np.ndarray:

@@ -7,10 +7,11 @@ care which model sits behind this interface.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import torch
 
@@ -42,23 +43,76 @@ class PredictionContext:
         return int(self.vehicle_history.shape[0])
 
 
-@runtime_checkable
-class Predictor(Protocol):
-    """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``.
+@dataclass(frozen=True)
+class PredictorCapabilities:
+    """What a predictor can do, declared by it: the planner and the nodes read this and never
+    look for attributes or methods. A wrapper (``FallbackPredictor``, ``SpeedScaledPredictor``,
+    ...) builds its own with :meth:`forwarded` from the wrapped predictor's, so whatever the
+    wrapped one declares carries over unless the wrapper says it changes.
 
-    A model that can only predict one horizon exposes it as ``prediction_horizon`` (an int);
-    the planner then refuses a configuration with another ``H_pred`` at construction. A model
-    trained on histories of one shape exposes ``history_steps`` (``T_hist``, an int) and
-    ``sample_period_s`` (their ``dt`` [s], which is also the step of its futures): the planner
-    refuses a configuration with another ``dt`` at construction and an observation with
-    another ``dt`` or ``T_hist`` at each step. Models without them accept any history.
-    A predictor that works elsewhere may also have ``submit`` (see :func:`submit_prediction`).
+    ``interactive``: its futures depend on the ego candidate (else one future serves all K).
+    ``prediction_horizon``: the one ``H_pred`` it can predict (None: any); the planner refuses
+    another ``planner.prediction_horizon`` at construction. ``history_steps`` and
+    ``sample_period_s``: the history shape it was trained on (``T_hist`` rows, ``dt`` [s] apart,
+    which is also the step of its futures; None: any); the planner refuses another ``dt`` at
+    construction and another history at each step. Optional protocols, each a method it then
+    implements: ``noise_size`` > 0, the size of z per (scenario, vehicle) of
+    ``predict_scenarios`` (:class:`ScenarioPredictor`); ``submits``: ``submit``
+    (:class:`SubmittingPredictor`); ``encodes``: ``encode`` (:class:`EncodingPredictor`).
     """
 
-    name: str
     interactive: bool
+    prediction_horizon: int | None = None
+    history_steps: int | None = None
+    sample_period_s: float | None = None
+    noise_size: int = 0
+    submits: bool = False
+    encodes: bool = False
+
+    def __post_init__(self) -> None:
+        for key in ("prediction_horizon", "history_steps"):
+            value = getattr(self, key)
+            if value is not None and not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{key} must be None or an int >= 1, got {value!r}")
+        period = self.sample_period_s
+        if period is not None and not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f"sample_period_s must be None or > 0, got {period!r}")
+        if not (isinstance(self.noise_size, int) and self.noise_size >= 0):
+            raise ValueError(f"noise_size must be an int >= 0, got {self.noise_size!r}")
+
+    @property
+    def scenarios(self) -> bool:
+        """Whether it samples S futures per candidate (``predict_scenarios``)."""
+        return self.noise_size > 0
+
+    def forwarded(self, **changes: Any) -> PredictorCapabilities:
+        """These capabilities with ``changes`` (what a wrapper does differently)."""
+        return dataclasses.replace(self, **changes)
+
+
+# The method each optional capability promises (checked once by check_capabilities).
+PROTOCOL_METHODS = {"scenarios": "predict_scenarios", "submits": "submit", "encodes": "encode"}
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """``predict(context, ego_futures [K, H_pred, 4]) -> vehicle_futures [K, N, H_pred, 4]``,
+    with its ``name`` and its :class:`PredictorCapabilities` (``capabilities``)."""
+
+    name: str
+    capabilities: PredictorCapabilities
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor: ...
+
+
+class ScenarioPredictor(Predictor, Protocol):
+    """A predictor with ``capabilities.noise_size`` > 0: S sampled futures per candidate."""
+
+    def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
+                          noise: torch.Tensor) -> torch.Tensor:
+        """``noise [S, N, noise_size]`` (one z per scenario and vehicle, shared by all K
+        candidates) -> ``[K, S * N, H_pred, 4]``, row ``s * N + i`` vehicle i in scenario s."""
+        ...
 
 
 PendingPrediction = Callable[[], torch.Tensor]
@@ -66,16 +120,45 @@ PendingPrediction = Callable[[], torch.Tensor]
 ``predict`` would)."""
 
 
+class SubmittingPredictor(Predictor, Protocol):
+    """A predictor with ``capabilities.submits``: it works elsewhere (the PredictBatch client)."""
+
+    def submit(self, context: PredictionContext,
+               ego_futures: torch.Tensor) -> PendingPrediction:
+        """Send the request now; the returned callable waits for the answer."""
+        ...
+
+
+class EncodingPredictor(Predictor, Protocol):
+    """A predictor with ``capabilities.encodes``: it caches its history encoding per context
+    object, and ``encode`` fills that cache ahead of the ``predict`` call (predictor_node)."""
+
+    def encode(self, context: PredictionContext, device: torch.device) -> Any:
+        ...
+
+
+def check_capabilities(predictor: Predictor) -> PredictorCapabilities:
+    """``predictor.capabilities``, once checked against what it implements: TypeError naming
+    the predictor when it declares none or promises a method it lacks."""
+    name = getattr(predictor, "name", type(predictor).__name__)
+    capabilities = getattr(predictor, "capabilities", None)
+    if not isinstance(capabilities, PredictorCapabilities):
+        raise TypeError(f"predictor '{name}' declares no capabilities (a PredictorCapabilities "
+                        f"as its 'capabilities', core/predictor.py), got {capabilities!r}")
+    for flag, method in PROTOCOL_METHODS.items():
+        if getattr(capabilities, flag) and not callable(getattr(predictor, method, None)):
+            raise TypeError(f"predictor '{name}' declares {flag} but has no {method}()")
+    return capabilities
+
+
 def submit_prediction(predictor: Predictor, context: PredictionContext,
                       ego_futures: torch.Tensor) -> PendingPrediction:
     """Start ``predictor.predict(context, ego_futures)``; its result comes from the returned
-    callable. A predictor that works elsewhere (a ``submit`` method with ``predict``'s
-    arguments that returns a :data:`PendingPrediction`, e.g. the PredictBatch client) sends
-    its request now, so the caller can compute what does not need the answer meanwhile; any
-    other predicts now. The answer is the same either way."""
-    submit = getattr(predictor, "submit", None)
-    if submit is not None:
-        return submit(context, ego_futures)
+    callable. A predictor that declares ``submits`` (e.g. the PredictBatch client) sends its
+    request now, so the caller can compute what does not need the answer meanwhile; any other
+    predicts now. The answer is the same either way."""
+    if predictor.capabilities.submits:
+        return cast(SubmittingPredictor, predictor).submit(context, ego_futures)
     futures = predictor.predict(context, ego_futures)
     return lambda: futures
 
@@ -85,15 +168,15 @@ def history_mismatch(predictor: Predictor, history_steps: int | None = None,
     """``(key, reason)`` when histories of ``history_steps`` rows ``dt`` [s] apart (None: not
     checked) are not what ``predictor`` was trained on, with ``key`` the one that differs
     (``history_steps`` or ``dt``); None when they fit or it declares no training shape."""
-    name = getattr(predictor, "name", type(predictor).__name__)
-    period = getattr(predictor, "sample_period_s", None)
+    capabilities = predictor.capabilities
+    period = capabilities.sample_period_s
     if dt is not None and period is not None and not math.isclose(dt, period, rel_tol=1e-6):
-        return "dt", (f"predictor '{name}' was trained on histories {period} s apart, not "
-                      f"{dt} s")
-    steps = getattr(predictor, "history_steps", None)
+        return "dt", (f"predictor '{predictor.name}' was trained on histories {period} s "
+                      f"apart, not {dt} s")
+    steps = capabilities.history_steps
     if history_steps is not None and steps is not None and history_steps != steps:
-        return "history_steps", (f"predictor '{name}' was trained on {steps}-row histories, "
-                                 f"not {history_steps}")
+        return "history_steps", (f"predictor '{predictor.name}' was trained on {steps}-row "
+                                 f"histories, not {history_steps}")
     return None
 
 
@@ -101,7 +184,7 @@ class ConstantVelocityPredictor:
     """Non-interactive baseline: each vehicle keeps its current speed and heading."""
 
     name = "cv"
-    interactive = False
+    capabilities = PredictorCapabilities(interactive=False)
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]

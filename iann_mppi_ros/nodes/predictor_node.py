@@ -42,7 +42,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -59,7 +59,13 @@ from iann_mppi_ros.core.config import ConfigError, build_config, check
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import resolve_device
 from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
-from iann_mppi_ros.core.predictor import PredictionContext, Predictor, history_mismatch
+from iann_mppi_ros.core.predictor import (
+    EncodingPredictor,
+    PredictionContext,
+    Predictor,
+    check_capabilities,
+    history_mismatch,
+)
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.arrays import array_to_msg_field
@@ -202,7 +208,7 @@ class PredictorNode(Node):
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles,
-                                    getattr(self.model, "prediction_horizon", None))
+                                    self.model.capabilities.prediction_horizon)
         self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
                                            cfg.frame_id)
         self._max_state_bytes = conv.max_traffic_state_bytes(cfg.max_vehicles)
@@ -242,7 +248,8 @@ class PredictorNode(Node):
         self.predictions_pub = self.create_publisher(PredictedTrajectories,
                                                      "predicted_trajectories", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
-        self.get_logger().info(f"model={cfg.model} (interactive={self.model.interactive}) "
+        self.get_logger().info(f"model={cfg.model} "
+                               f"(interactive={self.model.capabilities.interactive}) "
                                f"device={self.device} "
                                f"service={self.resolve_service_name(cfg.service_name)}")
 
@@ -263,7 +270,7 @@ class PredictorNode(Node):
             raise ConfigError("model", message) from err
         # A network trained for one horizon cannot serve another: refuse at start-up, as the
         # planner does, rather than fail every request.
-        fixed = getattr(model, "prediction_horizon", None)
+        fixed = check_capabilities(model).prediction_horizon
         if fixed is not None and fixed != cfg.prediction_horizon:
             message = (f"model '{cfg.model}' predicts {fixed} steps, not "
                        f"{cfg.prediction_horizon}")
@@ -447,7 +454,7 @@ class PredictorNode(Node):
             predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
         else:
             candidates = torch.from_numpy(ego).to(self.device)
-            if cfg.broadcast_non_interactive and not self.model.interactive:
+            if cfg.broadcast_non_interactive and not self.model.capabilities.interactive:
                 candidates = candidates[:1]  # the same future for every candidate: send one
             futures = self.model.predict(context, candidates)
             predictions = futures.detach().to("cpu", torch.float32).numpy()
@@ -476,12 +483,13 @@ class PredictorNode(Node):
         rarely changes from one step to the next). Student-SGAN's encoding (the LSTMs and the
         pooling, about 1 ms) then runs while the planner samples and rolls out its candidates,
         off the step's critical path. Only a model with a per-context encoding cache
-        (``encode(context, device)``) gains; a request for other vehicles builds its own
-        context, so the answer never depends on the guess, only its time."""
-        encode = getattr(self.model, "encode", None)
+        (declared with ``encodes``: ``encode(context, device)``) gains; a request for other
+        vehicles builds its own context, so the answer never depends on the guess, only its
+        time."""
         ids = self._last_request_ids
-        if encode is None or ids is None or len(ids) == 0:
+        if not self.model.capabilities.encodes or ids is None or len(ids) == 0:
             return
+        encode = cast(EncodingPredictor, self.model).encode
         present = {int(v) for v in obs.vehicle_ids}
         if not all(int(i) in present for i in ids):
             return

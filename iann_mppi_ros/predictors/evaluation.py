@@ -16,7 +16,7 @@ import torch
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams, V, bicycle_rollout
 from iann_mppi_ros.core.observation import RoadGeometry
-from iann_mppi_ros.core.predictor import PredictionContext, Predictor
+from iann_mppi_ros.core.predictor import PredictionContext, Predictor, ScenarioPredictor
 from iann_mppi_ros.predictors.dataset import BEHAVIOR_IDS, WindowSet
 
 DEFAULT_ROAD = RoadGeometry(lane_centers_y=(0.0, 4.0), lane_width=4.0, boundary_low_y=-2.0,
@@ -262,14 +262,16 @@ def bimodality_coefficient(values: np.ndarray) -> float:
     return float((skew**2 + 1) / (kurt + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3))))
 
 
-def scenario_probe(predictor: Predictor, samples: int = 256, seed: int = 0,
+def scenario_probe(predictor: ScenarioPredictor, samples: int = 256, seed: int = 0,
                    ego_ahead: float = 3.0) -> ScenarioProbe:
-    """:class:`ScenarioProbe` of a predictor with ``predict_scenarios`` and ``noise_size``."""
+    """:class:`ScenarioProbe` of a predictor that declares scenarios (``noise_size`` > 0)."""
+    size = predictor.capabilities.noise_size
+    if size <= 0:
+        raise ValueError(f"predictor '{predictor.name}' samples no scenarios (noise_size 0)")
     context, futures = probe_scene(ego_ahead)
-    noise = torch.randn(samples, 1, predictor.noise_size,  # type: ignore[attr-defined]
-                        generator=torch.Generator().manual_seed(seed))
+    noise = torch.randn(samples, 1, size, generator=torch.Generator().manual_seed(seed))
     with torch.inference_mode():
-        sampled = predictor.predict_scenarios(context, futures, noise)  # type: ignore[attr-defined]
+        sampled = predictor.predict_scenarios(context, futures, noise)
         central = predictor.predict(context, futures)
     v_now = float(context.vehicle_history[0, -1, V])
     span = futures.shape[1] * context.dt

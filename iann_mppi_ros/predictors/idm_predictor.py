@@ -27,7 +27,7 @@ from iann_mppi_ros.core.idm import (
     idm_desired_gap,
     yield_braking_floor,
 )
-from iann_mppi_ros.core.predictor import PredictionContext
+from iann_mppi_ros.core.predictor import PredictionContext, PredictorCapabilities
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry, yield_zone_masks
 
 
@@ -46,7 +46,7 @@ class IdmPredictor:
     """Interactive, rule-based: IDM car following + always yielding to the ego candidate."""
 
     name = "idm"
-    interactive = True
+    capabilities = PredictorCapabilities(interactive=True)
 
     def __init__(
         self,

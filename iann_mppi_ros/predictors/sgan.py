@@ -31,7 +31,7 @@ from torch import nn
 
 from iann_mppi_ros.core.array_namespace import to_device
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.predictor import PredictionContext
+from iann_mppi_ros.core.predictor import PredictionContext, PredictorCapabilities
 from iann_mppi_ros.predictors.features import (
     HISTORY_STEPS,
     MOTION_FEATURES,
@@ -246,14 +246,15 @@ class TeacherPredictor:
     """The SGAN teacher rolled out step by step on the K ego candidates (z = 0)."""
 
     name = "teacher"
-    interactive = True
 
     def __init__(self, generator: SganGenerator, history_steps: int = HISTORY_STEPS,
                  sample_period_s: float = SAMPLE_PERIOD_S) -> None:
         self._generator = ModuleOnDevice(generator)
-        # The history shape it was trained on (the manifest's ``inputs``): the planner checks.
-        self.history_steps = history_steps
-        self.sample_period_s = sample_period_s
+        # The history shape it was trained on (the manifest's ``inputs``): the planner checks;
+        # any horizon (a step-by-step rollout); z per (scenario, vehicle) of predict_scenarios.
+        self.capabilities = PredictorCapabilities(
+            interactive=True, history_steps=history_steps, sample_period_s=sample_period_s,
+            noise_size=generator.config.noise)
 
     @property
     def generator(self) -> SganGenerator:
@@ -275,11 +276,6 @@ class TeacherPredictor:
             return net.rollout(encoded, agents.expand(k, -1, -1, -1), mask, ego_futures,
                                lane_y.expand(k), lane_width.expand(k), noise, context.dt)
 
-    @property
-    def noise_size(self) -> int:
-        """Size of z per (scenario, vehicle)."""
-        return self.generator.config.noise
-
     def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
                           noise: torch.Tensor) -> torch.Tensor:
         """``noise [S, N, Z]`` (one z per scenario and vehicle, held over the rollout and shared
@@ -290,8 +286,9 @@ class TeacherPredictor:
         if n == 0:
             return ego_futures.new_zeros(k, 0, horizon, 4)
         s = noise.shape[0]
-        if tuple(noise.shape[1:]) != (n, self.noise_size):
-            raise ValueError(f"noise must be [S, N={n}, Z={self.noise_size}], got "
+        size = self.capabilities.noise_size
+        if tuple(noise.shape[1:]) != (n, size):
+            raise ValueError(f"noise must be [S, N={n}, Z={size}], got "
                              f"{tuple(noise.shape)}")
         device = ego_futures.device
         net = self._generator.on(device)

@@ -40,7 +40,11 @@ import torch
 from torch import nn
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.predictor import PredictionContext, constant_velocity
+from iann_mppi_ros.core.predictor import (
+    PredictionContext,
+    PredictorCapabilities,
+    constant_velocity,
+)
 from iann_mppi_ros.predictors.features import (
     HEADING_SCALE,
     HISTORY_STEPS,
@@ -378,22 +382,19 @@ class StudentPredictor:
     and :meth:`predict_encoded` itself."""
 
     name = "student"
-    interactive = True
 
     def __init__(self, net: StudentNet, history_steps: int = HISTORY_STEPS,
                  sample_period_s: float = SAMPLE_PERIOD_S, name: str = "student") -> None:
         self.name = name
         self._net = ModuleOnDevice(net)
-        # The history shape it was trained on (the manifest's ``inputs``): the planner checks.
-        self.history_steps = history_steps
-        self.sample_period_s = sample_period_s
+        # The history shape it was trained on (the manifest's ``inputs``) and the one horizon
+        # the network predicts: the planner checks both. z per (scenario, vehicle): 0 for a
+        # deterministic student, which then offers no predict_scenarios.
+        self.capabilities = PredictorCapabilities(
+            interactive=True, prediction_horizon=net.config.horizon, history_steps=history_steps,
+            sample_period_s=sample_period_s, noise_size=net.config.noise, encodes=True)
         self._cached: tuple[PredictionContext, torch.device, StudentEncoding,
                             torch.Tensor] | None = None
-
-    @property
-    def prediction_horizon(self) -> int:
-        """The one horizon this network predicts (planners check it at construction)."""
-        return self.net.config.horizon
 
     @property
     def net(self) -> StudentNet:
@@ -424,12 +425,6 @@ class StudentPredictor:
             return ego_futures.new_zeros(ego_futures.shape[0], 0, ego_futures.shape[1], 4)
         encoding, ego_now = self.encode(context, ego_futures.device)
         return self.predict_encoded(encoding, ego_now, ego_futures.to(torch.float32))
-
-    @property
-    def noise_size(self) -> int:
-        """Size of z per (scenario, vehicle); 0 for a deterministic student, which has no
-        :meth:`predict_scenarios`."""
-        return self.net.config.noise
 
     def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
                           noise: torch.Tensor) -> torch.Tensor:

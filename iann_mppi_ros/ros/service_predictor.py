@@ -44,7 +44,11 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
-from iann_mppi_ros.core.predictor import PendingPrediction, PredictionContext
+from iann_mppi_ros.core.predictor import (
+    PendingPrediction,
+    PredictionContext,
+    PredictorCapabilities,
+)
 from iann_mppi_ros.ros.predict_batch import PayloadError, decode_response, encode_request
 
 WAIT_SLICE_S = 0.1  # the longest single block of a wait (then shutdown is checked)
@@ -72,7 +76,10 @@ class ServicePredictor:
     """Predictions from a remote ``predictor_node`` (or anything serving PredictBatch)."""
 
     name = "service"
-    interactive = True
+    # The remote model's horizon and history shape are predictor_node's to check (it refuses
+    # a model that does not fit its parameters at start-up); PredictBatch carries no noise, so
+    # no scenarios. Its requests go out before the answer is needed: submit.
+    capabilities = PredictorCapabilities(interactive=True, submits=True)
 
     def __init__(
         self,
