@@ -28,6 +28,7 @@ from ros_helpers import (  # noqa: E402
     RELIABLE,
     SMALL_PLANNER,
     Peer,
+    Spy,
     parameters,
     spied_planner,
     spin_until,
@@ -162,6 +163,48 @@ def test_frame_stamp_and_backward_steps_are_rejected(planner) -> None:
     episodes += 1
     node._on_state(messages.traffic_state(world.reset(1, "probabilistic"), 11.0, "map"))
     assert node.episodes_started == episodes + 1  # step 0: a new episode, as before
+
+
+def test_a_stream_slower_than_the_history_period_is_rejected_and_counted(planner,
+                                                                        ros_context) -> None:
+    """States 0.5 s apart for a 0.3 s history: each one after the first would make up the
+    rows in between, so both nodes reject it, counted (planner_node: in the diagnostics'
+    rejected_messages, with the fallback command; predictor_node: its rejected_messages),
+    and neither plans or predicts on it. A state at the period afterwards is planned."""
+    from iann_mppi_ros.nodes.predictor_node import PredictorNode
+
+    class Listened(Spy):
+        def get_subscription_count(self) -> int:
+            return 1
+
+    node, world, obs = planner
+    node.diagnostics_pub = Listened()
+    predictor = PredictorNode(context=ros_context, use_global_arguments=False,
+                              parameter_overrides=parameters({"model": "cv",
+                                                              "warmup_candidates": 16}))
+    try:
+        predictor._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
+        for k in range(4):
+            msg = messages.traffic_state(obs, 20.0 + 0.5 * k, "map")
+            node._on_state(msg)
+            predictor._on_state(msg)
+            command = node.command_pub.messages[-1]
+            assert command.step == obs.step
+            obs, _ = world.step((0.0, 0.0))
+            if k == 0:
+                assert command.status == OK
+                continue
+            assert command.status == INVALID and _finite(command)
+            assert "comes 0.500 s after the previous state" in command.status_text
+            assert "0.3 s history period" in command.status_text
+            assert node.rejected_messages == k == predictor.rejected_messages
+            assert node.diagnostics_pub.messages[-1].rejected_messages == k
+            assert msg.step not in predictor._observations
+        node._on_state(messages.traffic_state(obs, 21.8, "map"))  # 0.3 s after the last
+        assert node.command_pub.messages[-1].status == OK
+        assert node.rejected_messages == 3 and node.history.gaps == 3
+    finally:
+        predictor.destroy_node()
 
 
 def test_fallback_is_never_non_finite_even_with_a_broken_config(planner) -> None:

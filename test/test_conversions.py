@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -88,6 +89,135 @@ def test_vehicles_that_leave_lose_their_history() -> None:
     history.add(fewer, road)
     obs = history.observation(road, v_ref)
     assert gone not in obs.vehicle_ids and len(obs.vehicle_ids) == len(fewer.vehicles)
+
+
+def test_simulator_stream_gives_exactly_its_observations_at_any_clock_offset() -> None:
+    """One state per dt stamped with sim_node's clock (which keeps running across episodes,
+    so stamps carry nanosecond rounding): the histories are the simulator's own, bit for bit
+    (lockstep ROS episodes must equal headless ones command for command)."""
+    world = TrafficWorld(SimConfig())
+    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    offset = 0.0
+    for episode, seed in enumerate((3, 5)):
+        obs = world.reset(seed, "probabilistic")
+        road = world.road
+        for _ in range(14 if episode == 0 else 10):
+            clock_s = offset + world.status.time  # sim_node's clock_s
+            assert history.add(messages.traffic_state(obs, clock_s, "map"), road) == (
+                episode > 0 and obs.step == 0)
+            got = history.observation(road, obs.reference_speed)
+            np.testing.assert_array_equal(got.ego_history, obs.ego_history)
+            np.testing.assert_array_equal(got.vehicle_history, obs.vehicle_history)
+            np.testing.assert_array_equal(got.vehicle_ids, obs.vehicle_ids)
+            obs, _ = world.step((0.02, 0.1))
+        offset += 12345.6789 + world.status.time  # as if many episodes had run before
+    assert len(history) == 8  # no more states kept than rows need
+
+
+def _constant_speed_states(rate_hz: float, count: int, speed: float = 2.5,
+                           yaw: float = 0.0) -> list[TrafficState]:
+    """A stream of ``count`` states at ``rate_hz``: the ego and vehicle 1 drive straight at
+    ``speed``; vehicle 2 appears halfway."""
+    out = []
+    for k in range(count):
+        t = k / rate_hz
+        dx, dy = speed * t * math.cos(yaw), speed * t * math.sin(yaw)
+        msg = _state(vehicles=1 if k < count // 2 else 2)
+        for v in (msg.ego, *msg.vehicles):
+            v.x, v.y, v.yaw, v.speed = v.x + dx, v.y + dy, yaw, speed
+        msg.step, msg.header.frame_id = k, "map"
+        msg.header.stamp = conv.seconds_to_stamp(100.0 + t)
+        out.append(msg)
+    return out
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 12.0, 30.0])
+def test_a_faster_stream_is_resampled_to_the_period_by_its_stamps(rate_hz: float) -> None:
+    """10 Hz perception for a 0.3 s planner: rows 0.3 s apart by the stamps, so the implied
+    speed is the true one (appending every state gave 0.25 m rows at 2.5 m/s: 0.83 m/s)."""
+    road = TrafficWorld(SimConfig()).road
+    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    states = _constant_speed_states(rate_hz, int(3.0 * rate_hz), yaw=0.05)
+    for msg in states:
+        assert history.add(msg, road) is False
+    obs = history.observation(road, 2.5)
+    assert obs.time == pytest.approx(conv.stamp_to_seconds(states[-1].header.stamp))
+    for rows in (obs.ego_history, *obs.vehicle_history):
+        steps = np.hypot(*np.diff(rows[:, :2], axis=0).T)
+        # implied speed (to the stamps' nanosecond rounding of k / rate)
+        np.testing.assert_allclose(steps / 0.3, 2.5, rtol=1e-6)
+        np.testing.assert_allclose(rows[:, 2:], [[0.05, 2.5]] * 8, rtol=1e-12)
+    # Each row is the state at its time, t - i dt (exactly: constant speed is linear).
+    latest = states[-1].ego
+    expected_x = latest.x - 2.5 * math.cos(0.05) * 0.3 * np.arange(7, -1, -1)
+    np.testing.assert_allclose(obs.ego_history[:, 0], expected_x, rtol=0, atol=1e-6)
+    # The vehicle that appeared halfway (1.5 s ago): its rows before that are padded at its
+    # own speed, so the implied speed holds across the padding too (checked above).
+    assert len(obs.vehicle_ids) == 2
+    assert history.gaps == 0 and len(history) <= int(2.1 * rate_hz) + 2  # only what rows need
+
+
+def test_interpolation_turns_the_short_way_round() -> None:
+    a, b = np.array([0.0, 0.0, math.pi - 0.1, 2.0]), np.array([1.0, 2.0, -math.pi + 0.1, 3.0])
+    row = conv.interpolated_row(a, b, 0.25)
+    np.testing.assert_allclose(row, [0.25, 0.5, math.pi - 0.05, 2.25], rtol=1e-12)
+
+
+@pytest.mark.parametrize(("rate_hz", "rejected"), [
+    (2.0, True),  # 0.5 s apart
+    (1 / 0.34, True),  # just over the 10 % allowed
+    (1 / 0.32, False),  # jitter within it: resampled
+])
+def test_a_slower_stream_is_rejected_and_counted(rate_hz: float, rejected: bool) -> None:
+    road = TrafficWorld(SimConfig()).road
+    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    states = _constant_speed_states(rate_hz, 6)
+    assert history.add(states[0], road) is False
+    for count, msg in enumerate(states[1:], 1):
+        if not rejected:
+            history.add(msg, road)
+            continue
+        with pytest.raises(conv.MessageRejected, match=r"after the previous state, more than "
+                           r"the 0.3 s history period allows \(0.330 s\)"):
+            history.add(msg, road)
+        assert history.gaps == count
+        # Not planned on, and the history restarts from it: one state, padded.
+        assert history.last_step == msg.step and len(history) == 1
+    obs = history.observation(road, 2.5)
+    steps = np.hypot(*np.diff(obs.ego_history[:, :2], axis=0).T)
+    np.testing.assert_allclose(steps / 0.3, 2.5, rtol=1e-9)  # a true history either way
+    assert history.gaps == (len(states) - 1 if rejected else 0)
+
+
+def test_a_dropped_state_restarts_the_history_and_the_stream_goes_on() -> None:
+    road_msg, pairs = episode_messages(6)
+    road, v_ref = conv.road_from_msg(road_msg)
+    history = conv.TrafficHistory()
+    for index, (_, msg) in enumerate(pairs):
+        if index == 2:
+            continue  # lost: step 3 comes 0.6 s after step 1
+        if index == 3:
+            with pytest.raises(conv.MessageRejected, match="comes 0.600 s after"):
+                history.add(msg, road)
+            continue
+        history.add(msg, road)
+    obs = history.observation(road, v_ref)
+    assert obs.step == 5 and history.gaps == 1 and len(history) == 3  # steps 3, 4, 5
+    expected = pairs[5][0]
+    np.testing.assert_array_equal(obs.ego_history[-3:], expected.ego_history[-3:])
+
+
+def test_a_state_of_the_same_instant_replaces_the_latest() -> None:
+    road = TrafficWorld(SimConfig()).road
+    history = conv.TrafficHistory()
+    states = _constant_speed_states(10.0, 4)
+    for msg in states:
+        history.add(msg, road)
+    again = copy.deepcopy(states[-1])
+    again.step, again.ego.x = 9, again.ego.x + 0.5
+    history.add(again, road)
+    obs = history.observation(road, 2.5)
+    assert obs.step == 9 and len(history) == 4 and obs.ego_state[0] == again.ego.x
 
 
 def test_road_round_trip_and_unknown_reference_speed() -> None:
