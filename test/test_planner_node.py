@@ -33,6 +33,7 @@ from iann_mppi_ros.core.planner import IannMppiPlanner  # noqa: E402
 from iann_mppi_ros.nodes.planner_node import PlannerNode  # noqa: E402
 from iann_mppi_ros.nodes.predictor_node import PredictorNode  # noqa: E402
 from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS  # noqa: E402
+from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
 
@@ -177,7 +178,8 @@ def test_realtime_stale_state_falls_back_then_recovers(stack) -> None:
     assert command.steering_angle == 0.0 and command.acceleration == ACCEL_MIN
     assert "no traffic_state" in command.status_text
     obs, _ = world.step((0.0, 0.0))
-    peer.publish_state(obs)
+    # Stamped one planner.dt (0.1 s) after the first: the history's period.
+    peer.state_pub.publish(messages.traffic_state(obs, 0.1 * obs.step, "map"))
     assert spin_until(executor, lambda: peer.commands[-1].status == OK, 3.0)
 
 
