@@ -218,6 +218,11 @@ def test_a_state_of_the_same_instant_replaces_the_latest() -> None:
     history.add(again, road)
     obs = history.observation(road, 2.5)
     assert obs.step == 9 and len(history) == 4 and obs.ego_state[0] == again.ego.x
+    # The same step re-sent with the stamp of the state before it: rows would share a time.
+    again.header.stamp = states[-2].header.stamp
+    with pytest.raises(conv.MessageRejected, match="not newer than the state before it"):
+        history.add(again, road)
+    assert len(history) == 4 and history.observation(road, 2.5).ego_state[0] == again.ego.x
 
 
 def test_road_round_trip_and_unknown_reference_speed() -> None:

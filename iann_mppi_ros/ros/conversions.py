@@ -286,7 +286,7 @@ STAMP_MATCH_S = 1e-6
 MAX_GAP_FRACTION = 0.1
 
 
-def _wrapped(angle: np.ndarray) -> np.ndarray:
+def _wrapped(angle: float) -> float:
     """``angle`` [rad] wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -403,9 +403,9 @@ class TrafficHistory:
         replaces = bool(self._stamps) and (step == self.last_step
                                            or stamp_s == self._stamps[-1])
         previous = self._stamps[-2 if replaces else -1] if len(self._stamps) > replaces else None
-        if previous is not None and stamp_s < previous:
-            raise MessageRejected(f"TrafficState stamp {stamp_s:.9f} s of step {step} is older "
-                                  f"than the state before it ({previous:.9f} s)")
+        if previous is not None and stamp_s <= previous:  # only a replacing state can be
+            raise MessageRejected(f"TrafficState stamp {stamp_s:.9f} s of step {step} is not "
+                                  f"newer than the state before it ({previous:.9f} s)")
         gap = None if previous is None else stamp_s - previous
         if gap is not None and gap > self.max_gap_s:
             self.reset()
