@@ -207,6 +207,33 @@ def test_a_dropped_state_restarts_the_history_and_the_stream_goes_on() -> None:
     np.testing.assert_array_equal(obs.ego_history[-3:], expected.ego_history[-3:])
 
 
+def test_a_hole_of_unusable_states_restarts_the_history_without_a_rejection() -> None:
+    """States that came on time but could not be used (one rejected for NaN here, one a node
+    could not use, e.g. no odometry for it: ``arrived``) are not a slower stream: the next
+    usable state restarts the history (padded) and is accepted."""
+    road_msg, pairs = episode_messages(8)
+    road, v_ref = conv.road_from_msg(road_msg)
+    history = conv.TrafficHistory()
+    for _, msg in pairs[:3]:
+        history.add(msg, road)
+    broken = copy.deepcopy(pairs[3][1])
+    broken.ego.x = math.nan
+    with pytest.raises(conv.MessageRejected, match="NaN"):
+        history.add(broken, road)
+    assert history.add(pairs[4][1], road) is False  # 0.6 s after step 2, 0.3 s after step 3
+    assert history.restarted and history.restarts == 1 and history.gaps == 0
+    assert len(history) == 1
+    history.add(pairs[5][1], road)
+    assert not history.restarted
+    history.arrived(pairs[6][1])  # came, not used
+    history.add(pairs[7][1], road)
+    assert history.restarted and history.restarts == 2 and history.gaps == 0
+    obs = history.observation(road, v_ref)
+    np.testing.assert_array_equal(obs.ego_history[-1], pairs[7][0].ego_history[-1])
+    steps = np.diff(obs.ego_history[:, 0])
+    np.testing.assert_allclose(steps, steps[-1])  # padded at its own speed: no made-up rows
+
+
 def test_a_state_of_the_same_instant_replaces_the_latest() -> None:
     road = TrafficWorld(SimConfig()).road
     history = conv.TrafficHistory()

@@ -151,18 +151,14 @@ def run(tmp_path_factory, ros_domain) -> Run:
         script.publish(obs, dt * obs.step, odometry=bad)
         assert spin_until(executor, lambda s=obs.step: script.command(s), 10.0)
         result.fallback = script.command(obs.step)
-        # The next step with a valid odometry comes 2 dt after the last state the history
-        # kept (the unplanned one never entered it): refused as a gap in the stream, and the
-        # history restarts there; the step after it is planned again.
-        for label in ("after_gap", "recovered"):
-            obs, _ = world.step((0.0, 0.0))
-            script.publish(obs, dt * obs.step)
-            assert spin_until(executor, lambda s=obs.step: script.command(s), 10.0)
-            result.extra[label] = script.command(obs.step)
-        result.recovered = result.extra["recovered"]
+        # The next step with a valid odometry is planned again.
+        obs, _ = world.step((0.0, 0.0))
+        script.publish(obs, dt * obs.step)
+        assert spin_until(executor, lambda s=obs.step: script.command(s), 10.0)
+        result.recovered = script.command(obs.step)
         result.extra["recovered_obs"] = obs
-        spin_until(executor, lambda: len(script.diagnostics) >= STEPS + 3
-                   and len(script.ackermann) >= STEPS + 3, 5.0)
+        spin_until(executor, lambda: len(script.diagnostics) >= STEPS + 2
+                   and len(script.ackermann) >= STEPS + 2, 5.0)
     finally:
         stack.stop_all()
         result.log = planner.log_tail(60)
@@ -218,14 +214,11 @@ def test_nan_odometry_is_rejected_counted_and_never_propagated(run: Run) -> None
     assert fallback.status_text == ("rejected ego_odom for this state's stamp: Odometry pose or "
                                     "twist has NaN or inf")
     assert (fallback.steering_angle, fallback.acceleration) == (0.0, -0.5)
-    gap = run.extra["after_gap"]
-    assert gap.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
-    assert "0.3 s history period" in gap.status_text
     assert recovered.status == OK and math.isfinite(recovered.acceleration)
     last = {d.step: d for d in run.diagnostics}
     assert last[STEPS - 1].rejected_messages == 0
     assert last[fallback.step].rejected_messages == 1
-    assert last[recovered.step].rejected_messages == 2  # the NaN odometry and the gap
+    assert last[recovered.step].rejected_messages == 1
     assert all(math.isfinite(c.steering_angle) and math.isfinite(c.acceleration)
                for c in run.commands)
 

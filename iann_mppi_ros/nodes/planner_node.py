@@ -445,6 +445,7 @@ class PlannerNode(Node):
         if self.config.node.input == "odometry":
             replaced = self._ego_from_odometry(msg)
             if replaced is None:
+                self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
                 return
             msg = replaced
         step, stamp = int(msg.step), msg.header.stamp
@@ -453,6 +454,9 @@ class PlannerNode(Node):
         except conv.MessageRejected as err:
             self._reject(step, err.reason)
             return
+        if self.history.restarted:
+            self.get_logger().warning(f"step {step}: history restarted (padded): the states "
+                                      "since the last one planned on could not be used")
         if new_episode:
             # Episode e is reseeded with planner.seed + e: sim_node runs episode e with its
             # seed + e, and the headless tools reset the planner with the episode seed, so with

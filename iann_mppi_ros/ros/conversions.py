@@ -311,10 +311,14 @@ class TrafficHistory:
     resampled to the period; rows older than a vehicle's first state are padded like the
     simulator does (its oldest row extrapolated backwards at its own speed and heading), so
     the planner and the predictors see the same input as in the headless loop. A state more
-    than ``(1 + MAX_GAP_FRACTION) dt`` after the previous one (a slower stream, a dropped
-    message) is rejected, since rows in the gap would be made up, and the history restarts
-    from it (it is kept, unplanned, as the first state of the new stretch; ``gaps`` counts
-    them). A later step with the stamp of the latest state replaces it (the same instant).
+    than ``(1 + MAX_GAP_FRACTION) dt`` after the previous one that arrived (a slower stream, a
+    dropped message) is rejected, since rows in the gap would be made up, and the history
+    restarts from it (it is kept, unplanned, as the first state of the new stretch; ``gaps``
+    counts them). States that arrived in time but could not be used (rejected for their
+    content here, or passed to :meth:`arrived` by a node that could not use them) leave a hole
+    instead: the next usable state restarts the history and is accepted (``restarts`` counts
+    them, ``restarted`` says so for the latest). A later step with the stamp of the latest
+    state replaces it (the same instant).
 
     Step 0 after a later step starts a new episode (everything is forgotten; the simulator
     numbers every episode from 0); any other step that goes back is rejected, as is a later
@@ -336,12 +340,15 @@ class TrafficHistory:
         self.frame_id = frame_id
         self.episodes = 0  # resets seen (new episodes after the first)
         self.gaps = 0  # states rejected for coming too late after the previous one
+        self.restarts = 0  # histories restarted after a hole of unusable states
+        self.restarted = False  # the latest accepted state restarted the history
         self._disorder = 0  # out-of-order messages in a row
         self.reset()
 
     def reset(self) -> None:
         self.last_step: int | None = None
         self.stamp_s = math.nan
+        self._arrived_s = -math.inf  # stamp of the latest state that arrived, used or not
         # The states kept, oldest first: their stamps, the ego's rows and each vehicle's rows
         # (a vehicle's are those of the latest len(rows) stamps: it is in every message since
         # it appeared).
@@ -369,8 +376,12 @@ class TrafficHistory:
         disordered steps and stamps; and, with the history restarted from ``msg``, for a state
         that comes more than ``max_gap_s`` after the previous one (see the class doc).
         """
-        rows = validate_traffic_state(
-            msg, self.max_vehicles, None if road is None else len(road.lane_centers_y))
+        try:
+            rows = validate_traffic_state(
+                msg, self.max_vehicles, None if road is None else len(road.lane_centers_y))
+        except MessageRejected:
+            self.arrived(msg)  # its slot is a hole in the history, not a slower stream
+            raise
         step, stamp = int(msg.step), msg.header.stamp
         if self.frame_id is not None and msg.header.frame_id != self.frame_id:
             raise MessageRejected(f"TrafficState frame_id '{msg.header.frame_id[:64]}' is not "
@@ -406,19 +417,39 @@ class TrafficHistory:
         if previous is not None and stamp_s <= previous:  # only a replacing state can be
             raise MessageRejected(f"TrafficState stamp {stamp_s:.9f} s of step {step} is not "
                                   f"newer than the state before it ({previous:.9f} s)")
-        gap = None if previous is None else stamp_s - previous
-        if gap is not None and gap > self.max_gap_s:
+        arrived = max(self._arrived_s, -math.inf if previous is None else previous)
+        self._arrived_s = max(self._arrived_s, stamp_s)
+        gap = stamp_s - arrived
+        if previous is not None and gap > self.max_gap_s:
             self.reset()
             self.gaps += 1
+            self.restarted = True
             self._append(step, stamp_s, rows, msg)
             raise MessageRejected(
                 f"TrafficState step {step} comes {gap:.3f} s after the previous state, more "
                 f"than the {self.dt} s history period allows ({self.max_gap_s:.3f} s): a "
                 "slower or interrupted stream; its history restarts from this state")
-        if replaces:
+        self.restarted = previous is not None and stamp_s - previous > self.max_gap_s
+        if self.restarted:  # states in between arrived but were unusable: a hole
+            self.reset()
+            self.restarts += 1
+        elif replaces:
             self._drop_latest()
         self._append(step, stamp_s, rows, msg)
         return new_episode
+
+    def arrived(self, msg: TrafficState) -> None:
+        """Note a state that came but is not added (rejected for its content, or a node could
+        not use it, e.g. no odometry for it): the stream was on time, so the next usable
+        state restarts the history rather than being refused as a slower stream. Only a
+        state in this frame, with a valid stamp not older than the latest, counts."""
+        stamp = msg.header.stamp
+        if (self.frame_id is not None and msg.header.frame_id != self.frame_id) or not (
+                stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+            return
+        stamp_s = stamp_to_seconds(stamp)
+        if not self._stamps or stamp_s >= self._stamps[-1]:
+            self._arrived_s = max(self._arrived_s, stamp_s)
 
     def _append(self, step: int, stamp_s: float, rows: np.ndarray, msg: TrafficState) -> None:
         self.last_step = step
