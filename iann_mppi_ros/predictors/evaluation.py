@@ -176,7 +176,7 @@ def ego_speed_probe(predictor: Predictor, ego_ahead: float = 6.0,
     return float(predicted[0, 0, -1, V]), float(predicted[1, 0, -1, V])
 
 
-# -- calibration of sampled futures (issue 15) -------------------------------------------------
+# -- calibration of sampled futures -------------------------------------------------------
 def nominal_range_coverage(samples: int) -> float:
     """How often one more draw from a distribution falls between the min and max of ``samples``
     independent draws from it (any continuous distribution): ``(S - 1) / (S + 1)``. A

@@ -18,7 +18,7 @@ rolling a one-step model: this is not the teacher with fewer steps. Training
 (``training.py``) regresses the teacher's z = 0 rollouts on real histories with sampled ego
 candidates, plus the recorded futures.
 
-Stochastic student (``StudentConfig.noise > 0``, issue 15): S futures per (candidate,
+Stochastic student (``StudentConfig.noise > 0``): S futures per (candidate,
 vehicle) from a noise vector ``z ~ N(0, I)`` per (scenario, vehicle), shared by all K
 candidates (common random numbers: every candidate is scored against the same S intentions
 of the drivers). The noise enters at the head's hidden layer, after everything that does not

@@ -17,7 +17,7 @@ ratio that any torch code could get that way is on record. Ours, the peer (both 
 ours-on-the-peer's-work take turns on every observation, so load from other jobs slows all
 alike.
 
-``--scenarios 1,4,8`` times the risk over sampled futures instead (issue 15): the stochastic
+``--scenarios 1,4,8`` times the risk over sampled futures instead: the stochastic
 student with ``planner.risk.samples`` = each S (the aggregate given by ``--aggregate``),
 interleaved with the deterministic student on the same observations, and reports each
 median and its ratio to the deterministic step.

@@ -85,7 +85,7 @@ def _parse_row(raw: dict[str, str]) -> dict[str, Any]:
     row: dict[str, Any] = dict(raw)
     for name in ("seed", "success", "collision", "steps", "fallback_steps"):
         row[name] = int(raw[name])
-    for name in ("planner_fallback_steps", "predictor_fallback_steps"):  # absent before issue 12
+    for name in ("planner_fallback_steps", "predictor_fallback_steps"):  # absent: older files
         row[name] = int(raw.get(name) or 0)
     for name in ("planning_cost", "merge_time", "mean_abs_acceleration",
                  "mean_abs_steering_rate", "mean_plan_time_ms", "wall_s"):
