@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.predictor import PredictionContext
 
 ROAD = RoadGeometry(lane_centers_y=(0.0, 4.0), lane_width=4.0, boundary_low_y=-2.0,
                     boundary_high_y=6.0, source_lane=0, target_lane=1)
@@ -32,3 +34,12 @@ def observation(ego, vehicles=(), ego_history=None, step=0, reference_speed=2.5)
         vehicle_size=np.tile([4.5, 2.0], (n, 1)),
         road=ROAD, reference_speed=reference_speed, ego_size=(4.5, 2.0),
     )
+
+
+def prediction_context(n: int = 2) -> PredictionContext:
+    """A predictor input of ``n`` vehicles 8 m apart at 2 m/s (8 rows, 0.3 s) on ``ROAD``."""
+    history = torch.zeros(n, 8, 4)
+    history[..., 0] = torch.arange(n, dtype=torch.float32)[:, None] * 8.0
+    history[..., 3] = 2.0
+    return PredictionContext(torch.zeros(8, 4), history, torch.full((n, 2), 2.0), (4.5, 2.0),
+                             ROAD, 0.3, tuple(range(n)), 0)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from planner_helpers import ROAD, observation
+from planner_helpers import observation, prediction_context
 
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor, PredictorUnavailable
 from iann_mppi_ros.core.planner import IannMppiPlanner
@@ -36,18 +36,10 @@ class Scripted:
         return out
 
 
-def _context(n: int = 2) -> PredictionContext:
-    history = torch.zeros(n, 8, 4)
-    history[..., 0] = torch.arange(n, dtype=torch.float32)[:, None] * 8.0
-    history[..., 3] = 2.0
-    return PredictionContext(torch.zeros(8, 4), history, torch.full((n, 2), 2.0), (4.5, 2.0),
-                             ROAD, 0.3, tuple(range(n)), 0)
-
-
 def test_primary_answer_passes_and_failures_fall_back_with_a_reason() -> None:
     primary = Scripted()
     guard = FallbackPredictor(primary)
-    ctx, ego = _context(), torch.zeros(5, 8, 4)
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)
     cv = ConstantVelocityPredictor().predict(ctx, ego)
     assert torch.equal(guard.predict(ctx, ego), cv + 1.0)
     assert guard.take_reasons() == [] and guard.name == "scripted"
@@ -97,7 +89,7 @@ class Remote(Scripted):
 def test_submitted_answers_get_the_same_checks_and_fallback_when_taken() -> None:
     primary = Remote()
     guard = FallbackPredictor(primary)
-    ctx, ego = _context(), torch.zeros(5, 8, 4)
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)
     cv = ConstantVelocityPredictor().predict(ctx, ego)
     pending = guard.submit(ctx, ego)
     assert primary.events == ["sent"]  # out, not yet waited for

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from planner_helpers import ROAD, observation
+from planner_helpers import observation, prediction_context
 
 from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor, PredictorUnavailable
@@ -74,14 +74,6 @@ class Everything:
         return "encoded"
 
 
-def _context(n: int = 2) -> PredictionContext:
-    history = torch.zeros(n, 8, 4)
-    history[..., 0] = torch.arange(n, dtype=torch.float32)[:, None] * 8.0
-    history[..., 3] = 2.0
-    return PredictionContext(torch.zeros(8, 4), history, torch.full((n, 2), 2.0), (4.5, 2.0),
-                             ROAD, 0.3, tuple(range(n)), 0)
-
-
 WRAPPERS = {
     "fallback": (FallbackPredictor, {}),
     "speed_scaled": (SpeedScaledPredictor, {"encodes": False}),
@@ -115,7 +107,7 @@ def test_every_wrapper_keeps_every_capability(wrap: str, inner: PredictorCapabil
 def test_a_wrapper_uses_the_declared_protocols_of_what_it_wraps(wrap: str) -> None:
     primary = Everything()
     wrapped = WRAPPERS[wrap][0](primary)
-    ctx, ego = _context(), torch.zeros(5, 8, 4)  # the scene stands still: speed scale 1
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)  # the scene stands still: speed scale 1
     cv = ConstantVelocityPredictor().predict(ctx, ego)
     assert torch.equal(submit_prediction(wrapped, ctx, ego)(), cv)
     assert primary.calls == ["submit"]  # the request went out through the wrapper
@@ -128,7 +120,7 @@ def test_a_wrapper_uses_the_declared_protocols_of_what_it_wraps(wrap: str) -> No
 def test_speed_scaled_scenarios_and_submit_go_through_the_compression() -> None:
     """A fast scene: the inner predictor sees it compressed and its answers come back; for
     constant velocity, which commutes with the compression, that is constant velocity again."""
-    ctx, ego = _context(), torch.zeros(5, 8, 4)
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)
     ctx.vehicle_history[..., 3] = 10.0
     ego[..., 3] = 10.0
     ego[..., 0] = 3.0 * torch.arange(1, 9, dtype=torch.float32)
@@ -145,7 +137,7 @@ def test_speed_scaled_scenarios_and_submit_go_through_the_compression() -> None:
 def test_fallback_for_a_failed_scenarios_call_is_cv_once_per_scenario_and_reported() -> None:
     primary = Everything()
     guard = FallbackPredictor(primary)
-    ctx, ego = _context(), torch.zeros(5, 8, 4)
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)
     cv = ConstantVelocityPredictor().predict(ctx, ego)
     assert guard.predict_scenarios(ctx, ego, torch.zeros(3, 2, 4)).shape == (5, 6, 8, 4)
     assert guard.take_reasons() == [] and guard.name == "everything"

@@ -22,7 +22,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -32,6 +31,9 @@ from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.tools.bench import collect_observations, interleaved
 from iann_mppi_ros.tools.paths import default_params
+
+sys.path.insert(0, str(Path(__file__).parent))
+from student_decode_ab import Timer  # noqa: E402  (a planner timed per step, its command kept)
 
 ROOT = Path(__file__).resolve().parents[2]
 OLD = "core_before"
@@ -53,17 +55,6 @@ def old_core(revision: str):
         (folder / Path(name).name).write_text(source.replace("iann_mppi_ros.core", OLD))
     sys.path.insert(0, str(folder.parent))
     return importlib.import_module(f"{OLD}.planner")
-
-
-class Timer:
-    def __init__(self, planner) -> None:
-        self.planner = planner
-        planner.reset()
-
-    def __call__(self, obs) -> tuple[float, float]:
-        start = time.perf_counter()
-        result = self.planner.plan(obs)
-        return 1e3 * (time.perf_counter() - start), result.steering
 
 
 def main(runs: int, revision: str, predictors: list[str]) -> None:
