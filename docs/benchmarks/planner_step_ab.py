@@ -7,10 +7,11 @@ taking turns on each observation.
 
 ``revision`` defaults to HEAD (the committed step against the working tree's); predictors
 default to ``cv student``. The core imports nothing outside itself, so the old one runs as it
-was; the predictor is this revision's (the predictor interface is unchanged by a core
-refactor). Both planners must give the same command at every step (asserted): a restructuring
-changes no number. Prints one JSON line per run and predictor (medians [ms] of the timed steps
-after 5 of warm-up, after / before as ``ratio``, and the 1-min load average before and after).
+was, except for the predictor interface (``core/predictor.py``): both planners use this
+revision's, with this revision's predictors. Both planners must give the same command at every
+step (asserted): a restructuring changes no number. Prints one JSON line per run and predictor
+(medians [ms] of the timed steps after 5 of warm-up, after / before as ``ratio``, and the 1-min
+load average before and after).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -37,6 +39,9 @@ from student_decode_ab import Timer  # noqa: E402  (a planner timed per step, it
 
 ROOT = Path(__file__).resolve().parents[2]
 OLD = "core_before"
+# Every core module but the predictor interface, which both planners share with the predictors
+# they are given (this revision's).
+SHARED = r"iann_mppi_ros\.core(?!\.predictor\b)"
 
 
 def old_core(revision: str):
@@ -48,11 +53,11 @@ def old_core(revision: str):
                             "iann_mppi_ros/core/"], check=True, capture_output=True,
                            text=True).stdout.split()
     for name in names:
-        if not name.endswith(".py"):
+        if not name.endswith(".py") or Path(name).name == "predictor.py":
             continue
         source = subprocess.run(["git", "-C", str(ROOT), "show", f"{revision}:{name}"],
                                 check=True, capture_output=True, text=True).stdout
-        (folder / Path(name).name).write_text(source.replace("iann_mppi_ros.core", OLD))
+        (folder / Path(name).name).write_text(re.sub(SHARED, OLD, source))
     sys.path.insert(0, str(folder.parent))
     return importlib.import_module(f"{OLD}.planner")
 
