@@ -279,6 +279,39 @@ def test_compare_reports_the_known_difference(tmp_path, capsys):
     assert code == 0 and "max 0 " in out
 
 
+def test_a_topic_filter_with_an_absent_topic_reads_nothing_for_it(tmp_path, capsys):
+    """It read every message (622 of the sample bag for '/nonexistent'); now nothing for the
+    absent topic, with a warning naming it; `bag compare --topic` refuses it (exit 2)."""
+    from iann_mppi_ros.bag.reader import MissingTopicsWarning, read_bag
+
+    sample = ROOT / "bags" / "sample_merge"
+    with pytest.warns(MissingTopicsWarning, match="no /nonexistent in the bag"):
+        assert read_bag(sample, topics=["/nonexistent"]) == []
+    with pytest.warns(MissingTopicsWarning, match="/nonexistent"):
+        mixed = read_bag(sample, topics=["/nonexistent", "/control_command"])
+    commands = read_metadata(sample).topics
+    expected = next(t.message_count for t in commands if t.name == "/control_command")
+    assert {m.topic for m in mixed} == {"/control_command"} and len(mixed) == expected > 0
+    with pytest.warns(MissingTopicsWarning, match="/nonexistent"):
+        assert list(open_bag(sample).messages(topics=["/nonexistent"])) == []
+    assert read_bag(sample, topics=[]) == []
+
+    code, out, err = run_cli("bag", "compare", str(sample), str(sample), "--topic",
+                             "/nonexistent", capsys=capsys)
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "topic '/nonexistent' is not in" in err and "/control_command" in err
+
+
+def test_multi_clock_report_names_a_clock_the_bag_lacks(bag):
+    """`multi`'s clock report crashed with KeyError '/rosout' on a bag without a clock."""
+    from iann_mppi_ros.tools.multi_vehicle import bag_clock_report
+
+    assert bag_clock_report(bag, 2) == ["  /clock: not in the bag (no clock recorded)",
+                                        "  /car2/clock: not in the bag (no clock recorded)"]
+    (line,) = bag_clock_report(bag.parent / "missing", 2)
+    assert line.startswith("  no clock report: ") and "missing" in line
+
+
 # -- damage: clean errors, reindex ------------------------------------------------------------
 def test_truncated_and_corrupt_bags_give_one_line_errors(bag, tmp_path, capsys):
     truncated = tmp_path / "truncated"

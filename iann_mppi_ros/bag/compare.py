@@ -3,6 +3,8 @@
 Commands (``iann_mppi_msgs/msg/ControlCommand``) are matched by their ``step`` field, not by
 time or order, so two runs of the same scenario compare even if their timing differed. When a
 bag holds several commands for one step, the last one counts (the one the simulator applied).
+A topic that a bag does not hold is refused (:class:`TopicNotInBag`), naming the topic, the bag
+and the topics it does hold.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from iann_mppi_ros.bag.metadata import BagError
-from iann_mppi_ros.bag.reader import read_bag
+from iann_mppi_ros.bag.reader import Bag, read_bag
 
 DEFAULT_TOPIC = "/control_command"
 COMMAND_TYPE = "iann_mppi_msgs/msg/ControlCommand"
@@ -50,8 +52,21 @@ class CommandComparison:
 Commands = dict[int, tuple[float, float]]
 
 
+class TopicNotInBag(BagError):
+    """The requested topic is not in the bag: a refused request, not a damaged bag."""
+
+
+def check_topic(path: str | Path, topic: str) -> None:
+    """TopicNotInBag unless the bag at ``path`` holds ``topic`` (BagError if it is damaged)."""
+    types = Bag(path).types
+    if topic not in types:
+        raise TopicNotInBag(f"topic '{topic}' is not in {path} (its topics: "
+                            f"{', '.join(sorted(types)) or 'none'})")
+
+
 def load_commands(path: str | Path, topic: str = DEFAULT_TOPIC) -> tuple[Commands, int]:
     """step -> (steering_angle, acceleration), and how many duplicate steps were overridden."""
+    check_topic(path, topic)
     messages = read_bag(path, topics=[topic])
     if not messages:
         raise BagError(f"{path}: no messages on {topic}")
@@ -94,6 +109,8 @@ def compare_commands(a: Mapping[int, tuple[float, float]],
 
 def compare_bags(path_a: str | Path, path_b: str | Path,
                  topic: str = DEFAULT_TOPIC) -> CommandComparison:
+    check_topic(path_a, topic)  # both refused before either is read
+    check_topic(path_b, topic)
     a, dup_a = load_commands(path_a, topic)
     b, dup_b = load_commands(path_b, topic)
     result = compare_commands(a, b, topic)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import os
+import warnings
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path, PurePath
@@ -46,6 +47,22 @@ class DecodedMessage:
     type: str
     log_time_ns: int
     msg: Any
+
+
+class MissingTopicsWarning(UserWarning):
+    """A topic filter named topics that the bag does not hold: nothing comes back for them."""
+
+
+def warn_missing_topics(path: Path, present: Collection[str],
+                        wanted: Collection[str] | None) -> list[str]:
+    """The topics of ``wanted`` not in ``present``, sorted; a :class:`MissingTopicsWarning`
+    naming them (and the bag) when there is any."""
+    missing = sorted(set(wanted or ()) - set(present))
+    if missing:
+        warnings.warn(f"{path}: no {', '.join(missing)} in the bag; nothing read for "
+                      f"{'it' if len(missing) == 1 else 'them'}", MissingTopicsWarning,
+                      stacklevel=3)
+    return missing
 
 
 def _reason(err: BaseException) -> str:
@@ -159,8 +176,13 @@ class Bag:
 
     def messages(self, topics: Collection[str] | None = None,
                  start_ns: int | None = None) -> Iterator[RawMessage]:
-        """Raw messages of ``topics`` (all if None) from ``start_ns`` on, by log time."""
+        """Raw messages of ``topics`` (all if None) from ``start_ns`` on, by log time. A topic
+        the bag does not hold gives nothing, with a :class:`MissingTopicsWarning`."""
         wanted = None if topics is None else list(topics)
+        if wanted is not None:
+            warn_missing_topics(self.path, self.schemas(), wanted)
+            if not wanted:
+                return
         for file in self.files:
             try:
                 with file.open("rb") as f:
@@ -186,8 +208,10 @@ def open_bag(path: str | Path) -> Bag:
 
 
 def read_bag(path: str | Path, topics: Collection[str] | None = None) -> list[DecodedMessage]:
-    """All messages of a bag directory, deserialized with the definitions stored in the bag
-    (``rosbags.highlevel.AnyReader``; no ROS install or generated Python types needed)."""
+    """All messages of a bag directory (of ``topics`` only, when given), deserialized with the
+    definitions stored in the bag (``rosbags.highlevel.AnyReader``; no ROS install or generated
+    Python types needed). A topic of ``topics`` that the bag does not hold gives nothing, with a
+    :class:`MissingTopicsWarning` naming it; ``topics=[]`` gives nothing."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -196,6 +220,10 @@ def read_bag(path: str | Path, topics: Collection[str] | None = None) -> list[De
     try:
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             connections = [c for c in reader.connections if topics is None or c.topic in topics]
+            if topics is not None:
+                warn_missing_topics(path, {c.topic for c in reader.connections}, topics)
+                if not connections:  # rosbags reads every connection when given none
+                    return []
             return [
                 DecodedMessage(c.topic, c.msgtype, t, reader.deserialize(raw, c.msgtype))
                 for c, t, raw in reader.messages(connections=connections)

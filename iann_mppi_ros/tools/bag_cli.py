@@ -6,7 +6,8 @@
     iann-mppi bag compare A B [--json]      per-step differences of two bags' control commands
 
 Errors (missing, truncated or corrupt bags) are one line on stderr and exit status 1; a
-refused output path (``replan -o``: exists without --force, or is the input) exits 2.
+refused output path (``replan -o``: exists without --force, or is the input) or a ``compare
+--topic`` that a bag does not hold exits 2.
 """
 
 from __future__ import annotations
@@ -18,10 +19,11 @@ import math
 import sys
 from pathlib import Path
 
-from iann_mppi_ros.bag.compare import DEFAULT_TOPIC, compare_bags
+from iann_mppi_ros.bag.compare import DEFAULT_TOPIC, TopicNotInBag, compare_bags
 from iann_mppi_ros.bag.metadata import BagError, BagInfo
 from iann_mppi_ros.bag.reader import Bag
 from iann_mppi_ros.bag.reindex import reindex
+from iann_mppi_ros.output_path import EXIT_REFUSED
 
 EXIT_ERROR = 1
 _LABEL = 19  # width of ros2 bag info's labels ("Topic information: ")
@@ -116,7 +118,7 @@ def format_info(bag: Bag) -> str:
 
 def _fail(err: Exception) -> int:
     print(f"iann-mppi bag: error: {err}", file=sys.stderr)
-    return EXIT_ERROR
+    return EXIT_REFUSED if isinstance(err, TopicNotInBag) else EXIT_ERROR
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -178,15 +178,25 @@ def clock_runs_backwards(times: list[float]) -> int:
 
 
 def bag_clock_report(bag: Path, count: int) -> list[str]:
-    """One line per clock topic of the bag: messages, span and how often it ran backwards."""
-    from iann_mppi_ros.bag import read_bag
+    """One line per clock topic of the bag: messages, span and how often it ran backwards; a
+    clock topic the bag does not hold, or a bag that cannot be read, is said so."""
+    from iann_mppi_ros.bag import BagError, open_bag, read_bag
 
     topics = ["/clock", *(f"{ns}/clock" for ns in namespaces(count)[1:])]
-    clocks: dict[str, list[float]] = {t: [] for t in topics}
-    for m in read_bag(bag, topics=topics):
-        clocks[m.topic].append(m.msg.clock.sec + 1e-9 * m.msg.clock.nanosec)
+    try:
+        recorded = set(open_bag(bag).types)
+        present = [t for t in topics if t in recorded]
+        clocks: dict[str, list[float]] = {t: [] for t in present}
+        for m in read_bag(bag, topics=present) if present else []:
+            clocks[m.topic].append(m.msg.clock.sec + 1e-9 * m.msg.clock.nanosec)
+    except BagError as err:
+        return [f"  no clock report: {err}"]
     lines = []
-    for topic, times in clocks.items():
+    for topic in topics:
+        if topic not in clocks:
+            lines.append(f"  {topic}: not in the bag (no clock recorded)")
+            continue
+        times = clocks[topic]
         span = f"{times[0]:.1f}-{times[-1]:.1f} s" if times else "-"
         lines.append(f"  {topic}: {len(times)} messages, {span}, ran backwards "
                      f"{clock_runs_backwards(times)} times")
