@@ -102,8 +102,9 @@ def test_every_bag_command_survives_the_bad_bag_corpus(name, tmp_path, capsys,
                              "garbage_metadata"}
         for case in recovered:
             assert open_bag(corpus[case]).info.topics, case
-        # The corpus bags hold one chunk: the flipped byte costs all of it, the cut none.
-        assert open_bag(corpus["flipped_byte"]).info.message_count == 0
+        # The corpus bags hold one chunk. Its flipped byte is in a schema record, which the
+        # summary repeats: nothing is lost (it cost the whole chunk before), nor by the cut.
+        assert open_bag(corpus["flipped_byte"]).info.message_count == 21
         assert open_bag(corpus["truncated"]).info.message_count == 21
     else:  # info reads only the summary, which a flipped byte in a chunk leaves intact
         succeeded = {case for case, code in outcomes.items() if code == 0}
@@ -111,7 +112,7 @@ def test_every_bag_command_survives_the_bad_bag_corpus(name, tmp_path, capsys,
     assert not (tmp_path / "out").exists()  # no replan output for a bag it cannot read
 
 
-def test_reindex_keeps_every_message_outside_the_corrupt_chunk(tmp_path) -> None:
+def test_reindex_keeps_every_message_outside_the_damaged_records(tmp_path) -> None:
     path = tmp_path / "bag"
     with BagWriter(path, chunk_size=2048) as writer:
         writer.add_topic("/control_command", CMD_TYPE, [OFFER])
@@ -122,17 +123,18 @@ def test_reindex_keeps_every_message_outside_the_corrupt_chunk(tmp_path) -> None
         chunks = sorted(make_reader(f).get_summary().chunk_indexes,
                         key=lambda c: c.chunk_start_offset)
     assert len(chunks) >= 6
+    original = mcap.read_bytes()
     bad = chunks[len(chunks) // 2]
-    _rewrite(mcap, lambda b: b[: bad.chunk_start_offset + 300]
-             + bytes([b[bad.chunk_start_offset + 300] ^ 1]) + b[bad.chunk_start_offset + 301:])
+    flipped = bad.chunk_start_offset + 300  # inside one message record of that chunk
+    _rewrite(mcap, lambda b: b[:flipped] + bytes([b[flipped] ^ 1]) + b[flipped + 1:])
     damaged = mcap.read_bytes()
-    lost = set(range(bad.message_start_time - T0, bad.message_end_time - T0 + 1))
+    (lost,) = [i for i, (a, b) in enumerate(_message_spans(original)) if a <= flipped < b]
 
-    result = reindex(path)  # item 3: it used to keep only the messages before the bad chunk
+    result = reindex(path)  # it used to drop the whole chunk (and before that, all after it)
     kept = [m.log_time_ns - T0 for m in open_bag(path).messages()]
-    assert kept == [i for i in range(300) if i not in lost]
-    assert 0 < len(lost) < 60 and result.message_count == 300 - len(lost)
+    assert kept == [i for i in range(300) if i != lost] and result.message_count == 299
     assert not result.complete and len(result.skipped) == 1 and result.stopped_at == ""
+    assert "lost one message record" in result.skipped[0]
     # The old files are kept, byte for byte; a second run never overwrites a backup.
     assert result.backups == [path / "bag_0.mcap.bak", path / "metadata.yaml.bak"]
     assert (path / "bag_0.mcap.bak").read_bytes() == damaged
@@ -140,17 +142,117 @@ def test_reindex_keeps_every_message_outside_the_corrupt_chunk(tmp_path) -> None
     assert again.complete and again.message_count == result.message_count
     assert again.backups[0] == path / "bag_0.mcap.bak1"
 
-    # A damaged length field (the record no longer says where it ends): resynchronized at
-    # the next chunk that checks.
-    shutil.copy(path / "bag_0.mcap.bak", mcap)
+    # A damaged chunk length field: framed from the chunk's other length field, nothing lost.
+    mcap.write_bytes(original)
     other = chunks[1]
     _rewrite(mcap, lambda b: b[: other.chunk_start_offset + 4] + b"\x7f"
              + b[other.chunk_start_offset + 5:])
     result = reindex(path, keep_backup=False)
-    lost |= set(range(other.message_start_time - T0, other.message_end_time - T0 + 1))
-    assert [m.log_time_ns - T0 for m in open_bag(path).messages()] == \
-        [i for i in range(300) if i not in lost]
-    assert len(result.skipped) == 2 and result.backups == []
+    assert [m.log_time_ns - T0 for m in open_bag(path).messages()] == list(range(300))
+    assert len(result.skipped) == 1 and "length field is damaged" in result.skipped[0]
+    assert result.backups == []
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "bags" / "sample_merge"
+
+
+def _message_spans(mcap: bytes) -> list[tuple[int, int]]:
+    """File offsets ``[start, end)`` of every message record in the chunks, in file order,
+    read here on its own (chunk fields, then the records by their opcodes and lengths)."""
+    spans, pos = [], len(b"\x89MCAP0\r\n")
+    while pos < len(mcap) and mcap[pos] != 0x02:  # up to the footer
+        length = int.from_bytes(mcap[pos + 1: pos + 9], "little")
+        if mcap[pos] == 0x06:  # chunk: 3 x u64, u32 CRC, compression string, u64 length
+            name = int.from_bytes(mcap[pos + 37: pos + 41], "little")
+            inner, end = pos + 49 + name, pos + 9 + length
+            while inner < end:
+                size = 9 + int.from_bytes(mcap[inner + 1: inner + 9], "little")
+                if mcap[inner] == 0x05:
+                    spans.append((inner, inner + size))
+                inner += size
+        pos += 9 + length
+    return spans
+
+
+def _flip_positions(mcap: bytes) -> list[int]:
+    """The sample bag's big chunk's middle, its header fields and one message record's opcode
+    and length bytes, a schema, a message index, a summary channel, and seeded others."""
+    import random
+
+    with SAMPLE.joinpath(next(p.name for p in SAMPLE.glob("*.mcap"))).open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    big = max(chunks, key=lambda c: c.chunk_length)
+    at = big.chunk_start_offset
+    spans = _message_spans(mcap)
+    record = next(a for a, _ in spans if a > at + big.chunk_length // 3)
+    positions = [len(mcap) // 2, at + big.chunk_length // 2,
+                 at, at + 1, at + 9 + 24, at + 9 + 32,  # opcode, length, CRC, records length
+                 record, record + 1, record + 8,  # a message's opcode, length low / high byte
+                 200,  # a schema record in the first chunk
+                 at + big.chunk_length + 10,  # a message index after the big chunk
+                 len(mcap) - 8000]  # a channel in the summary
+    rng = random.Random(26)
+    return positions + [rng.randrange(8, len(mcap) - 8) for _ in range(4)]
+
+
+def test_reindex_loses_only_the_records_holding_a_flipped_byte(tmp_path) -> None:
+    """One flipped byte anywhere in the sample bag (uncompressed chunks, the big one 376 KB)
+    loses at most the message whose record holds it, and every message kept is the original's
+    byte for byte. Flipping the middle byte used to lose its whole chunk (426 of 622 kept)."""
+    (name,) = [p.name for p in SAMPLE.glob("*.mcap")]
+    mcap = (SAMPLE / name).read_bytes()
+    originals = sorted((m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                       for m in open_bag(SAMPLE).messages())
+    assert len(originals) == 622
+    spans = _message_spans(mcap)
+    assert len(spans) == 622
+    with (SAMPLE / name).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.id: c.topic for c in summary.channels.values()}
+
+    def message_at(start: int, end: int) -> tuple:
+        record = mcap[start:end]
+        return (topics[int.from_bytes(record[9:11], "little")],
+                int.from_bytes(record[15:23], "little"),
+                int.from_bytes(record[23:31], "little"), record[31:])
+
+    for position in _flip_positions(mcap):
+        folder = tmp_path / f"flip{position}"
+        shutil.copytree(SAMPLE, folder)
+        damaged = bytearray(mcap)
+        damaged[position] ^= 0x5A
+        (folder / name).write_bytes(bytes(damaged))
+        result = reindex(folder, keep_backup=False)
+        expected = list(originals)
+        for start, end in spans:
+            if start <= position < end:
+                expected.remove(message_at(start, end))
+        kept = sorted((m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                      for m in open_bag(folder).messages())
+        assert result.message_count == len(kept), position
+        assert kept == expected, (position, len(kept), len(expected), result.skipped)
+
+
+def test_reindex_walks_a_chunk_with_several_damaged_bytes(tmp_path) -> None:
+    """40 bytes zeroed over a message record's header: the CRC cannot locate that, so the
+    chunk's records are walked; the damaged one and its neighbour (whose next header no longer
+    reads) are lost, every other message is kept, and the result says it is unverified."""
+    (name,) = [p.name for p in SAMPLE.glob("*.mcap")]
+    mcap = (SAMPLE / name).read_bytes()
+    spans = _message_spans(mcap)
+    index = len(spans) // 2
+    start = spans[index][0]
+    damaged = mcap[:start - 4] + bytes(40) + mcap[start + 36:]
+    folder = tmp_path / "bag"
+    shutil.copytree(SAMPLE, folder)
+    (folder / name).write_bytes(damaged)
+    result = reindex(folder, keep_backup=False)
+    originals = {m.log_time_ns: m.data for m in open_bag(SAMPLE).messages()}
+    kept = {m.log_time_ns: m.data for m in open_bag(folder).messages()}
+    lost = {int.from_bytes(mcap[a + 15: a + 23], "little") for a, _ in spans[index - 1: index + 1]}
+    assert kept == {t: d for t, d in originals.items() if t not in lost}
+    assert result.message_count == 620
+    assert len(result.skipped) == 1 and "unverified" in result.skipped[0]
 
 
 def _digest(folder: Path) -> dict[str, str]:

@@ -52,9 +52,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     rx = bag_sub.add_parser("reindex", help="recover a killed recorder's or a damaged bag",
                             description="Rewrite the bag's MCAP file and metadata.yaml from "
-                                        "every chunk that reads and checks (a damaged chunk "
-                                        "is skipped, the ones after it kept); the old files "
-                                        "are kept as <name>.bak (.bak1, ... if taken).")
+                                        "every record that reads and checks (inside a damaged "
+                                        "uncompressed chunk only the damaged records are "
+                                        "lost; a damaged compressed chunk is skipped); the "
+                                        "old files are kept as <name>.bak (.bak1, ... if "
+                                        "taken).")
     rx.add_argument("path", type=Path, help="bag directory (or the .mcap inside it)")
     rx.add_argument("--no-backup", action="store_false", dest="backup",
                     help="do not keep the old files")
