@@ -47,6 +47,12 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "iann_mppi_ros"
+# At shutdown launch sends SIGINT, then SIGTERM after this many seconds, then SIGKILL (after
+# sigkill_timeout, 5 s). It allows an orderly stop on a loaded machine: the recorder writing
+# its bag's summary, index and metadata.yaml, each node leaving the DDS graph. The nodes need
+# far less (predictor_node skips the interpreter's slow teardown of torch's modules); the
+# margin is for the machine's load. A SIGTERM or SIGKILL would cut the bag short.
+SIGTERM_TIMEOUT_S = "10"
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -60,7 +66,8 @@ def generate_launch_description() -> LaunchDescription:
     def node(executable: str, parameters: list, **kwargs) -> Node:
         return Node(package=PACKAGE, executable=executable, name=executable, output="screen",
                     namespace=namespace, parameters=[*parameters, sim_time],
-                    remappings=[("/clock", LaunchConfiguration("clock_topic"))], **kwargs)
+                    remappings=[("/clock", LaunchConfiguration("clock_topic"))],
+                    sigterm_timeout=SIGTERM_TIMEOUT_S, **kwargs)
 
     probe = node("predictor_probe", [{"planner_params": params_file("planner.yaml")}])
     # Its exit ends the launch: the episodes are over (or the simulator failed).

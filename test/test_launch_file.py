@@ -96,6 +96,11 @@ def test_launch_arguments_namespace_sim_time_params_dir_and_shutdown() -> None:
     # ... and the clock_topic remap of /clock (several stacks: one /clock source).
     assert ast.unparse(_keyword(inner, "remappings")) == \
         "[('/clock', LaunchConfiguration('clock_topic'))]"
+    # The grace period between SIGINT and SIGTERM is stated, at least launch's default 5 s.
+    assert ast.unparse(_keyword(inner, "sigterm_timeout")) == "SIGTERM_TIMEOUT_S"
+    stated = next(n.value for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                  and any(getattr(t, "id", "") == "SIGTERM_TIMEOUT_S" for t in n.targets))
+    assert float(ast.literal_eval(stated)) >= 5.0
     # Every params file comes from params_dir.
     assert 'PathJoinSubstitution([LaunchConfiguration("params_dir"), name])' in text
     # The episode's end (sim_node's exit) ends the launch.

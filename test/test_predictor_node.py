@@ -362,3 +362,37 @@ def test_predictor_probe_exits_0_once_warm_and_1_without_a_predictor(ros_context
     finally:
         spin.stop()
         node.destroy_node()
+
+
+def test_predictor_node_exits_soon_after_sigint(tmp_path) -> None:
+    """The console script stops within a second of SIGINT (launch's default grace period
+    before SIGTERM is 5 s). A liveness bound with wide margin, not a benchmark: it stops in
+    about 0.1 s here, while the interpreter's teardown of torch's modules, which it now skips,
+    took 1.4-1.8 s on its own on this machine and longer under a launch's shutdown."""
+    import signal
+    import subprocess
+
+    from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
+
+    if executable("predictor_node") is None:
+        pytest.skip("the console scripts are not installed (run `make setup`)")
+    stack = Stack(log_dir=tmp_path, fastdds_profile=fastdds_profile())
+    node = stack.start("predictor_node", "predictor_node", {"model": "cv"},
+                       params_file=shipped_params("predictor_node"))
+    try:
+        deadline = time.monotonic() + 120.0
+        while "service=" not in node.log_path.read_text() and node.returncode is None:
+            assert time.monotonic() < deadline, node.log_tail()
+            time.sleep(0.05)
+        assert node.returncode is None, node.log_tail()
+        start = time.monotonic()
+        node.process.send_signal(signal.SIGINT)
+        try:
+            code = node.process.wait(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            code = None
+        elapsed = time.monotonic() - start
+    finally:
+        stack.stop_all(grace_s=5.0)
+    assert code == 0, node.log_tail()
+    assert elapsed < 1.0, f"{elapsed:.2f} s from SIGINT to exit"

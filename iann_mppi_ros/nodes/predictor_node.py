@@ -36,13 +36,15 @@ request is deterministic and costs nothing when the state is already there.)
 
 from __future__ import annotations
 
+import atexit
 import math
+import os
 import sys
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn
 
 import numpy as np
 import torch
@@ -532,8 +534,28 @@ class PredictorNode(Node):
         self.marker_pub.publish(MarkerArray(markers=markers))
 
 
+def exit_now(code: int) -> NoReturn:
+    """End this process with ``code``: the exit handlers run (rclpy's, coverage's) and the
+    standard streams are flushed, but the interpreter's teardown of the thousand-odd modules
+    torch loads is skipped. That teardown, after the node itself has stopped, took longer
+    than a launch file's SIGTERM grace period on a loaded machine (BENCHMARKS.md,
+    "predictor_node exit on SIGINT"); nothing of this process needs it."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken: nothing left to save
+            pass
+    os._exit(code)
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    return run_node(NODE_NAME, PredictorNode, args)
+    """The node's process. Called as the console script (``args`` None) it ends the process
+    itself once the node has stopped (:func:`exit_now`); with ``args`` it returns the code."""
+    code = run_node(NODE_NAME, PredictorNode, args)
+    if args is None:
+        exit_now(code)
+    return code
 
 
 if __name__ == "__main__":
