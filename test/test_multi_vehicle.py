@@ -167,3 +167,39 @@ def test_planner_outputs_ready_needs_every_output_published_and_recorded() -> No
     root = {f"/{t}": 1 for t in PLANNER_OUTPUTS}
     assert planner_outputs_ready(Graph(root, {t: [RECORDER_NODE] for t in root}),
                                  recorded=True)  # the demo's root namespace
+
+
+def test_a_killed_planner_ends_only_its_own_stack(tmp_path) -> None:
+    """car2's planner killed mid-episode: car1's episode used to end with it ("did not
+    finish"). car1 now finishes as its headless episode; car2 is reported as failed, naming
+    its planner's exit code, and the run is not clean (``multi`` exits 1)."""
+    from iann_mppi_ros.tools.multi_vehicle import report_lines
+
+    killed: list[int] = []
+
+    def kill_car2_planner(stack, vehicles) -> None:
+        car2 = vehicles[1]
+        if not killed and car2.statuses and car2.statuses[-1].step >= 10:
+            planner = next(p for p in stack.processes if p.name == "car2.planner_node")
+            planner.process.kill()
+            killed.append(car2.statuses[-1].step)
+
+    run = run_stacks(2, behavior=BEHAVIOR, predictor="cv", seed=0, log_dir=tmp_path / "logs",
+                     timeout_s=300.0, on_spin=kill_car2_planner)
+    assert killed, (run.problem, [len(v.statuses) for v in run.vehicles])
+    car1, car2 = run.vehicles
+    episode = headless(car1.seed)
+    assert car1.final is not None, report_lines(run)
+    assert car1.failure is None
+    assert car1.final.merged and car1.final.step == episode.metrics.steps
+    assert car1.final.merge_time == pytest.approx(episode.metrics.merge_time, abs=1e-9)
+    assert (car1.final.planner_fallback_steps, car1.final.sim_fallback_steps) == (0, 0)
+    assert car2.final is None and car2.statuses[-1].step < episode.metrics.steps
+    assert car2.failure is not None
+    assert car2.failure.startswith("car2.planner_node exited with code -9 at step ")
+    assert run.codes["car2.planner_node"] == -9 and not run.clean
+    lines = report_lines(run)
+    assert any(line.startswith("  /car1 (seed 0): merged; merged: True; merge time: "
+                               f"{episode.metrics.merge_time:.1f} s") for line in lines), lines
+    failed = next(line for line in lines if line.startswith("  /car2 (seed 1): FAILED: "))
+    assert "car2.planner_node exited with code -9" in failed and "its simulator reached" in failed

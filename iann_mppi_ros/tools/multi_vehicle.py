@@ -19,7 +19,10 @@ topic. What keeps the stacks apart:
 
 Lockstep: each simulator waits for its own planner, so the outcome of vehicle k equals the
 headless episode with its seed (``iann-mppi demo --headless --seed ...``) whatever the others
-do. Exit code 0 when every stack finished and exited cleanly, 1 otherwise.
+do. A stack that fails (its planner or simulator exits before its episode ends) is reported as
+what it is, its simulator left running (it applies its lockstep fallback when no command
+comes) until the healthy stacks have finished their episodes: a failure of one never ends
+another's episode. Exit code 0 when every stack finished and exited cleanly, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import argparse
 import datetime as dt
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,10 +73,15 @@ class VehicleRun:
     namespace: str
     seed: int
     statuses: list[Any] = field(default_factory=list)
+    failure: str | None = None  # which of its processes exited before its episode's end
 
     @property
     def final(self) -> Any | None:
         return next((s for s in reversed(self.statuses) if s.done), None)
+
+    @property
+    def label(self) -> str:
+        return self.namespace.strip("/")
 
 
 @dataclass
@@ -86,16 +95,32 @@ class MultiRun:
 
     @property
     def clean(self) -> bool:
-        return (self.problem is None and all(v.final is not None for v in self.vehicles)
+        return (self.problem is None
+                and all(v.final is not None and v.failure is None for v in self.vehicles)
                 and set(self.codes.values()) <= {0})
+
+
+def _failure(vehicle: VehicleRun, planner: Any, sim: Any) -> str | None:
+    """Why ``vehicle``'s stack cannot finish its episode, if it cannot: its planner gone while
+    its simulator runs, or its simulator exiting with an error."""
+    last = vehicle.statuses[-1].step if vehicle.statuses else None
+    at = f" at step {last}" if last is not None else " before its first step"
+    if planner.returncode is not None and sim.returncode is None:
+        return f"{planner.name} exited with code {planner.returncode}{at}"
+    if sim.returncode not in (None, 0):
+        return f"{sim.name} exited with code {sim.returncode}{at}"
+    return None
 
 
 def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = "cv",
                seed: int = 0, time_limit: float | None = None,
                planner_overrides: dict[str, Any] | None = None, log_dir: Path,
                bag: Path | None = None, timeout_s: float = 600.0,
-               domain_id: int | None = None) -> MultiRun:
-    """Run ``count`` stacks to the end of one episode each (see the module docstring)."""
+               domain_id: int | None = None,
+               on_spin: Callable[[Any, list[VehicleRun]], None] | None = None) -> MultiRun:
+    """Run ``count`` stacks to the end of one episode each (see the module docstring).
+    ``on_spin(stack, vehicles)`` is called between spins while the episodes run (a test's
+    fault injection: it may stop a process)."""
     import rclpy
     from rclpy.context import Context
 
@@ -121,6 +146,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
 
     start = time.monotonic()
     sims = []
+    planners = []
     problem = None
     try:
         if bag is not None:
@@ -131,9 +157,10 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
             overrides = {"predictor.mode": "inprocess", "predictor.model": predictor,
                          "planner.seed": vehicle.seed, "node.torch_threads": 1,
                          **(planner_overrides or {})}
-            stack.start("planner_node", "planner_node", overrides,
-                        params_file=shipped_params("planner_node"), namespace=vehicle.namespace,
-                        remaps=clock_remap(i, vehicle.namespace), label=f"{label}.planner_node")
+            planners.append(stack.start(
+                "planner_node", "planner_node", overrides,
+                params_file=shipped_params("planner_node"), namespace=vehicle.namespace,
+                remaps=clock_remap(i, vehicle.namespace), label=f"{label}.planner_node"))
         # Every planner up, and with a bag the recorder subscribed to its outputs, before any
         # simulator starts: a lockstep episode can be over within a second.
         deadline = time.monotonic() + min(120.0, timeout_s)
@@ -159,10 +186,18 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
                                     namespace=vehicle.namespace,
                                     remaps=clock_remap(i, vehicle.namespace),
                                     label=f"{label}.sim_node"))
-        while any(sim.returncode is None for sim in sims):
+        # Until every healthy stack's simulator has ended its episode: a failed stack's
+        # simulator keeps running (its lockstep fallback), the others are not stopped for it.
+        stacks = list(zip(vehicles, planners, sims, strict=False))
+        while True:
             spin(0.1)
-            others = [p for p in stack.failed() if p not in sims]
-            if others or time.monotonic() - start > timeout_s:
+            if on_spin is not None:
+                on_spin(stack, vehicles)
+            for vehicle, planner, sim in stacks:
+                if vehicle.failure is None:
+                    vehicle.failure = _failure(vehicle, planner, sim)
+            running = [v for v, _, sim in stacks if v.failure is None and sim.returncode is None]
+            if not running or time.monotonic() - start > timeout_s:
                 break
         spin(0.5)  # the last statuses
     finally:
@@ -170,6 +205,33 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
         monitor.close()
         context.try_shutdown()
     return MultiRun(vehicles, codes, bag, stack.log_dir, time.monotonic() - start, problem)
+
+
+def report_lines(result: MultiRun) -> list[str]:
+    """Each vehicle's outcome (a failed stack's: what failed and how far its simulator got,
+    with its fallbacks) and each process that exited with an error."""
+    lines = [f"  no episode ran: {result.problem}"] if result.problem is not None else []
+    for vehicle in result.vehicles:
+        final, head = vehicle.final, f"  {vehicle.namespace} (seed {vehicle.seed})"
+        if final is None or vehicle.failure is not None:
+            last = vehicle.statuses[-1] if vehicle.statuses else None
+            progress = "" if last is None else (
+                f"; its simulator reached step {last.step} with {last.sim_fallback_steps} "
+                f"lockstep fallback steps (no command in time) and {last.planner_fallback_steps}"
+                f" planner fallback steps")
+            ended = " (its episode ended)" if final is not None else ""
+            lines.append(f"{head}: FAILED{ended}: {vehicle.failure or 'did not finish'}"
+                         f"{progress}")
+            continue
+        merge = f"{final.merge_time:.1f} s" if math.isfinite(final.merge_time) else "-"
+        lines.append(f"{head}: {final.termination_reason}; merged: {final.merged}; merge time: "
+                     f"{merge}; collision: {final.collided}; {final.step} steps; fallbacks: "
+                     f"planner {final.planner_fallback_steps}, simulator "
+                     f"{final.sim_fallback_steps}")
+    for name, code in result.codes.items():
+        if code != 0:
+            lines.append(f"  {name} exited with {code} (log: {result.log_dir / (name + '.log')})")
+    return lines
 
 
 def clock_runs_backwards(times: list[float]) -> int:
@@ -218,21 +280,8 @@ def run(args: argparse.Namespace) -> int:
                         seed=args.seed, time_limit=args.time_limit,
                         planner_overrides=parse_assignments(args.planner_set),
                         log_dir=args.out / "logs", bag=bag, timeout_s=args.timeout)
-    if result.problem is not None:
-        print(f"  no episode ran: {result.problem}")
-    for vehicle in result.vehicles:
-        final = vehicle.final
-        if final is None:
-            print(f"  {vehicle.namespace} (seed {vehicle.seed}): did not finish")
-            continue
-        merge = f"{final.merge_time:.1f} s" if math.isfinite(final.merge_time) else "-"
-        print(f"  {vehicle.namespace} (seed {vehicle.seed}): {final.termination_reason}; merged: "
-              f"{final.merged}; merge time: {merge}; collision: {final.collided}; "
-              f"{final.step} steps; fallbacks: planner {final.planner_fallback_steps}, "
-              f"simulator {final.sim_fallback_steps}")
-    for name, code in result.codes.items():
-        if code != 0:
-            print(f"  {name} exited with {code} (log: {result.log_dir / (name + '.log')})")
+    for line in report_lines(result):
+        print(line)
     if bag is not None:
         print(f"  bag: {bag}")
         for line in bag_clock_report(bag, args.vehicles):
