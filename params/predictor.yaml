@@ -27,3 +27,8 @@
     publish_plan_predictions: true   # predicted_trajectories + predictor_markers for planned_path
     frame_id: map
     torch_threads: 1            # torch CPU threads (0 = one per core); see planner.yaml
+    planner_client: planner_node_predict_client  # the configured planner's PredictBatch client
+                                # (node name, this namespace): served first, others after it;
+                                # "" = every client alike, in order
+    planner_due_s: 0.2          # [s] another client's request waits at most this long after a
+                                # TrafficState for the planner's request for it

@@ -32,11 +32,25 @@ planner asked about at that step, and publishes ``predicted_trajectories`` and
 Executor: single-threaded. (rclpy's MultiThreadedExecutor was tried for the wait above: it
 stalled some requests past 100 ms here, on a loaded 2-core machine; taking the message in the
 request is deterministic and costs nothing when the state is already there.)
+
+The configured planner first: run as a process (:class:`PredictorExecutor`), the node knows
+which client sent each request (the client's reply reader, matched to its node in the ROS
+graph). Requests of the planner's client (``planner_client``, planner_node's
+``<name>_predict_client``) are answered at once. Another client's request waits while the
+planner's answer to the latest TrafficState is still due (at most ``planner_due_s`` after
+that state came); while the planner is active (answered within the last second) each other
+client gets at most one answer per TrafficState, right after the planner's; and each other
+client has at most one request waiting: an older one is refused at once, as superseded. So
+another client's requests, however many and however expensive, use only the time the
+planner leaves between its answer and the next state, and the planner's request never waits
+behind them. Without client identity (an rclpy that does not expose it, or the plain
+executor in tests) every request is answered in order, as from the planner.
 """
 
 from __future__ import annotations
 
 import atexit
+import ctypes
 import math
 import os
 import sys
@@ -52,6 +66,8 @@ from iann_mppi_msgs.msg import PredictedTrajectories, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from iann_mppi_msgs.srv import PredictBatch
 from nav_msgs.msg import Path
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
@@ -65,6 +81,7 @@ from iann_mppi_ros.core.predictor import PredictionContext, Predictor, history_m
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import conversions as conv
 from iann_mppi_ros.ros.arrays import array_to_msg_field
+from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.predict_batch import (
     PayloadError,
@@ -78,6 +95,7 @@ from iann_mppi_ros.ros.predict_batch import (
 NODE_NAME = "predictor_node"
 MAX_HISTORY_WAIT_S = 2.0  # a lockstep wait is per step and once (WAIT_AHEAD_STEPS): bounded
 WAIT_AHEAD_STEPS = 2  # a request may wait for a state this many steps past the latest one
+PLANNER_ACTIVE_S = 1.0  # [s] the planner counts as active this long after its last answer
 
 
 @dataclass(frozen=True)
@@ -106,6 +124,12 @@ class PredictorNodeConfig:
     publish_plan_predictions: bool = True  # predicted_trajectories + markers for planned_path
     frame_id: str = "map"
     torch_threads: int = 1  # 0 = torch's default; see planner_node's node.torch_threads
+    # The configured planner's PredictBatch client (its node name, in this node's namespace):
+    # its requests come first (module docstring); "" = every client alike, in order.
+    planner_client: str = "planner_node_predict_client"
+    # [s] another client's request waits at most this long after a TrafficState for the
+    # planner's request for it (the planner's realtime deadline is 0.1 s)
+    planner_due_s: float = 0.2
 
     def __post_init__(self) -> None:
         known = available_predictors()
@@ -137,6 +161,8 @@ class PredictorNodeConfig:
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check(self.torch_threads >= 0, "torch_threads",
               f"must be >= 0, got {self.torch_threads}")
+        check(0.0 <= self.planner_due_s <= MAX_HISTORY_WAIT_S, "planner_due_s",
+              f"must be in [0, {MAX_HISTORY_WAIT_S}], got {self.planner_due_s}")
 
 
 def predictor_node_config(values: Mapping[str, Any]) -> PredictorNodeConfig:
@@ -187,6 +213,48 @@ def warm_up_observation(ids: np.ndarray, history_steps: int, dt: float,
                        ego_size=ego_size)
 
 
+def request_client_gid(header: Any) -> bytes | None:
+    """The GID of the reply reader of the client that sent a request (what the middleware
+    routes the answer by), from the header ``service_take_request`` returns; None when it
+    cannot be read. rclpy exposes only the request's sequence number, so the C struct behind
+    the header's ``request_id`` (``int8 writer_guid[16]``, then ``int64 sequence_number``) is
+    read where its holder points, and trusted only if the sequence number read there is the
+    one rclpy reports."""
+    try:
+        request_id = header.request_id
+        address = ctypes.c_void_p.from_address(id(request_id) + 2 * ctypes.sizeof(
+            ctypes.c_void_p)).value
+        if not address:
+            return None
+        if ctypes.c_int64.from_address(address + 16).value != request_id.sequence_number:
+            return None
+        return ctypes.string_at(address, 16)
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+class PredictorExecutor(SingleThreadedExecutor):
+    """The single-threaded executor, except that a service with an ``identified_callback``
+    gets each request with its header (:func:`request_client_gid`) and answers it itself
+    (``Service.send_response``), now or later."""
+
+    def _take_service(self, srv: Any) -> Any:
+        callback = getattr(srv, "identified_callback", None)
+        if callback is None:
+            return super()._take_service(srv)
+        try:
+            with srv.handle:
+                taken = srv.handle.service_take_request(srv.srv_type.Request)
+        except InvalidHandle:
+            return None
+
+        async def _execute() -> None:
+            request, header = taken
+            if header is not None:
+                callback(request, header)
+        return _execute
+
+
 class PredictorNode(Node):
     """See the module docstring."""
 
@@ -227,6 +295,17 @@ class PredictorNode(Node):
         self._last_context: tuple[Observation, tuple[int, ...], PredictionContext] | None = None
         self._last_request_ids: np.ndarray | None = None
         self.encoded_ahead = 0  # history encodings computed before their request came
+        # Client identity and the other clients' waiting requests (module docstring).
+        self._client_names: dict[bytes, str] = {}  # reply reader GID -> client node name
+        self._held: dict[str, tuple[PredictBatch.Request, Any, float]] = {}
+        self._from_planner = True  # whether the request being answered is the planner's
+        self._planner_answered_step: int | None = None
+        self._planner_answer_time = -math.inf  # when the planner was last answered
+        self._answered_step: dict[str, int | None] = {}  # other client -> latest step then
+        self._state_time = -math.inf  # when the latest TrafficState came (monotonic)
+        self.other_requests = 0  # requests from other clients, and of them:
+        self.superseded_requests = 0  # refused, a newer one of the same client waiting
+        self.held_requests = 0  # answered only after the planner's
         self._warm_up()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -240,7 +319,11 @@ class PredictorNode(Node):
                                      reliable, raw=True),
         ]
         self.create_subscription(Path, "planned_path", self._on_path, reliable)
-        self.create_service(PredictBatch, cfg.service_name, self._on_request)
+        self._service = self.create_service(PredictBatch, cfg.service_name, self._on_request)
+        if cfg.planner_client:
+            self._service.identified_callback = self._on_identified_request
+            # Another client's waiting request is looked at again this often.
+            self._held_timer = steady_timer(self, 0.02, self._serve_held)
         self.predictions_pub = self.create_publisher(PredictedTrajectories,
                                                      "predicted_trajectories", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
@@ -345,6 +428,7 @@ class PredictorNode(Node):
             self._steps_by_stamp.clear()
             self._selection.clear()
         self._latest_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._state_time = time.monotonic()
         if self.road is not None:
             self._store(int(msg.step), self._latest_stamp)
 
@@ -408,6 +492,83 @@ class PredictorNode(Node):
         return self._observations[step]
 
     # -- PredictBatch ---------------------------------------------------------------------------
+    def _client_name(self, gid: bytes | None) -> str | None:
+        """The node name of the client whose reply reader is ``gid`` (the graph is asked again
+        for a client not seen yet)."""
+        if gid is None:
+            return None
+        if gid not in self._client_names:
+            reply = f"rr{self.resolve_service_name(self.config.service_name)}Reply"
+            for info in self.get_subscriptions_info_by_topic(reply, no_mangle=True):
+                self._client_names[bytes(info.endpoint_gid)[:16]] = (
+                    f"{info.node_namespace.rstrip('/')}/{info.node_name}")
+        return self._client_names.get(gid)
+
+    def _is_planner(self, client: str | None) -> bool:
+        """Unknown identity counts as the planner's (nothing is held back then)."""
+        wanted = self.config.planner_client
+        if client is None:
+            return True
+        if wanted.startswith("/"):
+            return client == wanted
+        return client == f"{self.get_namespace().rstrip('/')}/{wanted}"
+
+    def _planner_due(self) -> bool:
+        """Whether the planner's request for the latest TrafficState is still to come."""
+        last = self.history.last_step
+        return (last is not None and self._planner_answered_step != last
+                and time.monotonic() - self._state_time < self.config.planner_due_s)
+
+    def _may_answer(self, client: str) -> bool:
+        """Whether another client's request may be answered now (module docstring)."""
+        if self._planner_due():
+            return False
+        planner_active = time.monotonic() - self._planner_answer_time < PLANNER_ACTIVE_S
+        return not planner_active or self._answered_step.get(client, -1) != \
+            self.history.last_step
+
+    def _on_identified_request(self, request: PredictBatch.Request, header: Any) -> None:
+        self._take_inputs()  # a state that came meanwhile makes the planner's request due
+        client = self._client_name(request_client_gid(header))
+        if self._is_planner(client):
+            self._respond(request, header)
+            self._serve_held()
+            return
+        self.other_requests += 1
+        assert client is not None
+        older = self._held.pop(client, None)
+        if older is not None:
+            self.superseded_requests += 1
+            self._service.send_response(failure(
+                PredictBatch.Response(), "superseded by a newer request from the same "
+                "client before it could be answered"), older[1])
+        if not self._may_answer(client):
+            self.held_requests += 1
+            self._held[client] = (request, header, time.monotonic())
+            return
+        self._respond(request, header, client)
+
+    def _serve_held(self) -> None:
+        """Answer the other clients' waiting requests that may be answered now."""
+        self._take_inputs()
+        for client in [c for c in self._held if self._may_answer(c)]:
+            request, header, _ = self._held.pop(client)
+            self._respond(request, header, client)
+
+    def _respond(self, request: PredictBatch.Request, header: Any,
+                 client: str | None = None) -> None:
+        """Answer ``request``: the planner's (``client`` None) or another client's."""
+        self._from_planner = client is None
+        try:
+            response = self._on_request(request, PredictBatch.Response())
+        finally:
+            self._from_planner = True
+        self._service.send_response(response, header)
+        if client is None:
+            self._planner_answer_time = time.monotonic()
+        else:
+            self._answered_step[client] = self.history.last_step
+
     def _on_request(self, request: PredictBatch.Request,
                     response: PredictBatch.Response) -> PredictBatch.Response:
         self.requests += 1
@@ -442,8 +603,10 @@ class PredictorNode(Node):
             if obs is None:
                 raise LookupError(f"no observation for step {step} (road received: "
                                   f"{self.road is not None})")
-            self._selection[step] = ids
-            self._last_request_ids = ids
+            if self._from_planner:  # another client's choice must not steer these
+                self._selection[step] = ids
+                self._last_request_ids = ids
+                self._planner_answered_step = step
         context = self._request_context(obs, ids)
         if len(ids) == 0:
             predictions = np.zeros((ego.shape[0], 0, ego.shape[1], 4), dtype=np.float32)
@@ -552,7 +715,7 @@ def exit_now(code: int) -> NoReturn:
 def main(args: Sequence[str] | None = None) -> int:
     """The node's process. Called as the console script (``args`` None) it ends the process
     itself once the node has stopped (:func:`exit_now`); with ``args`` it returns the code."""
-    code = run_node(NODE_NAME, PredictorNode, args)
+    code = run_node(NODE_NAME, PredictorNode, args, executor=PredictorExecutor)
     if args is None:
         exit_now(code)
     return code

@@ -8,6 +8,11 @@ Two measurements, each against its in-process twin on the same inputs:
   the full ``[K, N, H_pred, 4]`` answer crosses (what an interactive model sends). With
   ``--profile`` the predictor and this process load a Fast DDS XML profile
   (FASTRTPS_DEFAULT_PROFILES_FILE).
+- ``realtime``: sim_node (realtime), planner_node (realtime, predictions through
+  PredictBatch) and predictor_node as processes, ``--episodes`` probabilistic episodes from
+  seed 0; counted: the planner's commands by status, of which ``STATUS_FALLBACK_PREDICTOR``
+  (an answer past the planner's 100 ms deadline, or the retry period after one). With
+  ``--junk-hz`` a second client sends junk requests meanwhile (``--junk-kind``).
 - ``lockstep``: this process plays the simulator (the real ``TrafficWorld``): it publishes
   TrafficState k, waits for ControlCommand k from a ``planner_node`` process and steps the
   world with it; latency = state published -> command received. The reference is the same
@@ -38,13 +43,18 @@ from iann_mppi_ros.output_path import claim_output
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench-ros", help="PredictBatch round trip and lockstep latency over ROS",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--what", default="predict,lockstep", help="comma list: predict, lockstep")
+    p.add_argument("--what", default="predict,lockstep",
+                   help="comma list: predict, lockstep, realtime")
     p.add_argument("--samples", type=int, default=1500, help="K")
     p.add_argument("--model", default="cv", help="predictor model of predictor_node")
     p.add_argument("--calls", type=int, default=100, help="timed round trips")
     p.add_argument("--junk-hz", type=float, default=0.0,
                    help="predict: also send this many requests/s for a step that never comes "
                         "(the starvation attack of issue 13)")
+    p.add_argument("--junk-kind", default="step", choices=["step", "latest"],
+                   help="junk requests: 'step', for a step that never comes (empty); 'latest', "
+                        "full-size (--samples K, 5 vehicles) for the latest TrafficState's step")
+    p.add_argument("--episodes", type=int, default=2, help="realtime: episodes run")
     p.add_argument("--steps", type=int, default=100, help="timed lockstep steps")
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--profile", type=Path, default=None,
@@ -79,35 +89,52 @@ def _observations(count: int, samples: int) -> list[Any]:
 
 
 class JunkRequests:
-    """PredictBatch requests for a step that never comes, ``rate_hz`` of them per second, sent
-    from a thread of their own without waiting for the answers (issue 13, item 5)."""
+    """PredictBatch requests from a client of their own, ``rate_hz`` of them per second, sent
+    from a thread of their own without waiting for the answers. ``kind`` "step": for a step
+    that never comes, no vehicles (issue 13, item 5); "latest": full-size (``samples`` K, the
+    first 5 vehicles, H = 8) for the step of the latest TrafficState this client has seen, a
+    request the predictor cannot tell from real work by its content (issue 26)."""
 
-    def __init__(self, context: Any, rate_hz: float) -> None:
+    def __init__(self, context: Any, rate_hz: float, kind: str = "step",
+                 samples: int = 1500) -> None:
         import threading
 
         import rclpy
+        from iann_mppi_msgs.msg import TrafficState
         from iann_mppi_msgs.srv import PredictBatch
         from rclpy.executors import SingleThreadedExecutor
 
         from iann_mppi_ros.ros.predict_batch import encode_request
 
+        self._encode = encode_request
         self._node = rclpy.create_node("bench_ros_junk", context=context)
         self._client = self._node.create_client(PredictBatch, "predict_batch")
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(self._node)
+        self._latest: Any = None
+        if kind == "latest":
+            self._node.create_subscription(TrafficState, "traffic_state", self._on_state, 10)
+        self._futures = np.zeros((samples, 8, 4), dtype=np.float32)
         self._request = encode_request(10**9, [], np.zeros((1, 8, 4), dtype=np.float32))
+        self._kind = kind
         self._period_s = 1.0 / rate_hz
         self._stop = threading.Event()
         self.sent = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
+    def _on_state(self, msg: Any) -> None:
+        ids = [v.id for v in msg.vehicles][:5]
+        self._latest = self._encode(int(msg.step), ids, self._futures)
+
     def _run(self) -> None:
         due = time.monotonic()
         while not self._stop.is_set():
+            request = self._request if self._kind == "step" else self._latest
             if time.monotonic() >= due:
-                self._client.call_async(self._request)
-                self.sent += 1
+                if request is not None:
+                    self._client.call_async(request)
+                    self.sent += 1
                 due += self._period_s
             self._executor.spin_once(timeout_sec=0.002)
 
@@ -175,7 +202,8 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     futures = ego[:, : config.prediction_horizon].contiguous()
 
     model = make_predictor(args.model)
-    junk = JunkRequests(context, args.junk_hz) if args.junk_hz > 0 else None
+    junk = JunkRequests(context, args.junk_hz, args.junk_kind, args.samples) \
+        if args.junk_hz > 0 else None
     local, remote, server = [], [], []
     failed = 0  # calls not answered within the client's 2 s (or refused while it backs off)
     answer = None
@@ -343,6 +371,80 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     return result
 
 
+def bench_realtime(args: argparse.Namespace, stack: Any, context: Any) -> dict[str, Any]:
+    """Realtime service mode: how many of the planner's commands were predictor fallbacks."""
+    import rclpy
+    from iann_mppi_msgs.msg import ControlCommand
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from iann_mppi_ros.nodes.predictor_probe import (
+        load_planner_node_config,
+        wait_for_warm_predictor,
+    )
+    from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
+    from iann_mppi_ros.tools.stack import shipped_params
+
+    stack.start("predictor_node", "predictor_node",
+                {"model": args.model, "torch_threads": args.threads,
+                 "warmup_candidates": args.samples},
+                params_file=shipped_params("predictor_node"))
+    overrides: dict[str, Any] = {"planner.device": "cpu",
+                                 "planner.sampling.num_samples": args.samples,
+                                 "predictor.mode": "service", "node.mode": "realtime",
+                                 "node.torch_threads": args.threads}
+    stack.start("planner_node", "planner_node", overrides,
+                params_file=shipped_params("planner_node"))
+    node = rclpy.create_node("bench_ros_realtime", context=context)
+    statuses: dict[int, int] = {}
+
+    def count(msg: ControlCommand) -> None:
+        statuses[int(msg.status)] = statuses.get(int(msg.status), 0) + 1
+
+    node.create_subscription(ControlCommand, "control_command", count,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    probe = ServicePredictor("predict_batch", context=context, node_name="bench_ros_probe",
+                             policy=ServicePolicy("wait", 60.0))
+    try:
+        if not probe.wait_for_service(120.0):
+            raise RuntimeError("predictor_node did not come up:\n"
+                               + stack.processes[0].log_tail())
+        wait_for_warm_predictor(probe, load_planner_node_config(
+            shipped_params("planner_node"), overrides), 60.0)
+    finally:
+        probe.close()
+    junk = JunkRequests(context, args.junk_hz, args.junk_kind, args.samples) \
+        if args.junk_hz > 0 else None
+    sim = stack.start("sim_node", "sim_node",
+                      {"mode": "realtime", "num_episodes": args.episodes, "seed": 0,
+                       "behavior": "probabilistic", "min_subscribers": 2 + (junk is not None
+                                                                            and args.junk_kind
+                                                                            == "latest"),
+                       "wait_for_peers_s": 60.0},
+                      params_file=shipped_params("sim_node"))
+    try:
+        while sim.returncode is None:
+            executor.spin_once(timeout_sec=0.05)
+            if [p for p in stack.failed() if p is not sim]:
+                raise RuntimeError("a node failed:\n" + stack.failed()[0].log_tail())
+        for _ in range(10):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if junk is not None:
+            junk.close()
+        executor.shutdown()
+        node.destroy_node()
+    total = sum(statuses.values())
+    predictor = statuses.get(ControlCommand.STATUS_FALLBACK_PREDICTOR, 0)
+    return {"K": args.samples, "model": args.model, "episodes": args.episodes,
+            "junk_hz": args.junk_hz, "junk_kind": args.junk_kind,
+            "junk_requests_sent": junk.sent if junk else 0, "commands": total,
+            "command_status_counts": statuses, "predictor_fallbacks": predictor,
+            "predictor_fallback_share": predictor / total if total else float("nan")}
+
+
 def run(args: argparse.Namespace) -> int:
     import os
 
@@ -365,7 +467,8 @@ def run(args: argparse.Namespace) -> int:
                                "threads": args.threads}
     try:
         for what in [w for w in args.what.split(",") if w]:
-            bench = {"predict": bench_predict, "lockstep": bench_lockstep}[what]
+            bench = {"predict": bench_predict, "lockstep": bench_lockstep,
+                     "realtime": bench_realtime}[what]
             results[what] = bench(args, stack, context)
             stack.stop_all()
             stack.processes.clear()
