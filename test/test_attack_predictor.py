@@ -115,26 +115,29 @@ def test_a_horizon_the_model_cannot_serve_is_refused(ros_context) -> None:
         node.destroy_node()
 
 
-def test_the_planners_requests_come_before_another_clients(ros_context) -> None:
+def test_the_planners_requests_come_before_another_clients(ros_context, monkeypatch) -> None:
     """Full-size requests for the latest step from another client (issue 26) pushed the
     realtime planner past its deadline on 18-60 % of steps: they queued ahead of its request.
-    Now the node knows each request's client: another client's request waits while the
-    planner's answer to the latest state is due, one per client (older ones are refused as
-    superseded, at once), and is answered right after the planner's. The mechanism, counted
-    and ordered; the latency is in BENCHMARKS.md ("Realtime under full-size junk")."""
+    Now the node knows each request's client: while the planner is active, another client's
+    request waits while the planner's answer to the latest state is due, each other client
+    gets one answer per state, right after the planner's, and has one request waiting (older
+    ones are refused as superseded, at once). The mechanism, counted and ordered; the latency
+    is in BENCHMARKS.md ("Realtime service mode under full-size junk")."""
     from rclpy.executors import SingleThreadedExecutor
     from ros_helpers import BackgroundSpin
 
+    from iann_mppi_ros.nodes import predictor_node
     from iann_mppi_ros.nodes.predictor_node import PredictorExecutor
 
+    monkeypatch.setattr(predictor_node, "PLANNER_ACTIVE_S", 60.0)  # the order, not a race
     node = PredictorNode(context=ros_context, use_global_arguments=False,
                          parameter_overrides=parameters({
                              "model": "cv", "service_name": "planner_first",
-                             "planner_due_s": 2.0}))  # wide: the order, not a race, is tested
+                             "planner_due_s": 2.0}))
     world = TrafficWorld(SimConfig())
     obs = world.reset(0, "probabilistic")
     node._on_road(messages.road_geometry(world.road, 0.0, "map", obs.reference_speed))
-    node._on_state(messages.traffic_state(obs, 0.0, "map"))  # step 0: the planner's is due
+    node._on_state(messages.traffic_state(obs, 0.0, "map"))
     served = BackgroundSpin(PredictorExecutor(context=ros_context))
     served.executor.add_node(node)
     planner = rclpy.create_node("planner_node_predict_client", context=ros_context)
@@ -145,56 +148,62 @@ def test_the_planners_requests_come_before_another_clients(ros_context) -> None:
         clients.add_node(client_node)
     spin = BackgroundSpin(clients)
     done: list[str] = []
+    futures = np.zeros((4, 8, 4), dtype=np.float32)
+    mine, theirs = [int(obs.vehicle_ids[0])], [int(obs.vehicle_ids[1])]
+
+    def wait(condition, timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def ask(client, step: int, ids, label: str):
+        call = client.call_async(encode_request(step, ids, futures))
+        call.add_done_callback(lambda _: done.append(label))
+        return call
+
+    def next_state(step: int) -> None:
+        nonlocal obs
+        obs, _ = world.step((0.0, 0.0))
+        state_pub.publish(messages.traffic_state(obs, 0.3 * step, "map"))
+        wait(lambda: node.history.last_step == step)
+
     try:
         planner_client = planner.create_client(PredictBatch, "planner_first")
         other_client = other.create_client(PredictBatch, "planner_first")
         assert planner_client.wait_for_service(10.0) and other_client.wait_for_service(10.0)
-        futures = np.zeros((4, 8, 4), dtype=np.float32)
-        mine, theirs = [int(obs.vehicle_ids[0])], [int(obs.vehicle_ids[1])]
+        first = ask(planner_client, 0, mine, "planner")  # the planner is active from here on
+        wait(first.done)
+        assert first.result().success
+        next_state(1)  # the planner's answer to step 1 is due
         others = []
         for i in range(3):
-            call = other_client.call_async(encode_request(0, theirs, futures))
-            call.add_done_callback(lambda _, i=i: done.append(f"other{i}"))
-            others.append(call)
+            others.append(ask(other_client, 1, theirs, f"other{i}"))
             time.sleep(0.1)
-        deadline = time.monotonic() + 10.0
-        while node.superseded_requests < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait(lambda: node.superseded_requests == 2)
         time.sleep(0.2)
         assert (node.other_requests, node.held_requests, node.superseded_requests) == (3, 3, 2)
-        assert not others[2].done()  # waiting for the planner's
+        assert not others[2].done()
         for call in others[:2]:
             assert not call.result().success and "superseded" in call.result().message
-        call = planner_client.call_async(encode_request(0, mine, futures))
-        call.add_done_callback(lambda _: done.append("planner"))
-        deadline = time.monotonic() + 10.0
-        while not (call.done() and others[2].done()) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        call = ask(planner_client, 1, mine, "planner")
+        wait(lambda: call.done() and others[2].done())
         assert call.result().success and others[2].result().success
-        assert done == ["other0", "other1", "planner", "other2"]
-        # Only the planner's request steers what is encoded ahead and published.
-        assert list(node._last_request_ids) == mine and list(node._selection[0]) == mine
+        assert done == ["planner", "other0", "other1", "planner", "other2"]
+        # Only the planner's requests steer what is encoded ahead and published.
+        assert list(node._last_request_ids) == mine and list(node._selection[1]) == mine
 
-        # One answer per TrafficState for another client while the planner is active: its
-        # next request waits for the next state and the planner's answer to it.
-        late = other_client.call_async(encode_request(0, theirs, futures))
-        late.add_done_callback(lambda _: done.append("other3"))
+        # One answer per state for another client: its next request waits for the next state
+        # and the planner's answer to it.
+        late = ask(other_client, 1, theirs, "other3")
         time.sleep(0.3)
         assert not late.done() and node.held_requests == 4
-        obs, _ = world.step((0.0, 0.0))
-        state_pub.publish(messages.traffic_state(obs, 0.3, "map"))
-        deadline = time.monotonic() + 10.0
-        while node.history.last_step != 1 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        next_state(2)
         time.sleep(0.3)
-        assert not late.done()  # the planner's answer to step 1 is due
-        call = planner_client.call_async(encode_request(1, mine, futures))
-        call.add_done_callback(lambda _: done.append("planner"))
-        deadline = time.monotonic() + 10.0
-        while not (call.done() and late.done()) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert not late.done()  # the planner's answer to step 2 is due
+        call = ask(planner_client, 2, mine, "planner")
+        wait(lambda: call.done() and late.done())
         assert call.result().success and late.result().success
-        assert done[4:] == ["planner", "other3"]
+        assert done[5:] == ["planner", "other3"]
     finally:
         spin.stop()
         served.stop()

@@ -37,14 +37,15 @@ The configured planner first: run as a process (:class:`PredictorExecutor`), the
 which client sent each request (the client's reply reader, matched to its node in the ROS
 graph). Requests of the planner's client (``planner_client``, planner_node's
 ``<name>_predict_client``) are answered at once. Another client's request waits while the
-planner's answer to the latest TrafficState is still due (at most ``planner_due_s`` after
-that state came); while the planner is active (answered within the last second) each other
-client gets at most one answer per TrafficState, right after the planner's; and each other
-client has at most one request waiting: an older one is refused at once, as superseded. So
-another client's requests, however many and however expensive, use only the time the
-planner leaves between its answer and the next state, and the planner's request never waits
-behind them. Without client identity (an rclpy that does not expose it, or the plain
-executor in tests) every request is answered in order, as from the planner.
+planner's answer to the latest TrafficState is still due (at most ``planner_due_s`` after that
+state came), and each other client gets at most one answer per TrafficState, right after the
+planner's; both only while the planner is active (answered within the last second: an absent
+or renamed planner holds no one back). Each other client has at most one request waiting: an
+older one is refused at once, as superseded. So another client's requests, however many and
+however expensive, use only the time the planner leaves between its answer and the next state,
+and the planner's request never waits behind them. Without client identity (an rclpy that does
+not expose it, or the plain executor in tests) every request is answered in order, as from the
+planner.
 """
 
 from __future__ import annotations
@@ -513,18 +514,23 @@ class PredictorNode(Node):
             return client == wanted
         return client == f"{self.get_namespace().rstrip('/')}/{wanted}"
 
+    def _planner_active(self) -> bool:
+        """Whether the configured planner was answered within the last PLANNER_ACTIVE_S: a
+        planner that is absent or runs under another name never holds anyone back."""
+        return time.monotonic() - self._planner_answer_time < PLANNER_ACTIVE_S
+
     def _planner_due(self) -> bool:
-        """Whether the planner's request for the latest TrafficState is still to come."""
+        """Whether the active planner's request for the latest TrafficState is to come."""
         last = self.history.last_step
-        return (last is not None and self._planner_answered_step != last
+        return (self._planner_active() and last is not None
+                and self._planner_answered_step != last
                 and time.monotonic() - self._state_time < self.config.planner_due_s)
 
     def _may_answer(self, client: str) -> bool:
         """Whether another client's request may be answered now (module docstring)."""
-        if self._planner_due():
-            return False
-        planner_active = time.monotonic() - self._planner_answer_time < PLANNER_ACTIVE_S
-        return not planner_active or self._answered_step.get(client, -1) != \
+        if not self._planner_active():
+            return True
+        return not self._planner_due() and self._answered_step.get(client, -1) != \
             self.history.last_step
 
     def _on_identified_request(self, request: PredictBatch.Request, header: Any) -> None:
