@@ -6,7 +6,8 @@
     iann-mppi bag compare A B [--json]      per-step differences of two bags' control commands
 
 Errors (missing, truncated or corrupt bags) are one line on stderr and exit status 1; a
-refused output path (``replan -o``: exists without --force, or is the input) exits 2.
+refused output path (``replan -o``: exists without --force, or is the input) or a ``compare
+--topic`` that a bag does not hold exits 2.
 """
 
 from __future__ import annotations
@@ -18,10 +19,11 @@ import math
 import sys
 from pathlib import Path
 
-from iann_mppi_ros.bag.compare import DEFAULT_TOPIC, compare_bags
+from iann_mppi_ros.bag.compare import DEFAULT_TOPIC, TopicNotInBag, compare_bags
 from iann_mppi_ros.bag.metadata import BagError, BagInfo
 from iann_mppi_ros.bag.reader import Bag
 from iann_mppi_ros.bag.reindex import reindex
+from iann_mppi_ros.output_path import EXIT_REFUSED
 
 EXIT_ERROR = 1
 _LABEL = 19  # width of ros2 bag info's labels ("Topic information: ")
@@ -50,9 +52,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     rx = bag_sub.add_parser("reindex", help="recover a killed recorder's or a damaged bag",
                             description="Rewrite the bag's MCAP file and metadata.yaml from "
-                                        "every chunk that reads and checks (a damaged chunk "
-                                        "is skipped, the ones after it kept); the old files "
-                                        "are kept as <name>.bak (.bak1, ... if taken).")
+                                        "every record that reads and checks (inside a damaged "
+                                        "uncompressed chunk only the damaged records are "
+                                        "lost; a damaged compressed chunk is skipped); the "
+                                        "old files are kept as <name>.bak (.bak1, ... if "
+                                        "taken).")
     rx.add_argument("path", type=Path, help="bag directory (or the .mcap inside it)")
     rx.add_argument("--no-backup", action="store_false", dest="backup",
                     help="do not keep the old files")
@@ -116,7 +120,7 @@ def format_info(bag: Bag) -> str:
 
 def _fail(err: Exception) -> int:
     print(f"iann-mppi bag: error: {err}", file=sys.stderr)
-    return EXIT_ERROR
+    return EXIT_REFUSED if isinstance(err, TopicNotInBag) else EXIT_ERROR
 
 
 def run_info(args: argparse.Namespace) -> int:
