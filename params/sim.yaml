@@ -66,6 +66,15 @@
                               # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
+          yield_model: per_step  # per_step | sticky. per_step: a fresh draw each step, no memory
+                              # (a yield lasts 0.3 s; the stored tables and traces use it).
+                              # sticky: the probabilistic zone is entered by an active push only
+                              # (lateral speed toward the lane > sticky.lateral_speed_threshold;
+                              # no boundary margin, so hovering at the line draws nothing: a
+                              # push is what a driver sees as a merge attempt), a driver there
+                              # starts yielding with sticky.p_yield per step and keeps yielding
+                              # while the ego stays in its zone (sim_node/behaviors.py)
+          sticky: {p_yield: 0.3, lateral_speed_threshold: 0.2}
           p_yield: 0.125      # per 0.3 s step; the paper gives no value. CALIBRATED against the
                               # constant-velocity row only (paper Table I: CV 45 % success in
                               # probabilistic traffic): CV on seeds 0-39 gave 97.5 / 87.5 / 67.5 /
@@ -78,12 +87,16 @@
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         uncooperative:
           probabilistic_zone: false
+          yield_model: per_step     # no probabilistic zone: the model does not matter
+          sticky: {p_yield: 0.0, lateral_speed_threshold: 0.2}
           p_yield: 0.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
+          yield_model: per_step
+          sticky: {p_yield: 1.0, lateral_speed_threshold: 0.2}
           p_yield: 1.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0

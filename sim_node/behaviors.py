@@ -21,8 +21,17 @@ vehicle ahead in its lane) with the core IDM law. Whether it also treats the ego
   (``W_lane / 2 <= |y_ego - y_i| < 3 W_lane / 2``), ``x_ego - x_i`` lies in
   ``[-probabilistic_behind_fraction * L_i, probabilistic_ahead]``, and the ego is moving toward
   i's lane (lateral speed ``v sin(psi)`` toward it above ``lateral_speed_threshold``) or already
-  encroaches (its centre within ``boundary_margin`` of the lane line). Each control step i
-  yields with probability ``p_yield``, one fresh uniform draw per vehicle per step.
+  encroaches (its centre within ``boundary_margin`` of the lane line). The yield model
+  (``yield_model``) decides what i does there:
+
+  - ``per_step`` (default): each control step i yields with probability ``p_yield``, one fresh
+    uniform draw per vehicle per step, no memory: a yield lasts one step.
+  - ``sticky``: the zone is entered by an active push only (lateral speed toward i's lane
+    above ``sticky.lateral_speed_threshold``, no boundary margin: an ego hovering at the line
+    is not attempting). Each step a driver in the zone that is not yielding starts with
+    probability ``sticky.p_yield``; one that yields keeps yielding while the ego stays in its
+    forced or probabilistic zone, and stops (it may start again by a later draw) once it
+    leaves both. One uniform per vehicle per step is drawn in either model.
 
 Yielding i treats the ego as a leader: gap ``x_ego - x_i - (L_ego + L_i) / 2`` (from the
 longitudinal positions only, so it is negative when the ego is beside i), leader speed
@@ -70,10 +79,17 @@ def yield_zones(
     return YieldZones(forced=forced, probabilistic=probabilistic)
 
 
-def decide_yield(zones: YieldZones, behavior: BehaviorConfig, uniforms: np.ndarray) -> np.ndarray:
-    """Which vehicles yield this control step; ``uniforms [N]`` are this step's U(0,1) draws."""
+def decide_yield(zones: YieldZones, behavior: BehaviorConfig, uniforms: np.ndarray,
+                 previous: np.ndarray | None = None) -> np.ndarray:
+    """Which vehicles yield this control step; ``uniforms [N]`` are this step's U(0,1) draws,
+    ``previous [N]`` who yielded the step before (the sticky model's memory; none: nobody).
+    ``zones`` must come from ``behavior.zone_geometry``."""
     if not behavior.probabilistic_zone:
         return zones.forced.copy()
+    if behavior.yield_model == "sticky":
+        held = np.zeros_like(zones.forced) if previous is None else previous
+        starts = uniforms < behavior.sticky.p_yield
+        return zones.forced | (zones.probabilistic & (held | starts))
     return zones.forced | (zones.probabilistic & (uniforms < behavior.p_yield))
 
 

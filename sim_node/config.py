@@ -18,6 +18,7 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
 BEHAVIORS: tuple[str, ...] = ("probabilistic", "uncooperative", "cooperative")
+YieldModel = Literal["per_step", "sticky"]
 # Upper bounds: finite but absurd sizes would exhaust memory or spin a zero-period timer.
 MAX_REALTIME_FACTOR = 100.0
 MAX_FALLBACK_DECELERATION = 10.0  # [m/s^2], about 1 g
@@ -174,6 +175,22 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class StickyYieldConfig:
+    """The sticky yield's values (``yield_model: sticky``): a driver with the ego in its
+    probabilistic zone, entered only by an active push (lateral speed toward its lane above
+    ``lateral_speed_threshold``, ``ZoneConfig.active_push``), starts yielding with probability
+    ``p_yield`` per control step and keeps yielding while the ego stays in its zone."""
+
+    p_yield: float = 0.3
+    lateral_speed_threshold: float = 0.2  # [m/s]
+
+    def __post_init__(self) -> None:
+        check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
+        check(self.lateral_speed_threshold >= 0.0, "lateral_speed_threshold",
+              f"must be >= 0, got {self.lateral_speed_threshold}")
+
+
+@dataclass(frozen=True)
 class BehaviorConfig:
     """One behavior model: the forced zone always applies; the probabilistic one optionally.
 
@@ -184,13 +201,24 @@ class BehaviorConfig:
     ``s0`` ahead of its bumper, where it brakes up to ``b_max``. ``close_gap_time_headway``
     (0 = off): a driver who sees the ego in its probabilistic-zone geometry and does not yield
     closes up on its leader with this time headway instead of its own.
+    ``yield_model``: ``per_step`` (the above, a fresh draw each step, no memory) or ``sticky``
+    (``StickyYieldConfig``: started by a push, kept while the ego stays in the zone).
     """
 
     probabilistic_zone: bool = True
+    yield_model: YieldModel = "per_step"
     p_yield: float = 0.125  # calibrated against the CV row (params/sim.yaml says how)
     yield_decel_limit: float = 1.5  # [m/s^2]
     close_gap_time_headway: float = 0.0  # [s], 0 = drivers never close gaps
     driver: DriverConfig = field(default_factory=DriverConfig)
+    sticky: StickyYieldConfig = field(default_factory=StickyYieldConfig)
+
+    def zone_geometry(self, zones: ZoneConfig) -> ZoneConfig:
+        """The zones this behavior's yield model decides in: the sticky yield's probabilistic
+        zone is entered by an active push only."""
+        if self.yield_model == "sticky":
+            return zones.active_push(self.sticky.lateral_speed_threshold)
+        return zones
 
     def __post_init__(self) -> None:
         check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
@@ -210,11 +238,13 @@ class BehaviorConfig:
 class BehaviorsConfig:
     probabilistic: BehaviorConfig = field(default_factory=BehaviorConfig)
     uncooperative: BehaviorConfig = field(
-        default_factory=lambda: BehaviorConfig(probabilistic_zone=False, p_yield=0.0)
+        default_factory=lambda: BehaviorConfig(probabilistic_zone=False, p_yield=0.0,
+                                               sticky=StickyYieldConfig(p_yield=0.0))
     )
     cooperative: BehaviorConfig = field(
         default_factory=lambda: BehaviorConfig(
-            p_yield=1.0, driver=DriverConfig(time_headway=1.6, s0=3.0)
+            p_yield=1.0, driver=DriverConfig(time_headway=1.6, s0=3.0),
+            sticky=StickyYieldConfig(p_yield=1.0),
         )
     )
 

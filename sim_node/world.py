@@ -12,7 +12,8 @@ the platoon speed ``v_p = v_ref + U(-1, 1)``, the platoon's position offset U(-1
 platoon starts in IDM steady state at ``v_p`` (equilibrium gaps, drivers' ``v0 = 2 v_p``, a
 downstream pace ahead of each lane's front vehicle: ``TrafficConfig``), so its gaps stay as
 they are unless the ego makes a driver yield. The yield decisions draw one U(0, 1) per vehicle
-per step from a second stream seeded by the same seed. The ego starts at ``ego.start_x`` on
+per step from a second stream, ``episode_stream(seed, YIELD_STREAM)`` (either yield model;
+the sticky one also remembers who yielded the step before). The ego starts at ``ego.start_x`` on
 the source-lane centre with yaw 0 and speed ``v_ref``, beside the middle of a platoon gap.
 Vehicle ids: ego 0, platoon 1..N from the rear, the lead vehicle N + 1.
 
@@ -48,6 +49,15 @@ from sim_node.metrics import (
 )
 
 EGO_ID = 0
+# Per-episode random streams: the scene draws from ``default_rng(seed)``, every other consumer
+# from ``default_rng([seed, key])`` with a key of its own, so no two consume the same draws.
+YIELD_STREAM = 1  # the drivers' yield decisions
+DATA_POLICY_STREAM = 2  # the training data's scripted ego (tools.training_data)
+
+
+def episode_stream(seed: int, key: int) -> np.random.Generator:
+    """Episode ``seed``'s random stream ``key`` (``YIELD_STREAM``, ``DATA_POLICY_STREAM``)."""
+    return np.random.default_rng([seed, key])
 
 
 @dataclass(frozen=True)
@@ -173,7 +183,8 @@ class TrafficWorld:
         """
         cfg = self.config
         self._behavior = cfg.behaviors.get(behavior)
-        self._rng = np.random.default_rng([seed, 1])  # the yield draws' own stream
+        self._rng = episode_stream(seed, YIELD_STREAM)
+        self._zone_geometry = self._behavior.zone_geometry(cfg.zones)
         self._v_ref = float(reference_speed)
         vehicles = np.array(vehicle_states, dtype=float).reshape(-1, 4)
         n = len(vehicles)
@@ -183,6 +194,7 @@ class TrafficWorld:
         self._idm: IdmParams = self._behavior.driver.idm_params(float(desired_speed))
         self._pace = pace
         self._vehicles = vehicles
+        self._yielding = np.zeros(n, dtype=bool)  # the previous step's decisions
         self._lanes = np.asarray(vehicle_lanes, dtype=int).reshape(n)
         traffic = cfg.traffic
         self._sizes = np.tile([traffic.vehicle_length, traffic.vehicle_width], (n, 1)).astype(float)
@@ -226,10 +238,12 @@ class TrafficWorld:
         ep = cfg.episode
 
         zones = yield_zones(
-            self._ego, self._vehicles, self._sizes[:, 0], self._road.lane_width, cfg.zones
+            self._ego, self._vehicles, self._sizes[:, 0], self._road.lane_width,
+            self._zone_geometry,
         )
         uniforms = self._rng.random(len(self._vehicles))
-        yielding = decide_yield(zones, self._behavior, uniforms)
+        yielding = decide_yield(zones, self._behavior, uniforms, self._yielding)
+        self._yielding = yielding
 
         h = ep.dt / ep.substeps
         ego_size = self.log.ego_size

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_node.behaviors import (
     decide_yield,
@@ -156,7 +159,91 @@ def test_yield_frequency_matches_p_yield() -> None:
     assert abs(frequency - p) < 4 * sigma
 
 
-def test_idm_predictor_and_simulator_use_the_same_zones() -> None:
+STICKY = replace(BEHAVIORS.probabilistic, yield_model="sticky")
+STICKY_ZONES = STICKY.zone_geometry(ZONES)
+PUSH_SPEED = STICKY.sticky.lateral_speed_threshold
+
+
+def sticky_sequence(egos: list[np.ndarray], draws: list[float]) -> list[bool]:
+    """The sticky decisions of VEHICLE over consecutive steps, one ego state and draw each."""
+    yielding = np.zeros(1, dtype=bool)
+    out = []
+    for ego_state, u in zip(egos, draws, strict=True):
+        z = yield_zones(ego_state, VEHICLE, LENGTHS, LANE_WIDTH, STICKY_ZONES)
+        yielding = decide_yield(z, STICKY, np.array([u]), yielding)
+        out.append(bool(yielding[0]))
+    return out
+
+
+def pushing(x: float, y: float, speed_toward: float, v: float = 2.5) -> np.ndarray:
+    return ego(x, y, psi=math.asin(speed_toward / v), v=v)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    draws=st.lists(st.floats(0.0, 1.0, exclude_max=True), min_size=1, max_size=80),
+    x=st.floats(-2.25, 12.0), y=st.floats(0.5, 1.9),
+    speed_toward=st.floats(1.01 * PUSH_SPEED, 1.0),
+)
+def test_sticky_yield_keeps_yielding_while_the_attempt_lasts(
+    draws: list[float], x: float, y: float, speed_toward: float,
+) -> None:
+    """A pushing ego: the driver starts at the first draw below p and yields every step after,
+    whatever the later draws are."""
+    decisions_ = sticky_sequence([pushing(x, y, speed_toward)] * len(draws), draws)
+    starts = [i for i, u in enumerate(draws) if u < STICKY.sticky.p_yield]
+    first = starts[0] if starts else len(draws)
+    assert decisions_ == [False] * first + [True] * (len(draws) - first)
+
+
+def test_sticky_yield_ends_with_the_attempt_and_needs_a_new_draw() -> None:
+    push, hover = pushing(5.0, 1.0, 2 * PUSH_SPEED), ego(5.0, 1.0)
+    egos = [push] * 3 + [hover] + [push] * 3
+    draws = [0.0, 0.99, 0.99, 0.0, 0.99, 0.99, 0.0]
+    assert sticky_sequence(egos, draws) == [True, True, True, False, False, False, True]
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(
+    x=st.floats(-2.25, 12.0), y=st.floats(1.51, 1.99),
+    speed_toward=st.floats(-1.0, 0.99 * PUSH_SPEED), u=st.floats(0.0, 1.0, exclude_max=True),
+    held=st.booleans(),
+)
+def test_sticky_hovering_ego_draws_no_yields(
+    x: float, y: float, speed_toward: float, u: float, held: bool,
+) -> None:
+    """An ego hovering within the boundary margin of the line without pushing (lateral speed
+    toward the lane at most the threshold): no sticky yield, whatever the draw or the memory;
+    the per-step reading counts the same state as an attempt (boundary margin)."""
+    hovering = pushing(x, y, speed_toward)
+    z = yield_zones(hovering, VEHICLE, LENGTHS, LANE_WIDTH, STICKY_ZONES)
+    assert not decide_yield(z, STICKY, np.array([u]), np.array([held]))[0]
+    assert zones_of(hovering)[1]  # per_step: in the probabilistic zone
+
+
+def test_sticky_world_yields_from_the_first_start_on_while_pinned_in_the_zone() -> None:
+    """In the world, an ego pinned in vehicle 0's zone and pushing: vehicle 0's yields are
+    a run of no-yields, then yields to the end; the first start is geometric in p."""
+    config = SimConfig(behaviors=replace(BEHAVIORS, probabilistic=STICKY))
+    world = TrafficWorld(config)
+    firsts = []
+    for seed in range(40):
+        world.reset(seed=seed, behavior="probabilistic")
+        for _ in range(40):
+            world._ego = pushing(world._vehicles[0, 0] + 4.0, 1.0, 2 * PUSH_SPEED)
+            world.step((0.0, 0.0))
+        column = [bool(y[0]) for y in world.log.yielding]
+        first = column.index(True) if True in column else len(column)
+        assert column == [False] * first + [True] * (len(column) - first), seed
+        firsts.append(first)
+    p = STICKY.sticky.p_yield
+    assert abs(np.mean(firsts) - (1 - p) / p) < 1.5  # mean failures before the first success
+
+
+@pytest.mark.parametrize("geometry", [ZONES, STICKY_ZONES], ids=["per_step", "sticky"])
+def test_idm_predictor_and_simulator_use_the_same_zones(geometry: ZoneConfig) -> None:
+    """The IDM predictor given the simulator's zone definition (per-step reading: the
+    default; sticky: the active-push zone, the IDM oracle) yields exactly where it does."""
     import torch
 
     from iann_mppi_ros.predictors.idm_predictor import yielding_mask
@@ -167,11 +254,12 @@ def test_idm_predictor_and_simulator_use_the_same_zones() -> None:
     vehicles = np.column_stack([rng.uniform(-10, 30, 6), np.full(6, 4.0), np.zeros(6),
                                 rng.uniform(1, 3, 6)])
     lengths = np.full(6, 4.5)
-    zones = [yield_zones(e, vehicles, lengths, LANE_WIDTH, ZONES) for e in egos]
+    zones = [yield_zones(e, vehicles, lengths, LANE_WIDTH, geometry) for e in egos]
     sim = np.stack([z.forced | z.probabilistic for z in zones])
     predicted, forced = yielding_mask(torch.from_numpy(egos), torch.from_numpy(vehicles)[None]
                                       .expand(300, -1, -1), torch.from_numpy(lengths),
-                                      LANE_WIDTH, ZONES)
+                                      LANE_WIDTH, geometry)
     np.testing.assert_array_equal(sim, predicted.numpy())
     np.testing.assert_array_equal(np.stack([z.forced for z in zones]), forced.numpy())
     assert 0 < sim.sum() < sim.size  # both outcomes occur
+    assert np.stack([z.probabilistic for z in zones]).any()

@@ -58,6 +58,19 @@ def test_overrides_apply() -> None:
             {"scenario": {"behaviors": {"probabilistic": {"driver": {"v0": 3.0}}}}},
             "scenario.behaviors.probabilistic.driver.v0",
         ),
+        (
+            {"scenario": {"behaviors": {"probabilistic": {"yield_model": "sometimes"}}}},
+            "scenario.behaviors.probabilistic.yield_model",
+        ),
+        (
+            {"scenario": {"behaviors": {"probabilistic": {"sticky": {"p_yield": -0.1}}}}},
+            "scenario.behaviors.probabilistic.sticky.p_yield",
+        ),
+        (
+            {"scenario": {"behaviors": {"probabilistic": {"sticky": {
+                "lateral_speed_threshold": -0.2}}}}},
+            "scenario.behaviors.probabilistic.sticky.lateral_speed_threshold",
+        ),
         ({"scenario": {"road": {"target_lane": 5}}}, "scenario.road.target_lane"),
         ({"scenario": {"road": 4}}, "scenario.road"),
         ({"command_timeout_s": 0}, "command_timeout_s"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -66,10 +67,14 @@ def test_fitting_gap_is_the_shortest_collision_free_gap() -> None:
 @settings(max_examples=50, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1))
 @pytest.mark.parametrize("behavior", ["probabilistic", "uncooperative", "cooperative"])
-def test_platoon_gaps_neither_open_nor_close_by_themselves(behavior: str, seed: int) -> None:
+@pytest.mark.parametrize("yield_model", ["per_step", "sticky"])
+def test_platoon_gaps_neither_open_nor_close_by_themselves(
+    yield_model: str, behavior: str, seed: int,
+) -> None:
     """Over 60 s with a lane-keeping ego, every gap keeps its initial size (steady state); in
-    probabilistic and uncooperative traffic none within 20 m of the ego is one it fits in."""
-    world = _WORLD
+    probabilistic and uncooperative traffic none within 20 m of the ego is one it fits in.
+    Under either yield model: without an attempt nobody yields."""
+    world = _WORLDS[yield_model]
     gaps, centres, ego_x = lane_keeping_gaps(world, seed, behavior)
     assert len(gaps) == 600 // 3 + 1  # the whole 60 s
     np.testing.assert_allclose(gaps, np.broadcast_to(gaps[0], gaps.shape), atol=1e-6)
@@ -84,7 +89,14 @@ def test_platoon_gaps_neither_open_nor_close_by_themselves(behavior: str, seed: 
         assert gaps[near].max() < need, (seed, gaps[near].max(), need)
 
 
-_WORLD = TrafficWorld()
+def _sticky_config() -> SimConfig:
+    behaviors = SimConfig().behaviors
+    return SimConfig(behaviors=replace(behaviors, **{
+        name: replace(behaviors.get(name), yield_model="sticky")
+        for name in ("probabilistic", "uncooperative", "cooperative")}))
+
+
+_WORLDS = {"per_step": TrafficWorld(), "sticky": TrafficWorld(_sticky_config())}
 
 
 def test_initial_scene_is_the_idm_steady_state() -> None:

@@ -35,7 +35,7 @@ from iann_mppi_ros.tools.training_data import (
     simulate_episodes,
 )
 from sim_node.config import SimConfig
-from sim_node.world import TrafficWorld
+from sim_node.world import YIELD_STREAM, TrafficWorld, episode_stream
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +46,31 @@ def episodes():
 @pytest.fixture(scope="module")
 def windows(episodes):
     return build_windows(episodes, stride=4)
+
+
+def test_data_policy_draws_are_independent_of_the_yield_draws(monkeypatch):
+    """The scripted ego's stream is not the drivers' yield stream of the same seed, and the
+    world's own draws are those of a world run without the policy."""
+    from iann_mppi_ros.tools import training_data
+
+    captured = []
+    real_policy = training_data.ScriptedMergePolicy
+
+    def recording_policy(rng, *args, **kwargs):
+        captured.append(np.random.Generator(type(rng.bit_generator)()))
+        captured[-1].bit_generator.state = rng.bit_generator.state
+        return real_policy(rng, *args, **kwargs)
+
+    monkeypatch.setattr(training_data, "ScriptedMergePolicy", recording_policy)
+    world = TrafficWorld(SimConfig())
+    for seed in (0, 7, 123):
+        simulate_episode(world, seed, "probabilistic")
+        policy_draws = captured[-1].random(64)
+        yield_draws = episode_stream(seed, YIELD_STREAM).random(64)
+        assert not np.allclose(policy_draws, yield_draws)
+        assert np.corrcoef(policy_draws, yield_draws)[0, 1] < 0.5
+        world.reset(seed, "probabilistic")
+        assert np.array_equal(world._rng.random(64), yield_draws)
 
 
 def test_data_policy_mixes_outcomes():

@@ -6,7 +6,7 @@ drivers always yield inside either zone. Numpy or torch, broadcast over leading 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from iann_mppi_ros.core.array_namespace import namespace
@@ -37,6 +37,14 @@ class YieldZoneGeometry:
         for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
             value = getattr(self, key)
             check(value >= 0.0, key, f"must be >= 0, got {value}")
+
+    def active_push(self, lateral_speed_threshold: float) -> YieldZoneGeometry:
+        """The same zones, but the probabilistic one entered only by an active merge attempt:
+        lateral speed toward the driver's lane above ``lateral_speed_threshold``, no boundary
+        margin (an ego hovering at the line without pushing is not attempting). The sticky
+        yield's zone (``sim_node.behaviors``), and the IDM oracle's."""
+        return replace(self, lateral_speed_threshold=lateral_speed_threshold,
+                       boundary_margin=0.0)
 
 
 def yield_zone_masks(

@@ -41,7 +41,7 @@ from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.spline_prior import HermiteLaneChange
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 from sim_node.config import BEHAVIORS, SimConfig
-from sim_node.world import TrafficWorld, road_geometry
+from sim_node.world import DATA_POLICY_STREAM, TrafficWorld, episode_stream, road_geometry
 
 STEER_LIMIT = 0.1  # [rad] the planner's bounds, so the data look like planned driving
 ACCEL_LIMIT = 0.5  # [m/s^2]
@@ -165,8 +165,9 @@ def simulate_episode(world: TrafficWorld, seed: int, behavior: str,
                      mix: PolicyMix | None = None) -> EpisodeTracks:
     """One scripted episode, run to its end (merge, collision or time limit)."""
     obs = world.reset(seed, behavior)
-    # The policy's draws come from their own stream so the world's are the simulator's.
-    policy = ScriptedMergePolicy(np.random.default_rng([seed, 1]), world.road,
+    # The policy's draws come from their own stream, independent of the world's scene and
+    # yield streams, so the world's draws are the simulator's and the ego's are not theirs.
+    policy = ScriptedMergePolicy(episode_stream(seed, DATA_POLICY_STREAM), world.road,
                                  obs.reference_speed, world.config.episode.dt, mix)
     status = world.status
     step = 0
