@@ -84,6 +84,7 @@
           yield_decel_limit: 1.5      # [m/s^2] a yield is a courtesy: at most b_comfort, except an
                                       # emergency (ego centre in the lane < s0 ahead: up to b_max)
           close_gap_time_headway: 0.0 # 0: drivers never close gaps (the paper does not say so)
+          gap_draw_max: 0.0
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         uncooperative:
           probabilistic_zone: false
@@ -92,6 +93,11 @@
           p_yield: 0.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
+          gap_draw_max: 0.0   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
+                              # equal). > 0: each driver's gap drawn U(s_e, max(s_e, this)) once,
+                              # its v0 the one that makes it its steady state (drivers content
+                              # with the pace keep longer gaps); must stay below the 6.5 m the
+                              # ego's footprint needs, so every gap stays shut without a yield
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
@@ -100,6 +106,7 @@
           p_yield: 1.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
+          gap_draw_max: 0.0
           driver: {time_headway: 1.6, s0: 3.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
       episode:
         dt: 0.3

@@ -10,7 +10,7 @@ Every (p, T, predictor, seed) episode is one CSV row of ``episodes.csv`` in ``--
 skips the rows already there (same options), so a grid can be resumed. ``summary.json`` holds
 each point's rates and loss. ``--sim-set KEY=VALUE`` adds simulator overrides (a sim_node key,
 YAML value) on top of the sticky point's, e.g. for the uncooperative gap change.
-No neural predictor runs here: only ``cv`` and ``idm_oracle``.
+No neural predictor runs here: only ``cv`` and ``idm_oracle`` (``--predictors`` picks).
 """
 
 from __future__ import annotations
@@ -97,27 +97,28 @@ def run_task(task: Task) -> dict[str, Any]:
 
 
 def loss(rates: dict[str, tuple[float, float]], behavior: str) -> float:
-    """Summed |success - paper| + 2 |collision - paper| over CV and the IDM oracle [points]."""
+    """Summed |success - paper| + 2 |collision - paper| over the predictors run [points]."""
     return sum(abs(rates[name][0] - PAPER[behavior][name][0])
                + COLLISION_WEIGHT * abs(rates[name][1] - PAPER[behavior][name][1])
-               for name in PREDICTORS)
+               for name in rates)
 
 
-def summarize(rows: list[dict[str, Any]], behavior: str) -> list[dict[str, Any]]:
+def summarize(rows: list[dict[str, Any]], behavior: str,
+              predictors: tuple[str, ...] = PREDICTORS) -> list[dict[str, Any]]:
     points: dict[tuple[float, float], dict[str, list[dict[str, Any]]]] = {}
     for row in rows:
         points.setdefault((float(row["p"]), float(row["t"])), {}).setdefault(
             row["predictor"], []).append(row)
     out = []
     for (p, t), by_predictor in sorted(points.items()):
-        if set(by_predictor) != set(PREDICTORS):
+        if set(by_predictor) != set(predictors):
             continue
         rates = {name: (100.0 * sum(int(r["success"]) for r in rs) / len(rs),
                         100.0 * sum(int(r["collision"]) for r in rs) / len(rs))
                  for name, rs in by_predictor.items()}
         out.append({"p": p, "t": t, "runs": {n: len(rs) for n, rs in by_predictor.items()},
-                    **{f"{n}_success": rates[n][0] for n in PREDICTORS},
-                    **{f"{n}_collision": rates[n][1] for n in PREDICTORS},
+                    **{f"{n}_success": rates[n][0] for n in predictors},
+                    **{f"{n}_collision": rates[n][1] for n in predictors},
                     "loss": loss(rates, behavior)})
     return out
 
@@ -133,12 +134,18 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma list of sticky.lateral_speed_threshold values [m/s]")
     parser.add_argument("--runs", type=int, default=40, help="seeds 0 .. runs-1 per point")
     parser.add_argument("--behavior", default="probabilistic", choices=sorted(PAPER))
+    parser.add_argument("--predictors", default=",".join(PREDICTORS),
+                        help=f"comma list out of {', '.join(PREDICTORS)}")
     parser.add_argument("--sim-set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
         ps, ts = _floats(args.p), _floats(args.t)
+        predictors = tuple(n for n in args.predictors.split(",") if n)
+        unknown = set(predictors) - set(PREDICTORS)
+        if unknown or not predictors:
+            raise ValueError(f"--predictors: unknown {sorted(unknown)} (known: {PREDICTORS})")
         sim_set = tuple(sorted((k, yaml.safe_load(v)) for k, v in
                                (item.split("=", 1) for item in args.sim_set)))
     except ValueError as err:
@@ -156,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = list(csv.DictReader(csv_path.open())) if csv_path.exists() else []
     done = {(float(r["p"]), float(r["t"]), r["predictor"], int(r["seed"])) for r in rows}
     tasks = [Task(p, t, name, seed, args.behavior, sim_set)
-             for p in ps for t in ts for name in PREDICTORS for seed in range(args.runs)
+             for p in ps for t in ts for name in predictors for seed in range(args.runs)
              if (p, t, name, seed) not in done]
     print(f"calibrate_sticky_yield: {len(tasks)} episodes to run, {len(done)} done",
           flush=True)
@@ -171,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                 writer.writerow(row)
                 handle.flush()
                 rows.append(row)
-    summary = summarize(rows, args.behavior)
+    summary = summarize(rows, args.behavior, predictors)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     for point in sorted(summary, key=lambda s: s["loss"]):
         print(json.dumps(point))

@@ -143,8 +143,10 @@ def surrounding_accelerations(
     behavior: BehaviorConfig | None = None,
     zones: YieldZones | None = None,
     pace: DownstreamPace | None = None,
+    desired_speed: np.ndarray | None = None,
 ) -> np.ndarray:
     """IDM accelerations ``[N]``: follow the lane leader and, where yielding, the ego too.
+    ``desired_speed [N]``: per-driver ``v0`` instead of ``idm.v0``.
 
     Without ``behavior`` a yield is uncapped (``b_max``) and nobody closes gaps: the bare IDM
     law. With it (as the world always calls it), the behavior's yield cap and emergency rule
@@ -153,10 +155,10 @@ def surrounding_accelerations(
     """
     speed = vehicle_states[:, V]
     gap, leader_speed = lane_leaders(vehicle_states, vehicle_lengths, vehicle_lanes, pace)
-    accel = idm_acceleration(speed, gap, leader_speed, idm)
+    accel = idm_acceleration(speed, gap, leader_speed, idm, desired_speed)
     ego_gap = ego_state[X] - vehicle_states[:, X] - 0.5 * (ego_length + vehicle_lengths)
     ego_speed = ego_state[V] * np.cos(ego_state[PSI])
-    accel_behind_ego = idm_acceleration(speed, ego_gap, ego_speed, idm)
+    accel_behind_ego = idm_acceleration(speed, ego_gap, ego_speed, idm, desired_speed)
     if behavior is not None:
         if zones is None:
             raise ValueError("surrounding_accelerations: a behavior needs the yield zones")
@@ -165,5 +167,6 @@ def surrounding_accelerations(
         if behavior.close_gap_time_headway > 0.0:
             closing = zones.probabilistic & ~yielding
             closer = replace(idm, time_headway=behavior.close_gap_time_headway)
-            accel = np.where(closing, idm_acceleration(speed, gap, leader_speed, closer), accel)
+            accel = np.where(closing, idm_acceleration(speed, gap, leader_speed, closer,
+                                                       desired_speed), accel)
     return np.where(yielding, np.minimum(accel, accel_behind_ego), accel)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ros_params
+from iann_mppi_ros.core.footprint import fitting_gap
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
@@ -203,6 +204,11 @@ class BehaviorConfig:
     closes up on its leader with this time headway instead of its own.
     ``yield_model``: ``per_step`` (the above, a fresh draw each step, no memory) or ``sticky``
     (``StickyYieldConfig``: started by a push, kept while the ego stays in the zone).
+    ``gap_draw_max`` (0 = off): each driver's gap to its leader is drawn once per episode,
+    uniform between the platoon's equilibrium gap ``s_e`` and ``max(s_e, gap_draw_max)``, and
+    its IDM ``v0`` set so that gap is its equilibrium at the platoon speed (drivers content
+    with the pace keep a longer gap); the platoon stays in steady state, and the ceiling must
+    stay below the gap the ego fits in, so every gap is still shut without a yield.
     """
 
     probabilistic_zone: bool = True
@@ -212,6 +218,7 @@ class BehaviorConfig:
     close_gap_time_headway: float = 0.0  # [s], 0 = drivers never close gaps
     driver: DriverConfig = field(default_factory=DriverConfig)
     sticky: StickyYieldConfig = field(default_factory=StickyYieldConfig)
+    gap_draw_max: float = 0.0  # [m], 0 = every driver keeps the platoon's equilibrium gap
 
     def zone_geometry(self, zones: ZoneConfig) -> ZoneConfig:
         """The zones this behavior's yield model decides in: the sticky yield's probabilistic
@@ -224,6 +231,7 @@ class BehaviorConfig:
         check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
         check(self.yield_decel_limit > 0.0, "yield_decel_limit",
               f"must be > 0, got {self.yield_decel_limit}")
+        check(self.gap_draw_max >= 0.0, "gap_draw_max", f"must be >= 0, got {self.gap_draw_max}")
         check(self.close_gap_time_headway >= 0.0, "close_gap_time_headway",
               f"must be >= 0, got {self.close_gap_time_headway}")
         check(
@@ -299,6 +307,15 @@ class SimConfig:
     zones: ZoneConfig = field(default_factory=ZoneConfig)
     behaviors: BehaviorsConfig = field(default_factory=BehaviorsConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+    def __post_init__(self) -> None:
+        need = fitting_gap((self.ego.length, self.ego.width),
+                           (self.traffic.vehicle_length, self.traffic.vehicle_width))
+        for name in BEHAVIORS:
+            ceiling = self.behaviors.get(name).gap_draw_max
+            check(ceiling < need, f"behaviors.{name}.gap_draw_max",
+                  f"must be below the {need:.2f} m gap the ego fits in (a drawn gap must stay "
+                  f"shut without a yield), got {ceiling}")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams, V, X, bicycle_step
-from iann_mppi_ros.core.idm import IdmParams, idm_equilibrium_gap
+from iann_mppi_ros.core.idm import IdmParams, idm_desired_gap, idm_equilibrium_gap
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.observation import padded_history as _padded_history
 from sim_node.behaviors import (
@@ -82,6 +82,13 @@ def road_geometry(config: SimConfig) -> RoadGeometry:
         source_lane=road.source_lane,
         target_lane=road.target_lane,
     )
+
+
+def equilibrium_desired_speed(speed: float, gaps: np.ndarray, idm: IdmParams) -> np.ndarray:
+    """The IDM ``v0`` [m/s] for which bumper gap ``gaps`` behind a leader at the same
+    ``speed`` is the equilibrium: ``(v / v0)^delta = 1 - (s*(v) / s)^2``; needs ``s > s*``."""
+    ratio = idm_desired_gap(speed, 0.0, idm) / np.asarray(gaps, dtype=float)
+    return speed * (1.0 - ratio**2) ** (-1.0 / idm.delta)
 
 
 def _advance_longitudinal(states: np.ndarray, accel: np.ndarray, h: float) -> np.ndarray:
@@ -151,33 +158,53 @@ class TrafficWorld:
         offset = rng.uniform(-1.0, 1.0) * rnd.position_jitter
         traffic = cfg.traffic
         road = self._road
-        idm = behavior_cfg.driver.idm_params(traffic.desired_speed_ratio * v_platoon)
+        v0 = traffic.desired_speed_ratio * v_platoon
+        idm = behavior_cfg.driver.idm_params(v0)
         gap = idm_equilibrium_gap(v_platoon, idm)
         spacing = gap + traffic.vehicle_length
-        slots = np.arange(traffic.num_vehicles) - traffic.vehicles_behind_ego + 0.5
-        x = cfg.ego.start_x + offset + slots * spacing
-        lanes = np.full(traffic.num_vehicles, road.target_lane)
+        n = traffic.num_vehicles
+        desired: np.ndarray | None = None
+        if behavior_cfg.gap_draw_max > 0.0:
+            # Each driver's own gap, U(s_e, max(s_e, gap_draw_max)), in steady state at the
+            # platoon speed: its v0 is the one whose equilibrium gap that is.
+            gaps = gap + rng.random(n) * max(0.0, behavior_cfg.gap_draw_max - gap)
+            desired = equilibrium_desired_speed(v_platoon, gaps, idm)
+            rear = np.concatenate([[0.0], np.cumsum(gaps[:-1] + traffic.vehicle_length)])
+            b = traffic.vehicles_behind_ego
+            ego_gap_centre = (rear[b - 1] + 0.5 * (gaps[b - 1] + traffic.vehicle_length) if b
+                              else -0.5 * (gaps[0] + traffic.vehicle_length))
+            x = cfg.ego.start_x + offset + rear - ego_gap_centre
+            front_spacing = gaps[-1] + traffic.vehicle_length if n else spacing
+        else:
+            slots = np.arange(n) - traffic.vehicles_behind_ego + 0.5
+            x = cfg.ego.start_x + offset + slots * spacing
+            front_spacing = spacing
+        lanes = np.full(n, road.target_lane)
         if traffic.lead_vehicle:
             x = np.append(x, cfg.ego.start_x + offset + traffic.lead_vehicle_distance)
             lanes = np.append(lanes, road.source_lane)
+            if desired is not None:
+                desired = np.append(desired, v0)
         centres = np.asarray(road.lane_centers_y)
         vehicles = np.stack([x, centres[lanes], np.zeros(len(x)), np.full(len(x), v_platoon)], -1)
         ego = np.array([cfg.ego.start_x, centres[road.source_lane], 0.0, v_ref])
         # Each lane's front vehicle starts at the equilibrium gap behind its downstream pace.
         pace_lanes = np.unique(lanes)
         front_x = np.array([x[lanes == lane].max() for lane in pace_lanes])
-        pace = DownstreamPace(pace_lanes, front_x + spacing, v_platoon, traffic.vehicle_length)
-        return self.start_scene(seed, behavior, ego, vehicles, lanes, v_ref, pace)
+        ahead = np.where(pace_lanes == road.target_lane, front_spacing, spacing)
+        pace = DownstreamPace(pace_lanes, front_x + ahead, v_platoon, traffic.vehicle_length)
+        return self.start_scene(seed, behavior, ego, vehicles, lanes, v_ref, pace, desired)
 
     def start_scene(
         self, seed: int, behavior: str, ego_state: np.ndarray, vehicle_states: np.ndarray,
         vehicle_lanes: np.ndarray, reference_speed: float, pace: DownstreamPace | None = None,
-        desired_speed: float | None = None,
+        desired_speed: float | np.ndarray | None = None,
     ) -> Observation:
         """Start an episode from a given scene: the ego's state ``[4]``, the surrounding
         vehicles' states ``[N, 4]`` (sizes from ``traffic``) and lanes ``[N]``, the ego's
-        reference speed, optionally a downstream pace and the drivers' IDM ``v0`` (default:
-        ``desired_speed_ratio`` times the pace's or else the mean vehicle speed). ``seed``
+        reference speed, optionally a downstream pace and the drivers' IDM ``v0``, one for all
+        or one per vehicle ``[N]`` (default: ``desired_speed_ratio`` times the pace's or else
+        the mean vehicle speed). ``seed``
         drives the yield decisions. ``reset`` uses this after drawing its scene; tests and
         users start hand-built scenes with it.
         """
@@ -191,7 +218,12 @@ class TrafficWorld:
         if desired_speed is None:
             base = pace.speed if pace is not None else float(np.mean(vehicles[:, V])) if n else 1.0
             desired_speed = cfg.traffic.desired_speed_ratio * max(base, 1e-3)
-        self._idm: IdmParams = self._behavior.driver.idm_params(float(desired_speed))
+        per_vehicle = np.ndim(desired_speed) > 0
+        self._desired_speeds = (np.asarray(desired_speed, dtype=float).reshape(n) if per_vehicle
+                                else None)
+        # With per-vehicle v0 the params' own v0 is never used (every IDM call overrides it).
+        v0 = float(np.max(desired_speed, initial=1.0)) if per_vehicle else float(desired_speed)
+        self._idm: IdmParams = self._behavior.driver.idm_params(v0)
         self._pace = pace
         self._vehicles = vehicles
         self._yielding = np.zeros(n, dtype=bool)  # the previous step's decisions
@@ -260,6 +292,7 @@ class TrafficWorld:
                 behavior=self._behavior,
                 zones=zones,
                 pace=self._pace,
+                desired_speed=self._desired_speeds,
             )
             # Both advance from the same substep-start state.
             self._vehicles = _advance_longitudinal(self._vehicles, accel, h)

@@ -71,6 +71,10 @@ def test_overrides_apply() -> None:
                 "lateral_speed_threshold": -0.2}}}}},
             "scenario.behaviors.probabilistic.sticky.lateral_speed_threshold",
         ),
+        (
+            {"scenario": {"behaviors": {"uncooperative": {"gap_draw_max": -1.0}}}},
+            "scenario.behaviors.uncooperative.gap_draw_max",
+        ),
         ({"scenario": {"road": {"target_lane": 5}}}, "scenario.road.target_lane"),
         ({"scenario": {"road": 4}}, "scenario.road"),
         ({"command_timeout_s": 0}, "command_timeout_s"),

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.footprint import fitting_gap
 from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, idm_equilibrium_gap
 from iann_mppi_ros.core.observation import Observation
@@ -67,14 +68,15 @@ def test_fitting_gap_is_the_shortest_collision_free_gap() -> None:
 @settings(max_examples=50, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1))
 @pytest.mark.parametrize("behavior", ["probabilistic", "uncooperative", "cooperative"])
-@pytest.mark.parametrize("yield_model", ["per_step", "sticky"])
+@pytest.mark.parametrize("reading", ["per_step", "sticky"])
 def test_platoon_gaps_neither_open_nor_close_by_themselves(
-    yield_model: str, behavior: str, seed: int,
+    reading: str, behavior: str, seed: int,
 ) -> None:
     """Over 60 s with a lane-keeping ego, every gap keeps its initial size (steady state); in
     probabilistic and uncooperative traffic none within 20 m of the ego is one it fits in.
-    Under either yield model: without an attempt nobody yields."""
-    world = _WORLDS[yield_model]
+    Under either reading (sticky: with per-driver gaps drawn in uncooperative traffic, up to
+    the highest ceiling allowed): without an attempt nobody yields."""
+    world = _WORLDS[reading]
     gaps, centres, ego_x = lane_keeping_gaps(world, seed, behavior)
     assert len(gaps) == 600 // 3 + 1  # the whole 60 s
     np.testing.assert_allclose(gaps, np.broadcast_to(gaps[0], gaps.shape), atol=1e-6)
@@ -89,14 +91,52 @@ def test_platoon_gaps_neither_open_nor_close_by_themselves(
         assert gaps[near].max() < need, (seed, gaps[near].max(), need)
 
 
-def _sticky_config() -> SimConfig:
+def _sticky_config(gap_draw_max: float = 0.0, behaviors_with_draws: tuple[str, ...] = (
+        "probabilistic", "uncooperative")) -> SimConfig:
     behaviors = SimConfig().behaviors
     return SimConfig(behaviors=replace(behaviors, **{
-        name: replace(behaviors.get(name), yield_model="sticky")
+        name: replace(behaviors.get(name), yield_model="sticky",
+                      gap_draw_max=gap_draw_max if name in behaviors_with_draws else 0.0)
         for name in ("probabilistic", "uncooperative", "cooperative")}))
 
 
-_WORLDS = {"per_step": TrafficWorld(), "sticky": TrafficWorld(_sticky_config())}
+# Gap draws up to just below the 6.5 m fitting gap: the density check's hardest case.
+_WORLDS = {"per_step": TrafficWorld(),
+           "sticky": TrafficWorld(_sticky_config(6.49, ("uncooperative",)))}
+
+
+def test_drawn_gaps_are_each_drivers_equilibrium_below_the_ceiling() -> None:
+    """With gap_draw_max, the gaps differ per driver, lie in [s_e, ceiling], and each driver's
+    v0 makes its own gap the equilibrium; the ego starts beside the middle of its gap."""
+    world = TrafficWorld(_sticky_config(6.2))
+    spreads = []
+    for seed in range(20):
+        obs = world.reset(seed, "uncooperative")
+        gaps = bumper_gaps(obs)
+        v = float(obs.vehicle_states[0, 3])
+        idm = world._idm
+        s_e = idm_equilibrium_gap(v, replace(idm, v0=2.0 * v))
+        assert np.all(gaps >= s_e - 1e-9) and np.all(gaps <= max(s_e, 6.2) + 1e-9)
+        for i, g in enumerate(gaps):
+            own = replace(idm, v0=float(world._desired_speeds[i]))
+            assert idm_equilibrium_gap(v, own) == pytest.approx(g, rel=1e-9)
+        x = np.sort(obs.vehicle_states[:, 0])
+        behind = x[x < 0.0].max()
+        ahead = x[x > 0.0].min()
+        offset = 0.5 * (behind + ahead)
+        assert abs(offset) <= world.config.randomization.position_jitter + 1e-9
+        spreads.append(gaps.max() - gaps.min())
+    assert max(spreads) > 1.0
+
+
+def test_gap_draw_ceiling_must_stay_below_the_fitting_gap() -> None:
+    from sim_node.config import sim_node_config
+
+    with pytest.raises(ConfigError) as err:
+        sim_node_config({"scenario": {"behaviors": {"uncooperative": {"gap_draw_max": 6.5}}}})
+    assert err.value.key == "scenario.behaviors.uncooperative.gap_draw_max"
+    assert "6.50 m" in str(err.value)
+    sim_node_config({"scenario": {"behaviors": {"uncooperative": {"gap_draw_max": 6.4}}}})
 
 
 def test_initial_scene_is_the_idm_steady_state() -> None:
