@@ -11,7 +11,9 @@ and x_init each jittered U(-1, 1)): ``v_ref = 2.5 + U(-1, 1)`` (the ego's refere
 the platoon speed ``v_p = v_ref + U(-1, 1)``, the platoon's position offset U(-1, 1) m. The
 platoon starts in IDM steady state at ``v_p`` (equilibrium gaps, drivers' ``v0 = 2 v_p``, a
 downstream pace ahead of each lane's front vehicle: ``TrafficConfig``), so its gaps stay as
-they are unless the ego makes a driver yield. The yield decisions draw one U(0, 1) per vehicle
+they are unless the ego makes a driver yield. With ``gap_draw_max`` (off by default) a fourth
+draw, one U(0, 1) per platoon vehicle, gives each driver its own steady-state gap and ``v0``
+(``BehaviorConfig``). The yield decisions draw one U(0, 1) per vehicle
 per step from a second stream, ``episode_stream(seed, YIELD_STREAM)`` (either yield model;
 the sticky one also remembers who yielded the step before). The ego starts at ``ego.start_x`` on
 the source-lane centre with yaw 0 and speed ``v_ref``, beside the middle of a platoon gap.
@@ -164,7 +166,7 @@ class TrafficWorld:
         spacing = gap + traffic.vehicle_length
         n = traffic.num_vehicles
         desired: np.ndarray | None = None
-        if behavior_cfg.gap_draw_max > 0.0:
+        if behavior_cfg.gap_draw_max > 0.0 and n:
             # Each driver's own gap, U(s_e, max(s_e, gap_draw_max)), in steady state at the
             # platoon speed: its v0 is the one whose equilibrium gap that is.
             gaps = gap + rng.random(n) * max(0.0, behavior_cfg.gap_draw_max - gap)
@@ -174,7 +176,7 @@ class TrafficWorld:
             ego_gap_centre = (rear[b - 1] + 0.5 * (gaps[b - 1] + traffic.vehicle_length) if b
                               else -0.5 * (gaps[0] + traffic.vehicle_length))
             x = cfg.ego.start_x + offset + rear - ego_gap_centre
-            front_spacing = gaps[-1] + traffic.vehicle_length if n else spacing
+            front_spacing = gaps[-1] + traffic.vehicle_length
         else:
             slots = np.arange(n) - traffic.vehicles_behind_ego + 0.5
             x = cfg.ego.start_x + offset + slots * spacing
