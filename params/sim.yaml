@@ -74,7 +74,10 @@
                               # push is what a driver sees as a merge attempt), a driver there
                               # starts yielding with sticky.p_yield per step and keeps yielding
                               # while the ego stays in its zone (sim_node/behaviors.py)
-          sticky: {p_yield: 0.3, lateral_speed_threshold: 0.2}
+          sticky: {p_yield: 0.3, lateral_speed_threshold: 0.2}  # CALIBRATED on the CV and IDM-
+                              # oracle rows only (results/calibration/README.md): lowest loss
+                              # of the grid; on seeds 0-99 CV 67 / 0 (paper 45 / 0, not met),
+                              # IDM oracle 94 / 3 (paper 87.5 / 0) success / collision %
           p_yield: 0.125      # per 0.3 s step; the paper gives no value. CALIBRATED against the
                               # constant-velocity row only (paper Table I: CV 45 % success in
                               # probabilistic traffic): CV on seeds 0-39 gave 97.5 / 87.5 / 67.5 /
