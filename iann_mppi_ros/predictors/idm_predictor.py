@@ -4,7 +4,11 @@ Every surrounding vehicle follows the core IDM law (``iann_mppi_ros.core.idm``, 
 the simulator's drivers use) behind the nearest predicted vehicle ahead in its lane, and it
 *always* yields to the ego candidate whenever the candidate is in its forced or probabilistic
 yield zone (the simulator's zone geometry, with the yield probability fixed at 1): it then also
-follows the ego as a leader and the stricter acceleration wins. Batched over the K candidates:
+follows the ego as a leader and the stricter acceleration wins. ``zones`` is that geometry;
+for the simulator's sticky yield reading pass the one its drivers decide in,
+``BehaviorConfig.zone_geometry(scenario.zones)`` (the probabilistic zone entered by an active
+push only, ``YieldZoneGeometry.active_push``): the "IDM oracle", which predicts a yield
+wherever a sticky driver may start one. Batched over the K candidates:
 all K x N vehicles advance together, ``substeps`` integration steps per ``dt`` like the
 simulator, with the ego candidate interpolated linearly between its sampled states.
 
