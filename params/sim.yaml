@@ -100,7 +100,10 @@
                               # equal). > 0: each driver's gap drawn U(s_e, max(s_e, this)) once,
                               # its v0 the one that makes it its steady state (drivers content
                               # with the pace keep longer gaps); must stay below the 6.5 m the
-                              # ego's footprint needs, so every gap stays shut without a yield
+                              # ego's footprint needs, so every gap stays shut without a yield.
+                              # CALIBRATED for the sticky traffic on CV only: 6.4 (CV 12 / 0 on
+                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 here
+                              # so the stored tables stay as they are
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
