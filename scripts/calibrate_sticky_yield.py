@@ -57,28 +57,34 @@ def sim_overrides(task: Task) -> dict[str, Any]:
     return values
 
 
+def scenario(task: Task):
+    """The task's ``SimConfig``: ``params/sim.yaml`` with the point's overrides."""
+    from iann_mppi_ros.core.config import flatten, read_ros_params, unflatten
+    from sim_node.config import NODE_NAME, sim_node_config
+
+    values = flatten(read_ros_params(ROOT / "params" / "sim.yaml", NODE_NAME))
+    values.update(sim_overrides(task))
+    return sim_node_config(unflatten(values)).scenario
+
+
 _CACHE: dict[Any, Any] = {}
 
 
 def run_task(task: Task) -> dict[str, Any]:
     import torch
 
-    from iann_mppi_ros.core.config import flatten, read_ros_params, unflatten
     from iann_mppi_ros.core.planner_config import load_planner_config
     from iann_mppi_ros.core.predictor import ConstantVelocityPredictor
     from iann_mppi_ros.planning import planner_from_config
     from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
     from iann_mppi_ros.tools.closed_loop import run_episode
-    from sim_node.config import NODE_NAME, sim_node_config
     from sim_node.world import TrafficWorld
 
     torch.set_num_threads(1)  # one intra-op thread per worker process
     key = (task.p, task.t, task.predictor, task.behavior, task.sim_set)
     if key not in _CACHE:
         _CACHE.clear()
-        values = flatten(read_ros_params(ROOT / "params" / "sim.yaml", NODE_NAME))
-        values.update(sim_overrides(task))
-        sim = sim_node_config(unflatten(values)).scenario
+        sim = scenario(task)
         behavior = sim.behaviors.get(task.behavior)
         if task.predictor == "cv":
             predictor = ConstantVelocityPredictor()
@@ -146,10 +152,22 @@ def main(argv: list[str] | None = None) -> int:
         unknown = set(predictors) - set(PREDICTORS)
         if unknown or not predictors:
             raise ValueError(f"--predictors: unknown {sorted(unknown)} (known: {PREDICTORS})")
+        bad = [item for item in args.sim_set if "=" not in item]
+        if bad:
+            raise ValueError(f"--sim-set {bad[0]!r}: expected KEY=VALUE")
         sim_set = tuple(sorted((k, yaml.safe_load(v)) for k, v in
                                (item.split("=", 1) for item in args.sim_set)))
     except ValueError as err:
         print(f"calibrate_sticky_yield: bad option: {err}", file=sys.stderr)
+        return 2
+    from iann_mppi_ros.core.config import ConfigError
+
+    try:  # a bad point or override stops here, before any episode runs
+        for p in ps:
+            for t in ts:
+                scenario(Task(p, t, "cv", 0, args.behavior, sim_set))
+    except ConfigError as err:
+        print(f"calibrate_sticky_yield: {err}", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "episodes.csv"
