@@ -186,8 +186,10 @@ def test_idm_reproduces_the_simulator_when_its_assumptions_hold():
     exact = IdmPredictor(idm=idm)
     errors = prediction_errors(exact, windows)
     # Exact wherever the inversion recovers v0; it cannot in a vehicle's braking transient
-    # (its v0 then reads low), which is the remaining ~8 % of (window, vehicle) pairs.
-    assert np.median(errors["ade"]) < 1e-4 and np.quantile(errors["ade"], 0.9) < 1e-3
+    # (its v0 then reads low). How many pairs are in one depends on how often the scripted
+    # ego makes drivers yield in this episode: about a third of the (window, vehicle) pairs
+    # since the data policy draws from its own stream.
+    assert np.median(errors["ade"]) < 1e-4 and np.mean(errors["ade"] < 1e-3) > 0.6
     assert prediction_errors(ConstantVelocityPredictor(), windows)["ade"].mean() > 0.02
 
 
