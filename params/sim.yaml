@@ -66,6 +66,18 @@
                               # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
+          yield_model: per_step  # per_step | sticky. per_step: a fresh draw each step, no memory
+                              # (a yield lasts 0.3 s; the stored tables and traces use it).
+                              # sticky: the probabilistic zone is entered by an active push only
+                              # (lateral speed toward the lane > sticky.lateral_speed_threshold;
+                              # no boundary margin, so hovering at the line draws nothing: a
+                              # push is what a driver sees as a merge attempt), a driver there
+                              # starts yielding with sticky.p_yield per step and keeps yielding
+                              # while the ego stays in its zone (sim_node/behaviors.py)
+          sticky: {p_yield: 0.3, lateral_speed_threshold: 0.2}  # CALIBRATED on the CV and IDM-
+                              # oracle rows only (results/calibration/README.md): lowest loss
+                              # of the grid; on seeds 0-99 CV 67 / 0 (paper 45 / 0, not met),
+                              # IDM oracle 94 / 3 (paper 87.5 / 0) success / collision %
           p_yield: 0.125      # per 0.3 s step; the paper gives no value. CALIBRATED against the
                               # constant-velocity row only (paper Table I: CV 45 % success in
                               # probabilistic traffic): CV on seeds 0-39 gave 97.5 / 87.5 / 67.5 /
@@ -75,18 +87,32 @@
           yield_decel_limit: 1.5      # [m/s^2] a yield is a courtesy: at most b_comfort, except an
                                       # emergency (ego centre in the lane < s0 ahead: up to b_max)
           close_gap_time_headway: 0.0 # 0: drivers never close gaps (the paper does not say so)
+          gap_draw_max: 0.0
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         uncooperative:
           probabilistic_zone: false
+          yield_model: per_step     # no probabilistic zone: the model does not matter
+          sticky: {p_yield: 0.0, lateral_speed_threshold: 0.2}
           p_yield: 0.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
+          gap_draw_max: 0.0   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
+                              # equal). > 0: each driver's gap drawn U(s_e, max(s_e, this)) once,
+                              # its v0 the one that makes it its steady state (drivers content
+                              # with the pace keep longer gaps); must stay below the 6.5 m the
+                              # ego's footprint needs, so every gap stays shut without a yield.
+                              # CALIBRATED for the sticky traffic on CV only: 6.4 (CV 12 / 0 on
+                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 here
+                              # so the stored tables stay as they are
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
+          yield_model: per_step
+          sticky: {p_yield: 1.0, lateral_speed_threshold: 0.2}
           p_yield: 1.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
+          gap_draw_max: 0.0
           driver: {time_headway: 1.6, s0: 3.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
       episode:
         dt: 0.3
