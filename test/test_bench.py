@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from iann_mppi_ros.tools.bench import interleaved
+from iann_mppi_ros.tools.bench_timers import interleaved
 from iann_mppi_ros.tools.cli import main as cli_main
 
 

@@ -74,7 +74,7 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
         load_planner_node_config,
         wait_for_warm_predictor,
     )
-    from iann_mppi_ros.tools.demo import Monitor
+    from iann_mppi_ros.tools.stack_monitor import Monitor
 
     remaps, overrides = remaps or {}, overrides or {}
     bag = tmp_path / "bag" if record else None

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from iann_mppi_ros.bag import msgdefs
+import iann_mppi_ros.bag.msgdefs as msgdefs
 from iann_mppi_ros.bag.metadata import (
     MCAP_METADATA_KEY,
     MCAP_METADATA_NAME,

@@ -13,8 +13,9 @@ samples' terms.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,10 +23,8 @@ import torch
 from iann_mppi_ros.core.biased_mppi import MppiUpdate
 from iann_mppi_ros.core.bicycle_model import bicycle_rollout
 from iann_mppi_ros.core.cost import CostContext, MergeObjective, planning_cost
-from iann_mppi_ros.core.predictor import PredictionContext
-
-if TYPE_CHECKING:
-    from iann_mppi_ros.core.planner import IannMppiPlanner
+from iann_mppi_ros.core.planner_config import PlannerConfig
+from iann_mppi_ros.core.predictor import PredictionContext, Predictor
 
 
 @dataclass(frozen=True)
@@ -42,10 +41,16 @@ class PlanEvaluation:
 
 @dataclass(frozen=True)
 class ExecutedPlan:
-    """What a planning step keeps to evaluate its plan later: the plan, its inputs (host
-    copies: the caller may reuse the observation) and the samples' scores."""
+    """What a planning step keeps to evaluate its plan later: the planner's parts it needs
+    (``predict(context, ego_futures, noise)``: one future per candidate, or S with noise;
+    ``tensor``: a host array as the step's tensor), the plan, its inputs (host copies: the
+    caller may reuse the observation) and the samples' scores."""
 
-    planner: IannMppiPlanner
+    config: PlannerConfig
+    objective: MergeObjective
+    predictor: Predictor
+    predict: Callable[[PredictionContext, torch.Tensor, torch.Tensor | None], torch.Tensor]
+    tensor: Callable[[np.ndarray], torch.Tensor]
     context: PredictionContext
     ego_now: np.ndarray  # [4] float64
     vehicle_size: np.ndarray  # [N, 2] float64
@@ -63,15 +68,15 @@ class ExecutedPlan:
 
     def _evaluate(self) -> PlanEvaluation:
         start = time.perf_counter()
-        planner, cfg = self.planner, self.planner.config
+        cfg = self.config
         scenarios = 1 if self.noise is None else self.noise.shape[0]
         host_ctx = replace(self.cost_context, vehicle_size=self.vehicle_size,
                            vehicle_size_host=None).for_scenarios(scenarios)
         trajectory = bicycle_rollout(self.ego_now, self.controls[None], cfg.dt, cfg.bicycle)
         plan_futures, reported = self._predictions(trajectory)
         if cfg.report_predictions or self.futures is None:
-            total, terms = planner.objective.breakdown(trajectory, self.controls[None],
-                                                       plan_futures, host_ctx, scenarios)
+            total, terms = self.objective.breakdown(trajectory, self.controls[None],
+                                                    plan_futures, host_ctx, scenarios)
             breakdown = {name: float(value[0]) for name, value in terms.items()}
             plan_cost = float(planning_cost(terms)[0])
             total_cost = float(total[0])
@@ -95,15 +100,15 @@ class ExecutedPlan:
     def _predictions(self, trajectory: np.ndarray) -> tuple[Any, Any]:
         """The futures J scores the plan against (S per vehicle with scenarios) and the ones
         reported for it (its zero-noise future); None without vehicles or reporting."""
-        planner, cfg = self.planner, self.planner.config
+        cfg = self.config
         if not cfg.report_predictions or self.futures is None:
             return None, None
-        if not planner.predictor.capabilities.interactive:
+        if not self.predictor.capabilities.interactive:
             shared = self.futures[:1].double().cpu().numpy()
             return shared, shared
-        plan_ego = planner._tensor(trajectory[:, : cfg.prediction_horizon])
-        plan_futures = planner._predict(self.context, plan_ego, self.noise).double().cpu().numpy()
+        plan_ego = self.tensor(trajectory[:, : cfg.prediction_horizon])
+        plan_futures = self.predict(self.context, plan_ego, self.noise).double().cpu().numpy()
         if self.noise is None:
             return plan_futures, plan_futures
-        return plan_futures, planner.predictor.predict(self.context,
-                                                       plan_ego).double().cpu().numpy()
+        return plan_futures, self.predictor.predict(self.context,
+                                                    plan_ego).double().cpu().numpy()

@@ -435,10 +435,10 @@ class IannMppiPlanner:
         host = HostCopy.of(weighed, [costs.index_select(0, weighed.best_index.reshape(1))],
                            copy=self._to_host)
         update = host.update([m.name for m in modes])  # raises if no cost is finite
-        executed = ExecutedPlan(
-            self, context, obs.ego_history[-1].astype(np.float64),
-            obs.vehicle_size[selected].astype(np.float64), host.mean, futures, cost_ctx,
-            update, sample_matrix, costs, noise)
+        executed = ExecutedPlan(  # host copies: the caller may reuse obs
+            cfg, self.objective, self.predictor, self._predict, self._tensor, context,
+            obs.ego_history[-1].astype(np.float64), obs.vehicle_size[selected].astype(np.float64),
+            host.mean, futures, cost_ctx, update, sample_matrix, costs, noise)
         self.mean = BiasedMppi.shift(weighed.mean)
         solve_ms = timer.solve_ms()
         timer.lap("update")

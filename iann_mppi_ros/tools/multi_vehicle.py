@@ -124,9 +124,9 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     import rclpy
     from rclpy.context import Context
 
-    from iann_mppi_ros.tools.demo import Monitor
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack import RECORDER_NODE, Stack, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack_monitor import Monitor
 
     if count < 1:
         raise ValueError("--vehicles must be at least 1")

@@ -80,7 +80,7 @@ def _summary(times_ms: list[float]) -> dict[str, float]:
 
 def _observations(count: int, samples: int) -> list[Any]:
     from iann_mppi_ros.core.planner_config import load_planner_config
-    from iann_mppi_ros.tools.bench import collect_observations
+    from iann_mppi_ros.tools.bench_timers import collect_observations
     from iann_mppi_ros.tools.paths import default_params
 
     config = load_planner_config(default_params("planner.yaml"),
