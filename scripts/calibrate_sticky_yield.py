@@ -73,11 +73,11 @@ _CACHE: dict[Any, Any] = {}
 def run_task(task: Task) -> dict[str, Any]:
     import torch
 
+    from iann_mppi_ros.closed_loop import run_episode
     from iann_mppi_ros.core.planner_config import load_planner_config
     from iann_mppi_ros.core.predictor import ConstantVelocityPredictor
     from iann_mppi_ros.planning import planner_from_config
     from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
-    from iann_mppi_ros.tools.closed_loop import run_episode
     from sim_node.world import TrafficWorld
 
     torch.set_num_threads(1)  # one intra-op thread per worker process

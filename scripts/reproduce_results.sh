@@ -20,7 +20,7 @@ seed_from() {  # seed_from SOURCE_DIR TARGET_DIR PREDICTOR
     .venv/bin/python - "$1/episodes.csv" "$2/episodes.csv" "$3" <<'PY'
 import sys
 from pathlib import Path
-from iann_mppi_ros.tools.eval_results import CsvAppender, read_rows
+from iann_mppi_ros.tools.eval.results import CsvAppender, read_rows
 src, dst, predictor = sys.argv[1:]
 out = CsvAppender(Path(dst))
 for row in read_rows(Path(src)):

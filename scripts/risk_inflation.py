@@ -24,7 +24,7 @@ from iann_mppi_ros.core.cost import MergeObjective
 from iann_mppi_ros.core.planner_config import RiskConfig, load_planner_config
 from iann_mppi_ros.planning import PlannerSetup, PredictorSettings, planner_from_config
 from iann_mppi_ros.predictors import make_predictor
-from iann_mppi_ros.tools.eval_episodes import EpisodeTask, sim_config
+from iann_mppi_ros.tools.eval.episodes import EpisodeTask, sim_config
 from iann_mppi_ros.tools.paths import default_params
 from sim_node.world import TrafficWorld
 

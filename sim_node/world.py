@@ -54,7 +54,7 @@ EGO_ID = 0
 # Per-episode random streams: the scene draws from ``default_rng(seed)``, every other consumer
 # from ``default_rng([seed, key])`` with a key of its own, so no two consume the same draws.
 YIELD_STREAM = 1  # the drivers' yield decisions
-DATA_POLICY_STREAM = 2  # the training data's scripted ego (tools.training_data)
+DATA_POLICY_STREAM = 2  # the training data's scripted ego (tools.data.training_data)
 
 
 def episode_stream(seed: int, key: int) -> np.random.Generator:

@@ -259,8 +259,8 @@ def test_dropped_override_that_the_config_accepts_applies_and_is_declared(
 
 
 def test_demo_keeps_the_users_ros_domain_id() -> None:
-    from iann_mppi_ros.tools.demo import demo_domain_id
-    from iann_mppi_ros.tools.stack import MAX_DOMAIN_ID
+    from iann_mppi_ros.tools.stack.demo import demo_domain_id
+    from iann_mppi_ros.tools.stack.processes import MAX_DOMAIN_ID
 
     assert demo_domain_id({"ROS_DOMAIN_ID": "17"}) == (17, "yours, from ROS_DOMAIN_ID")
     assert demo_domain_id({"ROS_DOMAIN_ID": "0"})[0] == 0

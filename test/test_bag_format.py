@@ -304,7 +304,7 @@ def test_a_topic_filter_with_an_absent_topic_reads_nothing_for_it(tmp_path, caps
 
 def test_multi_clock_report_names_a_clock_the_bag_lacks(bag):
     """`multi`'s clock report crashed with KeyError '/rosout' on a bag without a clock."""
-    from iann_mppi_ros.tools.multi_vehicle import bag_clock_report
+    from iann_mppi_ros.tools.stack.multi_vehicle import bag_clock_report
 
     assert bag_clock_report(bag, 2) == ["  /clock: not in the bag (no clock recorded)",
                                         "  /car2/clock: not in the bag (no clock recorded)"]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from iann_mppi_ros.bag.reader import read_bag
 from iann_mppi_ros.tools.cli import main as cli_main
-from iann_mppi_ros.tools.replan import replan
+from iann_mppi_ros.tools.stack.replan import replan
 
 SAMPLE = Path(__file__).resolve().parents[1] / "bags" / "sample_merge"
 

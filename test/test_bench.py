@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from iann_mppi_ros.tools.bench_timers import interleaved
+from iann_mppi_ros.tools.bench.timers import interleaved
 from iann_mppi_ros.tools.cli import main as cli_main
 
 
@@ -67,7 +67,7 @@ def test_bench_scenarios_times_the_sampled_risk_against_the_student(tmp_path):
 
 
 def test_sweep_grids_and_fits():
-    from iann_mppi_ros.tools import bench_sweep as sweep
+    from iann_mppi_ros.tools.bench import sweep
 
     axes = sweep.sweep_points("axes")
     assert len(axes) == 13 and len({tuple(p.values()) for p in axes}) == 13
@@ -89,7 +89,7 @@ def test_sweep_grids_and_fits():
 
 def test_sweep_cli_writes_points_stages_exponents_and_plot(tmp_path, monkeypatch):
     from iann_mppi_ros.core.planner import STAGES
-    from iann_mppi_ros.tools import bench_sweep as sweep
+    from iann_mppi_ros.tools.bench import sweep
 
     monkeypatch.setattr(sweep, "K_VALUES", (250, 1500))
     monkeypatch.setattr(sweep, "N_VALUES", (1, 5))

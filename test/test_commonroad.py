@@ -19,14 +19,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from iann_mppi_ros.tools import cli, data_cli
-from iann_mppi_ros.tools.commonroad import (
+from iann_mppi_ros.tools import cli
+from iann_mppi_ros.tools.data import cli as data_cli
+from iann_mppi_ros.tools.data.commonroad import (
     RAMP,
     ScenarioError,
     detect_lane_changes,
     import_scenario,
 )
-from iann_mppi_ros.tools.eval_results import bootstrap_mean_interval
+from iann_mppi_ros.tools.eval.results import bootstrap_mean_interval
 
 THETA = 0.6  # [rad] world-frame driving direction
 OFFSET = np.array([120.0, -45.0])  # world position of the road frame's origin
@@ -212,7 +213,7 @@ def test_commonroad_command_writes_episodes_and_reports_refusals(
 
 
 def test_benchmark_on_a_synthetic_file(scenario_file: Path, tmp_path: Path) -> None:
-    from iann_mppi_ros.tools.real_traffic import run_benchmark
+    from iann_mppi_ros.tools.data.real_traffic import run_benchmark
 
     summary = run_benchmark([scenario_file], tmp_path / "bench", ["cv", "idm"])
     saved = json.loads((tmp_path / "bench" / "results.json").read_text())
@@ -288,7 +289,7 @@ def test_finetuning_fold_lowers_the_truth_loss(scenario_file: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     from dataclasses import replace
 
-    from iann_mppi_ros.tools import real_traffic
+    from iann_mppi_ros.tools.data import real_traffic
 
     monkeypatch.setattr(real_traffic, "FINETUNE", replace(
         real_traffic.FINETUNE, iterations=40, eval_every=20, batch_size=32,
@@ -304,7 +305,7 @@ def test_finetuning_fold_lowers_the_truth_loss(scenario_file: Path,
 def test_files_sharing_a_vehicle_are_one_fine_tuning_group(scenario_file: Path) -> None:
     import copy
 
-    from iann_mppi_ros.tools.real_traffic import file_groups
+    from iann_mppi_ros.tools.data.real_traffic import file_groups
 
     sc = import_scenario(scenario_file)
     other = copy.copy(sc)

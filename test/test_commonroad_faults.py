@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 from test_commonroad import _lanelet, _state, _vehicle, scenario_xml
 
-from iann_mppi_ros.tools import cli, commonroad, data_cli
-from iann_mppi_ros.tools.commonroad import ScenarioError, import_scenario
+from iann_mppi_ros.tools import cli
+from iann_mppi_ros.tools.data import cli as data_cli
+from iann_mppi_ros.tools.data import commonroad
+from iann_mppi_ros.tools.data.commonroad import ScenarioError, import_scenario
 
 END = "</commonRoad>"
 ROWS = [(k, 20.0 + k, 5.25, 0.0, 10.0) for k in range(10)]
@@ -257,7 +259,7 @@ def test_benchmark_and_replay_refuse_an_empty_event_set(
 
 def test_replay_refuses_a_set_with_no_replayable_event(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from iann_mppi_ros.tools.log_replay import run_replay
+    from iann_mppi_ros.tools.data.log_replay import run_replay
 
     folder = tmp_path / "scenarios"
     folder.mkdir()

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from iann_mppi_ros.tools import cli, data_cli
+from iann_mppi_ros.tools import cli
+from iann_mppi_ros.tools.data import cli as data_cli
 
 INDEX = "https://index.invalid/simple/"
 ARCHIVE_URL = "https://files.invalid/packages/ab/" + data_cli.ARCHIVE_FILE

@@ -29,7 +29,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("iann_mppi_msgs.msg")
 
-from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile  # noqa: E402
+from iann_mppi_ros.tools.stack.processes import Stack, executable, fastdds_profile  # noqa: E402
 
 PARAMS = Path(__file__).resolve().parent / "params" / "e2e.yaml"
 TOPICS = {
@@ -74,7 +74,7 @@ def run_stack(tmp_path: Path, domain_id: int, *, record: bool = True,
         load_planner_node_config,
         wait_for_warm_predictor,
     )
-    from iann_mppi_ros.tools.stack_monitor import Monitor
+    from iann_mppi_ros.tools.stack.monitor import Monitor
 
     remaps, overrides = remaps or {}, overrides or {}
     bag = tmp_path / "bag" if record else None
@@ -136,10 +136,10 @@ def headless() -> list[tuple[float, float]]:
     as in the nodes)."""
     import torch
 
+    from iann_mppi_ros.closed_loop import run_episode
     from iann_mppi_ros.core.planner import IannMppiPlanner
     from iann_mppi_ros.core.planner_config import load_planner_config
     from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.tools.closed_loop import run_episode
     from sim_node.config import load_sim_node_config
     from sim_node.world import TrafficWorld
 
@@ -163,7 +163,7 @@ def student_run(tmp_path_factory, ros_domain) -> StackRun:
 
 def test_stack_episode_is_recorded_completely(student_run: StackRun, headless) -> None:
     from iann_mppi_ros.bag import open_bag, read_bag
-    from iann_mppi_ros.tools.demo import fallback_verdict
+    from iann_mppi_ros.tools.stack.demo import fallback_verdict
 
     bag = student_run.bag
     assert bag is not None and TOPICS <= {t.name for t in open_bag(bag).info.topics}
@@ -250,7 +250,7 @@ def test_foxglove_layout_topics_and_ego_transform_are_in_the_demo_bag(
 def test_bag_replan_with_a_service_predictor_reproduces_the_run(student_run: StackRun,
                                                                 tmp_path: Path) -> None:
     from iann_mppi_ros.bag import read_bag
-    from iann_mppi_ros.tools.replan import replan
+    from iann_mppi_ros.tools.stack.replan import replan
 
     assert student_run.bag is not None
     out = tmp_path / "replanned"
@@ -265,7 +265,7 @@ def test_bag_replan_with_a_service_predictor_reproduces_the_run(student_run: Sta
 
 def test_predictor_killed_mid_episode_is_counted_and_reported(tmp_path: Path,
                                                               ros_domain) -> None:
-    from iann_mppi_ros.tools.demo import fallback_verdict
+    from iann_mppi_ros.tools.stack.demo import fallback_verdict
 
     killed_at: list[int] = []
 

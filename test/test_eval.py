@@ -5,9 +5,9 @@ import statistics
 
 import pytest
 
-from iann_mppi_ros.tools import evaluate
 from iann_mppi_ros.tools.cli import build_parser
-from iann_mppi_ros.tools.eval_results import (
+from iann_mppi_ros.tools.eval import evaluate
+from iann_mppi_ros.tools.eval.results import (
     bootstrap_mean_interval,
     mcnemar_exact,
     paired_tests,
@@ -184,7 +184,7 @@ def test_plain_mppi_weights_are_accepted_with_the_spline_prior_off_only():
 
 def test_eval_compare_pairs_variants_of_several_folders(tmp_path):
     from iann_mppi_ros.tools.cli import main as cli_main
-    from iann_mppi_ros.tools.eval_results import CSV_COLUMNS, CsvAppender
+    from iann_mppi_ros.tools.eval.results import CSV_COLUMNS, CsvAppender
 
     def folder(name, predictor, successes):
         out = CsvAppender(tmp_path / name / "episodes.csv")

@@ -21,6 +21,7 @@ ALLOWED = {
     "core": {"core"},
     "predictors": {"core", "predictors"},
     "planning": {"core", "predictors"},
+    "closed_loop": {"core", "sim_world"},  # the headless episode loop, beside planning
     "output_path": set(),
     "package": set(),  # iann_mppi_ros/__init__.py
     "sim_world": {"core", "sim_world"},
@@ -28,7 +29,8 @@ ALLOWED = {
     "ros": {"ros", "core", "ROS"},
     "sim_ros": {"core", "ros", "sim_world", "sim_ros", "ROS"},
     "nodes": {"core", "predictors", "planning", "output_path", "bag", "ros", "nodes", "ROS"},
-    "tools": {"core", "predictors", "planning", "output_path", "bag", "ros", "nodes", "tools",
+    "tools": {"core", "predictors", "planning", "closed_loop", "output_path", "bag", "ros",
+              "nodes", "tools",
               "sim_world", "sim_ros", "ROS"},
 }
 SIM_ROS = {"node.py", "messages.py"}  # sim_node's ROS wrapper; the rest is its world

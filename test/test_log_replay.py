@@ -18,8 +18,8 @@ from test_commonroad import SPEED, WIDTH, scenario_xml
 
 from iann_mppi_ros.core.bicycle_model import X, Y
 from iann_mppi_ros.tools import cli
-from iann_mppi_ros.tools.commonroad import RAMP
-from iann_mppi_ros.tools.log_replay import (
+from iann_mppi_ros.tools.data.commonroad import RAMP
+from iann_mppi_ros.tools.data.log_replay import (
     START_STEPS,
     ReplayScene,
     event_start,

@@ -17,12 +17,12 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("iann_mppi_msgs.msg")
 
-from iann_mppi_ros.tools.multi_vehicle import (  # noqa: E402
+from iann_mppi_ros.tools.stack.multi_vehicle import (  # noqa: E402
     MultiRun,
     clock_runs_backwards,
     run_stacks,
 )
-from iann_mppi_ros.tools.stack import executable  # noqa: E402
+from iann_mppi_ros.tools.stack.processes import executable  # noqa: E402
 
 BEHAVIOR = "cooperative"
 DOMAIN_OFFSET = 41
@@ -56,8 +56,8 @@ def bag_messages(multi: MultiRun) -> dict[str, list]:
 def headless(seed: int):
     import torch
 
+    from iann_mppi_ros.closed_loop import run_episode
     from iann_mppi_ros.planning import planner_from_params
-    from iann_mppi_ros.tools.closed_loop import run_episode
     from iann_mppi_ros.tools.paths import default_params
     from sim_node.config import load_sim_node_config
     from sim_node.world import TrafficWorld
@@ -139,7 +139,11 @@ def test_planner_outputs_ready_needs_every_output_published_and_recorded() -> No
     topics, the recorder's discovery having missed a one-second episode)."""
     from types import SimpleNamespace
 
-    from iann_mppi_ros.tools.stack import PLANNER_OUTPUTS, RECORDER_NODE, planner_outputs_ready
+    from iann_mppi_ros.tools.stack.processes import (
+        PLANNER_OUTPUTS,
+        RECORDER_NODE,
+        planner_outputs_ready,
+    )
 
     class Graph:
         def __init__(self, publishers: dict, subscribers: dict) -> None:
@@ -173,7 +177,7 @@ def test_a_killed_planner_ends_only_its_own_stack(tmp_path) -> None:
     """car2's planner killed mid-episode: car1's episode used to end with it ("did not
     finish"). car1 now finishes as its headless episode; car2 is reported as failed, naming
     its planner's exit code, and the run is not clean (``multi`` exits 1)."""
-    from iann_mppi_ros.tools.multi_vehicle import report_lines
+    from iann_mppi_ros.tools.stack.multi_vehicle import report_lines
 
     killed: list[int] = []
 

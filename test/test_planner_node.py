@@ -426,7 +426,7 @@ def test_planner_node_process_plans_risk_scenarios_with_the_stochastic_student(
 
     from iann_mppi_ros.nodes.predictor_probe import load_planner_node_config
     from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.tools.stack import Stack, executable, shipped_params
+    from iann_mppi_ros.tools.stack.processes import Stack, executable, shipped_params
 
     if executable("planner_node") is None:
         pytest.skip("the planner_node console script is not installed")

@@ -40,7 +40,7 @@ from ros_helpers import SMALL_PLANNER, spin_until  # noqa: E402
 from iann_mppi_ros.core.config import ConfigError  # noqa: E402
 from iann_mppi_ros.nodes.planner_node import planner_node_config  # noqa: E402
 from iann_mppi_ros.nodes.predictor_probe import load_planner_node_config  # noqa: E402
-from iann_mppi_ros.tools.stack import Stack, executable, shipped_params  # noqa: E402
+from iann_mppi_ros.tools.stack.processes import Stack, executable, shipped_params  # noqa: E402
 from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402

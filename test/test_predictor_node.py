@@ -372,7 +372,12 @@ def test_predictor_node_exits_soon_after_sigint(tmp_path) -> None:
     import signal
     import subprocess
 
-    from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack.processes import (
+        Stack,
+        executable,
+        fastdds_profile,
+        shipped_params,
+    )
 
     if executable("predictor_node") is None:
         pytest.skip("the console scripts are not installed (run `make setup`)")

@@ -30,7 +30,7 @@ from iann_mppi_ros.predictors.weights import (
     read_manifest,
     sha256_of,
 )
-from iann_mppi_ros.tools.training_data import simulate_episode
+from iann_mppi_ros.tools.data.training_data import simulate_episode
 from sim_node.config import SimConfig
 from sim_node.world import TrafficWorld
 

@@ -25,9 +25,9 @@ from iann_mppi_ros.predictors.training import (
     train_student,
     train_teacher,
 )
-from iann_mppi_ros.tools import train as train_tool
 from iann_mppi_ros.tools.cli import build_parser
-from iann_mppi_ros.tools.training_data import (
+from iann_mppi_ros.tools.data import train as train_tool
+from iann_mppi_ros.tools.data.training_data import (
     TRAFFIC_STATE_TYPE,
     project_typestore,
     read_bag_episodes,
@@ -51,7 +51,7 @@ def windows(episodes):
 def test_data_policy_draws_are_independent_of_the_yield_draws(monkeypatch):
     """The scripted ego's stream is not the drivers' yield stream of the same seed, and the
     world's own draws are those of a world run without the policy."""
-    from iann_mppi_ros.tools import training_data
+    from iann_mppi_ros.tools.data import training_data
 
     captured = []
     real_policy = training_data.ScriptedMergePolicy

@@ -23,7 +23,7 @@ import torch
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.predictors import make_predictor
-from iann_mppi_ros.tools.bench_timers import collect_observations
+from iann_mppi_ros.tools.bench.timers import collect_observations
 from iann_mppi_ros.tools.paths import default_params
 
 WARMUP, STEPS = 10, 200

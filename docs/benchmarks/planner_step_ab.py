@@ -31,7 +31,7 @@ import torch
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.predictors import make_predictor
-from iann_mppi_ros.tools.bench_timers import collect_observations, interleaved
+from iann_mppi_ros.tools.bench.timers import collect_observations, interleaved
 from iann_mppi_ros.tools.paths import default_params
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -30,7 +30,7 @@ from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.predictors.sgan import ModuleOnDevice
-from iann_mppi_ros.tools.bench_timers import PeerTimer, collect_observations, interleaved
+from iann_mppi_ros.tools.bench.timers import PeerTimer, collect_observations, interleaved
 from iann_mppi_ros.tools.paths import default_params
 
 BEFORE = "1d8a18b"  # main before issue 16

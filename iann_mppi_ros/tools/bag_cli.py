@@ -73,7 +73,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cmp.add_argument("--steps", action="store_true", help="include every step's difference")
     cmp.set_defaults(func=run_compare)
 
-    from iann_mppi_ros.tools.replan import add_subparser as add_replan
+    from iann_mppi_ros.tools.stack.replan import add_subparser as add_replan
 
     add_replan(bag_sub)
 

@@ -7,17 +7,14 @@ import sys
 
 from iann_mppi_ros.output_path import EXIT_REFUSED, OutputPathError
 from iann_mppi_ros.predictors.weights import WeightsError
-from iann_mppi_ros.tools import (
-    bag_cli,
-    bench,
-    data_cli,
-    demo,
-    eval_compare,
-    evaluate,
-    multi_vehicle,
-    ros_bench,
-    train,
-)
+from iann_mppi_ros.tools import bag_cli
+from iann_mppi_ros.tools.bench import ros as ros_bench
+from iann_mppi_ros.tools.bench import step as bench
+from iann_mppi_ros.tools.data import cli as data_cli
+from iann_mppi_ros.tools.data import train
+from iann_mppi_ros.tools.eval import compare as eval_compare
+from iann_mppi_ros.tools.eval import evaluate
+from iann_mppi_ros.tools.stack import demo, multi_vehicle
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,7 +8,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from iann_mppi_ros.tools.stack import namespaced, planner_outputs_ready
+from iann_mppi_ros.tools.stack.processes import namespaced, planner_outputs_ready
 
 
 class Monitor:

@@ -39,8 +39,8 @@ from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
 from iann_mppi_ros.core.planner_config import PlannerConfig, RiskConfig, load_planner_config
 from iann_mppi_ros.output_path import claim_output
 from iann_mppi_ros.predictors import available_predictors, make_predictor
-from iann_mppi_ros.tools.bench_sweep import plot_sweep, run_sweep
-from iann_mppi_ros.tools.bench_timers import (
+from iann_mppi_ros.tools.bench.sweep import plot_sweep, run_sweep
+from iann_mppi_ros.tools.bench.timers import (
     PeerTimer,
     PlannerTimer,
     collect_observations,

@@ -46,7 +46,7 @@ from iann_mppi_ros.predictors.speed_scaled import SpeedScaledPredictor
 from iann_mppi_ros.predictors.student import StudentPredictor
 from iann_mppi_ros.predictors.training import DistillationSet, TrainSettings, train_student
 from iann_mppi_ros.predictors.weights import load_student
-from iann_mppi_ros.tools.commonroad import (
+from iann_mppi_ros.tools.data.commonroad import (
     RAMP,
     ImportedScenario,
     NoEventsError,
@@ -54,7 +54,7 @@ from iann_mppi_ros.tools.commonroad import (
     import_scenario,
     no_events_message,
 )
-from iann_mppi_ros.tools.eval_results import bootstrap_mean_interval
+from iann_mppi_ros.tools.eval.results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
 HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE = 8, 8, 5, 40.0  # the planner's / predictors'
@@ -330,8 +330,9 @@ def results_markdown(summary: dict) -> str:
         f"{summary['revision']}, {summary['date']}, {summary['machine']}, "
         f"{summary['wall_s']} s.",
         "",
-        "Definitions (events, windows, groups, intervals): `iann_mppi_ros/tools/real_traffic.py`"
-        " and `iann_mppi_ros/tools/commonroad.py`. ADE / FDE in metres over 2.4 s "
+        "Definitions (events, windows, groups, intervals): "
+        "`iann_mppi_ros/tools/data/real_traffic.py` and `iann_mppi_ros/tools/data/commonroad.py`. "
+        "ADE / FDE in metres over 2.4 s "
         "(8 steps of 0.3 s), mean over predicted vehicles, [95 % bootstrap interval, events "
         "resampled]; \"vs CV\": paired mean difference to constant velocity on the same "
         "vehicles (negative = better). `NAME@speed`: the predictor on the scene compressed "
@@ -400,7 +401,7 @@ LOG_REPLAY_POINTER = (
     "",
     "The planner itself in these scenarios (the ego replacing each lane changer, the recorded "
     "traffic non-reactive): `iann-mppi data replay --out results/log_replay` "
-    "(`tools/log_replay.py`); per-episode table, revision and date in "
+    "(`tools/data/log_replay.py`); per-episode table, revision and date in "
     "[../log_replay/README.md](../log_replay/README.md), summary and discussion in "
     "[../README.md](../README.md#log-replay-merges-issue-18-item-3).",
 )

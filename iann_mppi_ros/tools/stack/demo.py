@@ -34,8 +34,8 @@ from typing import Any
 
 from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
-from iann_mppi_ros.tools.stack import RECORDER_NODE
-from iann_mppi_ros.tools.stack_monitor import Monitor
+from iann_mppi_ros.tools.stack.monitor import Monitor
+from iann_mppi_ros.tools.stack.processes import RECORDER_NODE
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
@@ -74,8 +74,8 @@ def run_headless(args: argparse.Namespace) -> int:
 
     import torch
 
+    from iann_mppi_ros.closed_loop import run_episode
     from iann_mppi_ros.planning import planner_from_params
-    from iann_mppi_ros.tools.closed_loop import run_episode
     from iann_mppi_ros.tools.paths import default_params
     from sim_node.config import load_sim_node_config
     from sim_node.plot import render_episode
@@ -194,7 +194,7 @@ def demo_domain_id(environ: Mapping[str, str]) -> tuple[int, str]:
     """``(domain id, where it comes from)``: the user's ``ROS_DOMAIN_ID`` when it is set (a
     tool connected to that domain sees the demo), else a free one picked for this run.
     ValueError for a value that is no domain id Fast DDS can use."""
-    from iann_mppi_ros.tools.stack import MAX_DOMAIN_ID, unique_domain_id
+    from iann_mppi_ros.tools.stack.processes import MAX_DOMAIN_ID, unique_domain_id
 
     value = environ.get("ROS_DOMAIN_ID", "").strip()
     if not value:
@@ -216,7 +216,12 @@ def run_stack(args: argparse.Namespace) -> int:
         wait_for_warm_predictor,
     )
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack import Stack, executable, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack.processes import (
+        Stack,
+        executable,
+        fastdds_profile,
+        shipped_params,
+    )
 
     try:
         domain_id, domain_source = demo_domain_id(os.environ)

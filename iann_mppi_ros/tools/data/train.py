@@ -69,7 +69,7 @@ from iann_mppi_ros.predictors.training import (
     train_teacher,
 )
 from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
-from iann_mppi_ros.tools.training_data import read_bag_episodes, simulate_episodes
+from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
 
 TRAIN_SEED_BASE, VALIDATION_SEED_BASE, TEST_SEED_BASE = 0, 500_000, 900_000
 

@@ -38,8 +38,8 @@ from iann_mppi_ros.core.config import (
     unflatten,
 )
 from iann_mppi_ros.core.planner_config import load_planner_config
-from iann_mppi_ros.tools.eval_episodes import EpisodeTask, run_local, run_ray, sim_config
-from iann_mppi_ros.tools.eval_results import (
+from iann_mppi_ros.tools.eval.episodes import EpisodeTask, run_local, run_ray, sim_config
+from iann_mppi_ros.tools.eval.results import (
     BEHAVIORS,
     CSV_COLUMNS,
     CsvAppender,
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     print(summary)
     if args.plots:
         # The command draws them; eval_plots itself imports only the results and episodes.
-        from iann_mppi_ros.tools.eval_plots import draw_all
+        from iann_mppi_ros.tools.eval.plots import draw_all
 
         draw_all(rows, tasks, args.out / "plots")
         print(f"plots in {args.out / 'plots'}")

@@ -33,7 +33,7 @@ import torch
 from iann_mppi_ros.output_path import EXIT_REFUSED, claim_output
 from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
-from iann_mppi_ros.tools.commonroad import (
+from iann_mppi_ros.tools.data.commonroad import (
     MAX_DT,
     RAMP,
     ImportedScenario,
@@ -42,8 +42,8 @@ from iann_mppi_ros.tools.commonroad import (
     import_scenario,
     no_events_message,
 )
-from iann_mppi_ros.tools.log_replay import DEFAULT_REPLAY_PREDICTORS
-from iann_mppi_ros.tools.real_traffic import (
+from iann_mppi_ros.tools.data.log_replay import DEFAULT_REPLAY_PREDICTORS
+from iann_mppi_ros.tools.data.real_traffic import (
     DEFAULT_PREDICTORS,
     FINETUNED,
     SPEED_SUFFIX,
@@ -421,7 +421,7 @@ def _known_predictor(name: str, subcommand: str) -> bool:
 def _events_in(files: list[Path], subcommand: str) -> tuple[int, dict[str, str]]:
     """(lane-change events, refusals by file name) of ``files`` as the subcommand will read
     them: checked before the output folder is claimed, so an empty set replaces nothing."""
-    from iann_mppi_ros.tools.log_replay import load_scene, not_attempted_reason
+    from iann_mppi_ros.tools.data.log_replay import load_scene, not_attempted_reason
 
     events, refused = 0, {}
     for path in files:
@@ -504,7 +504,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
 
 
 def _run_replay(args: argparse.Namespace) -> int:
-    from iann_mppi_ros.tools.log_replay import run_replay
+    from iann_mppi_ros.tools.data.log_replay import run_replay
 
     run = _scenario_run(args, "replay", DEFAULT_REPLAY_PREDICTORS,
                         ("README.md", "results.json", "episodes.csv", "figures"))

@@ -16,8 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from iann_mppi_ros.tools.eval_episodes import EpisodeTask, simulate_episode  # noqa: E402
-from iann_mppi_ros.tools.eval_results import BEHAVIORS, summarize_cells  # noqa: E402
+from iann_mppi_ros.tools.eval.episodes import EpisodeTask, simulate_episode  # noqa: E402
+from iann_mppi_ros.tools.eval.results import BEHAVIORS, summarize_cells  # noqa: E402
 
 
 def draw_all(rows: list[dict[str, Any]], tasks: list[EpisodeTask], out: Path) -> list[Path]:

@@ -198,7 +198,7 @@ ROAD_GEOMETRY_TYPE = "iann_mppi_msgs/msg/RoadGeometry"
 
 
 def msg_defs_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "msg_defs" / "msg"
+    return Path(__file__).resolve().parents[3] / "msg_defs" / "msg"
 
 
 def project_typestore(msg_dir: Path | None = None):

@@ -125,8 +125,13 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     from rclpy.context import Context
 
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack import RECORDER_NODE, Stack, fastdds_profile, shipped_params
-    from iann_mppi_ros.tools.stack_monitor import Monitor
+    from iann_mppi_ros.tools.stack.monitor import Monitor
+    from iann_mppi_ros.tools.stack.processes import (
+        RECORDER_NODE,
+        Stack,
+        fastdds_profile,
+        shipped_params,
+    )
 
     if count < 1:
         raise ValueError("--vehicles must be at least 1")
@@ -267,7 +272,7 @@ def bag_clock_report(bag: Path, count: int) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from iann_mppi_ros.core.config import parse_assignments
-    from iann_mppi_ros.tools.stack import executable
+    from iann_mppi_ros.tools.stack.processes import executable
 
     record = not args.no_bag and executable("bag_recorder") is not None
     stamp = dt.datetime.now().strftime("%Y_%m_%d-%H_%M_%S")

@@ -32,7 +32,7 @@ from iann_mppi_ros.predictors.weights import WeightsError
 STATE_TOPIC = "/traffic_state"
 ROAD_TOPIC = "/road_geometry"
 RECORDED_TOPICS = ("/control_command", "/planner_diagnostics")
-STACK_LOG_FILES = ("*.log", "*.overrides.yaml", "ros_log")  # what tools.stack.Stack writes
+STACK_LOG_FILES = ("*.log", "*.overrides.yaml", "ros_log")  # what stack.processes.Stack writes
 
 
 @dataclass
@@ -78,7 +78,7 @@ def check_predictor(planner_config: Any, predictor_params: Path | None,
     from iann_mppi_ros.nodes.predictor_node import NODE_NAME, predictor_node_config
     from iann_mppi_ros.planning import make_configured_predictor
     from iann_mppi_ros.predictors import make_predictor
-    from iann_mppi_ros.tools.stack import shipped_params
+    from iann_mppi_ros.tools.stack.processes import shipped_params
 
     if planner_config.predictor.mode == "inprocess":
         make_configured_predictor(planner_config.predictor)
@@ -112,7 +112,7 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
         wait_for_warm_predictor,
     )
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
-    from iann_mppi_ros.tools.stack import Stack, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack.processes import Stack, fastdds_profile, shipped_params
 
     bag = open_bag(bag_path)
     # Both topics in recorded order: each episode's road precedes its first state.

@@ -44,8 +44,8 @@ _WORKER_CACHE: dict[Any, Any] = {}
 def simulate_episode(task: EpisodeTask):
     """Run ``task``'s episode with this process's cached planner and world: an
     ``EpisodeResult``. Deterministic: the planner and the world are reset from the seed."""
+    from iann_mppi_ros.closed_loop import run_episode
     from iann_mppi_ros.planning import PlannerSetup, PredictorSettings, planner_from_config
-    from iann_mppi_ros.tools.closed_loop import run_episode
     from sim_node.world import TrafficWorld
 
     planner_key = ("planner", task.predictor, repr(sorted(_flat_items(task.planner))))

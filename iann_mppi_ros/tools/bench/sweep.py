@@ -40,7 +40,7 @@ from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner import STAGES, IannMppiPlanner
 from iann_mppi_ros.core.planner_config import PlannerConfig
 from iann_mppi_ros.predictors import make_predictor
-from iann_mppi_ros.tools.bench_timers import PeerTimer, interleaved
+from iann_mppi_ros.tools.bench.timers import PeerTimer, interleaved
 
 K_VALUES = (250, 500, 1000, 1500, 3000, 6000, 12000, 24000)
 N_VALUES = (1, 3, 5, 8)
@@ -90,7 +90,7 @@ class StageTimer:
 
 
 class CpuTimedPeer:
-    """:class:`~iann_mppi_ros.tools.bench_timers.PeerTimer` with the step's thread CPU time."""
+    """:class:`~iann_mppi_ros.tools.bench.timers.PeerTimer` with the step's thread CPU time."""
 
     def __init__(self, peer: PeerTimer) -> None:
         self.peer = peer

@@ -56,7 +56,7 @@ from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y, bicycle_step
 from iann_mppi_ros.core.footprint import three_circle_clearance
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import IannMppiPlanner
-from iann_mppi_ros.tools.commonroad import (
+from iann_mppi_ros.tools.data.commonroad import (
     RAMP,
     ImportedScenario,
     LaneChange,
@@ -376,7 +376,7 @@ def run_replay(files: list[Path], out: Path, predictors: list[str], command: str
     (out / "results.json").write_text(json.dumps(
         {"meta": meta, "summary": summary, "episodes": rows}, indent=1, default=_json) + "\n")
     if figures:
-        from iann_mppi_ros.tools.log_replay_plot import render_event
+        from iann_mppi_ros.tools.data.log_replay_plot import render_event
 
         (out / "figures").mkdir(exist_ok=True)
         for (file, vehicle, t), group in by_event.items():
@@ -424,7 +424,7 @@ def _f(value: float, digits: int = 2) -> str:
 def results_markdown(results: list[ReplayResult], summary: dict, meta: dict) -> str:
     lines = ["# Log-replay merges (NGSIM US-101)", "",
              f"Command: `{meta['command']}`, git {meta['git']}, {meta['date']}, {meta['cpu']}, "
-             f"{meta['seconds']} s. Definitions: `iann_mppi_ros/tools/log_replay.py`.", "",
+             f"{meta['seconds']} s. Definitions: `iann_mppi_ros/tools/data/log_replay.py`.", "",
              "| predictor | attempted | merged | collisions (rear / ego) | recording ended "
              "(of them in the target lane) | "
              "mean merge time [s] | min gap: smallest / median [m] | plan [ms] |",

@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from iann_mppi_ros.tools.eval_results import (
+from iann_mppi_ros.tools.eval.results import (
     BEHAVIORS,
     _merge,
     _pct_ci,

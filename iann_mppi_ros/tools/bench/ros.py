@@ -80,7 +80,7 @@ def _summary(times_ms: list[float]) -> dict[str, float]:
 
 def _observations(count: int, samples: int) -> list[Any]:
     from iann_mppi_ros.core.planner_config import load_planner_config
-    from iann_mppi_ros.tools.bench_timers import collect_observations
+    from iann_mppi_ros.tools.bench.timers import collect_observations
     from iann_mppi_ros.tools.paths import default_params
 
     config = load_planner_config(default_params("planner.yaml"),
@@ -161,7 +161,7 @@ def bench_predict(args: argparse.Namespace, stack: Any, context: Any) -> dict[st
     from iann_mppi_ros.core.predictor import PredictionContext
     from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
-    from iann_mppi_ros.tools.stack import shipped_params
+    from iann_mppi_ros.tools.stack.processes import shipped_params
     from sim_node import messages
 
     stack.start("predictor_node", "predictor_node",
@@ -255,7 +255,7 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     from iann_mppi_ros.core.planner_config import load_planner_config
     from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack import shipped_params
+    from iann_mppi_ros.tools.stack.processes import shipped_params
     from sim_node import messages
     from sim_node.config import SimConfig
     from sim_node.world import TrafficWorld
@@ -383,7 +383,7 @@ def bench_realtime(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         wait_for_warm_predictor,
     )
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
-    from iann_mppi_ros.tools.stack import shipped_params
+    from iann_mppi_ros.tools.stack.processes import shipped_params
 
     stack.start("predictor_node", "predictor_node",
                 {"model": args.model, "torch_threads": args.threads,
@@ -452,7 +452,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from rclpy.context import Context
 
-    from iann_mppi_ros.tools.stack import Stack
+    from iann_mppi_ros.tools.stack.processes import Stack
 
     if args.json:  # refused before hours of measuring, not after
         claim_output(args.json, kind="file", force=args.force)
