@@ -29,8 +29,8 @@ from iann_mppi_ros.core.predictor import (
 
 def all_finite(values: torch.Tensor) -> bool:
     """Whether every element is finite. On the CPU through numpy (a view, no copy): torch's
-    ``isfinite(x).all()`` takes 0.8 - 1.6 ms for a [1500, 5, 8, 4] float32 answer on one
-    thread, numpy's 0.05 ms, and this check runs on every planning step."""
+    ``isfinite(x).all()`` on a full answer is many times slower than numpy's, and this check
+    runs on every planning step."""
     if values.device.type == "cpu" and values.dtype in (torch.float32, torch.float64):
         return bool(np.isfinite(values.detach().numpy()).all())
     return bool(torch.isfinite(values).all())

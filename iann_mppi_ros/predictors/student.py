@@ -73,9 +73,9 @@ VEHICLE_MAJOR_MIN_ROWS = 64
 # vehicle) rows: a chunk's widest array ([rows, hidden + interaction] float32, 0.8 MB) and the
 # layers' others stay in a core's L2 (2 MB on the project's machine) from layer to layer; the
 # whole K = 1500, N = 5 batch (2.9 MB for that array alone) went through L3, which other jobs
-# share. Measured in the planning step: 4 chunks 10.5 ms against 12.3 ms in one (same
-# commands). At least 2 x VEHICLE_MAJOR_MIN_ROWS, so every chunk has the rows the
-# vehicle-major form needs to give the candidate-major numbers.
+# share (BENCHMARKS.md, "Student step speed-ups": chunked decode). At least
+# 2 x VEHICLE_MAJOR_MIN_ROWS, so every chunk has the rows the vehicle-major form needs to give
+# the candidate-major numbers.
 DECODE_CHUNK_ROWS = 2048
 
 
@@ -206,8 +206,8 @@ class StudentNet(nn.Module):
 
         The ego's path seen from each vehicle is built as ``[H+1, 4, N, K]`` (candidates
         innermost, so every elementwise op sweeps long rows; the candidate-major ``[K, N, H+1,
-        4]`` form interleaves four components and took about 1 ms, more than its matrix
-        product) and enters the first layer as the transposed operand of one product, which
+        4]`` form interleaves four components and cost more than its matrix product)
+        and enters the first layer as the transposed operand of one product, which
         reads it in place; every later layer works on ``[N K, width]`` rows in vehicle-major
         order, which the interaction max and the time-major integration read without a
         transpose. The operations per element are those of the candidate-major form, in the
@@ -361,7 +361,7 @@ def integrate_sequence(now: torch.Tensor, outputs: torch.Tensor, dt: float) -> t
     ``[4, H, N, K]`` memory: the planner's cost reads predictions in that layout
     (``cost.sample_major``), so it gets them without a copy, and the stack of the four
     components is along the outermost axis (a stack along the innermost one interleaves
-    them, 15x slower). Every element is the same number as in the ``[K, N, H]`` form.
+    them, far slower). Every element is the same number as in the ``[K, N, H]`` form.
     """
     o = outputs.permute(3, 2, 1, 0)  # [3, H, N, K]
     start = now.permute(2, 1, 0)  # [4, N, B]

@@ -660,8 +660,8 @@ def _line_strip_template() -> Marker:
     return marker
 
 
-# Building a Marker from scratch costs ~20 us (it makes every default sub-message); a shallow
-# copy of this template costs ~3 us. Copies share the template's pose, which is never mutated.
+# Building a Marker from scratch makes every default sub-message; a shallow copy of this
+# template is several times cheaper. Copies share the template's pose, which is never mutated.
 _LINE_STRIP = _line_strip_template()
 
 

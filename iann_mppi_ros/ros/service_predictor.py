@@ -5,8 +5,9 @@ candidates; it sends one request (the step, the selected vehicle ids, the ``[K, 
 float32 candidates) and blocks until the answer or the policy's limit. It owns a small client
 node and waits for the answer on a wait set of its own that holds only the client, taking the
 response itself (no executor: rclpy's executor machinery of futures, tasks and a wait set
-rebuilt per spin cost about 1 ms per answer, on the lockstep step's critical path), so the
-calling node can stay on a single-threaded executor and plan inside its subscription callback.
+rebuilt per spin cost a measurable part of each answer, on the lockstep step's critical
+path), so the calling node can stay on a single-threaded executor and plan inside its
+subscription callback.
 An answer to a call it gave up on (a timeout) is recognized by its sequence number and
 dropped. The service name is used as given: the planner passes the name resolved through its
 own node (namespace and remaps), because this client node ignores the command line.
