@@ -277,26 +277,11 @@ class PlannerNode(Node):
         try:
             self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
             self._service: ServicePredictor | None = None
-            primary = self._make_predictor()
-            cfg = self.config
-            planner_cfg = cfg.planner
-            if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
-                # One PredictBatch per step; predictor_node predicts for the executed plan.
-                planner_cfg = dataclasses.replace(planner_cfg, report_predictions=False)
-            self.predictor = FallbackPredictor(primary)
-            try:
-                self.planner = IannMppiPlanner(planner_cfg, self.predictor)
-            except RuntimeError as err:  # e.g. device 'cuda' without a GPU
-                raise ConfigError("planner.device", str(err)) from None
-            except ConfigError as err:  # a predictor that cannot serve this horizon or dt
-                raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
-            # Checked here too, not only per step: else every step would be a fallback.
-            mismatch = history_mismatch(primary, cfg.node.history_steps)
-            if mismatch is not None:
-                raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
+            planner_cfg = self._build_planner()
         except ConfigError:
             self.destroy_node()
             raise
+        cfg = self.config
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
         self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
@@ -321,6 +306,39 @@ class PlannerNode(Node):
         self._last_step = 0
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
 
+        self._create_interfaces(planner_cfg.dt)
+        self.get_logger().info(
+            f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
+            f"{self._service.service_name if self._service else cfg.predictor.model} "
+            f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
+            f"device={self.planner.device}")
+
+    def _build_planner(self) -> PlannerConfig:
+        """The predictor (wrapped in its constant-velocity fallback) and the planner; returns
+        the planner's config as run. ConfigError names the key that does not fit."""
+        cfg = self.config
+        primary = self._make_predictor()
+        planner_cfg = cfg.planner
+        if cfg.predictor.mode == "service" and planner_cfg.report_predictions:
+            # One PredictBatch per step; predictor_node predicts for the executed plan.
+            planner_cfg = dataclasses.replace(planner_cfg, report_predictions=False)
+        self.predictor = FallbackPredictor(primary)
+        try:
+            self.planner = IannMppiPlanner(planner_cfg, self.predictor)
+        except RuntimeError as err:  # e.g. device 'cuda' without a GPU
+            raise ConfigError("planner.device", str(err)) from None
+        except ConfigError as err:  # a predictor that cannot serve this horizon or dt
+            raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
+        # Checked here too, not only per step: else every step would be a fallback.
+        mismatch = history_mismatch(primary, cfg.node.history_steps)
+        if mismatch is not None:
+            raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
+        return planner_cfg
+
+    def _create_interfaces(self, dt: float) -> None:
+        """Publishers, subscriptions and timers."""
+        cfg = self.config
+        odometry_input = cfg.node.input == "odometry"
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -350,12 +368,7 @@ class PlannerNode(Node):
                                  raw=True)
         steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
-            steady_timer(self, planner_cfg.dt, self._on_realtime_tick)
-        self.get_logger().info(
-            f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
-            f"{self._service.service_name if self._service else cfg.predictor.model} "
-            f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
-            f"device={self.planner.device}")
+            steady_timer(self, dt, self._on_realtime_tick)
 
     def _make_predictor(self) -> Predictor:
         settings = self.config.predictor
