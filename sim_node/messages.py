@@ -20,7 +20,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
-from iann_mppi_ros.ros.conversions import road_geometry_to_msg
+from iann_mppi_ros.ros.inputs import road_geometry_to_msg
 from sim_node.metrics import EpisodeLog, fallback_counts
 from sim_node.world import EGO_ID
 from sim_node.world import EpisodeStatus as WorldStatus

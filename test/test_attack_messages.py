@@ -35,7 +35,7 @@ from ros_helpers import (  # noqa: E402
 )
 
 from iann_mppi_ros.nodes.planner_node import PlannerNode  # noqa: E402
-from iann_mppi_ros.ros import conversions as conv  # noqa: E402
+from iann_mppi_ros.ros import inputs as ros_in  # noqa: E402
 from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.world import TrafficWorld  # noqa: E402
@@ -124,7 +124,7 @@ def test_oversized_state_is_refused_before_deserializing(planner) -> None:
     elapsed = time.perf_counter() - start
     command = node.command_pub.messages[-1]
     assert command.status == INVALID and "exceeds" in command.status_text
-    assert len(data) > conv.max_traffic_state_bytes(MAX_VEHICLES)
+    assert len(data) > ros_in.max_traffic_state_bytes(MAX_VEHICLES)
     assert elapsed < 0.5  # deserializing it took 1.9 s in the review
 
 

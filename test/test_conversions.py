@@ -18,7 +18,10 @@ from visualization_msgs.msg import Marker  # noqa: E402
 
 from iann_mppi_ros.core.planner import IannMppiPlanner  # noqa: E402
 from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig  # noqa: E402
-from iann_mppi_ros.ros import conversions as conv  # noqa: E402
+from iann_mppi_ros.ros import inputs as ros_in  # noqa: E402
+from iann_mppi_ros.ros import markers as ros_markers  # noqa: E402
+from iann_mppi_ros.ros import outputs as ros_out  # noqa: E402
+from iann_mppi_ros.ros import traffic_history as ros_history  # noqa: E402
 from iann_mppi_ros.ros.predict_batch import (  # noqa: E402
     PayloadError,
     RequestLimits,
@@ -58,8 +61,8 @@ def episode_messages(steps: int, seed: int = 3):
 
 def test_history_reproduces_the_simulator_observation_while_padding_and_after() -> None:
     road_msg, pairs = episode_messages(12)  # history_steps = 8: padded, then full
-    road, v_ref = conv.road_from_msg(road_msg)
-    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    road, v_ref = ros_in.road_from_msg(road_msg)
+    history = ros_history.TrafficHistory(history_steps=8, dt=0.3)
     for expected, msg in pairs:
         assert history.add(msg, road) is False
         assert_same_observation(history.observation(road, v_ref), expected)
@@ -67,8 +70,8 @@ def test_history_reproduces_the_simulator_observation_while_padding_and_after() 
 
 def test_history_resets_on_a_new_episode_and_replaces_a_resent_step() -> None:
     road_msg, pairs = episode_messages(5)
-    road, v_ref = conv.road_from_msg(road_msg)
-    history = conv.TrafficHistory()
+    road, v_ref = ros_in.road_from_msg(road_msg)
+    history = ros_history.TrafficHistory()
     for _, msg in pairs:
         history.add(msg, road)
     history.add(pairs[4][1], road)  # re-sent: replaces, does not append
@@ -80,8 +83,8 @@ def test_history_resets_on_a_new_episode_and_replaces_a_resent_step() -> None:
 
 def test_vehicles_that_leave_lose_their_history() -> None:
     road_msg, pairs = episode_messages(3)
-    road, v_ref = conv.road_from_msg(road_msg)
-    history = conv.TrafficHistory()
+    road, v_ref = ros_in.road_from_msg(road_msg)
+    history = ros_history.TrafficHistory()
     history.add(pairs[0][1], road)
     fewer = pairs[1][1]
     gone = fewer.vehicles[0].id
@@ -96,7 +99,7 @@ def test_simulator_stream_gives_exactly_its_observations_at_any_clock_offset() -
     so stamps carry nanosecond rounding): the histories are the simulator's own, bit for bit
     (lockstep ROS episodes must equal headless ones command for command)."""
     world = TrafficWorld(SimConfig())
-    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    history = ros_history.TrafficHistory(history_steps=8, dt=0.3)
     offset = 0.0
     for episode, seed in enumerate((3, 5)):
         obs = world.reset(seed, "probabilistic")
@@ -126,7 +129,7 @@ def _constant_speed_states(rate_hz: float, count: int, speed: float = 2.5,
         for v in (msg.ego, *msg.vehicles):
             v.x, v.y, v.yaw, v.speed = v.x + dx, v.y + dy, yaw, speed
         msg.step, msg.header.frame_id = k, "map"
-        msg.header.stamp = conv.seconds_to_stamp(100.0 + t)
+        msg.header.stamp = ros_in.seconds_to_stamp(100.0 + t)
         out.append(msg)
     return out
 
@@ -136,12 +139,12 @@ def test_a_faster_stream_is_resampled_to_the_period_by_its_stamps(rate_hz: float
     """10 Hz perception for a 0.3 s planner: rows 0.3 s apart by the stamps, so the implied
     speed is the true one (appending every state gave 0.25 m rows at 2.5 m/s: 0.83 m/s)."""
     road = TrafficWorld(SimConfig()).road
-    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    history = ros_history.TrafficHistory(history_steps=8, dt=0.3)
     states = _constant_speed_states(rate_hz, int(3.0 * rate_hz), yaw=0.05)
     for msg in states:
         assert history.add(msg, road) is False
     obs = history.observation(road, 2.5)
-    assert obs.time == pytest.approx(conv.stamp_to_seconds(states[-1].header.stamp))
+    assert obs.time == pytest.approx(ros_in.stamp_to_seconds(states[-1].header.stamp))
     for rows in (obs.ego_history, *obs.vehicle_history):
         steps = np.hypot(*np.diff(rows[:, :2], axis=0).T)
         # implied speed (to the stamps' nanosecond rounding of k / rate)
@@ -159,7 +162,7 @@ def test_a_faster_stream_is_resampled_to_the_period_by_its_stamps(rate_hz: float
 
 def test_interpolation_turns_the_short_way_round() -> None:
     a, b = np.array([0.0, 0.0, math.pi - 0.1, 2.0]), np.array([1.0, 2.0, -math.pi + 0.1, 3.0])
-    row = conv.interpolated_row(a, b, 0.25)
+    row = ros_history.interpolated_row(a, b, 0.25)
     np.testing.assert_allclose(row, [0.25, 0.5, math.pi - 0.05, 2.25], rtol=1e-12)
 
 
@@ -170,14 +173,14 @@ def test_interpolation_turns_the_short_way_round() -> None:
 ])
 def test_a_slower_stream_is_rejected_and_counted(rate_hz: float, rejected: bool) -> None:
     road = TrafficWorld(SimConfig()).road
-    history = conv.TrafficHistory(history_steps=8, dt=0.3)
+    history = ros_history.TrafficHistory(history_steps=8, dt=0.3)
     states = _constant_speed_states(rate_hz, 6)
     assert history.add(states[0], road) is False
     for count, msg in enumerate(states[1:], 1):
         if not rejected:
             history.add(msg, road)
             continue
-        with pytest.raises(conv.MessageRejected, match=r"after the previous state, more than "
+        with pytest.raises(ros_in.MessageRejected, match=r"after the previous state, more than "
                            r"the 0.3 s history period allows \(0.330 s\)"):
             history.add(msg, road)
         assert history.gaps == count
@@ -191,13 +194,13 @@ def test_a_slower_stream_is_rejected_and_counted(rate_hz: float, rejected: bool)
 
 def test_a_dropped_state_restarts_the_history_and_the_stream_goes_on() -> None:
     road_msg, pairs = episode_messages(6)
-    road, v_ref = conv.road_from_msg(road_msg)
-    history = conv.TrafficHistory()
+    road, v_ref = ros_in.road_from_msg(road_msg)
+    history = ros_history.TrafficHistory()
     for index, (_, msg) in enumerate(pairs):
         if index == 2:
             continue  # lost: step 3 comes 0.6 s after step 1
         if index == 3:
-            with pytest.raises(conv.MessageRejected, match="comes 0.600 s after"):
+            with pytest.raises(ros_in.MessageRejected, match="comes 0.600 s after"):
                 history.add(msg, road)
             continue
         history.add(msg, road)
@@ -212,13 +215,13 @@ def test_a_hole_of_unusable_states_restarts_the_history_without_a_rejection() ->
     could not use, e.g. no odometry for it: ``arrived``) are not a slower stream: the next
     usable state restarts the history (padded) and is accepted."""
     road_msg, pairs = episode_messages(8)
-    road, v_ref = conv.road_from_msg(road_msg)
-    history = conv.TrafficHistory()
+    road, v_ref = ros_in.road_from_msg(road_msg)
+    history = ros_history.TrafficHistory()
     for _, msg in pairs[:3]:
         history.add(msg, road)
     broken = copy.deepcopy(pairs[3][1])
     broken.ego.x = math.nan
-    with pytest.raises(conv.MessageRejected, match="NaN"):
+    with pytest.raises(ros_in.MessageRejected, match="NaN"):
         history.add(broken, road)
     assert history.add(pairs[4][1], road) is False  # 0.6 s after step 2, 0.3 s after step 3
     assert history.restarted and history.restarts == 1 and history.gaps == 0
@@ -236,7 +239,7 @@ def test_a_hole_of_unusable_states_restarts_the_history_without_a_rejection() ->
 
 def test_a_state_of_the_same_instant_replaces_the_latest() -> None:
     road = TrafficWorld(SimConfig()).road
-    history = conv.TrafficHistory()
+    history = ros_history.TrafficHistory()
     states = _constant_speed_states(10.0, 4)
     for msg in states:
         history.add(msg, road)
@@ -247,17 +250,17 @@ def test_a_state_of_the_same_instant_replaces_the_latest() -> None:
     assert obs.step == 9 and len(history) == 4 and obs.ego_state[0] == again.ego.x
     # The same step re-sent with the stamp of the state before it: rows would share a time.
     again.header.stamp = states[-2].header.stamp
-    with pytest.raises(conv.MessageRejected, match="not newer than the state before it"):
+    with pytest.raises(ros_in.MessageRejected, match="not newer than the state before it"):
         history.add(again, road)
     assert len(history) == 4 and history.observation(road, 2.5).ego_state[0] == again.ego.x
 
 
 def test_road_round_trip_and_unknown_reference_speed() -> None:
     road = TrafficWorld(SimConfig()).road
-    msg = conv.road_geometry_to_msg(road, 2.25)
-    assert conv.road_from_msg(msg) == (road, 2.25)
+    msg = ros_in.road_geometry_to_msg(road, 2.25)
+    assert ros_in.road_from_msg(msg) == (road, 2.25)
     msg.reference_speed = 0.0
-    assert conv.road_from_msg(msg)[1] == 0.0  # 0 = unknown: the planner uses its own
+    assert ros_in.road_from_msg(msg)[1] == 0.0  # 0 = unknown: the planner uses its own
 
 
 @pytest.mark.parametrize(
@@ -271,10 +274,10 @@ def test_road_round_trip_and_unknown_reference_speed() -> None:
     ],
 )
 def test_bad_road_is_rejected(field: str, value, reason: str) -> None:
-    msg = conv.road_geometry_to_msg(TrafficWorld(SimConfig()).road, 2.5)
+    msg = ros_in.road_geometry_to_msg(TrafficWorld(SimConfig()).road, 2.5)
     setattr(msg, field, value)
-    with pytest.raises(conv.MessageRejected, match=reason):
-        conv.road_from_msg(msg)
+    with pytest.raises(ros_in.MessageRejected, match=reason):
+        ros_in.road_from_msg(msg)
 
 
 def _state(vehicles: int = 2) -> TrafficState:
@@ -308,28 +311,28 @@ def _set(msg: TrafficState, path: str, value) -> TrafficState:
 )
 def test_bad_traffic_state_is_rejected_and_history_unchanged(path, value, reason) -> None:
     road = TrafficWorld(SimConfig()).road
-    history = conv.TrafficHistory()
+    history = ros_history.TrafficHistory()
     good = _state()
     history.add(good, road)
     before = history.observation(road, 2.5)
     bad = _set(_state(), path, value)
     bad.step = 1
-    with pytest.raises(conv.MessageRejected, match=reason):
+    with pytest.raises(ros_in.MessageRejected, match=reason):
         history.add(bad, road)
     assert history.last_step == 0
     np.testing.assert_array_equal(history.observation(road, 2.5).ego_history, before.ego_history)
 
 
 def test_too_many_vehicles_is_rejected() -> None:
-    history = conv.TrafficHistory(max_vehicles=3)
+    history = ros_history.TrafficHistory(max_vehicles=3)
     history.add(_state(3))
-    with pytest.raises(conv.MessageRejected, match="max_vehicles"):
+    with pytest.raises(ros_in.MessageRejected, match="max_vehicles"):
         history.add(_state(4))
 
 
 def _plan():
     road_msg, pairs = episode_messages(2)
-    road, v_ref = conv.road_from_msg(road_msg)
+    road, v_ref = ros_in.road_from_msg(road_msg)
     obs = pairs[1][0]
     result = IannMppiPlanner(SMALL).plan(obs, keep_samples=10)
     return obs, result
@@ -338,26 +341,26 @@ def _plan():
 def test_plan_result_to_command_diagnostics_path_and_markers() -> None:
     obs, result = _plan()
     stamp = Time(sec=3, nanosec=300_000_000)
-    command = conv.control_command(obs.step, result.steering, result.acceleration, stamp=stamp)
+    command = ros_out.control_command(obs.step, result.steering, result.acceleration, stamp=stamp)
     assert command.step == obs.step and command.status == ControlCommand.STATUS_OK
-    assert command.steering_angle == result.steering and conv.is_finite_command(command)
+    assert command.steering_angle == result.steering and ros_out.is_finite_command(command)
 
-    diagnostics = conv.planner_diagnostics(result, obs.step, 0, "", 7, stamp)
+    diagnostics = ros_out.planner_diagnostics(result, obs.step, 0, "", 7, stamp)
     assert diagnostics.rejected_messages == 7 and diagnostics.predictor_name == "cv"
     assert list(diagnostics.cost_term_names) == list(result.cost_breakdown)
     assert diagnostics.planning_cost == pytest.approx(result.planning_cost)
-    fallback = conv.planner_diagnostics(None, 4, 2, "bad", 1)
+    fallback = ros_out.planner_diagnostics(None, 4, 2, "bad", 1)
     assert math.isnan(fallback.best_cost) and fallback.status == 2
 
-    path = conv.planned_path(result, obs.ego_state, stamp, 0.3, "map")
+    path = ros_out.planned_path(result, obs.ego_state, stamp, 0.3, "map")
     assert path.header.frame_id == "map" and len(path.poses) == SMALL.horizon + 1
     last = path.poses[-1].header.stamp
-    assert conv.stamp_to_seconds(last) == pytest.approx(3.3 + 0.3 * SMALL.horizon)
-    states = conv.path_to_states(path, 0.3)
-    expected = conv.plan_states(result, obs.ego_state)
+    assert ros_in.stamp_to_seconds(last) == pytest.approx(3.3 + 0.3 * SMALL.horizon)
+    states = ros_out.path_to_states(path, 0.3)
+    expected = ros_out.plan_states(result, obs.ego_state)
     np.testing.assert_allclose(states[:, :3], expected[:, :3], atol=1e-5)
 
-    markers = conv.plan_markers(result, obs.ego_state, stamp, "map", max_samples=6).markers
+    markers = ros_markers.plan_markers(result, obs.ego_state, stamp, "map", max_samples=6).markers
     assert markers[0].action == Marker.DELETEALL
     by_ns: dict[str, list[Marker]] = {}
     for m in markers[1:]:
@@ -385,7 +388,7 @@ def test_sim_markers_clear_what_the_previous_array_drew() -> None:
 
 
 def test_cost_colours_go_from_green_to_red() -> None:
-    colours = conv.cost_colour(np.array([1.0, 3.0, 2.0, np.nan]))
+    colours = ros_markers.cost_colour(np.array([1.0, 3.0, 2.0, np.nan]))
     assert colours[0, 1] == 1.0 and colours[0, 0] == 0.0  # cheapest: green
     assert colours[1, 0] == 1.0 and colours[2, 0] == pytest.approx(0.5)
     assert colours[3, 0] == 1.0 and np.isfinite(colours).all()  # NaN cost: drawn as worst
@@ -421,4 +424,4 @@ def test_road_message_keeps_reference_speed_end_to_end() -> None:
     msg = RoadGeometryMsg(lane_centers_y=[0.0, 4.0], lane_width=4.0, boundary_low_y=-2.0,
                           boundary_high_y=6.0, source_lane=0, target_lane=1,
                           reference_speed=1.75)
-    assert conv.road_from_msg(msg)[1] == 1.75
+    assert ros_in.road_from_msg(msg)[1] == 1.75

@@ -276,18 +276,18 @@ def test_odometry_without_a_road_stops_the_process_naming_the_key(tmp_path: Path
     ],
 )
 def test_odometry_validation_rejects_with_a_reason(change, reason: str) -> None:
-    from iann_mppi_ros.ros import conversions as conv
+    from iann_mppi_ros.ros import inputs as ros_in
 
     world = TrafficWorld(SimConfig())
     obs = world.reset(0, "probabilistic")
     good = messages.odometry(obs, 0.0, 1.5, "map")
-    ego = conv.ego_from_odometry(good, "map")
+    ego = ros_in.ego_from_odometry(good, "map")
     assert (ego.stamp_s, ego.x, ego.y, ego.speed) == pytest.approx(
         (1.5, *obs.ego_state[[0, 1, 3]]))
     assert ego.yaw == pytest.approx(obs.ego_state[2], abs=1e-12)
     change(good)
-    with pytest.raises(conv.MessageRejected, match=reason):
-        conv.ego_from_odometry(good, "map")
+    with pytest.raises(ros_in.MessageRejected, match=reason):
+        ros_in.ego_from_odometry(good, "map")
 
 
 # -- stamp order, future stamps and reversing (issue 26 item 1), on the node in process --------
@@ -420,18 +420,18 @@ def test_a_state_whose_odometry_never_comes_falls_back_after_the_timeout(ros_con
 
 
 def test_odometry_track_restarts_after_older_ones_in_a_row() -> None:
-    from iann_mppi_ros.ros import conversions as conv
+    from iann_mppi_ros.ros import inputs as ros_in
 
-    track = conv.OdometryTrack()
-    assert track.add(conv.EgoOdometry(100.0, 0.0, 0.0, 0.0, 1.0)) is False
-    for k in range(1, conv.RESTART_AFTER_DISORDERED):
-        with pytest.raises(conv.MessageRejected, match=f"older than the one held.*{k} in a row"):
-            track.add(conv.EgoOdometry(float(k), 0.0, 0.0, 0.0, 1.0))
+    track = ros_in.OdometryTrack()
+    assert track.add(ros_in.EgoOdometry(100.0, 0.0, 0.0, 0.0, 1.0)) is False
+    for k in range(1, ros_in.RESTART_AFTER_DISORDERED):
+        with pytest.raises(ros_in.MessageRejected, match=f"older than the one held.*{k} in a row"):
+            track.add(ros_in.EgoOdometry(float(k), 0.0, 0.0, 0.0, 1.0))
         assert track.latest.stamp_s == 100.0
     # A restarted localization: the third older one in a row starts the track again.
-    assert track.add(conv.EgoOdometry(5.0, 0.0, 0.0, 0.0, 1.0)) is True
+    assert track.add(ros_in.EgoOdometry(5.0, 0.0, 0.0, 0.0, 1.0)) is True
     assert track.latest.stamp_s == 5.0
-    assert track.add(conv.EgoOdometry(5.0, 1.0, 0.0, 0.0, 1.0)) is False  # equal: re-sent
+    assert track.add(ros_in.EgoOdometry(5.0, 1.0, 0.0, 0.0, 1.0)) is False  # equal: re-sent
 
 
 def test_reversing_odometry_is_refused_and_answered(odometry_planner) -> None:
@@ -457,13 +457,13 @@ def test_reversing_odometry_is_refused_and_answered(odometry_planner) -> None:
 
 @pytest.mark.parametrize("speed", [-50.0, -0.51])
 def test_reversing_speed_is_rejected_with_its_minimum(speed: float) -> None:
-    from iann_mppi_ros.ros import conversions as conv
+    from iann_mppi_ros.ros import inputs as ros_in
 
     world = TrafficWorld(SimConfig())
     obs = world.reset(0, "probabilistic")
     odometry = messages.odometry(obs, 0.0, 0.3, "map")
     odometry.twist.twist.linear.x = speed
-    with pytest.raises(conv.MessageRejected, match=r"reversing.*from -0\.5 m/s"):
-        conv.ego_from_odometry(odometry, "map")
-    odometry.twist.twist.linear.x = conv.MIN_ODOMETRY_SPEED_MPS
-    assert conv.ego_from_odometry(odometry, "map").speed == conv.MIN_ODOMETRY_SPEED_MPS
+    with pytest.raises(ros_in.MessageRejected, match=r"reversing.*from -0\.5 m/s"):
+        ros_in.ego_from_odometry(odometry, "map")
+    odometry.twist.twist.linear.x = ros_in.MIN_ODOMETRY_SPEED_MPS
+    assert ros_in.ego_from_odometry(odometry, "map").speed == ros_in.MIN_ODOMETRY_SPEED_MPS

@@ -22,7 +22,8 @@ from iann_mppi_ros.core.planner import IannMppiPlanner  # noqa: E402
 from iann_mppi_ros.core.planner_config import PlannerConfig, SamplingConfig  # noqa: E402
 from iann_mppi_ros.nodes.predictor_node import PredictorNode, prediction_context  # noqa: E402
 from iann_mppi_ros.predictors import available_predictors, make_predictor  # noqa: E402
-from iann_mppi_ros.ros import conversions as conv  # noqa: E402
+from iann_mppi_ros.ros import inputs as ros_in  # noqa: E402
+from iann_mppi_ros.ros import outputs as ros_out  # noqa: E402
 from iann_mppi_ros.ros.predict_batch import encode_request, encode_response  # noqa: E402
 from iann_mppi_ros.ros.service_predictor import (  # noqa: E402
     ServicePolicy,
@@ -239,11 +240,11 @@ def test_executed_plan_gets_predicted_and_published(served) -> None:
     config = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
                                                                  samples_per_spline=8))
     result = IannMppiPlanner(config).plan(obs)
-    stamp = conv.seconds_to_stamp(0.3 * obs.step)  # the state's stamp, as planner_node sends
-    path_pub = peer.create_publisher(type(conv.planned_path(result, obs.ego_state, Time(), 0.3,
+    stamp = ros_in.seconds_to_stamp(0.3 * obs.step)  # the state's stamp, as planner_node sends
+    path_pub = peer.create_publisher(type(ros_out.planned_path(result, obs.ego_state, Time(), 0.3,
                                                             "map")), "planned_path", 10)
     assert spin_until(executor, lambda: path_pub.get_subscription_count() > 0, 5.0)
-    path_pub.publish(conv.planned_path(result, obs.ego_state, stamp, 0.3, "map"))
+    path_pub.publish(ros_out.planned_path(result, obs.ego_state, stamp, 0.3, "map"))
     assert spin_until(executor, lambda: peer.predictions, 5.0)
     predicted = peer.predictions[0]
     assert predicted.step == obs.step and predicted.horizon == 8

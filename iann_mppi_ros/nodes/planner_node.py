@@ -81,7 +81,10 @@ from iann_mppi_ros.core.planner_config import (
 )
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
-from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros import inputs as ros_in
+from iann_mppi_ros.ros import markers as ros_markers
+from iann_mppi_ros.ros import outputs as ros_out
+from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
@@ -204,15 +207,15 @@ class RoadSettings:
 
     def __post_init__(self) -> None:
         check_bounds(self, "lane_width", 0, 100.0, low_open=True)
-        check_bounds(self, "reference_speed", 0, conv.MAX_ABS_SPEED_MPS)
+        check_bounds(self, "reference_speed", 0, ros_in.MAX_ABS_SPEED_MPS)
         centres = self.lane_centers_y
         if not centres:
             return
         check(len(centres) >= 2, "lane_centers_y", f"needs at least 2 lanes, got {list(centres)}")
         check(all(b > a for a, b in zip(centres, centres[1:], strict=False)), "lane_centers_y",
               f"must be strictly ascending, got {list(centres)}")
-        check(all(abs(y) <= conv.MAX_ABS_POSITION_M for y in centres), "lane_centers_y",
-              f"must be within +-{conv.MAX_ABS_POSITION_M} m")
+        check(all(abs(y) <= ros_in.MAX_ABS_POSITION_M for y in centres), "lane_centers_y",
+              f"must be within +-{ros_in.MAX_ABS_POSITION_M} m")
         low, high = self.boundaries()
         check(low <= centres[0], "boundary_low_y", f"{low} is above the lowest lane centre")
         check(high >= centres[-1], "boundary_high_y", f"{high} is below the highest lane centre")
@@ -284,12 +287,12 @@ class PlannerNode(Node):
         cfg = self.config
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
-        self.history = conv.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
+        self.history = ros_history.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
                                            cfg.node.max_vehicles, cfg.node.frame_id)
-        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.node.max_vehicles)
+        self._max_state_bytes = ros_in.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
-        self.odometry = conv.OdometryTrack()  # the latest accepted ego odometry
+        self.odometry = ros_in.OdometryTrack()  # the latest accepted ego odometry
         self._odom_pending: tuple[TrafficState, float] | None = None  # lockstep: (msg, since)
         # lockstep: (stamp, reason) of the latest rejected odometry, until one is accepted
         self._odom_rejected: tuple[float, str] | None = None
@@ -402,8 +405,8 @@ class PlannerNode(Node):
 
     def _on_state_data(self, data: bytes) -> None:
         try:
-            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
-        except conv.MessageRejected as err:
+            msg = ros_in.decode_message(data, TrafficState, self._max_state_bytes)
+        except ros_in.MessageRejected as err:
             # The step is unknown: answer the one a lockstep simulator waits for.
             last = self.history.last_step
             self._reject(0 if last is None else last + 1, err.reason)
@@ -412,8 +415,8 @@ class PlannerNode(Node):
 
     def _on_road_data(self, data: bytes) -> None:
         try:
-            msg = conv.decode_message(data, RoadGeometryMsg, conv.MAX_ROAD_GEOMETRY_BYTES)
-        except conv.MessageRejected as err:
+            msg = ros_in.decode_message(data, RoadGeometryMsg, ros_in.MAX_ROAD_GEOMETRY_BYTES)
+        except ros_in.MessageRejected as err:
             self._reject_road(err.reason)
             return
         self._on_road(msg)
@@ -425,10 +428,10 @@ class PlannerNode(Node):
     def _on_odometry_data(self, data: bytes) -> None:
         msg = None
         try:
-            msg = conv.decode_message(data, Odometry, conv.MAX_ODOMETRY_BYTES)
-            odometry = conv.ego_from_odometry(msg, self.config.node.frame_id)
+            msg = ros_in.decode_message(data, Odometry, ros_in.MAX_ODOMETRY_BYTES)
+            odometry = ros_in.ego_from_odometry(msg, self.config.node.frame_id)
             restarted = self.odometry.add(odometry)
-        except conv.MessageRejected as err:
+        except ros_in.MessageRejected as err:
             # Counted (diagnostics' rejected_messages) and logged, never used. A lockstep state
             # waiting for an odometry of this one's stamp gets the fallback now; one whose
             # odometry was undecodable (no stamp) after lockstep_input_timeout_s.
@@ -437,7 +440,7 @@ class PlannerNode(Node):
                                       f"{self.rejected_messages} rejected so far",
                                       throttle_duration_sec=1.0)
             if msg is not None:
-                self._odom_rejected = (conv.stamp_to_seconds(msg.header.stamp), err.reason)
+                self._odom_rejected = (ros_in.stamp_to_seconds(msg.header.stamp), err.reason)
                 pending = self._odom_pending
                 if pending is not None and self._odometry_refused_for(pending[0]):
                     self._odom_pending = None
@@ -446,9 +449,9 @@ class PlannerNode(Node):
         if restarted:
             self.get_logger().warning(
                 f"ego_odom restarted at stamp {odometry.stamp_s:.3f} s after "
-                f"{conv.RESTART_AFTER_DISORDERED} older odometries in a row")
+                f"{ros_in.RESTART_AFTER_DISORDERED} older odometries in a row")
         pending = self._odom_pending
-        if pending is not None and odometry.stamp_s >= conv.stamp_to_seconds(
+        if pending is not None and odometry.stamp_s >= ros_in.stamp_to_seconds(
                 pending[0].header.stamp):
             self._odom_pending = None
             self._on_state(pending[0])
@@ -464,7 +467,7 @@ class PlannerNode(Node):
         step, stamp = int(msg.step), msg.header.stamp
         try:
             new_episode = self.history.add(msg, self.road)
-        except conv.MessageRejected as err:
+        except ros_in.MessageRejected as err:
             self._reject(step, err.reason)
             return
         if self.history.restarted:
@@ -491,7 +494,7 @@ class PlannerNode(Node):
         in lockstep it waits for an odometry at least as new as its stamp (the one published
         with it), in realtime an odometry older than ``node.odometry_max_age_s`` is stale."""
         assert self.road is not None  # from road.* with this input
-        step, stamp_s = int(msg.step), conv.stamp_to_seconds(msg.header.stamp)
+        step, stamp_s = int(msg.step), ros_in.stamp_to_seconds(msg.header.stamp)
         odometry, node = self.odometry.latest, self.config.node
         if node.mode == "lockstep" and (odometry is None or odometry.stamp_s < stamp_s):
             if self._odometry_refused_for(msg):
@@ -518,14 +521,14 @@ class PlannerNode(Node):
                                    f"{node.odometry_max_age_s})")
             return None
         size = (self.planner.config.ego_length, self.planner.config.ego_width)
-        return conv.with_ego(msg, odometry, size, self.road)
+        return ros_in.with_ego(msg, odometry, size, self.road)
 
     def _odometry_refused_for(self, msg: TrafficState) -> bool:
         """Lockstep: whether the latest odometry was rejected and was this state's (stamped at
         or after it); then the state is answered now by the fallback, with the reason, rather
         than after ``lockstep_input_timeout_s``."""
         rejected = self._odom_rejected
-        if rejected is None or rejected[0] < conv.stamp_to_seconds(msg.header.stamp):
+        if rejected is None or rejected[0] < ros_in.stamp_to_seconds(msg.header.stamp):
             return False
         self._publish_fallback(int(msg.step), INVALID,
                                f"rejected ego_odom for this state's stamp: {rejected[1]}")
@@ -533,8 +536,8 @@ class PlannerNode(Node):
 
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
-            self.road, self.reference_speed = conv.road_from_msg(msg)
-        except conv.MessageRejected as err:
+            self.road, self.reference_speed = ros_in.road_from_msg(msg)
+        except ros_in.MessageRejected as err:
             self._reject_road(err.reason)
             return
         if self._pending is not None:
@@ -593,7 +596,7 @@ class PlannerNode(Node):
                                       f"{result.new_episode}")
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
-        sent = self._publish_command(conv.control_command(
+        sent = self._publish_command(ros_out.control_command(
             step, result.steering, result.acceleration, status, text, self._now()))
         # Everything else after the command: it is what the simulator waits for. The executed
         # plan's evaluation (PlanResult.evaluation) runs here, on first use.
@@ -609,34 +612,34 @@ class PlannerNode(Node):
         # evaluation behind all three (PlanResult.evaluation) about 0.4 ms.
         frame = self.config.node.frame_id
         if self.diagnostics_pub.get_subscription_count() > 0:
-            self.diagnostics_pub.publish(conv.planner_diagnostics(
+            self.diagnostics_pub.publish(ros_out.planner_diagnostics(
                 result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
                 self.predictor.name))
         if self.path_pub.get_subscription_count() > 0:
-            self.path_pub.publish(conv.planned_path(result, ego_state, stamp,
+            self.path_pub.publish(ros_out.planned_path(result, ego_state, stamp,
                                                     self.planner.config.dt, frame))
         if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
-            self.marker_pub.publish(conv.plan_markers(result, ego_state, stamp, frame,
+            self.marker_pub.publish(ros_markers.plan_markers(result, ego_state, stamp, frame,
                                                       self.config.node.marker_samples))
 
     def _publish_fallback(self, step: int, status: int, text: str) -> None:
         sent = self._publish_command(self._fallback_command(step, status, text))
-        self.diagnostics_pub.publish(conv.planner_diagnostics(
+        self.diagnostics_pub.publish(ros_out.planner_diagnostics(
             None, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
             self.predictor.name))
 
     def _fallback_command(self, step: int, status: int, text: str) -> ControlCommand:
         # Keep the lane and slow down: the one command that is safe without a plan.
-        return conv.control_command(step, 0.0, self.planner.config.accel_min, status, text,
+        return ros_out.control_command(step, 0.0, self.planner.config.accel_min, status, text,
                                     self._now())
 
     def _publish_command(self, command: ControlCommand) -> ControlCommand:
         """The final guard: nothing non-finite leaves the node."""
-        if not conv.is_finite_command(command):
+        if not ros_out.is_finite_command(command):
             self.get_logger().error(f"step {command.step}: non-finite command replaced")
             command = self._fallback_command(command.step, INVALID,
                                              "non-finite command replaced by the fallback")
-        if not conv.is_finite_command(command):
+        if not ros_out.is_finite_command(command):
             # The replacement is checked too. Unreachable with a validated config (accel_min
             # is finite); should it happen, nothing is sent and the simulator applies its own
             # fallback after its command timeout.
@@ -649,7 +652,7 @@ class PlannerNode(Node):
         self.fallback_log.record(int(command.step), int(command.status), command.status_text)
         self.command_pub.publish(command)
         if self.ackermann_pub is not None:
-            self.ackermann_pub.publish(conv.ackermann_command(
+            self.ackermann_pub.publish(ros_out.ackermann_command(
                 command, self.history.ego_speed, self.planner.config.dt,
                 self.config.node.ackermann_frame_id))
         self.commands_sent += 1

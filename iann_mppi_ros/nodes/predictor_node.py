@@ -86,7 +86,10 @@ from iann_mppi_ros.core.predictor import (
     history_mismatch,
 )
 from iann_mppi_ros.predictors import available_predictors, make_predictor
-from iann_mppi_ros.ros import conversions as conv
+from iann_mppi_ros.ros import inputs as ros_in
+from iann_mppi_ros.ros import markers as ros_markers
+from iann_mppi_ros.ros import outputs as ros_out
+from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.arrays import array_to_msg_field
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
@@ -280,9 +283,9 @@ class PredictorNode(Node):
             torch.set_num_threads(cfg.torch_threads)
         self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles,
                                     self.model.capabilities.prediction_horizon)
-        self.history = conv.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
+        self.history = ros_history.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
                                            cfg.frame_id)
-        self._max_state_bytes = conv.max_traffic_state_bytes(cfg.max_vehicles)
+        self._max_state_bytes = ros_in.max_traffic_state_bytes(cfg.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.requests = 0
@@ -400,23 +403,23 @@ class PredictorNode(Node):
 
     def _on_road_data(self, data: bytes) -> None:
         try:
-            self._on_road(conv.decode_message(data, RoadGeometryMsg,
-                                              conv.MAX_ROAD_GEOMETRY_BYTES))
-        except conv.MessageRejected as err:
+            self._on_road(ros_in.decode_message(data, RoadGeometryMsg,
+                                              ros_in.MAX_ROAD_GEOMETRY_BYTES))
+        except ros_in.MessageRejected as err:
             self._reject("road_geometry", err.reason)
 
     def _on_state_data(self, data: bytes) -> None:
         try:
-            msg = conv.decode_message(data, TrafficState, self._max_state_bytes)
-        except conv.MessageRejected as err:
+            msg = ros_in.decode_message(data, TrafficState, self._max_state_bytes)
+        except ros_in.MessageRejected as err:
             self._reject("traffic_state", err.reason)
             return
         self._on_state(msg)
 
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
-            road, speed = conv.road_from_msg(msg)
-        except conv.MessageRejected as err:
+            road, speed = ros_in.road_from_msg(msg)
+        except ros_in.MessageRejected as err:
             self._reject("road_geometry", err.reason)
             return
         self.road, self.reference_speed = road, speed
@@ -428,7 +431,7 @@ class PredictorNode(Node):
     def _on_state(self, msg: TrafficState) -> None:
         try:
             new_episode = self.history.add(msg, self.road)
-        except conv.MessageRejected as err:
+        except ros_in.MessageRejected as err:
             self._reject("traffic_state", err.reason)
             return
         if new_episode:  # steps restart: older observations would answer the wrong scene
@@ -693,7 +696,7 @@ class PredictorNode(Node):
         if ids is None:  # the planner did not ask (in-process planner): every vehicle
             ids = np.asarray(obs.vehicle_ids, dtype=np.int64)
         horizon = self.config.prediction_horizon
-        states = conv.path_to_states(msg, self.config.dt)[1: horizon + 1]
+        states = ros_out.path_to_states(msg, self.config.dt)[1: horizon + 1]
         if len(ids) == 0 or not np.isfinite(states).all():
             return
         context = self._request_context(obs, ids)
@@ -707,7 +710,7 @@ class PredictorNode(Node):
         self.predictions_pub.publish(out)
         header = Header(stamp=stamp, frame_id=self.config.frame_id)
         markers = [Marker(header=header, action=Marker.DELETEALL)]
-        markers += conv.prediction_markers(ids, predicted, header)
+        markers += ros_markers.prediction_markers(ids, predicted, header)
         self.marker_pub.publish(MarkerArray(markers=markers))
 
 
