@@ -148,3 +148,13 @@ def test_planner_node_refuses_damaged_weights_in_one_line(tmp_path, capsys, monk
     assert "parameter 'predictor.model'" in line and "the file is empty" in line
     assert str(tmp_path / "weights" / "student.pt") in line
     assert "list index out of range" not in err and "Traceback" not in err
+
+
+def test_a_refusal_line_of_an_exception_without_a_message_is_its_type():
+    """An empty or blank message has no first line: the refusal names the exception's type."""
+    from iann_mppi_ros.core.errors import first_line
+
+    assert first_line(IndexError()) == "IndexError"
+    assert first_line(ValueError("\n  \n")) == "ValueError"
+    assert first_line(ValueError("\nbad value\nmore")) == "bad value"
+    assert first_line(ValueError("x" * 300), 120) == "x" * 120

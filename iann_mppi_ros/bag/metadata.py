@@ -15,6 +15,7 @@ import yaml
 
 from iann_mppi_ros.bag.qos import QosSpec, parse_qos_profiles, qos_list
 from iann_mppi_ros.bag.yaml_emit import dump_yaml
+from iann_mppi_ros.core.errors import first_line
 
 METADATA_FILE = "metadata.yaml"
 METADATA_VERSION = 9
@@ -189,7 +190,7 @@ def read_metadata(directory: Path) -> BagInfo:
             f"{directory} has no {METADATA_FILE} (recorder killed? run "
             f"`iann-mppi bag reindex {directory}`)") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        reason = first_line(err)
         raise BagError(f"cannot read {path}: {reason}") from None
     if not isinstance(document, dict) or "rosbag2_bagfile_information" not in document:
         raise BagError(f"{path} is not rosbag2 metadata (no rosbag2_bagfile_information)")

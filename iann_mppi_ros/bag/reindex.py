@@ -46,6 +46,7 @@ from iann_mppi_ros.bag.metadata import METADATA_FILE, BagError, read_metadata
 from iann_mppi_ros.bag.qos import parse_qos_profiles
 from iann_mppi_ros.bag.reader import MCAP_MAGIC
 from iann_mppi_ros.bag.writer import BagWriter
+from iann_mppi_ros.core.errors import first_line
 
 _HEADER = 9  # opcode (1 byte) + record length (8 bytes, little endian)
 _FOOTER_LENGTH = 20  # summary start (8 bytes), summary offset start (8), summary CRC (4)
@@ -156,7 +157,7 @@ def _inner_record(records: bytes, pos: int) -> _Record:
     except _Damage:
         raise
     except Exception as err:  # noqa: BLE001 - EOF, UTF-8, struct: the record is damaged
-        raise _Damage(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+        raise _Damage(first_line(err)) from None
     return _Record(pos, end, record)
 
 
@@ -290,7 +291,7 @@ def _chunk_at(data: mmap.mmap | bytes, pos: int, length: int,
         try:
             return list(breakup_chunk(chunk, validate_crc=True)), end, framing
         except Exception as err:  # noqa: BLE001 - CRC, codec: a compressed chunk is lost
-            raise _Damage(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+            raise _Damage(first_line(err)) from None
     if crc == 0 or zlib.crc32(records) == crc:
         try:
             return [r.record for r in _frame_all(records) if r.record is not None], end, framing
@@ -339,7 +340,7 @@ def _record_at(data: mmap.mmap | bytes, pos: int, channels: set[int] | None = No
         if opcode == Opcode.MESSAGE:
             return opcode, [Message.read(stream, length)], end, ""
     except Exception as err:  # noqa: BLE001 - EOF, UTF-8, struct: the record is damaged
-        raise _Damage(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+        raise _Damage(first_line(err)) from None
     return opcode, [], end, ""  # indexes, statistics, metadata: rebuilt by the writer
 
 

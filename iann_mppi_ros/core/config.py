@@ -22,6 +22,8 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
+from iann_mppi_ros.core.errors import first_line
+
 T = TypeVar("T")
 
 
@@ -302,7 +304,7 @@ def read_params_document(path: str | Path) -> Mapping[str, Any]:
         with Path(path).open() as f:
             document = yaml.safe_load(f) or {}
     except (OSError, yaml.YAMLError) as err:
-        raise ParamsFileError(path, f"cannot be read: {str(err).splitlines()[0]}") from None
+        raise ParamsFileError(path, f"cannot be read: {first_line(err)}") from None
     if not isinstance(document, Mapping):
         raise ParamsFileError(path, "a ROS 2 params file must be a mapping of node names")
     return document

@@ -19,6 +19,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
+from iann_mppi_ros.core.errors import first_line
 from iann_mppi_ros.core.observation import RoadGeometry
 
 if TYPE_CHECKING:  # the planner (and torch) are not needed to convert messages
@@ -81,7 +82,7 @@ def decode_message(data: bytes, msg_type: type, max_bytes: int) -> Any:
     try:
         return deserialize_message(data, msg_type)
     except Exception as err:  # noqa: BLE001 - rclpy raises RMWError and kin for bad CDR
-        reason = str(err).splitlines()[0][:120] if str(err) else type(err).__name__
+        reason = first_line(err, 120)
         raise MessageRejected(f"undecodable {name} payload ({len(data)} bytes): {reason}") \
             from None
 
