@@ -9,7 +9,7 @@ import copy
 import functools
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -21,9 +21,6 @@ from std_msgs.msg import Header
 
 from iann_mppi_ros.core.errors import first_line
 from iann_mppi_ros.core.observation import RoadGeometry
-
-if TYPE_CHECKING:  # the planner (and torch) are not needed to convert messages
-    pass
 
 # Plausibility bounds: finite but absurd values (1e300 m) would overflow the cost to inf and
 # leave MPPI with no finite sample, so they are rejected at the door with a clear reason.
@@ -46,6 +43,11 @@ class MessageRejected(ValueError):
 # -- time ---------------------------------------------------------------------------------------
 def stamp_to_seconds(stamp: Time) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def is_valid_stamp(stamp: Time) -> bool:
+    """Not before the epoch, and its nanoseconds below one second."""
+    return stamp.sec >= 0 and stamp.nanosec < 1_000_000_000
 
 
 def seconds_to_stamp(seconds: float) -> Time:
@@ -158,7 +160,7 @@ def ego_from_odometry(msg: Odometry, frame_id: str | None) -> EgoOdometry:
         raise MessageRejected(f"Odometry frame_id '{msg.header.frame_id[:64]}' is not "
                               f"'{frame_id}'")
     stamp = msg.header.stamp
-    if not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+    if not is_valid_stamp(stamp):
         raise MessageRejected(f"Odometry stamp {stamp.sec}.{stamp.nanosec} is invalid")
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     speed = msg.twist.twist.linear.x

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import TYPE_CHECKING
 
 import numpy as np
 from iann_mppi_msgs.msg import TrafficState
@@ -15,12 +14,10 @@ from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_his
 from iann_mppi_ros.ros.inputs import (
     RESTART_AFTER_DISORDERED,
     MessageRejected,
+    is_valid_stamp,
     stamp_to_seconds,
     validate_traffic_state,
 )
-
-if TYPE_CHECKING:  # the planner (and torch) are not needed to convert messages
-    pass
 
 # A stamp within this of a history row's time is that row's sample, taken as is: stamps are
 # whole nanoseconds, and the simulator's k * dt carries a nanosecond of rounding.
@@ -132,7 +129,7 @@ class TrafficHistory:
         if self.frame_id is not None and msg.header.frame_id != self.frame_id:
             raise MessageRejected(f"TrafficState frame_id '{msg.header.frame_id[:64]}' is not "
                                   f"'{self.frame_id}'")
-        if not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+        if not is_valid_stamp(stamp):
             raise MessageRejected(f"TrafficState stamp {stamp.sec}.{stamp.nanosec} is invalid")
         stamp_s = stamp_to_seconds(stamp)
         disorder = ""
@@ -190,8 +187,8 @@ class TrafficHistory:
         state restarts the history rather than being refused as a slower stream. Only a
         state in this frame, with a valid stamp not older than the latest, counts."""
         stamp = msg.header.stamp
-        if (self.frame_id is not None and msg.header.frame_id != self.frame_id) or not (
-                stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+        if (self.frame_id is not None and msg.header.frame_id != self.frame_id
+                or not is_valid_stamp(stamp)):
             return
         stamp_s = stamp_to_seconds(stamp)
         if not self._stamps or stamp_s >= self._stamps[-1]:
