@@ -242,7 +242,7 @@ def test_executed_plan_gets_predicted_and_published(served) -> None:
     result = IannMppiPlanner(config).plan(obs)
     stamp = ros_in.seconds_to_stamp(0.3 * obs.step)  # the state's stamp, as planner_node sends
     path_pub = peer.create_publisher(type(ros_out.planned_path(result, obs.ego_state, Time(), 0.3,
-                                                            "map")), "planned_path", 10)
+                                                               "map")), "planned_path", 10)
     assert spin_until(executor, lambda: path_pub.get_subscription_count() > 0, 5.0)
     path_pub.publish(ros_out.planned_path(result, obs.ego_state, stamp, 0.3, "map"))
     assert spin_until(executor, lambda: peer.predictions, 5.0)

@@ -288,7 +288,7 @@ class PlannerNode(Node):
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
         self.history = ros_history.TrafficHistory(cfg.node.history_steps, planner_cfg.dt,
-                                           cfg.node.max_vehicles, cfg.node.frame_id)
+                                                  cfg.node.max_vehicles, cfg.node.frame_id)
         self._max_state_bytes = ros_in.max_traffic_state_bytes(cfg.node.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
@@ -617,10 +617,10 @@ class PlannerNode(Node):
                 self.predictor.name))
         if self.path_pub.get_subscription_count() > 0:
             self.path_pub.publish(ros_out.planned_path(result, ego_state, stamp,
-                                                    self.planner.config.dt, frame))
+                                                       self.planner.config.dt, frame))
         if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
             self.marker_pub.publish(ros_markers.plan_markers(result, ego_state, stamp, frame,
-                                                      self.config.node.marker_samples))
+                                                             self.config.node.marker_samples))
 
     def _publish_fallback(self, step: int, status: int, text: str) -> None:
         sent = self._publish_command(self._fallback_command(step, status, text))
@@ -631,7 +631,7 @@ class PlannerNode(Node):
     def _fallback_command(self, step: int, status: int, text: str) -> ControlCommand:
         # Keep the lane and slow down: the one command that is safe without a plan.
         return ros_out.control_command(step, 0.0, self.planner.config.accel_min, status, text,
-                                    self._now())
+                                       self._now())
 
     def _publish_command(self, command: ControlCommand) -> ControlCommand:
         """The final guard: nothing non-finite leaves the node."""

@@ -284,7 +284,7 @@ class PredictorNode(Node):
         self.limits = RequestLimits(cfg.max_candidates, cfg.max_horizon, cfg.max_vehicles,
                                     self.model.capabilities.prediction_horizon)
         self.history = ros_history.TrafficHistory(cfg.history_steps, cfg.dt, cfg.max_vehicles,
-                                           cfg.frame_id)
+                                                  cfg.frame_id)
         self._max_state_bytes = ros_in.max_traffic_state_bytes(cfg.max_vehicles)
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
@@ -404,7 +404,7 @@ class PredictorNode(Node):
     def _on_road_data(self, data: bytes) -> None:
         try:
             self._on_road(ros_in.decode_message(data, RoadGeometryMsg,
-                                              ros_in.MAX_ROAD_GEOMETRY_BYTES))
+                                                ros_in.MAX_ROAD_GEOMETRY_BYTES))
         except ros_in.MessageRejected as err:
             self._reject("road_geometry", err.reason)
 
