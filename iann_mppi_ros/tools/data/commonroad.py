@@ -99,11 +99,17 @@ class Lanelet:
     id: str
     left: np.ndarray  # [P, 2] world frame
     right: np.ndarray  # [Q, 2]
-    has_predecessor: bool = False
-    has_successor: bool = False
     has_neighbour: bool = False  # an adjacentLeft or adjacentRight
     predecessors: tuple[str, ...] = ()  # lanelet ids
     successors: tuple[str, ...] = ()
+
+    @property
+    def has_predecessor(self) -> bool:
+        return bool(self.predecessors)
+
+    @property
+    def has_successor(self) -> bool:
+        return bool(self.successors)
 
     @property
     def is_ramp(self) -> bool:
@@ -468,8 +474,6 @@ def parse_scenario(path: str | Path) -> RawScenario:
         lanelets.append(Lanelet(
             lid, _polyline(element.find("leftBound"), path, what),
             _polyline(element.find("rightBound"), path, what),
-            has_predecessor=element.find("predecessor") is not None,
-            has_successor=element.find("successor") is not None,
             has_neighbour=(element.find("adjacentLeft") is not None
                            or element.find("adjacentRight") is not None),
             predecessors=tuple(e.get("ref", "") for e in element.findall("predecessor")),
