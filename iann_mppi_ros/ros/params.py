@@ -28,10 +28,12 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import rclpy
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.utilities import get_default_context, remove_ros_args
 
 from iann_mppi_ros.core.config import (
     Bounds,
@@ -187,8 +189,6 @@ def override_value(text: str) -> Any:
     """The parameter value rcl gives ``-p name:=text`` (a scalar or a list of one type); None
     where rcl refuses the value (its init fails then, with its own message) or this reading
     does not model it (a mapping, an empty list)."""
-    import yaml
-
     try:
         node = yaml.compose(text)
     except yaml.YAMLError:
@@ -351,7 +351,6 @@ def check_params_files(argv: Sequence[str], node: Node) -> None:
 
 def own_arguments(prog: str, argv: Sequence[str]) -> list[str]:
     """``argv`` without its ROS arguments; ConfigError naming the rule rcl cannot parse."""
-    from rclpy.utilities import remove_ros_args
 
     try:
         return remove_ros_args([prog, *argv])[1:]
@@ -389,8 +388,6 @@ def run_node(
     except Exception as err:  # noqa: BLE001 - e.g. a params file rclpy itself cannot parse
         print(f"[{name}] could not start: {err}", file=sys.stderr)
         return EXIT_INVALID_PARAMS
-    from rclpy.utilities import get_default_context
-
     register_command_line(get_default_context(), argv)
     try:
         node = make_node()

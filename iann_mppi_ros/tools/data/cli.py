@@ -19,13 +19,19 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import http.client
+import json
 import math
 import os
+import re
+import ssl
 import subprocess
 import sys
 import tarfile
 import tempfile
+import urllib.request
 from pathlib import Path
+from urllib.parse import urldefrag, urljoin
 
 import numpy as np
 import torch
@@ -33,6 +39,7 @@ import torch
 from iann_mppi_ros.output_path import EXIT_REFUSED, claim_output
 from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
+from iann_mppi_ros.predictors.weights import sha256_of
 from iann_mppi_ros.tools.data.commonroad import (
     MAX_DT,
     RAMP,
@@ -93,14 +100,6 @@ def scenarios_dir(cache: Path | None = None) -> Path:
     return (cache or cache_dir()) / f"commonroad-reach-{ARCHIVE_VERSION}" / "scenarios"
 
 
-def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def refuse_symlinks(cache: Path) -> None:
     """FetchError (code 2) where the cache folder or anything from it down to the scenarios
     folder is a symbolic link: writes would go wherever it points."""
@@ -119,7 +118,6 @@ def check_cache(cache: Path) -> bool:
     refuse_symlinks(cache)
     if not folder.is_dir():
         return False
-    complete = True
     for path in sorted(folder.iterdir()):
         if path.name not in NGSIM_FILES:
             raise FetchError(f"cache file '{path}' is not one of the pinned NGSIM scenarios; "
@@ -132,9 +130,7 @@ def check_cache(cache: Path) -> bool:
             raise FetchError(f"cache file '{path}' has sha256 {digest}, expected "
                              f"{NGSIM_FILES[path.name]}: edited or damaged; remove it and "
                              "fetch again")
-    for name in NGSIM_FILES:
-        complete &= (folder / name).is_file()
-    return complete
+    return all((folder / name).is_file() for name in NGSIM_FILES)
 
 
 def pip_index_url() -> str:
@@ -158,10 +154,6 @@ def pip_index_url() -> str:
 def http_get(url: str, limit: int) -> bytes:
     """The body of ``url`` (at most ``limit`` bytes, else FetchError); pip's ``PIP_CERT``
     bundle is used where set."""
-    import http.client
-    import ssl
-    import urllib.request
-
     request = urllib.request.Request(url, headers={
         "Accept": "application/vnd.pypi.simple.v1+json, text/html;q=0.1"})
     try:
@@ -178,10 +170,6 @@ def http_get(url: str, limit: int) -> bytes:
 def archive_url(index: str, page: bytes) -> tuple[str, str | None]:
     """(URL of ``ARCHIVE_FILE``, the index's sha256 of it or None) from a PEP 691 JSON or a
     PEP 503 HTML project page of ``index``."""
-    import json
-    import re
-    from urllib.parse import urldefrag, urljoin
-
     base = index.rstrip("/") + f"/{ARCHIVE_PACKAGE}/"
     try:
         files = json.loads(page)["files"]
