@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from iann_mppi_ros.core.errors import joined_lines
 from iann_mppi_ros.predictors.features import HISTORY_STEPS, SAMPLE_PERIOD_S
 from iann_mppi_ros.predictors.sgan import SganConfig, SganGenerator
 from iann_mppi_ros.predictors.student import StudentConfig, StudentNet
@@ -36,20 +37,6 @@ MANIFEST_FORMAT = 1
 class WeightsError(RuntimeError):
     """Weights missing, tampered with, or not matching the model; a one-line message naming
     the file."""
-
-
-def _one_line(err: BaseException, max_parts: int = 3) -> str:
-    """``err``'s text as one line of at most ``max_parts`` of its lines (torch's messages span
-    several, one per mismatched tensor; some are empty)."""
-    parts = [line.strip() for line in str(err).splitlines() if line.strip()]
-    if not parts:
-        return type(err).__name__
-    text = parts[0]
-    for part in parts[1:max_parts]:
-        text += (" " if text.endswith(":") else "; ") + part
-    if len(parts) > max_parts:
-        text += f" ({len(parts) - max_parts} more)"
-    return text
 
 
 def sha256_of(path: Path) -> str:
@@ -68,7 +55,7 @@ def read_manifest(directory: Path) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise WeightsError(f"{path}: not a readable JSON manifest: {_one_line(err)}") from None
+        raise WeightsError(f"{path}: not a readable JSON manifest: {joined_lines(err)}") from None
     if not isinstance(manifest, dict):
         raise WeightsError(f"{path}: the manifest is not a JSON object")
     if manifest.get("format") != MANIFEST_FORMAT:
@@ -142,7 +129,7 @@ def load_state(directory: Path | str | None, name: str) -> tuple[dict[str, torch
             "restore the file.") from None
     except Exception as err:  # noqa: BLE001 - torch raises RuntimeError, EOFError, ... on damage
         reason = ("the file is empty" if file.stat().st_size == 0
-                  else f"not a complete torch file ({_one_line(err)})")
+                  else f"not a complete torch file ({joined_lines(err)})")
         raise WeightsError(f"cannot load {file}: {reason}") from None
     if not (isinstance(state, dict)
             and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items())):
@@ -170,7 +157,7 @@ def trained_inputs(directory: Path | str | None, name: str) -> tuple[int, float]
             raise ValueError(f"sample_period_s {period!r} is not a number > 0")
     except (TypeError, ValueError) as err:
         raise WeightsError(f"{directory / MANIFEST_NAME}: model '{name}' inputs: "
-                           f"{_one_line(err)}") from None
+                           f"{joined_lines(err)}") from None
     return steps, float(period)
 
 
@@ -188,12 +175,12 @@ def _build(architecture: type[nn.Module], config_type: type, entry: Mapping[str,
         module = architecture(config_type(**entry["config"]))
     except Exception as err:  # noqa: BLE001 - e.g. a negative layer size from torch
         raise WeightsError(f"{file}: the manifest's config {entry['config']} does not build a "
-                           f"{architecture.__name__}: {_one_line(err)}") from None
+                           f"{architecture.__name__}: {joined_lines(err)}") from None
     try:
         module.load_state_dict(state, strict=True)
     except RuntimeError as error:
         raise WeightsError(f"{file} does not fit the {architecture.__name__} architecture "
-                           f"recorded in the manifest: {_one_line(error)}") from None
+                           f"recorded in the manifest: {joined_lines(error)}") from None
     return module.eval()
 
 
