@@ -35,7 +35,15 @@ from typing import Any
 from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.tools.stack.monitor import Monitor
-from iann_mppi_ros.tools.stack.processes import RECORDER_NODE
+from iann_mppi_ros.tools.stack.processes import (
+    MAX_DOMAIN_ID,
+    RECORDER_NODE,
+    Stack,
+    executable,
+    fastdds_profile,
+    shipped_params,
+    unique_domain_id,
+)
 
 BEHAVIORS = ["probabilistic", "uncooperative", "cooperative"]
 
@@ -194,8 +202,6 @@ def demo_domain_id(environ: Mapping[str, str]) -> tuple[int, str]:
     """``(domain id, where it comes from)``: the user's ``ROS_DOMAIN_ID`` when it is set (a
     tool connected to that domain sees the demo), else a free one picked for this run.
     ValueError for a value that is no domain id Fast DDS can use."""
-    from iann_mppi_ros.tools.stack.processes import MAX_DOMAIN_ID, unique_domain_id
-
     value = environ.get("ROS_DOMAIN_ID", "").strip()
     if not value:
         return unique_domain_id(), "none set: picked for this run"
@@ -216,12 +222,6 @@ def run_stack(args: argparse.Namespace) -> int:
         wait_for_warm_predictor,
     )
     from iann_mppi_ros.tools.paths import default_params
-    from iann_mppi_ros.tools.stack.processes import (
-        Stack,
-        executable,
-        fastdds_profile,
-        shipped_params,
-    )
 
     try:
         domain_id, domain_source = demo_domain_id(os.environ)
