@@ -158,7 +158,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
             stack.start("bag_recorder", RECORDER_NODE, {"output": str(bag)},
                         params_file=default_params("bag_recorder.yaml"))
         for i, vehicle in enumerate(vehicles):
-            label = vehicle.namespace.strip("/")
+            label = vehicle.label
             overrides = {"predictor.mode": "inprocess", "predictor.model": predictor,
                          "planner.seed": vehicle.seed, "node.torch_threads": 1,
                          **(planner_overrides or {})}
@@ -179,7 +179,7 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
                                         else "") + f" within {deadline - start:.0f} s")
                 break
         for i, vehicle in enumerate(vehicles if problem is None else []):
-            label = vehicle.namespace.strip("/")
+            label = vehicle.label
             sim_overrides: dict[str, Any] = {
                 "mode": "lockstep", "num_episodes": 1, "seed": vehicle.seed,
                 "behavior": behavior, "min_subscribers": 3 if bag is not None else 2,
