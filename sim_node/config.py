@@ -120,7 +120,7 @@ class RandomizationConfig:
     to the ego is shifted by ``U(-1, 1) * position_jitter``. The velocity and position draws are
     made once for the whole platoon, not per vehicle: per-vehicle draws would start it out of
     steady state, and its transients open and close gaps by themselves (the old scenario's
-    flaw, issue 11).
+    flaw).
     """
 
     reference_speed: float = 2.5

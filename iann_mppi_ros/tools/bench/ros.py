@@ -50,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calls", type=int, default=100, help="timed round trips")
     p.add_argument("--junk-hz", type=float, default=0.0,
                    help="predict: also send this many requests/s for a step that never comes "
-                        "(the starvation attack of issue 13)")
+                        "(the starvation attack of docs/reliability.md, promise 9)")
     p.add_argument("--junk-kind", default="step", choices=["step", "latest"],
                    help="junk requests: 'step', for a step that never comes (empty); 'latest', "
                         "full-size (--samples K, 5 vehicles) for the latest TrafficState's step")
@@ -91,9 +91,9 @@ def _observations(count: int, samples: int) -> list[Any]:
 class JunkRequests:
     """PredictBatch requests from a client of their own, ``rate_hz`` of them per second, sent
     from a thread of their own without waiting for the answers. ``kind`` "step": for a step
-    that never comes, no vehicles (issue 13, item 5); "latest": full-size (``samples`` K, the
+    that never comes, no vehicles; "latest": full-size (``samples`` K, the
     first 5 vehicles, H = 8) for the step of the latest TrafficState this client has seen, a
-    request the predictor cannot tell from real work by its content (issue 26)."""
+    request the predictor cannot tell from real work by its content."""
 
     def __init__(self, context: Any, rate_hz: float, kind: str = "step",
                  samples: int = 1500) -> None:
