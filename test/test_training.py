@@ -263,3 +263,47 @@ def test_from_bag_feeds_the_training_data(tmp_path, episodes):
     simulated = next((tmp_path / "run" / "data").glob("validation-*.pt"))
     held_out = len(validation) - len(torch.load(simulated, weights_only=True)["tensors"]["step"])
     assert len(train) + held_out == len(from_bag) and held_out > 0
+
+
+def test_yield_labels_follow_the_worlds_yield_decisions(episodes, windows):
+    """``veh_yield`` is 1 exactly where the slot's vehicle yielded during one of the window's
+    future steps (the world's own log), 0 elsewhere, -1 for padded slots; bags carry none."""
+    from iann_mppi_ros.predictors.dataset import yield_labels
+
+    checked = 0
+    for w in range(0, len(windows), 7):
+        episode = episodes[int(windows["episode"][w])]
+        t = int(windows["step"][w])
+        for slot, column in enumerate(windows["vehicle_index"][w].tolist()):
+            label = int(windows["veh_yield"][w, slot])
+            if column < 0:
+                assert label == -1
+                continue
+            steps = episode.vehicle_yielding[t:t + 8, column]
+            assert (steps >= 0).all()  # a window's future steps were all taken
+            assert label == int(steps.any())
+            now = int(windows["veh_yield_now"][w, slot])
+            assert now == (-1 if t == 0 else int(episode.vehicle_yielding[t - 1, column]))
+            checked += 1
+    assert checked > 100
+    assert (windows["veh_yield"] == 1).any() and (windows["veh_yield"] == 0).any()
+    assert episodes[0].vehicle_yielding[-1].tolist() == [-1] * episodes[0].vehicle_yielding.shape[1]
+    # No record, no labels; a future step that is unknown and none that yields: unknown.
+    columns = np.array([0, 1, -1])
+    assert yield_labels(None, 3, 8, columns)[0].tolist() == [-1, -1, -1]
+    record = np.zeros((12, 2), dtype=np.int8)
+    record[5, 0] = 1
+    record[9:, 1] = -1
+    future, now = yield_labels(record, 2, 8, columns)
+    assert future.tolist() == [1, -1, -1] and now.tolist() == [0, 0, -1]
+
+
+def test_window_sets_without_labels_concatenate_as_unknown(windows):
+    from iann_mppi_ros.predictors.dataset import WindowSet
+
+    old = WindowSet({k: v for k, v in windows.tensors.items()
+                     if k not in ("veh_yield", "veh_yield_now")}, windows.roads, windows.dt)
+    both = WindowSet.concatenate([windows, old])
+    assert len(both) == 2 * len(windows)
+    assert (both["veh_yield"][len(windows):] == -1).all()
+    assert torch.equal(both["veh_yield"][:len(windows)], windows["veh_yield"])

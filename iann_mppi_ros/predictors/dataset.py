@@ -9,6 +9,12 @@ or an adjacent lane within ``vehicle_range`` m), padded to ``max_vehicles`` with
 Before an agent's first observation its history is extrapolated backwards at its first speed
 and heading, as the simulator pads the planner's histories at an episode start.
 
+``veh_yield`` is the simulator's own label of the outcome a two-mode predictor learns: 1 where
+the slot's vehicle treats the ego as a leader (yields, ``sim_node.behaviors``) during at least one
+of the window's ``horizon`` future steps, 0 where it yields during none, -1 where it is not
+known (bags and real traffic record no yields) or the slot is padded. ``veh_yield_now`` is the
+same for the step that ended at the window's present (what the history can show).
+
 ``interacting`` marks the vehicles the quality bars are measured on: at some step of the
 window (now or in the future) the ego is inside or next to the vehicle's yield zones, i.e. in
 its lane corridor up to ``forced_range`` ahead, or in an adjacent corridor between half a
@@ -46,6 +52,9 @@ class EpisodeTracks:
     behavior: str = "unknown"
     seed: int = -1
     termination: str = ""
+    # [S, M] int8: 1 where vehicle m yielded to the ego during the control step from state s
+    # to s + 1, 0 where it did not, -1 unknown (the last state; bags). None: no labels at all.
+    vehicle_yielding: np.ndarray | None = None
 
     @property
     def num_steps(self) -> int:
@@ -56,9 +65,10 @@ class EpisodeTracks:
 class WindowSet:
     """Windows as tensors (float32 states): ``ego_hist [W, T, 4]``, ``ego_fut [W, H, 4]``,
     ``veh_hist [W, N, T, 4]``, ``veh_fut [W, N, H, 4]``, ``mask [W, N]``, ``veh_size [W, N, 2]``,
-    ``interacting [W, N]``, ``vehicle_index [W, N]`` (column of each slot's vehicle in its
-    episode's ``vehicle_states``, -1 where padded), ``lane_y [W]`` (target-lane centre),
-    ``lane_width [W]``, ``behavior [W]``, ``episode [W]``, ``step [W]``, and the roads by
+    ``interacting [W, N]``, ``veh_yield [W, N]`` and ``veh_yield_now [W, N]`` (int8, 1 / 0 /
+    -1 unknown: see the module docstring), ``vehicle_index [W, N]`` (column of each slot's
+    vehicle in its episode's ``vehicle_states``, -1 where padded), ``lane_y [W]`` (target-lane
+    centre), ``lane_width [W]``, ``behavior [W]``, ``episode [W]``, ``step [W]``, and the roads by
     ``road_index [W]``."""
 
     tensors: dict[str, torch.Tensor]
@@ -98,6 +108,7 @@ class WindowSet:
         parts = [p for p in parts if len(p)]
         if not parts:
             raise ValueError("no windows to concatenate")
+        parts = [_with_yield_labels(p) for p in parts]
         roads: list[RoadGeometry] = []
         tensors: dict[str, list[torch.Tensor]] = {k: [] for k in parts[0].tensors}
         episode_offset = 0
@@ -111,6 +122,37 @@ class WindowSet:
             roads.extend(part.roads)
             episode_offset += int(part["episode"].max()) + 1
         return cls({k: torch.cat(v) for k, v in tensors.items()}, roads, parts[0].dt)
+
+
+def _with_yield_labels(windows: WindowSet) -> WindowSet:
+    """``windows`` with unknown (-1) yield labels where it has none (sets saved before the
+    labels existed), so sets with and without them concatenate."""
+    if all(key in windows.tensors for key in YIELD_LABELS):
+        return windows
+    unknown = torch.full(windows["mask"].shape, -1, dtype=torch.int8)
+    return WindowSet({**{key: unknown.clone() for key in YIELD_LABELS}, **windows.tensors},
+                     windows.roads, windows.dt)
+
+
+YIELD_LABELS = ("veh_yield", "veh_yield_now")
+
+
+def yield_labels(yielding: np.ndarray | None, t: int, horizon: int,
+                 columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(veh_yield, veh_yield_now)`` int8 ``[N]`` of the window at step ``t`` for the slots'
+    episode columns (``-1`` padded) from ``vehicle_yielding [S, M]`` (None: all unknown).
+    A future with a known yield is 1 even where another of its steps is unknown."""
+    future = np.full(len(columns), -1, dtype=np.int8)
+    now = np.full(len(columns), -1, dtype=np.int8)
+    if yielding is None:
+        return future, now
+    real = columns >= 0
+    steps = yielding[t:t + horizon, columns[real]]  # [H, n]
+    known = (steps >= 0).all(0)
+    future[real] = np.where((steps == 1).any(0), 1, np.where(known, 0, -1))
+    if t > 0:
+        now[real] = yielding[t - 1, columns[real]]
+    return future, now
 
 
 def _road_to_dict(road: RoadGeometry) -> dict:
@@ -180,8 +222,8 @@ def build_windows(
     zones = zones or YieldZoneGeometry()
     rows: dict[str, list] = {k: [] for k in (
         "ego_hist", "ego_fut", "veh_hist", "veh_fut", "mask", "veh_size", "ego_size",
-        "interacting", "vehicle_index", "lane_y", "lane_width", "behavior", "episode", "step",
-        "road_index")}
+        "interacting", "veh_yield", "veh_yield_now", "vehicle_index", "lane_y", "lane_width",
+        "behavior", "episode", "step", "road_index")}
     roads: list[RoadGeometry] = []
     dt = episodes[0].dt if episodes else 0.3
     for e, episode in enumerate(episodes):
@@ -227,10 +269,13 @@ def build_windows(
             ego_path = np.concatenate([ego_hist[-1:], ego_fut], 0)
             veh_path = np.concatenate([veh_hist[:n, -1:], veh_fut[:n]], 1)
             flags[:n] = interaction_flags(ego_path, veh_path, sizes[:n, 0], lane_width, zones)
+            veh_yield, veh_yield_now = yield_labels(episode.vehicle_yielding, t, horizon,
+                                                    columns)
             for key, value in (("ego_hist", ego_hist), ("ego_fut", ego_fut),
                                ("veh_hist", veh_hist), ("veh_fut", veh_fut), ("mask", mask),
                                ("veh_size", sizes), ("ego_size", np.asarray(episode.ego_size)),
-                               ("interacting", flags), ("vehicle_index", columns),
+                               ("interacting", flags), ("veh_yield", veh_yield),
+                               ("veh_yield_now", veh_yield_now), ("vehicle_index", columns),
                                ("lane_y", lane_y),
                                ("lane_width", lane_width),
                                ("behavior", BEHAVIOR_IDS.get(episode.behavior, 3)),
@@ -241,7 +286,7 @@ def build_windows(
     tensors = {}
     for key, values in rows.items():
         array = np.asarray(values) if np.isscalar(values[0]) else np.stack(values)
-        if array.dtype == bool:
+        if array.dtype == bool or key in YIELD_LABELS:
             tensors[key] = torch.from_numpy(array)
         elif key in ("behavior", "episode", "step", "road_index", "vehicle_index"):
             tensors[key] = torch.from_numpy(array.astype(np.int64))

@@ -179,7 +179,17 @@ def simulate_episode(world: TrafficWorld, seed: int, behavior: str,
         dt=log.dt, road=world.road, ego_states=np.stack(log.ego_states),
         ego_size=tuple(log.ego_size), vehicle_states=np.stack(log.vehicle_states),
         vehicle_sizes=np.asarray(log.vehicle_sizes), behavior=behavior, seed=seed,
-        termination=status.termination_reason)
+        termination=status.termination_reason, vehicle_yielding=yield_record(log))
+
+
+def yield_record(log) -> np.ndarray:
+    """``[S, M]`` int8 of a world's log: who yielded during each control step (the last
+    state, after which no step was taken, is -1: unknown)."""
+    states = len(log.ego_states)
+    record = np.full((states, len(log.vehicle_sizes)), -1, dtype=np.int8)
+    if log.yielding:
+        record[:len(log.yielding)] = np.stack(log.yielding).astype(np.int8)
+    return record
 
 
 def simulate_episodes(count: int, seed: int, config: SimConfig | None = None,
