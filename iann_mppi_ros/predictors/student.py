@@ -13,6 +13,15 @@ Two parts, split where the planner's work splits:
    behind one that yields can brake too) and a head output every vehicle's accelerations,
    yaw rates and lateral corrections for all H_pred steps, integrated kinematically.
 
+Two-mode student (``StudentConfig.modes = 2``; beyond the paper): a driver either yields to the
+ego or it does not, and a single future averages the two. A second output layer beside the
+head's last one reads the same hidden layer and gives, per (candidate, vehicle), the future
+under a yield and the logit of the yield probability; the head's own last layer gives the
+future under no yield. ``decode_modes`` returns both futures and the probability
+(``core.predictor.ModePrediction``); ``decode`` their expectation, the single future a
+single-future planner scores. It is fine-tuned from a trained single-mode student
+(``two_mode_student``, ``training.train_two_mode_student``) on the simulator's yield labels.
+
 So the interaction with the ego's future is learned by a feed-forward map, not obtained by
 rolling a one-step model: this is not the teacher with fewer steps. Training
 (``training.py``) regresses the teacher's z = 0 rollouts on real histories with sampled ego
@@ -89,6 +98,13 @@ class StudentConfig:
     hidden: int = 64
     interaction: int = 32
     noise: int = 0  # size of z (0: the deterministic student)
+    modes: int = 1  # 1: one future; 2: futures under yield and under no yield + P(yield)
+
+    def __post_init__(self) -> None:
+        if self.modes not in (1, 2):
+            raise ValueError(f"modes must be 1 or 2, got {self.modes}")
+        if self.modes == 2 and self.noise > 0:
+            raise ValueError("a two-mode student has no noise pathway (noise must be 0)")
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -122,6 +138,9 @@ class StudentNet(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(config.hidden + config.interaction, config.hidden), nn.ReLU(),
             nn.Linear(config.hidden, 3 * config.horizon))
+        if config.modes == 2:
+            # The yield future's 3 H outputs and the yield logit, beside head[2] (no yield).
+            self.mode_head = nn.Linear(config.hidden, 3 * config.horizon + 1)
         if config.noise > 0:
             # No bias: z = 0 adds exactly nothing to the head's pre-activation.
             self.noise_in = nn.Linear(config.noise, config.hidden, bias=False)
@@ -231,10 +250,51 @@ class StudentNet(nn.Module):
         joined = torch.cat([by_vehicle, interaction.transpose(0, 1)], -1)  # [N, K, hidden + I]
         return self.head[0](joined)
 
+    def output_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(weight [O, hidden], bias [O])`` of everything read from the head's hidden layer:
+        the 3 H outputs of the one future, or for a two-mode student those of the future
+        under a yield, then under no yield, then the yield logit (O = 6 H + 1)."""
+        last = self.head[2]
+        if self.config.modes == 1:
+            return last.weight, last.bias
+        outputs = 3 * self.config.horizon
+        head = self.mode_head
+        return (torch.cat([head.weight[:outputs], last.weight, head.weight[outputs:]]),
+                torch.cat([head.bias[:outputs], last.bias, head.bias[outputs:]]))
+
+    def decode_modes(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+                     ego_future: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A two-mode student's ``(yield_probability [K, N], futures [K, 2 N, H, 4])``,
+        mode-major along the vehicle axis (rows 0 .. N-1 under a yield, N .. 2N-1 under no
+        yield), for ``ego_now [B, 4]``, ``ego_future [K, H, 4]``."""
+        if self.config.modes != 2:
+            raise ValueError("this student predicts one future (StudentConfig.modes = 1)")
+        if _by_vehicle(encoding, ego_future):
+            out = self._outputs_by_vehicle(encoding, ego_now, ego_future)  # [6H+1, N, K]
+        else:
+            pre = self.head_input(encoding, ego_now, ego_future)  # [K, N, hidden]
+            weight, bias = self.output_layer()
+            out = torch.nn.functional.linear(pre.relu(), weight, bias).permute(2, 1, 0)
+        return self._modes_from_outputs(encoding, out, ego_future.shape[1])
+
+    def _modes_from_outputs(self, encoding: StudentEncoding, out: torch.Tensor,
+                            horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``out [6 H + 1, N, K]`` (output rows in :meth:`output_layer` order) -> the two
+        modes' integrated futures and the yield probability."""
+        n, k = out.shape[1], out.shape[2]
+        per_mode = out[:6 * horizon].reshape(2, horizon, 3, n, k)
+        steps = per_mode.permute(4, 0, 3, 1, 2).reshape(k, 2 * n, horizon, 3)
+        futures = integrate_sequence(encoding.now.repeat(1, 2, 1), steps, encoding.dt)
+        return torch.sigmoid(out[6 * horizon]).T, futures
+
     def decode(self, encoding: StudentEncoding, ego_now: torch.Tensor,
                ego_future: torch.Tensor) -> torch.Tensor:
         """``ego_now [B, 4]`` and ``ego_future [K, H, 4]`` (B = K, or B = 1 shared by all K)
-        -> vehicle futures ``[K, N, H, 4]`` (the zero-noise future of a stochastic student)."""
+        -> vehicle futures ``[K, N, H, 4]`` (the zero-noise future of a stochastic student;
+        the two modes' expectation for a two-mode student)."""
+        if self.config.modes == 2:
+            probability, futures = self.decode_modes(encoding, ego_now, ego_future)
+            return mode_expectation(probability, futures)
         if _by_vehicle(encoding, ego_future):
             return self._decode_by_vehicle(encoding, ego_now, ego_future)
         pre = self.head_input(encoding, ego_now, ego_future)
@@ -252,19 +312,28 @@ class StudentNet(nn.Module):
         depends on its own future only, so the chunks change no number (tests)."""
         k, horizon = ego_future.shape[0], ego_future.shape[1]
         n = encoding.now.shape[1]
-        last = self.head[2]  # Linear, ReLU, Linear
+        out = self._outputs_by_vehicle(encoding, ego_now, ego_future)
+        out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
+        return integrate_sequence(encoding.now, out, encoding.dt)
+
+    def _outputs_by_vehicle(self, encoding: StudentEncoding, ego_now: torch.Tensor,
+                            ego_future: torch.Tensor) -> torch.Tensor:
+        """The output layer's values ``[O, N, K]`` (:meth:`output_layer`) of planning's batch,
+        the candidates in chunks through the vehicle-major head input."""
+        k = ego_future.shape[0]
+        n = encoding.now.shape[1]
+        weight, bias = self.output_layer()
         cv, ego_path = self._paths(encoding, ego_now, ego_future)
-        out = ego_future.new_empty(horizon * 3, n, k)
+        out = ego_future.new_empty(weight.shape[0], n, k)
         # (On a GPU one batch: the chunks are for a CPU core's cache, and each costs launches.)
         chunks = -(-k * n // DECODE_CHUNK_ROWS) if ego_future.device.type == "cpu" else 1
         bounds = [round(i * k / chunks) for i in range(chunks + 1)]
         for first, end in zip(bounds[:-1], bounds[1:], strict=True):
             pre = self._head_input_by_vehicle(encoding, cv[0], ego_path[first:end])
             rows = pre.relu_().view(n * (end - first), -1)  # [N kc, hidden]
-            out[:, :, first:end] = torch.addmm(last.bias[:, None], last.weight,
+            out[:, :, first:end] = torch.addmm(bias[:, None], weight,
                                                rows.T).view(-1, n, end - first)
-        out = out.view(horizon, 3, n, k).permute(3, 2, 0, 1)  # [K, N, H, 3], a view
-        return integrate_sequence(encoding.now, out, encoding.dt)
+        return out
 
     def noisy_hidden(self, pre: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """The head's hidden layer under noise: ``relu(pre + g(pre) * W_z z)`` for a
@@ -327,6 +396,35 @@ def stochastic_student(base: StudentNet, noise: int = 8) -> StudentNet:
     if sorted(missing) != ["noise_gain.bias", "noise_gain.weight", "noise_in.weight"]:
         raise ValueError(f"base student does not fit: missing {missing}")
     return net
+
+
+def two_mode_student(base: StudentNet) -> StudentNet:
+    """A two-mode student with ``base``'s weights (copied; ``base`` a deterministic one-mode
+    student): its no-yield future starts as ``base``'s future, the yield future as a copy of
+    it, the yield logit at 0 (probability 1/2), to be fine-tuned on yield labels
+    (``training.train_two_mode_student``)."""
+    if base.config.modes != 1 or base.config.noise != 0:
+        raise ValueError("the base of a two-mode student must be a deterministic one-mode "
+                         "student")
+    net = StudentNet(StudentConfig(**{**base.config.as_dict(), "modes": 2}))
+    missing = net.load_state_dict(base.state_dict(), strict=False).missing_keys
+    if sorted(missing) != ["mode_head.bias", "mode_head.weight"]:
+        raise ValueError(f"base student does not fit: missing {missing}")
+    outputs = 3 * base.config.horizon
+    with torch.no_grad():
+        net.mode_head.weight[:outputs] = base.head[2].weight
+        net.mode_head.bias[:outputs] = base.head[2].bias
+        net.mode_head.weight[outputs:] = 0.0
+        net.mode_head.bias[outputs:] = 0.0
+    return net
+
+
+def mode_expectation(probability: torch.Tensor, futures: torch.Tensor) -> torch.Tensor:
+    """The single future of two modes: ``p f_yield + (1 - p) f_no_yield`` from
+    ``probability [K, N]`` and mode-major ``futures [K, 2 N, H, 4]`` -> ``[K, N, H, 4]``."""
+    n = probability.shape[1]
+    under_yield, no_yield = futures[:, :n], futures[:, n:]
+    return no_yield + probability[..., None, None] * (under_yield - no_yield)
 
 
 def pair_interaction(encoding: StudentEncoding, from_vehicle: torch.Tensor) -> torch.Tensor:

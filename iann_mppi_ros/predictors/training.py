@@ -22,10 +22,18 @@ from tqdm import tqdm
 from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
 from iann_mppi_ros.predictors.dataset import WindowSet
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
-from iann_mppi_ros.predictors.student import StudentEncoding, StudentNet, integrate_sequence
+from iann_mppi_ros.predictors.student import (
+    StudentEncoding,
+    StudentNet,
+    integrate_sequence,
+    mode_expectation,
+)
 
 ERROR_SCALE = 0.1  # [m] errors are measured in units of 10 cm (loss ~ 1 at CV-level error)
 SPEED_ERROR_WEIGHT = 0.25  # speed errors [m/s] count a quarter of position errors [m]
+# The yield probability's cross-entropy [nats] beside the trajectory errors (about 1 at a CV
+# level of error): a two-mode student's outcome and futures count alike.
+YIELD_LABEL_WEIGHT = 1.0
 
 
 @dataclass
@@ -309,9 +317,56 @@ def student_candidate_predictions(student: StudentNet, data: DistillationSet,
     return pred.reshape(b, c, *pred.shape[1:]), batch
 
 
+def student_candidate_modes(student: StudentNet, data: DistillationSet, index: torch.Tensor,
+                            ) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """A two-mode student's ``yield_probability [B, C, N]`` and mode-major ``futures [B, C,
+    2 N, H, 4]`` for every candidate of the windows ``index``, and the agent batch."""
+    batch = agents_of(data.windows, index)
+    encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
+                              batch["lane_width"], data.windows.dt)
+    futures = data.candidates[index]
+    b, c, h, _ = futures.shape
+    probability, modes = student.decode_modes(
+        repeat_encoding(encoding, c), batch["agents"][:, 0, -1].repeat_interleave(c, 0),
+        futures.reshape(b * c, h, 4))
+    return (probability.reshape(b, c, -1), modes.reshape(b, c, *modes.shape[1:]), batch)
+
+
+def two_mode_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,
+                    ground_truth_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """A two-mode student's (distillation, ground truth) losses. Distillation: the modes'
+    expectation against the teacher on every candidate (the teacher predicts one future, its
+    mean). Ground truth, on the recorded candidate: where the simulator labelled the outcome
+    (``veh_yield``), that mode's future against the truth plus the yield probability's
+    cross-entropy; where it is unknown (bags, real traffic), the nearer mode's error (the
+    probability then learns nothing)."""
+    probability, modes, batch = student_candidate_modes(student, data, index)
+    b, c, n = probability.shape
+    vmask = batch["vehicle_mask"]
+    expectation = mode_expectation(probability.flatten(0, 1), modes.flatten(0, 1))
+    distill = masked_mean(trajectory_error(expectation.reshape(b, c, n, *modes.shape[3:]),
+                                           data.teacher[index]).mean(1), vmask.float())
+    truth = batch["veh_fut"]
+    under_yield = trajectory_error(modes[:, 0, :n], truth)
+    no_yield = trajectory_error(modes[:, 0, n:], truth)
+    label = data.windows["veh_yield"][index].long()
+    known = vmask & (label >= 0)
+    per_vehicle = torch.where(known, torch.where(label == 1, under_yield, no_yield),
+                              torch.minimum(under_yield, no_yield))
+    loss = ground_truth_weight * masked_mean(per_vehicle, vmask.float())
+    if known.any():
+        p = probability[:, 0][known].clamp(1e-6, 1.0 - 1e-6)
+        loss = loss + YIELD_LABEL_WEIGHT * nn.functional.binary_cross_entropy(
+            p, label[known].float())
+    return distill, loss
+
+
 def student_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,
                    ground_truth_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """(distillation loss over all candidates, ground-truth loss on the recorded future)."""
+    """(distillation loss over all candidates, ground-truth loss on the recorded future);
+    a two-mode student's are :func:`two_mode_losses`."""
+    if student.config.modes == 2:
+        return two_mode_losses(student, data, index, ground_truth_weight)
     pred, batch = student_candidate_predictions(student, data, index)
     vmask = batch["vehicle_mask"].float()
     distill = masked_mean(trajectory_error(pred, data.teacher[index]).mean(1), vmask)
