@@ -233,9 +233,18 @@ def test_quick_training_lowers_validation_loss_and_writes_loadable_weights(tmp_p
         history = summary[stage]
         assert history[0]["iteration"] == 0
         assert min(h["validation"] for h in history[1:]) < history[0]["validation"], stage
-    assert set(summary["evaluation"]) == {"cv", "idm", "teacher", "student"}
+    assert set(summary["evaluation"]) == {"cv", "idm", "teacher", "student", "student_modes"}
     manifest = json.loads((out / "weights" / "manifest.json").read_text())
-    assert set(manifest["models"]) == {"teacher", "student", "student_stochastic"}
+    assert set(manifest["models"]) == {"teacher", "student", "student_stochastic",
+                                       "student_modes"}
+    assert manifest["models"]["student_modes"]["config"]["modes"] == 2
+    modes = make_predictor("student_modes", weights=out / "weights")
+    assert modes.net.config.modes == 2
+    assert min(h["validation"] for h in summary["modes_history"][1:]) < \
+        summary["modes_history"][0]["validation"]
+    calibration = summary["modes"]["yield_probability"]
+    assert 0.0 <= calibration["brier"] <= 1.0 and calibration["labelled"] > 0
+    assert sum(row["count"] for row in calibration["reliability"]) == calibration["labelled"]
     student = make_predictor("student", weights=out / "weights")
     teacher = make_predictor("teacher", weights=out / "weights")
     assert student.name == "student" and teacher.name == "teacher"

@@ -28,7 +28,7 @@ def _teacher(weights: str | Path | None = None) -> Predictor:
 
 def _student(weights: str | Path | None = None, *, name: str = "student") -> Predictor:
     """The student whose weights are model ``name`` of the directory (the stochastic one is
-    ``student_stochastic``)."""
+    ``student_stochastic``, the two-mode one ``student_modes``)."""
     from iann_mppi_ros.predictors.student import StudentPredictor
     from iann_mppi_ros.predictors.weights import load_student, trained_inputs
 
@@ -42,6 +42,7 @@ _FACTORIES: dict[str, Callable[..., Predictor]] = {
     "teacher": _teacher,
     "student": _student,
     "student_stochastic": functools.partial(_student, name="student_stochastic"),
+    "student_modes": functools.partial(_student, name="student_modes"),
 }
 
 

@@ -8,9 +8,14 @@ Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
-4. stochastic student: the student's weights frozen, a noise pathway trained on the energy
+4. two-mode student (``student_modes``): the student's weights copied into a two-mode student
+   (futures under yield and under no yield, and P(yield)) fine-tuned on the same distillation
+   set with the simulator's yield labels (``training.two_mode_losses``);
+5. stochastic student: the student's weights frozen, a noise pathway trained on the energy
    score of its sampled futures against the recorded truth (``train_student_noise``);
-5. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
+6. evaluation: ADE/FDE on the test episodes for cv, idm, teacher, student and student_modes,
+   the two-mode student's per-mode accuracy and yield-probability calibration
+   (``mode_evaluation``), the cut-in
    probe, the student's response to the candidates against the teacher's on the validation
    windows (``candidate_response``), the sampled futures' calibration (minADE_S, minFDE_S,
    range coverage; stochastic student and the teacher's own noise) and their cut-in probe,
@@ -43,6 +48,7 @@ from iann_mppi_ros.predictors.evaluation import (
     summarize_errors,
 )
 from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
+from iann_mppi_ros.predictors.mode_evaluation import mode_report
 from iann_mppi_ros.predictors.sgan import (
     SganConfig,
     SganDiscriminator,
@@ -54,6 +60,7 @@ from iann_mppi_ros.predictors.student import (
     StudentNet,
     StudentPredictor,
     stochastic_student,
+    two_mode_student,
 )
 from iann_mppi_ros.predictors.training import (
     DistillationSet,
@@ -70,6 +77,7 @@ from iann_mppi_ros.predictors.training import (
 )
 from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
+from sim_node.config import SimConfig
 
 TRAIN_SEED_BASE, VALIDATION_SEED_BASE, TEST_SEED_BASE = 0, 500_000, 900_000
 
@@ -90,15 +98,17 @@ class Plan:
     noise_iterations: int  # the stochastic student's noise pathway
     noise_batch_size: int
     noise_samples: int  # S of its energy score in training
+    modes_iterations: int = 0  # the two-mode student's fine-tuning (0: none)
 
 
 DEFAULT_PLAN = Plan(train_episodes=420, validation_episodes=30, test_episodes=60,
                     window_stride=1, teacher_iterations=4000, student_iterations=4000,
                     batch_size=128, candidates=4, eval_every=250, noise_iterations=1500,
-                    noise_batch_size=256, noise_samples=8)
+                    noise_batch_size=256, noise_samples=8, modes_iterations=2000)
 QUICK_PLAN = Plan(train_episodes=18, validation_episodes=3, test_episodes=3, window_stride=3,
                   teacher_iterations=50, student_iterations=60, batch_size=64, candidates=2,
-                  eval_every=25, noise_iterations=30, noise_batch_size=64, noise_samples=4)
+                  eval_every=25, noise_iterations=30, noise_batch_size=64, noise_samples=4,
+                  modes_iterations=40)
 NOISE_SIZE = 8  # z per (scenario, vehicle) of the stochastic student, as the teacher's
 CALIBRATION_SAMPLES = (4, 8)  # S of the reported calibration (the planner's Table III values)
 
@@ -118,6 +128,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
+    p.add_argument("--modes-iterations", type=int, default=None,
+                   help="fine-tuning iterations of the two-mode student (0: none)")
     p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
     p.add_argument("--install", action="store_true",
                    help=f"copy the resulting weights into the package ({SHIPPED_WEIGHTS})")
@@ -128,7 +140,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     plan = QUICK_PLAN if args.quick else DEFAULT_PLAN
     overrides = {k: v for k, v in (("train_episodes", args.episodes),
                                    ("teacher_iterations", args.teacher_iterations),
-                                   ("student_iterations", args.student_iterations))
+                                   ("student_iterations", args.student_iterations),
+                                   ("modes_iterations", args.modes_iterations))
                  if v is not None}
     return Plan(**{**asdict(plan), **overrides})
 
@@ -255,12 +268,41 @@ def print_stochastic(report: dict[str, dict]) -> None:
               f"bimodality coefficient {probe['bimodality']:.2f}")
 
 
+def scenario_summary() -> dict[str, object]:
+    """The simulated traffic's yield reading the data came from (the SimConfig defaults)."""
+    behaviors = SimConfig().behaviors
+    return {"probabilistic_yield_model": behaviors.probabilistic.yield_model,
+            "sticky": asdict(behaviors.probabilistic.sticky),
+            "uncooperative_gap_draw_max": behaviors.uncooperative.gap_draw_max}
+
+
+def yield_base_rate(windows: WindowSet) -> float:
+    """The share of labelled vehicle-windows whose vehicle yielded (0.5 without labels)."""
+    label = windows["veh_yield"][windows["mask"]]
+    known = label >= 0
+    return float((label[known] == 1).float().mean()) if known.any() else 0.5
+
+
+def print_modes(report: dict) -> None:
+    own, nearer = report["own_mode"], report["nearer_mode"]
+    print(f"student_modes: own-mode ADE yielded {own['yielded']['ade']:.4f} m "
+          f"({own['yielded']['count']}), did not {own['did_not_yield']['ade']:.4f} m "
+          f"({own['did_not_yield']['count']}); nearer mode ADE int. "
+          f"{nearer['interacting']['ade']:.4f} m; expectation ADE int. "
+          f"{report['expectation']['interacting']['ade']:.4f} m")
+    if "yield_probability" in report:
+        y = report["yield_probability"]
+        print(f"student_modes: P(yield) Brier {y['brier']:.4f} (constant base rate "
+              f"{y['base_rate']:.3f}: {y['brier_base_rate']:.4f}), log loss {y['log_loss']:.4f}, "
+              f"{y['labelled']} labelled vehicle-windows, yield share {y['yield_share']:.3f}")
+
+
 def print_report(report: dict[str, dict]) -> None:
-    print(f"{'predictor':>10} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
+    print(f"{'predictor':>13} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
           f"{'cut-in':>7} {'keep':>7} {'far':>7}  [m, m/s^2]")
     for name, entry in report.items():
         acc, probe = entry["accuracy"], entry["probe"]
-        print(f"{name:>10} {acc['interacting']['ade']:9.4f} {acc['interacting']['fde']:9.4f} "
+        print(f"{name:>13} {acc['interacting']['ade']:9.4f} {acc['interacting']['fde']:9.4f} "
               f"{acc['all']['ade']:8.4f} {acc['all']['fde']:8.4f} "
               f"{probe['cut_in_decel']:7.3f} {probe['keep_lane_decel']:7.3f} "
               f"{probe['far_margin']:7.3f}")
@@ -273,7 +315,8 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if args.fresh:
-        for name in ("teacher.ckpt", "student.ckpt", "data/distill_train.pt",
+        for name in ("teacher.ckpt", "student.ckpt", "student_modes.ckpt",
+                     "data/distill_train.pt",
                      "data/distill_validation.pt"):
             (out / name).unlink(missing_ok=True)
     timings: dict[str, float] = {}
@@ -310,6 +353,17 @@ def run(args: argparse.Namespace) -> int:
                       **common), out / "student.ckpt")
     timings["student_s"] = time.perf_counter() - t0
 
+    two_mode, modes_result = None, None
+    if plan.modes_iterations > 0:
+        t0 = time.perf_counter()
+        two_mode = two_mode_student(student.eval())
+        modes_result = train_student(
+            two_mode, distill_train, distill_val,
+            TrainSettings(iterations=plan.modes_iterations, candidates=plan.candidates,
+                          **common), out / "student_modes.ckpt")
+        two_mode.eval()
+        timings["modes_s"] = time.perf_counter() - t0
+
     # Stochastic student: the student above, frozen, plus a trained noise pathway.
     t0 = time.perf_counter()
     torch.manual_seed(args.seed + 3)  # the noise pathway's initialization
@@ -324,9 +378,14 @@ def run(args: argparse.Namespace) -> int:
     timings["noise_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    report = evaluate([ConstantVelocityPredictor(), IdmPredictor(),
-                       TeacherPredictor(generator.eval()), StudentPredictor(student.eval())],
-                      test)
+    predictors: list[Predictor] = [ConstantVelocityPredictor(), IdmPredictor(),
+                                   TeacherPredictor(generator.eval()),
+                                   StudentPredictor(student.eval())]
+    modes_report = None
+    if two_mode is not None:
+        predictors.append(StudentPredictor(two_mode, name="student_modes"))
+        modes_report = mode_report(two_mode, test, yield_base_rate(train))
+    report = evaluate(predictors, test)
     # The student's response to the candidates against its teacher's, on the validation
     # windows' own scenes (the probes above use one hand-built scene).
     response = asdict(candidate_response(student, distill_val))
@@ -334,6 +393,8 @@ def run(args: argparse.Namespace) -> int:
     timings["evaluation_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     print_report(report)
+    if modes_report is not None:
+        print_modes(modes_report)
     print_stochastic(sampled)
     print(f"candidate response (validation, {response['pairs']} vehicle-windows, final-x spread "
           f"over candidates): teacher / student median {response['teacher_median']:.4f} / "
@@ -348,7 +409,8 @@ def run(args: argparse.Namespace) -> int:
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
-                         "train_windows": len(train), "validation_windows": len(validation)},
+                         "train_windows": len(train), "validation_windows": len(validation),
+                         "scenario": scenario_summary()},
             # The history shape the models learnt; the planner refuses any other.
             "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),
                        "sample_period_s": float(train.dt)}}
@@ -357,6 +419,10 @@ def run(args: argparse.Namespace) -> int:
                   {**info, "best_validation": teacher_result.best_validation})
     write_weights(weights, "student", student, student_config.as_dict(),
                   {**info, "best_validation": student_result.best_validation})
+    if two_mode is not None and modes_result is not None:
+        write_weights(weights, "student_modes", two_mode, two_mode.config.as_dict(),
+                      {**info, "best_validation": modes_result.best_validation,
+                       "base": "student (copied, then fine-tuned with the yield labels)"})
     write_weights(weights, "student_stochastic", stochastic, stochastic.config.as_dict(),
                   {**info, "best_validation": noise_result.best_validation,
                    "base": "student (frozen: the same tensors)"})
@@ -365,6 +431,8 @@ def run(args: argparse.Namespace) -> int:
                "noise_history": noise_result.history,
                "teacher_history": teacher_result.history,
                "student_history": student_result.history,
+               "modes_history": modes_result.history if modes_result else [],
+               "modes": modes_report,
                "windows": {"train": len(train), "validation": len(validation),
                            "test": len(test)}}
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
