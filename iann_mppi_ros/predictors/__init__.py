@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, Predictor
+from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
 
 
@@ -36,9 +37,19 @@ def _student(weights: str | Path | None = None, *, name: str = "student") -> Pre
                             name=name)
 
 
+def _idm_oracle(push_threshold: float = 0.2, yield_decel_limit: float = 1.5) -> Predictor:
+    """The IDM predictor given the simulated traffic's own zones and yield cap: it predicts a
+    yield wherever a sticky driver may start one (the probabilistic zone entered by a push
+    faster than ``push_threshold``, ``params/sim.yaml``'s ``sticky.lateral_speed_threshold``)
+    and in the forced zone. The calibration's non-learned oracle (results/calibration)."""
+    return IdmPredictor(zones=YieldZoneGeometry().active_push(push_threshold),
+                        yield_decel_limit=yield_decel_limit)
+
+
 _FACTORIES: dict[str, Callable[..., Predictor]] = {
     "cv": ConstantVelocityPredictor,
     "idm": IdmPredictor,
+    "idm_oracle": _idm_oracle,
     "teacher": _teacher,
     "student": _student,
     "student_stochastic": functools.partial(_student, name="student_stochastic"),

@@ -13,7 +13,7 @@ from iann_mppi_ros.tools.bench import step as bench
 from iann_mppi_ros.tools.data import cli as data_cli
 from iann_mppi_ros.tools.data import train
 from iann_mppi_ros.tools.eval import compare as eval_compare
-from iann_mppi_ros.tools.eval import evaluate
+from iann_mppi_ros.tools.eval import evaluate, response_probe
 from iann_mppi_ros.tools.stack import demo, multi_vehicle
 
 
@@ -23,8 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="IANN-MPPI interaction-aware merge planner: tools.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for tool in (demo, multi_vehicle, evaluate, eval_compare, bench, ros_bench, bag_cli, train,
-                 data_cli):
+    for tool in (demo, multi_vehicle, evaluate, eval_compare, response_probe, bench, ros_bench,
+                 bag_cli, train, data_cli):
         tool.add_parser(sub)
     return parser
 
