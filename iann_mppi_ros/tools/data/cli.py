@@ -256,40 +256,59 @@ def fetch(cache: Path | None = None) -> Path:
 
 
 # -- episodes on disk ---------------------------------------------------------------------------
-def episodes_to_blob(episodes: list[EpisodeTracks]) -> list[dict]:
+def episodes_to_blob(episodes: list[EpisodeTracks],
+                     sources: list[dict] | None = None) -> list[dict]:
+    """``sources``: per episode, its file and vehicle ids (``imported.episode_source``), so that
+    ``iann-mppi train --from-import`` can group files sharing vehicles."""
     from iann_mppi_ros.predictors.dataset import _road_to_dict
 
-    return [{"dt": e.dt, "road": _road_to_dict(e.road),
+    blob = [{"dt": e.dt, "road": _road_to_dict(e.road),
              "ego_states": torch.from_numpy(e.ego_states), "ego_size": list(e.ego_size),
              "vehicle_states": torch.from_numpy(e.vehicle_states),
              "vehicle_sizes": torch.from_numpy(e.vehicle_sizes), "behavior": e.behavior,
              "seed": e.seed, "termination": e.termination} for e in episodes]
+    for entry, source in zip(blob, sources or [], strict=False):
+        entry["source"] = source
+    return blob
+
+
+def read_episode_blob(path: str | Path) -> list[dict]:
+    return torch.load(path, weights_only=True)
+
+
+def blob_episode(b: dict) -> EpisodeTracks:
+    from iann_mppi_ros.predictors.dataset import _road_from_dict
+
+    return EpisodeTracks(dt=b["dt"], road=_road_from_dict(b["road"]),
+                         ego_states=b["ego_states"].numpy(),
+                         ego_size=(float(b["ego_size"][0]), float(b["ego_size"][1])),
+                         vehicle_states=b["vehicle_states"].numpy(),
+                         vehicle_sizes=b["vehicle_sizes"].numpy(), behavior=b["behavior"],
+                         seed=b["seed"], termination=b["termination"])
 
 
 def load_episodes(path: str | Path) -> list[EpisodeTracks]:
     """Episodes written by ``iann-mppi data commonroad -o``."""
-    from iann_mppi_ros.predictors.dataset import _road_from_dict
+    return [blob_episode(b) for b in read_episode_blob(path)]
 
-    blob = torch.load(path, weights_only=True)
-    return [EpisodeTracks(dt=b["dt"], road=_road_from_dict(b["road"]),
-                          ego_states=b["ego_states"].numpy(),
-                          ego_size=(float(b["ego_size"][0]), float(b["ego_size"][1])),
-                          vehicle_states=b["vehicle_states"].numpy(),
-                          vehicle_sizes=b["vehicle_sizes"].numpy(), behavior=b["behavior"],
-                          seed=b["seed"], termination=b["termination"]) for b in blob]
+
+def scenario_egos(scenario: ImportedScenario, ego: str) -> list[tuple[int, int | None,
+                                                                      int | None]]:
+    """``(ego column, source lane, target lane)`` per episode of :func:`scenario_episodes`."""
+    if ego == "all":
+        egos = list(range(len(scenario.vehicle_ids)))
+        scenario.check_episode_budget(egos)
+        return [(m, None, None) for m in egos]
+    changes = scenario.lane_changes()
+    scenario.check_episode_budget([c.vehicle for c in changes])
+    return [(c.vehicle, 0 if c.from_lane == RAMP else c.from_lane, c.to_lane) for c in changes]
 
 
 def scenario_episodes(scenario: ImportedScenario, ego: str) -> list[EpisodeTracks]:
     """``changers``: one episode per lane change or ramp merge, the changer as the ego, its
     road's source / target lanes those of the change; ``all``: one per vehicle."""
-    if ego == "all":
-        egos = list(range(len(scenario.vehicle_ids)))
-        scenario.check_episode_budget(egos)
-        return [scenario.episode(m) for m in egos]
-    changes = scenario.lane_changes()
-    scenario.check_episode_budget([c.vehicle for c in changes])
-    return [scenario.episode(c.vehicle, 0 if c.from_lane == RAMP else c.from_lane, c.to_lane)
-            for c in changes]
+    return [scenario.episode(m, source, target)
+            for m, source, target in scenario_egos(scenario, ego)]
 
 
 def describe(scenario: ImportedScenario) -> str:
@@ -330,11 +349,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         q.add_argument("--out", type=Path, required=True, help="results folder")
         q.add_argument("--predictors", default=predictors, help=predictors_help)
         q.add_argument("--force", action="store_true", help="replace an earlier run's results")
+        q.add_argument("--held-out-only", action="store_true",
+                       help="evaluate only the files whose groups the learned predictors' "
+                            "weights did not train on (manifest training.imports); without "
+                            "it such an evaluation is refused")
         return q
 
     b = scenario_run("benchmark", "real-data prediction benchmark (ADE/FDE)",
                      ",".join(DEFAULT_PREDICTORS),
                      "comma-separated; NAME@speed: NAME speed-normalized")
+    b.add_argument("--weights", type=Path, default=None,
+                   help="weights directory of the learned predictors (`iann-mppi train`'s "
+                        "<out>/weights; default: the shipped weights)")
     b.set_defaults(func=_run_benchmark)
     r = scenario_run("replay", "log-replay merges: the planner as a recorded changer",
                      ",".join(DEFAULT_REPLAY_PREDICTORS), "comma-separated predictor names")
@@ -369,12 +395,17 @@ def _run_fetch(args: argparse.Namespace) -> int:
 
 
 def _run_commonroad(args: argparse.Namespace) -> int:
+    from iann_mppi_ros.tools.data.imported import episode_source
+
     episodes: list[EpisodeTracks] = []
+    sources: list[dict] = []
     refused = 0
     for path in args.files:
         try:
             scenario = import_scenario(path, dt=args.dt)
-            episodes += scenario_episodes(scenario, args.ego)
+            egos = scenario_egos(scenario, args.ego)
+            episodes += [scenario.episode(m, source, target) for m, source, target in egos]
+            sources += [episode_source(scenario, m) for m, _, _ in egos]
         except ScenarioError as err:
             refused += 1
             print(f"REFUSED {err}", file=sys.stderr)
@@ -389,7 +420,7 @@ def _run_commonroad(args: argparse.Namespace) -> int:
         out = claim_output(args.out, kind="file", force=args.force, inputs=args.files)
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            torch.save(episodes_to_blob(episodes), out)
+            torch.save(episodes_to_blob(episodes, sources), out)
         except OSError as err:
             print(f"iann-mppi data commonroad: error: cannot write '{out}' ({err.strerror or err})",
                   file=sys.stderr)
@@ -429,12 +460,13 @@ def _events_in(files: list[Path], subcommand: str) -> tuple[int, dict[str, str]]
 
 def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str, ...],
                   replaceable: tuple[str, ...]
-                  ) -> tuple[list[Path], Path, list[str], str, str] | int:
+                  ) -> tuple[list[Path], Path, list[str], str, str, dict[str, list[str]]] | int:
     """What ``data benchmark`` and ``data replay`` share: the scenario files (an exit status,
     with the reason printed, when there are none or they hold no event: the output is not
     touched then), the claimed output folder, the predictor names, the command line as
-    recorded, and the source revision, taken before a tracked results folder is cleared
-    (replacing it is not a change of the code)."""
+    recorded, the source revision, taken before a tracked results folder is cleared
+    (replacing it is not a change of the code), and per learned predictor the files left out
+    because its weights trained on them (``--held-out-only``, :func:`_untrained_files`)."""
     from iann_mppi_ros.tools.provenance import git_revision
 
     prefix = f"iann-mppi data {subcommand}: error:"
@@ -466,6 +498,10 @@ def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str
         kind = "replayable" if subcommand == "replay" else ""
         print(f"{prefix} {no_events_message(files, refused, kind)}", file=sys.stderr)
         return EXIT_DAMAGED
+    checked = _untrained_files(files, names, getattr(args, "weights", None), args.held_out_only,
+                               prefix)
+    if isinstance(checked, int):
+        return checked
     revision = git_revision()
     out = claim_output(args.out, kind="directory", force=args.force, inputs=files,
                        replaceable=replaceable)
@@ -474,7 +510,52 @@ def _scenario_run(args: argparse.Namespace, subcommand: str, defaults: tuple[str
         command += f" --scenarios {args.scenarios}"
     if names != list(defaults):
         command += f" --predictors {','.join(names)}"
-    return files, out, names, command, revision
+    if getattr(args, "weights", None) is not None:
+        command += f" --weights {args.weights}"
+    if args.held_out_only:
+        command += " --held-out-only"
+    return files, out, names, command, revision, checked
+
+
+def _untrained_files(files: list[Path], names: list[str], weights: Path | None,
+                     held_out_only: bool, prefix: str) -> dict[str, list[str]] | int:
+    """Per learned predictor, the files (benchmark ids) of the groups its weights trained on
+    (``training.imports.train_files``; files sharing vehicles are one group, as in the
+    fine-tuning folds): refused (exit 2, naming them) unless ``held_out_only``, which leaves
+    their events out. An exit status also where nothing would be left to evaluate."""
+    from iann_mppi_ros.predictors.weights import WeightsError
+    from iann_mppi_ros.tools.data.imported import trained_groups
+    from iann_mppi_ros.tools.data.real_traffic import file_groups
+
+    scenarios: dict[str, ImportedScenario] = {}
+    for path in files:
+        try:
+            scenario = import_scenario(path)
+        except ScenarioError:
+            continue  # refused by the run itself, with its reason
+        scenarios[scenario.benchmark_id] = scenario
+    try:
+        trained = trained_groups(file_groups(scenarios), names, weights)
+    except WeightsError as err:
+        print(f"{prefix} {err}", file=sys.stderr)
+        return EXIT_DAMAGED
+    left_out = {name: sorted(f for g in groups for f in g) for name, groups in trained.items()}
+    if left_out and not held_out_only:
+        name, files_of = next(iter(left_out.items()))
+        print(f"{prefix} the weights of {name} trained on {', '.join(files_of)} (their groups, "
+              "manifest training.imports): refusing to evaluate it on its training data; add "
+              "--held-out-only to evaluate the other files only"
+              + (f" (also: {', '.join(sorted(left_out)[1:])})" if len(left_out) > 1 else ""),
+              file=sys.stderr)
+        return EXIT_REFUSED
+    skipped = {f for names_ in left_out.values() for f in names_}
+    remaining = [sc for n, sc in scenarios.items() if n not in skipped and sc.lane_changes()]
+    if left_out and not remaining:
+        print(f"{prefix} --held-out-only: every file with an event is in a group the weights "
+              f"trained on ({', '.join(sorted(skipped))}); nothing left to evaluate",
+              file=sys.stderr)
+        return EXIT_DAMAGED
+    return left_out
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
@@ -482,13 +563,21 @@ def _run_benchmark(args: argparse.Namespace) -> int:
                         ("README.md", "results.json", "errors.csv"))
     if isinstance(run, int):
         return run
-    files, out, names, command, revision = run
+    files, out, names, command, revision, left_out = run
     try:
-        run_benchmark(files, out, names, command, revision=revision)
+        run_benchmark(files, out, names, command, revision=revision, weights=args.weights,
+                      left_out=left_out)
     except NoEventsError as err:
         print(f"iann-mppi data benchmark: error: {err}", file=sys.stderr)
         return EXIT_DAMAGED
     return 0
+
+
+def _is_one_of(path: Path, benchmark_ids: set[str]) -> bool:
+    try:
+        return import_scenario(path).benchmark_id in benchmark_ids
+    except ScenarioError:
+        return False
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -498,9 +587,13 @@ def _run_replay(args: argparse.Namespace) -> int:
                         ("README.md", "results.json", "episodes.csv", "figures"))
     if isinstance(run, int):
         return run
-    files, out, names, command, revision = run
+    files, out, names, command, revision, left_out = run
     if args.no_figures:
         command += " --no-figures"
+    skipped = {f for names_ in left_out.values() for f in names_}
+    if skipped:  # no fine-tuning here: the files themselves are left out
+        files = [p for p in files if not _is_one_of(p, skipped)]
+        print(f"--held-out-only: not replayed: {', '.join(sorted(skipped))}")
     try:
         run_replay(files, out, names, command, figures=not args.no_figures,
                    revision=revision)

@@ -54,6 +54,7 @@ from iann_mppi_ros.tools.data.commonroad import (
     import_scenario,
     no_events_message,
 )
+from iann_mppi_ros.tools.data.imported import vehicle_groups, vehicle_keys, weights_model
 from iann_mppi_ros.tools.eval.results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
@@ -70,11 +71,13 @@ FINETUNE = TrainSettings(iterations=400, batch_size=128, learning_rate=5e-4, eva
 FINETUNE_VALIDATION_FRACTION = 0.2
 
 
-def benchmark_predictor(name: str) -> Predictor:
-    """``make_predictor(name)``, or with the suffix ``@speed`` that one speed-normalized."""
-    if name.endswith(SPEED_SUFFIX):
-        return SpeedScaledPredictor(make_predictor(name[: -len(SPEED_SUFFIX)]))
-    return make_predictor(name)
+def benchmark_predictor(name: str, weights: Path | None = None) -> Predictor:
+    """``make_predictor(name)``, or with the suffix ``@speed`` that one speed-normalized;
+    ``weights``: the learned ones' directory (None: the shipped weights)."""
+    base = name.removesuffix(SPEED_SUFFIX)
+    kwargs = {"weights": weights} if weights is not None and weights_model(base) else {}
+    predictor = make_predictor(base, **kwargs)
+    return SpeedScaledPredictor(predictor) if name.endswith(SPEED_SUFFIX) else predictor
 
 
 @dataclass
@@ -96,13 +99,15 @@ def truth_set(windows: WindowSet) -> DistillationSet:
 
 
 def finetuned_student(scenarios: list[ImportedScenario], log=print,
-                      record: dict | None = None) -> StudentPredictor:
-    """The shipped student fine-tuned on ``scenarios`` (every vehicle the ego; ``FINETUNE``);
-    ``record`` receives the window counts and validation losses."""
+                      record: dict | None = None,
+                      weights: Path | None = None) -> StudentPredictor:
+    """The student of ``weights`` (None: the shipped one) fine-tuned on ``scenarios`` (every
+    vehicle the ego; ``FINETUNE``); ``record`` receives the window counts and validation
+    losses."""
     episodes = [e for sc in scenarios for e in scenario_episodes_all(sc)]
     windows = build_windows(episodes, HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE)
     train, validation = windows.split_by_episode(FINETUNE_VALIDATION_FRACTION, FINETUNE.seed)
-    student = load_student()
+    student = load_student(weights)
     torch.manual_seed(FINETUNE.seed)
     result = train_student(student, truth_set(train), truth_set(validation), FINETUNE, log=log)
     student.eval()
@@ -129,7 +134,10 @@ def scenario_episodes_all(scenario: ImportedScenario) -> list:
     return out
 
 
-def event_windows(files: list[Path]) -> EventWindows:
+def event_windows(files: list[Path], skip: set[str] | frozenset[str] = frozenset(),
+                  ) -> EventWindows:
+    """The event windows of ``files`` but those named in ``skip`` (benchmark ids), whose
+    scenarios are kept for the fine-tuning folds all the same."""
     parts, events, cut_flags = [], [], []
     refused: dict[str, str] = {}
     scenarios: dict[str, ImportedScenario] = {}
@@ -141,6 +149,8 @@ def event_windows(files: list[Path]) -> EventWindows:
             refused[path.name] = str(err)
             continue
         scenarios[scenario.benchmark_id] = scenario
+        if scenario.benchmark_id in skip:
+            continue
         for change in scenario.lane_changes():
             source = 0 if change.from_lane == RAMP else change.from_lane
             episode = scenario.episode(change.vehicle, source, change.to_lane)
@@ -187,27 +197,12 @@ def event_windows(files: list[Path]) -> EventWindows:
 def file_groups(scenarios: dict[str, ImportedScenario]) -> list[list[str]]:
     """Scenario names grouped by shared vehicles (same id, length and width), transitively;
     groups and their members sorted."""
-    names = sorted(scenarios)
-    parent = {n: n for n in names}
-    def root(n: str) -> str:
-        while parent[n] != n:
-            n = parent[n]
-        return n
-    keys = {n: {(vid, round(float(size[0]), 3), round(float(size[1]), 3)) for vid, size in
-                zip(scenarios[n].vehicle_ids, scenarios[n].vehicle_sizes, strict=True)}
-            for n in names}
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            if keys[a] & keys[b]:
-                parent[root(b)] = root(a)
-    groups: dict[str, list[str]] = {}
-    for n in names:
-        groups.setdefault(root(n), []).append(n)
-    return sorted(groups.values())
+    return vehicle_groups({n: vehicle_keys(sc.vehicle_ids, sc.vehicle_sizes)
+                           for n, sc in scenarios.items()})
 
 
-def finetuned_errors(data: EventWindows,
-                     folds: list[dict] | None = None) -> dict[str, np.ndarray]:
+def finetuned_errors(data: EventWindows, folds: list[dict] | None = None,
+                     weights: Path | None = None) -> dict[str, np.ndarray]:
     """``prediction_errors`` of the leave-one-group-out fine-tuned students, in the order of
     all event windows (each window predicted by a student that saw none of its file's group)."""
     windows, mask = data.windows, data.windows["mask"]
@@ -219,7 +214,7 @@ def finetuned_errors(data: EventWindows,
             continue
         record: dict = {"held_out": group}
         student = finetuned_student([sc for name, sc in data.scenarios.items()
-                                     if name not in group], record=record)
+                                     if name not in group], record=record, weights=weights)
         if folds is not None:
             folds.append(record)
         index = torch.from_numpy(np.flatnonzero(np.isin(event_file, group)))
@@ -261,12 +256,16 @@ def summarize(errors: dict[str, np.ndarray], groups: dict[str, np.ndarray], even
 
 def run_benchmark(files: list[Path], out: Path, predictors: list[str],
                   command: str = "iann-mppi data benchmark",
-                  revision: str | None = None) -> dict:
+                  revision: str | None = None, weights: Path | None = None,
+                  left_out: dict[str, list[str]] | None = None) -> dict:
     """``revision``: the source tree's, taken before the output folder was cleared (default:
-    now), as ``log_replay.run_replay`` takes it."""
+    now), as ``log_replay.run_replay`` takes it. ``weights``: the learned predictors'
+    directory (None: the shipped weights). ``left_out``: per learned predictor, the files
+    whose events are not evaluated because its weights trained on their group (the events of
+    all other files are; their scenarios still feed the fine-tuning folds)."""
     revision = revision or git_revision()
     started = time.time()
-    data = event_windows(files)
+    data = event_windows(files, {f for names in (left_out or {}).values() for f in names})
     windows, mask = data.windows, data.windows["mask"]
     events = _flat(data.windows["episode"][:, None].expand_as(mask), mask)
     groups = {"all": np.ones(int(mask.sum()), dtype=bool),
@@ -279,9 +278,9 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
     folds: list[dict] = []
     for name in (["cv"] + [p for p in predictors if p != "cv"]):
         if name == FINETUNED:
-            errors = finetuned_errors(data, folds)
+            errors = finetuned_errors(data, folds, weights)
         else:
-            errors = prediction_errors(benchmark_predictor(name), windows)
+            errors = prediction_errors(benchmark_predictor(name, weights), windows)
         per_vehicle[name] = errors
         if name == "cv":
             baseline = errors
@@ -293,6 +292,8 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
         "revision": revision, "date": utc_now(), "machine": cpu_model(),
         "wall_s": round(time.time() - started, 1),
         "files": [p.name for p in files], "refused": data.refused, "events": data.events,
+        "weights": str(weights) if weights is not None else "shipped",
+        "trained_on_left_out": left_out or {},
         "windows": len(windows), "predicted_vehicles": int(mask.sum()),
         "vehicle_speed_m_s": {"p5": float(np.percentile(speeds, 5)),
                               "median": float(np.median(speeds)),
@@ -317,6 +318,17 @@ def run_benchmark(files: list[Path], out: Path, predictors: list[str],
     return summary
 
 
+def _left_out_lines(left_out: dict[str, list[str]]) -> list[str]:
+    """The files whose events were not evaluated (their group trained the weights)."""
+    if not left_out:
+        return []
+    files = sorted({f for names in left_out.values() for f in names})
+    by = "; ".join(f"{name}: {', '.join(names)}" for name, names in sorted(left_out.items()))
+    return [f"Not evaluated (`--held-out-only`): the events of {', '.join(files)}, whose groups "
+            f"the weights trained on (manifest `training.imports`; {by}); every row is on the "
+            "other files' events.", ""]
+
+
 def _ci(row: dict, key: str) -> str:
     low, high = row[f"{key}_ci"]
     return f"{row[key]:.2f} [{low:.2f}, {high:.2f}]"
@@ -330,6 +342,9 @@ def results_markdown(summary: dict) -> str:
         f"{summary['revision']}, {summary['date']}, {summary['machine']}, "
         f"{summary['wall_s']} s.",
         "",
+        f"Weights of the learned predictors: {summary.get('weights', 'shipped')}.",
+        "",
+        *_left_out_lines(summary.get("trained_on_left_out") or {}),
         "Definitions (events, windows, groups, intervals): "
         "`iann_mppi_ros/tools/data/real_traffic.py` and `iann_mppi_ros/tools/data/commonroad.py`. "
         "ADE / FDE in metres over 2.4 s "

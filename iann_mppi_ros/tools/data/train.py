@@ -3,8 +3,11 @@
 Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 
 1. data: scripted simulator episodes (all three behavior models; ``training_data``) cut into
-   planner-view windows, plus the episodes of any ``--from-bag`` recordings; validation
-   (model selection) and test (the reported ADE/FDE) episodes have their own seeds;
+   planner-view windows, plus the episodes of any ``--from-bag`` recordings and of the
+   imported real traffic of ``--from-import`` (``imported``: whole groups of files sharing
+   vehicles held out with ``--holdout-groups``, recorded in the manifest's
+   ``training.imports``); validation (model selection) and test (the reported ADE/FDE)
+   episodes have their own seeds;
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
@@ -76,6 +79,14 @@ from iann_mppi_ros.predictors.training import (
     train_teacher,
 )
 from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
+from iann_mppi_ros.tools.data.imported import (
+    FRACTION_PREFIX,
+    HOLDOUT_EVENTS,
+    HOLDOUT_NONE,
+    SCENARIO_GLOB,
+    ImportSourceError,
+    split_imports,
+)
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
 from sim_node.config import SimConfig
 
@@ -124,7 +135,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-bag", type=Path, action="append", default=[], metavar="PATH",
                    help="add the TrafficState episodes of a recorded bag (repeatable)")
     p.add_argument("--bag-only", action="store_true",
-                   help="train on the bags only (no simulated training episodes)")
+                   help="train on the recordings only (--from-bag, --from-import; no simulated "
+                        "training episodes)")
+    p.add_argument("--from-import", type=Path, action="append", default=[], metavar="PATH",
+                   help="add imported real traffic (repeatable): a folder of CommonRoad files "
+                        f"({SCENARIO_GLOB}, as `iann-mppi data benchmark --scenarios` reads "
+                        "it) or a file of `iann-mppi data commonroad -o`")
+    p.add_argument("--holdout-groups", default=HOLDOUT_EVENTS, metavar="SPEC",
+                   help="imported files kept out of training, whole groups of files sharing "
+                        f"vehicles: '{HOLDOUT_EVENTS}' (default: every group with a lane change, "
+                        f"the groups `data benchmark` evaluates), '{HOLDOUT_NONE}', "
+                        f"'{FRACTION_PREFIX}F' (a share of the groups, --holdout-seed) or "
+                        "FILE[,FILE...] (their groups)")
+    p.add_argument("--holdout-seed", type=int, default=0,
+                   help=f"draw of --holdout-groups {FRACTION_PREFIX}F")
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
@@ -160,8 +184,55 @@ def _simulated(count: int, seed: int, stride: int, label: str) -> WindowSet:
     return build_windows(simulate_episodes(count, seed, progress=bar), stride=stride)
 
 
-def prepare_data(args: argparse.Namespace, plan: Plan,
+def imported_windows(args: argparse.Namespace, plan: Plan, dt: float,
+                     ) -> tuple[WindowSet, WindowSet, dict]:
+    """(training windows, model-selection windows, the manifest's ``training.imports``) of the
+    ``--from-import`` sources, the ``--holdout-groups`` files never cut into windows."""
+    try:
+        split = split_imports(args.from_import, args.holdout_groups, args.holdout_seed)
+    except ImportSourceError as err:
+        raise SystemExit(f"iann-mppi train: error: {err}") from None
+    episodes = split.train_episodes()
+    wrong = sorted({e.termination for e in episodes if abs(e.dt - dt) > 1e-6})
+    if wrong:
+        raise SystemExit(f"iann-mppi train: error: imported episode {wrong[0]} is not at the "
+                         f"training data's {dt} s step (import it with --dt {dt})")
+    try:
+        windows = build_windows(episodes, stride=plan.window_stride)
+    except ValueError as err:  # e.g. no step with a complete future and a vehicle near
+        raise SystemExit(f"iann-mppi train: error: the imported training files "
+                         f"({', '.join(split.train_files)}) give no window: {err}") from None
+    # Model selection sees the training files' traffic too; the held-out files none of it.
+    train, validation = windows.split_by_episode(0.15, args.seed)
+    for group in split.held_out_groups:
+        print(f"held out (not read): {', '.join(group)}")
+    print(f"imported: {len(split.train_files)} files for training "
+          f"({', '.join(split.train_files)}), {len(episodes)} episodes, {len(train)} + "
+          f"{len(validation)} windows (training + model selection)")
+    return train, validation, split.manifest({"train_windows": len(train),
+                                              "validation_windows": len(validation)})
+
+
+def _check_cached_imports(args: argparse.Namespace, imports: dict | None) -> None:
+    """Checkpoints of a run on other imported data are not resumed (they would be reused as
+    they are): refused unless --fresh or another --out."""
+    record = args.out / "data" / "imports.json"
+    previous = json.loads(record.read_text()) if record.exists() else None
+    if previous != imports and (args.out / "teacher.ckpt").exists():
+        raise SystemExit(f"iann-mppi train: error: {args.out} holds checkpoints trained on "
+                         "other imported data (--from-import / --holdout-groups); add --fresh "
+                         "or give another --out")
+    record.parent.mkdir(parents=True, exist_ok=True)
+    if imports is None:
+        record.unlink(missing_ok=True)
+    else:
+        record.write_text(json.dumps(imports, indent=1) + "\n")
+
+
+def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = None,
                  ) -> tuple[WindowSet, WindowSet, WindowSet]:
+    """Training, validation and test windows; ``imports`` receives the manifest's
+    ``training.imports`` where there are ``--from-import`` sources."""
     data = args.out / "data"
     seed = args.seed
     parts = []
@@ -188,8 +259,17 @@ def prepare_data(args: argparse.Namespace, plan: Plan,
         parts.append(bag_train)
         if len(bag_val):
             validation = WindowSet.concatenate([validation, bag_val])
+    record = None
+    if args.from_import:
+        real_train, real_val, record = imported_windows(args, plan, validation.dt)
+        parts.append(real_train)
+        if len(real_val):
+            validation = WindowSet.concatenate([validation, real_val])
+        if imports is not None:
+            imports.update(record)
+    _check_cached_imports(args, record)
     if not parts:
-        raise SystemExit("--bag-only needs at least one --from-bag")
+        raise SystemExit("--bag-only needs at least one --from-bag or --from-import")
     train = WindowSet.concatenate(parts)
     return train, validation, test
 
@@ -322,7 +402,8 @@ def run(args: argparse.Namespace) -> int:
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    train, validation, test = prepare_data(args, plan)
+    imports: dict = {}
+    train, validation, test = prepare_data(args, plan, imports)
     timings["data_s"] = time.perf_counter() - t0
     print(f"windows: train {len(train)}, validation {len(validation)}, test {len(test)}")
 
@@ -405,10 +486,17 @@ def run(args: argparse.Namespace) -> int:
           f"{response['correlation']:.3f}")
 
     command = "iann-mppi train" + (" --quick" if args.quick else "") + (
-        f" --seed {args.seed}" if args.seed else "")
+        f" --seed {args.seed}" if args.seed else "") + "".join(
+        f" --from-import {p}" for p in args.from_import)
+    if args.from_import:
+        command += f" --holdout-groups {args.holdout_groups}" + (
+            f" --holdout-seed {args.holdout_seed}" if args.holdout_seed else "")
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
+                         # Imported real traffic: files trained on and held out (whole
+                         # groups); `iann-mppi data benchmark` reads it.
+                         "imports": imports or None,
                          "train_windows": len(train), "validation_windows": len(validation),
                          "scenario": scenario_summary()},
             # The history shape the models learnt; the planner refuses any other.
