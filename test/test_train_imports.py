@@ -195,3 +195,16 @@ def test_benchmark_refuses_weights_on_their_training_files(trained: tuple[Path, 
         (bench / "README.md").read_text()
     everything = json.loads((tmp_path / "cv" / "results.json").read_text())
     assert {e["file"] for e in everything["events"]} == {"SYN-A", "SYN-D"}
+
+
+def test_replay_refuses_shipped_weights_on_their_training_files(
+        trained: tuple[Path, Path], tmp_path: Path, monkeypatch, capsys) -> None:
+    from iann_mppi_ros.predictors import weights as weights_module
+
+    out, scenarios = trained
+    monkeypatch.setattr(weights_module, "SHIPPED_WEIGHTS", out / "weights")
+    replay = tmp_path / "replay"
+    assert cli.main(["data", "replay", "--scenarios", str(scenarios), "--out", str(replay),
+                     "--predictors", "cv,student", "--no-figures"]) == 2
+    assert "student trained on SYN-C, SYN-D" in capsys.readouterr().err
+    assert not replay.exists()
