@@ -66,8 +66,9 @@
                               # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
-          yield_model: per_step  # per_step | sticky. per_step: a fresh draw each step, no memory
-                              # (a yield lasts 0.3 s; the stored tables and traces use it).
+          yield_model: sticky    # per_step | sticky. per_step: a fresh draw each step, no memory
+                              # (a yield lasts 0.3 s; the previous scenario's tables and the
+                              # stored plan traces use it).
                               # sticky: the probabilistic zone is entered by an active push only
                               # (lateral speed toward the lane > sticky.lateral_speed_threshold;
                               # no boundary margin, so hovering at the line draws nothing: a
@@ -96,14 +97,14 @@
           p_yield: 0.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
-          gap_draw_max: 0.0   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
+          gap_draw_max: 6.4   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
                               # equal). > 0: each driver's gap drawn U(s_e, max(s_e, this)) once,
                               # its v0 the one that makes it its steady state (drivers content
                               # with the pace keep longer gaps); must stay below the 6.5 m the
                               # ego's footprint needs, so every gap stays shut without a yield.
                               # CALIBRATED for the sticky traffic on CV only: 6.4 (CV 12 / 0 on
-                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 here
-                              # so the stored tables stay as they are
+                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 gives
+                              # the previous scenario (results/old_scenario)
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true

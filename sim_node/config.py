@@ -7,7 +7,7 @@ params file fails at start-up with the offending key named.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -244,10 +244,15 @@ class BehaviorConfig:
 
 @dataclass(frozen=True)
 class BehaviorsConfig:
-    probabilistic: BehaviorConfig = field(default_factory=BehaviorConfig)
+    # The interactive traffic (sticky yields; per-driver gaps in uncooperative traffic), as
+    # calibrated in results/calibration/README.md; yield_model per_step and gap_draw_max 0
+    # give the previous scenario (results/old_scenario, the per-step tables).
+    probabilistic: BehaviorConfig = field(
+        default_factory=lambda: BehaviorConfig(yield_model="sticky"))
     uncooperative: BehaviorConfig = field(
         default_factory=lambda: BehaviorConfig(probabilistic_zone=False, p_yield=0.0,
-                                               sticky=StickyYieldConfig(p_yield=0.0))
+                                               sticky=StickyYieldConfig(p_yield=0.0),
+                                               gap_draw_max=6.4)
     )
     cooperative: BehaviorConfig = field(
         default_factory=lambda: BehaviorConfig(
@@ -316,6 +321,17 @@ class SimConfig:
             check(ceiling < need, f"behaviors.{name}.gap_draw_max",
                   f"must be below the {need:.2f} m gap the ego fits in (a drawn gap must stay "
                   f"shut without a yield), got {ceiling}")
+
+
+def per_step_scenario(config: SimConfig | None = None) -> SimConfig:
+    """``config`` (default: the defaults) as the previous scenario: per-step yield redraws in
+    probabilistic traffic and equal gaps in uncooperative traffic (the tables in
+    results/old_scenario and the stored plan traces were made in it)."""
+    config = config or SimConfig()
+    behaviors = config.behaviors
+    return replace(config, behaviors=replace(
+        behaviors, probabilistic=replace(behaviors.probabilistic, yield_model="per_step"),
+        uncooperative=replace(behaviors.uncooperative, gap_draw_max=0.0)))
 
 
 @dataclass(frozen=True)

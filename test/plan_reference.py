@@ -39,11 +39,14 @@ from iann_mppi_ros.core.planner import IannMppiPlanner, PlanResult
 from iann_mppi_ros.core.planner_config import PlannerConfig, load_planner_config
 from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.tools.paths import default_params
-from sim_node.config import SimConfig
+from sim_node.config import per_step_scenario
 from sim_node.world import TrafficWorld
 
 REFERENCES = Path(__file__).parent / "data" / "plan_references"
-MANIFEST = Path(__file__).parents[1] / "iann_mppi_ros" / "predictors" / "weights" / "manifest.json"
+# The student the stored traces were made with (the weights shipped at the time, kept here so
+# that a retrained student changes no trace), in the previous scenario (per_step_scenario).
+REFERENCE_WEIGHTS = REFERENCES / "weights"
+MANIFEST = REFERENCE_WEIGHTS / "manifest.json"
 # (predictor, planner overrides, steps, world seed)
 CASES = {
     "cv": ("cv", {}, 30, 3),
@@ -59,7 +62,7 @@ MARGIN = 2.0
 
 
 def student_weights_sha256() -> str:
-    """The shipped student weights' sha256 (from their manifest): the student trace holds for
+    """The reference student weights' sha256 (from their manifest): the student trace holds for
     these weights only."""
     return json.loads(MANIFEST.read_text())["models"]["student"]["sha256"]
 
@@ -120,7 +123,9 @@ def planner_for(case: str, device: str = "cpu") -> IannMppiPlanner:
     merged = config_to_dict(config)
     for key, value in overrides.items():
         merged[key] = {**merged[key], **value} if isinstance(value, dict) else value
-    return IannMppiPlanner(build_config(PlannerConfig, merged), make_predictor(predictor))
+    weights = {"weights": REFERENCE_WEIGHTS} if predictor == "student" else {}
+    return IannMppiPlanner(build_config(PlannerConfig, merged),
+                           make_predictor(predictor, **weights))
 
 
 def _row(result: PlanResult) -> dict[str, object]:
@@ -138,7 +143,7 @@ def trace(case: str, planner: IannMppiPlanner | None = None) -> list[dict[str, o
     """Every step of one closed-loop run: command, best cost, ESS, mode shares, total J."""
     _, _, steps, seed = CASES[case]
     planner = planner or planner_for(case)
-    world = TrafficWorld(SimConfig())
+    world = TrafficWorld(per_step_scenario())
     obs = world.reset(seed, "probabilistic")
     planner.reset(seed)
     out: list[dict[str, object]] = []
@@ -155,7 +160,7 @@ def replayed_observations(case: str, stored: list[dict]) -> list[Observation]:
     """The observations the stored trace's planner saw: its commands replayed through the
     simulator (float64 numpy, the same on every machine up to float64 rounding)."""
     seed = CASES[case][3]
-    world = TrafficWorld(SimConfig())
+    world = TrafficWorld(per_step_scenario())
     out = [world.reset(seed, "probabilistic")]
     for row in stored[:-1]:
         obs, _ = world.step((float.fromhex(row["steering"]), float.fromhex(row["acceleration"])))

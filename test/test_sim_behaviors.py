@@ -16,7 +16,7 @@ from sim_node.behaviors import (
     surrounding_accelerations,
     yield_zones,
 )
-from sim_node.config import BehaviorsConfig, SimConfig, ZoneConfig
+from sim_node.config import BehaviorsConfig, SimConfig, ZoneConfig, per_step_scenario
 from sim_node.world import TrafficWorld
 
 ZONES = ZoneConfig()
@@ -132,8 +132,9 @@ def test_lane_leaders() -> None:
 
 
 def _run_probabilistic_zone_frequency(steps: int) -> tuple[int, int]:
-    """Step the world with the ego pinned in vehicle 0's probabilistic zone; count its yields."""
-    world = TrafficWorld(SimConfig())
+    """Step the world with the ego pinned in vehicle 0's probabilistic zone; count its yields
+    (the per-step redraw: the previous scenario's reading)."""
+    world = TrafficWorld(per_step_scenario())
     episode = 0
     world.reset(seed=episode, behavior="probabilistic")
     hits = in_zone = 0
@@ -151,7 +152,7 @@ def _run_probabilistic_zone_frequency(steps: int) -> tuple[int, int]:
 
 
 def test_yield_frequency_matches_p_yield() -> None:
-    steps, p = 2400, BehaviorsConfig().probabilistic.p_yield
+    steps, p = 2400, per_step_scenario().behaviors.probabilistic.p_yield
     hits, in_zone = _run_probabilistic_zone_frequency(steps)
     assert in_zone == steps
     frequency = hits / steps

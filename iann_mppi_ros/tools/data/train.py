@@ -75,7 +75,12 @@ from iann_mppi_ros.predictors.training import (
     train_student_noise,
     train_teacher,
 )
-from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
+from iann_mppi_ros.predictors.weights import (
+    SHIPPED_WEIGHTS,
+    load_student,
+    load_teacher,
+    write_weights,
+)
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
 from sim_node.config import SimConfig
 
@@ -128,6 +133,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
+    p.add_argument("--noise-iterations", type=int, default=None,
+                   help="iterations of the stochastic student's noise pathway")
+    p.add_argument("--init-from", type=Path, default=None, metavar="WEIGHTS",
+                   help="start the teacher and the student from this weights directory "
+                        "(fine-tuning; recorded in the manifest) instead of a fresh "
+                        "initialization")
     p.add_argument("--modes-iterations", type=int, default=None,
                    help="fine-tuning iterations of the two-mode student (0: none)")
     p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
@@ -141,7 +152,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     overrides = {k: v for k, v in (("train_episodes", args.episodes),
                                    ("teacher_iterations", args.teacher_iterations),
                                    ("student_iterations", args.student_iterations),
-                                   ("modes_iterations", args.modes_iterations))
+                                   ("modes_iterations", args.modes_iterations),
+                                   ("noise_iterations", args.noise_iterations))
                  if v is not None}
     return Plan(**{**asdict(plan), **overrides})
 
@@ -330,6 +342,10 @@ def run(args: argparse.Namespace) -> int:
     sgan_config, student_config = SganConfig(), StudentConfig()
     generator, discriminator = SganGenerator(sgan_config), SganDiscriminator(sgan_config)
     student = StudentNet(student_config)
+    if args.init_from is not None:
+        generator.load_state_dict(load_teacher(args.init_from).state_dict())
+        student.load_state_dict(load_student(args.init_from).state_dict())
+        print(f"teacher and student start from {args.init_from}")
     common = {"batch_size": plan.batch_size, "eval_every": plan.eval_every,
               "checkpoint_every": plan.eval_every, "seed": args.seed}
 
@@ -405,12 +421,17 @@ def run(args: argparse.Namespace) -> int:
           f"{response['correlation']:.3f}")
 
     command = "iann-mppi train" + (" --quick" if args.quick else "") + (
-        f" --seed {args.seed}" if args.seed else "")
+        f" --seed {args.seed}" if args.seed else "") + "".join(
+        f" --{flag.replace('_', '-')} {getattr(args, flag)}"
+        for flag in ("episodes", "teacher_iterations", "student_iterations",
+                     "modes_iterations", "noise_iterations", "init_from")
+        if getattr(args, flag) is not None)
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
                          "train_windows": len(train), "validation_windows": len(validation),
-                         "scenario": scenario_summary()},
+                         "scenario": scenario_summary(),
+                         "init_from": None if args.init_from is None else str(args.init_from)},
             # The history shape the models learnt; the planner refuses any other.
             "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),
                        "sample_period_s": float(train.dt)}}
