@@ -73,6 +73,12 @@
                                 # > 1 needs predictor.model: student_stochastic (in process)
         aggregate: expectation  # expectation | cvar | worst, over the S scenarios' safety cost
         cvar_alpha: 0.9         # cvar: mean of the worst 1 - alpha (S <= 10: the worst one)
+      modes:                    # beyond the paper: yield / no-yield outcomes per vehicle
+        enabled: false          # true: needs a predictor with predict_modes (idm_modes) and
+                                # risk.samples: 1; false = the paper's single-future planner
+        safety: expectation     # expectation: p c(yield) + (1 - p) c(no yield) per vehicle;
+                                # chance: the worst c over the modes at least chance_epsilon likely
+        chance_epsilon: 0.1     # [0, 1]; the more likely mode always counts (0 = worst of both)
     node:
       mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
                                 # plan at 1/dt on the latest state

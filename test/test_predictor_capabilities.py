@@ -20,6 +20,7 @@ from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation
 from iann_mppi_ros.core.planner_config import PlannerConfig, RiskConfig, SamplingConfig
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
+    ModePrediction,
     PredictionContext,
     PredictorCapabilities,
     check_capabilities,
@@ -29,7 +30,8 @@ from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.predictors.speed_scaled import SpeedScaledPredictor
 
 FULL = PredictorCapabilities(interactive=True, prediction_horizon=8, history_steps=8,
-                             sample_period_s=0.3, noise_size=4, submits=True, encodes=True)
+                             sample_period_s=0.3, noise_size=4, submits=True, encodes=True,
+                             modes=True)
 SMALL = PlannerConfig(device="cpu", sampling=SamplingConfig(num_samples=64,
                                                             samples_per_spline=8))
 
@@ -64,6 +66,15 @@ class Everything:
         out = one.repeat(1, noise.shape[0], 1, 1)
         out[..., 1] += offsets[None, :, None]
         return out
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction:
+        """Yield: constant velocity; no yield: 1 m over; P(yield) 0.25."""
+        self.calls.append("predict_modes")
+        one = self._cv(context, ego_futures)
+        other = one.clone()
+        other[..., 1] += 1.0
+        return ModePrediction(torch.full(one.shape[:2], 0.25), torch.cat([one, other], 1))
 
     def submit(self, context: PredictionContext, ego_futures: torch.Tensor):
         self.calls.append("submit")
@@ -115,6 +126,13 @@ def test_a_wrapper_uses_the_declared_protocols_of_what_it_wraps(wrap: str) -> No
     assert sampled.shape == (5, 6, 8, 4) and primary.calls[-1] == "predict_scenarios"
     torch.testing.assert_close(sampled[:, 4:, :, 1] - sampled[:, :2, :, 1],
                                torch.full((5, 2, 8), 2.0))  # scenario 2 is 2 m over
+    modes = wrapped.predict_modes(ctx, ego)
+    assert primary.calls[-1] == "predict_modes" and modes.futures.shape == (5, 4, 8, 4)
+    assert torch.equal(modes.yield_probability, torch.full((5, 2), 0.25))
+    torch.testing.assert_close(modes.futures[:, 2:, :, 1] - modes.futures[:, :2, :, 1],
+                               torch.full((5, 2, 8), 1.0))
+    # The single future: 0.25 of the way from the no-yield future to the yield future.
+    torch.testing.assert_close(modes.expectation()[..., 1], cv[..., 1] + 0.75)
 
 
 def test_speed_scaled_scenarios_and_submit_go_through_the_compression() -> None:
@@ -153,6 +171,29 @@ def test_fallback_for_a_failed_scenarios_call_is_cv_once_per_scenario_and_report
     primary.predict_scenarios = lambda c, e, noise: ConstantVelocityPredictor().predict(c, e)
     assert torch.equal(guard.predict_scenarios(ctx, ego, torch.zeros(3, 2, 4))[:, 4:], cv)
     assert "expected (5, 6, 8, 4)" in guard.take_reasons()[0]
+
+
+def test_fallback_for_a_failed_modes_call_is_cv_in_both_modes_and_reported() -> None:
+    primary = Everything()
+    guard = FallbackPredictor(primary)
+    ctx, ego = prediction_context(), torch.zeros(5, 8, 4)
+    cv = ConstantVelocityPredictor().predict(ctx, ego)
+    assert guard.predict_modes(ctx, ego).futures.shape == (5, 4, 8, 4)
+    assert guard.take_reasons() == []
+    primary.fail = True
+    modes = guard.predict_modes(ctx, ego)
+    assert torch.equal(modes.futures[:, :2], cv) and torch.equal(modes.futures[:, 2:], cv)
+    assert torch.equal(modes.yield_probability, torch.zeros(5, 2))
+    assert "model down" in guard.take_reasons()[0]
+    primary.fail = False  # a probability outside [0, 1] (or NaN) is a failure too
+    for bad in (1.5, float("nan")):
+        primary.predict_modes = lambda c, e, bad=bad: ModePrediction(
+            torch.full((5, 2), bad), torch.cat([cv, cv], 1))
+        assert torch.equal(guard.predict_modes(ctx, ego).yield_probability, torch.zeros(5, 2))
+        assert "outside [0, 1]" in guard.take_reasons()[0]
+    primary.predict_modes = lambda c, e: ModePrediction(torch.zeros(5, 3), torch.cat([cv, cv], 1))
+    guard.predict_modes(ctx, ego)
+    assert "yield probabilities of shape (5, 3), expected (5, 2)" in guard.take_reasons()[0]
 
 
 def test_declarations_are_checked_once() -> None:

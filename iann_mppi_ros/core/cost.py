@@ -50,6 +50,15 @@ are combined by ``scenario_weights``: the mean (expectation), the mean of the wo
 ``1 - alpha`` (CVaR), or the worst. The risk and collision columns are the same weighted
 combination of their per-scenario sums, so the columns still add up to J. S = 1 is today's J.
 
+Two modes per vehicle (``ModesConfig``; beyond the paper): with ``yield_probability`` p
+``[K, N]`` the vehicle futures are ``[K, 2 N, H_pred, 4]``, mode-major (rows 0..N-1 under
+yield, N..2N-1 under no yield). The pair values are summed per (mode, vehicle) row into
+``[2 N, K]`` (one ``index_add``; the ego's side is prepared once, as for one future), and each
+vehicle's two weighted totals c_i(yield), c_i(no yield) are combined per vehicle: ``p c_i(yield)
++ (1 - p) c_i(no yield)`` (``expectation``) or the larger c_i among the modes at least
+``chance_epsilon`` likely, the more likely mode always included (``chance``). The risk and
+collision columns are the same per-vehicle combination of their own sums, so they add up to J.
+
 Speed: a planning step on a CPU is bound by the number of tensor operations, not by
 arithmetic (K x H is only 25,500 elements), so J is written as few, wide operations: each term
 is declared once (``TERM_GROUPS``: its name, which is its weight's name, and its rows function),
@@ -74,7 +83,7 @@ from iann_mppi_ros.core.array_namespace import clip_, namespace, to_device
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.footprint import CircleAxis, circle_axis, circle_radius, pair_clearance
 from iann_mppi_ros.core.gaussian_risk import CovarianceTerms, covariance_terms, overlap_density
-from iann_mppi_ros.core.planner_config import CostConfig, RiskConfig
+from iann_mppi_ros.core.planner_config import CostConfig, ModesConfig, RiskConfig
 
 SCREEN_TOLERANCE = 1e-6  # the most the skipped (vehicle, step) pairs may change weighted J
 
@@ -99,6 +108,11 @@ class CostContext:
     ego_size: tuple[float, float]
     vehicle_size: Any  # [N, 2]
     vehicle_size_host: np.ndarray | None = None  # [N, 2], the same values on the host
+
+    def for_modes(self) -> CostContext:
+        """This context for two futures per vehicle (mode-major ``[2 N, 2]`` sizes, the same
+        tiling as two scenarios)."""
+        return self.for_scenarios(2)
 
     def for_scenarios(self, scenarios: int) -> CostContext:
         """This context for ``scenarios`` futures per vehicle (scenario-major ``[S * N, 2]``
@@ -288,9 +302,10 @@ class MergeObjective:
     """
 
     def __init__(self, config: CostConfig, device_resident: bool = False,
-                 risk: RiskConfig | None = None) -> None:
+                 risk: RiskConfig | None = None, modes: ModesConfig | None = None) -> None:
         self.config = config
         self.risk_config = risk or RiskConfig()
+        self.modes_config = modes or ModesConfig()
         self.device_resident = device_resident
         self.weights = config.weights
         self._weight_vector = tuple(float(getattr(config.weights, n)) for n in COST_TERMS)
@@ -298,16 +313,18 @@ class MergeObjective:
 
     def score(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
-        scenarios: int = 1,
+        scenarios: int = 1, yield_probability: Any | None = None,
     ) -> Any:
         """The samples scored: the weighted cost of every term, ``[K, len(COST_TERMS)]``, columns
         in ``COST_TERMS`` order (J of each sample is the row sum). ``scenarios`` S:
         ``vehicle_futures`` holds S futures per vehicle (``[K, S * N, H_pred, 4]``,
-        ``ctx.vehicle_size`` ``[S * N, 2]``), aggregated as the ``RiskConfig`` says. The same as
-        :meth:`prepare` then :meth:`finish`."""
+        ``ctx.vehicle_size`` ``[S * N, 2]``), aggregated as the ``RiskConfig`` says.
+        ``yield_probability`` ``[K, N]``: ``vehicle_futures`` holds the two modes
+        (``[K, 2 N, H_pred, 4]``, ``ctx.for_modes()``), combined as the ``ModesConfig`` says.
+        The same as :meth:`prepare` then :meth:`finish`."""
         h_pred = None if vehicle_futures is None else vehicle_futures.shape[2]
         return self.finish(self.prepare(ego_states, controls, ctx, h_pred), vehicle_futures, ctx,
-                           scenarios)
+                           scenarios, yield_probability)
 
     def prepare(
         self, ego_states: Any, controls: Any, ctx: CostContext, h_pred: int | None = None,
@@ -335,12 +352,12 @@ class MergeObjective:
         return PreparedTerms(states, rows, weights, ego)
 
     def finish(self, prepared: PreparedTerms, vehicle_futures: Any | None,
-               ctx: CostContext, scenarios: int = 1) -> Any:
+               ctx: CostContext, scenarios: int = 1, yield_probability: Any | None = None) -> Any:
         """:meth:`score` from :meth:`prepare`'s part and the predictions."""
         xp = namespace(prepared.states)
         safety = dict(zip(SAFETY_TERMS, self._safety(
-            prepared.states, vehicle_futures, ctx, ego_side=prepared.ego, scenarios=scenarios),
-            strict=True))
+            prepared.states, vehicle_futures, ctx, ego_side=prepared.ego, scenarios=scenarios,
+            yield_probability=yield_probability), strict=True))
         rows = xp.concatenate([safety[group.names[0]][None] if r is None else r
                                for group, r in zip(TERM_GROUPS, prepared.rows, strict=True)], 0)
         # [T, K] term-major (contiguous rows, much cheaper than a [K, T] stack), one multiply
@@ -361,10 +378,11 @@ class MergeObjective:
 
     def breakdown(
         self, ego_states: Any, controls: Any, vehicle_futures: Any | None, ctx: CostContext,
-        scenarios: int = 1,
+        scenarios: int = 1, yield_probability: Any | None = None,
     ) -> tuple[Any, dict[str, Any]]:
         """A plan's (or each sample's) total J ``[K]`` and its weighted terms, name -> ``[K]``."""
-        matrix = self.score(ego_states, controls, vehicle_futures, ctx, scenarios)
+        matrix = self.score(ego_states, controls, vehicle_futures, ctx, scenarios,
+                            yield_probability)
         return matrix.sum(-1), self.columns(matrix)
 
     @staticmethod
@@ -375,7 +393,7 @@ class MergeObjective:
 
     def safety(
         self, ego_states: Any, vehicle_futures: Any | None, ctx: CostContext,
-        screen: bool = True, scenarios: int = 1,
+        screen: bool = True, scenarios: int = 1, yield_probability: Any | None = None,
     ) -> tuple[Any, Any]:
         """Unweighted ``(sum rho, sum collision ramp)`` over vehicles and H_pred: ``[K]`` each.
 
@@ -391,7 +409,7 @@ class MergeObjective:
         a few for the ramp.
         """
         return self._safety(sample_major(ego_states), vehicle_futures, ctx, screen,
-                            scenarios=scenarios)
+                            scenarios=scenarios, yield_probability=yield_probability)
 
     def _ego_side(self, states: Any, h_pred: int, ctx: CostContext, screen: bool) -> EgoSide:
         """The ego's side of the safety terms for the first ``h_pred`` steps of ``states``
@@ -415,9 +433,11 @@ class MergeObjective:
 
     def _safety(
         self, states: Any, vehicle_futures: Any | None, ctx: CostContext, screen: bool = True,
-        ego_side: EgoSide | None = None, scenarios: int = 1,
+        ego_side: EgoSide | None = None, scenarios: int = 1, yield_probability: Any | None = None,
     ) -> tuple[Any, Any]:
-        """:meth:`safety` on sample-major ego states ``[4, H, K]``.
+        """:meth:`safety` on sample-major ego states ``[4, H, K]``. With ``yield_probability``
+        the futures are the two modes, which sum per (mode, vehicle) row (``groups``: one per
+        row) and combine per vehicle (:meth:`_combine_modes`).
 
         Pairwise arrays are ``[P, K]`` over the P screened (vehicle, step) pairs, sample axis
         innermost. The ego's side (position, covariance, circle axis) is computed once per
@@ -431,10 +451,18 @@ class MergeObjective:
             return zeros, zeros
         cfg = self.config
         h_pred = vehicle_futures.shape[2]
+        if yield_probability is not None:
+            if vehicle_futures.shape[1] != 2 * yield_probability.shape[-1]:
+                raise ValueError(f"{vehicle_futures.shape[1]} vehicle futures are not the two "
+                                 f"modes of {yield_probability.shape[-1]} vehicles")
+            scenarios = 1
         if vehicle_futures.shape[1] % scenarios:
             raise ValueError(f"{vehicle_futures.shape[1]} vehicle futures are not {scenarios} "
                              "scenarios of the same vehicles")
         per_scenario = vehicle_futures.shape[1] // scenarios  # N
+        # The sums' groups: one per scenario, or with modes one per (mode, vehicle) row.
+        per_group, groups = ((1, vehicle_futures.shape[1]) if yield_probability is not None
+                             else (per_scenario, scenarios))
         # A single trajectory (the executed plan) is cheaper to score whole than to screen.
         screen = screen and k > 1
         if ego_side is None or ego_side.h_pred != h_pred or (screen and ego_side.bounds is None):
@@ -461,7 +489,7 @@ class MergeObjective:
                                   CovarianceTerms(ego_side.iso, e[0], e[1]), other_cov)
             if keep is not None:
                 rho = torch.where(keep, rho, 0.0)
-            risk = _by_scenario(rho, n_idx, per_scenario, scenarios)
+            risk = _by_scenario(rho, n_idx, per_group, groups)
 
         collision = zeros
         if len(collision_pairs[0]) and self.weights.collision != 0.0:
@@ -476,7 +504,9 @@ class MergeObjective:
             ramp = (margin - clearance).clip(min=0.0)
             if keep is not None:
                 ramp = torch.where(keep, ramp, 0.0)
-            collision = _by_scenario(ramp, n_idx, per_scenario, scenarios) / margin
+            collision = _by_scenario(ramp, n_idx, per_group, groups) / margin
+        if yield_probability is not None:
+            return self._combine_modes(xp, risk, collision, yield_probability, k)
         if scenarios == 1:
             return risk, collision
         return self._aggregate(xp, risk, collision, scenarios, k)
@@ -485,19 +515,35 @@ class MergeObjective:
                    k: int) -> tuple[Any, Any]:
         """The per-scenario sums (``[S, K]``, or ``[K]`` zeros where no pair counted) combined
         with :meth:`scenario_weights` of their weighted totals."""
-        shape = (scenarios, k)
-
-        def full(values: Any) -> Any:
-            if values.ndim == 2:
-                return values
-            return values.new_zeros(shape) if xp is torch else np.zeros(shape, values.dtype)
-
-        risk, collision = full(risk), full(collision)
+        risk, collision = _full(xp, risk, (scenarios, k)), _full(xp, collision, (scenarios, k))
         weights = self.scenario_weights(self.weights.risk * risk
                                         + self.weights.collision * collision)
         if weights is None:  # expectation
             return risk.mean(0), collision.mean(0)
         return (weights * risk).sum(0), (weights * collision).sum(0)
+
+    def _combine_modes(self, xp: Any, risk: Any, collision: Any, yield_probability: Any,
+                       k: int) -> tuple[Any, Any]:
+        """The per-(mode, vehicle) sums (``[2 N, K]``, or ``[K]`` zeros where no pair counted)
+        combined per vehicle as ``ModesConfig.safety`` says, summed over the vehicles: ``[K]``
+        risk and collision. ``yield_probability [K, N]`` (or ``[1, N]``, shared)."""
+        n = yield_probability.shape[-1]
+        risk, collision = _full(xp, risk, (2 * n, k)), _full(xp, collision, (2 * n, k))
+        p = yield_probability.T  # [N, K or 1]
+        if self.modes_config.safety == "expectation":
+            def expected(rows: Any) -> Any:
+                return (p * rows[:n] + (1.0 - p) * rows[n:]).sum(0)
+            return expected(risk), expected(collision)
+        epsilon = self.modes_config.chance_epsilon
+        # A mode counts when it is at least epsilon likely, or the more likely one.
+        yield_counts = (p >= epsilon) | (p >= 0.5)
+        no_yield_counts = (1.0 - p >= epsilon) | (p <= 0.5)
+        totals = self.weights.risk * risk + self.weights.collision * collision
+        use_yield = yield_counts & (~no_yield_counts | (totals[:n] >= totals[n:]))
+
+        def chosen(rows: Any) -> Any:
+            return xp.where(use_yield, rows[:n], rows[n:]).sum(0)
+        return chosen(risk), chosen(collision)
 
     def scenario_weights(self, totals: Any) -> Any | None:
         """``[S, K]`` weights over the scenarios of each candidate (each column sums to 1)
@@ -611,6 +657,13 @@ def _rows(table: Any, index: Any) -> Any:
     if isinstance(table, torch.Tensor):
         return table.index_select(1, index)
     return np.take(table, index, axis=1)
+
+
+def _full(xp: Any, values: Any, shape: tuple[int, int]) -> Any:
+    """Per-group sums ``values`` as ``shape``: ``[K]`` zeros (no pair counted) made full."""
+    if values.ndim == 2:
+        return values
+    return values.new_zeros(shape) if xp is torch else np.zeros(shape, values.dtype)
 
 
 def _by_scenario(values: Any, vehicle_index: Any, per_scenario: int, scenarios: int) -> Any:

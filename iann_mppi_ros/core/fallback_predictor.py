@@ -18,6 +18,8 @@ import torch
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
     EncodingPredictor,
+    ModePrediction,
+    ModePredictor,
     PendingPrediction,
     PredictionContext,
     Predictor,
@@ -47,7 +49,10 @@ class FallbackPredictor:
     planner checks and uses the same horizon, history shape, scenarios and request protocol as
     with the primary itself. A scenarios call (``predict_scenarios``, the primary declaring
     ``noise_size`` > 0) that fails falls back to the fallback's one future per vehicle for each
-    of the S scenarios: S identical futures, the failure reported as for ``predict``.
+    of the S scenarios: S identical futures, the failure reported as for ``predict``. A modes
+    call (``predict_modes``, the primary declaring ``modes``) that fails, or answers a yield
+    probability outside [0, 1], falls back to the fallback's future as both modes
+    (:meth:`ModePrediction.single`: every aggregate of the modes scores it as that one future).
     """
 
     def __init__(self, primary: Predictor, fallback: Predictor | None = None) -> None:
@@ -80,6 +85,32 @@ class FallbackPredictor:
         return self._checked(context, ego_futures,
                              lambda: primary.predict_scenarios(context, ego_futures, noise),
                              scenarios=int(noise.shape[0]))
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction:
+        """The primary's ``predict_modes``, its futures checked as :meth:`predict`'s and its
+        yield probability ``[K, N]`` checked to lie in [0, 1]; on a failure the fallback's
+        future as both modes."""
+        primary = cast(ModePredictor, self.primary)
+        answer: list[ModePrediction] = []
+
+        def futures() -> torch.Tensor:
+            modes = primary.predict_modes(context, ego_futures)
+            p = modes.yield_probability
+            expected = (ego_futures.shape[0], context.num_vehicles)
+            if tuple(p.shape) != expected:
+                raise ValueError(f"returned yield probabilities of shape {tuple(p.shape)}, "
+                                 f"expected {expected}")
+            if not bool(((p >= 0.0) & (p <= 1.0)).all()):  # NaN fails too
+                raise ValueError("returned a yield probability outside [0, 1] (or NaN)")
+            answer.append(modes)
+            return modes.futures
+
+        checked = self._checked(context, ego_futures, futures, scenarios=2)
+        if answer and checked is answer[0].futures:
+            return answer[0]
+        # The fallback's future once per mode (rows i and N + i equal), no yield.
+        return ModePrediction(checked.new_zeros(checked.shape[0], context.num_vehicles), checked)
 
     def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
         """:func:`submit_prediction` of the primary (a request sent now, when it can), with the

@@ -43,6 +43,8 @@ from iann_mppi_ros.core.plan_evaluation import ExecutedPlan, PlanEvaluation
 from iann_mppi_ros.core.planner_config import PlannerConfig
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
+    ModePrediction,
+    ModePredictor,
     PredictionContext,
     Predictor,
     ScenarioPredictor,
@@ -174,8 +176,17 @@ class IannMppiPlanner:
                               f"risk.samples = {self.scenarios} needs a predictor that samples "
                               f"futures (such as student_stochastic, in process); "
                               f"'{self.predictor.name}' gives one future per candidate")
+        # Two outcomes per vehicle (modes.enabled): the yield and no-yield futures and their
+        # probability, combined per vehicle in J's safety terms (ModesConfig).
+        self.outcome_modes = config.modes.enabled
+        if self.outcome_modes and not capabilities.modes:
+            raise ConfigError("modes.enabled",
+                              f"modes.enabled needs a predictor that predicts the yield and "
+                              f"no-yield outcomes (predict_modes, such as idm_modes, in "
+                              f"process); '{self.predictor.name}' gives one future per "
+                              f"candidate")
         self.episodes_detected = 0  # new episodes plan() found without a reset()
-        self.objective = MergeObjective(config.cost, risk=config.risk)
+        self.objective = MergeObjective(config.cost, risk=config.risk, modes=config.modes)
         # Device-resident step (default on a GPU): nothing inside the planning step waits for
         # the device until the one copy of the command and its diagnostics to the host (the
         # pair screening masks stay on the device, the rollout skips its host check of the
@@ -466,14 +477,14 @@ class IannMppiPlanner:
     def _request_prediction(
         self, context: PredictionContext, ego_futures: torch.Tensor,
         noise: torch.Tensor | None, timer: StepTimer,
-    ) -> Callable[[], torch.Tensor | None]:
+    ) -> Callable[[], torch.Tensor | ModePrediction | None]:
         """Step 3's one batched, ego-conditioned prediction for all K candidates, asked for
-        now; the returned call gives the futures (None: no vehicles). A predictor behind a
-        transport (PredictBatch) answers while J's part without predictions is computed
-        (``submit_prediction``); any other predicts here."""
+        now; the returned call gives the futures (the two modes with ``modes.enabled``; None:
+        no vehicles). A predictor behind a transport (PredictBatch) answers while J's part
+        without predictions is computed (``submit_prediction``); any other predicts here."""
         if context.num_vehicles == 0:
             return lambda: None
-        if noise is not None or timer.timing.events:
+        if noise is not None or self.outcome_modes or timer.timing.events:
             with timer.predicting():
                 futures = self._predict(context, ego_futures, noise)
             return lambda: futures
@@ -489,9 +500,9 @@ class IannMppiPlanner:
 
     def _score(
         self, ego_states: torch.Tensor, controls: torch.Tensor, cost_ctx: CostContext,
-        scenarios: int, answer: Callable[[], torch.Tensor | None], context: PredictionContext,
-        timer: StepTimer,
-    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        scenarios: int, answer: Callable[[], torch.Tensor | ModePrediction | None],
+        context: PredictionContext, timer: StepTimer,
+    ) -> tuple[torch.Tensor | ModePrediction | None, torch.Tensor, torch.Tensor]:
         """J of every sample: the terms without predictions first, then (the answer in) the
         safety terms; the same operations as one :meth:`MergeObjective.score`, in the same
         order. Returns the futures, the ``[K, T]`` weighted terms and J ``[K]``."""
@@ -499,7 +510,11 @@ class IannMppiPlanner:
         prepared = self.objective.prepare(ego_states, controls, cost_ctx, h_pred)
         timer.lap("cost")
         futures = answer()
-        sample_matrix = self.objective.finish(prepared, futures, cost_ctx, scenarios)
+        if isinstance(futures, ModePrediction):  # the two modes' safety terms, per vehicle
+            sample_matrix = self.objective.finish(prepared, futures.futures, cost_ctx.for_modes(),
+                                                  yield_probability=futures.yield_probability)
+        else:
+            sample_matrix = self.objective.finish(prepared, futures, cost_ctx, scenarios)
         costs = sample_matrix.sum(-1)
         timer.lap("cost")
         return futures, sample_matrix, costs
@@ -541,8 +556,11 @@ class IannMppiPlanner:
         return result
 
     def _predict(self, context: PredictionContext, ego_futures: torch.Tensor,
-                 noise: torch.Tensor | None) -> torch.Tensor:
-        """One future per candidate (``noise`` None), or S per candidate: ``[K, S * N, ...]``."""
+                 noise: torch.Tensor | None) -> torch.Tensor | ModePrediction:
+        """One future per candidate (``noise`` None), or S per candidate: ``[K, S * N, ...]``;
+        with ``modes.enabled`` the two modes (:class:`ModePrediction`)."""
+        if self.outcome_modes:
+            return cast(ModePredictor, self.predictor).predict_modes(context, ego_futures)
         if noise is None:
             return self.predictor.predict(context, ego_futures)
         return cast(ScenarioPredictor, self.predictor).predict_scenarios(context, ego_futures,

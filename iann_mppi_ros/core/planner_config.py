@@ -194,6 +194,30 @@ class RiskConfig:
 
 
 @dataclass(frozen=True)
+class ModesConfig:
+    """Two outcomes per vehicle (beyond the paper): with ``enabled`` the predictor gives, per
+    candidate and vehicle, a yield probability p and the futures under yield and under no
+    yield (``predict_modes``), and J's safety terms (risk, collision), sums over vehicles, are
+    per vehicle i:
+
+    - ``expectation``: ``p c_i(yield) + (1 - p) c_i(no yield)``;
+    - ``chance``: the worst ``c_i(mode)`` over the modes at least ``chance_epsilon`` likely
+      (the plan must be safe in each of them), the more likely mode always among them (so an
+      epsilon above 0.5 leaves the most likely mode alone; 0 is the worst of both).
+
+    ``c_i`` is vehicle i's weighted risk + collision. The progress and comfort terms are the
+    ego's own and stay as they are. ``enabled: false`` is the single-future planner.
+    """
+
+    enabled: bool = False  # plan against the two modes (needs a predictor with predict_modes)
+    safety: Literal["expectation", "chance"] = "expectation"  # per vehicle, over the modes
+    chance_epsilon: float = 0.1  # chance: the modes at least this likely must be safe
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "chance_epsilon", 0, 1)
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """IANN-MPPI planner. Defaults: the paper's Table simulation-params."""
 
@@ -219,6 +243,7 @@ class PlannerConfig:
     spline: SplinePriorConfig = field(default_factory=SplinePriorConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     risk: RiskConfig = field(default_factory=RiskConfig)
+    modes: ModesConfig = field(default_factory=ModesConfig)
 
     def __post_init__(self) -> None:
         check_bounds(self, "horizon", 2, MAX_HORIZON)
@@ -240,6 +265,9 @@ class PlannerConfig:
         check_bounds(self, "temperature", 0, low_open=True)
         check_bounds(self, "eta", 0, low_open=True)
         check_bounds(self, "reference_speed", 0)
+        check(not (self.modes.enabled and self.risk.samples > 1), "modes.enabled",
+              f"the two-mode planner scores one prediction per mode; set risk.samples: 1 "
+              f"(got {self.risk.samples}) or modes.enabled: false")
 
 
 PLANNER_NODE_NAME = "planner_node"

@@ -58,7 +58,9 @@ class PredictorCapabilities:
     construction and another history at each step. Optional protocols, each a method it then
     implements: ``noise_size`` > 0, the size of z per (scenario, vehicle) of
     ``predict_scenarios`` (:class:`ScenarioPredictor`); ``submits``: ``submit``
-    (:class:`SubmittingPredictor`); ``encodes``: ``encode`` (:class:`EncodingPredictor`).
+    (:class:`SubmittingPredictor`); ``encodes``: ``encode`` (:class:`EncodingPredictor`);
+    ``modes``: ``predict_modes`` (:class:`ModePredictor`, a yield probability and the futures
+    under yield and under no yield).
     """
 
     interactive: bool
@@ -68,6 +70,7 @@ class PredictorCapabilities:
     noise_size: int = 0
     submits: bool = False
     encodes: bool = False
+    modes: bool = False
 
     def __post_init__(self) -> None:
         for key in ("prediction_horizon", "history_steps"):
@@ -91,7 +94,8 @@ class PredictorCapabilities:
 
 
 # The method each optional capability promises (checked once by check_capabilities).
-PROTOCOL_METHODS = {"scenarios": "predict_scenarios", "submits": "submit", "encodes": "encode"}
+PROTOCOL_METHODS = {"scenarios": "predict_scenarios", "submits": "submit", "encodes": "encode",
+                    "modes": "predict_modes"}
 
 
 @runtime_checkable
@@ -113,6 +117,39 @@ class ScenarioPredictor(Predictor, Protocol):
         """``noise [S, N, noise_size]`` (one z per scenario and vehicle, shared by all K
         candidates) -> ``[K, S * N, H_pred, 4]``, row ``s * N + i`` vehicle i in scenario s."""
         ...
+
+
+@dataclass(frozen=True)
+class ModePrediction:
+    """Two outcomes per (candidate, vehicle): the vehicle yields to the ego or it does not."""
+
+    yield_probability: torch.Tensor  # [K, N] in [0, 1]: P(vehicle i yields | history, candidate k)
+    futures: torch.Tensor  # [K, 2 * N, H, 4] mode-major along the vehicle axis:
+    # rows 0..N-1 the futures under yield, N..2N-1 under no yield
+
+    @property
+    def num_vehicles(self) -> int:
+        return int(self.yield_probability.shape[1])
+
+    def expectation(self) -> torch.Tensor:
+        """``[K, N, H, 4]``: ``p * f_yield + (1 - p) * f_no_yield``, the single future."""
+        n = self.num_vehicles
+        p = self.yield_probability[..., None, None].to(self.futures)
+        return torch.lerp(self.futures[:, n:], self.futures[:, :n], p)
+
+    @staticmethod
+    def single(futures: torch.Tensor) -> ModePrediction:
+        """One future ``[K, N, H, 4]`` as two equal modes (probability 0 of a yield): every
+        aggregate of the modes then scores it as the single future."""
+        k, n = futures.shape[0], futures.shape[1]
+        return ModePrediction(futures.new_zeros(k, n), torch.cat([futures, futures], 1))
+
+
+class ModePredictor(Predictor, Protocol):
+    """A predictor with ``capabilities.modes``: the yield and no-yield outcomes per candidate."""
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction: ...
 
 
 PendingPrediction = Callable[[], torch.Tensor]

@@ -3,6 +3,7 @@
     make_predictor("student")                     # shipped weights, CPU until first use
     make_predictor("teacher", weights="runs/x")   # a directory written by `iann-mppi train`
     make_predictor("idm", desired_speed=2.5)      # keyword arguments go to the constructor
+    make_predictor("idm_modes")                   # IDM's yield / no-yield modes (predict_modes)
 
 Predictors follow the device of the ego futures they are given (the planner's device), so a
 node can hold one and call it from any planner configuration.
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, Predictor
+from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
 
 
@@ -36,9 +38,28 @@ def _student(weights: str | Path | None = None, *, name: str = "student") -> Pre
                             name=name)
 
 
+# The sticky yield's zones of params/sim.yaml (the probabilistic zone entered by a push at
+# more than 0.2 m/s toward the lane, no boundary margin): where its drivers may start a yield.
+STICKY_PUSH_SPEED = 0.2  # [m/s]
+# The two-mode IDM's P(yield) under a push: a sticky driver (p_yield 0.3 per 0.3 s step) has
+# started yielding within two steps of a push with 1 - 0.7^2 = 0.51. A choice, not a fit.
+IDM_MODES_YIELD_PROBABILITY = 0.5
+
+
+def _idm_modes(**kwargs: Any) -> Predictor:
+    """The non-learned two-mode baseline: the IDM predictor in the sticky yield's zones, with
+    ``predict_modes`` (``yield_probability`` 0.5 where the candidate pushes)."""
+    values: dict[str, Any] = {"zones": YieldZoneGeometry().active_push(STICKY_PUSH_SPEED),
+                              "yield_probability": IDM_MODES_YIELD_PROBABILITY,
+                              "name": "idm_modes"}
+    values.update(kwargs)
+    return IdmPredictor(**values)
+
+
 _FACTORIES: dict[str, Callable[..., Predictor]] = {
     "cv": ConstantVelocityPredictor,
     "idm": IdmPredictor,
+    "idm_modes": _idm_modes,
     "teacher": _teacher,
     "student": _student,
     "student_stochastic": functools.partial(_student, name="student_stochastic"),

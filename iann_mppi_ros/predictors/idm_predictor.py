@@ -12,6 +12,15 @@ wherever a sticky driver may start one. Batched over the K candidates:
 all K x N vehicles advance together, ``substeps`` integration steps per ``dt`` like the
 simulator, with the ego candidate interpolated linearly between its sampled states.
 
+Two modes (``predict_modes``, a non-learned two-mode baseline): the future under yield is the
+one above (IDM with the ego as a leader wherever a zone applies), the future under no yield is
+IDM car following without the ego; both are one batched rollout of 2 K candidates. The yield
+probability per (candidate, vehicle) comes from the zone geometry along the yield rollout
+alone: 1 when the candidate enters the vehicle's forced zone within the horizon (the
+simulator's drivers always yield there), the constructor's ``yield_probability`` when it only
+pushes into the probabilistic zone, 0 when it enters neither (both futures are then equal).
+Nothing of it is learned or fitted to a result.
+
 The predictor only sees the N selected vehicles, so a vehicle whose real leader was not
 selected drives on the free road toward its desired speed. The desired speed (IDM ``v0``) is
 not observable; by default it is inverted from each vehicle's last observed acceleration
@@ -31,7 +40,7 @@ from iann_mppi_ros.core.idm import (
     idm_desired_gap,
     yield_braking_floor,
 )
-from iann_mppi_ros.core.predictor import PredictionContext, PredictorCapabilities
+from iann_mppi_ros.core.predictor import ModePrediction, PredictionContext, PredictorCapabilities
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry, yield_zone_masks
 
 
@@ -47,10 +56,11 @@ def yielding_mask(
 
 
 class IdmPredictor:
-    """Interactive, rule-based: IDM car following + always yielding to the ego candidate."""
+    """Interactive, rule-based: IDM car following + always yielding to the ego candidate;
+    ``predict_modes``: the yield and no-yield outcomes, ``yield_probability`` where the
+    candidate pushes into a probabilistic zone (module docstring)."""
 
-    name = "idm"
-    capabilities = PredictorCapabilities(interactive=True)
+    capabilities = PredictorCapabilities(interactive=True, modes=True)
 
     def __init__(
         self,
@@ -61,9 +71,15 @@ class IdmPredictor:
         min_desired_speed: float = 0.5,
         yield_decel_limit: float | None = 1.5,
         max_desired_speed_ratio: float = 2.5,
+        yield_probability: float = 0.5,
+        name: str = "idm",
     ) -> None:
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
+        if not 0.0 <= yield_probability <= 1.0:
+            raise ValueError(f"yield_probability must be in [0, 1], got {yield_probability}")
+        self.name = name
+        self.yield_probability = yield_probability
         self.idm = idm or IdmParams()
         self.zones = zones or YieldZoneGeometry()
         self.substeps = substeps
@@ -76,11 +92,32 @@ class IdmPredictor:
         self._min_base = max_desired_speed_ratio ** -self.idm.delta
 
     def predict(self, context: PredictionContext, ego_futures: torch.Tensor) -> torch.Tensor:
+        return self._rollout(context, ego_futures)[0]
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction:
+        """The yield future (:meth:`predict`'s), the no-yield future (IDM without the ego) and
+        the yield probability from the zones the candidate enters (module docstring)."""
+        k = ego_futures.shape[0]
+        futures, forced, zoned = self._rollout(context, ego_futures.repeat(2, 1, 1), modes=True)
+        probability = torch.where(zoned, self.yield_probability, 0.0).to(ego_futures)
+        probability = torch.where(forced, 1.0, probability)
+        return ModePrediction(probability, torch.cat([futures[:k], futures[k:]], 1))
+
+    def _rollout(
+        self, context: PredictionContext, ego_futures: torch.Tensor, modes: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The vehicles' futures ``[K, N, H, 4]`` for the candidates; with ``modes`` the
+        candidates come twice (``[2 K', ...]``), the second K' without any yield, and the first
+        K' one's zones are kept: whether each candidate enters vehicle i's forced zone, and
+        either zone, at some step (``[K', N]`` each; empty without ``modes``)."""
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]
         history = context.vehicle_history.to(ego_futures)
         n = history.shape[0]
+        no_zones = torch.zeros(k // 2 if modes else 0, n, dtype=torch.bool,
+                               device=ego_futures.device)
         if n == 0:
-            return ego_futures.new_zeros(k, 0, horizon, 4)
+            return ego_futures.new_zeros(k, 0, horizon, 4), no_zones, no_zones
         lengths = context.vehicle_size[:, 0].to(ego_futures)
         ego_length = float(context.ego_size[0])
         lane_width = context.road.lane_width
@@ -101,10 +138,16 @@ class IdmPredictor:
         ego_path = torch.cat([ego_now[:, None], ego_futures], 1)  # [K, H+1, 4]
         h = context.dt / self.substeps
         out = ego_futures.new_empty(k, n, horizon, 4)
+        entered_forced, entered = no_zones.clone(), no_zones.clone()
         for step in range(horizon):
             # Yield decisions once per control step from its start, as the simulator does.
             yielding, forced = yielding_mask(ego_path[:, step], state, lengths, lane_width,
                                              self.zones)
+            if modes:  # the second half yields to nobody; the first half's zones are kept
+                half = k // 2
+                entered_forced |= forced[:half]
+                entered |= yielding[:half]
+                yielding[half:] = False
             for sub in range(self.substeps):
                 frac = sub / self.substeps
                 ego = torch.lerp(ego_path[:, step], ego_path[:, step + 1], frac)
@@ -112,7 +155,7 @@ class IdmPredictor:
                                            half_lengths, yielding, forced)
                 state = _advance(state, accel, h)
             out[:, :, step] = state
-        return out
+        return out, entered_forced, entered
 
     def _desired_speed(self, history: torch.Tensor, same_lane: torch.Tensor,
                        half_lengths: torch.Tensor, dt: float) -> torch.Tensor:

@@ -21,6 +21,8 @@ import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X
 from iann_mppi_ros.core.predictor import (
+    ModePrediction,
+    ModePredictor,
     PendingPrediction,
     PredictionContext,
     Predictor,
@@ -49,8 +51,9 @@ class SpeedScaledPredictor:
     """``inner`` on the scene compressed to ``reference_speed`` (see the module doc).
 
     Its capabilities are the inner predictor's (the compression keeps ``dt``, the history's
-    rows and the horizon, so the planner's checks of them still apply), scenarios and
-    ``submit`` included, both through the same compression; only ``encodes`` is dropped: the
+    rows and the horizon, so the planner's checks of them still apply), scenarios, modes and
+    ``submit`` included, all through the same compression (a mode's yield probability is the
+    inner predictor's, unchanged); only ``encodes`` is dropped: the
     compressed context is a new object each call, so an encoding made ahead for the caller's
     context would never be found.
     """
@@ -102,6 +105,14 @@ class SpeedScaledPredictor:
         predicted, alpha = self._compressed(
             context, ego_futures, lambda c, e: inner.predict_scenarios(c, e, noise))
         return self._restored(predicted, alpha)
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction:
+        """The inner predictor's two modes (declared by it) on the compressed scene."""
+        inner = cast(ModePredictor, self.inner)
+        predicted, alpha = self._compressed(context, ego_futures, inner.predict_modes)
+        return ModePrediction(predicted.yield_probability,
+                              self._restored(predicted.futures, alpha))
 
     def submit(self, context: PredictionContext, ego_futures: torch.Tensor) -> PendingPrediction:
         """The inner predictor's request (declared by it) for the compressed scene, its answer
