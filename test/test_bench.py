@@ -66,6 +66,20 @@ def test_bench_scenarios_times_the_sampled_risk_against_the_student(tmp_path):
         cli_main(["bench", "--scenarios", "1,x"])
 
 
+def test_bench_modes_times_the_two_mode_step_against_the_single_future_steps(tmp_path):
+    out = tmp_path / "modes.json"
+    assert cli_main(["bench", "--steps", "50", "--warmup", "1", "--modes", "--modes-safety",
+                     "chance", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())["modes"]
+    assert result["safety"] == "chance"
+    for name in ("idm_single", "student", "idm_modes"):
+        assert result[name]["steps"] == 50
+        assert 0.0 < result[name]["median_ms"] <= result[name]["p95_ms"]
+    for base in ("idm_single", "student"):
+        assert result[f"ratio_to_{base}"] == pytest.approx(
+            result["idm_modes"]["median_ms"] / result[base]["median_ms"])
+
+
 def test_sweep_grids_and_fits():
     from iann_mppi_ros.tools.bench import sweep
 

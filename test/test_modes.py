@@ -231,14 +231,22 @@ def test_idm_yield_future_brakes_behind_the_ego_and_no_yield_future_does_not():
     predictor = IdmPredictor(zones=YieldZoneGeometry().active_push(0.2), yield_probability=0.3)
     modes = predictor.predict_modes(context, ego)
     speed_yield, speed_no_yield = modes.futures[:, 0, :, 3], modes.futures[:, 1, :, 3]
-    assert float(speed_yield[0, -1]) < 2.5 - 0.5  # 3.5 m behind the cut-in ego: it brakes
-    torch.testing.assert_close(speed_no_yield, torch.full((3, H), 2.5), rtol=0, atol=1e-3)
-    # Lane keeping: no zone, the two futures are the same.
+    # The push beside it: under yield it falls back behind the ego, under no yield it keeps
+    # its speed.
+    assert float(speed_yield[1, -1]) < 2.5 - 1.0
+    torch.testing.assert_close(speed_no_yield[1], torch.full((H,), 2.5), rtol=0, atol=1e-3)
+    # The cut-in 3.5 m ahead: the forced zone applies to every driver, so both futures brake.
+    assert float(speed_yield[0, -1]) < 2.5 - 0.5
+    torch.testing.assert_close(modes.futures[0, 0], modes.futures[0, 1])
+    # Lane keeping: no zone, the two futures are the same, at constant speed.
     torch.testing.assert_close(modes.futures[2, 0], modes.futures[2, 1])
+    torch.testing.assert_close(speed_no_yield[2], torch.full((H,), 2.5), rtol=0, atol=1e-3)
     # The yield future is IDM's own prediction (the always-yield reading).
     torch.testing.assert_close(modes.futures[:, :1], predictor.predict(context, ego))
     expectation = modes.expectation()
     assert torch.equal(expectation[0], modes.futures[0, :1])  # p = 1: the yield future
+    torch.testing.assert_close(expectation[1], 0.3 * modes.futures[1, :1]
+                               + 0.7 * modes.futures[1, 1:])
 
 
 # -- the planner --------------------------------------------------------------------------------

@@ -351,6 +351,12 @@ def test_lockstep_waits_for_a_slow_predictor_through_a_remap(ros_context) -> Non
         # The student was trained on 8 rows 0.3 s apart: refused at start-up, not per step.
         ({"node.history_steps": 6}, "node.history_steps"),
         ({"planner.dt": 0.2}, "planner.dt"),
+        # The two-mode planner needs a predictor with predict_modes: the student (one future
+        # per candidate) and the PredictBatch service (no modes in its answer) are refused.
+        ({"planner.modes.enabled": True}, "planner.modes.enabled"),
+        ({"planner.modes.enabled": True, "predictor.mode": "service"}, "planner.modes.enabled"),
+        ({"planner.modes.enabled": True, "planner.risk.samples": 4,
+          "predictor.model": "idm_modes"}, "planner.modes.enabled"),
     ],
 )
 def test_invalid_parameters_name_the_key(overrides: dict, key: str, ros_context) -> None:
@@ -358,6 +364,19 @@ def test_invalid_parameters_name_the_key(overrides: dict, key: str, ros_context)
         PlannerNode(context=ros_context, use_global_arguments=False,
                     parameter_overrides=parameters(overrides))
     assert err.value.key == key
+
+
+def test_two_mode_planner_starts_with_a_two_mode_predictor(ros_context) -> None:
+    overrides = {"planner.modes.enabled": True, "planner.modes.safety": "chance",
+                 "predictor.model": "idm_modes"}
+    node = PlannerNode(context=ros_context, use_global_arguments=False,
+                       parameter_overrides=parameters(overrides))
+    try:
+        assert node.planner.outcome_modes and node.predictor.capabilities.modes
+        assert node.planner.objective.modes_config.safety == "chance"
+    finally:
+        node.close()
+        node.destroy_node()
 
 
 def _run(module: str, node: str, params: dict, tmp_path: Path) -> subprocess.CompletedProcess:

@@ -13,13 +13,18 @@ all K x N vehicles advance together, ``substeps`` integration steps per ``dt`` l
 simulator, with the ego candidate interpolated linearly between its sampled states.
 
 Two modes (``predict_modes``, a non-learned two-mode baseline): the future under yield is the
-one above (IDM with the ego as a leader wherever a zone applies), the future under no yield is
-IDM car following without the ego; both are one batched rollout of 2 K candidates. The yield
-probability per (candidate, vehicle) comes from the zone geometry along the yield rollout
-alone: 1 when the candidate enters the vehicle's forced zone within the horizon (the
-simulator's drivers always yield there), the constructor's ``yield_probability`` when it only
-pushes into the probabilistic zone, 0 when it enters neither (both futures are then equal).
-Nothing of it is learned or fitted to a result.
+one above (IDM with the ego as a leader wherever a zone applies); the future under no yield is
+IDM car following that ignores the ego's push (the probabilistic zone) but still gives way in
+the forced zone, where every simulated driver does (ignoring the ego there too would drive the
+follower through a cut-in ego, an outcome no driver of the simulator has). Both are one
+batched rollout of 2 K candidates. The yield probability per (candidate, vehicle) comes from
+the zone geometry along the yield rollout: the constructor's ``yield_probability`` when the
+candidate pushes into the vehicle's probabilistic zone at some step, else 1 when it enters
+the forced zone (both futures are then the same forced yield), else 0 (both futures are the
+same car following). Optionally (``seen_yield_decel``), 1 instead of ``yield_probability`` for
+a vehicle seen braking at least that hard over the last history step with the ego in one of
+its zones: a yield under way, which the simulator's sticky drivers keep up while the ego stays
+in their zone. Nothing of it is learned or fitted to a result.
 
 The predictor only sees the N selected vehicles, so a vehicle whose real leader was not
 selected drives on the free road toward its desired speed. The desired speed (IDM ``v0``) is
@@ -73,6 +78,7 @@ class IdmPredictor:
         max_desired_speed_ratio: float = 2.5,
         yield_probability: float = 0.5,
         name: str = "idm",
+        seen_yield_decel: float | None = None,
     ) -> None:
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
@@ -80,6 +86,7 @@ class IdmPredictor:
             raise ValueError(f"yield_probability must be in [0, 1], got {yield_probability}")
         self.name = name
         self.yield_probability = yield_probability
+        self.seen_yield_decel = seen_yield_decel
         self.idm = idm or IdmParams()
         self.zones = zones or YieldZoneGeometry()
         self.substeps = substeps
@@ -96,21 +103,38 @@ class IdmPredictor:
 
     def predict_modes(self, context: PredictionContext,
                       ego_futures: torch.Tensor) -> ModePrediction:
-        """The yield future (:meth:`predict`'s), the no-yield future (IDM without the ego) and
-        the yield probability from the zones the candidate enters (module docstring)."""
+        """The yield future (:meth:`predict`'s), the no-yield future (no yield to a push, the
+        forced zone still applies) and the yield probability from the zones the candidate
+        enters (module docstring)."""
         k = ego_futures.shape[0]
         futures, forced, zoned = self._rollout(context, ego_futures.repeat(2, 1, 1), modes=True)
-        probability = torch.where(zoned, self.yield_probability, 0.0).to(ego_futures)
-        probability = torch.where(forced, 1.0, probability)
+        probability = torch.where(forced, 1.0, 0.0)
+        probability = torch.where(zoned, self.yield_probability, probability).to(ego_futures)
+        if self.seen_yield_decel is not None:
+            probability = torch.where(zoned & self._seen_yielding(context)[None], 1.0,
+                                      probability)
         return ModePrediction(probability, torch.cat([futures[:k], futures[k:]], 1))
+
+    def _seen_yielding(self, context: PredictionContext) -> torch.Tensor:
+        """``[N]``: vehicle i decelerated by at least ``seen_yield_decel`` over the last
+        history step with the ego in one of its zones then (a yield under way)."""
+        history = context.vehicle_history
+        if history.shape[1] < 2:
+            return torch.zeros(history.shape[0], dtype=torch.bool, device=history.device)
+        accel = (history[:, -1, V] - history[:, -2, V]) / context.dt
+        forced, probabilistic = yield_zone_masks(
+            context.ego_history[-2].to(history), history[:, -2], context.vehicle_size[:, 0],
+            context.road.lane_width, self.zones)
+        return (accel <= -float(self.seen_yield_decel)) & (forced | probabilistic)
 
     def _rollout(
         self, context: PredictionContext, ego_futures: torch.Tensor, modes: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The vehicles' futures ``[K, N, H, 4]`` for the candidates; with ``modes`` the
-        candidates come twice (``[2 K', ...]``), the second K' without any yield, and the first
-        K' one's zones are kept: whether each candidate enters vehicle i's forced zone, and
-        either zone, at some step (``[K', N]`` each; empty without ``modes``)."""
+        candidates come twice (``[2 K', ...]``), the second K' yielding in the forced zone
+        only, and the first K' one's zones are kept: whether each candidate enters vehicle i's
+        forced zone, and its probabilistic zone, at some step (``[K', N]`` each; empty without
+        ``modes``)."""
         k, horizon = ego_futures.shape[0], ego_futures.shape[1]
         history = context.vehicle_history.to(ego_futures)
         n = history.shape[0]
@@ -143,11 +167,11 @@ class IdmPredictor:
             # Yield decisions once per control step from its start, as the simulator does.
             yielding, forced = yielding_mask(ego_path[:, step], state, lengths, lane_width,
                                              self.zones)
-            if modes:  # the second half yields to nobody; the first half's zones are kept
+            if modes:  # the second half yields in the forced zone only; the first's zones kept
                 half = k // 2
                 entered_forced |= forced[:half]
-                entered |= yielding[:half]
-                yielding[half:] = False
+                entered |= yielding[:half] & ~forced[:half]
+                yielding[half:] = forced[half:]
             for sub in range(self.substeps):
                 frac = sub / self.substeps
                 ego = torch.lerp(ego_path[:, step], ego_path[:, step + 1], frac)

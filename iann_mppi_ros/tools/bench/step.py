@@ -21,6 +21,11 @@ alike.
 student with ``planner.risk.samples`` = each S (the aggregate given by ``--aggregate``),
 interleaved with the deterministic student on the same observations, and reports each
 median and its ratio to the deterministic step.
+
+``--modes`` times the two-mode planner instead (``planner.modes.enabled`` with the safety
+combination given by ``--modes-safety``, the two-mode IDM ``idm_modes``), interleaved with the
+single-future planner on the same IDM predictor (its yield future alone) and with the
+single-future student, and reports each median and the two-mode step's ratio to both.
 """
 
 from __future__ import annotations
@@ -36,7 +41,12 @@ import torch
 from iann_mppi_ros.core.config import build_config, config_to_dict
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.planner import IannMppiPlanner, resolve_device
-from iann_mppi_ros.core.planner_config import PlannerConfig, RiskConfig, load_planner_config
+from iann_mppi_ros.core.planner_config import (
+    ModesConfig,
+    PlannerConfig,
+    RiskConfig,
+    load_planner_config,
+)
 from iann_mppi_ros.output_path import claim_output
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.tools.bench.sweep import plot_sweep, run_sweep
@@ -77,6 +87,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--aggregate", default="expectation",
                    choices=["expectation", "cvar", "worst"],
                    help="--scenarios: planner.risk.aggregate")
+    p.add_argument("--modes", action="store_true",
+                   help="time the two-mode planner (idm_modes, planner.modes.enabled) against "
+                        "the single-future step (the same IDM, and the student)")
+    p.add_argument("--modes-safety", default="expectation", choices=["expectation", "chance"],
+                   help="--modes: planner.modes.safety")
     p.set_defaults(func=run)
 
 
@@ -114,6 +129,29 @@ def run_scenarios(config: PlannerConfig, observations: list[Observation], warmup
     return out
 
 
+def run_modes(config: PlannerConfig, observations: list[Observation], warmup: int,
+              safety: str) -> dict[str, object]:
+    """The two-mode step, interleaved with the single-future step on the same IDM predictor
+    (modes off: its yield future alone) and with the single-future student."""
+    idm = make_predictor("idm_modes")
+    two_mode = replace(config, modes=ModesConfig(True, safety, config.modes.chance_epsilon))
+    single = replace(config, modes=ModesConfig(False))
+    timers = [PlannerTimer(IannMppiPlanner(single, idm)),
+              PlannerTimer(IannMppiPlanner(single, make_predictor("student"))),
+              PlannerTimer(IannMppiPlanner(two_mode, idm))]
+    times = interleaved(timers, observations, warmup)
+    out: dict[str, object] = {"safety": safety}
+    for name, result in zip(("idm_single", "student", "idm_modes"), times, strict=True):
+        out[name] = summarize_planner(result)
+        _report(name, out[name])  # type: ignore[arg-type]
+    modes = out["idm_modes"]["median_ms"]  # type: ignore[index]
+    for base in ("idm_single", "student"):
+        ratio = modes / out[base]["median_ms"]  # type: ignore[index]
+        out[f"ratio_to_{base}"] = ratio
+        print(f"{'':>12}  two-mode step {ratio:.2f}x the single-future {base} step")
+    return out
+
+
 def _report(name: str, result: dict) -> None:
     print(f"{name:>12}: median {result['median_ms']:.2f} ms, p95 {result['p95_ms']:.2f} ms; "
           f"with the executed plan's evaluation {result['with_diagnostics']['median_ms']:.2f} ms",
@@ -141,6 +179,11 @@ def run(args: argparse.Namespace) -> int:
         load_planner_config(args.params or default_params("planner.yaml"), {"device": "cpu"}),
         args.warmup + args.steps)
     load_before = os.getloadavg()
+    if args.modes:
+        results = {"modes": run_modes(config, observations, args.warmup, args.modes_safety)}
+        results["meta"] = _meta(config, device, load_before, revision)
+        _write(args, results)
+        return 0
     if args.scenarios:
         results = {"scenarios": run_scenarios(config, observations, args.warmup,
                                               parse_scenarios(args.scenarios), args.aggregate)}

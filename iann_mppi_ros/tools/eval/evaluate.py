@@ -157,8 +157,13 @@ def run(args: argparse.Namespace) -> int:
 
     # Each predictor built once here: unusable weights (a WeightsError, one line and exit 2
     # from the CLI) stop the run before any episode, not as a worker's traceback.
+    modes = bool(tasks) and bool(tasks[0].planner.get("modes", {}).get("enabled"))
     for name in sorted({t.predictor for t in tasks}):
-        make_predictor(name)
+        predictor = make_predictor(name)
+        if modes and not predictor.capabilities.modes:  # the planner would refuse it
+            raise SystemExit(f"iann-mppi eval: planner.modes.enabled: predictor '{name}' "
+                             "gives one future per candidate (two-mode predictors: "
+                             "idm_modes); run it without --set planner.modes.enabled=true")
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "episodes.csv"
     fingerprint = config_fingerprint(tasks)
