@@ -327,3 +327,23 @@ def test_no_vehicles_plans_without_predicting():
     planner = IannMppiPlanner(MODES, make_predictor("idm_modes"))
     result = planner.plan(observation([0.0, 0.0, 0.0, 2.5]))
     assert np.isfinite(result.total_cost) and result.predicted_vehicles is None
+
+
+# -- closed loop, through iann-mppi eval's episode runner -----------------------------------------
+def test_two_mode_idm_planner_merges_in_sticky_traffic_without_collision():
+    """The two-mode planner with ``idm_modes`` in the sticky-yield traffic (the probabilistic
+    drivers' ``yield_model: sticky``, its calibrated p = 0.3, T = 0.2 m/s), seeds 0-1 through
+    the episode runner of ``iann-mppi eval``: no collision, and a merge on at least one seed
+    (seed 1 merges, seed 0 runs to the time limit at the time of writing)."""
+    from iann_mppi_ros.core.config import config_to_dict
+    from iann_mppi_ros.core.planner_config import load_planner_config
+    from iann_mppi_ros.tools.eval.episodes import EpisodeTask, run_task
+    from iann_mppi_ros.tools.paths import default_params
+
+    config = load_planner_config(default_params("planner.yaml"), {"modes": {"enabled": True}})
+    sticky = (("scenario.behaviors.probabilistic.yield_model", "sticky"),)
+    rows = [run_task(EpisodeTask(seed, "probabilistic", "idm_modes", True, config_to_dict(config),
+                                 str(default_params("sim.yaml")), sticky)) for seed in (0, 1)]
+    assert [row["collision"] for row in rows] == [0, 0]
+    assert sum(row["success"] for row in rows) >= 1, rows
+    assert all(row["termination_reason"] in ("merged", "time_limit") for row in rows)
