@@ -451,18 +451,7 @@ class MergeObjective:
             return zeros, zeros
         cfg = self.config
         h_pred = vehicle_futures.shape[2]
-        if yield_probability is not None:
-            if vehicle_futures.shape[1] != 2 * yield_probability.shape[-1]:
-                raise ValueError(f"{vehicle_futures.shape[1]} vehicle futures are not the two "
-                                 f"modes of {yield_probability.shape[-1]} vehicles")
-            scenarios = 1
-        if vehicle_futures.shape[1] % scenarios:
-            raise ValueError(f"{vehicle_futures.shape[1]} vehicle futures are not {scenarios} "
-                             "scenarios of the same vehicles")
-        per_scenario = vehicle_futures.shape[1] // scenarios  # N
-        # The sums' groups: one per scenario, or with modes one per (mode, vehicle) row.
-        per_group, groups = ((1, vehicle_futures.shape[1]) if yield_probability is not None
-                             else (per_scenario, scenarios))
+        per_group, groups = _sum_groups(vehicle_futures.shape[1], scenarios, yield_probability)
         # A single trajectory (the executed plan) is cheaper to score whole than to screen.
         screen = screen and k > 1
         if ego_side is None or ego_side.h_pred != h_pred or (screen and ego_side.bounds is None):
@@ -657,6 +646,20 @@ def _rows(table: Any, index: Any) -> Any:
     if isinstance(table, torch.Tensor):
         return table.index_select(1, index)
     return np.take(table, index, axis=1)
+
+
+def _sum_groups(rows: int, scenarios: int, yield_probability: Any | None) -> tuple[int, int]:
+    """``(rows per group, groups)`` of the safety sums over ``rows`` vehicle futures: one group
+    per scenario, or with modes (``yield_probability [K, N]``) one per (mode, vehicle) row."""
+    if yield_probability is not None:
+        if rows != 2 * yield_probability.shape[-1]:
+            raise ValueError(f"{rows} vehicle futures are not the two modes of "
+                             f"{yield_probability.shape[-1]} vehicles")
+        return 1, rows
+    if rows % scenarios:
+        raise ValueError(f"{rows} vehicle futures are not {scenarios} scenarios of the same "
+                         "vehicles")
+    return rows // scenarios, scenarios
 
 
 def _full(xp: Any, values: Any, shape: tuple[int, int]) -> Any:
