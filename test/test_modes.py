@@ -76,9 +76,10 @@ def _modes_terms(objective: MergeObjective, ego, controls, futures, p) -> dict:
                                yield_probability=p)[1]
 
 
-def test_expectation_of_the_modes_against_a_hand_computation():
+@pytest.mark.parametrize("device_resident", [False, True])
+def test_expectation_of_the_modes_against_a_hand_computation(device_resident):
     ego, controls, futures = _scene()
-    objective = MergeObjective(CostConfig(), modes=ModesConfig(enabled=True))
+    objective = MergeObjective(CostConfig(), device_resident, modes=ModesConfig(enabled=True))
     # c_i(mode) of each vehicle and mode alone: [mode][vehicle] -> (risk, collision) [K]
     alone = [[_alone(objective, ego, controls, futures[m][:, i:i + 1]) for i in range(2)]
              for m in range(2)]
@@ -101,9 +102,12 @@ def test_expectation_of_the_modes_against_a_hand_computation():
     (0.4, (1,)),  # 0.3 < 0.4: only no yield (the more likely) counts for vehicle 0
     (0.9, (1,)),  # above 0.5 only the more likely mode counts
 ])
-def test_chance_constraint_of_the_modes_against_a_hand_computation(epsilon, vehicle0_modes):
+@pytest.mark.parametrize("device_resident", [False, True])
+def test_chance_constraint_of_the_modes_against_a_hand_computation(epsilon, vehicle0_modes,
+                                                                   device_resident):
     ego, controls, futures = _scene()
-    objective = MergeObjective(CostConfig(), modes=ModesConfig(True, "chance", epsilon))
+    objective = MergeObjective(CostConfig(), device_resident,
+                               modes=ModesConfig(True, "chance", epsilon))
     alone = [[_alone(objective, ego, controls, futures[m][:, i:i + 1]) for i in range(2)]
              for m in range(2)]
     p = torch.tensor([[0.3, 0.5]] * 3)
