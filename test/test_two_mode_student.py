@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
+from iann_mppi_ros.core.predictor import ModePrediction
 from iann_mppi_ros.predictors.dataset import build_windows
 from iann_mppi_ros.predictors.sgan import SganGenerator
 from iann_mppi_ros.predictors.student import (
     StudentConfig,
     StudentNet,
-    mode_expectation,
     two_mode_student,
 )
 from iann_mppi_ros.predictors.training import (
@@ -47,7 +47,7 @@ def test_mode_expectation_mixes_the_two_futures_by_the_yield_probability():
     futures[:, :2] = 1.0  # under a yield
     futures[:, 2:] = 3.0  # under no yield
     p = torch.tensor([[0.0, 1.0], [0.25, 0.5]])
-    e = mode_expectation(p, futures)
+    e = ModePrediction(p, futures).expectation()
     assert e.shape == (2, 2, 8, 4)
     torch.testing.assert_close(e[:, :, 0, 0], torch.tensor([[3.0, 1.0], [2.5, 2.0]]))
 
@@ -143,3 +143,25 @@ def test_two_mode_training_learns_the_yield_labels(windows):
     truth.backward()
     logit_row = blind.mode_head.weight.grad[-1]
     assert torch.count_nonzero(logit_row) == 0
+
+
+def test_the_two_mode_student_predictor_declares_and_serves_its_modes():
+    from iann_mppi_ros.core.predictor import PredictionContext
+    from iann_mppi_ros.predictors.evaluation import DEFAULT_ROAD
+    from iann_mppi_ros.predictors.student import StudentPredictor
+
+    torch.manual_seed(2)
+    net = StudentNet(StudentConfig(modes=2)).eval()
+    with torch.no_grad():
+        net.mode_head.weight.normal_(0.0, 0.3)
+    predictor = StudentPredictor(net, name="student_modes")
+    assert predictor.capabilities.modes
+    assert not StudentPredictor(StudentNet()).capabilities.modes
+    agents, ego_future = _scene(k=200)
+    context = PredictionContext(ego_history=agents[0, 0], vehicle_history=agents[0, 1:],
+                                vehicle_size=torch.tensor([[4.5, 2.0]] * 3), ego_size=(4.5, 2.0),
+                                road=DEFAULT_ROAD, dt=0.3)
+    modes = predictor.predict_modes(context, ego_future)
+    assert modes.yield_probability.shape == (200, 3) and modes.futures.shape == (200, 6, 8, 4)
+    assert ((modes.yield_probability > 0) & (modes.yield_probability < 1)).all()
+    torch.testing.assert_close(predictor.predict(context, ego_future), modes.expectation())

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import torch
 
+from iann_mppi_ros.core.predictor import ModePrediction
 from iann_mppi_ros.predictors.dataset import WindowSet
-from iann_mppi_ros.predictors.student import StudentNet, mode_expectation
+from iann_mppi_ros.predictors.student import StudentNet
 from iann_mppi_ros.predictors.training import agents_of
 
 RELIABILITY_BINS = 10
@@ -76,7 +77,7 @@ def mode_report(student: StudentNet, windows: WindowSet, base_rate: float) -> di
     interacting = windows["interacting"] & mask
     label = windows["veh_yield"].long()
     known = mask & (label >= 0)
-    single = _errors(mode_expectation(probability, futures), truth)
+    single = _errors(ModePrediction(probability, futures).expectation(), truth)
     under_yield = _errors(futures[:, :n], truth)
     no_yield = _errors(futures[:, n:], truth)
     nearer = (torch.minimum(under_yield[0], no_yield[0]),

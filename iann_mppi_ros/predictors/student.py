@@ -50,6 +50,7 @@ from torch import nn
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
 from iann_mppi_ros.core.predictor import (
+    ModePrediction,
     PredictionContext,
     PredictorCapabilities,
     constant_velocity,
@@ -294,7 +295,7 @@ class StudentNet(nn.Module):
         the two modes' expectation for a two-mode student)."""
         if self.config.modes == 2:
             probability, futures = self.decode_modes(encoding, ego_now, ego_future)
-            return mode_expectation(probability, futures)
+            return ModePrediction(probability, futures).expectation()
         if _by_vehicle(encoding, ego_future):
             return self._decode_by_vehicle(encoding, ego_now, ego_future)
         pre = self.head_input(encoding, ego_now, ego_future)
@@ -419,14 +420,6 @@ def two_mode_student(base: StudentNet) -> StudentNet:
     return net
 
 
-def mode_expectation(probability: torch.Tensor, futures: torch.Tensor) -> torch.Tensor:
-    """The single future of two modes: ``p f_yield + (1 - p) f_no_yield`` from
-    ``probability [K, N]`` and mode-major ``futures [K, 2 N, H, 4]`` -> ``[K, N, H, 4]``."""
-    n = probability.shape[1]
-    under_yield, no_yield = futures[:, :n], futures[:, n:]
-    return no_yield + probability[..., None, None] * (under_yield - no_yield)
-
-
 def pair_interaction(encoding: StudentEncoding, from_vehicle: torch.Tensor) -> torch.Tensor:
     """``max_j relu(pair[i, j] + from_vehicle[j])`` over the valid ``j != i`` (0 when there is
     none): ``[K, N, I]`` from ``encoding.pair [B, N, N, I]`` and ``from_vehicle [K, N, I]``.
@@ -490,7 +483,8 @@ class StudentPredictor:
         # deterministic student, which then offers no predict_scenarios.
         self.capabilities = PredictorCapabilities(
             interactive=True, prediction_horizon=net.config.horizon, history_steps=history_steps,
-            sample_period_s=sample_period_s, noise_size=net.config.noise, encodes=True)
+            sample_period_s=sample_period_s, noise_size=net.config.noise, encodes=True,
+            modes=net.config.modes == 2)
         self._cached: tuple[PredictionContext, torch.device, StudentEncoding,
                             torch.Tensor] | None = None
 
@@ -523,6 +517,20 @@ class StudentPredictor:
             return ego_futures.new_zeros(ego_futures.shape[0], 0, ego_futures.shape[1], 4)
         encoding, ego_now = self.encode(context, ego_futures.device)
         return self.predict_encoded(encoding, ego_now, ego_futures.to(torch.float32))
+
+    def predict_modes(self, context: PredictionContext,
+                      ego_futures: torch.Tensor) -> ModePrediction:
+        """A two-mode student's yield probability and futures under yield / no yield
+        (``StudentNet.decode_modes``)."""
+        k, horizon = ego_futures.shape[0], ego_futures.shape[1]
+        if context.num_vehicles == 0:
+            return ModePrediction(ego_futures.new_zeros(k, 0),
+                                  ego_futures.new_zeros(k, 0, horizon, 4))
+        encoding, ego_now = self.encode(context, ego_futures.device)
+        with torch.inference_mode():
+            probability, futures = self.net.decode_modes(encoding, ego_now,
+                                                         ego_futures.to(torch.float32))
+        return ModePrediction(probability, futures)
 
     def predict_scenarios(self, context: PredictionContext, ego_futures: torch.Tensor,
                           noise: torch.Tensor) -> torch.Tensor:

@@ -20,13 +20,13 @@ from torch import nn
 from tqdm import tqdm
 
 from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
+from iann_mppi_ros.core.predictor import ModePrediction
 from iann_mppi_ros.predictors.dataset import WindowSet
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
 from iann_mppi_ros.predictors.student import (
     StudentEncoding,
     StudentNet,
     integrate_sequence,
-    mode_expectation,
 )
 
 ERROR_SCALE = 0.1  # [m] errors are measured in units of 10 cm (loss ~ 1 at CV-level error)
@@ -343,7 +343,7 @@ def two_mode_losses(student: StudentNet, data: DistillationSet, index: torch.Ten
     probability, modes, batch = student_candidate_modes(student, data, index)
     b, c, n = probability.shape
     vmask = batch["vehicle_mask"]
-    expectation = mode_expectation(probability.flatten(0, 1), modes.flatten(0, 1))
+    expectation = ModePrediction(probability.flatten(0, 1), modes.flatten(0, 1)).expectation()
     distill = masked_mean(trajectory_error(expectation.reshape(b, c, n, *modes.shape[3:]),
                                            data.teacher[index]).mean(1), vmask.float())
     truth = batch["veh_fut"]
