@@ -92,7 +92,6 @@
       odometry_max_age_s: 0.5   # [s] odometry input, realtime: older -> stale-state fallback
       odometry_max_future_s: 1.0  # [s] odometry input: stamped later than its TrafficState by
                                 # more -> rejected and dropped (a clock fault), fallback (0-60)
-      odometry_reliability: reliable # ego_odom QoS: reliable | best_effort (sensor-data pubs)
       publish_ackermann: false  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
       ackermann_frame_id: base_link
       torch_threads: 1          # torch CPU threads (0 = one per core). 1: the stack's processes
@@ -110,3 +109,33 @@
       service_timeout_s: 0.1    # [s] realtime: a later answer is a failure: constant velocity
       retry_period_s: 1.0       # [s] realtime: after a timeout, plan with constant velocity this
                                 # long before calling the service again
+    # QoS of every topic: reliability reliable | best_effort (a best_effort subscription also
+    # matches sensor-data publishers), durability volatile | transient_local (latched: a late
+    # joiner gets the last depth messages), history keep_last | keep_all, depth. A key left
+    # out keeps that topic's default below. An input whose publisher cannot be matched is an
+    # ERROR on /diagnostics naming the key to change.
+    qos:
+      traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      ackermann_cmd: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      planned_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
+      planner_diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      planner_markers: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+    # /diagnostics (diagnostic_msgs/DiagnosticArray): checks planning, fallback, inputs,
+    # predictor; OK / WARN / ERROR by these thresholds (docs/integration.md, "/diagnostics")
+    diagnostics:
+      period_s: 1.0             # [s] published this often, and at once when a level changes
+      window_s: 10.0            # [s] recent counts and maxima cover this long
+      solve_budget_ms: 0.0      # [ms] a planning step's budget (0: planner.dt)
+      solve_warn_fraction: 0.5  # last solve time >= this share of the budget: WARN
+      solve_error_fraction: 1.0 # >= this share: ERROR
+      fallback_error_steps: 3   # consecutive braking fallbacks (invalid input, stale state):
+                                # WARN from the first, ERROR from this many
+      rejected_warn_count: 1    # rejected input messages within window_s: WARN
+      rejected_error_count: 10  # ... ERROR
+      predictor_answer_warn_ms: 50.0   # [ms] the last prediction's answer time: WARN
+      predictor_answer_error_ms: 100.0 # [ms] ERROR (the realtime service deadline); a step
+                                # whose prediction fell back to constant velocity: ERROR

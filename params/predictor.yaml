@@ -32,3 +32,23 @@
                                 # "" = every client alike, in order
     planner_due_s: 0.2          # [s] another client's request waits at most this long after a
                                 # TrafficState for the planner's request for it
+    # QoS of every topic (as in planner.yaml; the PredictBatch service keeps the default)
+    qos:
+      traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      planned_path: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      predicted_trajectories: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      predictor_markers: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+    # /diagnostics: checks service, queue, inputs (docs/integration.md, "/diagnostics")
+    diagnostics:
+      period_s: 1.0             # [s] published this often, and at once after a failed request
+      window_s: 10.0            # [s] recent counts and maxima cover this long
+      answer_warn_ms: 50.0      # [ms] the last PredictBatch answer's time: WARN
+      answer_error_ms: 100.0    # [ms] ERROR (the planner's realtime deadline)
+      failed_warn_count: 1      # failed requests within window_s: WARN
+      failed_error_count: 10    # ... ERROR
+      pending_warn: 2           # other clients' requests waiting behind the planner's: WARN
+      pending_error: 8          # ... ERROR
+      rejected_warn_count: 1    # rejected input messages within window_s: WARN
+      rejected_error_count: 10  # ... ERROR

@@ -122,3 +122,27 @@
         merge_tolerance_y: 0.5
         merge_tolerance_yaw: 0.05
         merge_hold_s: 1.0
+    # QoS of every topic (as in planner.yaml): tf is /tf, clock is /clock
+    qos:
+      control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      clock: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      tf: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
+      traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      episode_status: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      sim_markers: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      applied_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+    # /diagnostics: checks stepping, inputs (docs/integration.md, "/diagnostics")
+    diagnostics:
+      period_s: 1.0             # [s] published this often, and at once when a level changes
+      window_s: 10.0            # [s] recent counts and rates cover this long
+      command_wait_warn_s: 1.0  # [s] lockstep: the current step's wait for its command: WARN
+      command_wait_error_s: 10.0  # [s] ... ERROR (lockstep_timeout_s applies the fallback)
+      fallback_warn_steps: 1    # consecutive simulator fallback steps: WARN
+      fallback_error_steps: 3   # ... ERROR
+      rate_warn_fraction: 0.9   # realtime: step rate below this share of realtime_factor / dt: WARN
+      rate_error_fraction: 0.5  # ... ERROR
+      rejected_warn_count: 1    # rejected (non-finite) commands within window_s: WARN
+      rejected_error_count: 10  # ... ERROR

@@ -13,7 +13,9 @@ from typing import Any, Literal
 
 from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ros_params
 from iann_mppi_ros.core.footprint import fitting_gap
+from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
+from iann_mppi_ros.core.qos import SimQos
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
 NODE_NAME = "sim_node"
@@ -346,6 +348,8 @@ class SimNodeConfig:
     frame_id: str = "map"
     plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
+    qos: SimQos = field(default_factory=SimQos)  # every topic's QoS (today's as defaults)
+    diagnostics: SimHealthConfig = field(default_factory=SimHealthConfig)  # /diagnostics
 
     def __post_init__(self) -> None:
         check_bounds(self, "num_episodes", 0)

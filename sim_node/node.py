@@ -51,14 +51,16 @@ from typing import Any
 from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, RoadGeometry, TrafficState
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError
+from iann_mppi_ros.core.health import SimHealth
 from iann_mppi_ros.ros.clock import steady_timer
+from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
 from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, read_node_config, run_node
+from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 from sim_node import messages
 from sim_node.config import NODE_NAME, SimNodeConfig, sim_node_config
 from sim_node.world import TrafficWorld
@@ -102,31 +104,31 @@ class SimNode(Node):
         self._deadline = math.inf  # lockstep: wall time by which step k's command is due
         self._latest: tuple[float, ControlCommand] | None = None  # realtime: (wall t, command)
 
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        self.health = SimHealth(cfg.diagnostics, cfg.mode, cfg.realtime_factor / self.dt)
         # Frames of this stack: the ego is <namespace>/ego (car1/ego) in the shared map frame.
         self.frame_prefix = messages.frame_prefix(self.get_namespace())
         self.ego_frame = f"{self.frame_prefix}{messages.EGO_FRAME}"
-        # tf2's dynamic broadcaster QoS (reliable, volatile, depth 100); /tf is absolute,
-        # shared by every stack (the frames are prefixed).
-        self.tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(
-            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        # /tf: tf2's dynamic broadcaster QoS by default (reliable, volatile, depth 100); it is
+        # absolute, shared by every stack (the frames are prefixed).
+        self.tf_pub = self._publisher(TFMessage, "/tf", "tf")
         # Absolute, as ROS time expects it; several stacks on one graph remap it
         # (-r /clock:=clock) so that one of them owns /clock (iann-mppi multi, README).
-        self.clock_pub = self.create_publisher(Clock, "/clock", reliable)
-        self.state_pub = self.create_publisher(TrafficState, "traffic_state", reliable)
-        self.road_pub = self.create_publisher(RoadGeometry, "road_geometry", latched)
-        self.status_pub = self.create_publisher(EpisodeStatus, "episode_status", reliable)
-        self.odom_pub = self.create_publisher(Odometry, "ego_odom", reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "sim_markers", reliable)
-        self.applied_pub = self.create_publisher(ControlCommand, "applied_command", reliable)
+        self.clock_pub = self._publisher(Clock, "/clock", "clock")
+        self.state_pub = self._publisher(TrafficState, "traffic_state")
+        self.road_pub = self._publisher(RoadGeometry, "road_geometry")
+        self.status_pub = self._publisher(EpisodeStatus, "episode_status")
+        self.odom_pub = self._publisher(Odometry, "ego_odom")
+        self.marker_pub = self._publisher(MarkerArray, "sim_markers")
+        self.applied_pub = self._publisher(ControlCommand, "applied_command")
+        command_qos = cfg.qos.control_command
         self.command_sub = self.create_subscription(
-            ControlCommand, "control_command", self._on_command, reliable
-        )
+            ControlCommand, "control_command", self._on_command, qos_profile(command_qos),
+            event_callbacks=subscription_events(
+                "control_command", command_qos, "qos.control_command", self.get_logger(),
+                lambda topic, hint: self.health.rejected_command(
+                    time.monotonic(), f"{topic}: incompatible QoS ({hint})")))
+        self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
+                                                cfg.diagnostics.period_s, cfg.qos.diagnostics)
         self._watchdog = steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         self._realtime_timer = None
         self.get_logger().info(
@@ -134,6 +136,14 @@ class SimNode(Node):
             f"episodes={cfg.num_episodes or 'unlimited'} timeout="
             f"{cfg.lockstep_timeout_s if cfg.mode == 'lockstep' else cfg.command_timeout_s}s"
         )
+
+    def _publisher(self, msg_type: type, topic: str, key: str | None = None) -> Any:
+        """A publisher on ``topic`` with its ``qos.<key>`` parameters (key: the topic)."""
+        key = key or topic
+        settings = getattr(self.config.qos, key)
+        return self.create_publisher(msg_type, topic, qos_profile(settings),
+                                     event_callbacks=publisher_events(
+                                         topic, settings, f"qos.{key}", self.get_logger()))
 
     # -- clock and publishing --------------------------------------------------------------
     @property
@@ -157,6 +167,7 @@ class SimNode(Node):
         self.odom_pub.publish(messages.odometry(obs, yaw_rate, clock_s, frame, self.ego_frame))
         self.tf_pub.publish(messages.ego_transform(obs, clock_s, frame, self.ego_frame))
         self.marker_pub.publish(messages.markers(obs, clock_s, frame, self.frame_prefix))
+        self.health.published(time.monotonic())
 
     # -- episodes --------------------------------------------------------------------------
     def _start_episode(self) -> None:
@@ -193,6 +204,7 @@ class SimNode(Node):
         self._clock_offset += status.time
         if self.config.num_episodes and self.episode + 1 >= self.config.num_episodes:
             self.finished = True
+            self.health.idle()
             self._deadline = math.inf
             if self._realtime_timer is not None:
                 self._realtime_timer.cancel()
@@ -229,10 +241,12 @@ class SimNode(Node):
         )
         _, world_status = self.world.step((steering, acceleration), fallback=fallback)
         self.world.log.command_status.append(int(status))
+        self.health.stepped(time.monotonic(), text if fallback else None)
         self._publish_step()
         self._deadline = time.monotonic() + self.config.lockstep_timeout_s
         if world_status.done:
             self._end_episode()
+        self.diagnostics.publish_if_changed()
 
     def _fallback(self, reason: str) -> None:
         self._advance(0.0, self.config.fallback_acceleration,
@@ -244,6 +258,8 @@ class SimNode(Node):
             return
         if not (math.isfinite(msg.steering_angle) and math.isfinite(msg.acceleration)):
             self.rejected_commands += 1
+            self.health.rejected_command(time.monotonic(), f"non-finite command for step "
+                                         f"{msg.step}")
             self.get_logger().warning(
                 f"rejected non-finite command for step {msg.step} "
                 f"({msg.steering_angle}, {msg.acceleration}); {self.rejected_commands} so far"
@@ -254,6 +270,7 @@ class SimNode(Node):
             return
         if msg.step != self.world.status.step:
             self.stale_commands += 1
+            self.health.stale = self.stale_commands
             self.get_logger().debug(f"ignored command for step {msg.step}")
             return
         self._apply(msg)

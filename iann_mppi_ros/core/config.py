@@ -204,6 +204,20 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     raise TypeError(f"unsupported config annotation {annotation!r} for '{key}'")
 
 
+def _over_field_default(f: dataclasses.Field, annotation: Any, value: Any) -> Any:
+    """A nested config's values over its field's default instance where that is not the
+    class's default (``qos.road_geometry`` defaults to transient local, a plain TopicQos to
+    volatile): a mapping that sets one key keeps the field's other defaults. Only the
+    default's plain values are taken; its nested configs come from their own defaults."""
+    if not (isinstance(value, Mapping) and dataclasses.is_dataclass(annotation)
+            and f.default_factory is not dataclasses.MISSING):
+        return value
+    default = f.default_factory()
+    leaves = {g.name: getattr(default, g.name) for g in dataclasses.fields(default)
+              if g.init and not dataclasses.is_dataclass(getattr(default, g.name))}
+    return {**leaves, **value}
+
+
 def build_config(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
     """Build dataclass ``cls`` from a nested mapping; missing keys keep their defaults."""
     hints = get_type_hints(cls)
@@ -214,7 +228,8 @@ def build_config(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T
         if name not in fields:
             known = ", ".join(sorted(fields))
             raise ConfigError(key, f"unknown parameter (known here: {known})")
-        kwargs[name] = _coerce(value, hints[name], key)
+        kwargs[name] = _coerce(_over_field_default(fields[name], hints[name], value),
+                               hints[name], key)
     try:
         return cls(**kwargs)
     except ConfigError as err:

@@ -66,11 +66,11 @@ from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
+from iann_mppi_ros.core.health import PlannerHealth, PlannerHealthConfig
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
 from iann_mppi_ros.core.planner_config import (
@@ -80,13 +80,16 @@ from iann_mppi_ros.core.planner_config import (
     PlannerConfig,
 )
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
+from iann_mppi_ros.core.qos import PlannerQos
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
+from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
 from iann_mppi_ros.ros.params import read_node_config, run_node
+from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
 OK = ControlCommand.STATUS_OK
@@ -96,6 +99,9 @@ PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
 WATCHDOG_PERIOD_S = 0.05
 STATUS_NAMES = {STALE: "stale state", INVALID: "invalid input",
                 PREDICTOR_FALLBACK: "constant-velocity predictor fallback"}
+# ControlCommand.status by the names the /diagnostics checks use (core/health.py)
+STATUS_KINDS = {OK: "ok", STALE: "stale_state", INVALID: "invalid_input",
+                PREDICTOR_FALLBACK: "predictor"}
 
 
 @dataclass
@@ -158,9 +164,6 @@ class NodeSettings:
     # state gets the invalid-input fallback. Lockstep stamps them equal; in realtime the
     # latest odometry may lead the latest state by a state period and its latency.
     odometry_max_future_s: float = 1.0
-    # QoS reliability of the ego_odom subscription: reliable matches reliable publishers only
-    # (rclcpp's default), best_effort matches both (a sensor-data publisher too)
-    odometry_reliability: Literal["reliable", "best_effort"] = "reliable"
     publish_ackermann: bool = False  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
     ackermann_frame_id: str = "base_link"  # header.frame_id of the Ackermann commands
     state_timeout_s: float = 1.0  # realtime: a state older than this is stale
@@ -253,6 +256,8 @@ class PlannerNodeConfig:
     node: NodeSettings = field(default_factory=NodeSettings)
     predictor: PredictorSettings = field(default_factory=PredictorSettings)
     road: RoadSettings = field(default_factory=RoadSettings)
+    qos: PlannerQos = field(default_factory=PlannerQos)
+    diagnostics: PlannerHealthConfig = field(default_factory=PlannerHealthConfig)
 
     def __post_init__(self) -> None:
         if self.node.input == "odometry":
@@ -308,8 +313,12 @@ class PlannerNode(Node):
         self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
         self._last_step = 0
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
+        self.health = PlannerHealth(cfg.diagnostics, cfg.diagnostics.solve_budget_ms
+                                    or 1e3 * planner_cfg.dt, self.predictor.primary.name)
 
         self._create_interfaces(planner_cfg.dt)
+        self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
+                                                cfg.diagnostics.period_s, cfg.qos.diagnostics)
         self.get_logger().info(
             f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
@@ -342,36 +351,41 @@ class PlannerNode(Node):
         """Publishers, subscriptions and timers."""
         cfg = self.config
         odometry_input = cfg.node.input == "odometry"
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.command_pub = self.create_publisher(ControlCommand, "control_command", reliable)
-        self.path_pub = self.create_publisher(Path, "planned_path", reliable)
-        self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, "planner_diagnostics",
-                                                     reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
-        self.ackermann_pub = (
-            self.create_publisher(AckermannDriveStamped, "ackermann_cmd", reliable)
-            if cfg.node.publish_ackermann else None)
+        self.command_pub = self._publisher(ControlCommand, "control_command")
+        self.path_pub = self._publisher(Path, "planned_path")
+        self.diagnostics_pub = self._publisher(PlannerDiagnostics, "planner_diagnostics")
+        self.marker_pub = self._publisher(MarkerArray, "planner_markers")
+        self.ackermann_pub = (self._publisher(AckermannDriveStamped, "ackermann_cmd")
+                              if cfg.node.publish_ackermann else None)
         # The road (or the odometry) first: the executor serves ready subscriptions in creation
         # order, and a new episode's RoadGeometry (its reference speed) must be in before its
         # step 0 is planned. Raw (CDR bytes) and decoded here: an oversized or undecodable
         # payload is counted and answered instead of being dropped, or deserialized in full
         # first, inside rclpy.
         if odometry_input:
-            reliability = (ReliabilityPolicy.BEST_EFFORT
-                           if cfg.node.odometry_reliability == "best_effort"
-                           else ReliabilityPolicy.RELIABLE)
-            self.create_subscription(Odometry, "ego_odom", self._on_odometry_data,
-                                     QoSProfile(depth=10, reliability=reliability), raw=True)
+            self._subscription(Odometry, "ego_odom", self._on_odometry_data)
         else:
-            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
-                                     latched, raw=True)
-        self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
-                                 raw=True)
+            self._subscription(RoadGeometryMsg, "road_geometry", self._on_road_data)
+        self._subscription(TrafficState, "traffic_state", self._on_state_data)
         steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         if cfg.node.mode == "realtime":
             steady_timer(self, dt, self._on_realtime_tick)
+
+    def _publisher(self, msg_type: type, topic: str) -> Any:
+        """A publisher on ``topic`` with its ``qos.<topic>`` parameters."""
+        settings = getattr(self.config.qos, topic)
+        return self.create_publisher(msg_type, topic, qos_profile(settings),
+                                     event_callbacks=publisher_events(
+                                         topic, settings, f"qos.{topic}", self.get_logger()))
+
+    def _subscription(self, msg_type: type, topic: str, callback: Any) -> None:
+        """A raw subscription with its ``qos.<topic>`` parameters; a publisher it cannot match
+        is an ERROR of the ``inputs`` check."""
+        settings = getattr(self.config.qos, topic)
+        self.create_subscription(msg_type, topic, callback, qos_profile(settings), raw=True,
+                                 event_callbacks=subscription_events(
+                                     topic, settings, f"qos.{topic}", self.get_logger(),
+                                     self.health.incompatible_qos.__setitem__))
 
     def _make_predictor(self) -> Predictor:
         settings = self.config.predictor
@@ -398,6 +412,7 @@ class PlannerNode(Node):
     # -- inputs ---------------------------------------------------------------------------------
     def _reject(self, step: int, reason: str) -> None:
         self.rejected_messages += 1
+        self.health.rejected_input(time.monotonic(), reason)
         self.get_logger().warning(f"rejected input (step {step}): {reason}; "
                                   f"{self.rejected_messages} rejected so far",
                                   throttle_duration_sec=1.0)
@@ -423,6 +438,7 @@ class PlannerNode(Node):
 
     def _reject_road(self, reason: str) -> None:
         self.rejected_messages += 1
+        self.health.rejected_input(time.monotonic(), f"road_geometry: {reason}")
         self.get_logger().warning(f"rejected road_geometry: {reason}")
 
     def _on_odometry_data(self, data: bytes) -> None:
@@ -436,6 +452,7 @@ class PlannerNode(Node):
             # waiting for an odometry of this one's stamp gets the fallback now; one whose
             # odometry was undecodable (no stamp) after lockstep_input_timeout_s.
             self.rejected_messages += 1
+            self.health.rejected_input(time.monotonic(), f"ego_odom: {err.reason}")
             self.get_logger().warning(f"rejected ego_odom: {err.reason}; "
                                       f"{self.rejected_messages} rejected so far",
                                       throttle_duration_sec=1.0)
@@ -596,6 +613,7 @@ class PlannerNode(Node):
                                       f"{result.new_episode}")
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
+        self._record_health(result, text or None)
         sent = self._publish_command(ros_out.control_command(
             step, result.steering, result.acceleration, status, text, self._now()))
         # Everything else after the command: it is what the simulator waits for. The executed
@@ -621,6 +639,14 @@ class PlannerNode(Node):
         if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
             self.marker_pub.publish(ros_markers.plan_markers(result, ego_state, stamp, frame,
                                                              self.config.node.marker_samples))
+
+    def _record_health(self, result: PlanResult, failure: str | None) -> None:
+        """The step's solve time and its prediction (answer time: the service's round trip,
+        or the in-process prediction) for the /diagnostics checks."""
+        now, service = time.monotonic(), self._service
+        self.health.solved(now, result.solve_time_ms)
+        answer_ms = service.last_round_trip_ms if service else result.prediction_time_ms
+        self.health.predicted(now, failure, answer_ms, service.timeouts if service else 0)
 
     def _publish_fallback(self, step: int, status: int, text: str) -> None:
         sent = self._publish_command(self._fallback_command(step, status, text))
@@ -656,6 +682,9 @@ class PlannerNode(Node):
                 command, self.history.ego_speed, self.planner.config.dt,
                 self.config.node.ackermann_frame_id))
         self.commands_sent += 1
+        self.health.command(int(command.step), STATUS_KINDS.get(command.status, "unknown"),
+                            command.status_text)
+        self.diagnostics.publish_if_changed()
         return command
 
     def _now(self) -> Time:

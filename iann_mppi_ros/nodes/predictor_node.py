@@ -58,7 +58,7 @@ import sys
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal, NoReturn, cast
 
 import numpy as np
@@ -70,11 +70,11 @@ from nav_msgs.msg import Path
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check
+from iann_mppi_ros.core.health import PredictorHealth, PredictorHealthConfig, PredictorQueue
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import resolve_device
 from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
@@ -85,6 +85,7 @@ from iann_mppi_ros.core.predictor import (
     check_capabilities,
     history_mismatch,
 )
+from iann_mppi_ros.core.qos import PredictorQos
 from iann_mppi_ros.predictors import available_predictors, make_predictor
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
@@ -92,6 +93,7 @@ from iann_mppi_ros.ros import outputs as ros_out
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.arrays import array_to_msg_field
 from iann_mppi_ros.ros.clock import steady_timer
+from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.predict_batch import (
     PayloadError,
@@ -101,6 +103,7 @@ from iann_mppi_ros.ros.predict_batch import (
     encode_response,
     failure,
 )
+from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 
 NODE_NAME = "predictor_node"
 MAX_HISTORY_WAIT_S = 2.0  # a lockstep wait is per step and once (WAIT_AHEAD_STEPS): bounded
@@ -140,6 +143,8 @@ class PredictorNodeConfig:
     # [s] another client's request waits at most this long after a TrafficState for the
     # planner's request for it (the planner's realtime deadline is 0.1 s)
     planner_due_s: float = 0.2
+    qos: PredictorQos = field(default_factory=PredictorQos)
+    diagnostics: PredictorHealthConfig = field(default_factory=PredictorHealthConfig)
 
     def __post_init__(self) -> None:
         known = available_predictors()
@@ -316,31 +321,53 @@ class PredictorNode(Node):
         self.other_requests = 0  # requests from other clients, and of them:
         self.superseded_requests = 0  # refused, a newer one of the same client waiting
         self.held_requests = 0  # answered only after the planner's
+        self.health = PredictorHealth(cfg.diagnostics, cfg.model)
         self._warm_up()
 
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         # Raw and decoded here (as in planner_node): bad payloads are counted, not dropped.
         self._inputs = [
-            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
-                                     latched, raw=True),
-            self.create_subscription(TrafficState, "traffic_state", self._on_state_data,
-                                     reliable, raw=True),
+            self._subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, raw=True),
+            self._subscription(TrafficState, "traffic_state", self._on_state_data, raw=True),
         ]
-        self.create_subscription(Path, "planned_path", self._on_path, reliable)
+        self._subscription(Path, "planned_path", self._on_path)
         self._service = self.create_service(PredictBatch, cfg.service_name, self._on_request)
         if cfg.planner_client:
             self._service.identified_callback = self._on_identified_request
             # Another client's waiting request is looked at again this often.
             self._held_timer = steady_timer(self, 0.02, self._serve_held)
-        self.predictions_pub = self.create_publisher(PredictedTrajectories,
-                                                     "predicted_trajectories", reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
+        self.predictions_pub = self._publisher(PredictedTrajectories, "predicted_trajectories")
+        self.marker_pub = self._publisher(MarkerArray, "predictor_markers")
+        self.diagnostics = DiagnosticsPublisher(
+            self, lambda now: self.health.checks(now, self.queue()), cfg.diagnostics.period_s,
+            cfg.qos.diagnostics)
         self.get_logger().info(f"model={cfg.model} "
                                f"(interactive={self.model.capabilities.interactive}) "
                                f"device={self.device} "
                                f"service={self.resolve_service_name(cfg.service_name)}")
+
+    def _publisher(self, msg_type: type, topic: str) -> Any:
+        settings = getattr(self.config.qos, topic)
+        return self.create_publisher(msg_type, topic, qos_profile(settings),
+                                     event_callbacks=publisher_events(
+                                         topic, settings, f"qos.{topic}", self.get_logger()))
+
+    def _subscription(self, msg_type: type, topic: str, callback: Any, raw: bool = False) -> Any:
+        """A subscription with its ``qos.<topic>`` parameters; a publisher it cannot match is
+        logged (naming the parameter to change)."""
+        settings = getattr(self.config.qos, topic)
+        return self.create_subscription(
+            msg_type, topic, callback, qos_profile(settings), raw=raw,
+            event_callbacks=subscription_events(topic, settings, f"qos.{topic}",
+                                                self.get_logger(), self._incompatible_input))
+
+    def _incompatible_input(self, topic: str, hint: str) -> None:
+        self.health.rejected_input(time.monotonic(), f"{topic}: incompatible QoS ({hint})")
+
+    def queue(self) -> PredictorQueue:
+        """The request bookkeeping now, for the ``queue`` check."""
+        return PredictorQueue(len(self._held), self.other_requests, self.held_requests,
+                              self.superseded_requests, self.refused_waits,
+                              self.timed_out_waits)
 
     def _device(self) -> torch.device:
         try:
@@ -399,6 +426,7 @@ class PredictorNode(Node):
     # -- inputs ---------------------------------------------------------------------------------
     def _reject(self, topic: str, reason: str) -> None:
         self.rejected_messages += 1
+        self.health.rejected_input(time.monotonic(), f"{topic}: {reason}")
         self.get_logger().warning(f"rejected {topic}: {reason}", throttle_duration_sec=1.0)
 
     def _on_road_data(self, data: bytes) -> None:
@@ -589,10 +617,14 @@ class PredictorNode(Node):
                     response: PredictBatch.Response) -> PredictBatch.Response:
         self.requests += 1
         response = self._answer(request, response)
-        if not response.success:
+        if response.success:
+            self.health.answered(time.monotonic(), None, self.last_inference_ms)
+        else:
             self.failed_requests += 1
+            self.health.answered(time.monotonic(), response.message, math.nan)
             self.get_logger().warning(f"PredictBatch failed: {response.message}",
                                       throttle_duration_sec=1.0)
+            self.diagnostics.publish_if_changed()  # a failure shows now, not at the period
         return response
 
     def _answer(self, request: PredictBatch.Request,

@@ -103,6 +103,7 @@ class ServicePredictor:
         self._skip_calls = 0  # wait policy: calls left to skip
         self.calls = 0
         self.failures = 0
+        self.timeouts = 0  # calls not answered within the policy's limit (of the failures)
         self.last_round_trip_ms = float("nan")
         self.last_inference_ms = float("nan")
 
@@ -173,6 +174,7 @@ class ServicePredictor:
                 self._wait_set.add_client(self._client.handle)
                 self._wait_set.wait(int(1e9 * min(remaining, WAIT_SLICE_S)))
         # Given up: its answer, should it still come, is dropped by _take (sequence number).
+        self.timeouts += 1
         raise self._fail(f"service '{self.service_name}' did not answer within "
                          f"{limit * 1e3:.0f} ms", back_off=True)
 
