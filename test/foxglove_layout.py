@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "merge_layout.json"
+# Foxglove's built-in panels for diagnostic_msgs/DiagnosticArray
+DIAGNOSTIC_PANELS = ("DiagnosticSummary!", "DiagnosticStatusPanel!")
 
 
 def load() -> dict[str, Any]:
@@ -32,9 +34,12 @@ def message_paths(layout: dict[str, Any]) -> list[str]:
 
 
 def topics(layout: dict[str, Any]) -> set[str]:
-    """Every topic a panel subscribes to (3D panels' topics, plots, raw messages)."""
+    """Every topic a panel subscribes to (3D panels' topics, plots, raw messages, the
+    diagnostics panels' topic)."""
     out = {path.split(".", 1)[0] for path in message_paths(layout)}
     for panel_id, config in layout["configById"].items():
         if panel_id.startswith("3D!"):
             out |= set(config["topics"])
+        elif panel_id.startswith(DIAGNOSTIC_PANELS):
+            out.add(config["topicToRender"])
     return out

@@ -32,8 +32,11 @@ def qos_profile(settings: TopicQos) -> QoSProfile:
 
 
 def _policy_name(info: Any) -> str:
+    """``reliability``, ``durability``, ... from the event's ``last_policy_kind``
+    (``QoSPolicyKind.RELIABILITY``, named ``RMW_QOS_POLICY_RELIABILITY`` in Jazzy)."""
     kind = getattr(info, "last_policy_kind", None)
-    return str(getattr(kind, "name", kind)).removesuffix("_QOS_POLICY").lower()
+    name = str(getattr(kind, "name", kind)).lower()
+    return name.removeprefix("rmw_qos_policy_").removesuffix("_qos_policy")
 
 
 def _hint(policy: str, settings: TopicQos, key: str, subscription: bool) -> str:

@@ -100,6 +100,12 @@ class Stack:
         env["PYTHONUNBUFFERED"] = "1"
         if self.fastdds_profile is not None:
             env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(self.fastdds_profile)
+            # The same large-answer tuning where the stack runs on Cyclone DDS (a real ROS
+            # install: the venv has no rmw_cyclonedds_cpp); a URI the caller set wins.
+            cyclone = self.fastdds_profile.with_name("cyclonedds.xml")
+            if (env.get("RMW_IMPLEMENTATION") == "rmw_cyclonedds_cpp"
+                    and "CYCLONEDDS_URI" not in env and cyclone.is_file()):
+                env["CYCLONEDDS_URI"] = cyclone.resolve().as_uri()
         return env
 
     def start(self, script: str, node_name: str, overrides: Mapping[str, Any] | None = None,
