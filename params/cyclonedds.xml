@@ -5,12 +5,15 @@
   0.10). Give it to every node of the stack:
       export CYCLONEDDS_URI=file://$PWD/params/cyclonedds.xml
   and raise the kernel's receive-buffer limit once per machine, else the socket buffer below
-  is silently capped at the default (about 200 KB, less than one answer):
-      sudo sysctl -w net.core.rmem_max=33554432
+  stays at what the kernel allows (Cyclone DDS logs "failed to increase socket receive buffer
+  size ... continuing with"; asked as max, not min, so a node still starts):
+      sudo sysctl -w net.core.rmem_max=16777216
 
-  UNTESTED HERE: rmw_cyclonedds_cpp has no PyPI wheel, so this project's venv cannot run a
-  node on it; the file was checked only as a Cyclone DDS configuration (docs/integration.md,
-  "Middleware"). No PredictBatch timing over Cyclone DDS is claimed anywhere.
+  UNTESTED HERE with ROS: rmw_cyclonedds_cpp has no PyPI wheel, so this project's venv cannot
+  run a node on it, and no PredictBatch timing over Cyclone DDS is claimed. The file was
+  checked as a configuration by Cyclone DDS 0.10.5 itself (the Python binding's wheel, the
+  release line Jazzy ships): every element known, the values read as intended
+  (docs/integration.md, "Middleware").
 
   Why: a PredictBatch answer at K = 1500 is 960 KB (the request 192 KB). Cyclone DDS sends
   samples over UDP (loopback between local processes) in datagrams of at most MaxMessageSize
@@ -22,8 +25,8 @@
   answers, and a writer history watermark above one answer so a writer does not throttle
   itself in the middle of one.
   Shared memory (Cyclone DDS with iceoryx) is not enabled: it needs the iceoryx RouDi daemon
-  running beside the nodes, and PredictBatch's unbounded sequences are not a fixed-size type,
-  so they would still be serialized.
+  running beside the nodes, and its zero-copy path is for fixed-size types, which
+  PredictBatch's unbounded sequences are not.
 -->
 <CycloneDDS xmlns="https://cdds.io/config">
   <Domain Id="any">
@@ -31,7 +34,7 @@
       <MaxMessageSize>65500B</MaxMessageSize>
     </General>
     <Internal>
-      <SocketReceiveBufferSize min="16MB"/>
+      <SocketReceiveBufferSize max="16MB"/>
       <Watermarks>
         <WhcHigh>4MB</WhcHigh>
       </Watermarks>
