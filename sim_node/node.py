@@ -5,7 +5,9 @@
 Publishes ``/clock``, ``/tf`` (``map -> <ns>/ego``: ``ego`` at the root, ``car1/ego`` under
 ``/car1``), ``traffic_state``, ``road_geometry`` (transient local, once per
 episode), ``episode_status``, ``ego_odom`` (child frame ``<ns>/ego``), ``sim_markers``
-(marker namespaces prefixed ``<ns>/``) and ``applied_command`` (the
+(marker namespaces prefixed ``<ns>/``), ``/diagnostics`` (checks stepping and inputs:
+the lockstep wait for a command, the realtime step rate, its own fallbacks; thresholds
+``diagnostics.*``; every topic's QoS a ``qos.<topic>.*`` parameter) and ``applied_command`` (the
 command actually applied to step k, with the planner's status, or ``STATUS_FALLBACK_TIMEOUT``
 when the simulator substituted its fallback); subscribes ``control_command``.
 

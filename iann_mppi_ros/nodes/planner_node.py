@@ -5,9 +5,11 @@
 Subscribes ``traffic_state`` and ``road_geometry`` (transient local); publishes
 ``control_command``, ``planned_path`` (nav_msgs/Path), ``planner_diagnostics`` and
 ``planner_markers``, and with ``node.publish_ackermann`` the same commands as
-ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``. Parameters: ``planner.*`` (the core
-:class:`PlannerConfig`), ``node.*``, ``predictor.*`` and ``road.*`` (below, and
-``params/planner.yaml``).
+ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``; its health checks on
+``/diagnostics`` (``core/health.py``: planning, fallback, inputs, predictor). Parameters:
+``planner.*`` (the core :class:`PlannerConfig`), ``node.*``, ``predictor.*``, ``road.*``,
+``qos.<topic>.*`` (every topic's QoS) and ``diagnostics.*`` (the checks' thresholds) (below,
+and ``params/planner.yaml``).
 
 Inputs (``node.input``): ``traffic_state`` takes the ego from ``TrafficState.ego`` and the road
 from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego from a
@@ -622,6 +624,7 @@ class PlannerNode(Node):
             self._publish_outputs(result, obs.ego_state, step, stamp, sent)
         except Exception as err:  # noqa: BLE001 - the command is out; report, keep running
             self.get_logger().error(f"step {step}: diagnostics failed: {err!r}")
+        self.diagnostics.publish_if_changed()  # within the step: before the next state
 
     def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
                          sent: ControlCommand) -> None:
@@ -653,6 +656,7 @@ class PlannerNode(Node):
         self.diagnostics_pub.publish(ros_out.planner_diagnostics(
             None, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
             self.predictor.name))
+        self.diagnostics.publish_if_changed()
 
     def _fallback_command(self, step: int, status: int, text: str) -> ControlCommand:
         # Keep the lane and slow down: the one command that is safe without a plan.
@@ -684,7 +688,6 @@ class PlannerNode(Node):
         self.commands_sent += 1
         self.health.command(int(command.step), STATUS_KINDS.get(command.status, "unknown"),
                             command.status_text)
-        self.diagnostics.publish_if_changed()
         return command
 
     def _now(self) -> Time:

@@ -29,6 +29,10 @@ stamp), predicts for that single ego future (speeds from the pose spacing) for t
 planner asked about at that step, and publishes ``predicted_trajectories`` and
 ``predictor_markers``.
 
+Health: ``/diagnostics`` with the checks service (answer times, failed requests), queue
+(other clients' requests held behind the planner's) and inputs (``core/health.py``;
+thresholds ``diagnostics.*``); every topic's QoS is a ``qos.<topic>.*`` parameter.
+
 Executor: single-threaded. (rclpy's MultiThreadedExecutor was tried for the wait above: it
 stalled some requests past 100 ms here, on a loaded 2-core machine; taking the message in the
 request is deterministic and costs nothing when the state is already there.)
