@@ -135,7 +135,8 @@ def test_a_killed_predictor_is_an_error_on_diagnostics_within_the_step(ros_conte
 
         assert spin_until(executor, error_seen, 2.0)
         error = listener.latest("planner_node: predictor")
-        assert "constant velocity" in error.message and int(values(error)["failures"]) == 1
+        assert "constant velocity" in error.message
+        assert (values(error)["failures"], values(error)["timeouts"]) == ("1", "1")
         fallback = listener.latest("planner_node: fallback")
         assert level(fallback) == WARN and values(fallback)["state"] == "predictor"
     finally:

@@ -103,7 +103,8 @@ class ServicePredictor:
         self._skip_calls = 0  # wait policy: calls left to skip
         self.calls = 0
         self.failures = 0
-        self.timeouts = 0  # calls not answered within the policy's limit (of the failures)
+        # calls not answered (or, waiting, the service not found) within the policy's limit
+        self.timeouts = 0
         self.last_round_trip_ms = float("nan")
         self.last_inference_ms = float("nan")
 
@@ -150,6 +151,8 @@ class ServicePredictor:
         start = time.monotonic()
         if not self._client.service_is_ready() and not (
                 waits and self._client.wait_for_service(timeout_sec=limit)):
+            if waits:  # it waited the liveness limit for the service
+                self.timeouts += 1
             raise self._fail(f"service '{self.service_name}' is not available", back_off=waits)
         self.calls += 1
         with self._client.handle:
