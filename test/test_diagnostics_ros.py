@@ -1,8 +1,9 @@
 """/diagnostics and the qos.* parameters over ROS: real nodes paired in process.
 
 - a killed predictor is an ERROR of ``planner_node: predictor`` on /diagnostics before the next
-  state goes out (within the planning step that saw it), and predictor_node's and sim_node's
-  own checks are published;
+  state goes out (within the planning step that saw it); rejected states WARN, three braking
+  fallbacks in a row an ERROR, a planned step OK again; predictor_node's and sim_node's own
+  checks are published (a failed request, a lockstep wait);
 - every qos.<topic> option reaches its endpoint (reliability, durability, history, depth), a
   bad value stops the node naming the key, and one key changed keeps the topic's other
   defaults (road_geometry stays transient local);
@@ -143,6 +144,53 @@ def test_a_killed_predictor_is_an_error_on_diagnostics_within_the_step(ros_conte
         if not killed:
             predictor_spin.stop()
             predictor.destroy_node()
+        executor.shutdown()
+        planner.close()
+        for node in (planner, peer, listener):
+            node.destroy_node()
+
+
+def test_rejected_states_warn_then_the_braking_fallback_is_an_error(ros_context) -> None:
+    """NaN states: each one rejected (inputs WARN) and answered by the invalid-input fallback
+    (fallback WARN, ERROR from diagnostics.fallback_error_steps = 3 in a row); a good state
+    afterwards: fallback OK again at once, the rejections still WARN within the window."""
+    planner = _make("planner", ros_context, {})
+    peer, listener = Peer(ros_context), DiagnosticsListener(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (planner, peer, listener):
+        executor.add_node(node)
+    try:
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig())
+        obs = world.reset(0, "probabilistic")
+        peer.publish_road(world.road, obs.reference_speed)
+        peer.publish_state(obs)
+        assert spin_until(executor, lambda: peer.commands_for(0), 10.0)
+        fallback_levels = []
+        for step in (1, 2, 3):
+            obs, _ = world.step((0.0, 0.0))
+            bad = messages.traffic_state(obs, 0.3 * obs.step, "map")
+            bad.ego.x = float("nan")
+            peer.state_pub.publish(bad)
+            assert spin_until(executor, lambda s=step: peer.commands_for(s), 10.0)
+            assert spin_until(executor, lambda s=step: (f := listener.latest(
+                "planner_node: fallback")) is not None and values(f)["consecutive"] == str(s),
+                5.0), step
+            fallback_levels.append(level(listener.latest("planner_node: fallback")))
+        assert fallback_levels == [WARN, WARN, ERROR]
+        fallback = listener.latest("planner_node: fallback")
+        assert values(fallback)["state"] == "invalid_input" and "rejected input" in \
+            values(fallback)["reason"]
+        inputs = listener.latest("planner_node: inputs")
+        assert level(inputs) == WARN and values(inputs)["rejected_recent"] == "3"
+        obs, _ = world.step((0.0, 0.0))
+        peer.publish_state(obs)  # a good one: the history restarts from it, planned
+        assert spin_until(executor, lambda: peer.commands_for(obs.step), 10.0)
+        assert peer.commands_for(obs.step)[-1].status == ControlCommand.STATUS_OK
+        assert spin_until(executor, lambda: level(listener.latest(
+            "planner_node: fallback")) == OK, 5.0)
+        assert level(listener.latest("planner_node: inputs")) == WARN  # still in the window
+    finally:
         executor.shutdown()
         planner.close()
         for node in (planner, peer, listener):
