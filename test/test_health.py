@@ -262,10 +262,12 @@ def test_sim_consecutive_simulator_fallbacks(fallbacks, level) -> None:
 def test_sim_realtime_step_rate(period_s, level) -> None:
     health = SimHealth(SimHealthConfig(), mode="realtime", target_rate_hz=1 / 0.3)
     for i in range(10):
+        health.published(i * period_s - 0.2)
         health.stepped(i * period_s, None)
     stepping = by_name(health.checks(9 * period_s))["stepping"]
     assert stepping.level == level
     assert stepping.value("step_rate_hz") == f"{1 / period_s:.2f}"
+    assert stepping.value("last_command_wait_s") == "nan"  # realtime waits for nothing
 
 
 @pytest.mark.parametrize(("rejects", "level"), [(0, OK), (1, WARN), (10, ERROR)])

@@ -469,7 +469,7 @@ class SimHealth:
     rejected: int = 0
     stale: int = 0
     last_rejected: str = ""
-    last_wait_s: float = math.nan  # lockstep: the previous step's wait for its command
+    last_wait_s: float = math.nan  # lockstep: the previous step's wait (realtime: none)
     _waiting_since: float | None = None
 
     def __post_init__(self) -> None:
@@ -489,7 +489,7 @@ class SimHealth:
         """A command was applied (``fallback``: the simulator's own, with its reason)."""
         self.steps += 1
         self._steps.add(now)
-        if self._waiting_since is not None:
+        if self._waiting_since is not None and self.mode == "lockstep":
             self.last_wait_s = now - self._waiting_since
             self._waits.add(now, self.last_wait_s)
         if fallback is None:
