@@ -7,13 +7,15 @@ params file fails at start-up with the offending key named.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ros_params
 from iann_mppi_ros.core.footprint import fitting_gap
+from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
+from iann_mppi_ros.core.qos import SimQos
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 
 NODE_NAME = "sim_node"
@@ -244,10 +246,15 @@ class BehaviorConfig:
 
 @dataclass(frozen=True)
 class BehaviorsConfig:
-    probabilistic: BehaviorConfig = field(default_factory=BehaviorConfig)
+    # The interactive traffic (sticky yields; per-driver gaps in uncooperative traffic), as
+    # calibrated in results/calibration/README.md; yield_model per_step and gap_draw_max 0
+    # give the previous scenario (results/old_scenario, the per-step tables).
+    probabilistic: BehaviorConfig = field(
+        default_factory=lambda: BehaviorConfig(yield_model="sticky"))
     uncooperative: BehaviorConfig = field(
         default_factory=lambda: BehaviorConfig(probabilistic_zone=False, p_yield=0.0,
-                                               sticky=StickyYieldConfig(p_yield=0.0))
+                                               sticky=StickyYieldConfig(p_yield=0.0),
+                                               gap_draw_max=6.4)
     )
     cooperative: BehaviorConfig = field(
         default_factory=lambda: BehaviorConfig(
@@ -318,6 +325,17 @@ class SimConfig:
                   f"shut without a yield), got {ceiling}")
 
 
+def per_step_scenario(config: SimConfig | None = None) -> SimConfig:
+    """``config`` (default: the defaults) as the previous scenario: per-step yield redraws in
+    probabilistic traffic and equal gaps in uncooperative traffic (the tables in
+    results/old_scenario and the stored plan traces were made in it)."""
+    config = config or SimConfig()
+    behaviors = config.behaviors
+    return replace(config, behaviors=replace(
+        behaviors, probabilistic=replace(behaviors.probabilistic, yield_model="per_step"),
+        uncooperative=replace(behaviors.uncooperative, gap_draw_max=0.0)))
+
+
 @dataclass(frozen=True)
 class SimNodeConfig:
     """The node's parameters: how episodes are run, plus the scenario.
@@ -346,6 +364,8 @@ class SimNodeConfig:
     frame_id: str = "map"
     plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
+    qos: SimQos = field(default_factory=SimQos)  # every topic's QoS (today's as defaults)
+    diagnostics: SimHealthConfig = field(default_factory=SimHealthConfig)  # /diagnostics
 
     def __post_init__(self) -> None:
         check_bounds(self, "num_episodes", 0)

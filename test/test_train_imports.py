@@ -208,3 +208,29 @@ def test_replay_refuses_shipped_weights_on_their_training_files(
                      "--predictors", "cv,student", "--no-figures"]) == 2
     assert "student trained on SYN-C, SYN-D" in capsys.readouterr().err
     assert not replay.exists()
+
+
+def test_weights_started_from_imported_weights_inherit_their_training_files(
+        tmp_path: Path, capsys) -> None:
+    from iann_mppi_ros.predictors.weights import WeightsError, write_weights
+    from iann_mppi_ros.tools.data.imported import imported_training_files, trained_groups
+
+    base = tmp_path / "base"
+    for model in ("teacher", "student"):
+        write_weights(base, model, torch.nn.Linear(1, 1), {}, {"training": {"imports": {
+            "train_files": ["SYN-C"], "held_out_files": ["SYN-A"]}}})
+    imports = {"train_files": ["SYN-D"], "held_out_files": ["SYN-C"]}
+    train_tool.inherit_imports(imports, base)
+    assert imports["inherited_train_files"] == ["SYN-C"]
+    assert "trained on SYN-C, held out here" in capsys.readouterr().out
+    tuned = tmp_path / "tuned"
+    write_weights(tuned, "student", torch.nn.Linear(1, 1), {}, {"training": {"imports": imports}})
+    assert imported_training_files(tuned, "student") == {"SYN-C", "SYN-D"}
+    groups = [["SYN-A"], ["SYN-C"], ["SYN-D"]]
+    assert trained_groups(groups, ["cv", "student@speed"], tuned) == {
+        "student@speed": [["SYN-C"], ["SYN-D"]]}
+    assert trained_groups(groups, ["teacher"], tuned) == {}  # no teacher there: none recorded
+    write_weights(tuned, "teacher", torch.nn.Linear(1, 1), {},
+                  {"training": {"imports": {"train_files": "SYN-C"}}})
+    with pytest.raises(WeightsError, match="train_files is not a list"):
+        imported_training_files(tuned, "teacher")

@@ -263,7 +263,8 @@ def weights_model(predictor: str) -> str | None:
 
 def imported_training_files(weights: Path | None, model: str) -> set[str]:
     """The imported files model ``model`` of ``weights`` (None: the shipped ones) trained on,
-    from its manifest's ``training.imports.train_files`` (none recorded: none)."""
+    from its manifest's ``training.imports``: ``train_files`` and the files the weights it
+    started from trained on (``inherited_train_files``); none recorded: none."""
     from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, WeightsError
 
     directory = Path(weights) if weights is not None else SHIPPED_WEIGHTS
@@ -273,11 +274,16 @@ def imported_training_files(weights: Path | None, model: str) -> set[str]:
     imports = (entry.get("training") or {}).get("imports")
     if imports is None:
         return set()
-    files = imports.get("train_files") if isinstance(imports, dict) else None
-    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
-        raise WeightsError(f"{directory}: model '{model}' training.imports.train_files is not "
-                           "a list of file names")
-    return set(files)
+    if not isinstance(imports, dict):
+        raise WeightsError(f"{directory}: model '{model}' training.imports is not an object")
+    out: set[str] = set()
+    for key in ("train_files", "inherited_train_files"):
+        files = imports.get(key, [])
+        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            raise WeightsError(f"{directory}: model '{model}' training.imports.{key} is not a "
+                               "list of file names")
+        out |= set(files)
+    return out
 
 
 def trained_groups(groups: list[list[str]], predictors: list[str],

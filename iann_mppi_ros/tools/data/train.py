@@ -78,13 +78,19 @@ from iann_mppi_ros.predictors.training import (
     train_student_noise,
     train_teacher,
 )
-from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
+from iann_mppi_ros.predictors.weights import (
+    SHIPPED_WEIGHTS,
+    load_student,
+    load_teacher,
+    write_weights,
+)
 from iann_mppi_ros.tools.data.imported import (
     FRACTION_PREFIX,
     HOLDOUT_EVENTS,
     HOLDOUT_NONE,
     SCENARIO_GLOB,
     ImportSourceError,
+    imported_training_files,
     split_imports,
 )
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
@@ -152,6 +158,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
+    p.add_argument("--noise-iterations", type=int, default=None,
+                   help="iterations of the stochastic student's noise pathway")
+    p.add_argument("--init-from", type=Path, default=None, metavar="WEIGHTS",
+                   help="start the teacher and the student from this weights directory "
+                        "(fine-tuning; recorded in the manifest) instead of a fresh "
+                        "initialization")
     p.add_argument("--modes-iterations", type=int, default=None,
                    help="fine-tuning iterations of the two-mode student (0: none)")
     p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
@@ -165,7 +177,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     overrides = {k: v for k, v in (("train_episodes", args.episodes),
                                    ("teacher_iterations", args.teacher_iterations),
                                    ("student_iterations", args.student_iterations),
-                                   ("modes_iterations", args.modes_iterations))
+                                   ("modes_iterations", args.modes_iterations),
+                                   ("noise_iterations", args.noise_iterations))
                  if v is not None}
     return Plan(**{**asdict(plan), **overrides})
 
@@ -227,6 +240,23 @@ def _check_cached_imports(args: argparse.Namespace, imports: dict | None) -> Non
         record.unlink(missing_ok=True)
     else:
         record.write_text(json.dumps(imports, indent=1) + "\n")
+
+
+def inherit_imports(imports: dict, init_from: Path) -> None:
+    """Weights started from ``init_from`` carry what those trained on: its imported training
+    files go into ``training.imports`` (``inherited_train_files``, which the real-traffic
+    benchmark refuses like ``train_files``); a file held out here but trained on there is
+    reported."""
+    inherited = sorted(set().union(*(imported_training_files(init_from, model)
+                                     for model in ("teacher", "student"))))
+    if not inherited:
+        return
+    imports.setdefault("train_files", [])
+    imports.update(inherited_train_files=inherited, inherited_from=str(init_from))
+    clash = sorted(set(inherited) & set(imports.get("held_out_files", [])))
+    if clash:
+        print(f"warning: {init_from} trained on {', '.join(clash)}, held out here: the new "
+              "weights are not independent of them (the benchmark refuses them there)")
 
 
 def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = None,
@@ -411,6 +441,11 @@ def run(args: argparse.Namespace) -> int:
     sgan_config, student_config = SganConfig(), StudentConfig()
     generator, discriminator = SganGenerator(sgan_config), SganDiscriminator(sgan_config)
     student = StudentNet(student_config)
+    if args.init_from is not None:
+        generator.load_state_dict(load_teacher(args.init_from).state_dict())
+        student.load_state_dict(load_student(args.init_from).state_dict())
+        print(f"teacher and student start from {args.init_from}")
+        inherit_imports(imports, args.init_from)
     common = {"batch_size": plan.batch_size, "eval_every": plan.eval_every,
               "checkpoint_every": plan.eval_every, "seed": args.seed}
 
@@ -487,6 +522,10 @@ def run(args: argparse.Namespace) -> int:
 
     command = "iann-mppi train" + (" --quick" if args.quick else "") + (
         f" --seed {args.seed}" if args.seed else "") + "".join(
+        f" --{flag.replace('_', '-')} {getattr(args, flag)}"
+        for flag in ("episodes", "teacher_iterations", "student_iterations",
+                     "modes_iterations", "noise_iterations", "init_from")
+        if getattr(args, flag) is not None) + "".join(
         f" --from-import {p}" for p in args.from_import)
     if args.from_import:
         command += f" --holdout-groups {args.holdout_groups}" + (
@@ -498,7 +537,8 @@ def run(args: argparse.Namespace) -> int:
                          # groups); `iann-mppi data benchmark` reads it.
                          "imports": imports or None,
                          "train_windows": len(train), "validation_windows": len(validation),
-                         "scenario": scenario_summary()},
+                         "scenario": scenario_summary(),
+                         "init_from": None if args.init_from is None else str(args.init_from)},
             # The history shape the models learnt; the planner refuses any other.
             "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),
                        "sample_period_s": float(train.dt)}}
