@@ -108,8 +108,10 @@ def test_held_out_files_never_reach_the_training_windows(folder: Path, tmp_path:
     assert {4.2, 12.0, 4.8} <= _lengths(train)  # the training files' vehicles are there
     assert imports["train_files"] == ["SYN-C", "SYN-D"]
     assert imports["held_out_files"] == ["SYN-A", "SYN-A2"]
-    # A rerun on other imported data would resume checkpoints trained on this one: refused.
+    # A rerun on other imported data would resume checkpoints trained on this one: refused;
+    # on the same data it resumes.
     (tmp_path / "run" / "teacher.ckpt").write_bytes(b"")
+    assert len(train_tool.prepare_data(args, train_tool.make_plan(args))[0]) == len(train)
     other = build_parser().parse_args(["train", "--quick", "--out", str(tmp_path / "run"),
                                        "--bag-only", "--from-import", str(folder)])
     with pytest.raises(SystemExit, match="other imported data"):

@@ -218,7 +218,7 @@ def imported_windows(args: argparse.Namespace, plan: Plan, dt: float,
     # Model selection sees the training files' traffic too; the held-out files none of it.
     train, validation = windows.split_by_episode(0.15, args.seed)
     for group in split.held_out_groups:
-        print(f"held out (not read): {', '.join(group)}")
+        print(f"held out (read for grouping, never windowed): {', '.join(group)}")
     print(f"imported: {len(split.train_files)} files for training "
           f"({', '.join(split.train_files)}), {len(episodes)} episodes, {len(train)} + "
           f"{len(validation)} windows (training + model selection)")
@@ -231,7 +231,7 @@ def _check_cached_imports(args: argparse.Namespace, imports: dict | None) -> Non
     they are): refused unless --fresh or another --out."""
     record = args.out / "data" / "imports.json"
     previous = json.loads(record.read_text()) if record.exists() else None
-    if previous != imports and (args.out / "teacher.ckpt").exists():
+    if previous != json.loads(json.dumps(imports)) and (args.out / "teacher.ckpt").exists():
         raise SystemExit(f"iann-mppi train: error: {args.out} holds checkpoints trained on "
                          "other imported data (--from-import / --holdout-groups); add --fresh "
                          "or give another --out")
