@@ -210,3 +210,21 @@ def test_eval_compare_pairs_variants_of_several_folders(tmp_path):
         cli_main(["eval-compare", f"det={tmp_path / 'base'}:cv"])
     with pytest.raises(SystemExit, match="LABEL=FOLDER"):
         cli_main(["eval-compare", "nolabel"])
+
+
+def test_two_mode_planner_runs_as_its_own_row_and_refuses_a_single_future_predictor(tmp_path):
+    """``--set planner.modes.enabled=true`` with ``idm_modes`` runs; with a single-future
+    predictor in the same run it stops naming the key before any episode."""
+    modes = ["--set", "planner.modes.enabled=true"]
+    mixed = build_parser().parse_args(
+        ["eval", "--behaviors", "cooperative", "--predictors", "cv,idm_modes", "--runs", "1",
+         "--workers", "1", "--out", str(tmp_path / "mixed"), *FAST, *modes])
+    with pytest.raises(SystemExit, match="planner.modes.enabled: predictor 'cv'"):
+        evaluate.run(mixed)
+    assert not (tmp_path / "mixed" / "episodes.csv").exists()
+    alone = build_parser().parse_args(
+        ["eval", "--behaviors", "cooperative", "--predictors", "idm_modes", "--runs", "1",
+         "--workers", "1", "--out", str(tmp_path / "modes"), *FAST, *modes])
+    assert evaluate.run(alone) == 0
+    rows = evaluate.read_rows(tmp_path / "modes" / "episodes.csv")
+    assert [(r["predictor"], r["collision"]) for r in rows] == [("idm_modes", 0)]
