@@ -202,8 +202,9 @@ class ModesConfig:
 
     - ``expectation``: ``p c_i(yield) + (1 - p) c_i(no yield)``;
     - ``chance``: the worst ``c_i(mode)`` over the modes at least ``chance_epsilon`` likely
-      (the plan must be safe in each of them), the more likely mode always among them (so an
-      epsilon above 0.5 leaves the most likely mode alone; 0 is the worst of both).
+      (the plan must be safe in each of them), the more likely mode always among them (both
+      at p = 0.5; so an epsilon above 0.5 leaves the most likely mode alone, 0 is the worst
+      of both).
 
     ``c_i`` is vehicle i's weighted risk + collision. The progress and comfort terms are the
     ego's own and stay as they are. ``enabled: false`` is the single-future planner.
