@@ -253,6 +253,30 @@ def test_idm_yield_future_brakes_behind_the_ego_and_no_yield_future_does_not():
                                + 0.7 * modes.futures[1, 1:])
 
 
+def test_idm_modes_seen_yield_rule():
+    """``seen_yield_decel``: a vehicle seen braking with the pushing ego in its zone is taken
+    to be yielding already (p = 1 for the candidates in its zone: here all three, which start
+    from the pushing ego); without the braking, or without the option, the configured
+    probability."""
+    context, ego = _idm_scene()
+    pushing = torch.tensor([4.0, 1.0, 0.15, 2.5]).expand(8, 4).clone()
+    braking = context.vehicle_history.clone()
+    braking[0, -1, 3] = 2.5 - 0.3 * 0.6  # 0.6 m/s^2 over the last step
+    zones = YieldZoneGeometry().active_push(0.2)
+    seen = IdmPredictor(zones=zones, yield_probability=0.3, seen_yield_decel=0.3)
+    for history, expected in ((braking, 1.0), (context.vehicle_history, 0.3)):
+        scene = replace(context, ego_history=pushing, vehicle_history=history)
+        p = seen.predict_modes(scene, ego).yield_probability[:, 0]
+        assert p.tolist() == pytest.approx([expected] * 3)
+    scene = replace(context, ego_history=pushing, vehicle_history=braking)
+    plain = IdmPredictor(zones=zones, yield_probability=0.3).predict_modes(scene, ego)
+    assert plain.yield_probability[:, 0].tolist() == pytest.approx([0.3] * 3)
+    # The ego far ahead now (not in the braking vehicle's zone): no yield under way.
+    far = replace(scene, ego_history=torch.tensor([40.0, 0.0, 0.0, 2.5]).expand(8, 4))
+    p = seen.predict_modes(far, ego).yield_probability[:, 0]
+    assert p.tolist() == pytest.approx([1.0, 0.3, 0.0])
+
+
 # -- the planner --------------------------------------------------------------------------------
 class SingleAsModes:
     """Constant velocity declared as two equal modes (probability ``p`` of a yield)."""
