@@ -150,6 +150,10 @@ def test_speed_scaled_scenarios_and_submit_go_through_the_compression() -> None:
     sampled = wrapped.predict_scenarios(ctx, ego, torch.zeros(2, 2, 4))
     torch.testing.assert_close(sampled[:, :2], cv, rtol=0, atol=1e-4)
     torch.testing.assert_close(sampled[:, 2:, :, 1], cv[..., 1] + 1.0, rtol=0, atol=1e-4)
+    modes = wrapped.predict_modes(ctx, ego)
+    torch.testing.assert_close(modes.futures[:, :2], cv, rtol=0, atol=1e-4)
+    torch.testing.assert_close(modes.futures[:, 2:, :, 1], cv[..., 1] + 1.0, rtol=0, atol=1e-4)
+    assert torch.equal(modes.yield_probability, torch.full((5, 2), 0.25))
 
 
 def test_fallback_for_a_failed_scenarios_call_is_cv_once_per_scenario_and_reported() -> None:
