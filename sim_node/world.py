@@ -55,10 +55,12 @@ EGO_ID = 0
 # from ``default_rng([seed, key])`` with a key of its own, so no two consume the same draws.
 YIELD_STREAM = 1  # the drivers' yield decisions
 DATA_POLICY_STREAM = 2  # the training data's scripted ego (tools.data.training_data)
+EXPLORATION_STREAM = 3  # the planner-driven data's perturbations (tools.data.planner_episodes)
 
 
 def episode_stream(seed: int, key: int) -> np.random.Generator:
-    """Episode ``seed``'s random stream ``key`` (``YIELD_STREAM``, ``DATA_POLICY_STREAM``)."""
+    """Episode ``seed``'s random stream ``key`` (``YIELD_STREAM``, ``DATA_POLICY_STREAM``,
+    ``EXPLORATION_STREAM``)."""
     return np.random.default_rng([seed, key])
 
 

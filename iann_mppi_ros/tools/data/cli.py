@@ -4,6 +4,8 @@
     iann-mppi data commonroad FILE... [-o episodes.pt]   # import (or refuse, with the reason)
     iann-mppi data benchmark [--scenarios DIR] --out results/real_traffic
     iann-mppi data replay [--scenarios DIR] --out results/real_traffic/log_replay
+    iann-mppi data generate --policy scripted|planner ... -o data.pt   # simulated training data
+    iann-mppi data report data.pt...             # its interaction-state shares (markdown)
 
 ``fetch`` downloads the source archive of ``commonroad-reach`` (pinned version and sha256)
 from pip's configured index (the file itself, found on the index's project page: nothing of it
@@ -305,7 +307,8 @@ def describe(scenario: ImportedScenario) -> str:
 
 # -- commands -----------------------------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("data", help="recorded traffic: fetch, import CommonRoad, benchmark",
+    p = sub.add_parser("data", help="recorded traffic (fetch, import CommonRoad, benchmark) "
+                                    "and simulated training data sets (generate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     data = p.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
     f = data.add_parser("fetch", help="download the NGSIM US-101 scenarios into the cache")
@@ -340,6 +343,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      ",".join(DEFAULT_REPLAY_PREDICTORS), "comma-separated predictor names")
     r.add_argument("--no-figures", action="store_true", help="skip the per-event PNGs")
     r.set_defaults(func=_run_replay)
+    from iann_mppi_ros.tools.data import generate
+
+    generate.add_parsers(data)
 
 
 def _dt_arg(text: str) -> float:

@@ -3,7 +3,9 @@
 Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 
 1. data: scripted simulator episodes (all three behavior models; ``training_data``) cut into
-   planner-view windows, plus the episodes of any ``--from-bag`` recordings; validation
+   planner-view windows, plus the episodes of any ``--from-bag`` recordings and
+   ``--from-episodes`` files (``iann-mppi data generate``: planner-driven or push-abort
+   episodes, or ``data commonroad -o`` imports), 15 % of their episodes to validation; validation
    (model selection) and test (the reported ADE/FDE) episodes have their own seeds;
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
@@ -113,8 +115,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (determinism: fix it)")
     p.add_argument("--from-bag", type=Path, action="append", default=[], metavar="PATH",
                    help="add the TrafficState episodes of a recorded bag (repeatable)")
+    p.add_argument("--from-episodes", type=Path, action="append", default=[], metavar="FILE",
+                   help="add the episodes of a file of `iann-mppi data generate` (or "
+                        "`data commonroad -o`), split by episode like a bag (repeatable)")
     p.add_argument("--bag-only", action="store_true",
-                   help="train on the bags only (no simulated training episodes)")
+                   help="train on the --from-bag / --from-episodes data only (no scripted "
+                        "simulated training episodes)")
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
@@ -164,19 +170,23 @@ def prepare_data(args: argparse.Namespace, plan: Plan,
         args.fresh)
     test = _windows(data / f"test-s{seed}-n{plan.test_episodes}.pt", lambda: _simulated(
         plan.test_episodes, TEST_SEED_BASE + 10_000 * seed, 2, "test"), args.fresh)
-    for bag in args.from_bag:
-        episodes = read_bag_episodes(bag)
+    from iann_mppi_ros.tools.data.cli import load_episodes
+
+    sources = [(bag, read_bag_episodes, "TrafficState") for bag in args.from_bag] + [
+        (file, load_episodes, "") for file in args.from_episodes]
+    for path, read, kind in sources:
+        episodes = read(path)
         if not episodes:
-            raise SystemExit(f"{bag}: no TrafficState episodes")
+            raise SystemExit(f"{path}: no {kind + ' ' if kind else ''}episodes")
         windows = build_windows(episodes, stride=1)
-        # Bag episodes are split too, so validation also sees the user's traffic.
-        bag_train, bag_val = windows.split_by_episode(0.15, seed)
-        print(f"{bag}: {len(episodes)} episodes, {len(windows)} windows")
-        parts.append(bag_train)
-        if len(bag_val):
-            validation = WindowSet.concatenate([validation, bag_val])
+        # These episodes are split too, so validation also sees the user's traffic.
+        extra_train, extra_val = windows.split_by_episode(0.15, seed)
+        print(f"{path}: {len(episodes)} episodes, {len(windows)} windows")
+        parts.append(extra_train)
+        if len(extra_val):
+            validation = WindowSet.concatenate([validation, extra_val])
     if not parts:
-        raise SystemExit("--bag-only needs at least one --from-bag")
+        raise SystemExit("--bag-only needs at least one --from-bag or --from-episodes")
     train = WindowSet.concatenate(parts)
     return train, validation, test
 
@@ -348,6 +358,7 @@ def run(args: argparse.Namespace) -> int:
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
+                         "episode_files": [str(f) for f in args.from_episodes],
                          "train_windows": len(train), "validation_windows": len(validation)},
             # The history shape the models learnt; the planner refuses any other.
             "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),

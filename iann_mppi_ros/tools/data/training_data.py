@@ -49,8 +49,171 @@ L_F = 1.4  # [m] front axle (Stanley on the front axle, as the spline prior)
 
 
 @dataclass(frozen=True)
+class PushAbortSettings:
+    """The "push, then abort if no yield" attempt (:class:`PushAbortAttempt`); ranges are
+    ``(low, high)`` of uniform draws, one per attempt."""
+
+    lateral_speed: tuple[float, float] = (0.25, 0.45)  # [m/s] the push (sticky T: 0.2)
+    # How long the ego waits for a yield, counted from when its lateral speed has reached
+    # 80 % of the push's (the heading takes about a second to build up).
+    watch_s: tuple[float, float] = (1.0, 3.0)
+    dwell_s: tuple[float, float] = (0.0, 2.0)  # at the staging offset before the push
+    commit_lateral_speed: tuple[float, float] = (0.3, 0.6)  # [m/s] into the gap after a yield
+    # The push ends this far short of the lane line (centre): closer, the ego's footprint
+    # could touch a target-lane driver beside it before the driver has decided anything.
+    line_clearance: float = 0.8  # [m] (the turn back overshoots it by about 0.1 m)
+    approach_lateral_speed: float = 0.12  # [m/s] to the staging offset: below any push
+    yield_deceleration: float = 0.3  # [m/s^2] the follower's seen braking that reads as a yield
+    yield_gap_growth: float = 0.5  # [m] or its gap to its own leader grown by this much
+
+    def __post_init__(self) -> None:
+        for name in ("lateral_speed", "watch_s", "dwell_s", "commit_lateral_speed"):
+            low, high = getattr(self, name)
+            if not 0.0 <= low <= high:
+                raise ValueError(f"PushAbortSettings.{name}: need 0 <= low <= high, "
+                                 f"got {(low, high)}")
+
+
+def turn_back_overshoot(state: np.ndarray) -> float:
+    """How far [m] the ego still drifts sideways when it steers back at the steering bound
+    now: its heading unwinds at about ``v tan(bound) / (l_f + l_r)``, so the drift is about
+    ``sin(psi) psi (l_f + l_r) / (2 tan(bound))``, whatever the speed."""
+    psi = abs(float(state[PSI]))
+    return math.sin(psi) * psi * 2.0 * L_F / (2.0 * math.tan(STEER_LIMIT))
+
+
+class PushAbortAttempt:
+    """One merge attempt that pushes and waits for the follower's answer.
+
+    Phases: ``approach`` (to a staging offset in the source lane, laterally slower than any
+    push), ``dwell`` (hold there a drawn time), ``push`` (lateral speed toward the target lane
+    above the sticky yield's threshold, for the drawn watch time, ending ``line_clearance``
+    short of the line), then ``commit`` (into the target lane) if the follower was seen to
+    yield, else ``abort`` (back to the source lane centre). The follower is the nearest
+    target-lane vehicle behind the ego's centre; a yield is what the ego can observe of it:
+    two consecutive steps of braking at ``yield_deceleration`` or more, or its gap to its own
+    leader grown by ``yield_gap_growth`` since the push began. ``outcome`` is set once the
+    attempt is over: ``committed`` or ``aborted``.
+    """
+
+    def __init__(self, rng: np.random.Generator, road: RoadGeometry, settings: PushAbortSettings,
+                 dt: float) -> None:
+        self.road = road
+        self.settings = settings
+        self.dt = dt
+        self.source_y = road.lane_centers_y[road.source_lane]
+        self.target_y = road.lane_centers_y[road.target_lane]
+        self.direction = 1.0 if self.target_y > self.source_y else -1.0
+        line = 0.5 * (self.source_y + self.target_y)
+        self.limit_y = line - self.direction * settings.line_clearance
+        room = abs(self.limit_y - self.source_y)
+        watch_s = rng.uniform(*settings.watch_s)
+        # Slow enough that the watch (plus about a second of build-up) fits before the limit,
+        # but never below the drawn range's low end (then the limit ends the watch early).
+        self.push_speed = max(min(rng.uniform(*settings.lateral_speed), room / (watch_s + 1.0)),
+                              settings.lateral_speed[0])
+        self.watch_steps = max(1, round(watch_s / dt))
+        self.dwell_steps = round(rng.uniform(*settings.dwell_s) / dt)
+        self.commit_speed = rng.uniform(*settings.commit_lateral_speed)
+        # Staged so that the push lasts the watch time before it reaches the limit; never
+        # behind the source-lane centre.
+        offset = max(0.0, room - self.push_speed * (watch_s + 1.0))
+        self.stage_y = self.source_y + self.direction * offset
+        self.phase = "approach"
+        self.phase_steps = 0
+        self.watched_steps = 0  # push steps at (nearly) the push's lateral speed
+        self.brake = False  # commit: hold back, the leader-to-be is close
+        self.gave_up = False  # a yield was seen, but the leader-to-be was too close
+        self.outcome = ""
+        self.follower: int | None = None
+        self.follower_gap0 = math.nan
+        self.braking_steps = 0
+
+    def _set(self, phase: str) -> None:
+        self.phase, self.phase_steps = phase, 0
+
+    def lateral_speed(self, obs: Observation) -> float:
+        """The lateral speed [m/s] (+ toward larger y) the ego should drive this step."""
+        y = float(obs.ego_state[Y])
+        d = self.direction
+        self.phase_steps += 1
+        if self.phase == "approach":
+            if abs(y - self.stage_y) < 0.1:
+                self._set("dwell")
+            return float(np.clip(0.5 * (self.stage_y - y), -self.settings.approach_lateral_speed,
+                                 self.settings.approach_lateral_speed))
+        if self.phase == "dwell":
+            if self.phase_steps > self.dwell_steps:
+                self._set("push")
+            return 0.5 * (self.stage_y - y)
+        if self.phase == "push":
+            speed = float(obs.ego_state[V] * math.sin(obs.ego_state[PSI]))
+            if self.watched_steps or d * speed >= 0.8 * self.push_speed:
+                self.watched_steps += 1
+            if self._yield_seen(obs):
+                self._set("commit")
+            elif (self.watched_steps > self.watch_steps
+                  or d * (y - self.limit_y) + turn_back_overshoot(obs.ego_state) >= 0.0):
+                self._set("abort")
+            else:
+                return d * self.push_speed
+        if self.phase == "commit":
+            # The yield opens the gap behind the ego: it brakes while its leader-to-be is
+            # close, and gives up only while it is still short of the line and the leader
+            # is right beside it.
+            clearance = self._leader_clearance(obs)
+            self.brake = clearance < 1.5
+            if clearance < 0.3 and d * (y - self.limit_y) < 0.2:
+                self.brake = False
+                self.gave_up = True
+                self._set("abort")
+                return self.lateral_speed(obs)
+            if abs(y - self.target_y) < 0.15:
+                self.outcome = "committed"
+            return float(np.clip(0.8 * (self.target_y - y), -self.commit_speed,
+                                 self.commit_speed))
+        if abs(y - self.source_y) < 0.15:
+            self.outcome = "gave_up" if self.gave_up else "aborted"
+        return float(np.clip(0.6 * (self.source_y - y), -0.4, 0.4))
+
+    def _leader_clearance(self, obs: Observation) -> float:
+        """Bumper gap [m] from the ego to the nearest target-lane vehicle ahead of it."""
+        ego = obs.ego_state
+        now = obs.vehicle_history[:, -1]
+        ahead = (np.abs(now[:, Y] - self.target_y) < 0.5 * self.road.lane_width) & (
+            now[:, X] > ego[X])
+        if not ahead.any():
+            return math.inf
+        index = np.flatnonzero(ahead)
+        half = 0.5 * (obs.vehicle_size[index, 0] + (obs.ego_size or (4.5, 2.0))[0])
+        return float(np.min(now[index, X] - ego[X] - half))
+
+    def _yield_seen(self, obs: Observation) -> bool:
+        ego = obs.ego_state
+        history = obs.vehicle_history  # [N, T, 4]
+        now = history[:, -1]
+        in_target = np.abs(now[:, Y] - self.target_y) < 0.5 * self.road.lane_width
+        behind = in_target & (now[:, X] <= ego[X])
+        if not behind.any():
+            return False
+        index = int(np.flatnonzero(behind)[np.argmax(now[behind, X])])
+        ahead = in_target & (now[:, X] > now[index, X])
+        gap = (float(np.min(now[ahead, X]) - now[index, X]) if ahead.any() else math.nan)
+        follower = int(obs.vehicle_ids[index])
+        if follower != self.follower:  # a new follower (the ego drifted along the platoon)
+            self.follower, self.follower_gap0, self.braking_steps = follower, gap, 0
+        accel = (history[index, -1, 3] - history[index, -2, 3]) / self.dt
+        self.braking_steps = self.braking_steps + 1 if (
+            accel <= -self.settings.yield_deceleration) else 0
+        grown = gap - self.follower_gap0 >= self.settings.yield_gap_growth
+        return bool(self.braking_steps >= 2 or grown)
+
+
+@dataclass(frozen=True)
 class PolicyMix:
-    """How often each kind of ego behavior appears in the data."""
+    """How often each kind of ego behavior appears in the data. ``push_abort_share``: the
+    share of attempts that are :class:`PushAbortAttempt` (0 keeps the policy's draws, and so
+    every stored data set, as they were)."""
 
     lane_keep_probability: float = 0.15
     first_attempt_max_s: float = 20.0
@@ -58,6 +221,13 @@ class PolicyMix:
     cautious_probability: float = 0.75
     retry_probability: float = 0.6
     speed_offset: float = 0.8  # [m/s] U(-o, o)
+    push_abort_share: float = 0.0
+    push: PushAbortSettings = PushAbortSettings()
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.push_abort_share <= 1.0:
+            raise ValueError(f"PolicyMix.push_abort_share must be in [0, 1], got "
+                             f"{self.push_abort_share}")
 
 
 class ScriptedMergePolicy:
@@ -83,6 +253,8 @@ class ScriptedMergePolicy:
         self.stanley_gain = 0.5
         self.align_gain = 0.0
         self.integral = 0.0
+        self.push: PushAbortAttempt | None = None
+        self.push_outcomes: list[str] = []  # one per finished push attempt
 
     def _new_path(self, state: np.ndarray, goal_y: float, seconds: float) -> None:
         length = max(8.0, max(state[V], 1.0) * seconds)
@@ -93,13 +265,20 @@ class ScriptedMergePolicy:
 
     def _start_attempt(self, step: int, state: np.ndarray) -> None:
         rng = self.rng
+        self.next_attempt_step = None
+        self.abort_step = None
+        # Drawn only when push attempts are in the mix: the other mixes keep their draws.
+        if self.mix.push_abort_share > 0.0 and rng.random() < self.mix.push_abort_share:
+            self.push = PushAbortAttempt(rng, self.road, self.mix.push, self.dt)
+            self.path = None
+            self.align_gain = rng.uniform(0.1, 0.4)
+            self.speed_target = self.v_ref + rng.uniform(-1.0, 1.0) * self.mix.speed_offset
+            return
         self._new_path(state, self.target_y, rng.uniform(3.5, 9.0))
         self.stanley_gain = rng.uniform(0.3, 1.5)
         # Some attempts steer for the middle of the nearest gap, others ignore the gaps.
         self.align_gain = rng.choice([0.0, rng.uniform(0.1, 0.4)], p=[0.35, 0.65])
         self.speed_target = self.v_ref + rng.uniform(-1.0, 1.0) * self.mix.speed_offset
-        self.next_attempt_step = None
-        self.abort_step = None
         if rng.random() < self.mix.abort_probability:
             self.abort_step = step + int(rng.uniform(1.0, 5.0) / self.dt)
 
@@ -133,10 +312,35 @@ class ScriptedMergePolicy:
         middles = 0.5 * (ahead[1:] + ahead[:-1])
         return float(np.clip(middles[np.argmin(np.abs(middles))], -3.0, 3.0))
 
+    def _push_steering(self, step: int, obs: Observation) -> float:
+        """Steering of a push attempt: heading control toward its lateral speed; once the
+        attempt is over the ego keeps the lane it ended in (and may retry after an abort)."""
+        assert self.push is not None
+        state = obs.ego_state
+        lateral = self.push.lateral_speed(obs)
+        if self.push.outcome:
+            self.push_outcomes.append(self.push.outcome)
+            committed = self.push.outcome == "committed"
+            self.goal_y = self.target_y if committed else self.source_y
+            self.push = None
+            if not committed and self.rng.random() < self.mix.retry_probability:
+                self.next_attempt_step = step + int(self.rng.uniform(2.0, 8.0) / self.dt)
+        # The heading capped at 0.2 rad: a slow ego pushes more slowly, rather than at a
+        # heading it could not turn back from before the line.
+        heading = math.asin(float(np.clip(lateral / max(float(state[V]), 0.5), -0.2, 0.2)))
+        return 2.0 * (heading - float(state[PSI]))
+
     def command(self, step: int, obs: Observation) -> tuple[float, float]:
         state = obs.ego_state
         if self.next_attempt_step is not None and step >= self.next_attempt_step:
             self._start_attempt(step, state)
+        if self.push is not None:
+            pushing = self.push.phase in ("push", "commit")
+            steer = self._push_steering(step, obs)
+            accel = self._acceleration(obs, pushing)
+            if self.push is not None and self.push.brake:
+                accel = -ACCEL_LIMIT
+            return float(np.clip(steer, -STEER_LIMIT, STEER_LIMIT)), accel
         merging = self.goal_y == self.target_y
         if merging and (self.abort_step is not None and step >= self.abort_step
                         or self.cautious and self._blocked(obs)):
@@ -152,18 +356,30 @@ class ScriptedMergePolicy:
         heading = math.atan(slope)
         cross = (y_path - y_front) * math.cos(heading)
         steer = (heading - state[PSI]) + math.atan2(self.stanley_gain * cross, 1.0 + state[V])
+        return (float(np.clip(steer, -STEER_LIMIT, STEER_LIMIT)),
+                self._acceleration(obs, merging))
+
+    def _acceleration(self, obs: Observation, align: bool) -> float:
+        """PI on the target speed, plus (``align``) the pull toward the nearest gap."""
+        state = obs.ego_state
         error = self.speed_target - state[V]
         self.integral = float(np.clip(self.integral + error * self.dt, -2.0, 2.0))
         accel = 0.6 * error + 0.05 * self.integral
-        if merging and self.align_gain > 0.0:
+        if align and self.align_gain > 0.0:
             accel += self.align_gain * self._gap_offset(obs)
-        return (float(np.clip(steer, -STEER_LIMIT, STEER_LIMIT)),
-                float(np.clip(accel, -ACCEL_LIMIT, ACCEL_LIMIT)))
+        return float(np.clip(accel, -ACCEL_LIMIT, ACCEL_LIMIT))
 
 
 def simulate_episode(world: TrafficWorld, seed: int, behavior: str,
                      mix: PolicyMix | None = None) -> EpisodeTracks:
     """One scripted episode, run to its end (merge, collision or time limit)."""
+    return run_scripted_episode(world, seed, behavior, mix)[0]
+
+
+def run_scripted_episode(world: TrafficWorld, seed: int, behavior: str,
+                         mix: PolicyMix | None = None,
+                         ) -> tuple[EpisodeTracks, ScriptedMergePolicy]:
+    """:func:`simulate_episode` and the policy that drove it (its push outcomes)."""
     obs = world.reset(seed, behavior)
     # The policy's draws come from their own stream, independent of the world's scene and
     # yield streams, so the world's draws are the simulator's and the ego's are not theirs.
@@ -179,7 +395,7 @@ def simulate_episode(world: TrafficWorld, seed: int, behavior: str,
         dt=log.dt, road=world.road, ego_states=np.stack(log.ego_states),
         ego_size=tuple(log.ego_size), vehicle_states=np.stack(log.vehicle_states),
         vehicle_sizes=np.asarray(log.vehicle_sizes), behavior=behavior, seed=seed,
-        termination=status.termination_reason)
+        termination=status.termination_reason), policy
 
 
 def simulate_episodes(count: int, seed: int, config: SimConfig | None = None,
