@@ -265,11 +265,15 @@ def episodes_to_blob(episodes: list[EpisodeTracks]) -> list[dict]:
              "ego_states": torch.from_numpy(e.ego_states), "ego_size": list(e.ego_size),
              "vehicle_states": torch.from_numpy(e.vehicle_states),
              "vehicle_sizes": torch.from_numpy(e.vehicle_sizes), "behavior": e.behavior,
-             "seed": e.seed, "termination": e.termination} for e in episodes]
+             "seed": e.seed, "termination": e.termination,
+             **({} if e.vehicle_yielding is None else
+                {"vehicle_yielding": torch.from_numpy(e.vehicle_yielding.astype(np.int8))})}
+            for e in episodes]
 
 
 def load_episodes(path: str | Path) -> list[EpisodeTracks]:
-    """Episodes written by ``iann-mppi data commonroad -o``."""
+    """Episodes written by ``iann-mppi data commonroad -o`` or ``data generate`` (with their
+    yield labels where the file has them)."""
     from iann_mppi_ros.predictors.dataset import _road_from_dict
 
     blob = torch.load(path, weights_only=True)
@@ -278,7 +282,10 @@ def load_episodes(path: str | Path) -> list[EpisodeTracks]:
                           ego_size=(float(b["ego_size"][0]), float(b["ego_size"][1])),
                           vehicle_states=b["vehicle_states"].numpy(),
                           vehicle_sizes=b["vehicle_sizes"].numpy(), behavior=b["behavior"],
-                          seed=b["seed"], termination=b["termination"]) for b in blob]
+                          seed=b["seed"], termination=b["termination"],
+                          vehicle_yielding=(b["vehicle_yielding"].numpy()
+                                            if "vehicle_yielding" in b else None))
+            for b in blob]
 
 
 def scenario_episodes(scenario: ImportedScenario, ego: str) -> list[EpisodeTracks]:

@@ -62,7 +62,7 @@ class DataReport:
                 "terminations": dict(self.terminations), "by_behavior": self.by_behavior}
 
 
-def episode_step_flags(tracks: EpisodeTracks, yielding: np.ndarray,
+def episode_step_flags(tracks: EpisodeTracks,
                        zones: YieldZoneGeometry) -> dict[str, np.ndarray]:
     """Per step of one episode: ``hover [S]``, ``forced [S]``, and per vehicle
     ``push_run [S, M]`` (steps in a row, up to and including k, that the ego has been in the
@@ -76,18 +76,24 @@ def episode_step_flags(tracks: EpisodeTracks, yielding: np.ndarray,
     with np.errstate(invalid="ignore"):  # unobserved vehicles (NaN) are in no zone
         forced, probabilistic = yield_zone_masks(ego, vehicles, tracks.vehicle_sizes[:, 0],
                                                  road.lane_width, zones)
-    pushed = probabilistic & ~yielding.astype(bool)
+    pushed = probabilistic & (yields_of(tracks) != 1)
     run = np.zeros(pushed.shape, dtype=int)
     for k in range(len(pushed)):
         run[k] = np.where(pushed[k], (run[k - 1] if k else 0) + 1, 0)
     return {"hover": hover, "forced": forced.any(-1), "push_run": run}
 
 
-def data_report(episodes: list[EpisodeTracks], yielding: list[np.ndarray],
-                zones: list[YieldZoneGeometry], horizon: int = 8,
-                stride: int = 1) -> DataReport:
-    """The report of ``episodes`` (their yield decisions ``[S, M]`` and the world's zone
-    geometry each), over the windows ``build_windows(episodes, horizon=horizon,
+def yields_of(tracks: EpisodeTracks) -> np.ndarray:
+    """The episode's yield labels ``[S, M]`` (1 / 0 / -1 unknown); ValueError without."""
+    if tracks.vehicle_yielding is None:
+        raise ValueError(f"episode {tracks.seed} ({tracks.behavior}) has no yield labels")
+    return tracks.vehicle_yielding
+
+
+def data_report(episodes: list[EpisodeTracks], zones: list[YieldZoneGeometry],
+                horizon: int = 8, stride: int = 1) -> DataReport:
+    """The report of ``episodes`` (with their yield labels, ``vehicle_yielding``; the world's
+    zone geometry of each), over the windows ``build_windows(episodes, horizon=horizon,
     stride=stride)`` cuts."""
     report = DataReport(episodes=len(episodes))
     report.terminations.update(e.termination for e in episodes)
@@ -104,9 +110,9 @@ def data_report(episodes: list[EpisodeTracks], yielding: list[np.ndarray],
         rows = np.flatnonzero(episode_index == e)
         if not len(rows):
             continue
-        flags = episode_step_flags(tracks, yielding[e], zones[e])
+        flags = episode_step_flags(tracks, zones[e])
         speed = tracks.vehicle_states[..., V]
-        yields = yielding[e].astype(bool)
+        yields = yields_of(tracks) == 1
         counts = report.by_behavior.setdefault(tracks.behavior,
                                                {"windows": 0, **{k: 0 for k in FLAGS}})
         for row in rows:

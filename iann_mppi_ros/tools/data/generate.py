@@ -46,7 +46,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from iann_mppi_ros.core.config import (
@@ -63,7 +62,6 @@ from iann_mppi_ros.tools.data.data_report import DataReport, data_report, markdo
 from iann_mppi_ros.tools.data.planner_episodes import (
     ORACLE,
     Exploration,
-    episode_tracks,
     exploration_dict,
     oracle_predictor,
     run_planner_episode,
@@ -98,11 +96,10 @@ class GenerationTask:
 
 @dataclass
 class GeneratedEpisode:
-    """An episode of a data set: tracks, the yield decisions ``[S, M]`` (row k: during step
-    k, the last row False), the world's zone geometry and what produced it."""
+    """An episode of a data set: tracks (with their yield labels ``vehicle_yielding``), the
+    world's zone geometry and what produced it."""
 
     tracks: EpisodeTracks
-    yielding: np.ndarray
     zones: YieldZoneGeometry
     info: dict[str, Any]
 
@@ -161,17 +158,16 @@ def run_task(task: GenerationTask) -> GeneratedEpisode:
     info: dict[str, Any] = {"source": task.source}
     if task.source == "scripted":
         tracks, policy = run_scripted_episode(world, task.seed, task.behavior, task.mix)
-        _, yielding = episode_tracks(world, task.behavior, task.seed)
         info["push_outcomes"] = list(policy.push_outcomes)
     else:
         episode = run_planner_episode(world, _planner(task, sim), task.seed, task.behavior,
                                       task.exploration)
-        tracks, yielding = episode.tracks, episode.yielding
+        tracks = episode.tracks
         info.update(predictor=task.predictor, speed_factor=episode.speed_factor,
                     mean_abs_perturbation=list(episode.mean_abs_perturbation))
     info["wall_s"] = time.perf_counter() - start
     zones = sim.behaviors.get(task.behavior).zone_geometry(sim.zones)
-    return GeneratedEpisode(tracks, yielding, zones, info)
+    return GeneratedEpisode(tracks, zones, info)
 
 
 def generate(tasks: list[GenerationTask], workers: int = 1) -> Iterator[GeneratedEpisode]:
@@ -190,7 +186,6 @@ def episodes_blob(episodes: list[GeneratedEpisode]) -> list[dict]:
 
     blob = episodes_to_blob([e.tracks for e in episodes])
     for entry, episode in zip(blob, episodes, strict=True):
-        entry["vehicle_yielding"] = torch.from_numpy(episode.yielding.astype(np.int8))
         entry["yield_zones"] = asdict(episode.zones)
         entry["source"] = json.dumps(episode.info)
     return blob
@@ -204,18 +199,16 @@ def load_generated(path: str | Path) -> list[GeneratedEpisode]:
     blob = torch.load(path, weights_only=True)
     out = []
     for t, entry in zip(tracks, blob, strict=True):
-        if "vehicle_yielding" not in entry:
-            raise ValueError(f"{path}: episodes without yield decisions (not written by "
+        if t.vehicle_yielding is None or "yield_zones" not in entry:
+            raise ValueError(f"{path}: episodes without yield labels or zones (not written by "
                              "iann-mppi data generate)")
-        out.append(GeneratedEpisode(t, entry["vehicle_yielding"].numpy().astype(bool),
-                                    YieldZoneGeometry(**entry["yield_zones"]),
+        out.append(GeneratedEpisode(t, YieldZoneGeometry(**entry["yield_zones"]),
                                     json.loads(entry["source"])))
     return out
 
 
 def report_of(episodes: list[GeneratedEpisode]) -> DataReport:
-    report = data_report([e.tracks for e in episodes], [e.yielding for e in episodes],
-                         [e.zones for e in episodes])
+    report = data_report([e.tracks for e in episodes], [e.zones for e in episodes])
     push = [o for e in episodes for o in e.info.get("push_outcomes", [])]
     if push:
         report.terminations.update({f"push_{o}": push.count(o) for o in set(push)})

@@ -34,6 +34,7 @@ import numpy as np
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.predictor import Predictor
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
+from iann_mppi_ros.tools.data.training_data import yield_record
 from sim_node.config import SimConfig
 from sim_node.world import EXPLORATION_STREAM, TrafficWorld, episode_stream
 
@@ -87,11 +88,10 @@ class CommandPerturbation:
 
 @dataclass
 class PlannerEpisode:
-    """A planner-driven episode: its tracks, the drivers' yield decisions ``[S, M]`` (row k:
-    during step k; the last row False) and what the exploration did."""
+    """A planner-driven episode: its tracks (with the drivers' yield labels,
+    ``vehicle_yielding``) and what the exploration did."""
 
     tracks: EpisodeTracks
-    yielding: np.ndarray
     mean_abs_perturbation: tuple[float, float]  # executed - planned (steering, acceleration)
     speed_factor: float
 
@@ -106,20 +106,14 @@ def oracle_predictor(sim: SimConfig, behavior: str) -> Predictor:
                         yield_decel_limit=config.yield_decel_limit)
 
 
-def episode_tracks(world: TrafficWorld, behavior: str, seed: int) -> tuple[EpisodeTracks,
-                                                                         np.ndarray]:
-    """The world's finished episode as tracks and its yield decisions ``[S, M]``."""
+def episode_tracks(world: TrafficWorld, behavior: str, seed: int) -> EpisodeTracks:
+    """The world's finished episode as tracks, with its yield labels."""
     log = world.log
-    states = np.stack(log.vehicle_states)
-    yielding = np.zeros(states.shape[:2], dtype=bool)
-    if log.yielding:
-        yielding[:len(log.yielding)] = np.stack(log.yielding)
-    tracks = EpisodeTracks(
+    return EpisodeTracks(
         dt=log.dt, road=world.road, ego_states=np.stack(log.ego_states),
-        ego_size=tuple(log.ego_size), vehicle_states=states,
+        ego_size=tuple(log.ego_size), vehicle_states=np.stack(log.vehicle_states),
         vehicle_sizes=np.asarray(log.vehicle_sizes), behavior=behavior, seed=seed,
-        termination=world.status.termination_reason)
-    return tracks, yielding
+        termination=world.status.termination_reason, vehicle_yielding=yield_record(log))
 
 
 def run_planner_episode(world: TrafficWorld, planner: IannMppiPlanner, seed: int,
@@ -146,9 +140,8 @@ def run_planner_episode(world: TrafficWorld, planner: IannMppiPlanner, seed: int
         executed = np.clip(planned + perturbation.next(), low, high)
         offsets.append(np.abs(executed - planned))
         obs, status = world.step((float(executed[0]), float(executed[1])))
-    tracks, yielding = episode_tracks(world, behavior, seed)
     mean = np.mean(offsets, axis=0) if offsets else np.zeros(2)
-    return PlannerEpisode(tracks, yielding, (float(mean[0]), float(mean[1])),
+    return PlannerEpisode(episode_tracks(world, behavior, seed), (float(mean[0]), float(mean[1])),
                           perturbation.speed_factor)
 
 

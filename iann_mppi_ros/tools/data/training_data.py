@@ -159,11 +159,16 @@ class PushAbortAttempt:
                 return d * self.push_speed
         if self.phase == "commit":
             # The yield opens the gap behind the ego: it brakes while its leader-to-be is
-            # close, and gives up only while it is still short of the line and the leader
-            # is right beside it.
+            # close, and gives up where it would reach the contact band (its centre within
+            # 0.5 m of the line: footprints of the two lanes can touch) still that close.
             clearance = self._leader_clearance(obs)
             self.brake = clearance < 1.5
-            if clearance < 0.3 and d * (y - self.limit_y) < 0.2:
+            contact_y = 0.5 * (self.source_y + self.target_y) - 0.5 * d
+            # The front footprint circle sits L/3 ahead of the centre, along the heading.
+            ego_length = (obs.ego_size or (4.5, 2.0))[0]
+            front = d * ego_length / 3.0 * math.sin(float(obs.ego_state[PSI]))
+            reach = d * (y - contact_y) + max(front, 0.0) + turn_back_overshoot(obs.ego_state)
+            if clearance < 1.0 and reach >= 0.0 and d * (y - contact_y) < 0.0:
                 self.brake = False
                 self.gave_up = True
                 self._set("abort")
