@@ -11,7 +11,7 @@ from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.core.predictor import ConstantVelocityPredictor
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
-from iann_mppi_ros.predictors.dataset import EpisodeTracks, build_windows
+from iann_mppi_ros.predictors.dataset import EpisodeTracks, WindowSet, build_windows
 from iann_mppi_ros.tools.cli import build_parser
 from iann_mppi_ros.tools.data import generate as generate_tool
 from iann_mppi_ros.tools.data.cli import load_episodes
@@ -196,3 +196,24 @@ def test_generate_writes_a_file_that_train_and_report_read(tmp_path, capsys):
     assert "push, no yield %" in capsys.readouterr().out
     meta = (tmp_path / "push.pt.json").read_text()
     assert '"push_abort_share": 1.0' in meta and "scenario.behaviors" in meta
+
+
+def test_train_reads_generated_episodes(tmp_path):
+    from iann_mppi_ros.tools.data import train as train_tool
+
+    out = tmp_path / "planner.pt"
+    args = build_parser().parse_args([
+        "data", "generate", "--policy", "planner", "--predictor", "cv", "--traffic", "sticky",
+        "--episodes", "2", "--workers", "1", "--behaviors", "probabilistic",
+        "--set", "planner.sampling.num_samples=200", "--set",
+        "planner.sampling.samples_per_spline=50", "--explore-accel", "0.2", "-o", str(out)])
+    assert args.func(args) == 0
+    args = build_parser().parse_args(["train", "--quick", "--out", str(tmp_path / "run"),
+                                      "--from-episodes", str(out), "--bag-only"])
+    train, validation, _ = train_tool.prepare_data(args, train_tool.make_plan(args))
+    generated = build_windows(load_episodes(out))
+    simulated = WindowSet.load(next((tmp_path / "run" / "data").glob("validation-*.pt")))
+    held_out = len(validation) - len(simulated)
+    assert len(train) + held_out == len(generated) and held_out > 0
+    # The generated episodes' yield labels reach the training windows.
+    assert (train["veh_yield"][train["mask"]] >= 0).all()

@@ -216,6 +216,12 @@ def report_of(episodes: list[GeneratedEpisode]) -> DataReport:
 
 
 # -- command line -------------------------------------------------------------------------------
+def data_report_doc() -> str:
+    from iann_mppi_ros.tools.data import data_report as module
+
+    return module.__doc__ or ""
+
+
 def add_parsers(data: argparse._SubParsersAction) -> None:
     g = data.add_parser("generate", help="simulate a training data set (scripted or planner)",
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -254,8 +260,12 @@ def add_parsers(data: argparse._SubParsersAction) -> None:
     p.add_argument("--explore-speed", type=float, default=0.0,
                    help="reference speed x (1 + U(-s, s)) per episode")
     g.set_defaults(func=run_generate)
-    r = data.add_parser("report", help="interaction-state shares of generated data sets")
+    r = data.add_parser("report", help="interaction-state shares of generated data sets",
+                        description=data_report_doc(),
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("files", type=Path, nargs="+", metavar="FILE")
+    r.add_argument("--by-behavior", action="store_true",
+                   help="also one row per behavior model of each file")
     r.set_defaults(func=run_report)
 
 
@@ -331,7 +341,12 @@ def run_report(args: argparse.Namespace) -> int:
     reports = {}
     for path in args.files:
         try:
-            reports[path.stem] = report_of(load_generated(path))
+            episodes = load_generated(path)
+            reports[path.stem] = report_of(episodes)
+            behaviors = sorted({e.tracks.behavior for e in episodes})
+            for behavior in behaviors if args.by_behavior else ():
+                reports[f"{path.stem} / {behavior}"] = report_of(
+                    [e for e in episodes if e.tracks.behavior == behavior])
         except (OSError, ValueError, KeyError) as err:
             print(f"iann-mppi data report: error: {path}: {err}", file=sys.stderr)
             return 1
