@@ -19,8 +19,9 @@ the worker that ran it, and the file lists them in seed order. Sources:
   ``--push-abort-share`` is the share of its attempts that push, watch the follower and abort
   without a yield (``PushAbortAttempt``);
 - ``planner``: the closed-loop planner (``params/planner.yaml`` with ``--set`` overrides) with
-  predictor ``cv``, ``idm``, ``idm_oracle`` (IDM given the simulator's zones of each
-  behavior) or a neural one (``--weights`` a directory of ``iann-mppi train``), its executed
+  predictor ``cv``, ``idm``, ``idm_oracle`` (IDM given the zones and yield cap of each
+  episode's own behavior in the configured traffic, as ``scripts/calibrate_sticky_yield.py``;
+  the registry's ``idm_oracle`` is fixed at the sticky zones) or a neural one (``--weights`` a directory of ``iann-mppi train``), its executed
   commands and reference speed perturbed (``planner_episodes.Exploration``).
 
 ``--traffic sticky`` is the frozen sticky-yield traffic of ``results/calibration``
