@@ -3,6 +3,8 @@ and the interaction-state report."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -217,3 +219,18 @@ def test_train_reads_generated_episodes(tmp_path):
     assert len(train) + held_out == len(generated) and held_out > 0
     # The generated episodes' yield labels reach the training windows.
     assert (train["veh_yield"][train["mask"]] >= 0).all()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--push-abort-share", "2"], "push_abort_share must be in [0, 1]"),
+    (["--policy", "planner", "--explore-steer", "-0.1"], "steer_std must be >= 0"),
+    (["--policy", "planner", "--predictor", "nope"], "unknown predictor 'nope'"),
+    (["--policy", "planner", "--weights", "w"], "--weights is for a neural predictor"),
+    (["--sim-set", "scenario.behaviors.probabilistic.sticky.p_yield=3"], "p_yield"),
+])
+def test_generate_refuses_bad_settings_naming_them(tmp_path, extra, message):
+    args = build_parser().parse_args(["data", "generate", "-o", str(tmp_path / "x.pt"),
+                                      *extra])
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        args.func(args)
+    assert not (tmp_path / "x.pt").exists()

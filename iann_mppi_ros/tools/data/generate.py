@@ -21,8 +21,9 @@ the worker that ran it, and the file lists them in seed order. Sources:
 - ``planner``: the closed-loop planner (``params/planner.yaml`` with ``--set`` overrides) with
   predictor ``cv``, ``idm``, ``idm_oracle`` (IDM given the zones and yield cap of each
   episode's own behavior in the configured traffic, as ``scripts/calibrate_sticky_yield.py``;
-  the registry's ``idm_oracle`` is fixed at the sticky zones) or a neural one (``--weights`` a directory of ``iann-mppi train``), its executed
-  commands and reference speed perturbed (``planner_episodes.Exploration``).
+  the registry's ``idm_oracle`` is fixed at the sticky zones) or a neural one (``--weights``
+  a directory of ``iann-mppi train``), its executed commands and reference speed perturbed
+  (``planner_episodes.Exploration``).
 
 ``--traffic sticky`` is the frozen sticky-yield traffic of ``results/calibration``
 (``yield_model: sticky`` for probabilistic and uncooperative drivers, uncooperative
@@ -303,6 +304,10 @@ def build_tasks(args: argparse.Namespace) -> list[GenerationTask]:
     if args.policy == "planner" and args.predictor not in {*available_predictors(), ORACLE}:
         raise SystemExit(f"unknown predictor '{args.predictor}' (available: "
                          f"{', '.join([*available_predictors(), ORACLE])})")
+    if args.weights is not None and (args.policy != "planner"
+                                     or args.predictor in ("cv", "idm", ORACLE)):
+        raise SystemExit("iann-mppi data generate: --weights is for a neural predictor of "
+                         "--policy planner (student, student_stochastic, teacher, ...)")
     weights = str(args.weights) if args.weights else None
     return [GenerationTask(args.seed + i, behaviors[i % len(behaviors)], args.policy,
                            sim_params, overrides, mix, args.predictor, weights, planner,
