@@ -234,3 +234,18 @@ def test_generate_refuses_bad_settings_naming_them(tmp_path, extra, message):
     with pytest.raises(SystemExit, match=re.escape(message)):
         args.func(args)
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_generate_drives_the_planner_with_a_student_from_weights(tmp_path):
+    from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS
+
+    out = tmp_path / "student.pt"
+    args = build_parser().parse_args([
+        "data", "generate", "--policy", "planner", "--predictor", "student",
+        "--weights", str(SHIPPED_WEIGHTS), "--behaviors", "cooperative", "--episodes", "1",
+        "--workers", "1", "--set", "planner.sampling.num_samples=200",
+        "--set", "planner.sampling.samples_per_spline=50", "-o", str(out)])
+    assert args.func(args) == 0
+    (episode,) = generate_tool.load_generated(out)
+    assert episode.info["predictor"] == "student" and episode.tracks.num_steps > 10
+    assert '"weights": "' + str(SHIPPED_WEIGHTS) in (tmp_path / "student.pt.json").read_text()
