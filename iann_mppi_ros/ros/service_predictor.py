@@ -103,6 +103,8 @@ class ServicePredictor:
         self._skip_calls = 0  # wait policy: calls left to skip
         self.calls = 0
         self.failures = 0
+        # calls not answered (or, waiting, the service not found) within the policy's limit
+        self.timeouts = 0
         self.last_round_trip_ms = float("nan")
         self.last_inference_ms = float("nan")
 
@@ -149,6 +151,8 @@ class ServicePredictor:
         start = time.monotonic()
         if not self._client.service_is_ready() and not (
                 waits and self._client.wait_for_service(timeout_sec=limit)):
+            if waits:  # it waited the liveness limit for the service
+                self.timeouts += 1
             raise self._fail(f"service '{self.service_name}' is not available", back_off=waits)
         self.calls += 1
         with self._client.handle:
@@ -173,6 +177,7 @@ class ServicePredictor:
                 self._wait_set.add_client(self._client.handle)
                 self._wait_set.wait(int(1e9 * min(remaining, WAIT_SLICE_S)))
         # Given up: its answer, should it still come, is dropped by _take (sequence number).
+        self.timeouts += 1
         raise self._fail(f"service '{self.service_name}' did not answer within "
                          f"{limit * 1e3:.0f} ms", back_off=True)
 
