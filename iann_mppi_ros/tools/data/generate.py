@@ -25,9 +25,11 @@ the worker that ran it, and the file lists them in seed order. Sources:
   a directory of ``iann-mppi train``), its executed commands and reference speed perturbed
   (``planner_episodes.Exploration``).
 
-``--traffic sticky`` is the frozen sticky-yield traffic of ``results/calibration``
-(``yield_model: sticky`` for probabilistic and uncooperative drivers, uncooperative
-``gap_draw_max`` 6.4 m); ``--sim-set`` adds simulator overrides. The file (``-o``) is the
+``--traffic`` picks the traffic: ``params`` (default) the sim params file as it is,
+``sticky`` the calibrated sticky-yield traffic of ``results/calibration`` (``yield_model:
+sticky`` for probabilistic and uncooperative drivers, uncooperative ``gap_draw_max`` 6.4 m),
+``per_step`` the previous scenario (``sim_node.config.per_step_scenario``, the data of the
+shipped weights); ``--sim-set`` adds simulator overrides on top. The file (``-o``) is the
 episodes format of ``iann-mppi data commonroad -o`` (``data_cli.load_episodes`` reads it) plus,
 per episode, the drivers' yield decisions (``vehicle_yielding [S, M]``), the world's zone
 geometry and the episode's source; ``FILE.json`` beside it holds the command, git revision,
@@ -73,10 +75,16 @@ from iann_mppi_ros.tools.paths import default_params
 from iann_mppi_ros.tools.provenance import git_revision, utc_now
 
 BEHAVIOR_CYCLE = ("probabilistic", "uncooperative", "cooperative")
-# The frozen sticky-yield traffic (results/calibration/README.md).
+# The frozen sticky-yield traffic as calibrated (results/calibration/README.md): the params
+# file's interactive traffic, the uncooperative drivers' zone also the sticky one (what the
+# IDM oracle there predicts and the report's "push" there is).
 STICKY_TRAFFIC = (("scenario.behaviors.probabilistic.yield_model", "sticky"),
                   ("scenario.behaviors.uncooperative.yield_model", "sticky"),
                   ("scenario.behaviors.uncooperative.gap_draw_max", 6.4))
+# The previous scenario (sim_node.config.per_step_scenario): the shipped weights' data.
+PER_STEP_TRAFFIC = (("scenario.behaviors.probabilistic.yield_model", "per_step"),
+                    ("scenario.behaviors.uncooperative.gap_draw_max", 0.0))
+TRAFFIC = {"params": (), "sticky": STICKY_TRAFFIC, "per_step": PER_STEP_TRAFFIC}
 SOURCES = ("scripted", "planner")
 
 
@@ -234,8 +242,10 @@ def add_parsers(data: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     g.add_argument("--behaviors", default=",".join(BEHAVIOR_CYCLE),
                    help="comma list, cycled over the episodes")
-    g.add_argument("--traffic", choices=("default", "sticky"), default="default",
-                   help="sticky: the frozen sticky-yield traffic of results/calibration")
+    g.add_argument("--traffic", choices=tuple(TRAFFIC), default="params",
+                   help="params: the sim params file as it is; sticky: the calibrated "
+                        "sticky-yield traffic of results/calibration; per_step: the previous "
+                        "scenario (per-step yields, equal uncooperative gaps)")
     g.add_argument("--sim-set", action="append", default=[], metavar="KEY=VALUE",
                    help="simulator override (a sim_node key, YAML value), repeatable")
     g.add_argument("--sim-params", type=Path, default=None)
@@ -284,7 +294,7 @@ def build_tasks(args: argparse.Namespace) -> list[GenerationTask]:
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
     sim_params = str((args.sim_params or default_params("sim.yaml")).resolve())
-    values = dict(STICKY_TRAFFIC) if args.traffic == "sticky" else {}
+    values = dict(TRAFFIC[args.traffic])
     try:
         values.update(parse_assignments(args.sim_set))
         overrides = tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
