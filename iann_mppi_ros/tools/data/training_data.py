@@ -19,7 +19,11 @@ that do not. Per episode it draws (from the episode's seed):
 - random aborts (back to the source lane on a new Hermite path) a few seconds into an attempt,
   and, for a "cautious" episode, an abort whenever a target-lane vehicle is longitudinally
   close while the ego crosses toward the lane line (a scripted policy without this collides
-  in most attempts, and a collision ends the episode); aborted episodes may retry later.
+  in most attempts, and a collision ends the episode); aborted episodes may retry later;
+- with ``PolicyMix.push_abort_share`` > 0, that share of the attempts are "push, then abort
+  if no yield" (:class:`PushAbortAttempt`): a push toward the lane above the sticky yield's
+  lateral-speed threshold, a drawn watch of the follower, a commit if it yields, else a
+  turn back (the pushes that get no yield, which the other attempts rarely make).
 
 Bags. ``TrafficState`` messages (``iann_mppi_msgs``) are read with ``rosbags``' AnyReader,
 the custom types registered from ``msg_defs/msg/*.msg``; a new episode starts where the step
@@ -93,7 +97,10 @@ class PushAbortAttempt:
     target-lane vehicle behind the ego's centre; a yield is what the ego can observe of it:
     two consecutive steps of braking at ``yield_deceleration`` or more, or its gap to its own
     leader grown by ``yield_gap_growth`` since the push began. ``outcome`` is set once the
-    attempt is over: ``committed`` or ``aborted``.
+    attempt is over: ``committed`` (in the target lane), ``aborted`` (no yield seen) or
+    ``gave_up`` (a yield seen, but the vehicle ahead in the target lane still within 1 m of
+    the ego's front where the ego would reach the contact band at the line). The push ends
+    early where turning back (:func:`turn_back_overshoot`) would carry the ego past the limit.
     """
 
     def __init__(self, rng: np.random.Generator, road: RoadGeometry, settings: PushAbortSettings,
