@@ -61,10 +61,6 @@ class Exploration:
         if not (math.isfinite(self.correlation_s) and self.correlation_s > 0.0):
             raise ValueError(f"Exploration.correlation_s must be > 0, got {self.correlation_s}")
 
-    @property
-    def active(self) -> bool:
-        return bool(self.steer_std or self.accel_std or self.reference_speed_scale)
-
 
 class CommandPerturbation:
     """One episode's draws of :class:`Exploration` (its own random stream)."""
@@ -132,8 +128,9 @@ def run_planner_episode(world: TrafficWorld, planner: IannMppiPlanner, seed: int
     status = world.status
     while not status.done and (max_steps is None or len(offsets) < max_steps):
         seen = obs
-        if obs.reference_speed is not None and perturbation.speed_factor != 1.0:
-            seen = replace(obs, reference_speed=obs.reference_speed * perturbation.speed_factor)
+        if perturbation.speed_factor != 1.0:
+            reference = cfg.reference_speed if obs.reference_speed is None else obs.reference_speed
+            seen = replace(obs, reference_speed=reference * perturbation.speed_factor)
         result = planner.plan(seen)
         world.record_planning_cost(result.planning_cost)
         planned = np.array([result.steering, result.acceleration])
