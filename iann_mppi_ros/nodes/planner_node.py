@@ -81,6 +81,7 @@ from iann_mppi_ros.core.planner_config import (
 )
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
+from iann_mppi_ros.ros import input_gate as gate
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
@@ -94,6 +95,7 @@ STALE = ControlCommand.STATUS_FALLBACK_STALE_STATE
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
 WATCHDOG_PERIOD_S = 0.05
+FALLBACK_STATUS = {"stale": STALE, "invalid": INVALID}
 STATUS_NAMES = {STALE: "stale state", INVALID: "invalid input",
                 PREDICTOR_FALLBACK: "constant-velocity predictor fallback"}
 
@@ -237,6 +239,12 @@ class RoadSettings:
                             source_lane=self.source_lane, target_lane=self.target_lane)
 
 
+def gate_settings(node: NodeSettings) -> gate.GateSettings:
+    return gate.GateSettings(node.mode, node.input == "odometry", node.lockstep_input_timeout_s,
+                             node.state_timeout_s, node.odometry_max_age_s,
+                             node.odometry_max_future_s)
+
+
 def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
     """The PredictBatch call policy of planner mode ``mode``: lockstep waits for the answer,
     realtime has a deadline."""
@@ -293,20 +301,14 @@ class PlannerNode(Node):
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.odometry = ros_in.OdometryTrack()  # the latest accepted ego odometry
-        self._odom_pending: tuple[TrafficState, float] | None = None  # lockstep: (msg, since)
-        # lockstep: (stamp, reason) of the latest rejected odometry, until one is accepted
-        self._odom_rejected: tuple[float, str] | None = None
         odometry_input = cfg.node.input == "odometry"
         if odometry_input:
             self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
+        self.gate = gate.InputGate(gate_settings(cfg.node), has_road=odometry_input)
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
         self.fallback_log = FallbackLog(self.get_logger())
-        self._last_state_wall: float | None = None  # monotonic time of the latest TrafficState
-        self._fresh: tuple[int, Time] | None = None  # realtime: accepted, not yet planned
-        self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
-        self._last_step = 0
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
 
         self._create_interfaces(planner_cfg.dt)
@@ -440,31 +442,29 @@ class PlannerNode(Node):
                                       f"{self.rejected_messages} rejected so far",
                                       throttle_duration_sec=1.0)
             if msg is not None:
-                self._odom_rejected = (ros_in.stamp_to_seconds(msg.header.stamp), err.reason)
-                pending = self._odom_pending
-                if pending is not None and self._odometry_refused_for(pending[0]):
-                    self._odom_pending = None
+                self._apply(self.gate.odometry_rejected(
+                    ros_in.stamp_to_seconds(msg.header.stamp), err.reason))
             return
-        self._odom_rejected = None
         if restarted:
             self.get_logger().warning(
                 f"ego_odom restarted at stamp {odometry.stamp_s:.3f} s after "
                 f"{ros_in.RESTART_AFTER_DISORDERED} older odometries in a row")
-        pending = self._odom_pending
-        if pending is not None and odometry.stamp_s >= ros_in.stamp_to_seconds(
-                pending[0].header.stamp):
-            self._odom_pending = None
-            self._on_state(pending[0])
+        self._apply(self.gate.odometry_accepted(odometry.stamp_s))
 
     def _on_state(self, msg: TrafficState) -> None:
-        self._last_state_wall = time.monotonic()
-        if self.config.node.input == "odometry":
-            replaced = self._ego_from_odometry(msg)
-            if replaced is None:
-                self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
-                return
-            msg = replaced
         step, stamp = int(msg.step), msg.header.stamp
+        odometry = self.odometry.latest
+        use, actions = self.gate.arrived(msg, step, ros_in.stamp_to_seconds(stamp),
+                                         None if odometry is None else odometry.stamp_s,
+                                         time.monotonic())
+        self._apply(actions)
+        if not use:
+            self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
+            return
+        if self.config.node.input == "odometry":
+            assert self.road is not None and odometry is not None  # road.*; checked by the gate
+            size = (self.planner.config.ego_length, self.planner.config.ego_width)
+            msg = ros_in.with_ego(msg, odometry, size, self.road)
         try:
             new_episode = self.history.add(msg, self.road)
         except ros_in.MessageRejected as err:
@@ -480,59 +480,8 @@ class PlannerNode(Node):
             self.episodes_started += 1
             self.fallback_log.close()  # a fallback episode does not span simulator episodes
             self.planner.reset(self.config.planner.seed + self.episodes_started)
-            self.get_logger().info(f"step {step} after {self._last_step}: new episode")
-        self._last_step = step
-        if self.config.node.mode == "realtime":
-            self._fresh = (step, stamp)
-        elif self.road is None:
-            self._pending = (step, stamp, time.monotonic())
-        else:
-            self._plan_and_publish(step, stamp)
-
-    def _ego_from_odometry(self, msg: TrafficState) -> TrafficState | None:
-        """``msg`` with the latest odometry as its ego, or None when it cannot be planned yet:
-        in lockstep it waits for an odometry at least as new as its stamp (the one published
-        with it), in realtime an odometry older than ``node.odometry_max_age_s`` is stale."""
-        assert self.road is not None  # from road.* with this input
-        step, stamp_s = int(msg.step), ros_in.stamp_to_seconds(msg.header.stamp)
-        odometry, node = self.odometry.latest, self.config.node
-        if node.mode == "lockstep" and (odometry is None or odometry.stamp_s < stamp_s):
-            if self._odometry_refused_for(msg):
-                return None
-            if self._odom_pending is not None:  # superseded before its odometry came
-                self._publish_fallback(int(self._odom_pending[0].step), INVALID,
-                                       "no ego_odom for this state's stamp")
-            self._odom_pending = (msg, time.monotonic())
-            return None
-        if odometry is None:
-            self._publish_fallback(step, STALE, "no valid ego_odom held")
-            return None
-        ahead = odometry.stamp_s - stamp_s
-        if ahead > node.odometry_max_future_s:
-            self.odometry.drop()  # counted once: the next states wait for a valid one
-            self._reject(step, f"the latest ego_odom (stamp {odometry.stamp_s:.3f} s) is "
-                               f"{ahead:.3f} s ahead of the traffic_state (odometry_max_future_s "
-                               f"{node.odometry_max_future_s}); dropped")
-            return None
-        age = stamp_s - odometry.stamp_s
-        if age > node.odometry_max_age_s:
-            self._publish_fallback(step, STALE, f"the latest ego_odom is {age:.3f} s older "
-                                   f"than the traffic_state (odometry_max_age_s "
-                                   f"{node.odometry_max_age_s})")
-            return None
-        size = (self.planner.config.ego_length, self.planner.config.ego_width)
-        return ros_in.with_ego(msg, odometry, size, self.road)
-
-    def _odometry_refused_for(self, msg: TrafficState) -> bool:
-        """Lockstep: whether the latest odometry was rejected and was this state's (stamped at
-        or after it); then the state is answered now by the fallback, with the reason, rather
-        than after ``lockstep_input_timeout_s``."""
-        rejected = self._odom_rejected
-        if rejected is None or rejected[0] < ros_in.stamp_to_seconds(msg.header.stamp):
-            return False
-        self._publish_fallback(int(msg.step), INVALID,
-                               f"rejected ego_odom for this state's stamp: {rejected[1]}")
-        return True
+            self.get_logger().info(f"step {step} after {self.gate.last_step}: new episode")
+        self._apply(self.gate.accepted(step, stamp, time.monotonic()))
 
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
@@ -540,40 +489,29 @@ class PlannerNode(Node):
         except ros_in.MessageRejected as err:
             self._reject_road(err.reason)
             return
-        if self._pending is not None:
-            step, stamp, _ = self._pending
-            self._pending = None
-            self._plan_and_publish(step, stamp)
+        self._apply(self.gate.road_arrived())
 
     def _on_watchdog(self) -> None:
-        if self._odom_pending is not None:
-            msg, since = self._odom_pending
-            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
-                self._odom_pending = None
-                self._publish_fallback(int(msg.step), INVALID,
-                                       f"no ego_odom for this state's stamp within "
-                                       f"{self.config.node.lockstep_input_timeout_s} s")
-        if self._pending is not None:
-            step, stamp, since = self._pending
-            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
-                self._pending = None
-                self._publish_fallback(step, INVALID, "no road_geometry received")
+        self._apply(self.gate.watchdog(time.monotonic()))
 
     def _on_realtime_tick(self) -> None:
-        if self._last_state_wall is None:
-            return  # nothing to command yet
-        age = time.monotonic() - self._last_state_wall
-        if age > self.config.node.state_timeout_s:
-            self._fresh = None
-            self._publish_fallback(self._last_step, STALE,
-                                   f"no traffic_state for {age:.2f} s")
-        elif self._fresh is not None:
-            step, stamp = self._fresh
-            self._fresh = None
-            if self.road is None:
-                self._publish_fallback(step, INVALID, "no road_geometry received")
+        self._apply(self.gate.tick(time.monotonic()))
+
+    def _apply(self, actions: Sequence[gate.Action]) -> None:
+        """Carry out the input gate's actions, in order."""
+        for action in actions:
+            if isinstance(action, gate.Plan):
+                self._plan_and_publish(action.step, action.stamp)
+            elif isinstance(action, gate.Fallback):
+                if action.rejected:
+                    self._reject(action.step, action.text)
+                else:
+                    self._publish_fallback(action.step, FALLBACK_STATUS[action.kind],
+                                           action.text)
+            elif isinstance(action, gate.DropOdometry):
+                self.odometry.drop()  # counted once: the next states wait for a valid one
             else:
-                self._plan_and_publish(step, stamp)
+                self._on_state(action.state)
 
     # -- planning and outputs -------------------------------------------------------------------
     def _plan_and_publish(self, step: int, stamp: Time) -> None:
