@@ -21,6 +21,8 @@
   <exec_depend>ackermann_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <!-- the managed nodes' change_state / get_state (rclpy.lifecycle) -->
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- launch/merge.launch.py -->
   <exec_depend>launch</exec_depend>

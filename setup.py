@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     "planner_node = iann_mppi_ros.nodes.planner_node:main",
     "predictor_node = iann_mppi_ros.nodes.predictor_node:main",
     "predictor_probe = iann_mppi_ros.nodes.predictor_probe:main",
+    "lifecycle_manager = iann_mppi_ros.nodes.lifecycle_manager:main",
     "bag_recorder = iann_mppi_ros.nodes.bag_recorder:main",
     "bag_replay = iann_mppi_ros.nodes.bag_replay:main",
 ]

@@ -19,6 +19,13 @@ goes to every node (sim_node publishes ``/clock``; its own timers run on the ste
 ``use_sim_time`` follows, its own clock (``iann-mppi multi`` does the same with processes).
 Frames: the ego is ``<namespace>/ego`` in the shared ``map`` (``/tf``, ``ego_odom``).
 
+planner_node and predictor_node are managed (lifecycle) nodes started with autostart off, so they
+come up unconfigured; ``lifecycle_manager`` then configures both and activates them
+(predictor first) and exits 0. If it fails (a node missing, a configure refused: bad weights,
+say), the launch shuts down with the reason in that node's log. ``predictor_probe`` starts once
+the manager has exited 0. An integrator's own lifecycle manager can replace this one: drop it
+and start the probe by hand, or let the manager's exit start nothing.
+
 sim_node starts only after ``predictor_probe`` exits 0: it has had a full-size PredictBatch
 answer (the planner's K, N, H_pred) within the planner's realtime deadline through the real
 service, so step 0 never meets a cold predictor. If the probe fails, the launch shuts down.
@@ -69,10 +76,19 @@ def generate_launch_description() -> LaunchDescription:
                     remappings=[("/clock", LaunchConfiguration("clock_topic"))],
                     sigterm_timeout=SIGTERM_TIMEOUT_S, **kwargs)
 
+    manager = node("lifecycle_manager",
+                   [{"node_names": ["predictor_node", "planner_node"]}])
     probe = node("predictor_probe", [{"planner_params": params_file("planner.yaml")}])
     # Its exit ends the launch: the episodes are over (or the simulator failed).
     sim = node("sim_node", [params_file("sim.yaml"), {"min_subscribers": 3}],
                on_exit=[Shutdown(reason="sim_node exited: episodes done")])
+
+    def after_manager(event, context):
+        if event.returncode == 0:
+            return [probe]
+        return [LogInfo(msg="lifecycle_manager failed: planner_node or predictor_node did not "
+                            "become active (see their logs); stopping"),
+                EmitEvent(event=ShutdownEvent(reason="managed nodes not active"))]
 
     def after_probe(event, context):
         if event.returncode == 0:
@@ -98,8 +114,10 @@ def generate_launch_description() -> LaunchDescription:
         node("bag_recorder", [params_file("bag_recorder.yaml"),
                               {"output": LaunchConfiguration("bag")}],
              condition=IfCondition(LaunchConfiguration("record"))),
-        node("predictor_node", [params_file("predictor.yaml")]),
-        node("planner_node", [params_file("planner.yaml"), {"predictor.mode": "service"}]),
-        probe,
+        node("predictor_node", [params_file("predictor.yaml"), {"autostart": False}]),
+        node("planner_node", [params_file("planner.yaml"),
+                              {"predictor.mode": "service", "node.autostart": False}]),
+        manager,
+        RegisterEventHandler(OnProcessExit(target_action=manager, on_exit=after_manager)),
         RegisterEventHandler(OnProcessExit(target_action=probe, on_exit=after_probe)),
     ])

@@ -74,6 +74,8 @@
         aggregate: expectation  # expectation | cvar | worst, over the S scenarios' safety cost
         cvar_alpha: 0.9         # cvar: mean of the worst 1 - alpha (S <= 10: the worst one)
     node:
+      autostart: true           # configure + activate at start-up; false: start unconfigured for
+                                # a lifecycle manager (launch file, demo, multi, bag replan)
       mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
                                 # plan at 1/dt on the latest state
       state_timeout_s: 1.0      # [s] realtime: no TrafficState this long -> stale-state fallback

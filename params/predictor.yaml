@@ -6,6 +6,8 @@
 # given to another node, its keys are unknown there and stop that node.
 /**:
   ros__parameters:
+    autostart: true             # configure + activate at start-up; false: start unconfigured
+                                # for a lifecycle manager (launch file, demo, bag replan)
     model: student              # registry name: student, cv, idm, teacher
     device: cpu                 # auto | cpu | cuda
     dt: 0.3                     # [s] simulation step = history spacing

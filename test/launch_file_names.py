@@ -76,7 +76,8 @@ def main() -> None:
     spec.loader.exec_module(launch_file)
     entities: list[Recorded] = []
     _walk(launch_file.generate_launch_description(), entities)
-    # What an event handler launches (sim_node, once the probe exited 0) is in its callback.
+    # What an event handler launches (the probe once the lifecycle manager exited 0, sim_node
+    # once the probe did) is in its callback.
     for handler in [e for e in entities if e.kind == "OnProcessExit"]:
         on_exit = handler.kwargs["on_exit"]
         if callable(on_exit):

@@ -85,7 +85,7 @@ def test_both_packages_build_with_the_install_layout(workspace: Path) -> None:
         assert (install / package / index / package).is_file(), package
     lib = install / "iann_mppi_ros" / "lib" / "iann_mppi_ros"
     for exe in ("sim_node", "planner_node", "predictor_node", "predictor_probe",
-                "bag_recorder", "bag_replay", "iann-mppi"):
+                "lifecycle_manager", "bag_recorder", "bag_replay", "iann-mppi"):
         assert os.access(lib / exe, os.X_OK), f"{exe} not installed in {lib}"
     share = install / "iann_mppi_ros" / "share" / "iann_mppi_ros"
     assert {p.name for p in (share / "params").iterdir()} >= {
@@ -159,6 +159,7 @@ def test_the_ament_index_finds_the_package_and_every_file_its_launch_file_names(
     for file in found["files"]:
         assert Path(file).is_file(), f"the launch file names {file}, which is not installed"
     assert {Path(e).name for e in found["executables"]} == {
-        "sim_node", "planner_node", "predictor_node", "bag_recorder", "predictor_probe"}
+        "sim_node", "planner_node", "predictor_node", "bag_recorder", "predictor_probe",
+        "lifecycle_manager"}
     for exe in found["executables"]:
         assert os.access(exe, os.X_OK), f"the launch file starts {exe}, which is not installed"

@@ -50,7 +50,7 @@ def test_launch_file_executables_and_params_exist() -> None:
     calls = _node_calls(tree)
     executables = {_executable(c) for c in calls}
     assert executables == {"sim_node", "planner_node", "predictor_node", "bag_recorder",
-                           "predictor_probe"}
+                           "predictor_probe", "lifecycle_manager"}
     assert executables <= _console_scripts()
     # Every string literal that names a params file (directly or through params_file(...)).
     names = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
@@ -109,19 +109,32 @@ def test_launch_arguments_namespace_sim_time_params_dir_and_shutdown() -> None:
     assert on_exit is not None and "Shutdown(" in ast.unparse(on_exit)
 
 
-def test_sim_node_starts_only_after_the_probe_exits() -> None:
+def _handler_names(tree: ast.AST, name: str) -> set[str]:
+    handler = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+                   and n.name == name)
+    return {n.id for n in ast.walk(handler) if isinstance(n, ast.Name)}
+
+
+def test_sim_node_starts_only_after_the_managed_nodes_are_active_and_the_probe_exits() -> None:
     """Step 0 must not meet a cold predictor: sim_node is not in the launch description itself,
-    only in the handler of predictor_probe's exit, and the probe asks at the planner's size."""
-    tree = ast.parse(LAUNCH.read_text())
+    only in the handler of predictor_probe's exit, the probe only in the handler of the
+    lifecycle manager's exit, and the probe asks at the planner's size. The managed nodes start
+    with autostart off, for the manager to configure and activate, predictor first."""
+    text = LAUNCH.read_text()
+    tree = ast.parse(text)
     calls = {_executable(c): c for c in _node_calls(tree)}
     description = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
                        and isinstance(n.func, ast.Name) and n.func.id == "LaunchDescription")
     listed = {n.id for n in description.args[0].elts if isinstance(n, ast.Name)}
-    assert "probe" in listed and "sim" not in listed
-    handler = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
-                   and n.name == "after_probe")
-    assert "sim" in {n.id for n in ast.walk(handler) if isinstance(n, ast.Name)}
-    assert "OnProcessExit(target_action=probe, on_exit=after_probe)" in LAUNCH.read_text()
+    assert "manager" in listed and "probe" not in listed and "sim" not in listed
+    assert "probe" in _handler_names(tree, "after_manager")
+    assert "sim" in _handler_names(tree, "after_probe")
+    assert "OnProcessExit(target_action=manager, on_exit=after_manager)" in text
+    assert "OnProcessExit(target_action=probe, on_exit=after_probe)" in text
+    manager = ast.literal_eval(_parameters(calls["lifecycle_manager"]).elts[0])
+    assert manager == {"node_names": ["predictor_node", "planner_node"]}
+    assert ast.literal_eval(_parameters(calls["predictor_node"]).elts[1]) == {"autostart": False}
+    assert ast.literal_eval(_parameters(calls["planner_node"]).elts[1])["node.autostart"] is False
     probe_params = _parameters(calls["predictor_probe"]).elts[0]
     assert ast.literal_eval(probe_params.keys[0]) == "planner_params"
     assert "planner.yaml" in ast.unparse(probe_params.values[0])

@@ -65,8 +65,8 @@ from builtin_interfaces.msg import Time
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
@@ -87,6 +87,7 @@ from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
+from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
@@ -148,6 +149,9 @@ class NodeSettings:
     """``node.*``: how the node runs (see the module docstring for the modes)."""
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
+    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
+    autostart: bool = True
     # Where the ego state and the road come from: traffic_state (TrafficState.ego and the
     # road_geometry topic, as sim_node publishes them) or odometry (the ego from nav_msgs/
     # Odometry on ego_odom, as a localization module publishes it; the road from road.*).
@@ -279,19 +283,23 @@ def planner_node_config(values: Mapping[str, Any]) -> PlannerNodeConfig:
     return build_config(PlannerNodeConfig, values)
 
 
-class PlannerNode(Node):
-    """See the module docstring. ``close()`` releases the service client."""
+class PlannerNode(ManagedNode):
+    """See the module docstring. A managed node (``ros/lifecycle.py``): configure builds the
+    predictor and the planner, activate starts the inputs, deactivate ends commanding with the
+    braking fallback; with ``node.autostart`` (the default) the constructor does the first two.
+    ``close()`` ends the node's lifecycle (shutdown)."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(PLANNER_NODE_NAME, automatically_declare_parameters_from_overrides=True,
-                         **node_kwargs)
-        try:
+        super().__init__(PLANNER_NODE_NAME, "node.autostart", **node_kwargs)
+        self._service: ServicePredictor | None = None
+        self._inputs: list[Any] = []  # subscriptions and timers, while active
+        self.start()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
             self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
-            self._service: ServicePredictor | None = None
-            planner_cfg = self._build_planner()
-        except ConfigError:
-            self.destroy_node()
-            raise
+        planner_cfg = self._build_planner()
         cfg = self.config
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
@@ -310,13 +318,49 @@ class PlannerNode(Node):
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
         self.fallback_log = FallbackLog(self.get_logger())
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
-
-        self._create_interfaces(planner_cfg.dt)
+        self._create_publishers()
         self.get_logger().info(
             f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
+
+    def activate(self) -> None:
+        self._create_inputs(self.planner.config.dt)
+
+    def deactivate(self) -> None:
+        """Inputs off, then the braking fallback for whatever was waiting or, if nothing was,
+        for the latest step: the last command the node sends until it is active again (none
+        when the process ends: ``close()``)."""
+        for entity in self._inputs:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._inputs = []
+        stop = self.gate.stop("planner deactivated: keep lane and brake "
+                              "(planner.accel_min) until it is active again")
+        if not self.closing:
+            self._apply(stop)
+        self.fallback_log.close()
+
+    def cleanup(self) -> None:
+        log = getattr(self, "fallback_log", None)
+        if log is not None:
+            log.close()
+        if self._service is not None:
+            self._service.close()
+            self._service = None
+        for name in ("command_pub", "path_pub", "diagnostics_pub", "marker_pub",
+                     "ackermann_pub"):
+            publisher = getattr(self, name, None)
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+            setattr(self, name, None)
+        self.planner = self.predictor = None  # type: ignore[assignment]
+
+    def close(self) -> None:
+        self.shut_down()
 
     def _build_planner(self) -> PlannerConfig:
         """The predictor (wrapped in its constant-velocity fallback) and the planner; returns
@@ -340,40 +384,45 @@ class PlannerNode(Node):
             raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
         return planner_cfg
 
-    def _create_interfaces(self, dt: float) -> None:
-        """Publishers, subscriptions and timers."""
+    def _create_publishers(self) -> None:
+        """Lifecycle publishers: made here, so subscribers match them early; they publish only
+        while the node is active (the last command of deactivate included)."""
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        publisher = self.create_lifecycle_publisher
+        self.command_pub = publisher(ControlCommand, "control_command", reliable)
+        self.path_pub = publisher(Path, "planned_path", reliable)
+        self.diagnostics_pub = publisher(PlannerDiagnostics, "planner_diagnostics", reliable)
+        self.marker_pub = publisher(MarkerArray, "planner_markers", reliable)
+        self.ackermann_pub = (publisher(AckermannDriveStamped, "ackermann_cmd", reliable)
+                              if self.config.node.publish_ackermann else None)
+
+    def _create_inputs(self, dt: float) -> None:
+        """Subscriptions and timers."""
         cfg = self.config
-        odometry_input = cfg.node.input == "odometry"
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.command_pub = self.create_publisher(ControlCommand, "control_command", reliable)
-        self.path_pub = self.create_publisher(Path, "planned_path", reliable)
-        self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, "planner_diagnostics",
-                                                     reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "planner_markers", reliable)
-        self.ackermann_pub = (
-            self.create_publisher(AckermannDriveStamped, "ackermann_cmd", reliable)
-            if cfg.node.publish_ackermann else None)
+        inputs = self._inputs
         # The road (or the odometry) first: the executor serves ready subscriptions in creation
         # order, and a new episode's RoadGeometry (its reference speed) must be in before its
         # step 0 is planned. Raw (CDR bytes) and decoded here: an oversized or undecodable
         # payload is counted and answered instead of being dropped, or deserialized in full
         # first, inside rclpy.
-        if odometry_input:
+        if cfg.node.input == "odometry":
             reliability = (ReliabilityPolicy.BEST_EFFORT
                            if cfg.node.odometry_reliability == "best_effort"
                            else ReliabilityPolicy.RELIABLE)
-            self.create_subscription(Odometry, "ego_odom", self._on_odometry_data,
-                                     QoSProfile(depth=10, reliability=reliability), raw=True)
+            inputs.append(self.create_subscription(
+                Odometry, "ego_odom", self._on_odometry_data,
+                QoSProfile(depth=10, reliability=reliability), raw=True))
         else:
-            self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
-                                     latched, raw=True)
-        self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
-                                 raw=True)
-        steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
+            inputs.append(self.create_subscription(RoadGeometryMsg, "road_geometry",
+                                                   self._on_road_data, latched, raw=True))
+        inputs.append(self.create_subscription(TrafficState, "traffic_state",
+                                               self._on_state_data, reliable, raw=True))
+        inputs.append(steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog))
         if cfg.node.mode == "realtime":
-            steady_timer(self, dt, self._on_realtime_tick)
+            inputs.append(steady_timer(self, dt, self._on_realtime_tick))
 
     def _make_predictor(self) -> Predictor:
         settings = self.config.predictor
@@ -390,12 +439,6 @@ class PlannerNode(Node):
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'predictor.model': {message}")
             raise ConfigError("predictor.model", message) from err
-
-    def close(self) -> None:
-        self.fallback_log.close()
-        if self._service is not None:
-            self._service.close()
-            self._service = None
 
     # -- inputs ---------------------------------------------------------------------------------
     def _reject(self, step: int, reason: str) -> None:

@@ -69,8 +69,9 @@ from iann_mppi_msgs.srv import PredictBatch
 from nav_msgs.msg import Path
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.service import Service
+from rclpy.timer import Timer
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -92,6 +93,7 @@ from iann_mppi_ros.ros import outputs as ros_out
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.arrays import array_to_msg_field
 from iann_mppi_ros.ros.clock import steady_timer
+from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.predict_batch import (
     PayloadError,
@@ -112,6 +114,9 @@ PLANNER_ACTIVE_S = 1.0  # [s] the planner counts as active this long after its l
 class PredictorNodeConfig:
     """Parameters of ``predictor_node`` (``params/predictor.yaml``)."""
 
+    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
+    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
+    autostart: bool = True
     model: str = "student"  # a name from the predictor registry
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     dt: float = 0.3  # [s] the simulator's step, also the history spacing
@@ -265,19 +270,24 @@ class PredictorExecutor(SingleThreadedExecutor):
         return _execute
 
 
-class PredictorNode(Node):
-    """See the module docstring."""
+class PredictorNode(ManagedNode):
+    """See the module docstring. A managed node (``ros/lifecycle.py``): configure loads the
+    model and warms it up, activate starts the inputs and the service, deactivate stops them
+    (a request still waiting is refused); with ``autostart`` (the default) the constructor does
+    the first two. ``close()`` ends the node's lifecycle (shutdown)."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
-                         **node_kwargs)
-        try:
+        super().__init__(NODE_NAME, "autostart", **node_kwargs)
+        self._inputs: list[Any] = []  # road_geometry and traffic_state, while active
+        self._serving: list[Any] = []  # the service, planned_path and the timer, while active
+        self.start()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
             self.config: PredictorNodeConfig = read_node_config(self, predictor_node_config)
-            self.device = self._device()
-            self.model: Predictor = self._model()
-        except ConfigError:
-            self.destroy_node()
-            raise
+        self.device = self._device()
+        self.model: Predictor = self._model()
         cfg = self.config
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
@@ -317,7 +327,18 @@ class PredictorNode(Node):
         self.superseded_requests = 0  # refused, a newer one of the same client waiting
         self.held_requests = 0  # answered only after the planner's
         self._warm_up()
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.predictions_pub = self.create_lifecycle_publisher(
+            PredictedTrajectories, "predicted_trajectories", reliable)
+        self.marker_pub = self.create_lifecycle_publisher(MarkerArray, "predictor_markers",
+                                                          reliable)
+        self.get_logger().info(f"model={cfg.model} "
+                               f"(interactive={self.model.capabilities.interactive}) "
+                               f"device={self.device} "
+                               f"service={self.resolve_service_name(cfg.service_name)}")
 
+    def activate(self) -> None:
+        cfg = self.config
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -328,19 +349,40 @@ class PredictorNode(Node):
             self.create_subscription(TrafficState, "traffic_state", self._on_state_data,
                                      reliable, raw=True),
         ]
-        self.create_subscription(Path, "planned_path", self._on_path, reliable)
+        self._serving = [self.create_subscription(Path, "planned_path", self._on_path,
+                                                  reliable)]
         self._service = self.create_service(PredictBatch, cfg.service_name, self._on_request)
+        self._serving.append(self._service)
         if cfg.planner_client:
             self._service.identified_callback = self._on_identified_request
             # Another client's waiting request is looked at again this often.
-            self._held_timer = steady_timer(self, 0.02, self._serve_held)
-        self.predictions_pub = self.create_publisher(PredictedTrajectories,
-                                                     "predicted_trajectories", reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "predictor_markers", reliable)
-        self.get_logger().info(f"model={cfg.model} "
-                               f"(interactive={self.model.capabilities.interactive}) "
-                               f"device={self.device} "
-                               f"service={self.resolve_service_name(cfg.service_name)}")
+            self._serving.append(steady_timer(self, 0.02, self._serve_held))
+
+    def deactivate(self) -> None:
+        """The service and the inputs off; the other clients' waiting requests are refused."""
+        for _, header, _ in self._held.values():
+            self._service.send_response(failure(
+                PredictBatch.Response(), "predictor_node deactivated"), header)
+        self._held.clear()
+        for entity in [*self._inputs, *self._serving]:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._inputs, self._serving = [], []
+
+    def cleanup(self) -> None:
+        for name in ("predictions_pub", "marker_pub"):
+            publisher = getattr(self, name, None)
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+            setattr(self, name, None)
+        self.model = None  # type: ignore[assignment]
+
+    def close(self) -> None:
+        self.shut_down()
 
     def _device(self) -> torch.device:
         try:

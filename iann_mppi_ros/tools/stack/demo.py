@@ -36,9 +36,11 @@ from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.tools.stack.monitor import Monitor
 from iann_mppi_ros.tools.stack.processes import (
+    AUTOSTART_OFF,
     MAX_DOMAIN_ID,
     RECORDER_NODE,
     Stack,
+    bring_up_managed,
     executable,
     fastdds_profile,
     shipped_params,
@@ -221,6 +223,7 @@ def run_stack(args: argparse.Namespace) -> int:
         load_planner_node_config,
         wait_for_warm_predictor,
     )
+    from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.tools.paths import default_params
 
     try:
@@ -263,9 +266,20 @@ def run_stack(args: argparse.Namespace) -> int:
         stack.start("predictor_node", "predictor_node",
                     {"model": args.predictor, "device": args.device,
                      "torch_threads": args.threads,
-                     "warmup_candidates": planner_config.planner.sampling.num_samples},
+                     "warmup_candidates": planner_config.planner.sampling.num_samples,
+                     **AUTOSTART_OFF["predictor_node"]},
                     params_file=shipped_params("predictor_node"))
-        stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
+        stack.start("planner_node", "planner_node",
+                    {**planner_overrides, **AUTOSTART_OFF["planner_node"]},
+                    params_file=planner_params)
+        # Managed nodes: configured, then activated, predictor first (as the launch file's
+        # lifecycle_manager does).
+        try:
+            bring_up_managed(monitor.node, monitor.spin_once, stack,
+                             ["/predictor_node", "/planner_node"])
+        except LifecycleError as err:
+            return _abort(stack, str(err))
+        print("  predictor_node and planner_node configured and active")
         # The recorder subscribes to a topic once it has a publisher: to the planner's outputs
         # before sim_node starts (waited for here), to sim_node's after; sim_node itself waits
         # for traffic_state's subscribers (planner, predictor, this monitor and the recorder)

@@ -61,6 +61,9 @@ class Monitor:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
+    def spin_once(self, timeout_s: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+
     def _count_state(self, _msg: Any) -> None:
         self.states_seen += 1
 

@@ -124,11 +124,14 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     import rclpy
     from rclpy.context import Context
 
+    from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack.monitor import Monitor
     from iann_mppi_ros.tools.stack.processes import (
+        AUTOSTART_OFF,
         RECORDER_NODE,
         Stack,
+        bring_up_managed,
         fastdds_profile,
         shipped_params,
     )
@@ -161,15 +164,22 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
             label = vehicle.label
             overrides = {"predictor.mode": "inprocess", "predictor.model": predictor,
                          "planner.seed": vehicle.seed, "node.torch_threads": 1,
-                         **(planner_overrides or {})}
+                         **(planner_overrides or {}), **AUTOSTART_OFF["planner_node"]}
             planners.append(stack.start(
                 "planner_node", "planner_node", overrides,
                 params_file=shipped_params("planner_node"), namespace=vehicle.namespace,
                 remaps=clock_remap(i, vehicle.namespace), label=f"{label}.planner_node"))
+        # Managed planners: each configured, then each activated.
+        try:
+            bring_up_managed(monitor.node, monitor.spin_once, stack,
+                             [f"{v.namespace}/planner_node" for v in vehicles],
+                             timeout_s=min(300.0, timeout_s))
+        except LifecycleError as err:
+            problem = str(err)
         # Every planner up, and with a bag the recorder subscribed to its outputs, before any
         # simulator starts: a lockstep episode can be over within a second.
         deadline = time.monotonic() + min(120.0, timeout_s)
-        while not monitor.ready(1, recorded=bag is not None):  # each planner subscribed
+        while problem is None and not monitor.ready(1, recorded=bag is not None):
             spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
                 failed = stack.failed()

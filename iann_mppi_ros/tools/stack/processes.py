@@ -17,7 +17,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -208,3 +208,27 @@ def planner_outputs_ready(node: Any, namespace: str = "", recorded: bool = False
                                 for info in node.get_subscriptions_info_by_topic(topic)):
             return False
     return True
+
+
+# The managed nodes' autostart parameters, by console script: the tools start them with it off
+# and drive their transitions (bring_up_managed), as the launch file's lifecycle_manager does.
+AUTOSTART_OFF: dict[str, dict[str, Any]] = {"planner_node": {"node.autostart": False},
+                                            "predictor_node": {"autostart": False}}
+
+
+def bring_up_managed(node: Any, spin_once: Callable[[float], None], stack: Stack,
+                     targets: list[str], timeout_s: float = 300.0) -> None:
+    """Configure, then activate, the managed nodes ``targets`` (fully qualified names) of
+    ``stack`` from ``node``; LifecycleError naming the node and the transition that failed, or
+    the process that exited meanwhile."""
+    from iann_mppi_ros.ros.lifecycle import LifecycleError, bring_up  # rclpy: stack tools only
+
+    def spin(seconds: float) -> None:
+        failed = stack.failed()
+        if failed:
+            raise LifecycleError(f"{failed[0].name} exited with {failed[0].returncode} "
+                                 "before it was active")
+        spin_once(seconds)
+
+    bring_up(node, targets, spin, discovery_timeout_s=min(120.0, timeout_s),
+             transition_timeout_s=timeout_s)

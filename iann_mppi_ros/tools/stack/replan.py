@@ -111,8 +111,15 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
         load_planner_node_config,
         wait_for_warm_predictor,
     )
+    from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
-    from iann_mppi_ros.tools.stack.processes import Stack, fastdds_profile, shipped_params
+    from iann_mppi_ros.tools.stack.processes import (
+        AUTOSTART_OFF,
+        Stack,
+        bring_up_managed,
+        fastdds_profile,
+        shipped_params,
+    )
 
     bag = open_bag(bag_path)
     # Both topics in recorded order: each episode's road precedes its first state.
@@ -131,9 +138,11 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
                            force=force, inputs=[bag_path], replaceable=STACK_LOG_FILES)
     stack = Stack(log_dir=log_dir, fastdds_profile=fastdds_profile())
     if service:
-        stack.start("predictor_node", "predictor_node", predictor_overrides,
+        stack.start("predictor_node", "predictor_node",
+                    {**(predictor_overrides or {}), **AUTOSTART_OFF["predictor_node"]},
                     params_file=predictor_params or shipped_params("predictor_node"))
-    planner = stack.start("planner_node", "planner_node", params, params_file=planner_params)
+    planner = stack.start("planner_node", "planner_node",
+                          {**params, **AUTOSTART_OFF["planner_node"]}, params_file=planner_params)
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     answered: dict[int, Any] = {}
@@ -163,6 +172,12 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
                 executor.spin_once(timeout_sec=0.01)
             return done()
 
+        try:  # managed nodes: configured, then activated, the predictor first
+            bring_up_managed(node, lambda t: executor.spin_once(timeout_sec=t), stack,
+                             [*(["/predictor_node"] if service else []), "/planner_node"])
+        except LifecycleError as err:
+            raise RuntimeError(f"planner_node did not come up: {err}\n"
+                               + planner.log_tail()) from None
         subscribers = 2 if service else 1  # the planner (and the predictor)
         ready = spin_until(lambda: state_pub.get_subscription_count() >= subscribers
                            and road_pub.get_subscription_count() >= subscribers, 60.0)
