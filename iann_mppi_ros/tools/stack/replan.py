@@ -181,7 +181,9 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
         subscribers = 2 if service else 1  # the planner (and the predictor)
         ready = spin_until(lambda: state_pub.get_subscription_count() >= subscribers
                            and road_pub.get_subscription_count() >= subscribers, 60.0)
-        if not ready or not recording.wait_for_topics(["/control_command"], timeout_s=30.0):
+        # Both outputs subscribed before the first state: the planner publishes its diagnostics
+        # only to a matched subscriber, and the tool reaches here right after activating it.
+        if not ready or not recording.wait_for_topics(RECORDED_TOPICS, timeout_s=30.0):
             raise RuntimeError("planner_node did not come up:\n" + planner.log_tail())
         if service:
             name = node.resolve_service_name(planner_config.predictor.service_name)
