@@ -25,6 +25,13 @@ Modes (``node.mode``):
 - ``realtime``: a timer at 1/dt plans on the latest state when a new one came since the last
   plan; when none came for ``state_timeout_s`` it publishes the stale-state fallback instead.
 
+Managed (lifecycle) node (``ros/lifecycle.py``; docs/integration.md, "Managing the nodes"):
+configure validates the parameters and builds the predictor and the planner, activate starts
+the inputs and timers, deactivate stops them and sends the braking fallback once more
+(``STATUS_FALLBACK_STALE_STATE``, "planner deactivated") for the state waiting or the latest
+one; ``node.autostart`` (default true) configures and activates at start-up. When and what it
+plans from its inputs is decided by :class:`~iann_mppi_ros.ros.input_gate.InputGate`.
+
 Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
 registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
 per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports

@@ -29,6 +29,10 @@ stamp), predicts for that single ego future (speeds from the pose spacing) for t
 planner asked about at that step, and publishes ``predicted_trajectories`` and
 ``predictor_markers``.
 
+Managed (lifecycle) node (``ros/lifecycle.py``): configure loads the model and answers the
+warm-up requests, activate subscribes and starts serving, deactivate stops both; ``autostart``
+(default true) configures and activates at start-up.
+
 Executor: single-threaded. (rclpy's MultiThreadedExecutor was tried for the wait above: it
 stalled some requests past 100 ms here, on a loaded 2-core machine; taking the message in the
 request is deterministic and costs nothing when the state is already there.)
