@@ -4,7 +4,9 @@ Default: the ROS node stack as separate processes, the way a user runs it. ``bag
 (when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions
 through the PredictBatch service) start first, in the user's ``ROS_DOMAIN_ID`` when it is set
 (so a tool on that domain can watch them) or else in a domain picked for the run (the first
-line says which), with the Fast DDS shared-memory profile ``params/fastdds_shm.xml``; once the
+line says which), with the Fast DDS shared-memory profile ``params/fastdds_shm.xml``. The two
+managed nodes start unconfigured (autostart off) and the demo configures, then activates them,
+predictor_node first, as the launch file's ``lifecycle_manager`` does; once the
 planner and the predictor serve and a full-size PredictBatch (the planner's K, N, H_pred) has
 come back warm through the real service (``predictor_probe.wait_for_warm_predictor``),
 ``sim_node`` runs one lockstep episode (probabilistic IDM, seed 0 by default) and exits. Then

@@ -4,7 +4,9 @@ Vehicle ``k`` (1..N) runs in namespace ``/car<k>``: its own ``sim_node`` (episod
 ``seed + k - 1``) and ``planner_node`` (predictions in process, ``--predictor``, default
 constant velocity: N PredictBatch servers would not add anything this tool checks), as
 separate processes in one ROS domain, with one ``bag_recorder`` at the root recording every
-topic. What keeps the stacks apart:
+topic. The planners start unconfigured (autostart off); this tool configures each, then
+activates each, through their lifecycle services before any simulator starts. What keeps the
+stacks apart:
 
 - **Topics and services**: every relative name resolves under the namespace
   (``/car1/traffic_state``, ``/car2/control_command``, ``/car2/predict_batch``).

@@ -12,7 +12,8 @@ say.
 With ``predictor.mode: service`` (in the planner's params or ``--set``) a ``predictor_node``
 (``--predictor-params``, ``--predictor-set``) is started as well and fed the same replayed
 traffic, and step 0 goes out only after it answered a full-size warm-up probe, as in the demo:
-a bag recorded by the service-mode stack is then reproduced exactly.
+a bag recorded by the service-mode stack is then reproduced exactly. Both are managed nodes
+started unconfigured; the tool configures, then activates them (the predictor first).
 """
 
 from __future__ import annotations
