@@ -33,6 +33,12 @@ Health: ``/diagnostics`` with the checks service (answer times, failed requests)
 (other clients' requests held behind the planner's) and inputs (``core/health.py``;
 thresholds ``diagnostics.*``); every topic's QoS is a ``qos.<topic>.*`` parameter.
 
+Managed (lifecycle) node (``ros/lifecycle.py``): configure loads the model and answers the
+warm-up requests, activate subscribes and starts serving, deactivate stops both; ``autostart``
+(default true) configures and activates at start-up. ``/diagnostics`` is published from
+configure to cleanup: while inactive every check is a WARN saying so (``lifecycle_state``
+inactive), so a monitor tells a deactivated node from a dead one (whose status goes stale).
+
 Executor: single-threaded. (rclpy's MultiThreadedExecutor was tried for the wait above: it
 stalled some requests past 100 ms here, on a loaded 2-core machine; taking the message in the
 request is deterministic and costs nothing when the state is already there.)
@@ -73,7 +79,8 @@ from iann_mppi_msgs.srv import PredictBatch
 from nav_msgs.msg import Path
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.service import Service
+from rclpy.timer import Timer
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -98,6 +105,7 @@ from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.arrays import array_to_msg_field
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
+from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.predict_batch import (
     PayloadError,
@@ -119,6 +127,9 @@ PLANNER_ACTIVE_S = 1.0  # [s] the planner counts as active this long after its l
 class PredictorNodeConfig:
     """Parameters of ``predictor_node`` (``params/predictor.yaml``)."""
 
+    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
+    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
+    autostart: bool = True
     model: str = "student"  # a name from the predictor registry
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     dt: float = 0.3  # [s] the simulator's step, also the history spacing
@@ -274,19 +285,24 @@ class PredictorExecutor(SingleThreadedExecutor):
         return _execute
 
 
-class PredictorNode(Node):
-    """See the module docstring."""
+class PredictorNode(ManagedNode):
+    """See the module docstring. A managed node (``ros/lifecycle.py``): configure loads the
+    model and warms it up, activate starts the inputs and the service, deactivate stops them
+    (a request still waiting is refused); with ``autostart`` (the default) the constructor does
+    the first two. ``close()`` ends the node's lifecycle (shutdown)."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
-                         **node_kwargs)
-        try:
+        super().__init__(NODE_NAME, "autostart", **node_kwargs)
+        self._inputs: list[Any] = []  # road_geometry and traffic_state, while active
+        self._serving: list[Any] = []  # the service, planned_path and the timer, while active
+        self.start()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
             self.config: PredictorNodeConfig = read_node_config(self, predictor_node_config)
-            self.device = self._device()
-            self.model: Predictor = self._model()
-        except ConfigError:
-            self.destroy_node()
-            raise
+        self.device = self._device()
+        self.model: Predictor = self._model()
         cfg = self.config
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
@@ -327,33 +343,70 @@ class PredictorNode(Node):
         self.held_requests = 0  # answered only after the planner's
         self.health = PredictorHealth(cfg.diagnostics, cfg.model)
         self._warm_up()
-
-        # Raw and decoded here (as in planner_node): bad payloads are counted, not dropped.
-        self._inputs = [
-            self._subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, raw=True),
-            self._subscription(TrafficState, "traffic_state", self._on_state_data, raw=True),
-        ]
-        self._subscription(Path, "planned_path", self._on_path)
-        self._service = self.create_service(PredictBatch, cfg.service_name, self._on_request)
-        if cfg.planner_client:
-            self._service.identified_callback = self._on_identified_request
-            # Another client's waiting request is looked at again this often.
-            self._held_timer = steady_timer(self, 0.02, self._serve_held)
         self.predictions_pub = self._publisher(PredictedTrajectories, "predicted_trajectories")
         self.marker_pub = self._publisher(MarkerArray, "predictor_markers")
+        # Inactive until activate (see the module docstring).
         self.diagnostics = DiagnosticsPublisher(
             self, lambda now: self.health.checks(now, self.queue()), cfg.diagnostics.period_s,
-            cfg.qos.diagnostics)
+            cfg.qos.diagnostics, active=False)
         self.get_logger().info(f"model={cfg.model} "
                                f"(interactive={self.model.capabilities.interactive}) "
                                f"device={self.device} "
                                f"service={self.resolve_service_name(cfg.service_name)}")
 
+    def activate(self) -> None:
+        cfg = self.config
+        # Raw and decoded here (as in planner_node): bad payloads are counted, not dropped.
+        self._inputs = [
+            self._subscription(RoadGeometryMsg, "road_geometry", self._on_road_data, raw=True),
+            self._subscription(TrafficState, "traffic_state", self._on_state_data, raw=True),
+        ]
+        self._serving = [self._subscription(Path, "planned_path", self._on_path)]
+        self._service = self.create_service(PredictBatch, cfg.service_name, self._on_request)
+        self._serving.append(self._service)
+        if cfg.planner_client:
+            self._service.identified_callback = self._on_identified_request
+            # Another client's waiting request is looked at again this often.
+            self._serving.append(steady_timer(self, 0.02, self._serve_held))
+        self.diagnostics.set_active(True)
+
+    def deactivate(self) -> None:
+        """The service and the inputs off; the other clients' waiting requests are refused.
+        ``/diagnostics`` goes on, every check a WARN saying the node is inactive."""
+        for _, header, _ in self._held.values():
+            self._service.send_response(failure(
+                PredictBatch.Response(), "predictor_node deactivated"), header)
+        self._held.clear()
+        for entity in [*self._inputs, *self._serving]:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._inputs, self._serving = [], []
+        self.diagnostics.set_active(False, publish=not self.closing)
+
+    def cleanup(self) -> None:
+        for name in ("predictions_pub", "marker_pub"):
+            publisher = getattr(self, name, None)
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+            setattr(self, name, None)
+        diagnostics = getattr(self, "diagnostics", None)
+        if diagnostics is not None:
+            diagnostics.close()
+        self.diagnostics = None  # type: ignore[assignment]
+        self.model = None  # type: ignore[assignment]
+
+    def close(self) -> None:
+        self.shut_down()
+
     def _publisher(self, msg_type: type, topic: str) -> Any:
         settings = getattr(self.config.qos, topic)
-        return self.create_publisher(msg_type, topic, qos_profile(settings),
-                                     event_callbacks=publisher_events(
-                                         topic, settings, f"qos.{topic}", self.get_logger()))
+        return self.create_lifecycle_publisher(
+            msg_type, topic, qos_profile(settings),
+            event_callbacks=publisher_events(topic, settings, f"qos.{topic}", self.get_logger()))
 
     def _subscription(self, msg_type: type, topic: str, callback: Any, raw: bool = False) -> Any:
         """A subscription with its ``qos.<topic>`` parameters; a publisher it cannot match is
