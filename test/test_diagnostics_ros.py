@@ -514,12 +514,13 @@ def test_diagnostics_follow_the_lifecycle_inactive_warns_active_is_live(ros_cont
                           and "lifecycle_state" not in values(s) and values(s)["step"] == "0",
                           5.0)
 
-        published = len(listener.arrays)
+        published = planner.diagnostics.published
         assert planner.trigger_deactivate() == SUCCESS
-        # at once (not at the 1 s period): the last command's array, then the inactive one
+        # published within the transition, not at the next period
+        assert planner.diagnostics.published > published
+        assert not planner.diagnostics.active
         assert spin_until(executor, lambda: values(listener.latest(planning)).get(
-            "lifecycle_state") == "inactive", 0.9)
-        assert len(listener.arrays) > published
+            "lifecycle_state") == "inactive", 5.0)
         assert level(listener.latest("planner_node: fallback")) == WARN
 
         assert peer.count_publishers("/diagnostics") == 1  # the planner's, while inactive

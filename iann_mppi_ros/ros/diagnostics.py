@@ -65,10 +65,12 @@ class DiagnosticsPublisher:
 
     def set_active(self, active: bool, publish: bool = True) -> None:
         """The node's lifecycle state changed: publish at once in the new mode (not when the
-        process ends: ``publish`` false)."""
+        process ends: ``publish`` false). The next :meth:`publish_if_changed` publishes too
+        (a node's first step after activate), for the subscribers that matched only after."""
         self.active = active
         if publish:
             self.publish()
+        self._levels = None
 
     def close(self) -> None:
         """Stop publishing (a managed node's cleanup)."""
