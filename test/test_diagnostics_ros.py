@@ -9,7 +9,9 @@
   defaults (road_geometry stays transient local);
 - a best-effort (sensor-data) traffic_state publisher: by default an ERROR naming
   qos.traffic_state.reliability (and no command); with ``best_effort`` planned commands;
-- planned_path is latched: a subscriber that joins later gets the last plan.
+- planned_path is latched: a subscriber that joins later gets the last plan;
+- a managed planner's /diagnostics follow its lifecycle: none before configure, every check a
+  WARN while inactive, the live checks while active, none after cleanup.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from iann_mppi_ros.core.config import ConfigError  # noqa: E402
 from iann_mppi_ros.core.health import ERROR, OK, WARN  # noqa: E402
 from iann_mppi_ros.nodes.planner_node import PlannerNode  # noqa: E402
 from iann_mppi_ros.nodes.predictor_node import PredictorNode  # noqa: E402
+from iann_mppi_ros.ros.lifecycle import SUCCESS  # noqa: E402
 from sim_node import messages  # noqa: E402
 from sim_node.config import SimConfig  # noqa: E402
 from sim_node.node import SimNode  # noqa: E402
@@ -474,4 +477,57 @@ def test_planned_path_is_latched_for_a_late_subscriber(ros_context) -> None:
         executor.shutdown()
         planner.close()
         for node in (planner, peer, *([late] if late else [])):
+            node.destroy_node()
+
+
+def test_diagnostics_follow_the_lifecycle_inactive_warns_active_is_live(ros_context) -> None:
+    """A managed planner: no /diagnostics before configure; inactive, every check a WARN
+    saying so; active, the live checks (planning OK after a step); deactivated, WARN again at
+    once; after cleanup its /diagnostics publisher is gone."""
+    planner = PlannerNode(context=ros_context, use_global_arguments=False,
+                          parameter_overrides=parameters({**SMALL_PLANNER,
+                                                          "node.autostart": False}))
+    peer, listener = Peer(ros_context), DiagnosticsListener(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (planner, peer, listener):
+        executor.add_node(node)
+    planning = "planner_node: planning"
+    try:
+        spin_until(executor, lambda: False, 0.3)
+        assert listener.statuses(planning) == []  # unconfigured: nothing published
+        assert planner.trigger_configure() == SUCCESS
+        assert spin_until(executor, lambda: listener.latest(planning) is not None, 5.0)
+        names = {s.name for s in listener.arrays[-1].status}
+        assert names == {f"planner_node: {c}" for c in
+                         ("planning", "fallback", "inputs", "predictor")}
+        for status in listener.arrays[-1].status:
+            assert level(status) == WARN and status.message.startswith("inactive")
+            assert values(status)["lifecycle_state"] == "inactive"
+
+        assert planner.trigger_activate() == SUCCESS
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig())
+        state = {"obs": world.reset(0, "probabilistic")}
+        peer.publish_road(world.road, state["obs"].reference_speed)
+        assert _step(world, peer, executor, state).status == ControlCommand.STATUS_OK
+        assert spin_until(executor, lambda: (s := listener.latest(planning)) is not None
+                          and "lifecycle_state" not in values(s) and values(s)["step"] == "0",
+                          5.0)
+
+        published = planner.diagnostics.published
+        assert planner.trigger_deactivate() == SUCCESS
+        # published within the transition, not at the next period
+        assert planner.diagnostics.published > published
+        assert not planner.diagnostics.active
+        assert spin_until(executor, lambda: values(listener.latest(planning)).get(
+            "lifecycle_state") == "inactive", 5.0)
+        assert level(listener.latest("planner_node: fallback")) == WARN
+
+        assert peer.count_publishers("/diagnostics") == 1  # the planner's, while inactive
+        assert planner.trigger_cleanup() == SUCCESS
+        assert spin_until(executor, lambda: peer.count_publishers("/diagnostics") == 0, 5.0)
+    finally:
+        executor.shutdown()
+        planner.close()
+        for node in (planner, peer, listener):
             node.destroy_node()

@@ -25,6 +25,7 @@ from iann_mppi_ros.core.health import (
     SimHealthConfig,
     level_above,
     level_below,
+    while_inactive,
 )
 
 
@@ -294,3 +295,19 @@ def test_the_checks_run_without_ros() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[0, 0, 0, 2]"
+
+
+def test_while_inactive_every_check_warns_with_its_last_message_and_the_state() -> None:
+    health = planner()
+    health.command(4, "invalid_input", "rejected input: nan")
+    for step in (5, 6):
+        health.command(step, "invalid_input", "rejected input: nan")
+    live = by_name(health.checks(10.0))
+    assert live["fallback"].level == ERROR
+    inactive = by_name(while_inactive(health.checks(10.0)))
+    assert set(inactive) == set(live)  # the same check names: a monitor's entries stay
+    for name, check in inactive.items():
+        assert check.level == WARN
+        assert check.message == f"inactive (deactivated); last: {live[name].message}"
+        assert check.values[0] == ("lifecycle_state", "inactive")
+        assert check.values[1:] == live[name].values

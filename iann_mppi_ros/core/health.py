@@ -39,6 +39,14 @@ class HealthCheck:
         return dict(self.values)[key]
 
 
+def while_inactive(checks: Iterable[HealthCheck]) -> list[HealthCheck]:
+    """``checks`` as a deactivated (lifecycle inactive) node reports them: each a WARN saying
+    so, with its last message and values. A WARN, not an ERROR: the node is stopped on purpose,
+    yet commands nothing; it still publishes, so a monitor tells it from a dead node."""
+    return [HealthCheck(c.name, WARN, f"inactive (deactivated); last: {c.message}",
+                        (("lifecycle_state", "inactive"), *c.values)) for c in checks]
+
+
 def level_above(value: float, warn: float, error: float) -> int:
     """ERROR at or above ``error``, WARN at or above ``warn``, else OK (higher is worse; NaN,
     no reading, is OK)."""

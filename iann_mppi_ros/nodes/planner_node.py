@@ -27,6 +27,16 @@ Modes (``node.mode``):
 - ``realtime``: a timer at 1/dt plans on the latest state when a new one came since the last
   plan; when none came for ``state_timeout_s`` it publishes the stale-state fallback instead.
 
+Managed (lifecycle) node (``ros/lifecycle.py``; docs/integration.md, "Managing the nodes"):
+configure validates the parameters and builds the predictor and the planner, activate starts
+the inputs and timers, deactivate stops them and sends the braking fallback once more
+(``STATUS_FALLBACK_STALE_STATE``, "planner deactivated") for the state waiting or the latest
+one; ``node.autostart`` (default true) configures and activates at start-up. When and what it
+plans from its inputs is decided by :class:`~iann_mppi_ros.ros.input_gate.InputGate`.
+``/diagnostics`` is published from configure to cleanup: while inactive every check is a WARN
+saying so (``lifecycle_state`` inactive), so a monitor tells a deactivated planner from a dead
+one (whose status goes stale).
+
 Predictions (``predictor.mode``): ``inprocess`` runs ``predictor.model`` from the predictor
 registry in this process; ``service`` asks ``predictor_node`` through PredictBatch, one request
 per planning step (then ``planner.report_predictions`` is turned off: predictor_node reports
@@ -67,7 +77,7 @@ from builtin_interfaces.msg import Time
 from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
+from rclpy.timer import Timer
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
@@ -84,12 +94,14 @@ from iann_mppi_ros.core.planner_config import (
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
 from iann_mppi_ros.core.qos import PlannerQos
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
+from iann_mppi_ros.ros import input_gate as gate
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
+from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
@@ -99,6 +111,7 @@ STALE = ControlCommand.STATUS_FALLBACK_STALE_STATE
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
 WATCHDOG_PERIOD_S = 0.05
+FALLBACK_STATUS = {"stale": STALE, "invalid": INVALID}
 STATUS_NAMES = {STALE: "stale state", INVALID: "invalid input",
                 PREDICTOR_FALLBACK: "constant-velocity predictor fallback"}
 # ControlCommand.status by the names the /diagnostics checks use (core/health.py)
@@ -154,6 +167,9 @@ class NodeSettings:
     """``node.*``: how the node runs (see the module docstring for the modes)."""
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
+    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
+    autostart: bool = True
     # Where the ego state and the road come from: traffic_state (TrafficState.ego and the
     # road_geometry topic, as sim_node publishes them) or odometry (the ego from nav_msgs/
     # Odometry on ego_odom, as a localization module publishes it; the road from road.*).
@@ -242,6 +258,12 @@ class RoadSettings:
                             source_lane=self.source_lane, target_lane=self.target_lane)
 
 
+def gate_settings(node: NodeSettings) -> gate.GateSettings:
+    return gate.GateSettings(node.mode, node.input == "odometry", node.lockstep_input_timeout_s,
+                             node.state_timeout_s, node.odometry_max_age_s,
+                             node.odometry_max_future_s)
+
+
 def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
     """The PredictBatch call policy of planner mode ``mode``: lockstep waits for the answer,
     realtime has a deadline."""
@@ -278,19 +300,23 @@ def planner_node_config(values: Mapping[str, Any]) -> PlannerNodeConfig:
     return build_config(PlannerNodeConfig, values)
 
 
-class PlannerNode(Node):
-    """See the module docstring. ``close()`` releases the service client."""
+class PlannerNode(ManagedNode):
+    """See the module docstring. A managed node (``ros/lifecycle.py``): configure builds the
+    predictor and the planner, activate starts the inputs, deactivate ends commanding with the
+    braking fallback; with ``node.autostart`` (the default) the constructor does the first two.
+    ``close()`` ends the node's lifecycle (shutdown)."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(PLANNER_NODE_NAME, automatically_declare_parameters_from_overrides=True,
-                         **node_kwargs)
-        try:
+        super().__init__(PLANNER_NODE_NAME, "node.autostart", **node_kwargs)
+        self._service: ServicePredictor | None = None
+        self._inputs: list[Any] = []  # subscriptions and timers, while active
+        self.start()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
             self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
-            self._service: ServicePredictor | None = None
-            planner_cfg = self._build_planner()
-        except ConfigError:
-            self.destroy_node()
-            raise
+        planner_cfg = self._build_planner()
         cfg = self.config
         if cfg.node.torch_threads > 0:
             torch.set_num_threads(cfg.node.torch_threads)
@@ -300,32 +326,71 @@ class PlannerNode(Node):
         self.road: RoadGeometry | None = None
         self.reference_speed = 0.0
         self.odometry = ros_in.OdometryTrack()  # the latest accepted ego odometry
-        self._odom_pending: tuple[TrafficState, float] | None = None  # lockstep: (msg, since)
-        # lockstep: (stamp, reason) of the latest rejected odometry, until one is accepted
-        self._odom_rejected: tuple[float, str] | None = None
         odometry_input = cfg.node.input == "odometry"
         if odometry_input:
             self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
+        self.gate = gate.InputGate(gate_settings(cfg.node), has_road=odometry_input)
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
         self.fallback_log = FallbackLog(self.get_logger())
-        self._last_state_wall: float | None = None  # monotonic time of the latest TrafficState
-        self._fresh: tuple[int, Time] | None = None  # realtime: accepted, not yet planned
-        self._pending: tuple[int, Time, float] | None = None  # lockstep: waiting for the road
-        self._last_step = 0
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
         self.health = PlannerHealth(cfg.diagnostics, cfg.diagnostics.solve_budget_ms
                                     or 1e3 * planner_cfg.dt, self.predictor.primary.name)
-
-        self._create_interfaces(planner_cfg.dt)
+        self._create_publishers()
+        # Inactive until activate: see activate / deactivate.
         self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
-                                                cfg.diagnostics.period_s, cfg.qos.diagnostics)
+                                                cfg.diagnostics.period_s, cfg.qos.diagnostics,
+                                                active=False)
         self.get_logger().info(
             f"mode={cfg.node.mode} input={cfg.node.input} predictor={cfg.predictor.mode}:"
             f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
+
+    def activate(self) -> None:
+        self._create_inputs(self.planner.config.dt)
+        self.diagnostics.set_active(True)
+
+    def deactivate(self) -> None:
+        """Inputs off, then the braking fallback for whatever was waiting or, if nothing was,
+        for the latest step: the last command the node sends until it is active again (none
+        when the process ends: ``close()``)."""
+        for entity in self._inputs:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._inputs = []
+        stop = self.gate.stop("planner deactivated: keep lane and brake "
+                              "(planner.accel_min) until it is active again")
+        if not self.closing:
+            self._apply(stop)
+        self.fallback_log.close()
+        # /diagnostics goes on: every check a WARN saying the node is inactive.
+        self.diagnostics.set_active(False, publish=not self.closing)
+
+    def cleanup(self) -> None:
+        log = getattr(self, "fallback_log", None)
+        if log is not None:
+            log.close()
+        if self._service is not None:
+            self._service.close()
+            self._service = None
+        for name in ("command_pub", "path_pub", "diagnostics_pub", "marker_pub",
+                     "ackermann_pub"):
+            publisher = getattr(self, name, None)
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+            setattr(self, name, None)
+        diagnostics = getattr(self, "diagnostics", None)
+        if diagnostics is not None:
+            diagnostics.close()
+        self.diagnostics = None  # type: ignore[assignment]
+        self.planner = self.predictor = None  # type: ignore[assignment]
+
+    def close(self) -> None:
+        self.shut_down()
 
     def _build_planner(self) -> PlannerConfig:
         """The predictor (wrapped in its constant-velocity fallback) and the planner; returns
@@ -349,45 +414,50 @@ class PlannerNode(Node):
             raise ConfigError(f"node.{mismatch[0]}", mismatch[1])
         return planner_cfg
 
-    def _create_interfaces(self, dt: float) -> None:
-        """Publishers, subscriptions and timers."""
-        cfg = self.config
-        odometry_input = cfg.node.input == "odometry"
+    def _create_publishers(self) -> None:
+        """Lifecycle publishers (``qos.<topic>``): made here, so subscribers match them early;
+        they publish only while the node is active (the last command of deactivate included)."""
         self.command_pub = self._publisher(ControlCommand, "control_command")
         self.path_pub = self._publisher(Path, "planned_path")
         self.diagnostics_pub = self._publisher(PlannerDiagnostics, "planner_diagnostics")
         self.marker_pub = self._publisher(MarkerArray, "planner_markers")
         self.ackermann_pub = (self._publisher(AckermannDriveStamped, "ackermann_cmd")
-                              if cfg.node.publish_ackermann else None)
+                              if self.config.node.publish_ackermann else None)
+
+    def _create_inputs(self, dt: float) -> None:
+        """Subscriptions and timers."""
+        cfg = self.config
+        inputs = self._inputs
         # The road (or the odometry) first: the executor serves ready subscriptions in creation
         # order, and a new episode's RoadGeometry (its reference speed) must be in before its
         # step 0 is planned. Raw (CDR bytes) and decoded here: an oversized or undecodable
         # payload is counted and answered instead of being dropped, or deserialized in full
         # first, inside rclpy.
-        if odometry_input:
-            self._subscription(Odometry, "ego_odom", self._on_odometry_data)
+        if cfg.node.input == "odometry":
+            inputs.append(self._subscription(Odometry, "ego_odom", self._on_odometry_data))
         else:
-            self._subscription(RoadGeometryMsg, "road_geometry", self._on_road_data)
-        self._subscription(TrafficState, "traffic_state", self._on_state_data)
-        steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
+            inputs.append(self._subscription(RoadGeometryMsg, "road_geometry",
+                                             self._on_road_data))
+        inputs.append(self._subscription(TrafficState, "traffic_state", self._on_state_data))
+        inputs.append(steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog))
         if cfg.node.mode == "realtime":
-            steady_timer(self, dt, self._on_realtime_tick)
+            inputs.append(steady_timer(self, dt, self._on_realtime_tick))
 
     def _publisher(self, msg_type: type, topic: str) -> Any:
-        """A publisher on ``topic`` with its ``qos.<topic>`` parameters."""
+        """A lifecycle publisher on ``topic`` with its ``qos.<topic>`` parameters."""
         settings = getattr(self.config.qos, topic)
-        return self.create_publisher(msg_type, topic, qos_profile(settings),
-                                     event_callbacks=publisher_events(
-                                         topic, settings, f"qos.{topic}", self.get_logger()))
+        return self.create_lifecycle_publisher(
+            msg_type, topic, qos_profile(settings),
+            event_callbacks=publisher_events(topic, settings, f"qos.{topic}", self.get_logger()))
 
-    def _subscription(self, msg_type: type, topic: str, callback: Any) -> None:
+    def _subscription(self, msg_type: type, topic: str, callback: Any) -> Any:
         """A raw subscription with its ``qos.<topic>`` parameters; a publisher it cannot match
         is an ERROR of the ``inputs`` check."""
         settings = getattr(self.config.qos, topic)
-        self.create_subscription(msg_type, topic, callback, qos_profile(settings), raw=True,
-                                 event_callbacks=subscription_events(
-                                     topic, settings, f"qos.{topic}", self.get_logger(),
-                                     self.health.incompatible_qos.__setitem__))
+        return self.create_subscription(msg_type, topic, callback, qos_profile(settings),
+                                        raw=True, event_callbacks=subscription_events(
+                                            topic, settings, f"qos.{topic}", self.get_logger(),
+                                            self.health.incompatible_qos.__setitem__))
 
     def _make_predictor(self) -> Predictor:
         settings = self.config.predictor
@@ -404,12 +474,6 @@ class PlannerNode(Node):
             message = f"could not create predictor: {err}"
             self.get_logger().error(f"invalid parameters: parameter 'predictor.model': {message}")
             raise ConfigError("predictor.model", message) from err
-
-    def close(self) -> None:
-        self.fallback_log.close()
-        if self._service is not None:
-            self._service.close()
-            self._service = None
 
     # -- inputs ---------------------------------------------------------------------------------
     def _reject(self, step: int, reason: str) -> None:
@@ -459,31 +523,29 @@ class PlannerNode(Node):
                                       f"{self.rejected_messages} rejected so far",
                                       throttle_duration_sec=1.0)
             if msg is not None:
-                self._odom_rejected = (ros_in.stamp_to_seconds(msg.header.stamp), err.reason)
-                pending = self._odom_pending
-                if pending is not None and self._odometry_refused_for(pending[0]):
-                    self._odom_pending = None
+                self._apply(self.gate.odometry_rejected(
+                    ros_in.stamp_to_seconds(msg.header.stamp), err.reason))
             return
-        self._odom_rejected = None
         if restarted:
             self.get_logger().warning(
                 f"ego_odom restarted at stamp {odometry.stamp_s:.3f} s after "
                 f"{ros_in.RESTART_AFTER_DISORDERED} older odometries in a row")
-        pending = self._odom_pending
-        if pending is not None and odometry.stamp_s >= ros_in.stamp_to_seconds(
-                pending[0].header.stamp):
-            self._odom_pending = None
-            self._on_state(pending[0])
+        self._apply(self.gate.odometry_accepted(odometry.stamp_s))
 
     def _on_state(self, msg: TrafficState) -> None:
-        self._last_state_wall = time.monotonic()
-        if self.config.node.input == "odometry":
-            replaced = self._ego_from_odometry(msg)
-            if replaced is None:
-                self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
-                return
-            msg = replaced
         step, stamp = int(msg.step), msg.header.stamp
+        odometry = self.odometry.latest
+        use, actions = self.gate.arrived(msg, step, ros_in.stamp_to_seconds(stamp),
+                                         None if odometry is None else odometry.stamp_s,
+                                         time.monotonic())
+        self._apply(actions)
+        if not use:
+            self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
+            return
+        if self.config.node.input == "odometry":
+            assert self.road is not None and odometry is not None  # road.*; checked by the gate
+            size = (self.planner.config.ego_length, self.planner.config.ego_width)
+            msg = ros_in.with_ego(msg, odometry, size, self.road)
         try:
             new_episode = self.history.add(msg, self.road)
         except ros_in.MessageRejected as err:
@@ -499,59 +561,8 @@ class PlannerNode(Node):
             self.episodes_started += 1
             self.fallback_log.close()  # a fallback episode does not span simulator episodes
             self.planner.reset(self.config.planner.seed + self.episodes_started)
-            self.get_logger().info(f"step {step} after {self._last_step}: new episode")
-        self._last_step = step
-        if self.config.node.mode == "realtime":
-            self._fresh = (step, stamp)
-        elif self.road is None:
-            self._pending = (step, stamp, time.monotonic())
-        else:
-            self._plan_and_publish(step, stamp)
-
-    def _ego_from_odometry(self, msg: TrafficState) -> TrafficState | None:
-        """``msg`` with the latest odometry as its ego, or None when it cannot be planned yet:
-        in lockstep it waits for an odometry at least as new as its stamp (the one published
-        with it), in realtime an odometry older than ``node.odometry_max_age_s`` is stale."""
-        assert self.road is not None  # from road.* with this input
-        step, stamp_s = int(msg.step), ros_in.stamp_to_seconds(msg.header.stamp)
-        odometry, node = self.odometry.latest, self.config.node
-        if node.mode == "lockstep" and (odometry is None or odometry.stamp_s < stamp_s):
-            if self._odometry_refused_for(msg):
-                return None
-            if self._odom_pending is not None:  # superseded before its odometry came
-                self._publish_fallback(int(self._odom_pending[0].step), INVALID,
-                                       "no ego_odom for this state's stamp")
-            self._odom_pending = (msg, time.monotonic())
-            return None
-        if odometry is None:
-            self._publish_fallback(step, STALE, "no valid ego_odom held")
-            return None
-        ahead = odometry.stamp_s - stamp_s
-        if ahead > node.odometry_max_future_s:
-            self.odometry.drop()  # counted once: the next states wait for a valid one
-            self._reject(step, f"the latest ego_odom (stamp {odometry.stamp_s:.3f} s) is "
-                               f"{ahead:.3f} s ahead of the traffic_state (odometry_max_future_s "
-                               f"{node.odometry_max_future_s}); dropped")
-            return None
-        age = stamp_s - odometry.stamp_s
-        if age > node.odometry_max_age_s:
-            self._publish_fallback(step, STALE, f"the latest ego_odom is {age:.3f} s older "
-                                   f"than the traffic_state (odometry_max_age_s "
-                                   f"{node.odometry_max_age_s})")
-            return None
-        size = (self.planner.config.ego_length, self.planner.config.ego_width)
-        return ros_in.with_ego(msg, odometry, size, self.road)
-
-    def _odometry_refused_for(self, msg: TrafficState) -> bool:
-        """Lockstep: whether the latest odometry was rejected and was this state's (stamped at
-        or after it); then the state is answered now by the fallback, with the reason, rather
-        than after ``lockstep_input_timeout_s``."""
-        rejected = self._odom_rejected
-        if rejected is None or rejected[0] < ros_in.stamp_to_seconds(msg.header.stamp):
-            return False
-        self._publish_fallback(int(msg.step), INVALID,
-                               f"rejected ego_odom for this state's stamp: {rejected[1]}")
-        return True
+            self.get_logger().info(f"step {step} after {self.gate.last_step}: new episode")
+        self._apply(self.gate.accepted(step, stamp, time.monotonic()))
 
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
@@ -559,40 +570,29 @@ class PlannerNode(Node):
         except ros_in.MessageRejected as err:
             self._reject_road(err.reason)
             return
-        if self._pending is not None:
-            step, stamp, _ = self._pending
-            self._pending = None
-            self._plan_and_publish(step, stamp)
+        self._apply(self.gate.road_arrived())
 
     def _on_watchdog(self) -> None:
-        if self._odom_pending is not None:
-            msg, since = self._odom_pending
-            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
-                self._odom_pending = None
-                self._publish_fallback(int(msg.step), INVALID,
-                                       f"no ego_odom for this state's stamp within "
-                                       f"{self.config.node.lockstep_input_timeout_s} s")
-        if self._pending is not None:
-            step, stamp, since = self._pending
-            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
-                self._pending = None
-                self._publish_fallback(step, INVALID, "no road_geometry received")
+        self._apply(self.gate.watchdog(time.monotonic()))
 
     def _on_realtime_tick(self) -> None:
-        if self._last_state_wall is None:
-            return  # nothing to command yet
-        age = time.monotonic() - self._last_state_wall
-        if age > self.config.node.state_timeout_s:
-            self._fresh = None
-            self._publish_fallback(self._last_step, STALE,
-                                   f"no traffic_state for {age:.2f} s")
-        elif self._fresh is not None:
-            step, stamp = self._fresh
-            self._fresh = None
-            if self.road is None:
-                self._publish_fallback(step, INVALID, "no road_geometry received")
+        self._apply(self.gate.tick(time.monotonic()))
+
+    def _apply(self, actions: Sequence[gate.Action]) -> None:
+        """Carry out the input gate's actions, in order."""
+        for action in actions:
+            if isinstance(action, gate.Plan):
+                self._plan_and_publish(action.step, action.stamp)
+            elif isinstance(action, gate.Fallback):
+                if action.rejected:
+                    self._reject(action.step, action.text)
+                else:
+                    self._publish_fallback(action.step, FALLBACK_STATUS[action.kind],
+                                           action.text)
+            elif isinstance(action, gate.DropOdometry):
+                self.odometry.drop()  # counted once: the next states wait for a valid one
             else:
-                self._plan_and_publish(step, stamp)
+                self._on_state(action.state)
 
     # -- planning and outputs -------------------------------------------------------------------
     def _plan_and_publish(self, step: int, stamp: Time) -> None:
