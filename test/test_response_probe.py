@@ -74,5 +74,7 @@ def test_summary_compares_means_correlation_and_brier():
     assert out["correlation"] == pytest.approx(1.0)
     assert out["brier"] == pytest.approx((0.01 + 0.0 + 0.01) / 3)
     assert out["brier_constant"] == pytest.approx(np.var([0.0, 0.5, 1.0]))
+    flat = summarize([ProbeRow(0, i, 0.1 * i, 0.5, 1e-7 * i, math.nan) for i in range(3)])
+    assert math.isnan(flat["correlation"])  # a constant prediction (CV) has no correlation
     single = summarize([ProbeRow(0, 0, 0.4, 0.2, 0.3, math.nan)])
     assert "brier" not in single and math.isnan(single["correlation"])

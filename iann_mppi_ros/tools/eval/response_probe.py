@@ -48,6 +48,7 @@ HEADING_GAIN = 2.0  # [rad of steering per rad of heading error], clipped to the
 FOLLOWER_AHEAD_M = (0.0, 10.0)  # ego centre ahead of the follower's centre
 SOURCE_LANE_TOLERANCE_M = 1.0
 PROBE_STREAM_BASE = 7_000_000  # the re-simulations' yield streams: [seed, base + state, r]
+CONSTANT_RESPONSE = 1e-4  # [m/s^2] a spread of the decelerations below this is no variation
 
 
 @dataclass(frozen=True)
@@ -201,8 +202,11 @@ def summarize(rows: list[ProbeRow]) -> dict[str, Any]:
         "predicted_mean_decel": float(pred.mean()),
         "relative_difference": float((pred.mean() - sim.mean()) / sim.mean())
         if sim.mean() != 0 else math.nan,
+        # A predictor whose response does not vary (CV: none at all, up to float32 rounding
+        # of the speed) has no correlation to report.
         "correlation": float(np.corrcoef(sim, pred)[0, 1])
-        if len(rows) > 1 and sim.std() > 0 and pred.std() > 0 else math.nan,
+        if len(rows) > 1 and np.ptp(sim) > CONSTANT_RESPONSE and np.ptp(pred) > CONSTANT_RESPONSE
+        else math.nan,
         "simulated_mean_yield_share": float(share.mean()),
     }
     if np.isfinite(prob).all():
