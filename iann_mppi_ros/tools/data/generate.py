@@ -29,7 +29,7 @@ the worker that ran it, and the file lists them in seed order. Sources:
 ``sticky`` the calibrated sticky-yield traffic of ``results/calibration`` (``yield_model:
 sticky`` for probabilistic and uncooperative drivers, uncooperative ``gap_draw_max`` 6.4 m),
 ``per_step`` the previous scenario (``sim_node.config.per_step_scenario``, the data of the
-shipped weights); ``--sim-set`` adds simulator overrides on top. The file (``-o``) is the
+previous weights); ``--sim-set`` adds simulator overrides on top. The file (``-o``) is the
 episodes format of ``iann-mppi data commonroad -o`` (``data_cli.load_episodes`` reads it) plus,
 per episode, the drivers' yield decisions (``vehicle_yielding [S, M]``), the world's zone
 geometry and the episode's source; ``FILE.json`` beside it holds the command, git revision,
@@ -81,7 +81,7 @@ BEHAVIOR_CYCLE = ("probabilistic", "uncooperative", "cooperative")
 STICKY_TRAFFIC = (("scenario.behaviors.probabilistic.yield_model", "sticky"),
                   ("scenario.behaviors.uncooperative.yield_model", "sticky"),
                   ("scenario.behaviors.uncooperative.gap_draw_max", 6.4))
-# The previous scenario (sim_node.config.per_step_scenario): the shipped weights' data.
+# The previous scenario (sim_node.config.per_step_scenario): the previous weights' data.
 PER_STEP_TRAFFIC = (("scenario.behaviors.probabilistic.yield_model", "per_step"),
                     ("scenario.behaviors.uncooperative.gap_draw_max", 0.0))
 TRAFFIC = {"params": (), "sticky": STICKY_TRAFFIC, "per_step": PER_STEP_TRAFFIC}
