@@ -377,16 +377,8 @@ class PlannerNode(ManagedNode):
         if self._service is not None:
             self._service.close()
             self._service = None
-        for name in ("command_pub", "path_pub", "diagnostics_pub", "marker_pub",
-                     "ackermann_pub"):
-            publisher = getattr(self, name, None)
-            if publisher is not None:
-                self.destroy_lifecycle_publisher(publisher)
-            setattr(self, name, None)
-        diagnostics = getattr(self, "diagnostics", None)
-        if diagnostics is not None:
-            diagnostics.close()
-        self.diagnostics = None  # type: ignore[assignment]
+        self.release_outputs(("command_pub", "path_pub", "diagnostics_pub", "marker_pub",
+                              "ackermann_pub"))
         self.planner = self.predictor = None  # type: ignore[assignment]
 
     def close(self) -> None:

@@ -388,15 +388,7 @@ class PredictorNode(ManagedNode):
         self.diagnostics.set_active(False, publish=not self.closing)
 
     def cleanup(self) -> None:
-        for name in ("predictions_pub", "marker_pub"):
-            publisher = getattr(self, name, None)
-            if publisher is not None:
-                self.destroy_lifecycle_publisher(publisher)
-            setattr(self, name, None)
-        diagnostics = getattr(self, "diagnostics", None)
-        if diagnostics is not None:
-            diagnostics.close()
-        self.diagnostics = None  # type: ignore[assignment]
+        self.release_outputs(("predictions_pub", "marker_pub"))
         self.model = None  # type: ignore[assignment]
 
     def close(self) -> None:

@@ -75,6 +75,19 @@ class ManagedNode(LifecycleNode):
     def cleanup(self) -> None:
         raise NotImplementedError
 
+    def release_outputs(self, publishers: tuple[str, ...]) -> None:
+        """cleanup's common part: destroy the lifecycle publishers held in the attributes
+        ``publishers`` (None where absent) and close the /diagnostics publisher."""
+        for name in publishers:
+            publisher = getattr(self, name, None)
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+            setattr(self, name, None)
+        diagnostics = getattr(self, "diagnostics", None)
+        if diagnostics is not None:
+            diagnostics.close()
+        self.diagnostics = None
+
     # -- the state machine ---------------------------------------------------------------------
     @property
     def lifecycle_state(self) -> str:
