@@ -31,6 +31,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- the lanelet2 Python module (road_frame.reference_line: lanelet2) -->
+  <exec_depend>lanelet2_python</exec_depend>
   <!-- bags: the mcap package (its ROS 2 support package's key pulls it in) and rosbags -->
   <exec_depend>mcap-ros2-support</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>

@@ -15,6 +15,7 @@ from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ro
 from iann_mppi_ros.core.footprint import fitting_gap
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
+from sim_node.curved_road import CurvedRoadConfig
 
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
@@ -346,6 +347,8 @@ class SimNodeConfig:
     frame_id: str = "map"
     plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
+    # The road bent along a reference line, published in frame_id (sim_node/curved_road.py)
+    curved_road: CurvedRoadConfig = field(default_factory=CurvedRoadConfig)
 
     def __post_init__(self) -> None:
         check_bounds(self, "num_episodes", 0)

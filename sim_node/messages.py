@@ -6,20 +6,22 @@ jumps back; episode-relative times live in the message fields.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, TransformStamped
+from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, TrafficState, VehicleState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import ColorRGBA, Header
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
+from iann_mppi_ros.core.reference_line import ReferenceLine
 from iann_mppi_ros.ros.inputs import road_geometry_to_msg
 from sim_node.metrics import EpisodeLog, fallback_counts
 from sim_node.world import EGO_ID
@@ -194,3 +196,56 @@ def markers(obs: Observation, clock_s: float, frame_id: str, prefix: str = "") -
         line.points = [p for y in ys for p in (Point(x=x0, y=float(y)), Point(x=x1, y=float(y)))]
         out.append(line)
     return MarkerArray(markers=out)
+
+
+# -- the curved road (sim_node/curved_road.py): the world's coordinates through its line --------
+def map_observation(obs: Observation, line: ReferenceLine) -> Observation:
+    """``obs`` with every state in the map frame of ``line`` (heading from the map's +x)."""
+    return dataclasses.replace(obs, ego_history=line.to_map(obs.ego_history),
+                               vehicle_history=line.to_map(obs.vehicle_history))
+
+
+def traffic_state_in_map(obs: Observation, line: ReferenceLine, clock_s: float,
+                         frame_id: str) -> TrafficState:
+    """The TrafficState of ``obs`` in the map frame; lane indices from the world's lanes."""
+    msg = traffic_state(obs, clock_s, frame_id)
+    in_map = map_observation(obs, line)
+    for vehicle, state in zip([msg.ego, *msg.vehicles],
+                              [in_map.ego_state, *in_map.vehicle_states], strict=True):
+        vehicle.x, vehicle.y, vehicle.yaw = (float(v) for v in state[:3])
+    return msg
+
+
+def reference_path(line: ReferenceLine, clock_s: float, frame_id: str, spacing: float,
+                   margin: float) -> Path:
+    """The line as a nav_msgs/Path, a pose every ``spacing`` metres from ``margin`` before its
+    start to ``margin`` after its end."""
+    s = np.arange(-margin, line.length + margin + 0.5 * spacing, spacing)
+    states = line.to_map(np.stack([s, np.zeros_like(s), np.zeros_like(s), np.zeros_like(s)], 1))
+    msg = Path(header=header(clock_s, frame_id))
+    for x, y, yaw, _ in states:
+        pose = PoseStamped(header=msg.header)
+        pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+        msg.poses.append(pose)
+    return msg
+
+
+def markers_in_map(obs: Observation, line: ReferenceLine, clock_s: float, frame_id: str,
+                   prefix: str = "") -> MarkerArray:
+    """:func:`markers` in the map frame: the boxes at their map poses, the lane lines and
+    edges as strips along the line (a point a metre)."""
+    msg = markers(map_observation(obs, line), clock_s, frame_id, prefix)
+    s = np.arange(float(obs.ego_state[0]) - LANE_MARKER_BEHIND,
+                  float(obs.ego_state[0]) + LANE_MARKER_AHEAD + 0.5, 1.0)
+    for marker in msg.markers:
+        if marker.type != Marker.LINE_LIST:
+            continue
+        offsets = sorted({round(p.y, 9) for p in marker.points})
+        points = []
+        for d in offsets:
+            xy = line.to_map_xy(s, np.full_like(s, d))
+            points += [Point(x=float(x), y=float(y)) for pair in itertools.pairwise(xy)
+                       for x, y in pair]
+        marker.points = points
+    return msg

@@ -50,6 +50,7 @@ from typing import Any
 
 from iann_mppi_msgs.msg import ControlCommand, EpisodeStatus, RoadGeometry, TrafficState
 from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -61,6 +62,7 @@ from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, read_node_config, run_node
 from sim_node import messages
 from sim_node.config import NODE_NAME, SimNodeConfig, sim_node_config
+from sim_node.curved_road import PATH_MARGIN_M, PATH_SPACING_M, reference_line
 from sim_node.world import TrafficWorld
 
 __all__ = ["EXIT_INVALID_PARAMS", "SimNode", "main"]
@@ -87,7 +89,8 @@ class SimNode(Node):
             self.destroy_node()
             raise
         cfg = self.config
-        self.world = TrafficWorld(cfg.scenario)
+        self.line = reference_line(cfg.curved_road) if cfg.curved_road.enabled else None
+        self.world = TrafficWorld(cfg.scenario, self.line)
         self.dt = cfg.scenario.episode.dt
         self.finished = False
         self.episode = -1
@@ -124,6 +127,8 @@ class SimNode(Node):
         self.odom_pub = self.create_publisher(Odometry, "ego_odom", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "sim_markers", reliable)
         self.applied_pub = self.create_publisher(ControlCommand, "applied_command", reliable)
+        self.path_pub = (self.create_publisher(PathMsg, "reference_path", latched)
+                         if self.line is not None else None)
         self.command_sub = self.create_subscription(
             ControlCommand, "control_command", self._on_command, reliable
         )
@@ -145,7 +150,11 @@ class SimNode(Node):
         clock_s, frame = self.clock_s, self.config.frame_id
         obs = self.world.observation()
         self.clock_pub.publish(Clock(clock=messages.stamp(clock_s)))
-        self.state_pub.publish(messages.traffic_state(obs, clock_s, frame))
+        line = self.line
+        if line is None:
+            self.state_pub.publish(messages.traffic_state(obs, clock_s, frame))
+        else:
+            self.state_pub.publish(messages.traffic_state_in_map(obs, line, clock_s, frame))
         self.status_pub.publish(
             messages.episode_status(
                 self.world.status, self.episode, self._seed, self.config.behavior, clock_s,
@@ -154,9 +163,19 @@ class SimNode(Node):
         )
         ego = self.world.log.ego_array()
         yaw_rate = (ego[-1, 2] - ego[-2, 2]) / self.dt if len(ego) > 1 else 0.0
-        self.odom_pub.publish(messages.odometry(obs, yaw_rate, clock_s, frame, self.ego_frame))
-        self.tf_pub.publish(messages.ego_transform(obs, clock_s, frame, self.ego_frame))
-        self.marker_pub.publish(messages.markers(obs, clock_s, frame, self.frame_prefix))
+        if line is not None:
+            if len(ego) > 1:  # the map heading's change: the bend's turn included
+                in_map = line.to_map(ego[-2:])
+                yaw_rate = math.remainder(in_map[1, 2] - in_map[0, 2], math.tau) / self.dt
+            obs_map = messages.map_observation(obs, line)
+            markers = messages.markers_in_map(obs, line, clock_s, frame, self.frame_prefix)
+        else:
+            obs_map = obs
+            markers = messages.markers(obs, clock_s, frame, self.frame_prefix)
+        self.odom_pub.publish(messages.odometry(obs_map, yaw_rate, clock_s, frame,
+                                                self.ego_frame))
+        self.tf_pub.publish(messages.ego_transform(obs_map, clock_s, frame, self.ego_frame))
+        self.marker_pub.publish(markers)
 
     # -- episodes --------------------------------------------------------------------------
     def _start_episode(self) -> None:
@@ -164,6 +183,9 @@ class SimNode(Node):
         self._seed = self.config.seed + self.episode
         obs = self.world.reset(self._seed, self.config.behavior)
         self._latest = None
+        if self.path_pub is not None and self.line is not None:
+            self.path_pub.publish(messages.reference_path(
+                self.line, self.clock_s, self.config.frame_id, PATH_SPACING_M, PATH_MARGIN_M))
         self.road_pub.publish(
             messages.road_geometry(
                 self.world.road, self.clock_s, self.config.frame_id, obs.reference_speed

@@ -35,6 +35,7 @@ from iann_mppi_ros.core.bicycle_model import BicycleParams, V, X, bicycle_step
 from iann_mppi_ros.core.idm import IdmParams, idm_desired_gap, idm_equilibrium_gap
 from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.observation import padded_history as _padded_history
+from iann_mppi_ros.core.reference_line import ReferenceLine
 from sim_node.behaviors import (
     DownstreamPace,
     decide_yield,
@@ -110,8 +111,12 @@ def _advance_longitudinal(states: np.ndarray, accel: np.ndarray, h: float) -> np
 class TrafficWorld:
     """One episode at a time; ``reset`` before the first ``step``."""
 
-    def __init__(self, config: SimConfig | None = None) -> None:
+    def __init__(self, config: SimConfig | None = None,
+                 reference_line: ReferenceLine | None = None) -> None:
         self.config = config or SimConfig()
+        # A curved road (sim_node/curved_road.py): the world's x, y are the arc length along
+        # this line and the offset from it; the ego drives in the map plane.
+        self.reference_line = reference_line
         self._road = road_geometry(self.config)
         self._ego_params = BicycleParams(l_f=self.config.ego.l_f, l_r=self.config.ego.l_r)
         self._merge_rule = MergeRule(
@@ -298,7 +303,7 @@ class TrafficWorld:
             )
             # Both advance from the same substep-start state.
             self._vehicles = _advance_longitudinal(self._vehicles, accel, h)
-            self._ego = bicycle_step(self._ego, control, h, self._ego_params)
+            self._ego = self._ego_step(control, h)
             if self._pace is not None:
                 self._pace = self._pace.advanced(h)
             # Every substep is checked: a contact that is over by the end of the control step
@@ -342,6 +347,15 @@ class TrafficWorld:
             termination_reason=reason,
         )
         return self.observation(), self._status
+
+    def _ego_step(self, control: np.ndarray, h: float) -> np.ndarray:
+        """The ego's bicycle model over ``h``: in the world frame on a straight road, in the
+        map plane on a curved one (so the bend acts on it as on a real car)."""
+        line = self.reference_line
+        if line is None:
+            return bicycle_step(self._ego, control, h, self._ego_params)
+        in_map = bicycle_step(line.to_map(self._ego), control, h, self._ego_params)
+        return line.to_frenet(in_map)
 
     # -- observation -----------------------------------------------------------------------
     def _time(self) -> float:

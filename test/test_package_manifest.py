@@ -27,7 +27,7 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm",
     "mcap": "mcap-ros2-support", "rosbags": "python3-rosbags-pip",
     "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
-    "catkin_pkg": "python3-catkin-pkg",
+    "catkin_pkg": "python3-catkin-pkg", "lanelet2": "lanelet2_python",
 }
 ROS_PACKAGES = {
     "rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",

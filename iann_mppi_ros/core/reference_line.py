@@ -321,3 +321,25 @@ def curvature_steering(planned_steering: Any, frenet_state: Any, kappa: Any,
     sin_beta = xp.clip(xp.sin(beta_plan) + turn, -0.99, 0.99)
     beta = xp.arcsin(sin_beta)
     return xp.arctan(wheelbase / params.l_r * xp.tan(beta))
+
+
+def arc_road_points(straight_before: float, radius: float, arc_length: float,
+                    straight_after: float, spacing: float = 1.0) -> np.ndarray:
+    """``[P, 2]`` points of a road from the origin along ``+x``: ``straight_before`` metres
+    straight, an arc of ``radius`` (positive: turning left, negative: right) over
+    ``arc_length`` metres, then ``straight_after`` metres straight on; a point every
+    ``spacing`` metres or closer (the simulator's curved road and the Lanelet2 test map)."""
+    if not (radius != 0.0 and min(straight_before, arc_length, straight_after) >= 0.0
+            and spacing > 0.0):
+        raise ReferenceLineError("a road needs a non-zero radius, lengths >= 0, spacing > 0")
+    pieces = [np.stack([np.linspace(0.0, straight_before,
+                                    max(2, int(math.ceil(straight_before / spacing)) + 1)),
+                        np.zeros(max(2, int(math.ceil(straight_before / spacing)) + 1))], 1)]
+    arc = np.linspace(0.0, arc_length, max(2, int(math.ceil(arc_length / spacing)) + 1))
+    angle = arc / radius
+    pieces.append(np.stack([straight_before + radius * np.sin(angle),
+                            radius * (1.0 - np.cos(angle))], 1)[1:])
+    end, heading = pieces[-1][-1], arc_length / radius
+    tail = np.linspace(0.0, straight_after, max(2, int(math.ceil(straight_after / spacing)) + 1))
+    pieces.append((end + tail[:, None] * np.array([math.cos(heading), math.sin(heading)]))[1:])
+    return np.concatenate(pieces)

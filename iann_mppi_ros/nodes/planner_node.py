@@ -84,9 +84,11 @@ from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
+from iann_mppi_ros.ros import road_frame
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.params import read_node_config, run_node
+from iann_mppi_ros.ros.road_frame import RoadFrameSettings
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
 OK = ControlCommand.STATUS_OK
@@ -253,9 +255,17 @@ class PlannerNodeConfig:
     node: NodeSettings = field(default_factory=NodeSettings)
     predictor: PredictorSettings = field(default_factory=PredictorSettings)
     road: RoadSettings = field(default_factory=RoadSettings)
+    road_frame: RoadFrameSettings = field(default_factory=RoadFrameSettings)
 
     def __post_init__(self) -> None:
+        check(not (self.road_frame.frenet and self.predictor.mode == "service"),
+              "road_frame.reference_line", "needs predictor.mode: inprocess (predictor_node "
+              "reads traffic_state in map, not in the planner's Frenet frame)")
         if self.node.input == "odometry":
+            if self.road_frame.reference_line == "lanelet2":
+                check(not self.road.lane_centers_y, "road.lane_centers_y", "comes from the "
+                      "Lanelet2 map with road_frame.reference_line: lanelet2 (leave it unset)")
+                return
             check(bool(self.road.lane_centers_y), "road.lane_centers_y",
                   "is required with node.input: odometry (the road comes from road.*)")
             return
@@ -298,7 +308,16 @@ class PlannerNode(Node):
         self._odom_rejected: tuple[float, str] | None = None
         odometry_input = cfg.node.input == "odometry"
         if odometry_input:
-            self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
+            self.reference_speed = cfg.road.reference_speed
+            if cfg.road_frame.reference_line != "lanelet2":  # else the map's lanes
+                self.road = cfg.road.geometry()
+        # The Frenet frame of a curved road and the ego reference point (ros/road_frame.py).
+        self.road_frame = road_frame.RoadFrame(
+            cfg.road_frame, cfg.node.frame_id, planner_cfg.bicycle,
+            road_frame.TransformLookup(self) if cfg.road_frame.frenet else None)
+        self._frame_pending: tuple[TrafficState, float] | None = None  # waits for the line
+        if cfg.road_frame.reference_line in ("points", "lanelet2"):
+            self._load_reference_line(planner_cfg)
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
@@ -315,6 +334,24 @@ class PlannerNode(Node):
             f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
+
+    def _load_reference_line(self, planner_cfg: PlannerConfig) -> None:
+        """The line of ``road_frame.reference_line: points | lanelet2`` (and with lanelet2 and
+        odometry input the road); ConfigError naming the key where it gives none."""
+        cfg = self.config
+        try:
+            if cfg.road_frame.reference_line == "points":
+                line = road_frame.points_line(cfg.road_frame, cfg.node.frame_id)
+            else:
+                road = road_frame.lanelet2_road(cfg.road_frame)
+                line = road.line
+                if cfg.node.input == "odometry":
+                    self.road = road.geometry(cfg.road.source_lane, cfg.road.target_lane)
+            self.road_frame.set_line(line, self.road)
+        except (ValueError, ros_in.MessageRejected) as err:
+            key = ("road_frame.points_x" if cfg.road_frame.reference_line == "points"
+                   else "road_frame.lanelet2_map")
+            raise ConfigError(key, str(err)) from None
 
     def _build_planner(self) -> PlannerConfig:
         """The predictor (wrapped in its constant-velocity fallback) and the planner; returns
@@ -367,6 +404,8 @@ class PlannerNode(Node):
         else:
             self.create_subscription(RoadGeometryMsg, "road_geometry", self._on_road_data,
                                      latched, raw=True)
+        if cfg.road_frame.reference_line == "path_topic":
+            self.create_subscription(Path, "reference_path", self._on_reference_path, latched)
         self.create_subscription(TrafficState, "traffic_state", self._on_state_data, reliable,
                                  raw=True)
         steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
@@ -429,7 +468,9 @@ class PlannerNode(Node):
         msg = None
         try:
             msg = ros_in.decode_message(data, Odometry, ros_in.MAX_ODOMETRY_BYTES)
-            odometry = ros_in.ego_from_odometry(msg, self.config.node.frame_id)
+            frenet = self.config.road_frame.frenet  # then road_frame checks the frame
+            odometry = ros_in.ego_from_odometry(msg, None if frenet else self.config.node.frame_id)
+            odometry = self.road_frame.odometry_in_frame(odometry, msg.header.frame_id)
             restarted = self.odometry.add(odometry)
         except ros_in.MessageRejected as err:
             # Counted (diagnostics' rejected_messages) and logged, never used. A lockstep state
@@ -458,6 +499,10 @@ class PlannerNode(Node):
 
     def _on_state(self, msg: TrafficState) -> None:
         self._last_state_wall = time.monotonic()
+        if self.config.road_frame.frenet:
+            msg = self._state_to_frenet(msg)
+            if msg is None:
+                return
         if self.config.node.input == "odometry":
             replaced = self._ego_from_odometry(msg)
             if replaced is None:
@@ -521,7 +566,41 @@ class PlannerNode(Node):
                                    f"{node.odometry_max_age_s})")
             return None
         size = (self.planner.config.ego_length, self.planner.config.ego_width)
-        return ros_in.with_ego(msg, odometry, size, self.road)
+        return ros_in.with_ego(msg, self.road_frame.odometry_to_frenet(odometry), size,
+                               self.road)
+
+    def _state_to_frenet(self, msg: TrafficState) -> TrafficState | None:
+        """``msg`` in the Frenet frame, or None: rejected, or held (lockstep) until the
+        reference_path comes, as a state waits for its road."""
+        if self.road_frame.line is None:
+            if self.config.node.mode == "lockstep":
+                if self._frame_pending is not None:
+                    self._publish_fallback(int(self._frame_pending[0].step), INVALID,
+                                           "no reference_path received")
+                self._frame_pending = (msg, time.monotonic())
+            else:
+                self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
+            return None
+        try:
+            return self.road_frame.state_to_frenet(msg, self.road)
+        except ros_in.MessageRejected as err:
+            self._reject(int(msg.step), err.reason)
+            return None
+
+    def _on_reference_path(self, msg: Path) -> None:
+        try:
+            line = road_frame.path_line(msg, self.config.node.frame_id,
+                                        self.config.road_frame.knot_spacing_m)
+            self.road_frame.set_line(line, self.road)
+        except ros_in.MessageRejected as err:
+            self.rejected_messages += 1
+            self.get_logger().warning(f"rejected reference_path: {err.reason}")
+            return
+        self.get_logger().info(f"reference line: {line.length:.1f} m, largest curvature "
+                               f"{line.max_abs_curvature():.4f} 1/m")
+        if self._frame_pending is not None:
+            pending, self._frame_pending = self._frame_pending[0], None
+            self._on_state(pending)
 
     def _odometry_refused_for(self, msg: TrafficState) -> bool:
         """Lockstep: whether the latest odometry was rejected and was this state's (stamped at
@@ -546,6 +625,11 @@ class PlannerNode(Node):
             self._plan_and_publish(step, stamp)
 
     def _on_watchdog(self) -> None:
+        if self._frame_pending is not None:
+            msg, since = self._frame_pending
+            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
+                self._frame_pending = None
+                self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
         if self._odom_pending is not None:
             msg, since = self._odom_pending
             if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
@@ -596,8 +680,10 @@ class PlannerNode(Node):
                                       f"{result.new_episode}")
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
+        # On a curved road the straight-road plan's steering plus the bend's feedforward.
+        steering = self.road_frame.steering(result.steering, obs.ego_state)
         sent = self._publish_command(ros_out.control_command(
-            step, result.steering, result.acceleration, status, text, self._now()))
+            step, steering, result.acceleration, status, text, self._now()))
         # Everything else after the command: it is what the simulator waits for. The executed
         # plan's evaluation (PlanResult.evaluation) runs here, on first use.
         try:
@@ -616,11 +702,11 @@ class PlannerNode(Node):
                 result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
                 self.predictor.name))
         if self.path_pub.get_subscription_count() > 0:
-            self.path_pub.publish(ros_out.planned_path(result, ego_state, stamp,
-                                                       self.planner.config.dt, frame))
+            self.path_pub.publish(self.road_frame.path_to_map(ros_out.planned_path(
+                result, ego_state, stamp, self.planner.config.dt, frame)))
         if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
-            self.marker_pub.publish(ros_markers.plan_markers(result, ego_state, stamp, frame,
-                                                             self.config.node.marker_samples))
+            self.marker_pub.publish(self.road_frame.markers_to_map(ros_markers.plan_markers(
+                result, ego_state, stamp, frame, self.config.node.marker_samples)))
 
     def _publish_fallback(self, step: int, status: int, text: str) -> None:
         sent = self._publish_command(self._fallback_command(step, status, text))

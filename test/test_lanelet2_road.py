@@ -1,0 +1,73 @@
+"""A Lanelet2 map and a route as the planner's road (core/lanelet2_road.py), on the committed
+test map that scripts/make_lanelet2_test_map.py writes (two 3.5 m lanes along a left bend of
+80 m radius)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("lanelet2")
+
+from iann_mppi_ros.core.lanelet2_road import Lanelet2RoadError, route_road  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+MAP = ROOT / "test/data/curved_two_lanes.osm"
+ORIGIN = (49.0, 8.4)
+RIGHT_LANE = (1433, 1434, 1435)
+LEFT_LANE = (1436, 1437, 1438)
+
+
+def test_route_in_the_right_lane_gives_its_line_and_both_lanes():
+    road = route_road(MAP, RIGHT_LANE, ORIGIN)
+    assert road.lane_centers_d == pytest.approx((0.0, 3.5), abs=0.02)
+    assert road.lane_width == pytest.approx(3.5, abs=0.02)
+    assert (road.boundary_low_d, road.boundary_high_d) == pytest.approx((-1.75, 5.25), abs=0.02)
+    assert road.route_lane == 0
+    line = road.line
+    assert line.length == pytest.approx(20.0 + 80.0 + 40.0, abs=0.1)
+    # The bend: curvature 1/80 in its middle, none on the straights.
+    assert line.curvature(np.array([60.0]))[0] == pytest.approx(1 / 80.0, rel=0.02)
+    assert abs(line.curvature(np.array([5.0]))[0]) < 1e-3
+    assert abs(line.curvature(np.array([135.0]))[0]) < 1e-3
+    # It starts at the projection origin heading east and ends turned by one radian.
+    assert np.allclose(line.point(np.array([0.0]))[0], [0.0, 0.0], atol=0.01)
+    assert line.heading(np.array([line.length]))[0] == pytest.approx(1.0, abs=0.01)
+    geometry = road.geometry(0, 1)
+    assert geometry.lane_of(3.4) == 1 and geometry.lane_of(0.2) == 0
+
+
+def test_route_in_the_left_lane_puts_the_other_lane_to_its_right():
+    road = route_road(MAP, LEFT_LANE, ORIGIN)
+    assert road.lane_centers_d == pytest.approx((-3.5, 0.0), abs=0.02)
+    assert road.route_lane == 1
+    assert road.line.curvature(np.array([60.0]))[0] == pytest.approx(1 / (80.0 - 3.5),
+                                                                    rel=0.02)
+
+
+@pytest.mark.parametrize(("route", "match"), [
+    ((1433, 1435), "does not continue lanelet 1433"),
+    ((1433, 999), "lanelet 999 is not in the map"),
+    ((), "needs 1 to"),
+])
+def test_bad_routes_are_refused_naming_the_lanelet(route, match):
+    with pytest.raises(Lanelet2RoadError, match=match):
+        route_road(MAP, route, ORIGIN)
+
+
+def test_missing_map_is_refused(tmp_path):
+    with pytest.raises(Lanelet2RoadError, match="no such map file"):
+        route_road(tmp_path / "none.osm", RIGHT_LANE, ORIGIN)
+
+
+def test_the_committed_map_is_what_the_script_writes(tmp_path):
+    out = tmp_path / "map.osm"
+    subprocess.run([sys.executable, str(ROOT / "scripts/make_lanelet2_test_map.py"), str(out)],
+                   check=True, capture_output=True, cwd=ROOT)
+    assert out.read_text() == MAP.read_text()
+    assert math.isfinite(route_road(out, RIGHT_LANE, ORIGIN).lane_width)
