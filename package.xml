@@ -19,6 +19,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ackermann_msgs</exec_depend>
+  <!-- planner_node's road_frame: inputs in other frames (optional: no PyPI wheel) -->
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

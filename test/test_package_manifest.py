@@ -32,7 +32,7 @@ ROSDEP_KEYS = {
 ROS_PACKAGES = {
     "rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
     "rosgraph_msgs", "tf2_msgs", "ackermann_msgs", "builtin_interfaces", "rcl_interfaces",
-    "ament_index_python", "launch", "launch_ros",
+    "ament_index_python", "launch", "launch_ros", "tf2_ros",
 }
 # Optional extras without a rosdep key, imported only inside the tool that needs them (the
 # manifest's comment says so); and the build tool the colcon tests drive.
