@@ -110,3 +110,14 @@
       service_timeout_s: 0.1    # [s] realtime: a later answer is a failure: constant velocity
       retry_period_s: 1.0       # [s] realtime: after a timeout, plan with constant velocity this
                                 # long before calling the service again
+    road_frame:                 # the road's frame (docs/integration.md "Curved roads")
+      reference_line: none      # none: inputs in a road-aligned frame_id, lanes along +x;
+                                # points (points_x/points_y) | path_topic (nav_msgs/Path on
+                                # reference_path, transient local) | lanelet2 (lanelet2_map,
+                                # lanelet2_route, lanelet2_origin_lat/lon): plan in its Frenet
+                                # frame, inputs and outputs in frame_id (predictor.mode
+                                # inprocess only)
+      knot_spacing_m: 5.0       # [m] the reference line's spline knots (what smooths it)
+      ego_reference: center     # ego_odom's pose: center (box centre) | rear_axle (REP 105
+                                # base_link); planned_path is published for the same point
+      rear_axle_to_center_m: 0.0  # [m] rear_axle: the centre this far ahead (0: planner l_r)

@@ -122,3 +122,9 @@
         merge_tolerance_y: 0.5
         merge_tolerance_yaw: 0.05
         merge_hold_s: 1.0
+    curved_road:              # the road bent along a reference line, published in frame_id
+      enabled: false          # (sim_node/curved_road.py: the ego drives in the map plane, the
+      straight_before_m: 10.0 # traffic follows its lanes); also publishes reference_path
+      radius_m: 100.0         # [m] positive: a left bend, negative: right (|r| >= 20 m)
+      arc_length_m: 100.0     # [m]
+      straight_after_m: 100.0 # [m]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from test_commonroad import _lanelet, _state, _vehicle, scenario_xml
 
+from iann_mppi_ros.core import reference_line
 from iann_mppi_ros.tools import cli
 from iann_mppi_ros.tools.data import cli as data_cli
 from iann_mppi_ros.tools.data import commonroad
@@ -190,7 +191,7 @@ def test_projection_in_blocks_equals_the_whole(monkeypatch: pytest.MonkeyPatch) 
     frame = commonroad.CurvilinearFrame(curve)
     points = np.random.default_rng(0).uniform(-50.0, 250.0, size=(1000, 2))
     whole = frame.project(points)
-    monkeypatch.setattr(commonroad, "PROJECT_BLOCK_CELLS", 3 * len(frame.seg))
+    monkeypatch.setattr(reference_line, "POLYLINE_BLOCK_CELLS", 3 * len(frame.seg))
     blocks = frame.project(points)
     for a, b in zip(whole, blocks, strict=True):
         np.testing.assert_array_equal(a, b)

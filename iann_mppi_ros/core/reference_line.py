@@ -47,6 +47,7 @@ MIN_KNOT_SPACING_M = 0.1
 FINE_SAMPLES_PER_KNOT = 8  # arc-length table and projection start points per knot interval
 NEWTON_ITERATIONS = 4
 PROJECT_BLOCK_CELLS = 4_000_000  # points x table samples per block of the nearest-sample search
+POLYLINE_BLOCK_CELLS = 250_000  # (points x segments) per block of CurvilinearFrame.project
 
 
 class ReferenceLineError(ValueError):
@@ -135,6 +136,12 @@ class ReferenceLine:
         self.fine_s = self._arc_table(fine_u)
         self.fine_xy = self._evaluate(fine_u, 0)
         self.length = float(self.fine_s[-1])
+        ends = np.array([0.0, self.knot_u[-1]])
+        end_points, end_tangents = self._derivatives(ends, 2)
+        self.start_point, self.start_tangent = end_points[0], end_tangents[0]
+        self.end_point, self.end_tangent = end_points[1], end_tangents[1]
+        self.start_pose = ("start_point", "start_tangent")  # table names (tensor caching)
+        self.end_pose = ("end_point", "end_tangent")
         self._tensors: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
 
     # -- the spline -----------------------------------------------------------------------------
@@ -155,23 +162,26 @@ class ReferenceLine:
             cache[name] = torch.as_tensor(array, dtype=like.dtype, device=like.device)
         return cache[name]
 
-    def _evaluate(self, u: Any, order: int) -> Any:
-        """The spline's ``order``-th derivative (0, 1, 2) at ``u [...]``: ``[..., 2]``; beyond
-        the ends straight along the end tangents."""
+    def _derivatives(self, u: Any, orders: int = 3) -> list[Any]:
+        """The spline and its first ``orders - 1`` derivatives at ``u [...]``, each
+        ``[..., 2]``; beyond the ends straight along the end tangents."""
         xp = namespace(u)
         knot_u, coef = self._table(u, "knot_u"), self._table(u, "coefficients")
         end = knot_u[-1]
         inside = xp.clip(u, 0.0 * end, end)
         index = xp.clip(xp.searchsorted(knot_u, inside, side="right") - 1, 0, len(self.knots) - 2)
         t = (inside - knot_u[index])[..., None]
-        a, b, c, d = (coef[index, i] for i in range(4))
-        if order == 0:
-            value = a + t * (b + t * (c + t * d))
-            tangent = b + t * (2 * c + t * 3 * d)
-            return value + (u - inside)[..., None] * tangent  # 0 inside
-        if order == 1:
-            return b + t * (2 * c + t * 3 * d)
-        return (2 * c + 6 * t * d) * (u == inside)[..., None]
+        pieces = coef[index]  # [..., 4, 2]
+        a, b, c, d = pieces[..., 0, :], pieces[..., 1, :], pieces[..., 2, :], pieces[..., 3, :]
+        tangent = b + t * (2 * c + t * 3 * d)
+        out = [a + t * (b + t * (c + t * d)) + (u - inside)[..., None] * tangent, tangent]
+        if orders > 2:
+            out.append((2 * c + 6 * t * d) * (u == inside)[..., None])
+        return out[:orders]
+
+    def _evaluate(self, u: Any, order: int) -> Any:
+        """The spline's ``order``-th derivative (0, 1, 2) at ``u``."""
+        return self._derivatives(u, order + 1)[order]
 
     def _interp(self, x: Any, xs_name: str, ys_name: str) -> Any:
         """Linear interpolation of a table, extrapolated linearly beyond its ends."""
@@ -205,23 +215,23 @@ class ReferenceLine:
 
     def _curvature_at_u(self, u: Any) -> Any:
         xp = namespace(u)
-        first, second = self._evaluate(u, 1), self._evaluate(u, 2)
+        _, first, second = self._derivatives(u)
         cross = first[..., 0] * second[..., 1] - first[..., 1] * second[..., 0]
         return cross / xp.sqrt((first * first).sum(-1)) ** 3
 
     # -- map <-> Frenet -------------------------------------------------------------------------
     def _nearest_u(self, xy: Any) -> Any:
-        """The fine-table ``u`` nearest each point of ``xy [N, 2]``, in blocks."""
+        """The knot ``u`` nearest each point of ``xy [N, 2]``, in blocks."""
         xp = namespace(xy)
-        table, fine_u = self._table(xy, "fine_xy"), self._table(xy, "fine_u")
-        block = max(1, PROJECT_BLOCK_CELLS // len(self.fine_u))
+        knots, knot_u = self._table(xy, "knots"), self._table(xy, "knot_u")
+        block = max(1, PROJECT_BLOCK_CELLS // len(self.knot_u))
         parts = []
         for start in range(0, xy.shape[0], block):
-            diff = xy[start:start + block, None, :] - table[None]
-            index = xp.argmin((diff * diff).sum(-1), -1)
-            parts.append(fine_u[index])
+            dx = xy[start:start + block, 0, None] - knots[None, :, 0]
+            dy = xy[start:start + block, 1, None] - knots[None, :, 1]
+            parts.append(knot_u[xp.argmin(dx * dx + dy * dy, -1)])
         if not parts:
-            return fine_u[:0]
+            return knot_u[:0]
         return parts[0] if len(parts) == 1 else xp.concatenate(parts)
 
     def project(self, xy: Any) -> FrenetPoint:
@@ -231,27 +241,29 @@ class ReferenceLine:
         shape = xy.shape[:-1]
         q = xy.reshape(-1, 2)
         u = self._nearest_u(q)
-        step = self.knot_u[-1] / (len(self.fine_u) - 1)
+        step = self.knot_spacing
         for _ in range(NEWTON_ITERATIONS):
-            r, r1, r2 = (self._evaluate(u, k) for k in range(3))
+            r, r1, r2 = self._derivatives(u)
             rel = r - q
-            slope = (r1 * r1).sum(-1) + (rel * r2).sum(-1)
-            delta = (rel * r1).sum(-1) / xp.where(slope > 1e-9, slope, (r1 * r1).sum(-1))
-            delta = xp.clip(delta, -2.0 * step, 2.0 * step)  # stay near the start's sample
-            u = u - delta
+            speed2 = (r1 * r1).sum(-1)
+            slope = speed2 + (rel * r2).sum(-1)
+            delta = (rel * r1).sum(-1) / xp.where(slope > 1e-9 * speed2, slope, speed2)
+            u = u - xp.clip(delta, -step, step)  # within a knot interval per step
         # Beyond the ends the line is straight: the foot there in closed form (the clipped
-        # steps above stay near the end sample).
-        end = self._table(q, "knot_u")[-1]
-        for at, sign in ((0.0 * end, -1.0), (end, 1.0)):
-            point, tangent = self._evaluate(at + 0.0 * u, 0), self._evaluate(at + 0.0 * u, 1)
+        # steps above end near the end knot).
+        end = float(self.knot_u[-1])
+        for at, point, tangent, sign in ((0.0, *self.start_pose, -1.0),
+                                         (end, *self.end_pose, 1.0)):
+            point, tangent = self._table(q, point), self._table(q, tangent)
             along = ((q - point) * tangent).sum(-1) / (tangent * tangent).sum(-1)
-            u = xp.where(sign * along > 0.0, at + along, u)
-        r, r1 = self._evaluate(u, 0), self._evaluate(u, 1)
-        norm = xp.sqrt((r1 * r1).sum(-1))
+            near = (u <= 2 * step) if sign < 0 else (u >= end - 2 * step)
+            u = xp.where(near & (sign * along > 0.0), at + along, u)
+        r, r1, r2 = self._derivatives(u)
+        speed2 = (r1 * r1).sum(-1)
         rel = q - r
-        d = (r1[..., 0] * rel[..., 1] - r1[..., 1] * rel[..., 0]) / norm
+        d = (r1[..., 0] * rel[..., 1] - r1[..., 1] * rel[..., 0]) / xp.sqrt(speed2)
         theta = xp.arctan2(r1[..., 1], r1[..., 0])
-        kappa = self._curvature_at_u(u)
+        kappa = (r1[..., 0] * r2[..., 1] - r1[..., 1] * r2[..., 0]) / speed2 ** 1.5
         s = self.s_of_u(u)
         return FrenetPoint(s.reshape(shape), d.reshape(shape), theta.reshape(shape),
                            kappa.reshape(shape))
@@ -260,7 +272,7 @@ class ReferenceLine:
         """``(s, d) [...]`` -> map ``[..., 2]``."""
         xp = namespace(s, d)
         u = self.u_of_s(s)
-        r, r1 = self._evaluate(u, 0), self._evaluate(u, 1)
+        r, r1 = self._derivatives(u, 2)
         normal = xp.stack([-r1[..., 1], r1[..., 0]], -1) / xp.sqrt((r1 * r1).sum(-1))[..., None]
         return r + d[..., None] * normal
 
@@ -343,3 +355,81 @@ def arc_road_points(straight_before: float, radius: float, arc_length: float,
     tail = np.linspace(0.0, straight_after, max(2, int(math.ceil(straight_after / spacing)) + 1))
     pieces.append((end + tail[:, None] * np.array([math.cos(heading), math.sin(heading)]))[1:])
     return np.concatenate(pieces)
+
+
+# -- the CommonRoad import's road frame ---------------------------------------------------------
+class CurvilinearFrame:
+    """Arc length ``s`` along a reference curve and signed lateral offset ``d`` (left = +d):
+    the reference is a dense polyline in the world frame, its heading constant along each
+    segment. The CommonRoad import's frame (its stored real-traffic results were made with
+    it); the planner's line is :class:`ReferenceLine`, smooth in heading and curvature."""
+
+    def __init__(self, points: np.ndarray, arc_origin: float = 0.0,
+                 lateral_origin: float = 0.0) -> None:
+        self.points = points  # [P, 2]
+        self.arc_origin = arc_origin  # [m] s of the planner's x = 0
+        self.lateral_origin = lateral_origin  # [m] d of the planner's y = 0
+        seg = np.diff(points, axis=0)
+        self.seg = seg
+        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        self.arc = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``xy [N, 2]`` -> (s - arc_origin [N], d [N], reference heading at s [N]); points
+        beyond the ends are extrapolated along the end segments. Done in blocks of points, so
+        the [points x segments] intermediates stay small whatever N is."""
+        block = max(1, POLYLINE_BLOCK_CELLS // max(1, len(self.seg)))
+        if len(xy) <= block:
+            return self._project(xy)
+        parts = [self._project(xy[i:i + block]) for i in range(0, len(xy), block)]
+        return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
+
+    def _project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rel = xy[:, None, :] - self.points[None, :-1, :]  # [N, P-1, 2]
+        t = (rel * self.seg[None]).sum(-1) / self.seg_len[None] ** 2
+        t_clip = np.clip(t, 0.0, 1.0)
+        foot = self.points[None, :-1] + t_clip[..., None] * self.seg[None]
+        dist = np.hypot(*(xy[:, None, :] - foot).transpose(2, 0, 1))
+        k = np.argmin(dist, axis=1)
+        rows = np.arange(len(xy))
+        tk = t[rows, k]
+        # Only the end segments extrapolate; inside, the foot stays on the segment.
+        tk = np.where((k == 0) & (tk < 0.0) | (k == len(self.seg) - 1) & (tk > 1.0), tk,
+                      np.clip(tk, 0.0, 1.0))
+        along = self.arc[k] + tk * self.seg_len[k] - self.arc_origin
+        r = rel[rows, k]
+        cross = (self.seg[k, 0] * r[:, 1] - self.seg[k, 1] * r[:, 0]) / self.seg_len[k]
+        return along, cross, self.seg_heading[k]
+
+
+def fit_cubic_reference(heading: float,
+                        centres: list[np.ndarray]) -> tuple[CurvilinearFrame, float]:
+    """A cubic ``v(u)`` in the frame rotated by ``heading``, fitted by least squares through
+    the centre lines ``centres [P_i, 2]`` (one lateral offset per line fitted jointly), as a
+    polyline frame sampled every metre, and its largest curvature [1/m] (the CommonRoad
+    import's road frame)."""
+    c, s = math.cos(heading), math.sin(heading)
+    ids = range(len(centres))
+    u_parts, v_parts, which = [], [], []
+    for i in ids:
+        p = centres[i]
+        u_parts.append(c * p[:, 0] + s * p[:, 1])
+        v_parts.append(-s * p[:, 0] + c * p[:, 1])
+        which.append(np.full(len(p), i))
+    u, v, lanelet = np.concatenate(u_parts), np.concatenate(v_parts), np.concatenate(which)
+    u0, scale = float(u.min()), max(float(np.ptp(u)), 1.0)
+    un = (u - u0) / scale
+    design = np.concatenate([np.stack([un, un ** 2, un ** 3], 1),
+                             np.eye(len(ids))[lanelet]], 1)
+    coef = np.linalg.lstsq(design, v, rcond=None)[0][:3]
+    margin = 50.0  # [m] vehicles can be recorded a little beyond the mapped lanelets
+    grid_u = np.arange(u0 - margin, u0 + scale + margin + 1.0, 1.0)
+    gn = (grid_u - u0) / scale
+    grid_v = coef[0] * gn + coef[1] * gn ** 2 + coef[2] * gn ** 3
+    dv = (coef[0] + 2 * coef[1] * gn + 3 * coef[2] * gn ** 2) / scale
+    ddv = (2 * coef[1] + 6 * coef[2] * gn) / scale ** 2
+    inside = (grid_u >= u0) & (grid_u <= u0 + scale)
+    curvature = float(np.max(np.abs(ddv[inside]) / (1.0 + dv[inside] ** 2) ** 1.5))
+    world = np.stack([c * grid_u - s * grid_v, s * grid_u + c * grid_v], 1)
+    return CurvilinearFrame(world), curvature

@@ -66,6 +66,7 @@ import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import PSI, X, Y
 from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.reference_line import CurvilinearFrame, fit_cubic_reference
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 
 PLANNER_DT = 0.3  # [s]
@@ -73,7 +74,6 @@ STRAIGHT_TOLERANCE_LANES = 0.25  # max lateral deviation of a lanelet centre lin
 LANE_HOLD_STEPS = 3  # planner steps a lane must hold before and after a lane change
 MAX_STRETCH = 0.05  # largest |curvature x lateral offset| of the curvilinear frame
 CUT_IN_RANGE = 40.0  # [m] the planner's vehicle_range
-PROJECT_BLOCK_CELLS = 250_000  # (points x curve segments) per block of CurvilinearFrame.project
 
 
 class ScenarioError(ValueError):
@@ -532,77 +532,11 @@ def _centre_line(lanelet: Lanelet) -> np.ndarray:
     return 0.5 * (resample(lanelet.left) + resample(lanelet.right))
 
 
-class CurvilinearFrame:
-    """Arc length ``s`` along a reference curve and signed lateral offset ``d`` (left = +d):
-    the reference is a dense polyline in the world frame."""
-
-    def __init__(self, points: np.ndarray, arc_origin: float = 0.0,
-                 lateral_origin: float = 0.0) -> None:
-        self.points = points  # [P, 2]
-        self.arc_origin = arc_origin  # [m] s of the planner's x = 0
-        self.lateral_origin = lateral_origin  # [m] d of the planner's y = 0
-        seg = np.diff(points, axis=0)
-        self.seg = seg
-        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        self.arc = np.concatenate([[0.0], np.cumsum(self.seg_len)])
-        self.seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
-
-    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``xy [N, 2]`` -> (s - arc_origin [N], d [N], reference heading at s [N]); points
-        beyond the ends are extrapolated along the end segments. Done in blocks of points, so
-        the [points x segments] intermediates stay small whatever N is."""
-        block = max(1, PROJECT_BLOCK_CELLS // max(1, len(self.seg)))
-        if len(xy) <= block:
-            return self._project(xy)
-        parts = [self._project(xy[i:i + block]) for i in range(0, len(xy), block)]
-        return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
-
-    def _project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        rel = xy[:, None, :] - self.points[None, :-1, :]  # [N, P-1, 2]
-        t = (rel * self.seg[None]).sum(-1) / self.seg_len[None] ** 2
-        t_clip = np.clip(t, 0.0, 1.0)
-        foot = self.points[None, :-1] + t_clip[..., None] * self.seg[None]
-        dist = np.hypot(*(xy[:, None, :] - foot).transpose(2, 0, 1))
-        k = np.argmin(dist, axis=1)
-        rows = np.arange(len(xy))
-        tk = t[rows, k]
-        # Only the end segments extrapolate; inside, the foot stays on the segment.
-        tk = np.where((k == 0) & (tk < 0.0) | (k == len(self.seg) - 1) & (tk > 1.0), tk,
-                      np.clip(tk, 0.0, 1.0))
-        along = self.arc[k] + tk * self.seg_len[k] - self.arc_origin
-        r = rel[rows, k]
-        cross = (self.seg[k, 0] * r[:, 1] - self.seg[k, 1] * r[:, 0]) / self.seg_len[k]
-        return along, cross, self.seg_heading[k]
-
-
 def _reference_curve(heading: float,
                      centres: dict[str, np.ndarray]) -> tuple[CurvilinearFrame, float]:
-    """A cubic through the lanelets' centre lines (one lateral offset per lanelet fitted
-    jointly), sampled every metre, and its largest curvature [1/m]."""
-    c, s = math.cos(heading), math.sin(heading)
-    ids = list(centres)
-    u_parts, v_parts, which = [], [], []
-    for i, lid in enumerate(ids):
-        p = centres[lid]
-        u_parts.append(c * p[:, 0] + s * p[:, 1])
-        v_parts.append(-s * p[:, 0] + c * p[:, 1])
-        which.append(np.full(len(p), i))
-    u, v, lanelet = np.concatenate(u_parts), np.concatenate(v_parts), np.concatenate(which)
-    u0, scale = float(u.min()), max(float(np.ptp(u)), 1.0)
-    un = (u - u0) / scale
-    design = np.concatenate([np.stack([un, un ** 2, un ** 3], 1),
-                             np.eye(len(ids))[lanelet]], 1)
-    coef = np.linalg.lstsq(design, v, rcond=None)[0][:3]
-    margin = 50.0  # [m] vehicles can be recorded a little beyond the mapped lanelets
-    grid_u = np.arange(u0 - margin, u0 + scale + margin + 1.0, 1.0)
-    gn = (grid_u - u0) / scale
-    grid_v = coef[0] * gn + coef[1] * gn ** 2 + coef[2] * gn ** 3
-    dv = (coef[0] + 2 * coef[1] * gn + 3 * coef[2] * gn ** 2) / scale
-    ddv = (2 * coef[1] + 6 * coef[2] * gn) / scale ** 2
-    inside = (grid_u >= u0) & (grid_u <= u0 + scale)
-    curvature = float(np.max(np.abs(ddv[inside]) / (1.0 + dv[inside] ** 2) ** 1.5))
-    world = np.stack([c * grid_u - s * grid_v, s * grid_u + c * grid_v], 1)
-    return CurvilinearFrame(world), curvature
+    """A cubic through the lanelets' centre lines, sampled every metre, and its largest
+    curvature (:func:`iann_mppi_ros.core.reference_line.fit_cubic_reference`)."""
+    return fit_cubic_reference(heading, list(centres.values()))
 
 
 def road_frame(raw: RawScenario) -> tuple[RoadGeometry, CurvilinearFrame, float]:
