@@ -2,11 +2,12 @@
 
     .venv/bin/python scripts/make_lanelet2_test_map.py [OUTPUT]
 
-Two one-way lanes 3.5 m wide, side by side, along the simulator's default curved road shape
-(20 m straight, a left bend of 80 m radius over 80 m, 40 m straight): the right lane's centre
-is that line, three lanelets per lane, neighbours sharing their bound linestrings as Lanelet2
-maps do; projected about (49.0 N, 8.4 E) with lanelet2's local Cartesian projector. Ids: lane 0
-(right) 1000 + ..., printed at the end.
+Two one-way lanes 4 m wide, side by side, along the simulator's curved road shape with a
+longer start (20 m straight, a left bend of 100 m radius over 100 m, 100 m straight): the
+right lane's centre is that line, three lanelets per lane, neighbours sharing their bound
+linestrings as Lanelet2 maps do; projected about (49.0 N, 8.4 E) with lanelet2's local
+Cartesian projector. The lanelet ids (points and linestrings are numbered first, from 1001)
+are printed at the end: lane 0 (right) 1673-1675, lane 1 1676-1678.
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ from iann_mppi_ros.core.lanelet2_road import offset_polyline, split_polyline, wr
 from iann_mppi_ros.core.reference_line import arc_road_points
 
 ORIGIN = (49.0, 8.4)
-LANE_WIDTH = 3.5
+LANE_WIDTH = 4.0
 LANELETS_PER_LANE = 3
-SHAPE = (20.0, 80.0, 80.0, 40.0)  # straight, radius, arc length, straight [m]
+SHAPE = (20.0, 100.0, 100.0, 100.0)  # straight, radius, arc length, straight [m]
 
 
 def main(argv: list[str]) -> int:

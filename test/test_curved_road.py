@@ -208,14 +208,13 @@ class Listener(Node):
         self.create_subscription(Path, "reference_path", self.reference.append, LATCHED)
 
 
-@pytest.mark.skipif(executable("sim_node") is None, reason="console scripts not installed")
-def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
-    """sim_node on the bent road publishing in map, planner_node planning in the Frenet frame
-    of sim_node's reference_path: the ego merges without a collision or fallback, following
-    the bend with the curvature feedforward, and planned_path comes back in map."""
+def run_loop(tmp_path, domain_id: int, planner_overrides: dict,
+             sim_overrides: dict) -> tuple[dict, Listener]:
+    """One lockstep episode of sim_node (curved road) and planner_node (cv, in process): the
+    episode's metrics from sim_node's last line and what the listener heard."""
     from rclpy.context import Context
 
-    stack = Stack(log_dir=tmp_path / "logs", domain_id=ros_domain + DOMAIN_OFFSET)
+    stack = Stack(log_dir=tmp_path / "logs", domain_id=domain_id)
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     listener = Listener(context)
@@ -224,11 +223,12 @@ def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
     try:
         planner = stack.start("planner_node", "planner_node", {
             "predictor.model": "cv", "planner.device": "cpu", "planner.seed": LOOP_SEED,
-            "node.torch_threads": 1, "road_frame.reference_line": "path_topic"},
+            "node.torch_threads": 1, **planner_overrides},
             params_file=shipped_params("planner_node"))
         sim = stack.start("sim_node", "sim_node", {
-            "seed": LOOP_SEED, "behavior": BEHAVIOR, "wait_for_peers_s": 60.0, "min_subscribers": 2,
-            "curved_road.enabled": True}, params_file=shipped_params("sim_node"))
+            "seed": LOOP_SEED, "behavior": BEHAVIOR, "wait_for_peers_s": 60.0,
+            "min_subscribers": 2, "curved_road.enabled": True, **sim_overrides},
+            params_file=shipped_params("sim_node"))
         deadline = time.monotonic() + 240.0
         while sim.returncode is None and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -243,7 +243,18 @@ def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
     ended = [line for line in sim.log_path.read_text().splitlines() if "ended: {" in line]
     assert ended, sim.log_tail()
     metrics = json.loads(ended[-1].split("ended: ", 1)[1])
-    assert metrics["success"] and not metrics["collision"], metrics
+    metrics["logs"] = planner.log_tail(15)
+    return metrics, listener
+
+
+@pytest.mark.skipif(executable("sim_node") is None, reason="console scripts not installed")
+def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
+    """sim_node on the bent road publishing in map, planner_node planning in the Frenet frame
+    of sim_node's reference_path: the ego merges without a collision or fallback, following
+    the bend with the curvature feedforward, and planned_path comes back in map."""
+    metrics, listener = run_loop(tmp_path, ros_domain + DOMAIN_OFFSET,
+                                 {"road_frame.reference_line": "path_topic"}, {})
+    assert metrics["success"] and not metrics["collision"], json.dumps(metrics)
     assert metrics["planner_fallback_steps"] == 0 and metrics["fallback_steps"] == 0, metrics
     # The road turned under the episode: the ego's map heading follows the bend.
     line = reference_line(CURVED)
@@ -271,3 +282,29 @@ def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
         ego = by_step[round(stamp / 0.3)]
         first = path.poses[0].pose.position
         assert math.hypot(first.x - ego.x, first.y - ego.y) < 0.05
+
+
+@pytest.mark.skipif(executable("sim_node") is None, reason="console scripts not installed")
+def test_closed_loop_merge_on_a_lanelet2_road_with_odometry_input(tmp_path, ros_domain):
+    """planner_node with its road from the committed Lanelet2 map and route (two 3.5 m lanes
+    along an 80 m left bend), the ego from ego_odom (the rear axle, base_link) and the traffic
+    from traffic_state, both in map; sim_node bends its world along the same line (3.5 m
+    lanes). The ego merges; the road is the map's, not road_geometry (not subscribed)."""
+    pytest.importorskip("lanelet2")
+    from pathlib import Path
+
+    lanelet_map = Path(__file__).resolve().parent / "data/curved_two_lanes.osm"
+    route, origin = [1673, 1674, 1675], (49.0, 8.4)  # the right lane (test_lanelet2_road.py)
+    v_ref = TrafficWorld(SimConfig()).reset(LOOP_SEED, BEHAVIOR).reference_speed
+    metrics, listener = run_loop(tmp_path, ros_domain + DOMAIN_OFFSET + 1, {
+        "node.input": "odometry", "road.source_lane": 0, "road.target_lane": 1,
+        "road.reference_speed": float(v_ref),
+        "road_frame.reference_line": "lanelet2", "road_frame.lanelet2_map": str(lanelet_map),
+        "road_frame.lanelet2_route": route,
+        "road_frame.lanelet2_origin_lat": origin[0], "road_frame.lanelet2_origin_lon": origin[1],
+        "road_frame.ego_reference": "center"}, {
+        "curved_road.straight_before_m": 20.0})  # the map's shape
+    assert metrics["success"] and not metrics["collision"], json.dumps(metrics)
+    assert metrics["planner_fallback_steps"] == 0 and metrics["fallback_steps"] == 0, metrics
+    last = listener.states[-1].ego
+    assert last.yaw > 0.2  # well into the bend

@@ -1,6 +1,6 @@
 """A Lanelet2 map and a route as the planner's road (core/lanelet2_road.py), on the committed
-test map that scripts/make_lanelet2_test_map.py writes (two 3.5 m lanes along a left bend of
-80 m radius)."""
+test map that scripts/make_lanelet2_test_map.py writes (two 4 m lanes, 20 m straight, a left
+bend of 100 m radius over 100 m, 100 m straight)."""
 
 from __future__ import annotations
 
@@ -19,40 +19,40 @@ from iann_mppi_ros.core.lanelet2_road import Lanelet2RoadError, route_road  # no
 ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "test/data/curved_two_lanes.osm"
 ORIGIN = (49.0, 8.4)
-RIGHT_LANE = (1433, 1434, 1435)
-LEFT_LANE = (1436, 1437, 1438)
+RIGHT_LANE = (1673, 1674, 1675)
+LEFT_LANE = (1676, 1677, 1678)
 
 
 def test_route_in_the_right_lane_gives_its_line_and_both_lanes():
     road = route_road(MAP, RIGHT_LANE, ORIGIN)
-    assert road.lane_centers_d == pytest.approx((0.0, 3.5), abs=0.02)
-    assert road.lane_width == pytest.approx(3.5, abs=0.02)
-    assert (road.boundary_low_d, road.boundary_high_d) == pytest.approx((-1.75, 5.25), abs=0.02)
+    assert road.lane_centers_d == pytest.approx((0.0, 4.0), abs=0.02)
+    assert road.lane_width == pytest.approx(4.0, abs=0.02)
+    assert (road.boundary_low_d, road.boundary_high_d) == pytest.approx((-2.0, 6.0), abs=0.02)
     assert road.route_lane == 0
     line = road.line
-    assert line.length == pytest.approx(20.0 + 80.0 + 40.0, abs=0.1)
-    # The bend: curvature 1/80 in its middle, none on the straights.
-    assert line.curvature(np.array([60.0]))[0] == pytest.approx(1 / 80.0, rel=0.02)
+    assert line.length == pytest.approx(20.0 + 100.0 + 100.0, abs=0.1)
+    # The bend: curvature 1/100 in its middle, none on the straights.
+    assert line.curvature(np.array([70.0]))[0] == pytest.approx(1 / 100.0, rel=0.02)
     assert abs(line.curvature(np.array([5.0]))[0]) < 1e-3
-    assert abs(line.curvature(np.array([135.0]))[0]) < 1e-3
+    assert abs(line.curvature(np.array([180.0]))[0]) < 1e-3
     # It starts at the projection origin heading east and ends turned by one radian.
     assert np.allclose(line.point(np.array([0.0]))[0], [0.0, 0.0], atol=0.01)
     assert line.heading(np.array([line.length]))[0] == pytest.approx(1.0, abs=0.01)
     geometry = road.geometry(0, 1)
-    assert geometry.lane_of(3.4) == 1 and geometry.lane_of(0.2) == 0
+    assert geometry.lane_of(3.4) == 1 and geometry.lane_of(1.9) == 0
 
 
 def test_route_in_the_left_lane_puts_the_other_lane_to_its_right():
     road = route_road(MAP, LEFT_LANE, ORIGIN)
-    assert road.lane_centers_d == pytest.approx((-3.5, 0.0), abs=0.02)
+    assert road.lane_centers_d == pytest.approx((-4.0, 0.0), abs=0.02)
     assert road.route_lane == 1
-    assert road.line.curvature(np.array([60.0]))[0] == pytest.approx(1 / (80.0 - 3.5),
+    assert road.line.curvature(np.array([70.0]))[0] == pytest.approx(1 / (100.0 - 4.0),
                                                                     rel=0.02)
 
 
 @pytest.mark.parametrize(("route", "match"), [
-    ((1433, 1435), "does not continue lanelet 1433"),
-    ((1433, 999), "lanelet 999 is not in the map"),
+    ((1673, 1675), "does not continue lanelet 1673"),
+    ((1673, 999), "lanelet 999 is not in the map"),
     ((), "needs 1 to"),
 ])
 def test_bad_routes_are_refused_naming_the_lanelet(route, match):

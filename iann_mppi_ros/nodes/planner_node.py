@@ -317,7 +317,11 @@ class PlannerNode(Node):
             road_frame.TransformLookup(self) if cfg.road_frame.frenet else None)
         self._frame_pending: tuple[TrafficState, float] | None = None  # waits for the line
         if cfg.road_frame.reference_line in ("points", "lanelet2"):
-            self._load_reference_line(planner_cfg)
+            try:
+                self._load_reference_line()
+            except ConfigError:
+                self.destroy_node()
+                raise
         self.rejected_messages = 0
         self.commands_sent = 0
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
@@ -335,7 +339,7 @@ class PlannerNode(Node):
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
 
-    def _load_reference_line(self, planner_cfg: PlannerConfig) -> None:
+    def _load_reference_line(self) -> None:
         """The line of ``road_frame.reference_line: points | lanelet2`` (and with lanelet2 and
         odometry input the road); ConfigError naming the key where it gives none."""
         cfg = self.config
@@ -499,16 +503,20 @@ class PlannerNode(Node):
 
     def _on_state(self, msg: TrafficState) -> None:
         self._last_state_wall = time.monotonic()
-        if self.config.road_frame.frenet:
-            msg = self._state_to_frenet(msg)
-            if msg is None:
-                return
+        if self.config.road_frame.frenet and not self._reference_line_ready(msg):
+            return
         if self.config.node.input == "odometry":
             replaced = self._ego_from_odometry(msg)
             if replaced is None:
                 self.history.arrived(msg)  # on time, unusable: a hole, not a slower stream
                 return
             msg = replaced
+        if self.config.road_frame.frenet:  # map -> Frenet, the odometry's ego included
+            try:
+                msg = self.road_frame.state_to_frenet(msg, self.road)
+            except ros_in.MessageRejected as err:
+                self._reject(int(msg.step), err.reason)
+                return
         step, stamp = int(msg.step), msg.header.stamp
         try:
             new_episode = self.history.add(msg, self.road)
@@ -566,26 +574,21 @@ class PlannerNode(Node):
                                    f"{node.odometry_max_age_s})")
             return None
         size = (self.planner.config.ego_length, self.planner.config.ego_width)
-        return ros_in.with_ego(msg, self.road_frame.odometry_to_frenet(odometry), size,
-                               self.road)
+        return ros_in.with_ego(msg, odometry, size, self.road)
 
-    def _state_to_frenet(self, msg: TrafficState) -> TrafficState | None:
-        """``msg`` in the Frenet frame, or None: rejected, or held (lockstep) until the
-        reference_path comes, as a state waits for its road."""
-        if self.road_frame.line is None:
-            if self.config.node.mode == "lockstep":
-                if self._frame_pending is not None:
-                    self._publish_fallback(int(self._frame_pending[0].step), INVALID,
-                                           "no reference_path received")
-                self._frame_pending = (msg, time.monotonic())
-            else:
-                self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
-            return None
-        try:
-            return self.road_frame.state_to_frenet(msg, self.road)
-        except ros_in.MessageRejected as err:
-            self._reject(int(msg.step), err.reason)
-            return None
+    def _reference_line_ready(self, msg: TrafficState) -> bool:
+        """Whether the Frenet frame's line is known; else ``msg`` is held (lockstep) until
+        the reference_path comes, as a state waits for its road, or answered (realtime)."""
+        if self.road_frame.line is not None:
+            return True
+        if self.config.node.mode == "lockstep":
+            if self._frame_pending is not None:
+                self._publish_fallback(int(self._frame_pending[0].step), INVALID,
+                                       "no reference_path received")
+            self._frame_pending = (msg, time.monotonic())
+        else:
+            self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
+        return False
 
     def _on_reference_path(self, msg: Path) -> None:
         try:

@@ -203,7 +203,9 @@ class RoadFrame:
 
     def state_to_frenet(self, msg: TrafficState, road: RoadGeometry | None) -> TrafficState:
         """A copy of ``msg`` in the Frenet frame (stamped ``frame_id``, lane indices on
-        ``road``); MessageRejected for another frame that cannot be transformed, or NaN."""
+        ``road``); MessageRejected for another frame that cannot be transformed, or NaN. With
+        odometry input the node converts the state after its ego was replaced by the
+        odometry's (in ``frame_id``), so both go through here once."""
         assert self.line is not None
         transform = self._to_target(msg.header.frame_id, "TrafficState")
         everyone = [msg.ego, *msg.vehicles]
@@ -240,15 +242,6 @@ class RoadFrame:
             x, y, yaw = _apply_planar(transform, x, y, yaw)
         if self.rear_offset:
             x, y = x + self.rear_offset * math.cos(yaw), y + self.rear_offset * math.sin(yaw)
-        return dataclasses.replace(odometry, x=x, y=y, yaw=yaw)
-
-    def odometry_to_frenet(self, odometry: EgoOdometry) -> EgoOdometry:
-        """The odometry (box centre in ``frame_id``) in the Frenet frame; unchanged without a
-        line."""
-        if self.line is None:
-            return odometry
-        x, y, yaw, _ = (float(v) for v in self.line.to_frenet(
-            np.array([odometry.x, odometry.y, odometry.yaw, odometry.speed])))
         return dataclasses.replace(odometry, x=x, y=y, yaw=yaw)
 
     # -- outputs --------------------------------------------------------------------------------
