@@ -14,7 +14,9 @@ Road frame (curvilinear). The driving direction is the mean direction of the lan
 (first to last point). A cubic ``v(u)`` in that rotated frame is fitted by least squares
 through all lanelets' centre-line points, with one lateral offset per lanelet fitted jointly,
 so it follows the road's bend (the NGSIM US-101 segments turn by about 0.1 rad over 130 m,
-which a plain rotation would leave as 1.5 m of lateral drift); the planner's x is the arc
+which a plain rotation would leave as 1.5 m of lateral drift; the fit and the frame are
+``fit_cubic_reference`` and ``CurvilinearFrame`` in ``core/reference_line.py``, beside the
+planner's own reference line); the planner's x is the arc
 length along it, y the signed lateral offset from it (left = +y, as in the planner), shifted
 so that the lowest road edge is y = 0 and the first lanelet point x = 0. Headings are relative
 to the curve's local direction. Lanelets are grouped into lanes by their centre lines' mean
