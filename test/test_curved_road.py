@@ -308,3 +308,60 @@ def test_closed_loop_merge_on_a_lanelet2_road_with_odometry_input(tmp_path, ros_
     assert metrics["planner_fallback_steps"] == 0 and metrics["fallback_steps"] == 0, metrics
     last = listener.states[-1].ego
     assert last.yaw > 0.2  # well into the bend
+
+
+def test_planner_node_holds_a_state_until_the_reference_path_and_refuses_other_frames(
+        ros_context):
+    """In process: a state before reference_path waits for it (lockstep) and is planned when
+    it comes, planned_path back in map at the ego; an unusable path is rejected and counted; a state
+    in another frame is refused naming it (no tf2_ros here)."""
+    from ros_helpers import SMALL_PLANNER, Peer, parameters
+
+    from iann_mppi_ros.nodes.planner_node import PlannerNode
+
+    line = reference_line(CURVED)
+    planner = PlannerNode(context=ros_context, use_global_arguments=False,
+                          parameter_overrides=parameters({
+                              **SMALL_PLANNER, "road_frame.reference_line": "path_topic"}))
+    peer = Peer(ros_context)
+    path_pub = peer.create_publisher(Path, "reference_path", LATCHED)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(planner)
+    executor.add_node(peer)
+    try:
+        peer.wait_for_subscribers(executor)
+        world = TrafficWorld(SimConfig(), line)
+        obs = world.reset(SEED, BEHAVIOR)
+        for _ in range(20):  # into the bend
+            obs, _ = world.step((0.0285, 0.0))
+        peer.publish_road(obs.road, obs.reference_speed)
+        state = messages.traffic_state_in_map(obs, line, 0.3 * obs.step, "map")
+        peer.state_pub.publish(state)
+        spin_until(executor, lambda: False, 0.5)
+        assert not peer.commands_for(obs.step)  # held: no line yet
+        bad = messages.reference_path(line, 0.0, "map", 1.0, 0.0)
+        bad.poses = bad.poses[:1]
+        path_pub.publish(bad)
+        spin_until(executor, lambda: planner.rejected_messages > 0, 5.0)
+        assert planner.rejected_messages == 1 and not peer.commands_for(obs.step)
+        path_pub.publish(messages.reference_path(line, 0.0, "map", 1.0, 100.0))
+        assert spin_until(executor, lambda: peer.commands_for(obs.step), 10.0)
+        command = peer.commands_for(obs.step)[0]
+        assert command.status == ControlCommand.STATUS_OK
+        assert planner.road_frame.line is not None
+        assert spin_until(executor, lambda: peer.paths, 5.0)
+        first = peer.paths[-1].poses[0].pose.position
+        assert math.hypot(first.x - state.ego.x, first.y - state.ego.y) < 0.05
+        # The next state in another frame: refused, the frame named.
+        obs, _ = world.step((command.steering_angle, command.acceleration))
+        other = messages.traffic_state_in_map(obs, line, 0.3 * obs.step, "odom")
+        peer.state_pub.publish(other)
+        assert spin_until(executor, lambda: peer.commands_for(obs.step), 10.0)
+        refused = peer.commands_for(obs.step)[0]
+        assert refused.status == ControlCommand.STATUS_FALLBACK_INVALID_INPUT
+        assert "frame_id 'odom' is not 'map'" in refused.status_text
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        planner.close()
+        planner.destroy_node()
