@@ -66,8 +66,9 @@
                               # the yield braking and gap closing open: chosen here, with reasons
         probabilistic:
           probabilistic_zone: true
-          yield_model: per_step  # per_step | sticky. per_step: a fresh draw each step, no memory
-                              # (a yield lasts 0.3 s; the stored tables and traces use it).
+          yield_model: sticky    # per_step | sticky. per_step: a fresh draw each step, no memory
+                              # (a yield lasts 0.3 s; the previous scenario's tables and the
+                              # stored plan traces use it).
                               # sticky: the probabilistic zone is entered by an active push only
                               # (lateral speed toward the lane > sticky.lateral_speed_threshold;
                               # no boundary margin, so hovering at the line draws nothing: a
@@ -96,14 +97,14 @@
           p_yield: 0.0
           yield_decel_limit: 1.5
           close_gap_time_headway: 0.0
-          gap_draw_max: 0.0   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
+          gap_draw_max: 6.4   # [m] 0: every driver keeps the platoon's equilibrium gap (all gaps
                               # equal). > 0: each driver's gap drawn U(s_e, max(s_e, this)) once,
                               # its v0 the one that makes it its steady state (drivers content
                               # with the pace keep longer gaps); must stay below the 6.5 m the
                               # ego's footprint needs, so every gap stays shut without a yield.
                               # CALIBRATED for the sticky traffic on CV only: 6.4 (CV 12 / 0 on
-                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 here
-                              # so the stored tables stay as they are
+                              # seeds 0-99, paper 10 / 0; results/calibration/README.md); 0 gives
+                              # the previous scenario (results/old_scenario)
           driver: {time_headway: 1.0, s0: 2.0, a_max: 1.0, b_comfort: 1.5, delta: 4.0, b_max: 4.0}
         cooperative:
           probabilistic_zone: true
@@ -122,6 +123,31 @@
         merge_tolerance_y: 0.5
         merge_tolerance_yaw: 0.05
         merge_hold_s: 1.0
+    # QoS of every topic (as in planner.yaml): tf is /tf, clock is /clock
+    qos:
+      control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      clock: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      tf: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
+      traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      episode_status: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      sim_markers: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      applied_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      reference_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+    # /diagnostics: checks stepping, inputs (docs/integration.md, "/diagnostics")
+    diagnostics:
+      period_s: 1.0             # [s] published this often, and at once when a level changes
+      window_s: 10.0            # [s] recent counts and rates cover this long
+      command_wait_warn_s: 1.0  # [s] lockstep: the current step's wait for its command: WARN
+      command_wait_error_s: 10.0  # [s] ... ERROR (lockstep_timeout_s applies the fallback)
+      fallback_warn_steps: 1    # consecutive simulator fallback steps: WARN
+      fallback_error_steps: 3   # ... ERROR
+      rate_warn_fraction: 0.9   # realtime: step rate below this share of realtime_factor / dt: WARN
+      rate_error_fraction: 0.5  # ... ERROR
+      rejected_warn_count: 1    # rejected (non-finite) commands within window_s: WARN
+      rejected_error_count: 10  # ... ERROR
     curved_road:              # the road bent along a reference line, published in frame_id
       enabled: false          # (sim_node/curved_road.py: the ego drives in the map plane, the
       straight_before_m: 10.0 # traffic follows its lanes); also publishes reference_path

@@ -45,6 +45,7 @@ from iann_mppi_ros.core.reference_line import (
 from iann_mppi_ros.ros.inputs import MAX_ABS_POSITION_M, EgoOdometry, MessageRejected
 
 MAX_PATH_POSES = 100_000
+MAX_PATH_BYTES = 128 * MAX_PATH_POSES  # a PoseStamped with a short frame id is ~90 bytes
 
 
 @dataclass(frozen=True)

@@ -3,14 +3,22 @@
 Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 
 1. data: scripted simulator episodes (all three behavior models; ``training_data``) cut into
-   planner-view windows, plus the episodes of any ``--from-bag`` recordings; validation
-   (model selection) and test (the reported ADE/FDE) episodes have their own seeds;
+   planner-view windows, plus the episodes of any ``--from-bag`` recordings and of the
+   imported real traffic of ``--from-import`` (``imported``: whole groups of files sharing
+   vehicles held out with ``--holdout-groups``, recorded in the manifest's
+   ``training.imports``); validation (model selection) and test (the reported ADE/FDE)
+   episodes have their own seeds;
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
-4. stochastic student: the student's weights frozen, a noise pathway trained on the energy
+4. two-mode student (``student_modes``): the student's weights copied into a two-mode student
+   (futures under yield and under no yield, and P(yield)) fine-tuned on the same distillation
+   set with the simulator's yield labels (``training.two_mode_losses``);
+5. stochastic student: the student's weights frozen, a noise pathway trained on the energy
    score of its sampled futures against the recorded truth (``train_student_noise``);
-5. evaluation: ADE/FDE on the test episodes for cv, idm, teacher and student, the cut-in
+6. evaluation: ADE/FDE on the test episodes for cv, idm, teacher, student and student_modes,
+   the two-mode student's per-mode accuracy and yield-probability calibration
+   (``mode_evaluation``), the cut-in
    probe, the student's response to the candidates against the teacher's on the validation
    windows (``candidate_response``), the sampled futures' calibration (minADE_S, minFDE_S,
    range coverage; stochastic student and the teacher's own noise) and their cut-in probe,
@@ -43,6 +51,7 @@ from iann_mppi_ros.predictors.evaluation import (
     summarize_errors,
 )
 from iann_mppi_ros.predictors.idm_predictor import IdmPredictor
+from iann_mppi_ros.predictors.mode_evaluation import mode_report
 from iann_mppi_ros.predictors.sgan import (
     SganConfig,
     SganDiscriminator,
@@ -54,6 +63,7 @@ from iann_mppi_ros.predictors.student import (
     StudentNet,
     StudentPredictor,
     stochastic_student,
+    two_mode_student,
 )
 from iann_mppi_ros.predictors.training import (
     DistillationSet,
@@ -68,8 +78,23 @@ from iann_mppi_ros.predictors.training import (
     train_student_noise,
     train_teacher,
 )
-from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS, write_weights
+from iann_mppi_ros.predictors.weights import (
+    SHIPPED_WEIGHTS,
+    load_student,
+    load_teacher,
+    write_weights,
+)
+from iann_mppi_ros.tools.data.imported import (
+    FRACTION_PREFIX,
+    HOLDOUT_EVENTS,
+    HOLDOUT_NONE,
+    SCENARIO_GLOB,
+    ImportSourceError,
+    imported_training_files,
+    split_imports,
+)
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
+from sim_node.config import SimConfig
 
 TRAIN_SEED_BASE, VALIDATION_SEED_BASE, TEST_SEED_BASE = 0, 500_000, 900_000
 
@@ -90,15 +115,17 @@ class Plan:
     noise_iterations: int  # the stochastic student's noise pathway
     noise_batch_size: int
     noise_samples: int  # S of its energy score in training
+    modes_iterations: int = 0  # the two-mode student's fine-tuning (0: none)
 
 
 DEFAULT_PLAN = Plan(train_episodes=420, validation_episodes=30, test_episodes=60,
                     window_stride=1, teacher_iterations=4000, student_iterations=4000,
                     batch_size=128, candidates=4, eval_every=250, noise_iterations=1500,
-                    noise_batch_size=256, noise_samples=8)
+                    noise_batch_size=256, noise_samples=8, modes_iterations=2000)
 QUICK_PLAN = Plan(train_episodes=18, validation_episodes=3, test_episodes=3, window_stride=3,
                   teacher_iterations=50, student_iterations=60, batch_size=64, candidates=2,
-                  eval_every=25, noise_iterations=30, noise_batch_size=64, noise_samples=4)
+                  eval_every=25, noise_iterations=30, noise_batch_size=64, noise_samples=4,
+                  modes_iterations=40)
 NOISE_SIZE = 8  # z per (scenario, vehicle) of the stochastic student, as the teacher's
 CALIBRATION_SAMPLES = (4, 8)  # S of the reported calibration (the planner's Table III values)
 
@@ -114,10 +141,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-bag", type=Path, action="append", default=[], metavar="PATH",
                    help="add the TrafficState episodes of a recorded bag (repeatable)")
     p.add_argument("--bag-only", action="store_true",
-                   help="train on the bags only (no simulated training episodes)")
+                   help="train on the recordings only (--from-bag, --from-import; no simulated "
+                        "training episodes)")
+    p.add_argument("--from-import", type=Path, action="append", default=[], metavar="PATH",
+                   help="add imported real traffic (repeatable): a folder of CommonRoad files "
+                        f"({SCENARIO_GLOB}, as `iann-mppi data benchmark --scenarios` reads "
+                        "it) or a file of `iann-mppi data commonroad -o`")
+    p.add_argument("--holdout-groups", default=HOLDOUT_EVENTS, metavar="SPEC",
+                   help="imported files kept out of training, whole groups of files sharing "
+                        f"vehicles: '{HOLDOUT_EVENTS}' (default: every group with a lane change, "
+                        f"the groups `data benchmark` evaluates), '{HOLDOUT_NONE}', "
+                        f"'{FRACTION_PREFIX}F' (a share of the groups, --holdout-seed) or "
+                        "FILE[,FILE...] (their groups)")
+    p.add_argument("--holdout-seed", type=int, default=0,
+                   help=f"draw of --holdout-groups {FRACTION_PREFIX}F")
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
     p.add_argument("--teacher-iterations", type=int, default=None)
     p.add_argument("--student-iterations", type=int, default=None)
+    p.add_argument("--noise-iterations", type=int, default=None,
+                   help="iterations of the stochastic student's noise pathway")
+    p.add_argument("--init-from", type=Path, default=None, metavar="WEIGHTS",
+                   help="start the teacher and the student from this weights directory "
+                        "(fine-tuning; recorded in the manifest) instead of a fresh "
+                        "initialization")
+    p.add_argument("--modes-iterations", type=int, default=None,
+                   help="fine-tuning iterations of the two-mode student (0: none)")
     p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
     p.add_argument("--install", action="store_true",
                    help=f"copy the resulting weights into the package ({SHIPPED_WEIGHTS})")
@@ -128,7 +176,9 @@ def make_plan(args: argparse.Namespace) -> Plan:
     plan = QUICK_PLAN if args.quick else DEFAULT_PLAN
     overrides = {k: v for k, v in (("train_episodes", args.episodes),
                                    ("teacher_iterations", args.teacher_iterations),
-                                   ("student_iterations", args.student_iterations))
+                                   ("student_iterations", args.student_iterations),
+                                   ("modes_iterations", args.modes_iterations),
+                                   ("noise_iterations", args.noise_iterations))
                  if v is not None}
     return Plan(**{**asdict(plan), **overrides})
 
@@ -147,8 +197,72 @@ def _simulated(count: int, seed: int, stride: int, label: str) -> WindowSet:
     return build_windows(simulate_episodes(count, seed, progress=bar), stride=stride)
 
 
-def prepare_data(args: argparse.Namespace, plan: Plan,
+def imported_windows(args: argparse.Namespace, plan: Plan, dt: float,
+                     ) -> tuple[WindowSet, WindowSet, dict]:
+    """(training windows, model-selection windows, the manifest's ``training.imports``) of the
+    ``--from-import`` sources, the ``--holdout-groups`` files never cut into windows."""
+    try:
+        split = split_imports(args.from_import, args.holdout_groups, args.holdout_seed)
+    except ImportSourceError as err:
+        raise SystemExit(f"iann-mppi train: error: {err}") from None
+    episodes = split.train_episodes()
+    wrong = sorted({e.termination for e in episodes if abs(e.dt - dt) > 1e-6})
+    if wrong:
+        raise SystemExit(f"iann-mppi train: error: imported episode {wrong[0]} is not at the "
+                         f"training data's {dt} s step (import it with --dt {dt})")
+    try:
+        windows = build_windows(episodes, stride=plan.window_stride)
+    except ValueError as err:  # e.g. no step with a complete future and a vehicle near
+        raise SystemExit(f"iann-mppi train: error: the imported training files "
+                         f"({', '.join(split.train_files)}) give no window: {err}") from None
+    # Model selection sees the training files' traffic too; the held-out files none of it.
+    train, validation = windows.split_by_episode(0.15, args.seed)
+    for group in split.held_out_groups:
+        print(f"held out (read for grouping, never windowed): {', '.join(group)}")
+    print(f"imported: {len(split.train_files)} files for training "
+          f"({', '.join(split.train_files)}), {len(episodes)} episodes, {len(train)} + "
+          f"{len(validation)} windows (training + model selection)")
+    return train, validation, split.manifest({"train_windows": len(train),
+                                              "validation_windows": len(validation)})
+
+
+def _check_cached_imports(args: argparse.Namespace, imports: dict | None) -> None:
+    """Checkpoints of a run on other imported data are not resumed (they would be reused as
+    they are): refused unless --fresh or another --out."""
+    record = args.out / "data" / "imports.json"
+    previous = json.loads(record.read_text()) if record.exists() else None
+    if previous != json.loads(json.dumps(imports)) and (args.out / "teacher.ckpt").exists():
+        raise SystemExit(f"iann-mppi train: error: {args.out} holds checkpoints trained on "
+                         "other imported data (--from-import / --holdout-groups); add --fresh "
+                         "or give another --out")
+    record.parent.mkdir(parents=True, exist_ok=True)
+    if imports is None:
+        record.unlink(missing_ok=True)
+    else:
+        record.write_text(json.dumps(imports, indent=1) + "\n")
+
+
+def inherit_imports(imports: dict, init_from: Path) -> None:
+    """Weights started from ``init_from`` carry what those trained on: its imported training
+    files go into ``training.imports`` (``inherited_train_files``, which the real-traffic
+    benchmark refuses like ``train_files``); a file held out here but trained on there is
+    reported."""
+    inherited = sorted(set().union(*(imported_training_files(init_from, model)
+                                     for model in ("teacher", "student"))))
+    if not inherited:
+        return
+    imports.setdefault("train_files", [])
+    imports.update(inherited_train_files=inherited, inherited_from=str(init_from))
+    clash = sorted(set(inherited) & set(imports.get("held_out_files", [])))
+    if clash:
+        print(f"warning: {init_from} trained on {', '.join(clash)}, held out here: the new "
+              "weights are not independent of them (the benchmark refuses them there)")
+
+
+def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = None,
                  ) -> tuple[WindowSet, WindowSet, WindowSet]:
+    """Training, validation and test windows; ``imports`` receives the manifest's
+    ``training.imports`` where there are ``--from-import`` sources."""
     data = args.out / "data"
     seed = args.seed
     parts = []
@@ -175,8 +289,17 @@ def prepare_data(args: argparse.Namespace, plan: Plan,
         parts.append(bag_train)
         if len(bag_val):
             validation = WindowSet.concatenate([validation, bag_val])
+    record = None
+    if args.from_import:
+        real_train, real_val, record = imported_windows(args, plan, validation.dt)
+        parts.append(real_train)
+        if len(real_val):
+            validation = WindowSet.concatenate([validation, real_val])
+        if imports is not None:
+            imports.update(record)
+    _check_cached_imports(args, record)
     if not parts:
-        raise SystemExit("--bag-only needs at least one --from-bag")
+        raise SystemExit("--bag-only needs at least one --from-bag or --from-import")
     train = WindowSet.concatenate(parts)
     return train, validation, test
 
@@ -255,12 +378,41 @@ def print_stochastic(report: dict[str, dict]) -> None:
               f"bimodality coefficient {probe['bimodality']:.2f}")
 
 
+def scenario_summary() -> dict[str, object]:
+    """The simulated traffic's yield reading the data came from (the SimConfig defaults)."""
+    behaviors = SimConfig().behaviors
+    return {"probabilistic_yield_model": behaviors.probabilistic.yield_model,
+            "sticky": asdict(behaviors.probabilistic.sticky),
+            "uncooperative_gap_draw_max": behaviors.uncooperative.gap_draw_max}
+
+
+def yield_base_rate(windows: WindowSet) -> float:
+    """The share of labelled vehicle-windows whose vehicle yielded (0.5 without labels)."""
+    label = windows["veh_yield"][windows["mask"]]
+    known = label >= 0
+    return float((label[known] == 1).float().mean()) if known.any() else 0.5
+
+
+def print_modes(report: dict) -> None:
+    own, nearer = report["own_mode"], report["nearer_mode"]
+    print(f"student_modes: own-mode ADE yielded {own['yielded']['ade']:.4f} m "
+          f"({own['yielded']['count']}), did not {own['did_not_yield']['ade']:.4f} m "
+          f"({own['did_not_yield']['count']}); nearer mode ADE int. "
+          f"{nearer['interacting']['ade']:.4f} m; expectation ADE int. "
+          f"{report['expectation']['interacting']['ade']:.4f} m")
+    if "yield_probability" in report:
+        y = report["yield_probability"]
+        print(f"student_modes: P(yield) Brier {y['brier']:.4f} (constant base rate "
+              f"{y['base_rate']:.3f}: {y['brier_base_rate']:.4f}), log loss {y['log_loss']:.4f}, "
+              f"{y['labelled']} labelled vehicle-windows, yield share {y['yield_share']:.3f}")
+
+
 def print_report(report: dict[str, dict]) -> None:
-    print(f"{'predictor':>10} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
+    print(f"{'predictor':>13} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
           f"{'cut-in':>7} {'keep':>7} {'far':>7}  [m, m/s^2]")
     for name, entry in report.items():
         acc, probe = entry["accuracy"], entry["probe"]
-        print(f"{name:>10} {acc['interacting']['ade']:9.4f} {acc['interacting']['fde']:9.4f} "
+        print(f"{name:>13} {acc['interacting']['ade']:9.4f} {acc['interacting']['fde']:9.4f} "
               f"{acc['all']['ade']:8.4f} {acc['all']['fde']:8.4f} "
               f"{probe['cut_in_decel']:7.3f} {probe['keep_lane_decel']:7.3f} "
               f"{probe['far_margin']:7.3f}")
@@ -273,13 +425,15 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if args.fresh:
-        for name in ("teacher.ckpt", "student.ckpt", "data/distill_train.pt",
+        for name in ("teacher.ckpt", "student.ckpt", "student_modes.ckpt",
+                     "data/distill_train.pt",
                      "data/distill_validation.pt"):
             (out / name).unlink(missing_ok=True)
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    train, validation, test = prepare_data(args, plan)
+    imports: dict = {}
+    train, validation, test = prepare_data(args, plan, imports)
     timings["data_s"] = time.perf_counter() - t0
     print(f"windows: train {len(train)}, validation {len(validation)}, test {len(test)}")
 
@@ -287,6 +441,11 @@ def run(args: argparse.Namespace) -> int:
     sgan_config, student_config = SganConfig(), StudentConfig()
     generator, discriminator = SganGenerator(sgan_config), SganDiscriminator(sgan_config)
     student = StudentNet(student_config)
+    if args.init_from is not None:
+        generator.load_state_dict(load_teacher(args.init_from).state_dict())
+        student.load_state_dict(load_student(args.init_from).state_dict())
+        print(f"teacher and student start from {args.init_from}")
+        inherit_imports(imports, args.init_from)
     common = {"batch_size": plan.batch_size, "eval_every": plan.eval_every,
               "checkpoint_every": plan.eval_every, "seed": args.seed}
 
@@ -310,6 +469,17 @@ def run(args: argparse.Namespace) -> int:
                       **common), out / "student.ckpt")
     timings["student_s"] = time.perf_counter() - t0
 
+    two_mode, modes_result = None, None
+    if plan.modes_iterations > 0:
+        t0 = time.perf_counter()
+        two_mode = two_mode_student(student.eval())
+        modes_result = train_student(
+            two_mode, distill_train, distill_val,
+            TrainSettings(iterations=plan.modes_iterations, candidates=plan.candidates,
+                          **common), out / "student_modes.ckpt")
+        two_mode.eval()
+        timings["modes_s"] = time.perf_counter() - t0
+
     # Stochastic student: the student above, frozen, plus a trained noise pathway.
     t0 = time.perf_counter()
     torch.manual_seed(args.seed + 3)  # the noise pathway's initialization
@@ -324,9 +494,14 @@ def run(args: argparse.Namespace) -> int:
     timings["noise_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    report = evaluate([ConstantVelocityPredictor(), IdmPredictor(),
-                       TeacherPredictor(generator.eval()), StudentPredictor(student.eval())],
-                      test)
+    predictors: list[Predictor] = [ConstantVelocityPredictor(), IdmPredictor(),
+                                   TeacherPredictor(generator.eval()),
+                                   StudentPredictor(student.eval())]
+    modes_report = None
+    if two_mode is not None:
+        predictors.append(StudentPredictor(two_mode, name="student_modes"))
+        modes_report = mode_report(two_mode, test, yield_base_rate(train))
+    report = evaluate(predictors, test)
     # The student's response to the candidates against its teacher's, on the validation
     # windows' own scenes (the probes above use one hand-built scene).
     response = asdict(candidate_response(student, distill_val))
@@ -334,6 +509,8 @@ def run(args: argparse.Namespace) -> int:
     timings["evaluation_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     print_report(report)
+    if modes_report is not None:
+        print_modes(modes_report)
     print_stochastic(sampled)
     print(f"candidate response (validation, {response['pairs']} vehicle-windows, final-x spread "
           f"over candidates): teacher / student median {response['teacher_median']:.4f} / "
@@ -344,11 +521,24 @@ def run(args: argparse.Namespace) -> int:
           f"{response['correlation']:.3f}")
 
     command = "iann-mppi train" + (" --quick" if args.quick else "") + (
-        f" --seed {args.seed}" if args.seed else "")
+        f" --seed {args.seed}" if args.seed else "") + "".join(
+        f" --{flag.replace('_', '-')} {getattr(args, flag)}"
+        for flag in ("episodes", "teacher_iterations", "student_iterations",
+                     "modes_iterations", "noise_iterations", "init_from")
+        if getattr(args, flag) is not None) + "".join(
+        f" --from-import {p}" for p in args.from_import)
+    if args.from_import:
+        command += f" --holdout-groups {args.holdout_groups}" + (
+            f" --holdout-seed {args.holdout_seed}" if args.holdout_seed else "")
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
-                         "train_windows": len(train), "validation_windows": len(validation)},
+                         # Imported real traffic: files trained on and held out (whole
+                         # groups); `iann-mppi data benchmark` reads it.
+                         "imports": imports or None,
+                         "train_windows": len(train), "validation_windows": len(validation),
+                         "scenario": scenario_summary(),
+                         "init_from": None if args.init_from is None else str(args.init_from)},
             # The history shape the models learnt; the planner refuses any other.
             "inputs": {"history_steps": int(train.tensors["ego_hist"].shape[1]),
                        "sample_period_s": float(train.dt)}}
@@ -357,6 +547,10 @@ def run(args: argparse.Namespace) -> int:
                   {**info, "best_validation": teacher_result.best_validation})
     write_weights(weights, "student", student, student_config.as_dict(),
                   {**info, "best_validation": student_result.best_validation})
+    if two_mode is not None and modes_result is not None:
+        write_weights(weights, "student_modes", two_mode, two_mode.config.as_dict(),
+                      {**info, "best_validation": modes_result.best_validation,
+                       "base": "student (copied, then fine-tuned with the yield labels)"})
     write_weights(weights, "student_stochastic", stochastic, stochastic.config.as_dict(),
                   {**info, "best_validation": noise_result.best_validation,
                    "base": "student (frozen: the same tensors)"})
@@ -365,6 +559,8 @@ def run(args: argparse.Namespace) -> int:
                "noise_history": noise_result.history,
                "teacher_history": teacher_result.history,
                "student_history": student_result.history,
+               "modes_history": modes_result.history if modes_result else [],
+               "modes": modes_report,
                "windows": {"train": len(train), "validation": len(validation),
                            "test": len(test)}}
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
