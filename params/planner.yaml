@@ -80,6 +80,8 @@
                                 # chance: the worst c over the modes at least chance_epsilon likely
         chance_epsilon: 0.1     # [0, 1]; the more likely mode always counts (0 = worst of both)
     node:
+      autostart: true           # configure + activate at start-up; false: start unconfigured for
+                                # a lifecycle manager (launch file, demo, multi, bag replan)
       mode: lockstep            # lockstep: one command per TrafficState, for its step; realtime:
                                 # plan at 1/dt on the latest state
       state_timeout_s: 1.0      # [s] realtime: no TrafficState this long -> stale-state fallback

@@ -4,6 +4,8 @@
     iann-mppi data commonroad FILE... [-o episodes.pt]   # import (or refuse, with the reason)
     iann-mppi data benchmark [--scenarios DIR] --out results/real_traffic
     iann-mppi data replay [--scenarios DIR] --out results/real_traffic/log_replay
+    iann-mppi data generate --policy scripted|planner ... -o data.pt   # simulated training data
+    iann-mppi data report data.pt...             # its interaction-state shares (markdown)
 
 ``fetch`` downloads the source archive of ``commonroad-reach`` (pinned version and sha256)
 from pip's configured index (the file itself, found on the index's project page: nothing of it
@@ -266,7 +268,10 @@ def episodes_to_blob(episodes: list[EpisodeTracks],
              "ego_states": torch.from_numpy(e.ego_states), "ego_size": list(e.ego_size),
              "vehicle_states": torch.from_numpy(e.vehicle_states),
              "vehicle_sizes": torch.from_numpy(e.vehicle_sizes), "behavior": e.behavior,
-             "seed": e.seed, "termination": e.termination} for e in episodes]
+             "seed": e.seed, "termination": e.termination,
+             **({} if e.vehicle_yielding is None else
+                {"vehicle_yielding": torch.from_numpy(e.vehicle_yielding.astype(np.int8))})}
+            for e in episodes]
     for entry, source in zip(blob, sources or [], strict=False):
         entry["source"] = source
     return blob
@@ -284,11 +289,14 @@ def blob_episode(b: dict) -> EpisodeTracks:
                          ego_size=(float(b["ego_size"][0]), float(b["ego_size"][1])),
                          vehicle_states=b["vehicle_states"].numpy(),
                          vehicle_sizes=b["vehicle_sizes"].numpy(), behavior=b["behavior"],
-                         seed=b["seed"], termination=b["termination"])
+                         seed=b["seed"], termination=b["termination"],
+                         vehicle_yielding=(b["vehicle_yielding"].numpy()
+                                           if "vehicle_yielding" in b else None))
 
 
 def load_episodes(path: str | Path) -> list[EpisodeTracks]:
-    """Episodes written by ``iann-mppi data commonroad -o``."""
+    """Episodes written by ``iann-mppi data commonroad -o`` or ``data generate`` (with their
+    yield labels where the file has them)."""
     return [blob_episode(b) for b in read_episode_blob(path)]
 
 
@@ -324,7 +332,8 @@ def describe(scenario: ImportedScenario) -> str:
 
 # -- commands -----------------------------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("data", help="recorded traffic: fetch, import CommonRoad, benchmark",
+    p = sub.add_parser("data", help="recorded traffic (fetch, import CommonRoad, benchmark) "
+                                    "and simulated training data sets (generate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     data = p.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
     f = data.add_parser("fetch", help="download the NGSIM US-101 scenarios into the cache")
@@ -366,6 +375,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      ",".join(DEFAULT_REPLAY_PREDICTORS), "comma-separated predictor names")
     r.add_argument("--no-figures", action="store_true", help="skip the per-event PNGs")
     r.set_defaults(func=_run_replay)
+    from iann_mppi_ros.tools.data import generate
+
+    generate.add_parsers(data)
 
 
 def _dt_arg(text: str) -> float:

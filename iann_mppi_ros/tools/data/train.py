@@ -3,11 +3,12 @@
 Stages, each cached in ``--out`` so an interrupted run resumes where it stopped:
 
 1. data: scripted simulator episodes (all three behavior models; ``training_data``) cut into
-   planner-view windows, plus the episodes of any ``--from-bag`` recordings and of the
-   imported real traffic of ``--from-import`` (``imported``: whole groups of files sharing
-   vehicles held out with ``--holdout-groups``, recorded in the manifest's
-   ``training.imports``); validation (model selection) and test (the reported ADE/FDE)
-   episodes have their own seeds;
+   planner-view windows, plus the episodes of any ``--from-bag`` recordings, of
+   ``--from-episodes`` files (``iann-mppi data generate``: planner-driven or push-abort
+   episodes) and of the imported real traffic of ``--from-import`` (``imported``: whole groups
+   of files sharing vehicles held out with ``--holdout-groups``, recorded in the manifest's
+   ``training.imports``), 15 % of the recorded and generated episodes to validation;
+   validation (model selection) and test (the reported ADE/FDE) episodes have their own seeds;
 2. teacher: adversarial + best-of-k variety training (checkpoint ``teacher.ckpt``);
 3. distillation: teacher rollouts on the training histories for the recorded ego futures and
    sampled candidates, then the student regressed on them and on the truth (``student.ckpt``);
@@ -140,9 +141,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (determinism: fix it)")
     p.add_argument("--from-bag", type=Path, action="append", default=[], metavar="PATH",
                    help="add the TrafficState episodes of a recorded bag (repeatable)")
+    p.add_argument("--from-episodes", type=Path, action="append", default=[], metavar="FILE",
+                   help="add the episodes of a file of `iann-mppi data generate` (or "
+                        "`data commonroad -o`), split by episode like a bag (repeatable)")
     p.add_argument("--bag-only", action="store_true",
-                   help="train on the recordings only (--from-bag, --from-import; no simulated "
-                        "training episodes)")
+                   help="train on the recordings only (--from-bag, --from-episodes, "
+                        "--from-import; no scripted simulated training episodes)")
     p.add_argument("--from-import", type=Path, action="append", default=[], metavar="PATH",
                    help="add imported real traffic (repeatable): a folder of CommonRoad files "
                         f"({SCENARIO_GLOB}, as `iann-mppi data benchmark --scenarios` reads "
@@ -278,17 +282,21 @@ def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = No
         args.fresh)
     test = _windows(data / f"test-s{seed}-n{plan.test_episodes}.pt", lambda: _simulated(
         plan.test_episodes, TEST_SEED_BASE + 10_000 * seed, 2, "test"), args.fresh)
-    for bag in args.from_bag:
-        episodes = read_bag_episodes(bag)
+    from iann_mppi_ros.tools.data.cli import load_episodes
+
+    sources = [(bag, read_bag_episodes, "TrafficState") for bag in args.from_bag] + [
+        (file, load_episodes, "") for file in args.from_episodes]
+    for path, read, kind in sources:
+        episodes = read(path)
         if not episodes:
-            raise SystemExit(f"{bag}: no TrafficState episodes")
+            raise SystemExit(f"{path}: no {kind + ' ' if kind else ''}episodes")
         windows = build_windows(episodes, stride=1)
-        # Bag episodes are split too, so validation also sees the user's traffic.
-        bag_train, bag_val = windows.split_by_episode(0.15, seed)
-        print(f"{bag}: {len(episodes)} episodes, {len(windows)} windows")
-        parts.append(bag_train)
-        if len(bag_val):
-            validation = WindowSet.concatenate([validation, bag_val])
+        # These episodes are split too, so validation also sees the user's traffic.
+        extra_train, extra_val = windows.split_by_episode(0.15, seed)
+        print(f"{path}: {len(episodes)} episodes, {len(windows)} windows")
+        parts.append(extra_train)
+        if len(extra_val):
+            validation = WindowSet.concatenate([validation, extra_val])
     record = None
     if args.from_import:
         real_train, real_val, record = imported_windows(args, plan, validation.dt)
@@ -299,7 +307,8 @@ def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = No
             imports.update(record)
     _check_cached_imports(args, record)
     if not parts:
-        raise SystemExit("--bag-only needs at least one --from-bag or --from-import")
+        raise SystemExit("--bag-only needs at least one --from-bag, --from-episodes or "
+                         "--from-import")
     train = WindowSet.concatenate(parts)
     return train, validation, test
 
@@ -536,6 +545,7 @@ def run(args: argparse.Namespace) -> int:
                          # Imported real traffic: files trained on and held out (whole
                          # groups); `iann-mppi data benchmark` reads it.
                          "imports": imports or None,
+                         "episode_files": [str(f) for f in args.from_episodes],
                          "train_windows": len(train), "validation_windows": len(validation),
                          "scenario": scenario_summary(),
                          "init_from": None if args.init_from is None else str(args.init_from)},

@@ -4,7 +4,9 @@ Default: the ROS node stack as separate processes, the way a user runs it. ``bag
 (when installed), ``predictor_node`` (the chosen model) and ``planner_node`` (predictions
 through the PredictBatch service) start first, in the user's ``ROS_DOMAIN_ID`` when it is set
 (so a tool on that domain can watch them) or else in a domain picked for the run (the first
-line says which), with the Fast DDS shared-memory profile ``params/fastdds_shm.xml``; once the
+line says which), with the Fast DDS shared-memory profile ``params/fastdds_shm.xml``. The two
+managed nodes start unconfigured (autostart off) and the demo configures, then activates them,
+predictor_node first, as the launch file's ``lifecycle_manager`` does; once the
 planner and the predictor serve and a full-size PredictBatch (the planner's K, N, H_pred) has
 come back warm through the real service (``predictor_probe.wait_for_warm_predictor``),
 ``sim_node`` runs one lockstep episode (probabilistic IDM, seed 0 by default) and exits. Then
@@ -36,9 +38,11 @@ from iann_mppi_ros.output_path import EXIT_REFUSED
 from iann_mppi_ros.predictors import available_predictors
 from iann_mppi_ros.tools.stack.monitor import Monitor
 from iann_mppi_ros.tools.stack.processes import (
+    AUTOSTART_OFF,
     MAX_DOMAIN_ID,
     RECORDER_NODE,
     Stack,
+    bring_up_managed,
     executable,
     fastdds_profile,
     shipped_params,
@@ -221,6 +225,7 @@ def run_stack(args: argparse.Namespace) -> int:
         load_planner_node_config,
         wait_for_warm_predictor,
     )
+    from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.tools.paths import default_params
 
     try:
@@ -263,9 +268,20 @@ def run_stack(args: argparse.Namespace) -> int:
         stack.start("predictor_node", "predictor_node",
                     {"model": args.predictor, "device": args.device,
                      "torch_threads": args.threads,
-                     "warmup_candidates": planner_config.planner.sampling.num_samples},
+                     "warmup_candidates": planner_config.planner.sampling.num_samples,
+                     **AUTOSTART_OFF["predictor_node"]},
                     params_file=shipped_params("predictor_node"))
-        stack.start("planner_node", "planner_node", planner_overrides, params_file=planner_params)
+        stack.start("planner_node", "planner_node",
+                    {**planner_overrides, **AUTOSTART_OFF["planner_node"]},
+                    params_file=planner_params)
+        # Managed nodes: configured, then activated, predictor first (as the launch file's
+        # lifecycle_manager does).
+        try:
+            bring_up_managed(monitor.node, monitor.spin_once, stack,
+                             ["/predictor_node", "/planner_node"])
+        except LifecycleError as err:
+            return _abort(stack, str(err))
+        print("  predictor_node and planner_node configured and active")
         # The recorder subscribes to a topic once it has a publisher: to the planner's outputs
         # before sim_node starts (waited for here), to sim_node's after; sim_node itself waits
         # for traffic_state's subscribers (planner, predictor, this monitor and the recorder)

@@ -4,7 +4,9 @@ Vehicle ``k`` (1..N) runs in namespace ``/car<k>``: its own ``sim_node`` (episod
 ``seed + k - 1``) and ``planner_node`` (predictions in process, ``--predictor``, default
 constant velocity: N PredictBatch servers would not add anything this tool checks), as
 separate processes in one ROS domain, with one ``bag_recorder`` at the root recording every
-topic. What keeps the stacks apart:
+topic. The planners start unconfigured (autostart off); this tool configures each, then
+activates each, through their lifecycle services before any simulator starts. What keeps the
+stacks apart:
 
 - **Topics and services**: every relative name resolves under the namespace
   (``/car1/traffic_state``, ``/car2/control_command``, ``/car2/predict_batch``).
@@ -124,11 +126,14 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
     import rclpy
     from rclpy.context import Context
 
+    from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.tools.paths import default_params
     from iann_mppi_ros.tools.stack.monitor import Monitor
     from iann_mppi_ros.tools.stack.processes import (
+        AUTOSTART_OFF,
         RECORDER_NODE,
         Stack,
+        bring_up_managed,
         fastdds_profile,
         shipped_params,
     )
@@ -161,15 +166,22 @@ def run_stacks(count: int, *, behavior: str = "probabilistic", predictor: str = 
             label = vehicle.label
             overrides = {"predictor.mode": "inprocess", "predictor.model": predictor,
                          "planner.seed": vehicle.seed, "node.torch_threads": 1,
-                         **(planner_overrides or {})}
+                         **(planner_overrides or {}), **AUTOSTART_OFF["planner_node"]}
             planners.append(stack.start(
                 "planner_node", "planner_node", overrides,
                 params_file=shipped_params("planner_node"), namespace=vehicle.namespace,
                 remaps=clock_remap(i, vehicle.namespace), label=f"{label}.planner_node"))
+        # Managed planners: each configured, then each activated.
+        try:
+            bring_up_managed(monitor.node, monitor.spin_once, stack,
+                             [f"{v.namespace}/planner_node" for v in vehicles],
+                             timeout_s=min(300.0, timeout_s))
+        except LifecycleError as err:
+            problem = str(err)
         # Every planner up, and with a bag the recorder subscribed to its outputs, before any
         # simulator starts: a lockstep episode can be over within a second.
         deadline = time.monotonic() + min(120.0, timeout_s)
-        while not monitor.ready(1, recorded=bag is not None):  # each planner subscribed
+        while problem is None and not monitor.ready(1, recorded=bag is not None):
             spin(0.1)
             if stack.failed() or time.monotonic() > deadline:
                 failed = stack.failed()
