@@ -243,7 +243,7 @@ def run_loop(tmp_path, domain_id: int, planner_overrides: dict,
     ended = [line for line in sim.log_path.read_text().splitlines() if "ended: {" in line]
     assert ended, sim.log_tail()
     metrics = json.loads(ended[-1].split("ended: ", 1)[1])
-    metrics["logs"] = planner.log_tail(15)
+    metrics["logs"] = planner.log_tail(40)
     return metrics, listener
 
 
@@ -269,7 +269,7 @@ def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
     assert abs(metrics["steps"] - len(headless)) <= 3, (metrics["steps"], len(headless))
     first = min(len(headless), len(commands), 40)
     got = np.array([c.steering_angle for c in commands[:first]])
-    assert np.sqrt(np.mean((got - np.array(headless[:first])) ** 2)) < 0.01
+    assert np.sqrt(np.mean((got - np.array(headless[:first])) ** 2)) < 0.01, metrics["logs"]
     # The planner's steering is bounded by planner.steering_max (0.1 rad); the feedforward
     # on top of it is not (on this bend about atan(2.8 / 100) = 0.028 rad).
     assert max(c.steering_angle for c in commands) > 0.1

@@ -624,6 +624,7 @@ class PlannerNode(ManagedNode):
                 self._publish_fallback(int(self._frame_pending[0].step), INVALID,
                                        "no reference_path received")
             self._frame_pending = (msg, time.monotonic())
+            self.get_logger().info(f"step {int(msg.step)} waits for reference_path")
         else:
             self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
         return False
