@@ -20,6 +20,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ackermann_msgs</exec_depend>
+  <!-- planner_node's road_frame: inputs in other frames (optional: no PyPI wheel) -->
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <!-- the managed nodes' change_state / get_state (rclpy.lifecycle) -->
@@ -34,6 +36,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- the lanelet2 Python module (road_frame.reference_line: lanelet2) -->
+  <exec_depend>lanelet2_python</exec_depend>
   <!-- bags: the mcap package (its ROS 2 support package's key pulls it in) and rosbags -->
   <exec_depend>mcap-ros2-support</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>

@@ -126,6 +126,7 @@
       traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
       ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      reference_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
       control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       ackermann_cmd: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       planned_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
@@ -147,3 +148,14 @@
       predictor_answer_warn_ms: 50.0   # [ms] the last prediction's answer time: WARN
       predictor_answer_error_ms: 100.0 # [ms] ERROR (the realtime service deadline); a step
                                 # whose prediction fell back to constant velocity: ERROR
+    road_frame:                 # the road's frame (docs/integration.md "Curved roads")
+      reference_line: none      # none: inputs in a road-aligned frame_id, lanes along +x;
+                                # points (points_x/points_y) | path_topic (nav_msgs/Path on
+                                # reference_path, transient local) | lanelet2 (lanelet2_map,
+                                # lanelet2_route, lanelet2_origin_lat/lon): plan in its Frenet
+                                # frame, inputs and outputs in frame_id (predictor.mode
+                                # inprocess only)
+      knot_spacing_m: 5.0       # [m] the reference line's spline knots (what smooths it)
+      ego_reference: center     # ego_odom's pose: center (box centre) | rear_axle (REP 105
+                                # base_link); planned_path is published for the same point
+      rear_axle_to_center_m: 0.0  # [m] rear_axle: the centre this far ahead (0: planner l_r)

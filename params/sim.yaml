@@ -134,6 +134,7 @@
       ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       sim_markers: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       applied_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      reference_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
       diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
     # /diagnostics: checks stepping, inputs (docs/integration.md, "/diagnostics")
     diagnostics:
@@ -147,3 +148,9 @@
       rate_error_fraction: 0.5  # ... ERROR
       rejected_warn_count: 1    # rejected (non-finite) commands within window_s: WARN
       rejected_error_count: 10  # ... ERROR
+    curved_road:              # the road bent along a reference line, published in frame_id
+      enabled: false          # (sim_node/curved_road.py: the ego drives in the map plane, the
+      straight_before_m: 10.0 # traffic follows its lanes); also publishes reference_path
+      radius_m: 100.0         # [m] positive: a left bend, negative: right (|r| >= 20 m)
+      arc_length_m: 100.0     # [m]
+      straight_after_m: 100.0 # [m]

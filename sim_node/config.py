@@ -17,6 +17,7 @@ from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.qos import SimQos
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
+from sim_node.curved_road import CurvedRoadConfig
 
 NODE_NAME = "sim_node"
 Behavior = Literal["probabilistic", "uncooperative", "cooperative"]
@@ -366,6 +367,8 @@ class SimNodeConfig:
     scenario: SimConfig = field(default_factory=SimConfig)
     qos: SimQos = field(default_factory=SimQos)  # every topic's QoS (today's as defaults)
     diagnostics: SimHealthConfig = field(default_factory=SimHealthConfig)  # /diagnostics
+    # The road bent along a reference line, published in frame_id (sim_node/curved_road.py)
+    curved_road: CurvedRoadConfig = field(default_factory=CurvedRoadConfig)
 
     def __post_init__(self) -> None:
         check_bounds(self, "num_episodes", 0)

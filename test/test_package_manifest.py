@@ -27,12 +27,12 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm",
     "mcap": "mcap-ros2-support", "rosbags": "python3-rosbags-pip",
     "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
-    "catkin_pkg": "python3-catkin-pkg",
+    "catkin_pkg": "python3-catkin-pkg", "lanelet2": "lanelet2_python",
 }
 ROS_PACKAGES = {
     "rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
     "diagnostic_msgs", "rosgraph_msgs", "tf2_msgs", "ackermann_msgs", "builtin_interfaces",
-    "rcl_interfaces", "ament_index_python", "launch", "launch_ros", "lifecycle_msgs",
+    "rcl_interfaces", "ament_index_python", "launch", "launch_ros", "lifecycle_msgs", "tf2_ros",
 }
 # Optional extras without a rosdep key, imported only inside the tool that needs them (the
 # manifest's comment says so); and the build tool the colcon tests drive.

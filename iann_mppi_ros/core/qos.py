@@ -62,6 +62,8 @@ class PlannerQos:
     traffic_state: TopicQos = field(default_factory=_reliable)
     road_geometry: TopicQos = field(default_factory=latched)
     ego_odom: TopicQos = field(default_factory=_reliable)
+    # road_frame.reference_line: path_topic (latched, as sim_node publishes it)
+    reference_path: TopicQos = field(default_factory=latched)
     control_command: TopicQos = field(default_factory=_reliable)
     ackermann_cmd: TopicQos = field(default_factory=_reliable)
     # latched: a late joiner (a visualizer, a monitor) gets the latest plans at once
@@ -97,4 +99,5 @@ class SimQos:
     ego_odom: TopicQos = field(default_factory=_reliable)
     sim_markers: TopicQos = field(default_factory=_reliable)
     applied_command: TopicQos = field(default_factory=_reliable)
+    reference_path: TopicQos = field(default_factory=latched)  # curved_road.enabled
     diagnostics: TopicQos = field(default_factory=_reliable)

@@ -98,12 +98,14 @@ from iann_mppi_ros.ros import input_gate as gate
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
+from iann_mppi_ros.ros import road_frame
 from iann_mppi_ros.ros import traffic_history as ros_history
 from iann_mppi_ros.ros.clock import steady_timer
 from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
 from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
+from iann_mppi_ros.ros.road_frame import RoadFrameSettings
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
 OK = ControlCommand.STATUS_OK
@@ -280,11 +282,19 @@ class PlannerNodeConfig:
     node: NodeSettings = field(default_factory=NodeSettings)
     predictor: PredictorSettings = field(default_factory=PredictorSettings)
     road: RoadSettings = field(default_factory=RoadSettings)
+    road_frame: RoadFrameSettings = field(default_factory=RoadFrameSettings)
     qos: PlannerQos = field(default_factory=PlannerQos)
     diagnostics: PlannerHealthConfig = field(default_factory=PlannerHealthConfig)
 
     def __post_init__(self) -> None:
+        check(not (self.road_frame.frenet and self.predictor.mode == "service"),
+              "road_frame.reference_line", "needs predictor.mode: inprocess (predictor_node "
+              "reads traffic_state in map, not in the planner's Frenet frame)")
         if self.node.input == "odometry":
+            if self.road_frame.reference_line == "lanelet2":
+                check(not self.road.lane_centers_y, "road.lane_centers_y", "comes from the "
+                      "Lanelet2 map with road_frame.reference_line: lanelet2 (leave it unset)")
+                return
             check(bool(self.road.lane_centers_y), "road.lane_centers_y",
                   "is required with node.input: odometry (the road comes from road.*)")
             return
@@ -328,7 +338,16 @@ class PlannerNode(ManagedNode):
         self.odometry = ros_in.OdometryTrack()  # the latest accepted ego odometry
         odometry_input = cfg.node.input == "odometry"
         if odometry_input:
-            self.road, self.reference_speed = cfg.road.geometry(), cfg.road.reference_speed
+            self.reference_speed = cfg.road.reference_speed
+            if cfg.road_frame.reference_line != "lanelet2":  # else the map's lanes
+                self.road = cfg.road.geometry()
+        # The Frenet frame of a curved road and the ego reference point (ros/road_frame.py).
+        self.road_frame = road_frame.RoadFrame(
+            cfg.road_frame, cfg.node.frame_id, planner_cfg.bicycle,
+            road_frame.TransformLookup(self) if cfg.road_frame.frenet else None)
+        self._frame_pending: tuple[TrafficState, float] | None = None  # waits for the line
+        if cfg.road_frame.reference_line in ("points", "lanelet2"):
+            self._load_reference_line()
         self.gate = gate.InputGate(gate_settings(cfg.node), has_road=odometry_input)
         self.rejected_messages = 0
         self.commands_sent = 0
@@ -347,6 +366,24 @@ class PlannerNode(ManagedNode):
             f"{self._service.service_name if self._service else cfg.predictor.model} "
             f"K={planner_cfg.sampling.num_samples} H={planner_cfg.horizon} "
             f"device={self.planner.device}")
+
+    def _load_reference_line(self) -> None:
+        """The line of ``road_frame.reference_line: points | lanelet2`` (and with lanelet2 and
+        odometry input the road); ConfigError naming the key where it gives none."""
+        cfg = self.config
+        try:
+            if cfg.road_frame.reference_line == "points":
+                line = road_frame.points_line(cfg.road_frame, cfg.node.frame_id)
+            else:
+                road = road_frame.lanelet2_road(cfg.road_frame)
+                line = road.line
+                if cfg.node.input == "odometry":
+                    self.road = road.geometry(cfg.road.source_lane, cfg.road.target_lane)
+            self.road_frame.set_line(line, self.road)
+        except (ValueError, ros_in.MessageRejected) as err:
+            key = ("road_frame.points_x" if cfg.road_frame.reference_line == "points"
+                   else "road_frame.lanelet2_map")
+            raise ConfigError(key, str(err)) from None
 
     def activate(self) -> None:
         self._create_inputs(self.planner.config.dt)
@@ -430,6 +467,9 @@ class PlannerNode(ManagedNode):
         else:
             inputs.append(self._subscription(RoadGeometryMsg, "road_geometry",
                                              self._on_road_data))
+        if cfg.road_frame.reference_line == "path_topic":
+            inputs.append(self._subscription(Path, "reference_path",
+                                             self._on_reference_path_data))
         inputs.append(self._subscription(TrafficState, "traffic_state", self._on_state_data))
         inputs.append(steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog))
         if cfg.node.mode == "realtime":
@@ -503,7 +543,9 @@ class PlannerNode(ManagedNode):
         msg = None
         try:
             msg = ros_in.decode_message(data, Odometry, ros_in.MAX_ODOMETRY_BYTES)
-            odometry = ros_in.ego_from_odometry(msg, self.config.node.frame_id)
+            frenet = self.config.road_frame.frenet  # then road_frame checks the frame
+            odometry = ros_in.ego_from_odometry(msg, None if frenet else self.config.node.frame_id)
+            odometry = self.road_frame.odometry_in_frame(odometry, msg.header.frame_id)
             restarted = self.odometry.add(odometry)
         except ros_in.MessageRejected as err:
             # Counted (diagnostics' rejected_messages) and logged, never used. A lockstep state
@@ -525,6 +567,8 @@ class PlannerNode(ManagedNode):
         self._apply(self.gate.odometry_accepted(odometry.stamp_s))
 
     def _on_state(self, msg: TrafficState) -> None:
+        if self.config.road_frame.frenet and not self._reference_line_ready(msg):
+            return
         step, stamp = int(msg.step), msg.header.stamp
         odometry = self.odometry.latest
         use, actions = self.gate.arrived(msg, step, ros_in.stamp_to_seconds(stamp),
@@ -538,6 +582,12 @@ class PlannerNode(ManagedNode):
             assert self.road is not None and odometry is not None  # road.*; checked by the gate
             size = (self.planner.config.ego_length, self.planner.config.ego_width)
             msg = ros_in.with_ego(msg, odometry, size, self.road)
+        if self.config.road_frame.frenet:  # map -> Frenet, the odometry's ego included
+            try:
+                msg = self.road_frame.state_to_frenet(msg, self.road)
+            except ros_in.MessageRejected as err:
+                self._reject(step, err.reason)
+                return
         try:
             new_episode = self.history.add(msg, self.road)
         except ros_in.MessageRejected as err:
@@ -556,6 +606,38 @@ class PlannerNode(ManagedNode):
             self.get_logger().info(f"step {step} after {self.gate.last_step}: new episode")
         self._apply(self.gate.accepted(step, stamp, time.monotonic()))
 
+    def _reference_line_ready(self, msg: TrafficState) -> bool:
+        """Whether the Frenet frame's line is known; else ``msg`` is held (lockstep) until
+        the reference_path comes, as a state waits for its road, or answered (realtime)."""
+        if self.road_frame.line is not None:
+            return True
+        if self.config.node.mode == "lockstep":
+            if self._frame_pending is not None:
+                self._publish_fallback(int(self._frame_pending[0].step), INVALID,
+                                       "no reference_path received")
+            self._frame_pending = (msg, time.monotonic())
+            self.get_logger().info(f"step {int(msg.step)} waits for reference_path")
+        else:
+            self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
+        return False
+
+    def _on_reference_path_data(self, data: bytes) -> None:
+        try:
+            msg = ros_in.decode_message(data, Path, road_frame.MAX_PATH_BYTES)
+            line = road_frame.path_line(msg, self.config.node.frame_id,
+                                        self.config.road_frame.knot_spacing_m)
+            self.road_frame.set_line(line, self.road)
+        except ros_in.MessageRejected as err:
+            self.rejected_messages += 1
+            self.health.rejected_input(time.monotonic(), f"reference_path: {err.reason}")
+            self.get_logger().warning(f"rejected reference_path: {err.reason}")
+            return
+        self.get_logger().info(f"reference line: {line.length:.1f} m, largest curvature "
+                               f"{line.max_abs_curvature():.4f} 1/m")
+        if self._frame_pending is not None:
+            pending, self._frame_pending = self._frame_pending[0], None
+            self._on_state(pending)
+
     def _on_road(self, msg: RoadGeometryMsg) -> None:
         try:
             self.road, self.reference_speed = ros_in.road_from_msg(msg)
@@ -565,6 +647,11 @@ class PlannerNode(ManagedNode):
         self._apply(self.gate.road_arrived())
 
     def _on_watchdog(self) -> None:
+        if self._frame_pending is not None:
+            msg, since = self._frame_pending
+            if time.monotonic() - since > self.config.node.lockstep_input_timeout_s:
+                self._frame_pending = None
+                self._publish_fallback(int(msg.step), INVALID, "no reference_path received")
         self._apply(self.gate.watchdog(time.monotonic()))
 
     def _on_realtime_tick(self) -> None:
@@ -608,8 +695,10 @@ class PlannerNode(ManagedNode):
         reasons = self.predictor.take_reasons()
         status, text = (PREDICTOR_FALLBACK, "; ".join(reasons)) if reasons else (OK, "")
         self._record_health(result, text or None)
+        # On a curved road the straight-road plan's steering plus the bend's feedforward.
+        steering = self.road_frame.steering(result.steering, obs.ego_state)
         sent = self._publish_command(ros_out.control_command(
-            step, result.steering, result.acceleration, status, text, self._now()))
+            step, steering, result.acceleration, status, text, self._now()))
         # Everything else after the command: it is what the simulator waits for. The executed
         # plan's evaluation (PlanResult.evaluation) runs here, on first use.
         try:
@@ -629,11 +718,11 @@ class PlannerNode(ManagedNode):
                 result, step, sent.status, sent.status_text, self.rejected_messages, self._now(),
                 self.predictor.name))
         if self.path_pub.get_subscription_count() > 0:
-            self.path_pub.publish(ros_out.planned_path(result, ego_state, stamp,
-                                                       self.planner.config.dt, frame))
+            self.path_pub.publish(self.road_frame.path_to_map(ros_out.planned_path(
+                result, ego_state, stamp, self.planner.config.dt, frame)))
         if self.config.node.publish_markers and self.marker_pub.get_subscription_count() > 0:
-            self.marker_pub.publish(ros_markers.plan_markers(result, ego_state, stamp, frame,
-                                                             self.config.node.marker_samples))
+            self.marker_pub.publish(self.road_frame.markers_to_map(ros_markers.plan_markers(
+                result, ego_state, stamp, frame, self.config.node.marker_samples)))
 
     def _record_health(self, result: PlanResult, failure: str | None) -> None:
         """The step's solve time and its prediction (answer time: the service's round trip,
