@@ -295,8 +295,12 @@ def test_finetuning_fold_lowers_the_truth_loss(scenario_file: Path,
         real_traffic.FINETUNE, iterations=40, eval_every=20, batch_size=32,
         learning_rate=2e-3))
     record: dict = {}
+    # A fixed starting point (the plan traces' copy of the earlier weights), so that a
+    # retrained shipped student does not move the bar: 40 iterations from these weights take
+    # the validation loss on this fixture below 0.8 of its start.
+    weights = Path(__file__).parent / "data" / "plan_references" / "weights"
     student = real_traffic.finetuned_student([import_scenario(scenario_file)],
-                                             log=lambda _: None, record=record)
+                                             log=lambda _: None, record=record, weights=weights)
     assert student.name == "student"
     assert record["train_windows"] > 0 and record["validation_windows"] > 0
     assert record["validation_best"] < 0.8 * record["validation_before"]
