@@ -2,6 +2,7 @@ import argparse
 import csv
 import math
 import statistics
+from pathlib import Path
 
 import pytest
 
@@ -228,3 +229,30 @@ def test_two_mode_planner_runs_as_its_own_row_and_refuses_a_single_future_predic
     assert evaluate.run(alone) == 0
     rows = evaluate.read_rows(tmp_path / "modes" / "episodes.csv")
     assert [(r["predictor"], r["collision"]) for r in rows] == [("idm_modes", 0)]
+
+
+def test_weights_reach_the_episodes_planner_and_the_fingerprint(tmp_path):
+    """``--weights``: the tasks carry the directory, the fingerprint changes with it, and the
+    worker's planner holds the student of those weights (not the shipped one)."""
+    import shutil
+
+    import torch
+
+    from iann_mppi_ros.predictors.weights import SHIPPED_WEIGHTS
+    from iann_mppi_ros.tools.eval import episodes
+
+    other = tmp_path / "weights"
+    shutil.copytree(SHIPPED_WEIGHTS, other)
+    reference = Path(__file__).parent / "data" / "plan_references" / "weights"
+    for name in ("student.pt", "manifest.json"):
+        shutil.copy(reference / name, other / name)  # the earlier student under the name
+    base = ["eval", "--predictors", "student", "--runs", "1", "--behaviors", "probabilistic"]
+    shipped = evaluate.build_tasks(build_parser().parse_args(base))
+    tasks = evaluate.build_tasks(build_parser().parse_args([*base, "--weights", str(other)]))
+    assert tasks[0].weights == str(other.resolve()) and shipped[0].weights is None
+    assert evaluate.config_fingerprint(tasks) != evaluate.config_fingerprint(shipped)
+    episodes._WORKER_CACHE.clear()
+    loaded = episodes.planner_for_task(tasks[0]).predictor.net.state_dict()
+    expected = torch.load(other / "student.pt", weights_only=True)
+    assert all(torch.equal(loaded[k], expected[k]) for k in expected)
+    episodes._WORKER_CACHE.clear()

@@ -28,6 +28,7 @@ class EpisodeTask:
     planner: dict[str, Any]  # nested PlannerConfig values
     sim_params: str  # path of the sim params file
     sim_overrides: tuple[tuple[str, Any], ...] = ()  # (dotted sim_node key, value), sorted
+    weights: str | None = None  # the neural predictors' weights directory (None: shipped)
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -39,25 +40,42 @@ def _onoff(flag: bool) -> str:
 
 
 _WORKER_CACHE: dict[Any, Any] = {}
+# The predictors ``--weights`` applies to (the others have no weights).
+NEURAL_PREDICTORS = ("teacher", "student", "student_stochastic", "student_modes")
+
+
+def planner_for_task(task: EpisodeTask):
+    """This process's cached planner for ``task`` (its predictor, weights and configuration)."""
+    from iann_mppi_ros.planning import (
+        PlannerSetup,
+        PredictorSettings,
+        make_configured_predictor,
+        planner_from_config,
+    )
+
+    planner_key = ("planner", task.predictor, task.weights,
+                   repr(sorted(_flat_items(task.planner))))
+    if planner_key not in _WORKER_CACHE:
+        config = build_config(PlannerConfig, task.planner, prefix="planner")
+        setup = PlannerSetup(config, PredictorSettings(model=task.predictor))
+        predictor = None
+        if task.weights is not None and task.predictor in NEURAL_PREDICTORS:
+            predictor = make_configured_predictor(setup.predictor, weights=task.weights)
+        _WORKER_CACHE[planner_key] = planner_from_config(setup, predictor)
+    return _WORKER_CACHE[planner_key]
 
 
 def simulate_episode(task: EpisodeTask):
     """Run ``task``'s episode with this process's cached planner and world: an
     ``EpisodeResult``. Deterministic: the planner and the world are reset from the seed."""
     from iann_mppi_ros.closed_loop import run_episode
-    from iann_mppi_ros.planning import PlannerSetup, PredictorSettings, planner_from_config
     from sim_node.world import TrafficWorld
 
-    planner_key = ("planner", task.predictor, repr(sorted(_flat_items(task.planner))))
-    if planner_key not in _WORKER_CACHE:
-        config = build_config(PlannerConfig, task.planner, prefix="planner")
-        _WORKER_CACHE[planner_key] = planner_from_config(
-            PlannerSetup(config, PredictorSettings(model=task.predictor)))
+    planner = planner_for_task(task)
     world_key = ("world", task.sim_params, task.sim_overrides)
     if world_key not in _WORKER_CACHE:
         _WORKER_CACHE[world_key] = TrafficWorld(sim_config(task).scenario)
-    return run_episode(_WORKER_CACHE[world_key], _WORKER_CACHE[planner_key], task.seed,
-                       task.behavior)
+    return run_episode(_WORKER_CACHE[world_key], planner, task.seed, task.behavior)
 
 
 def sim_config(task: EpisodeTask):

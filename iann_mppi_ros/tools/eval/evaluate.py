@@ -64,6 +64,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="planner.KEY=VALUE",
                    help="planner parameter override (YAML value), repeatable, e.g. "
                         "--set planner.sampling.num_samples=500")
+    p.add_argument("--weights", type=Path, default=None, metavar="DIR",
+                   help="the neural predictors' weights (a directory written by `iann-mppi "
+                        "train`; default: the shipped ones); recorded in config.yaml")
     p.add_argument("--sim-set", action="append", default=[], metavar="KEY=VALUE",
                    help="simulator parameter override (a sim_node key, YAML value), repeatable, "
                         "e.g. --sim-set scenario.behaviors.probabilistic.p_yield=0.2")
@@ -109,6 +112,7 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
     sim_params = str((args.sim_params or default_params("sim.yaml")).resolve())
     sim_overrides = tuple(sorted((key, tuple(value) if isinstance(value, list) else value)
                                  for key, value in parse_assignments(args.sim_set).items()))
+    weights = None if args.weights is None else str(args.weights.resolve())
     probe = EpisodeTask(0, "", "", True, {}, sim_params, sim_overrides)
     sim_config(probe)  # a bad override stops here, before any episode runs
     tasks = []
@@ -118,8 +122,13 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
             for predictor in predictors:
                 for i in range(args.runs):
                     tasks.append(EpisodeTask(args.seed + i, behavior, predictor, flag, values,
-                                             sim_params, sim_overrides))
+                                             sim_params, sim_overrides, weights))
     return tasks
+
+
+def _weights_digest(directory: str) -> str:
+    """The weights directory's manifest (its files' sha256): other weights, other episodes."""
+    return (Path(directory) / "manifest.json").read_text()
 
 
 def config_fingerprint(tasks: list[EpisodeTask]) -> str:
@@ -131,6 +140,8 @@ def config_fingerprint(tasks: list[EpisodeTask]) -> str:
         k: v for k, v in tasks[0].planner["sampling"].items() if k != "use_spline_prior"}}
     text = (yaml.safe_dump(planner, sort_keys=True) + Path(tasks[0].sim_params).read_text()
             + repr(tasks[0].sim_overrides))
+    if tasks[0].weights is not None:  # (absent: the fingerprints of earlier folders hold)
+        text += _weights_digest(tasks[0].weights)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -182,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         "planner": tasks[0].planner if tasks else {},
         "sim_params": tasks[0].sim_params if tasks else "",
         "sim_overrides": dict(tasks[0].sim_overrides) if tasks else {},
+        "weights": (tasks[0].weights if tasks else None) or "shipped",
     }, sort_keys=False))
     start = time.perf_counter()
     if todo:
