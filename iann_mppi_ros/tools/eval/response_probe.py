@@ -238,6 +238,16 @@ def probe_planner(predictor: Predictor) -> Any:
     return planner_from_config(config, predictor)
 
 
+def _nulls_for_nan(value: Any) -> Any:
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nulls_for_nan(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_nulls_for_nan(v) for v in value]
+    return value
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("response-probe", help="a predictor's follower response to a push vs "
                        "the simulator's, in closed-loop states", description=__doc__,
@@ -290,6 +300,8 @@ def run(args: argparse.Namespace) -> int:
               f"{summary['simulated_mean_yield_share']:.3f}{brier}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        # Strict JSON: what is not a number (no correlation, no probability) is null.
+        args.out.write_text(json.dumps(_nulls_for_nan(report), indent=2, allow_nan=False)
+                            + "\n")
     return 0
 
