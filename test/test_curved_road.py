@@ -225,6 +225,12 @@ def run_loop(tmp_path, domain_id: int, planner_overrides: dict,
             "predictor.model": "cv", "planner.device": "cpu", "planner.seed": LOOP_SEED,
             "node.torch_threads": 1, **planner_overrides},
             params_file=shipped_params("planner_node"))
+        # The listener must hear planner_node's outputs from the first step: wait until its
+        # subscriptions have matched the planner's publishers (discovery can take seconds on
+        # a loaded machine; sim_node only waits for its own subscribers).
+        spin_until(executor, lambda: listener.count_publishers("control_command") >= 1
+                   and listener.count_publishers("planned_path") >= 1, 60.0)
+        assert listener.count_publishers("control_command") >= 1, planner.log_tail()
         sim = stack.start("sim_node", "sim_node", {
             "seed": LOOP_SEED, "behavior": BEHAVIOR, "wait_for_peers_s": 60.0,
             "min_subscribers": 2, "curved_road.enabled": True, **sim_overrides},
@@ -267,13 +273,16 @@ def test_closed_loop_merge_on_the_curved_road(tmp_path, ros_domain):
     headless = headless_curved_episode(LOOP_SEED)
     commands = sorted(listener.commands, key=lambda c: c.step)
     assert abs(metrics["steps"] - len(headless)) <= 3, (metrics["steps"], len(headless))
-    first = min(len(headless), len(commands), 40)
-    got = np.array([c.steering_angle for c in commands[:first]])
-    # Usually within 0.01 rad RMS; in 3 of about 12 runs on a loaded machine the ROS episode
-    # differed from step 0 by 0.05 rad RMS (still merging in the same number of steps, cause
-    # not found), so the bound is loose; the step count above and the feedforward check below
-    # are what catch a missing or wrong feedforward (without it the merge takes twice as long).
-    assert np.sqrt(np.mean((got - np.array(headless[:first])) ** 2)) < 0.08, metrics["logs"]
+    # Compared step by step (a command the listener missed must not shift the others).
+    pairs = [(c.steering_angle, headless[c.step]) for c in commands if c.step < min(40, len(
+        headless))]
+    assert len(pairs) >= 30, (len(pairs), metrics["logs"])
+    got, want = np.array(pairs).T
+    # Usually within 0.01 rad RMS; on a loaded machine runs differed by up to 0.05 rad RMS
+    # (they merged in the same number of steps), so the bound is loose; the step count above
+    # and the feedforward check below catch a missing or wrong feedforward (without it the
+    # merge takes twice as long).
+    assert np.sqrt(np.mean((got - want) ** 2)) < 0.08, metrics["logs"]
     # The planner's steering is bounded by planner.steering_max (0.1 rad); the feedforward
     # on top of it is not (on this bend about atan(2.8 / 100) = 0.028 rad).
     assert max(c.steering_angle for c in commands) > 0.1
