@@ -171,7 +171,14 @@ class ManagedNode(LifecycleNode):
         peers see it gone, as when a process dies), only when a manager deactivates it."""
         self.closing = True
         if self.lifecycle_state in (UNCONFIGURED, INACTIVE, ACTIVE) and self.context.ok():
-            self.trigger_shutdown()
+            try:
+                self.trigger_shutdown()
+            except RuntimeError:  # rclpy's RCLError
+                # The context went away during the transition (a signal's shutdown racing
+                # this one): the shutdown callback has run, only publishing the transition
+                # event failed; there is no one left to tell.
+                if self.context.ok():
+                    raise
         elif self.lifecycle_state in (INACTIVE, ACTIVE):
             self._release()
 
