@@ -4,10 +4,17 @@
 # project's 2-core machine (the timings of each step are in results/README.md).
 #   bash scripts/reproduce_results.sh            # everything
 #   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, literal,
-#                                      # centering, teacher, table2 (= all of Table II)
+#                                      # centering, teacher, table2 (= all of Table II),
+#                                      # interactive (results/interactive, round 1)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-EVAL=".venv/bin/iann-mppi eval --workers 2"
+EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
+# The tables below the interactive step were made in the previous scenario (per-step yield
+# redraws, equal gaps: sim_node.config.per_step_scenario); the default traffic is now the
+# interactive one. A folder made before the switch records another sim params file in its
+# fingerprint, so `eval` refuses to add to it: rerun such a step into a new --out.
+EVAL="$EVAL_NOW --sim-set scenario.behaviors.probabilistic.yield_model=per_step \
+    --sim-set scenario.behaviors.uncooperative.gap_draw_max=0.0"
 LITERAL="--set planner.sampling.sigma_order=steering_acceleration"
 step="${1:-all}"
 
@@ -71,4 +78,26 @@ if [[ $step == all || $step == table3 ]]; then
         "S = 4, CVaR 0.9=results/table3/s4_cvar:student_stochastic" \
         "S = 8, expectation=results/table3/s8_expectation:student_stochastic" \
         "S = 8, CVaR 0.9=results/table3/s8_cvar:student_stochastic"
+fi
+if [[ $step == all || $step == interactive ]]; then
+    # The interactive traffic (results/interactive/README.md, round 1; the shipped weights).
+    I=results/interactive
+    TWO_MODE="--set planner.modes.enabled=true --set planner.modes.safety=chance \
+        --set planner.modes.chance_epsilon=0.05"
+    for b in probabilistic uncooperative; do
+        $EVAL_NOW --predictors cv,idm_oracle --runs 100 --behaviors $b --out $I/table1_$b
+        $EVAL_NOW --predictors student --runs 100 --behaviors $b --out $I/table1_${b}_student
+        $EVAL_NOW --predictors student_modes --runs 100 --behaviors $b \
+            --out $I/table1_${b}_two_mode $TWO_MODE
+        .venv/bin/iann-mppi eval-compare --out $I/table1_${b}_vs_cv.md "cv=$I/table1_$b:cv" \
+            "idm_oracle=$I/table1_$b:idm_oracle" "student=$I/table1_${b}_student:student" \
+            "two-mode (chance 0.05)=$I/table1_${b}_two_mode:student_modes"
+    done
+    $EVAL_NOW --predictors student_modes --runs 100 --behaviors probabilistic \
+        --out $I/table1_probabilistic_two_mode_expectation \
+        --set planner.modes.enabled=true --set planner.modes.safety=expectation
+    $EVAL_NOW --predictors idm_modes --runs 100 --behaviors probabilistic \
+        --out $I/table1_probabilistic_idm_modes $TWO_MODE
+    .venv/bin/iann-mppi response-probe --predictors cv idm_oracle idm_modes student \
+        student_modes --episodes 20 --out $I/response_probe.json
 fi
