@@ -78,6 +78,10 @@ _FACTORIES: dict[str, Callable[..., Predictor]] = {
 }
 
 
+# The registry names whose factory takes ``weights=`` (a directory of ``iann-mppi train``).
+WEIGHTED_PREDICTORS = ("teacher", "student", "student_stochastic", "student_modes")
+
+
 def available_predictors() -> list[str]:
     """Names accepted by :func:`make_predictor`."""
     return sorted(_FACTORIES)

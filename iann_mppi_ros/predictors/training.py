@@ -302,34 +302,38 @@ def build_distillation_set(generator: SganGenerator, windows: WindowSet, candida
     return DistillationSet(windows, torch.cat(all_candidates), torch.cat(all_teacher))
 
 
-def student_candidate_predictions(student: StudentNet, data: DistillationSet,
-                                  index: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """The student's predictions for every candidate of the windows ``index``:
-    ``[B, C, N, H, 4]``, and the windows' agent batch."""
+def _candidate_inputs(student: StudentNet, data: DistillationSet, index: torch.Tensor,
+                      ) -> tuple[tuple[StudentEncoding, torch.Tensor, torch.Tensor], int, dict]:
+    """The decoder's inputs for every candidate of the windows ``index`` (the encoding and
+    the ego's state repeated per candidate, the ``[B C, H, 4]`` candidates), C and the
+    windows' agent batch."""
     batch = agents_of(data.windows, index)
     encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
                               batch["lane_width"], data.windows.dt)
     futures = data.candidates[index]
     b, c, h, _ = futures.shape
-    pred = student.decode(repeat_encoding(encoding, c),
-                          batch["agents"][:, 0, -1].repeat_interleave(c, 0),
-                          futures.reshape(b * c, h, 4))
-    return pred.reshape(b, c, *pred.shape[1:]), batch
+    inputs = (repeat_encoding(encoding, c), batch["agents"][:, 0, -1].repeat_interleave(c, 0),
+              futures.reshape(b * c, h, 4))
+    return inputs, c, batch
+
+
+def student_candidate_predictions(student: StudentNet, data: DistillationSet,
+                                  index: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """The student's predictions for every candidate of the windows ``index``:
+    ``[B, C, N, H, 4]``, and the windows' agent batch."""
+    inputs, c, batch = _candidate_inputs(student, data, index)
+    pred = student.decode(*inputs)
+    return pred.reshape(-1, c, *pred.shape[1:]), batch
 
 
 def student_candidate_modes(student: StudentNet, data: DistillationSet, index: torch.Tensor,
                             ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """A two-mode student's ``yield_probability [B, C, N]`` and mode-major ``futures [B, C,
     2 N, H, 4]`` for every candidate of the windows ``index``, and the agent batch."""
-    batch = agents_of(data.windows, index)
-    encoding = student.encode(batch["agents"], batch["mask"], batch["lane_y"],
-                              batch["lane_width"], data.windows.dt)
-    futures = data.candidates[index]
-    b, c, h, _ = futures.shape
-    probability, modes = student.decode_modes(
-        repeat_encoding(encoding, c), batch["agents"][:, 0, -1].repeat_interleave(c, 0),
-        futures.reshape(b * c, h, 4))
-    return (probability.reshape(b, c, -1), modes.reshape(b, c, *modes.shape[1:]), batch)
+    inputs, c, batch = _candidate_inputs(student, data, index)
+    probability, modes = student.decode_modes(*inputs)
+    return (probability.reshape(-1, c, probability.shape[1]),
+            modes.reshape(-1, c, *modes.shape[1:]), batch)
 
 
 def two_mode_losses(student: StudentNet, data: DistillationSet, index: torch.Tensor,

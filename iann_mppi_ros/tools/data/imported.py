@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from iann_mppi_ros.predictors import WEIGHTED_PREDICTORS
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 from iann_mppi_ros.predictors.weights import read_manifest, sha256_of
 from iann_mppi_ros.tools.data.commonroad import ImportedScenario, ScenarioError, import_scenario
 
 SCENARIO_GLOB = "USA_US101-*.xml"  # what the benchmark and the log replay read from a folder
 HOLDOUT_EVENTS, HOLDOUT_NONE, FRACTION_PREFIX = "events", "none", "fraction:"
-WEIGHTS_MODELS = ("teacher", "student", "student_stochastic", "student_modes")
 
 VehicleKey = tuple[str, float, float]  # obstacle id, length, width (rounded to mm)
 
@@ -258,7 +258,7 @@ def weights_model(predictor: str) -> str | None:
     """The weights model behind a benchmark predictor name (``NAME@speed``, the fine-tuned
     student's base), None for the non-learned ones."""
     base = predictor.split("@", 1)[0]
-    return base if base in WEIGHTS_MODELS else None
+    return base if base in WEIGHTED_PREDICTORS else None
 
 
 def imported_training_files(weights: Path | None, model: str) -> set[str]:

@@ -40,8 +40,6 @@ def _onoff(flag: bool) -> str:
 
 
 _WORKER_CACHE: dict[Any, Any] = {}
-# The predictors ``--weights`` applies to (the others have no weights).
-NEURAL_PREDICTORS = ("teacher", "student", "student_stochastic", "student_modes")
 
 
 def planner_for_task(task: EpisodeTask):
@@ -52,6 +50,7 @@ def planner_for_task(task: EpisodeTask):
         make_configured_predictor,
         planner_from_config,
     )
+    from iann_mppi_ros.predictors import WEIGHTED_PREDICTORS
 
     planner_key = ("planner", task.predictor, task.weights,
                    repr(sorted(_flat_items(task.planner))))
@@ -59,7 +58,7 @@ def planner_for_task(task: EpisodeTask):
         config = build_config(PlannerConfig, task.planner, prefix="planner")
         setup = PlannerSetup(config, PredictorSettings(model=task.predictor))
         predictor = None
-        if task.weights is not None and task.predictor in NEURAL_PREDICTORS:
+        if task.weights is not None and task.predictor in WEIGHTED_PREDICTORS:
             predictor = make_configured_predictor(setup.predictor, weights=task.weights)
         _WORKER_CACHE[planner_key] = planner_from_config(setup, predictor)
     return _WORKER_CACHE[planner_key]

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.predictor import PredictionContext, Predictor
+from iann_mppi_ros.core.predictor import Predictor
 from sim_node.config import SimConfig
 from sim_node.world import TrafficWorld
 
@@ -166,17 +166,11 @@ def predicted_response(predictor: Predictor, planner: Any, probe: ProbeState,
     """The predictor's follower deceleration (single future) and, if it has modes, its yield
     probability, in the planner's view of the state."""
     obs = probe.world.observation()
-    selected = planner.select_vehicles(obs)
+    selected, context, _ = planner.contexts(obs)
     if probe.follower not in selected:
         raise ValueError(f"seed {probe.seed} step {probe.step}: the planner does not select "
                          "the follower")
     row = int(np.flatnonzero(selected == probe.follower)[0])
-    context = PredictionContext(
-        ego_history=torch.as_tensor(obs.ego_history, dtype=torch.float32),
-        vehicle_history=torch.as_tensor(obs.vehicle_history[selected], dtype=torch.float32),
-        vehicle_size=torch.as_tensor(obs.vehicle_size[selected], dtype=torch.float32),
-        ego_size=tuple(obs.ego_size), road=obs.road, dt=obs.dt,
-        vehicle_ids=tuple(int(i) for i in obs.vehicle_ids[selected]), step=obs.step)
     future = torch.as_tensor(ego_future, dtype=torch.float32)[None]
     horizon = future.shape[1]
     v0 = float(obs.vehicle_history[probe.follower, -1, V])
@@ -216,15 +210,14 @@ def summarize(rows: list[ProbeRow]) -> dict[str, Any]:
     return out
 
 
-NEURAL = ("teacher", "student", "student_stochastic", "student_modes")
-
-
 def named_predictor(name: str, weights: Path | None) -> Predictor:
     """A predictor by registry name (``iann-mppi eval``'s), the neural ones from ``weights``
     (None: the shipped ones)."""
-    from iann_mppi_ros.predictors import make_predictor
+    from iann_mppi_ros.predictors import WEIGHTED_PREDICTORS, make_predictor
 
-    return make_predictor(name, weights=weights) if name in NEURAL else make_predictor(name)
+    if name in WEIGHTED_PREDICTORS:
+        return make_predictor(name, weights=weights)
+    return make_predictor(name)
 
 
 def probe_planner(predictor: Predictor) -> Any:
