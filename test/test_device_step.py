@@ -28,7 +28,7 @@ from plan_reference import (
 
 from iann_mppi_ros.core.biased_mppi import BiasedMppi, SamplingMode
 from iann_mppi_ros.core.planner import STAGES, IannMppiPlanner
-from sim_node.config import SimConfig
+from sim_node.config import per_step_scenario
 from sim_node.world import TrafficWorld
 
 CUDA = torch.cuda.is_available()
@@ -142,9 +142,10 @@ def test_stage_timing_changes_nothing_and_accounts_for_the_step():
 
 
 def _observations(case: str, count: int) -> list:
-    """Observations of the host planner's own closed loop (the open-loop inputs below)."""
+    """Observations of the host planner's own closed loop (the open-loop inputs below), in
+    the scenario the stored references and their measured tolerances are of."""
     planner = planner_for(case)
-    world = TrafficWorld(SimConfig())
+    world = TrafficWorld(per_step_scenario())
     seed = CASES[case][3]
     obs = world.reset(seed, "probabilistic")
     planner.reset(seed)
