@@ -16,7 +16,7 @@ from iann_mppi_ros.core.footprint import fitting_gap
 from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.qos import SimQos
-from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
+from iann_mppi_ros.core.yield_zones import YieldRule, YieldZoneGeometry
 from sim_node.curved_road import CurvedRoadConfig
 
 NODE_NAME = "sim_node"
@@ -229,6 +229,13 @@ class BehaviorConfig:
         if self.yield_model == "sticky":
             return zones.active_push(self.sticky.lateral_speed_threshold)
         return zones
+
+    def yield_rule(self, zones: ZoneConfig) -> YieldRule:
+        """``decide_yield``'s rule for this behavior, for ego futures never driven (the
+        counterfactual yield labels of ``predictors.training``)."""
+        sticky = self.yield_model == "sticky"
+        return YieldRule(zones=self.zone_geometry(zones), probabilistic=self.probabilistic_zone,
+                         p_start=self.sticky.p_yield if sticky else self.p_yield, holds=sticky)
 
     def __post_init__(self) -> None:
         check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")

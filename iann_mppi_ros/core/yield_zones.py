@@ -73,3 +73,45 @@ def yield_zone_masks(
     merging = (speed_toward > zones.lateral_speed_threshold) | (
         distance - half_lane < zones.boundary_margin)
     return forced, adjacent & beside_or_ahead & merging
+
+
+@dataclass(frozen=True)
+class YieldRule:
+    """How a simulated driver decides to yield (``sim_node.behaviors.decide_yield``), in the
+    terms a predictor's training can apply to an ego future that was never driven: the zones
+    the decision is made in, whether the probabilistic zone applies at all, the chance that a
+    driver in it starts yielding at a step, and whether a started yield holds while the ego
+    stays in the zone (the sticky model) or is redrawn every step."""
+
+    zones: YieldZoneGeometry
+    probabilistic: bool
+    p_start: float
+    holds: bool
+
+    def __post_init__(self) -> None:
+        check(0.0 <= self.p_start <= 1.0, "p_start", f"must be in [0, 1], got {self.p_start}")
+
+
+def yield_probability(rule: YieldRule, ego_path: Any, vehicle_paths: Any, lengths: Any,
+                      lane_width: Any, yielding_now: Any) -> Any:
+    """The probability, under ``rule``, that each vehicle yields at one or more decision steps
+    at least: ``[..., N]`` for the ego's states at the decision times ``ego_path [..., S, 4]``
+    and the vehicles' ``vehicle_paths [..., S, N, 4]`` (lengths ``[..., N]``, broadcast),
+    ``yielding_now [..., N]`` whether each yielded at the step before the first (a held yield
+    continues where the ego is still in the zone). Decisions are independent draws given the
+    paths, so P(no yield) is the product over steps of (1 - the step's hazard): 1 in the
+    forced zone, ``p_start`` in the probabilistic zone (1 at the first step for a held yield),
+    0 elsewhere. The vehicles' paths are taken as given: how a yield would change them is not
+    fed back into later steps' zones."""
+    xp = namespace(ego_path, vehicle_paths)
+    forced, probabilistic = yield_zone_masks(ego_path, vehicle_paths, lengths, lane_width,
+                                             rule.zones)
+    hazard = xp.where(forced, 1.0, 0.0)
+    if rule.probabilistic:
+        hazard = xp.where(probabilistic & ~forced, rule.p_start, hazard)
+        if rule.holds:
+            steps = ego_path.shape[-2]
+            first_step = (xp.arange(steps) == 0)[:, None]  # [S, 1]
+            held = probabilistic & (yielding_now > 0)[..., None, :] & first_step
+            hazard = xp.where(held, 1.0, hazard)
+    return 1.0 - (1.0 - hazard).prod(-2)

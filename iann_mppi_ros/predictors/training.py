@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,8 +19,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
+from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, X, Y, bicycle_rollout
 from iann_mppi_ros.core.predictor import ModePrediction
+from iann_mppi_ros.core.yield_zones import YieldRule, yield_probability
 from iann_mppi_ros.predictors.dataset import WindowSet
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
 from iann_mppi_ros.predictors.student import (
@@ -34,6 +35,8 @@ SPEED_ERROR_WEIGHT = 0.25  # speed errors [m/s] count a quarter of position erro
 # The yield probability's cross-entropy [nats] beside the trajectory errors (about 1 at a CV
 # level of error): a two-mode student's outcome and futures count alike.
 YIELD_LABEL_WEIGHT = 1.0
+# The same for the sampled candidates' counterfactual labels (probabilities, not outcomes).
+COUNTERFACTUAL_YIELD_WEIGHT = 1.0
 
 
 @dataclass
@@ -263,11 +266,66 @@ def repeat_encoding(encoding: StudentEncoding, times: int) -> StudentEncoding:
 @dataclass
 class DistillationSet:
     """Windows plus, per window, ``candidates [W, C, H, 4]`` (index 0 = the recorded ego
-    future) and the teacher's z = 0 predictions for them ``teacher [W, C, N, H, 4]``."""
+    future) and the teacher's z = 0 predictions for them ``teacher [W, C, N, H, 4]``; and,
+    where the simulator's yield rule is known, ``candidate_yield [W, C, N]``, each vehicle's
+    probability of yielding under each candidate (:func:`counterfactual_yield_labels`, -1
+    where unknown)."""
 
     windows: WindowSet
     candidates: torch.Tensor
     teacher: torch.Tensor
+    candidate_yield: torch.Tensor | None = None
+
+
+def counterfactual_yield_labels(windows: WindowSet, candidates: torch.Tensor,
+                                rules: Mapping[int, YieldRule],
+                                chunk: int = 8192) -> torch.Tensor:
+    """``[W, C, N]``: the probability that each slot's vehicle yields during the horizon if the
+    ego drove candidate c, by the simulator's own rule for the window's behavior (``rules``,
+    by ``BEHAVIOR_IDS``; a window of another behavior, a padded slot or one without a yield
+    label is -1). The recorded future is the only one whose outcome was drawn; for the others
+    this is the label a re-simulation of the window many times would converge to, with the
+    yield draws integrated out (:func:`~iann_mppi_ros.core.yield_zones.yield_probability`).
+    Decision times are the present and the first H - 1 future states (``dataset.yield_labels``);
+    each vehicle follows its recorded future where it did not yield there, and constant
+    velocity from its present state where it did (its future without a yield is not known)."""
+    w, c, h, _ = candidates.shape
+    n = windows["veh_fut"].shape[1]
+    out = torch.full((w, c, n), -1.0)
+    dt = windows.dt
+    for start in range(0, w, chunk):
+        rows = slice(start, min(start + chunk, w))
+        ego_now = windows["ego_hist"][rows, -1]
+        ego_path = torch.cat([ego_now[:, None, None].expand(-1, c, 1, 4),
+                              candidates[rows, :, :h - 1]], 2)  # [B, C, H, 4]
+        now = windows["veh_hist"][rows, :, -1]  # [B, N, 4]
+        lags = dt * torch.arange(h, dtype=now.dtype)  # [H]
+        constant = now[:, :, None].repeat(1, 1, h, 1)
+        constant[..., X] = now[:, :, None, X] + lags * now[:, :, None, V] * torch.cos(
+            now[:, :, None, PSI])
+        constant[..., Y] = now[:, :, None, Y] + lags * now[:, :, None, V] * torch.sin(
+            now[:, :, None, PSI])
+        recorded = torch.cat([now[:, :, None], windows["veh_fut"][rows, :, :h - 1]], 2)
+        label = windows["veh_yield"][rows]
+        now_label = windows["veh_yield_now"][rows]
+        paths = torch.where((label == 1)[..., None, None], constant, recorded)  # [B, N, H, 4]
+        lengths = windows["veh_size"][rows, :, 0]
+        lane_width = windows["lane_width"][rows]
+        behavior = windows["behavior"][rows]
+        block = out[rows]
+        for behavior_id, rule in rules.items():
+            pick = behavior == behavior_id
+            if not pick.any():
+                continue
+            probability = yield_probability(
+                rule, ego_path[pick], paths[pick].transpose(1, 2)[:, None],
+                lengths[pick][:, None, None], lane_width[pick][:, None, None, None],
+                now_label[pick][:, None])
+            known = (windows["mask"][rows][pick] & (label[pick] >= 0) & (now_label[pick] >= 0))
+            block[pick] = torch.where(known[:, None], probability.to(block.dtype),
+                                      torch.full_like(probability, -1.0))
+        out[rows] = block
+    return out
 
 
 def build_distillation_set(generator: SganGenerator, windows: WindowSet, candidates: int,
@@ -362,6 +420,13 @@ def two_mode_losses(student: StudentNet, data: DistillationSet, index: torch.Ten
         p = probability[:, 0][known].clamp(1e-6, 1.0 - 1e-6)
         loss = loss + YIELD_LABEL_WEIGHT * nn.functional.binary_cross_entropy(
             p, label[known].float())
+    if data.candidate_yield is not None:  # the sampled candidates: what a push would draw
+        soft = data.candidate_yield[index][:, 1:]
+        sampled_known = (soft >= 0) & vmask[:, None]
+        if sampled_known.any():
+            p = probability[:, 1:][sampled_known].clamp(1e-6, 1.0 - 1e-6)
+            loss = loss + COUNTERFACTUAL_YIELD_WEIGHT * nn.functional.binary_cross_entropy(
+                p, soft[sampled_known])
     return distill, loss
 
 

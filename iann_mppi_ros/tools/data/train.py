@@ -43,7 +43,8 @@ import torch
 from tqdm import tqdm
 
 from iann_mppi_ros.core.predictor import ConstantVelocityPredictor, Predictor
-from iann_mppi_ros.predictors.dataset import WindowSet, build_windows
+from iann_mppi_ros.core.yield_zones import YieldRule
+from iann_mppi_ros.predictors.dataset import BEHAVIOR_IDS, WindowSet, build_windows
 from iann_mppi_ros.predictors.evaluation import (
     interaction_probe,
     prediction_errors,
@@ -72,6 +73,7 @@ from iann_mppi_ros.predictors.training import (
     agents_of,
     build_distillation_set,
     candidate_response,
+    counterfactual_yield_labels,
     noise_training_set,
     scenario_futures,
     teacher_rollouts,
@@ -95,7 +97,7 @@ from iann_mppi_ros.tools.data.imported import (
     split_imports,
 )
 from iann_mppi_ros.tools.data.training_data import read_bag_episodes, simulate_episodes
-from sim_node.config import SimConfig
+from sim_node.config import BEHAVIORS, SimConfig
 
 TRAIN_SEED_BASE, VALIDATION_SEED_BASE, TEST_SEED_BASE = 0, 500_000, 900_000
 
@@ -170,6 +172,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "initialization")
     p.add_argument("--modes-iterations", type=int, default=None,
                    help="fine-tuning iterations of the two-mode student (0: none)")
+    p.add_argument("--counterfactual-yields", action=argparse.BooleanOptionalAction,
+                   default=True,
+                   help="supervise the two-mode student's yield probability on the sampled "
+                        "candidates too, with the simulator's yield rule applied to each "
+                        "(the label re-simulating the window would converge to); simulated "
+                        "windows only")
     p.add_argument("--fresh", action="store_true", help="ignore cached data and checkpoints")
     p.add_argument("--install", action="store_true",
                    help=f"copy the resulting weights into the package ({SHIPPED_WEIGHTS})")
@@ -329,6 +337,42 @@ def _distillation(path: Path, generator: SganGenerator, windows: WindowSet, cand
     return data
 
 
+def simulator_yield_rules(config: SimConfig | None = None) -> dict[int, YieldRule]:
+    """The simulated drivers' yield rule per behavior id (``BEHAVIOR_IDS``) of the traffic
+    the data came from (the SimConfig defaults, as ``scenario_summary`` reports)."""
+    config = config or SimConfig()
+    return {BEHAVIOR_IDS[name]: config.behaviors.get(name).yield_rule(config.zones)
+            for name in BEHAVIORS}
+
+
+def label_counterfactual_yields(data: DistillationSet, rules: dict[int, YieldRule]) -> dict:
+    """Attach the candidates' counterfactual yield labels to ``data``; return the labeler's
+    check on the recorded future, where the outcome was drawn: the mean label against the
+    outcome rate, and the labels' Brier score against the outcomes (a label that is a good
+    probability scores below the outcome rate's own variance), on every labelled vehicle
+    and on the interacting ones."""
+    data.candidate_yield = counterfactual_yield_labels(data.windows, data.candidates, rules)
+    recorded = data.candidate_yield[:, 0]
+    outcome = data.windows["veh_yield"].float()
+    report: dict = {"sampled_mean": None}
+    for name, subset in (("all", torch.ones_like(recorded, dtype=torch.bool)),
+                         ("interacting", data.windows["interacting"])):
+        known = (recorded >= 0) & subset
+        if not known.any():
+            report[name] = None
+            continue
+        label, drawn = recorded[known], outcome[known]
+        rate = float(drawn.mean())
+        report[name] = {"vehicles": int(known.sum()), "mean_label": float(label.mean()),
+                        "outcome_rate": rate,
+                        "brier": float(((label - drawn) ** 2).mean()),
+                        "brier_constant": rate * (1.0 - rate)}
+    sampled = data.candidate_yield[:, 1:]
+    if (sampled >= 0).any():
+        report["sampled_mean"] = float(sampled[sampled >= 0].mean())
+    return report
+
+
 def evaluate(predictors: list[Predictor], test: WindowSet) -> dict[str, dict]:
     report: dict[str, dict] = {}
     for predictor in predictors:
@@ -416,6 +460,18 @@ def print_modes(report: dict) -> None:
               f"{y['labelled']} labelled vehicle-windows, yield share {y['yield_share']:.3f}")
 
 
+def print_labeler(report: dict) -> None:
+    for name in ("all", "interacting"):
+        row = report.get(name)
+        if row:
+            print(f"counterfactual yield labels, recorded futures ({name}, {row['vehicles']} "
+                  f"vehicle-windows): mean label {row['mean_label']:.4f} vs drawn outcome rate "
+                  f"{row['outcome_rate']:.4f}; Brier {row['brier']:.4f} (constant "
+                  f"{row['brier_constant']:.4f})")
+    if report.get("sampled_mean") is not None:
+        print(f"counterfactual yield labels, sampled candidates: mean {report['sampled_mean']:.4f}")
+
+
 def print_report(report: dict[str, dict]) -> None:
     print(f"{'predictor':>13} {'ADE int.':>9} {'FDE int.':>9} {'ADE all':>8} {'FDE all':>8} "
           f"{'cut-in':>7} {'keep':>7} {'far':>7}  [m, m/s^2]")
@@ -469,6 +525,12 @@ def run(args: argparse.Namespace) -> int:
                                   plan.candidates, args.seed, args.fresh)
     distill_val = _distillation(out / "data" / "distill_validation.pt", generator, validation,
                                 plan.candidates, args.seed + 1, args.fresh)
+    labeler = None
+    if args.counterfactual_yields:
+        rules = simulator_yield_rules()
+        labeler = {"train": label_counterfactual_yields(distill_train, rules),
+                   "validation": label_counterfactual_yields(distill_val, rules)}
+        print_labeler(labeler["train"])
     timings["distillation_set_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -535,7 +597,11 @@ def run(args: argparse.Namespace) -> int:
         for flag in ("episodes", "teacher_iterations", "student_iterations",
                      "modes_iterations", "noise_iterations", "init_from")
         if getattr(args, flag) is not None) + "".join(
-        f" --from-import {p}" for p in args.from_import)
+        f" --from-import {p}" for p in args.from_import) + "".join(
+        f" --from-episodes {p}" for p in args.from_episodes) + "".join(
+        f" --from-bag {p}" for p in args.from_bag) + (
+        "" if args.counterfactual_yields else " --no-counterfactual-yields") + (
+        " --bag-only" if args.bag_only else "")
     if args.from_import:
         command += f" --holdout-groups {args.holdout_groups}" + (
             f" --holdout-seed {args.holdout_seed}" if args.holdout_seed else "")
@@ -546,6 +612,7 @@ def run(args: argparse.Namespace) -> int:
                          # groups); `iann-mppi data benchmark` reads it.
                          "imports": imports or None,
                          "episode_files": [str(f) for f in args.from_episodes],
+                         "counterfactual_yields": bool(args.counterfactual_yields),
                          "train_windows": len(train), "validation_windows": len(validation),
                          "scenario": scenario_summary(),
                          "init_from": None if args.init_from is None else str(args.init_from)},
@@ -571,6 +638,7 @@ def run(args: argparse.Namespace) -> int:
                "student_history": student_result.history,
                "modes_history": modes_result.history if modes_result else [],
                "modes": modes_report,
+               "counterfactual_yield_labels": labeler,
                "windows": {"train": len(train), "validation": len(validation),
                            "test": len(test)}}
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
