@@ -264,3 +264,72 @@ def test_idm_predictor_and_simulator_use_the_same_zones(geometry: ZoneConfig) ->
     np.testing.assert_array_equal(np.stack([z.forced for z in zones]), forced.numpy())
     assert 0 < sim.sum() < sim.size  # both outcomes occur
     assert np.stack([z.probabilistic for z in zones]).any()
+
+
+def _draw_outcomes(behavior, zones, egos: np.ndarray, held: bool, draws: int,
+                   rng: np.random.Generator) -> float:
+    """The share of ``draws`` independent drivers, all at VEHICLE, deciding by
+    ``decide_yield`` along the ego states ``egos [S, 4]`` that yield at one step or more."""
+    vehicles = np.repeat(VEHICLE, draws, 0)
+    lengths = np.repeat(LENGTHS, draws)
+    yielding = np.full(draws, held)
+    ever = np.zeros(draws, dtype=bool)
+    for state in egos:
+        z = yield_zones(state, vehicles, lengths, LANE_WIDTH, zones)
+        yielding = decide_yield(z, behavior, rng.random(draws), yielding)
+        ever |= yielding
+    return float(ever.mean())
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(
+    xs=st.lists(st.floats(-4.0, 14.0), min_size=8, max_size=8),
+    ys=st.lists(st.floats(-0.5, 4.5), min_size=8, max_size=8),
+    toward=st.lists(st.floats(-0.3, 0.8), min_size=8, max_size=8),
+    held=st.booleans(), sticky=st.booleans(),
+)
+def test_yield_probability_is_the_frequency_of_the_drivers_decisions(
+    xs: list[float], ys: list[float], toward: list[float], held: bool, sticky: bool,
+) -> None:
+    """``yield_probability`` under ``BehaviorConfig.yield_rule`` (what the counterfactual
+    training labels use) equals the share of simulated drivers that yield at least once along
+    the same ego path (20,000 drivers, 4.5 sigma), for the sticky and the per-step reading,
+    a held yield or none."""
+    from iann_mppi_ros.core.yield_zones import yield_probability
+
+    behavior = STICKY if sticky else per_step_scenario().behaviors.probabilistic
+    zones = behavior.zone_geometry(ZONES)
+    egos = np.stack([pushing(x, y, s) for x, y, s in zip(xs, ys, toward, strict=True)])
+    rule = behavior.yield_rule(ZONES)
+    predicted = float(yield_probability(rule, egos, VEHICLE[None], LENGTHS, LANE_WIDTH,
+                                        np.array([held]))[0])
+    drawn = _draw_outcomes(behavior, zones, egos, held and sticky, 20_000,
+                           np.random.default_rng(7))
+    sigma = math.sqrt(max(predicted * (1 - predicted), 1e-4) / 20_000)
+    assert abs(predicted - drawn) < 4.5 * sigma + 1e-9
+
+
+def test_yield_probability_counts_an_uncooperative_driver_only_in_its_forced_zone() -> None:
+    from iann_mppi_ros.core.yield_zones import yield_probability
+
+    rule = BEHAVIORS.uncooperative.yield_rule(ZONES)
+    beside = np.stack([pushing(3.0, 1.5, 0.5)] * 8)
+    ahead_in_lane = np.stack([ego(3.0, 4.0)] * 8)
+    assert yield_probability(rule, beside, VEHICLE[None], LENGTHS, LANE_WIDTH,
+                             np.array([True]))[0] == 0.0
+    assert yield_probability(rule, ahead_in_lane, VEHICLE[None], LENGTHS, LANE_WIDTH,
+                             np.array([False]))[0] == 1.0
+
+
+@pytest.mark.parametrize("held", [True, False])
+def test_a_held_yield_counts_while_the_push_lasts_into_the_first_step(held: bool) -> None:
+    """One pushing step in the zone, then the ego turns back: a driver already yielding yields
+    (probability 1), a fresh one with the sticky p only; the drivers' decisions agree."""
+    from iann_mppi_ros.core.yield_zones import yield_probability
+
+    egos = np.stack([pushing(3.0, 1.5, 0.5)] + [ego(3.0, 0.0)] * 7)
+    predicted = float(yield_probability(STICKY.yield_rule(ZONES), egos, VEHICLE[None],
+                                        LENGTHS, LANE_WIDTH, np.array([held]))[0])
+    assert predicted == pytest.approx(1.0 if held else STICKY.sticky.p_yield)
+    drawn = _draw_outcomes(STICKY, STICKY_ZONES, egos, held, 20_000, np.random.default_rng(3))
+    assert drawn == pytest.approx(predicted, abs=0.015)

@@ -165,3 +165,46 @@ def test_the_two_mode_student_predictor_declares_and_serves_its_modes():
     assert modes.yield_probability.shape == (200, 3) and modes.futures.shape == (200, 6, 8, 4)
     assert ((modes.yield_probability > 0) & (modes.yield_probability < 1)).all()
     torch.testing.assert_close(predictor.predict(context, ego_future), modes.expectation())
+
+
+def test_counterfactual_yield_labels_are_probabilities_of_the_drawn_outcomes(windows):
+    """On the recorded future, where the simulator drew the outcome, the counterfactual label
+    is a calibrated probability of it (mean within 0.03 of the outcome rate, Brier under a
+    third of a constant's, interacting vehicles); padded slots are unknown (-1); a sampled
+    candidate that pushes toward the target lane gets labels a lane-keeping one does not."""
+    from iann_mppi_ros.predictors.training import counterfactual_yield_labels
+    from iann_mppi_ros.tools.data.train import simulator_yield_rules
+
+    data = build_distillation_set(SganGenerator().eval(), windows, 3, 0, progress=False)
+    labels = counterfactual_yield_labels(windows, data.candidates, simulator_yield_rules())
+    assert labels.shape == (len(windows), 4, windows["mask"].shape[1])
+    assert (labels[~windows["mask"][:, None].expand_as(labels)] == -1).all()
+    known = (labels[:, 0] >= 0) & windows["interacting"]
+    drawn = windows["veh_yield"][known].float()
+    label = labels[:, 0][known]
+    rate = float(drawn.mean())
+    assert 0.02 < rate < 0.98  # the sample has yields and non-yields
+    assert abs(float(label.mean()) - rate) < 0.03
+    assert float(((label - drawn) ** 2).mean()) < rate * (1 - rate) / 3
+    sampled = labels[:, 1:]
+    assert ((sampled > 0.05) & (sampled < 0.95)).any()  # pushes of chance, not certainty
+
+
+def test_counterfactual_labels_train_the_probability_without_recorded_labels(windows):
+    """Recorded outcomes unknown (bags) but counterfactual labels attached: the yield logit
+    gets a gradient from the sampled candidates (without them it gets none: the test above)."""
+    from iann_mppi_ros.predictors.dataset import WindowSet
+    from iann_mppi_ros.predictors.training import counterfactual_yield_labels
+    from iann_mppi_ros.tools.data.train import simulator_yield_rules
+
+    generator = SganGenerator().eval()
+    data = build_distillation_set(generator, windows, 2, 0, progress=False)
+    labels = counterfactual_yield_labels(windows, data.candidates, simulator_yield_rules())
+    unknown = WindowSet({**windows.tensors,
+                         "veh_yield": torch.full_like(windows["veh_yield"], -1)},
+                        windows.roads, windows.dt)
+    blind = two_mode_student(StudentNet())
+    data = type(data)(unknown, data.candidates, data.teacher, labels)
+    _, truth = two_mode_losses(blind, data, torch.arange(len(windows)), 1.0)
+    truth.backward()
+    assert torch.count_nonzero(blind.mode_head.weight.grad[-1]) > 0
