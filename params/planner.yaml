@@ -79,6 +79,8 @@
         safety: expectation     # expectation: p c(yield) + (1 - p) c(no yield) per vehicle;
                                 # chance: the worst c over the modes at least chance_epsilon likely
         chance_epsilon: 0.1     # [0, 1]; the more likely mode always counts (0 = worst of both)
+        no_yield_steps: 0       # > 0: the no-yield mode's safety over its first steps only (a
+                                # contingency: re-planned before the rest is driven); 0 = all
     node:
       autostart: true           # configure + activate at start-up; false: start unconfigured for
                                 # a lifecycle manager (launch file, demo, multi, bag replan)

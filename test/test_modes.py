@@ -126,6 +126,30 @@ def test_chance_constraint_of_the_modes_against_a_hand_computation(epsilon, vehi
         assert float(terms["collision"].min()) > float(alone[1][1][1].max())
 
 
+@pytest.mark.parametrize("safety", ["expectation", "chance"])
+@pytest.mark.parametrize("steps", [1, 3])
+@pytest.mark.parametrize("device_resident", [False, True])
+def test_no_yield_steps_count_the_no_yield_mode_over_its_first_steps_only(safety, steps,
+                                                                          device_resident):
+    """With ``no_yield_steps`` k the two modes score as if the no-yield futures were gone after
+    step k (moved 1 km back), the yield futures whole; and the window costs less than the
+    whole horizon here (vehicle 1 stays beside the ego under no yield)."""
+    ego, controls, futures = _scene()
+    windowed = MergeObjective(CostConfig(), device_resident,
+                              modes=ModesConfig(True, safety, 0.2, no_yield_steps=steps))
+    whole = MergeObjective(CostConfig(), device_resident, modes=ModesConfig(True, safety, 0.2))
+    gone = futures.clone()
+    gone[1, :, :, steps:, 0] -= 1000.0
+    p = torch.tensor([[0.3, 0.6]] * 3)
+    got = _modes_terms(windowed, ego, controls, futures, p)
+    want = _modes_terms(whole, ego, controls, gone, p)
+    for name in ("risk", "collision"):
+        torch.testing.assert_close(got[name], want[name], rtol=1e-4, atol=1e-4)
+    full = _modes_terms(whole, ego, controls, futures, p)
+    assert float((got["risk"] + got["collision"]).sum()) < float(
+        (full["risk"] + full["collision"]).sum()) - 1e-3
+
+
 @pytest.mark.parametrize("modes", [ModesConfig(True), ModesConfig(True, "chance", 0.0),
                                    ModesConfig(True, "chance", 0.3)])
 def test_equal_modes_score_as_the_single_future(modes):
@@ -171,6 +195,7 @@ def test_expectation_future():
 def test_modes_config_is_validated_with_the_key_named():
     for values, key in (({"modes": {"chance_epsilon": 1.5}}, "planner.modes.chance_epsilon"),
                         ({"modes": {"safety": "cvar"}}, "planner.modes.safety"),
+                        ({"modes": {"no_yield_steps": -1}}, "planner.modes.no_yield_steps"),
                         ({"modes": {"enabled": True}, "risk": {"samples": 4}},
                          "planner.modes.enabled")):
         with pytest.raises(ConfigError) as err:

@@ -478,6 +478,7 @@ class MergeObjective:
                                   CovarianceTerms(ego_side.iso, e[0], e[1]), other_cov)
             if keep is not None:
                 rho = torch.where(keep, rho, 0.0)
+            rho = self._no_yield_window(rho, n_idx, h_idx, n, yield_probability)
             risk = _by_scenario(rho, n_idx, per_group, groups)
 
         collision = zeros
@@ -493,6 +494,7 @@ class MergeObjective:
             ramp = (margin - clearance).clip(min=0.0)
             if keep is not None:
                 ramp = torch.where(keep, ramp, 0.0)
+            ramp = self._no_yield_window(ramp, n_idx, h_idx, n, yield_probability)
             collision = _by_scenario(ramp, n_idx, per_group, groups) / margin
         if yield_probability is not None:
             return self._combine_modes(xp, risk, collision, yield_probability, k)
@@ -510,6 +512,17 @@ class MergeObjective:
         if weights is None:  # expectation
             return risk.mean(0), collision.mean(0)
         return (weights * risk).sum(0), (weights * collision).sum(0)
+
+    def _no_yield_window(self, values: Any, vehicle_index: Any, step_index: Any, rows: int,
+                         yield_probability: Any | None) -> Any:
+        """Pair values ``[P, K]`` with the no-yield mode's pairs (rows N .. 2N - 1) beyond
+        ``modes.no_yield_steps`` zeroed (``ModesConfig``: the contingency reading); as they
+        are without modes or with 0."""
+        steps = self.modes_config.no_yield_steps
+        if yield_probability is None or steps == 0:
+            return values
+        counted = (vehicle_index < rows // 2) | (step_index < steps)
+        return values * counted[:, None]
 
     def _combine_modes(self, xp: Any, risk: Any, collision: Any, yield_probability: Any,
                        k: int) -> tuple[Any, Any]:

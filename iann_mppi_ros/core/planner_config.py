@@ -208,14 +208,22 @@ class ModesConfig:
 
     ``c_i`` is vehicle i's weighted risk + collision. The progress and comfort terms are the
     ego's own and stay as they are. ``enabled: false`` is the single-future planner.
+
+    ``no_yield_steps`` (0: the whole horizon) reads the no-yield mode as a contingency: its
+    safety terms count over its first this many steps only. The plan is re-planned every
+    step, so beyond the time the ego needs to see that no yield came and turn back, the
+    no-yield branch is not the plan the ego would drive; within it, the plan must be safe
+    against a driver who does not yield. The yield mode counts over the whole horizon.
     """
 
     enabled: bool = False  # plan against the two modes (needs a predictor with predict_modes)
     safety: Literal["expectation", "chance"] = "expectation"  # per vehicle, over the modes
     chance_epsilon: float = 0.1  # chance: the modes at least this likely must be safe
+    no_yield_steps: int = 0  # the no-yield mode's safety over its first steps only (0: all)
 
     def __post_init__(self) -> None:
         check_bounds(self, "chance_epsilon", 0, 1)
+        check_bounds(self, "no_yield_steps", 0, 1000)
 
 
 @dataclass(frozen=True)
