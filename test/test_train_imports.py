@@ -236,3 +236,14 @@ def test_weights_started_from_imported_weights_inherit_their_training_files(
                   {"training": {"imports": {"train_files": "SYN-C"}}})
     with pytest.raises(WeightsError, match="train_files is not a list"):
         imported_training_files(tuned, "teacher")
+
+
+def test_import_share_repeats_whole_copies_of_the_imported_windows() -> None:
+    from iann_mppi_ros.tools.data.train import import_copies
+
+    assert import_copies(0.0, 70_000, 1_000) == 1  # the default: each window once
+    assert import_copies(0.25, 72_000, 1_000) == 24  # 24k of 96k windows: a quarter
+    assert import_copies(0.25, 0, 1_000) == 1  # --bag-only: nothing to balance against
+    assert import_copies(0.01, 72_000, 5_000) == 1  # already above the share: once
+    with pytest.raises(SystemExit, match="import-share"):
+        import_copies(1.0, 72_000, 1_000)

@@ -159,6 +159,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"the groups `data benchmark` evaluates), '{HOLDOUT_NONE}', "
                         f"'{FRACTION_PREFIX}F' (a share of the groups, --holdout-seed) or "
                         "FILE[,FILE...] (their groups)")
+    p.add_argument("--import-share", type=float, default=0.0, metavar="F",
+                   help="repeat the imported training windows (whole copies) until they are "
+                        "about this share of the training windows (0: each once; model "
+                        "selection unchanged); recorded in training.imports")
     p.add_argument("--holdout-seed", type=int, default=0,
                    help=f"draw of --holdout-groups {FRACTION_PREFIX}F")
     p.add_argument("--episodes", type=int, default=None, help="simulated training episodes")
@@ -238,6 +242,16 @@ def imported_windows(args: argparse.Namespace, plan: Plan, dt: float,
                                               "validation_windows": len(validation)})
 
 
+def import_copies(share: float, others: int, imported: int) -> int:
+    """How many copies of ``imported`` training windows make them about ``share`` of the
+    training windows beside ``others`` (at least one; 0 or no other windows: one)."""
+    if not 0.0 <= share < 1.0:
+        raise SystemExit(f"iann-mppi train: error: --import-share must be in [0, 1), got {share}")
+    if share == 0.0 or others == 0 or imported == 0:
+        return 1
+    return max(1, round(share * others / ((1.0 - share) * imported)))
+
+
 def _check_cached_imports(args: argparse.Namespace, imports: dict | None) -> None:
     """Checkpoints of a run on other imported data are not resumed (they would be reused as
     they are): refused unless --fresh or another --out."""
@@ -308,7 +322,9 @@ def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = No
     record = None
     if args.from_import:
         real_train, real_val, record = imported_windows(args, plan, validation.dt)
-        parts.append(real_train)
+        copies = import_copies(args.import_share, sum(len(p) for p in parts), len(real_train))
+        record["copies"] = copies
+        parts.extend([real_train] * copies)
         if len(real_val):
             validation = WindowSet.concatenate([validation, real_val])
         if imports is not None:
@@ -604,7 +620,8 @@ def run(args: argparse.Namespace) -> int:
         " --bag-only" if args.bag_only else "")
     if args.from_import:
         command += f" --holdout-groups {args.holdout_groups}" + (
-            f" --holdout-seed {args.holdout_seed}" if args.holdout_seed else "")
+            f" --holdout-seed {args.holdout_seed}" if args.holdout_seed else "") + (
+            f" --import-share {args.import_share}" if args.import_share else "")
     info = {"training": {"command": command, "plan": asdict(plan), "seed": args.seed,
                          "threads": torch.get_num_threads(),
                          "bags": [str(b) for b in args.from_bag],
