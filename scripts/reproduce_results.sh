@@ -5,7 +5,8 @@
 #   bash scripts/reproduce_results.sh            # everything
 #   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, literal,
 #                                      # centering, teacher, table2 (= all of Table II),
-#                                      # interactive (results/interactive, round 1)
+#                                      # interactive (results/interactive, round 1),
+#                                      # interactive_table2 (Table II on that traffic)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -100,4 +101,14 @@ if [[ $step == all || $step == interactive ]]; then
         --out $I/table1_probabilistic_idm_modes $TWO_MODE
     .venv/bin/iann-mppi response-probe --predictors cv idm_oracle idm_modes student \
         student_modes --episodes 20 --out $I/response_probe.json
+fi
+if [[ $step == all || $step == interactive_table2 ]]; then
+    # Table II on the interactive traffic (the shipped weights): the spline-on rows are the
+    # interactive Table I's student rows (the same episodes), the spline-off rows run here.
+    I=results/interactive
+    for b in probabilistic uncooperative; do
+        seed_from $I/table1_${b}_student $I/table2_$b student
+        $EVAL_NOW --predictors student --spline-prior both --runs 100 --behaviors $b \
+            --out $I/table2_$b
+    done
 fi
