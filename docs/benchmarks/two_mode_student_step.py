@@ -4,7 +4,7 @@
 results/interactive), both at the params file's K, taking turns on each observation of closed
 loop episodes.
 
-    .venv/bin/python docs/benchmarks/two_mode_student_step.py [runs] [safety]
+    .venv/bin/python docs/benchmarks/two_mode_student_step.py [runs] [safety] [no_yield_steps]
 
 Prints one JSON line per run: medians [ms] of the timed steps after 5 of warm-up, the two-mode
 step's ratio to the single-future one, and the 1-min load average before and after.
@@ -30,11 +30,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 from student_decode_ab import Timer  # noqa: E402  (a planner timed per step, its command kept)
 
 
-def main(runs: int, safety: str) -> None:
+def main(runs: int, safety: str, no_yield_steps: int) -> None:
     torch.set_num_threads(1)
     single = load_planner_config(default_params("planner.yaml"), {"device": "cpu"})
     modes = load_planner_config(default_params("planner.yaml"), {
-        "device": "cpu", "modes": {"enabled": True, "safety": safety, "chance_epsilon": 0.05}})
+        "device": "cpu", "modes": {"enabled": True, "safety": safety, "chance_epsilon": 0.05,
+                                    "no_yield_steps": no_yield_steps}})
     observations = collect_observations(single, 105)
     for _ in range(runs):
         load = os.getloadavg()[0]
@@ -44,9 +45,11 @@ def main(runs: int, safety: str) -> None:
         a, b = (statistics.median(t for t, _ in r) for r in (one, two))
         print(json.dumps({"samples": single.sampling.num_samples, "student_ms": round(a, 3),
                           "two_mode_ms": round(b, 3), "ratio": round(b / a, 4),
-                          "safety": safety, "load": [load, os.getloadavg()[0]]}), flush=True)
+                          "safety": safety, "no_yield_steps": no_yield_steps,
+                          "load": [load, os.getloadavg()[0]]}), flush=True)
 
 
 if __name__ == "__main__":
     main(int(sys.argv[1]) if len(sys.argv) > 1 else 3,
-         sys.argv[2] if len(sys.argv) > 2 else "chance")
+         sys.argv[2] if len(sys.argv) > 2 else "chance",
+         int(sys.argv[3]) if len(sys.argv) > 3 else 0)
