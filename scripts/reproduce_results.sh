@@ -6,7 +6,8 @@
 #   bash scripts/reproduce_results.sh table1     # one step: table1, table2_biased, literal,
 #                                      # centering, teacher, table2 (= all of Table II),
 #                                      # interactive (results/interactive, round 1),
-#                                      # interactive_table2 (Table II on that traffic)
+#                                      # interactive_table2 (Table II on that traffic),
+#                                      # interactive_table3 (Table III, S = 8, and the teacher)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -111,4 +112,22 @@ if [[ $step == all || $step == interactive_table2 ]]; then
         $EVAL_NOW --predictors student --spline-prior both --runs 100 --behaviors $b \
             --out $I/table2_$b
     done
+fi
+if [[ $step == all || $step == interactive_table3 ]]; then
+    # Table III on the interactive traffic (the shipped weights), S = 8 only (machine time),
+    # and the teacher row (10 runs per behavior: ~10x the student's step on a CPU).
+    I=results/interactive
+    for b in probabilistic uncooperative; do
+        for aggregate in expectation cvar; do
+            $EVAL_NOW --predictors student_stochastic --runs 100 --behaviors $b \
+                --out $I/table3_$b/s8_$aggregate --set planner.risk.samples=8 \
+                --set planner.risk.aggregate=$aggregate
+        done
+        .venv/bin/iann-mppi eval-compare --out $I/table3_$b/summary.md \
+            "student (S = 1)=$I/table1_${b}_student:student" \
+            "S = 8, expectation=$I/table3_$b/s8_expectation:student_stochastic" \
+            "S = 8, CVaR 0.9=$I/table3_$b/s8_cvar:student_stochastic"
+    done
+    $EVAL_NOW --predictors teacher --runs 10 --behaviors probabilistic,uncooperative \
+        --out $I/table1_teacher
 fi
