@@ -36,6 +36,7 @@ setup(
         (f"share/{PACKAGE_NAME}", ["package.xml"]),
         (f"share/{PACKAGE_NAME}/params", sorted(glob("params/*.yaml") + glob("params/*.xml"))),
         (f"share/{PACKAGE_NAME}/launch", sorted(glob("launch/*.py"))),
+        (f"share/{PACKAGE_NAME}/rviz", sorted(glob("rviz/*.rviz"))),
     ],
     # Shipped predictor weights (state dicts + sha256 manifest), loaded at run time.
     package_data={f"{PACKAGE_NAME}.predictors": ["weights/*.pt", "weights/*.json"]},

@@ -92,6 +92,7 @@ def test_both_packages_build_with_the_install_layout(workspace: Path) -> None:
         "sim.yaml", "planner.yaml", "predictor.yaml", "bag_recorder.yaml", "bag_replay.yaml",
         "fastdds_shm.xml"}
     assert (share / "launch" / "merge.launch.py").is_file()
+    assert (share / "rviz" / "iann_mppi.rviz").is_file()
     assert (install / "iann_mppi_msgs" / "lib" / "libiann_mppi_msgs__rosidl_generator_py.so"
             ).is_file()
 
