@@ -96,7 +96,7 @@
       frame_id: map
       input: traffic_state      # traffic_state: ego from TrafficState, road from road_geometry;
                                 # odometry: ego from nav_msgs/Odometry on ego_odom, road from
-                                # road.* (required then; docs/integration.md "In a ROS stack")
+                                # road.* (required then; docs/integration.md "Two input modes")
       odometry_max_age_s: 0.5   # [s] odometry input, realtime: older -> stale-state fallback
       odometry_max_future_s: 1.0  # [s] odometry input: stamped later than its TrafficState by
                                 # more -> rejected and dropped (a clock fault), fallback (0-60)

@@ -16,7 +16,8 @@ from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego fro
 localization module's nav_msgs/Odometry on ``ego_odom`` (validated, stamps never going back and
 at most ``odometry_max_future_s`` ahead of the state, no reversing; a rejected one is counted
 and never used) and the road from the ``road.*`` parameters, so the node runs without sim_node.
-The contract (topics, frames, units, QoS): ``docs/integration.md``, "In a ROS stack".
+The contract (topics, frames, units, QoS): ``docs/integration.md``, "What to publish" and
+"What comes back".
 
 Modes (``node.mode``):
 - ``lockstep``: every accepted TrafficState is answered by exactly one ControlCommand carrying
