@@ -274,3 +274,20 @@ def test_the_odometry_parameters_example_is_a_valid_planner_config() -> None:
     assert config.qos.ego_odom.reliability == "best_effort"
     assert tuple(config.road.lane_centers_y) == (0.0, 4.0)
     assert (config.road.source_lane, config.road.target_lane) == (0, 1)
+
+
+def test_the_qos_topic_lists_are_the_nodes_qos_keys() -> None:
+    """"QoS parameters" lists each node's ``qos.<topic>`` keys: its typed QoS config's fields."""
+    import dataclasses
+
+    from iann_mppi_ros.core.qos import PlannerQos, PredictorQos, SimQos
+
+    section = _section("### QoS parameters")
+    listing = section.split("The topics: ", 1)[1].split(". The PredictBatch", 1)[0]
+    listed = {}
+    for part in listing.split(";"):
+        node, rest = part.strip().split(" ", 1)
+        # `clock` (`/clock`): the key, then the topic it sets
+        listed[node] = {s for s in _spans(rest) if not s.startswith("/")}
+    assert listed == {name: {f.name for f in dataclasses.fields(qos)} for name, qos in (
+        ("planner_node", PlannerQos), ("predictor_node", PredictorQos), ("sim_node", SimQos))}
