@@ -291,3 +291,43 @@ def test_the_qos_topic_lists_are_the_nodes_qos_keys() -> None:
         listed[node] = {s for s in _spans(rest) if not s.startswith("/")}
     assert listed == {name: {f.name for f in dataclasses.fields(qos)} for name, qos in (
         ("planner_node", PlannerQos), ("predictor_node", PredictorQos), ("sim_node", SimQos))}
+
+
+def test_the_diagnostics_table_is_the_nodes_checks() -> None:
+    """"/diagnostics": one row per check the nodes publish (core/health.py, named as
+    ros/diagnostics.py names them), its keys those the check reports, in order, and every
+    threshold it names a field of that node's ``diagnostics.*`` config."""
+    import dataclasses
+
+    from iann_mppi_ros.core.health import (
+        PlannerHealth,
+        PlannerHealthConfig,
+        PredictorHealth,
+        PredictorHealthConfig,
+        PredictorQueue,
+        SimHealth,
+        SimHealthConfig,
+    )
+
+    checks = {
+        "planner_node": (PlannerHealth(PlannerHealthConfig(), 300.0, "cv").checks(0.0),
+                         PlannerHealthConfig),
+        "predictor_node": (PredictorHealth(PredictorHealthConfig(), "cv").checks(
+            0.0, PredictorQueue()), PredictorHealthConfig),
+        "sim_node": (SimHealth(SimHealthConfig(), "lockstep", 10.0).checks(0.0),
+                     SimHealthConfig),
+    }
+    published = {f"{node}: {c.name}": [k for k, _ in c.values]
+                 for node, (found, _) in checks.items() for c in found}
+    identifier = re.compile(r"[a-z_]+")
+    rows = _table_rows(_section("## /diagnostics"))
+    assert [_spans(row[0])[0] for row in rows] == list(published)
+    for row in rows:
+        name = _spans(row[0])[0]
+        # a key's values or meaning in parentheses: `predictor` (model or `service`)
+        keys = [s for s in _spans(re.sub(r"\([^()]*\)", "", row[2]))
+                if identifier.fullmatch(s)]
+        assert keys == published[name], name
+        fields = {f.name for f in dataclasses.fields(checks[name.split(":")[0]][1])}
+        thresholds = {s for s in _spans(row[1]) if identifier.fullmatch(s)}
+        assert thresholds and thresholds <= fields, (name, thresholds - fields)
