@@ -18,7 +18,16 @@ off_road           (project addition) squared overshoot of the ego's      k = t+
                    side past an edge
 collision          (project addition) lambda^c sum_i max(0, m - c_ik)/m   k = t+1 .. t+H_pred
                    with c_ik the three-circle clearance to vehicle i
+lane_keeping       (project addition) lambda^k |y_goal - y_k|^2, only     k = t+1 .. t+H
+                   while the goal is to keep a lane (``CostContext``)
 =================  =====================================================  ==================
+
+Why lane keeping: after the merge the paper's objective has no term that holds the ego on the
+lane's centre against the risk term, whose gradient pushes it sideways away from a slower car
+ahead (it settled about 0.6 m off the centre; centering's weight is sized for the merge).
+The term is zero unless ``CostContext.lane_keeping`` (planner_node's ``keep_lane`` goal,
+``core/goal.py``), so the merge itself is the paper's J bit for bit; it is the last column, so
+the zero it adds there leaves every sum as it was.
 
 Why a collision term next to rho: the evaluation counts a collision when the three-circle
 footprints overlap (2.5 m lateral reach for 4.5 x 2 m cars), while a Gaussian overlap with thin
@@ -108,6 +117,7 @@ class CostContext:
     ego_size: tuple[float, float]
     vehicle_size: Any  # [N, 2]
     vehicle_size_host: np.ndarray | None = None  # [N, 2], the same values on the host
+    lane_keeping: bool = False  # the lane_keeping term counts (the goal is to keep a lane)
 
     def for_modes(self) -> CostContext:
         """This context for two futures per vehicle (mode-major ``[2 N, 2]`` sizes, the same
@@ -262,6 +272,16 @@ def off_road_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> 
     return overshoot.sum((0, 1))[None]
 
 
+def lane_keeping_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig) -> Any:
+    """lane_keeping: squared distance to the target lane's centre while keeping a lane, else
+    zeros (the merge's J unchanged)."""
+    if not ctx.lane_keeping:
+        k = q.states.shape[-1]
+        return (q.states.new_zeros((1, k)) if q.xp is torch
+                else np.zeros((1, k), dtype=q.states.dtype))
+    return q.to_goal_sq[1].sum(0)[None]
+
+
 @dataclass(frozen=True)
 class TermGroup:
     """Terms of J computed together: their names, in the term matrix's column order, and
@@ -284,6 +304,7 @@ TERM_GROUPS = (
     TermGroup(("risk",), None),
     TermGroup(("off_road",), off_road_rows),
     TermGroup(("collision",), None),
+    TermGroup(("lane_keeping",), lane_keeping_rows),  # last: see the module docstring
 )
 COST_TERMS = tuple(name for group in TERM_GROUPS for name in group.names)
 # In the order MergeObjective.safety returns them.

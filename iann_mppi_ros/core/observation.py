@@ -77,6 +77,9 @@ class Observation:
     road: RoadGeometry
     reference_speed: float | None = None  # [m/s]; None: planner.reference_speed
     ego_size: tuple[float, float] | None = None  # (length, width) [m]; None: the config's
+    # Hold road.target_lane's centre (J's lane_keeping term): the goal is to keep that lane,
+    # not to merge into it (planner_node's goal, core/goal.py); false: the paper's merge.
+    lane_keeping: bool = False
 
     @property
     def ego_state(self) -> np.ndarray:

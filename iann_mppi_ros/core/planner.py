@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import cast
 
 import numpy as np
@@ -40,7 +40,7 @@ from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.cost import CostContext, MergeObjective
 from iann_mppi_ros.core.observation import Observation
 from iann_mppi_ros.core.plan_evaluation import ExecutedPlan, PlanEvaluation
-from iann_mppi_ros.core.planner_config import PlannerConfig
+from iann_mppi_ros.core.planner_config import CostWeights, PlannerConfig
 from iann_mppi_ros.core.predictor import (
     ConstantVelocityPredictor,
     ModePrediction,
@@ -251,6 +251,14 @@ class IannMppiPlanner:
         self.mean = torch.zeros(self.config.horizon, 2, device=self.device, dtype=self.dtype)
         self._previous: tuple[float, np.ndarray] | None = None  # (time, ego state) last planned
 
+    def set_cost_weights(self, weights: CostWeights) -> None:
+        """New weights of J's terms from the next step on (nothing else depends on them)."""
+        cost = replace(self.config.cost, weights=weights)
+        self.config = replace(self.config, cost=cost)
+        device_resident = self.objective.device_resident
+        self.objective = MergeObjective(cost, device_resident=device_resident,
+                                        risk=self.config.risk, modes=self.config.modes)
+
     def reference_speed(self, obs: Observation) -> float:
         """The ego's reference speed v_ref [m/s] for ``obs``: its own, else the config's."""
         if obs.reference_speed is None:
@@ -417,6 +425,7 @@ class IannMppiPlanner:
             vehicle_size=context.vehicle_size,
             # The same float32 values on the host, for the screening cutoffs.
             vehicle_size_host=obs.vehicle_size[selected].astype(np.float32),
+            lane_keeping=bool(obs.lane_keeping),
         )
         return selected, context, cost_ctx
 

@@ -59,6 +59,12 @@ class CostWeights:
     risk: float = 1000.0
     off_road: float = 50.0
     collision: float = 50.0
+    # Only while keeping a lane (core/goal.py; the term is 0 in the merge, the paper's J).
+    # Behind a slower car the risk term pushes the ego sideways, away from the centre;
+    # lane_centering (0.2) is sized for the merge and loses. 1 already holds the centre
+    # within 0.2 m in the lead-car closed loop (test_goal.py); 4 leaves a margin and is still
+    # small beside risk (1000) and collision (50), so a car cutting in is avoided first.
+    lane_keeping: float = 4.0
 
     def __post_init__(self) -> None:
         for name in self.__dict__:
