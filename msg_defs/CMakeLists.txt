@@ -16,7 +16,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlannerDiagnostics.msg"
   "msg/PredictedTrajectories.msg"
   "msg/EpisodeStatus.msg"
+  "msg/SpeedLimit.msg"
   "srv/PredictBatch.srv"
+  "srv/SetLaneGoal.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

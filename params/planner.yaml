@@ -68,6 +68,8 @@
           risk: 1000.0
           off_road: 50.0
           collision: 50.0        # three-circle clearance ramp (project addition; 0 = paper)
+          lane_keeping: 4.0      # only while the goal is keep lane (after a merge, or on
+                                 # request; core/goal.py): holds the lane centre; 0 in a merge
       risk:                     # beyond the paper (issue 15): risk over S sampled futures
         samples: 1              # S per candidate and vehicle; 1 = the paper (one prediction).
                                 # > 1 needs predictor.model: student_stochastic (in process)
@@ -127,6 +129,7 @@
       road_geometry: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
       ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       reference_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+      speed_limit: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       ackermann_cmd: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       planned_path: {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}

@@ -499,7 +499,7 @@ def test_diagnostics_follow_the_lifecycle_inactive_warns_active_is_live(ros_cont
         assert spin_until(executor, lambda: listener.latest(planning) is not None, 5.0)
         names = {s.name for s in listener.arrays[-1].status}
         assert names == {f"planner_node: {c}" for c in
-                         ("planning", "fallback", "inputs", "predictor")}
+                         ("planning", "fallback", "inputs", "predictor", "goal")}
         for status in listener.arrays[-1].status:
             assert level(status) == WARN and status.message.startswith("inactive")
             assert values(status)["lifecycle_state"] == "inactive"

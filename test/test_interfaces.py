@@ -13,10 +13,11 @@ from iann_mppi_msgs.msg import (
     PlannerDiagnostics,
     PredictedTrajectories,
     RoadGeometry,
+    SpeedLimit,
     TrafficState,
     VehicleState,
 )
-from iann_mppi_msgs.srv import PredictBatch
+from iann_mppi_msgs.srv import PredictBatch, SetLaneGoal
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
@@ -106,6 +107,7 @@ def _samples():
             planner_fallback_steps=7,
             predictor_fallback_steps=5,
         ),
+        SpeedLimit(header=_header(15), percentage=True, speed_limit=62.5),
     ]
 
 
@@ -197,6 +199,7 @@ def test_every_message_round_trips_between_two_nodes(two_nodes):
         PlannerDiagnostics,
         PredictedTrajectories,
         EpisodeStatus,
+        SpeedLimit,
     }
     received = {}
     publishers = []
@@ -278,6 +281,30 @@ def test_predict_batch_service_round_trip(two_nodes):
     predictions = msg_field_to_array(response, "predictions", response.predictions_shape)
     assert predictions.dtype == np.float32
     np.testing.assert_allclose(predictions, _expected_predictions(ego, 2), rtol=0, atol=1e-6)
+
+
+def test_set_lane_goal_service_round_trip(two_nodes):
+    server_node, client_node, executor = two_nodes
+    seen = []
+
+    def handle(request, response):
+        seen.append((request.request, request.target_lane, request.source))
+        response.accepted, response.reason = False, "lane 7 does not exist on this road"
+        response.goal, response.goal_lane = "keep_lane", 1
+        return response
+
+    server_node.create_service(SetLaneGoal, "/interfaces_test/set_lane_goal", handle)
+    client = client_node.create_client(SetLaneGoal, "/interfaces_test/set_lane_goal")
+    assert client.wait_for_service(timeout_sec=TIMEOUT_S)
+    assert (SetLaneGoal.Request.KEEP_LANE, SetLaneGoal.Request.CHANGE_LANE) == (0, 1)
+    future = client.call_async(SetLaneGoal.Request(
+        request=SetLaneGoal.Request.CHANGE_LANE, target_lane=7, source="operator"))
+    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
+    assert future.done(), "no SetLaneGoal response"
+    response = future.result()
+    assert seen == [(1, 7, "operator")]
+    assert (response.accepted, response.reason, response.goal, response.goal_lane) == (
+        False, "lane 7 does not exist on this road", "keep_lane", 1)
 
 
 def test_metrics_status_codes_match_control_command():

@@ -144,6 +144,12 @@ def test_every_config_field_is_declared_with_its_descriptor(ros_context) -> None
         assert node.get_parameter("planner.sampling.num_samples").value == 64
         mode = node.describe_parameter("node.mode")
         assert "one of ['lockstep', 'realtime']" in mode.description
+        # The cost weights, and only they, are settable at run time (planner_node).
+        writable = {name for name in declared if not node.describe_parameter(name).read_only}
+        assert writable == {n for n in fields if n.startswith("planner.cost.weights.")}
+        weight = node.describe_parameter("planner.cost.weights.lane_keeping")
+        assert "settable at run time" in weight.description
+        assert "read-only at run time" in temperature.description
     finally:
         node.destroy_node()
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from iann_mppi_ros.core.config import check, check_bounds
@@ -173,7 +173,8 @@ class _Prediction:
 
 @dataclass
 class PlannerHealth:
-    """planner_node's checks: ``planning``, ``fallback``, ``inputs``, ``predictor``."""
+    """planner_node's checks: ``planning``, ``fallback``, ``inputs``, ``predictor`` (and
+    ``goal``, the node's run-time goal, when ``goal`` gives it)."""
 
     config: PlannerHealthConfig
     budget_ms: float  # the solve budget as resolved (config or planner.dt)
@@ -185,6 +186,7 @@ class PlannerHealth:
     last_rejected: str = ""
     totals: dict[str, int] = field(default_factory=dict)  # commands by kind
     incompatible_qos: dict[str, str] = field(default_factory=dict)  # topic -> what to set
+    goal: Callable[[], HealthCheck] | None = None  # the run-time goal's check (core/goal.py)
     _run: _Run = field(default_factory=_Run)
     _prediction: _Prediction = field(default_factory=_Prediction)
 
@@ -227,7 +229,8 @@ class PlannerHealth:
             self._run = _Run(kind, step, 1, reason)
 
     def checks(self, now: float) -> list[HealthCheck]:
-        return [self._planning(now), self._fallback(), self._inputs(now), self._predictor(now)]
+        checks = [self._planning(now), self._fallback(), self._inputs(now), self._predictor(now)]
+        return checks if self.goal is None else [*checks, self.goal()]
 
     def _planning(self, now: float) -> HealthCheck:
         cfg, budget = self.config, self.budget_ms

@@ -64,6 +64,7 @@ class PlannerQos:
     ego_odom: TopicQos = field(default_factory=_reliable)
     # road_frame.reference_line: path_topic (latched, as sim_node publishes it)
     reference_path: TopicQos = field(default_factory=latched)
+    speed_limit: TopicQos = field(default_factory=_reliable)  # volatile: matches any publisher
     control_command: TopicQos = field(default_factory=_reliable)
     ackermann_cmd: TopicQos = field(default_factory=_reliable)
     # latched: a late joiner (a visualizer, a monitor) gets the latest plans at once

@@ -9,7 +9,15 @@ ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``; its health checks on
 ``/diagnostics`` (``core/health.py``: planning, fallback, inputs, predictor). Parameters:
 ``planner.*`` (the core :class:`PlannerConfig`), ``node.*``, ``predictor.*``, ``road.*``,
 ``qos.<topic>.*`` (every topic's QoS) and ``diagnostics.*`` (the checks' thresholds) (below,
-and ``params/planner.yaml``).
+and ``params/planner.yaml``). ``planner.cost.weights.*`` accept ``ros2 param set`` at run time
+(validated as at start-up, in force from the next step); every other parameter is read-only.
+
+Goals at run time (``core/goal.py``; docs/integration.md, "Goals at run time"): the
+``set_lane_goal`` service (iann_mppi_msgs/SetLaneGoal) changes the target lane or asks to keep
+the current one, answering accepted or refused with the reason; ``speed_limit``
+(iann_mppi_msgs/SpeedLimit, nav2_msgs/SpeedLimit's fields) clamps v_ref. A merge becomes keep
+lane (J's lane_keeping term) once the ego is in its lane. The goal and the limit are the
+``goal`` check on ``/diagnostics``; a new episode starts from the road's own target lane.
 
 Inputs (``node.input``): ``traffic_state`` takes the ego from ``TrafficState.ego`` and the road
 from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego from a
@@ -74,21 +82,26 @@ from typing import Any, Literal
 import torch
 from ackermann_msgs.msg import AckermannDriveStamped
 from builtin_interfaces.msg import Time
-from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, TrafficState
+from iann_mppi_msgs.msg import ControlCommand, PlannerDiagnostics, SpeedLimit, TrafficState
 from iann_mppi_msgs.msg import RoadGeometry as RoadGeometryMsg
+from iann_mppi_msgs.srv import SetLaneGoal
 from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 from rclpy.timer import Timer
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
+from iann_mppi_ros.core.goal import GoalRefused, GoalRequest, GoalState
 from iann_mppi_ros.core.health import PlannerHealth, PlannerHealthConfig
-from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.observation import Observation, RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
 from iann_mppi_ros.core.planner_config import (
     MAX_HORIZON,
     MAX_VEHICLES,
     PLANNER_NODE_NAME,
+    CostWeights,
     PlannerConfig,
 )
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
@@ -113,6 +126,12 @@ STALE = ControlCommand.STATUS_FALLBACK_STALE_STATE
 INVALID = ControlCommand.STATUS_FALLBACK_INVALID_INPUT
 PREDICTOR_FALLBACK = ControlCommand.STATUS_FALLBACK_PREDICTOR
 WATCHDOG_PERIOD_S = 0.05
+MAX_SPEED_LIMIT_BYTES = 1024  # a header and two numbers; more is not a SpeedLimit
+# Parameters that `ros2 param set` may change while the node runs: the cost weights only.
+# They scale J's terms and are read at every step; nothing is sized, trained or connected
+# by them. Everything else shapes buffers (K, H, N), the predictor (its horizon, dt and
+# weights), the inputs' meaning or the ROS entities, and stays read-only.
+RUNTIME_PREFIX = "planner.cost.weights."
 FALLBACK_STATUS = {"stale": STALE, "invalid": INVALID}
 STATUS_NAMES = {STALE: "stale state", INVALID: "invalid input",
                 PREDICTOR_FALLBACK: "constant-velocity predictor fallback"}
@@ -325,7 +344,9 @@ class PlannerNode(ManagedNode):
     # -- lifecycle --------------------------------------------------------------------------------
     def configure(self) -> None:
         if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
-            self.config: PlannerNodeConfig = read_node_config(self, planner_node_config)
+            self.config: PlannerNodeConfig = read_node_config(self, planner_node_config,
+                                                              runtime_settable=(RUNTIME_PREFIX,))
+            self.add_on_set_parameters_callback(self._on_set_parameters)
         planner_cfg = self._build_planner()
         cfg = self.config
         if cfg.node.torch_threads > 0:
@@ -354,8 +375,12 @@ class PlannerNode(ManagedNode):
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
         self.fallback_log = FallbackLog(self.get_logger())
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
+        self.goals = GoalState()  # the goal and speed limit at run time (core/goal.py)
         self.health = PlannerHealth(cfg.diagnostics, cfg.diagnostics.solve_budget_ms
-                                    or 1e3 * planner_cfg.dt, self.predictor.primary.name)
+                                    or 1e3 * planner_cfg.dt, self.predictor.primary.name,
+                                    goal=self.goals.check)
+        self._goal_service = self.create_service(SetLaneGoal, "set_lane_goal",
+                                                 self._on_goal_request)
         self._create_publishers()
         # Inactive until activate: see activate / deactivate.
         self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
@@ -414,6 +439,10 @@ class PlannerNode(ManagedNode):
         if self._service is not None:
             self._service.close()
             self._service = None
+        goal_service = getattr(self, "_goal_service", None)
+        if goal_service is not None:
+            self.destroy_service(goal_service)
+            self._goal_service = None
         self.release_outputs(("command_pub", "path_pub", "diagnostics_pub", "marker_pub",
                               "ackermann_pub"))
         self.planner = self.predictor = None  # type: ignore[assignment]
@@ -471,6 +500,7 @@ class PlannerNode(ManagedNode):
             inputs.append(self._subscription(Path, "reference_path",
                                              self._on_reference_path_data))
         inputs.append(self._subscription(TrafficState, "traffic_state", self._on_state_data))
+        inputs.append(self._subscription(SpeedLimit, "speed_limit", self._on_speed_limit_data))
         inputs.append(steady_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog))
         if cfg.node.mode == "realtime":
             inputs.append(steady_timer(self, dt, self._on_realtime_tick))
@@ -603,6 +633,7 @@ class PlannerNode(ManagedNode):
             self.episodes_started += 1
             self.fallback_log.close()  # a fallback episode does not span simulator episodes
             self.planner.reset(self.config.planner.seed + self.episodes_started)
+            self.goals.start(self.road, self._clock_s())  # the new episode's road's goal
             self.get_logger().info(f"step {step} after {self.gate.last_step}: new episode")
         self._apply(self.gate.accepted(step, stamp, time.monotonic()))
 
@@ -677,7 +708,7 @@ class PlannerNode(ManagedNode):
     def _plan_and_publish(self, step: int, stamp: Time) -> None:
         assert self.road is not None
         # 0 in the road message: not known; the planner then uses planner.reference_speed.
-        obs = self.history.observation(self.road, self.reference_speed or None)
+        obs = self._with_goal(self.history.observation(self.road, self.reference_speed or None))
         node = self.config.node
         markers = node.publish_markers and self.marker_pub.get_subscription_count() > 0
         try:
@@ -706,6 +737,93 @@ class PlannerNode(ManagedNode):
         except Exception as err:  # noqa: BLE001 - the command is out; report, keep running
             self.get_logger().error(f"step {step}: diagnostics failed: {err!r}")
         self.diagnostics.publish_if_changed()  # within the step: before the next state
+
+    def _with_goal(self, obs: Observation) -> Observation:
+        """``obs`` for the goal in force: its lane as the target lane, lane keeping on or off,
+        v_ref under the speed limit (untouched without a request or limit: the paper's
+        merge)."""
+        goal = self.goals.update(obs.road, float(obs.ego_state[1]), self._clock_s())
+        road = self.goals.road_for_planning(obs.road)
+        speed = obs.reference_speed
+        if self.goals.speed_limit is not None:
+            speed = self.goals.reference_speed(self.planner.reference_speed(obs))
+        if road is obs.road and goal.kind == "merge" and speed == obs.reference_speed:
+            return obs
+        return dataclasses.replace(obs, road=road, reference_speed=speed,
+                                   lane_keeping=goal.kind == "keep_lane")
+
+    # -- goals and parameters at run time ---------------------------------------------------------
+    def _on_goal_request(self, request: SetLaneGoal.Request,
+                         response: SetLaneGoal.Response) -> SetLaneGoal.Response:
+        """``set_lane_goal``: served while active, on the road and ego the node has now; a
+        refusal (with its reason) leaves the goal as it was."""
+        source = request.source or "set_lane_goal"
+        kinds = {SetLaneGoal.Request.KEEP_LANE: True, SetLaneGoal.Request.CHANGE_LANE: False}
+        try:
+            if self.lifecycle_state != "active":
+                raise self.goals.refuse(source, f"planner_node is {self.lifecycle_state}, "
+                                                "not active")
+            if request.request not in kinds:
+                raise self.goals.refuse(source, f"request {request.request} is neither "
+                                                "KEEP_LANE (0) nor CHANGE_LANE (1)")
+            goal = self.goals.request(
+                GoalRequest(kinds[request.request], int(request.target_lane), source),
+                self.road, self.history.ego_lateral_position, self._clock_s())
+            response.accepted = True
+            self.get_logger().info(f"goal from {goal.source}: {goal.describe()}")
+        except GoalRefused as err:
+            response.accepted, response.reason = False, str(err)
+            self.get_logger().warning(f"goal request from {source} refused: {err}")
+        goal = self.goals.goal
+        response.goal = "" if goal is None else goal.kind
+        response.goal_lane = -1 if goal is None else goal.lane
+        self.diagnostics.publish()  # the goal (or the refusal) on /diagnostics at once
+        return response
+
+    def _on_speed_limit_data(self, data: bytes) -> None:
+        try:
+            msg = ros_in.decode_message(data, SpeedLimit, MAX_SPEED_LIMIT_BYTES)
+            self.goals.set_speed_limit(msg.speed_limit, msg.percentage, "speed_limit",
+                                       self._clock_s())
+        except (ros_in.MessageRejected, GoalRefused) as err:
+            reason = err.reason if isinstance(err, ros_in.MessageRejected) else str(err)
+            self.rejected_messages += 1
+            self.health.rejected_input(time.monotonic(), f"speed_limit: {reason}")
+            self.get_logger().warning(f"rejected speed_limit: {reason}; the limit stays "
+                                      f"{self._speed_limit_text()}")
+            return
+        self.get_logger().info(f"speed limit: {self._speed_limit_text()}")
+
+    def _speed_limit_text(self) -> str:
+        limit = self.goals.speed_limit
+        return "none" if limit is None else limit.describe()
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """``ros2 param set`` of a cost weight: checked by CostWeights as at start-up (the key
+        and the reason in the refusal), then in force from the next planning step. Other
+        parameters are read-only (their descriptors); rclpy refuses them before this."""
+        changed = {p.name[len(RUNTIME_PREFIX):]: p.value for p in parameters
+                   if p.name.startswith(RUNTIME_PREFIX)}
+        if not changed or not hasattr(self, "config"):
+            return SetParametersResult(successful=True)
+        weights = dataclasses.asdict(self.config.planner.cost.weights)
+        weights.update(changed)
+        try:
+            new = build_config(CostWeights, weights, prefix=RUNTIME_PREFIX.rstrip("."))
+        except ConfigError as err:
+            self.get_logger().warning(f"parameter change refused: {err}")
+            return SetParametersResult(successful=False, reason=str(err))
+        planner_cfg = self.config.planner
+        cost = dataclasses.replace(planner_cfg.cost, weights=new)
+        self.config = dataclasses.replace(self.config,
+                                          planner=dataclasses.replace(planner_cfg, cost=cost))
+        if getattr(self, "planner", None) is not None:
+            self.planner.set_cost_weights(new)
+        self.get_logger().info(f"cost weights changed: {changed}")
+        return SetParametersResult(successful=True)
+
+    def _clock_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _publish_outputs(self, result: PlanResult, ego_state, step: int, stamp: Time,
                          sent: ControlCommand) -> None:

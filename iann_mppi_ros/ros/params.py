@@ -103,9 +103,11 @@ def register_command_line(context: Context, argv: Sequence[str]) -> None:
     _COMMAND_LINES[context] = list(argv)
 
 
-def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T]) -> T:
+def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]], T],
+                     runtime_settable: Sequence[str] = ()) -> T:
     """The node's typed config from its parameters (:func:`collect_parameters`), then every
-    field of it declared (:func:`declare_config_parameters`).
+    field of it declared (:func:`declare_config_parameters`; those whose dotted names start
+    with one of ``runtime_settable`` writable, the node validating changes itself).
 
     ``config`` is a config dataclass (built with ``build_config``) or a builder taking the nested
     mapping. A ConfigError is logged through the node's logger (naming the key) and re-raised.
@@ -116,7 +118,7 @@ def read_node_config(node: Node, config: type[T] | Callable[[Mapping[str, Any]],
     except ConfigError as err:
         node.get_logger().error(f"invalid parameters: {err}")
         raise
-    declare_config_parameters(node, built)
+    declare_config_parameters(node, built, runtime_settable)
     return built
 
 
@@ -261,6 +263,8 @@ def dropped_overrides(argv: Sequence[str], node_fqn: str,
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 READ_ONLY_NOTE = "read once at start-up into the node's typed config; read-only at run time"
+RUNTIME_NOTE = ("settable at run time (ros2 param set): validated like the params file, in "
+                "force from the next step; a refused value names the key and the reason")
 
 
 def _config_fields(config: Any, prefix: str = "") -> Iterator[tuple[type, str, str, Any, Any]]:
@@ -275,10 +279,12 @@ def _config_fields(config: Any, prefix: str = "") -> Iterator[tuple[type, str, s
             yield type(config), f.name, name, hints[f.name], value
 
 
-def parameter_descriptor(cls: type, field: str, annotation: Any) -> ParameterDescriptor:
+def parameter_descriptor(cls: type, field: str, annotation: Any,
+                         read_only: bool = True) -> ParameterDescriptor:
     """The descriptor of config field ``cls.field``: its source comment as the description,
     the range its ``check_bounds`` enforces, read-only (nothing re-reads a parameter after
-    start-up, so a change at run time could not take effect: ROS refuses it instead).
+    start-up, so a change at run time could not take effect: ROS refuses it instead) unless
+    ``read_only`` is false (a field the node re-reads, validating the change itself).
     Types stay dynamic: the typed config is where a value's type is checked (an integer for a
     float field is fine there)."""
     bounds = field_bounds(cls, field)
@@ -287,8 +293,8 @@ def parameter_descriptor(cls: type, field: str, annotation: Any) -> ParameterDes
         parts.append(f"must be {bounds.describe()}")
     if get_origin(annotation) is Literal:
         parts.append(f"one of {list(get_args(annotation))}")
-    parts.append(READ_ONLY_NOTE)
-    descriptor = ParameterDescriptor(description="; ".join(parts), read_only=True,
+    parts.append(READ_ONLY_NOTE if read_only else RUNTIME_NOTE)
+    descriptor = ParameterDescriptor(description="; ".join(parts), read_only=read_only,
                                      dynamic_typing=True)
     if bounds is not None:
         descriptor.additional_constraints = f"must be {bounds.describe()}"
@@ -308,14 +314,17 @@ def _integer_range(bounds: Bounds) -> IntegerRange:
     return IntegerRange(from_value=low, to_value=high, step=0)
 
 
-def declare_config_parameters(node: Node, config: Any) -> None:
+def declare_config_parameters(node: Node, config: Any,
+                              runtime_settable: Sequence[str] = ()) -> None:
     """Declare every field of ``config`` on ``node`` with its descriptor, so ``ros2 param
     list/describe`` show what the node runs with; those the params file or ``-p`` set are
     declared already (with their values) and get the descriptor. A field ROS cannot hold
     (None, an empty list) stays undeclared: its default applies and nothing can set it."""
     new: list[tuple[str, Any, ParameterDescriptor]] = []
     for cls, field, name, annotation, value in _config_fields(config):
-        descriptor = parameter_descriptor(cls, field, annotation)
+        descriptor = parameter_descriptor(
+            cls, field, annotation,
+            read_only=not any(name.startswith(prefix) for prefix in runtime_settable))
         if node.has_parameter(name):
             node.set_descriptor(name, descriptor)
             continue

@@ -111,6 +111,11 @@ class TrafficHistory:
         """The ego's speed in the latest accepted state (None before the first)."""
         return float(self._ego[-1][3]) if self._ego else None
 
+    @property
+    def ego_lateral_position(self) -> float | None:
+        """The ego's y (road frame) in the latest accepted state (None before the first)."""
+        return float(self._ego[-1][1]) if self._ego else None
+
     def add(self, msg: TrafficState, road: RoadGeometry | None = None) -> bool:
         """Validate and append ``msg``; True when it started a new episode.
 
