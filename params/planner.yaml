@@ -55,6 +55,8 @@
         risk_beta_length: 0.25  # beta_L
         risk_beta_width: 0.25   # beta_W
         collision_margin_m: 0.5 # [m] clearance below which the collision term starts
+        lane_keeping_preview_s: 1.0 # [s] lane_keeping charges the offset of the point this
+                                # far ahead along the heading (damps the approach; 0: the ego's)
         weights:
           goal_x: 0.1
           goal_y: 1.0
@@ -68,7 +70,7 @@
           risk: 1000.0
           off_road: 50.0
           collision: 50.0        # three-circle clearance ramp (project addition; 0 = paper)
-          lane_keeping: 4.0      # only while the goal is keep lane (after a merge, or on
+          lane_keeping: 10.0     # only while the goal is keep lane (after a merge, or on
                                  # request; core/goal.py): holds the lane centre; 0 in a merge
       risk:                     # beyond the paper (issue 15): risk over S sampled futures
         samples: 1              # S per candidate and vehicle; 1 = the paper (one prediction).

@@ -128,6 +128,7 @@ def _samples(y_end: float, k: int = 3, h: int = 5) -> tuple[np.ndarray, np.ndarr
     states = np.zeros((k, h, 4))
     states[..., 0] = np.linspace(0.0, 5.0, h)
     states[..., 1] = np.linspace(0.0, y_end, h)[None] + np.arange(k)[:, None] * 0.5
+    states[..., 2] = 0.05  # heading toward the centre line
     states[..., 3] = 2.0
     return states.astype(np.float32), np.zeros((k, h, 2), dtype=np.float32)
 
@@ -152,10 +153,18 @@ def test_lane_keeping_term_is_zero_in_a_merge_and_the_weighted_offset_when_keepi
     assert (merge[:, column] == 0.0).all()
     # Every other term is the same whichever the goal.
     np.testing.assert_array_equal(merge[:, :column], keep[:, :column])
-    y = np.asarray(states)[..., 1]
-    expected = CostConfig().weights.lane_keeping * ((y - 4.0) ** 2).sum(1)
+    raw = np.asarray(states, dtype=np.float64)
+    y, psi, v = raw[..., 1], raw[..., 2], raw[..., 3]
+    config = CostConfig()
+    ahead = y + config.lane_keeping_preview_s * v * np.sin(psi)  # the preview point
+    expected = config.weights.lane_keeping * ((ahead - 4.0) ** 2).sum(1)
     np.testing.assert_allclose(keep[:, column], expected, rtol=1e-5)
     assert keep[0, column] > keep[2, column] > 0.0  # nearer the centre costs less
+    # Without the preview: the ego's own offset.
+    own = MergeObjective(CostConfig(lane_keeping_preview_s=0.0))
+    plain = np.asarray(own.score(states, controls, None, _context(True)))[:, column]
+    np.testing.assert_allclose(plain, config.weights.lane_keeping * ((y - 4.0) ** 2).sum(1),
+                               rtol=1e-5)
 
 
 def _closed_loop(lane_keeping_weight: float, after_merge_s: float) -> tuple[float, np.ndarray]:

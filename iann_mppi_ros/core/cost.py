@@ -18,8 +18,9 @@ off_road           (project addition) squared overshoot of the ego's      k = t+
                    side past an edge
 collision          (project addition) lambda^c sum_i max(0, m - c_ik)/m   k = t+1 .. t+H_pred
                    with c_ik the three-circle clearance to vehicle i
-lane_keeping       (project addition) lambda^k |y_goal - y_k|^2, only     k = t+1 .. t+H
-                   while the goal is to keep a lane (``CostContext``)
+lane_keeping       (project addition) lambda^k |y_goal - y^p_k|^2, only   k = t+1 .. t+H
+                   while the goal is to keep a lane (``CostContext``);
+                   y^p_k = y_k + T_p v_k sin(psi_k), T_p the preview
 =================  =====================================================  ==================
 
 Why lane keeping: after the merge the paper's objective has no term that holds the ego on the
@@ -279,7 +280,18 @@ def lane_keeping_rows(q: SampleQuantities, ctx: CostContext, config: CostConfig)
         k = q.states.shape[-1]
         return (q.states.new_zeros((1, k)) if q.xp is torch
                 else np.zeros((1, k), dtype=q.states.dtype))
-    return q.to_goal_sq[1].sum(0)[None]
+    preview = config.lane_keeping_preview_s
+    if preview == 0.0:
+        return q.to_goal_sq[1].sum(0)[None]
+    # The offset of a point preview_s ahead along the heading: a heading toward the centre
+    # counts as progress, so the pull does not overshoot the centre line.
+    xp, states = q.xp, q.states
+    offset = xp.sin(states[PSI]) * states[V]
+    offset *= preview
+    offset += states[Y]
+    offset -= ctx.y_goal
+    offset *= offset
+    return offset.sum(0)[None]
 
 
 @dataclass(frozen=True)

@@ -60,11 +60,14 @@ class CostWeights:
     off_road: float = 50.0
     collision: float = 50.0
     # Only while keeping a lane (core/goal.py; the term is 0 in the merge, the paper's J).
-    # Behind a slower car the risk term pushes the ego sideways, away from the centre;
-    # lane_centering (0.2) is sized for the merge and loses. 1 already holds the centre
-    # within 0.2 m in the lead-car closed loop (test_goal.py); 4 leaves a margin and is still
-    # small beside risk (1000) and collision (50), so a car cutting in is avoided first.
-    lane_keeping: float = 4.0
+    # Behind a slower car the risk term pushes the ego sideways, away from the centre (the
+    # centre is a maximum of the risk), and lane_centering (0.2) is sized for the merge and
+    # loses. With the 1 s preview (CostConfig.lane_keeping_preview_s) 4 approached the centre
+    # too slowly after a late merge (0.24 m off 5 s later, student) and 10 held it within
+    # 0.15 m in the lead-car closed loops (test_goal.py, test_goal_ros.py); without the
+    # preview 10 overshot by 0.45 m. The price: the MPPI weights are sharper on the step it
+    # switches on (the ego still 2 m off), docs/integration.md.
+    lane_keeping: float = 10.0
 
     def __post_init__(self) -> None:
         for name in self.__dict__:
@@ -89,11 +92,15 @@ class CostConfig:
     risk_beta_length: float = 0.25
     risk_beta_width: float = 0.25
     collision_margin_m: float = 0.5
+    # [s] lane_keeping charges the offset of the point this far ahead along the heading
+    # (0: of the ego itself), which damps the approach to the centre line
+    lane_keeping_preview_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("goal_epsilon_x", "goal_epsilon_y", "risk_beta_length", "risk_beta_width",
                      "collision_margin_m"):
             check_bounds(self, name, 0, low_open=True)
+        check_bounds(self, "lane_keeping_preview_s", 0, 10.0)
 
 
 @dataclass(frozen=True)
