@@ -38,7 +38,7 @@ ROS_PACKAGES = {
 # manifest's comment says so); and the build tool the colcon tests drive.
 UNDECLARED = {"ray", "pytorch_mppi", "colcon_core"}
 OWN = {"iann_mppi_ros", "sim_node", "plan_reference", "planner_helpers", "ros_helpers",
-       "foxglove_layout", "test_bag_format", "test_commonroad"}
+       "foxglove_layout", "test_bag_format", "test_commonroad", "lane_keeping_scene"}
 
 
 @pytest.mark.parametrize("path", MANIFESTS, ids=lambda p: str(p.relative_to(ROOT)))
