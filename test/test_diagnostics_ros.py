@@ -286,7 +286,8 @@ def assert_profile(profile: QoSProfile, settings: dict) -> None:
 PLANNER_TOPICS = {"traffic_state": "/traffic_state", "road_geometry": "/road_geometry",
                   "control_command": "/control_command", "ackermann_cmd": "/ackermann_cmd",
                   "planned_path": "/planned_path", "planner_diagnostics": "/planner_diagnostics",
-                  "planner_markers": "/planner_markers", "diagnostics": "/diagnostics"}
+                  "planner_markers": "/planner_markers", "diagnostics": "/diagnostics",
+                  "speed_limit": "/speed_limit"}
 PREDICTOR_TOPICS = {"traffic_state": "/traffic_state", "road_geometry": "/road_geometry",
                     "planned_path": "/planned_path",
                     "predicted_trajectories": "/predicted_trajectories",
