@@ -62,3 +62,19 @@ class Scene:
     def gap(self) -> float:
         """Bumper-to-bumper distance to the lead car now [m]."""
         return float(self.lead[-1][0] - self.ego[-1][0] - SIZE[0])
+
+
+def merge_index(trace: np.ndarray, completed: int, centre_y: float) -> int:
+    """The first state of the merge rule's stretch that ends at state ``completed`` (where the
+    goal became keep lane): the merge time as sim_node counts it (``merge_time``)."""
+    from iann_mppi_ros.core.goal import MERGE_TOLERANCE_Y, MERGE_TOLERANCE_YAW
+
+    def holds(i: int) -> bool:
+        return (abs(trace[i, 1] - centre_y) < MERGE_TOLERANCE_Y
+                and abs(trace[i, 2]) < MERGE_TOLERANCE_YAW)
+
+    assert holds(completed)
+    first = completed
+    while first > 0 and holds(first - 1):
+        first -= 1
+    return first

@@ -18,36 +18,50 @@ ROAD = RoadGeometry(lane_centers_y=(0.0, 4.0, 8.0), lane_width=4.0, boundary_low
                     boundary_high_y=10.0, source_lane=0, target_lane=1)
 
 
-def test_a_new_road_merges_into_its_target_lane_and_keeps_it_once_there():
+def ego(y: float, psi: float = 0.0) -> tuple[float, float, float, float]:
+    return (0.0, y, psi, 2.0)
+
+
+def update(goals: GoalState, road: RoadGeometry, y: float, t: float, psi: float = 0.0):
+    return goals.update(road, ego(y, psi), state_time_s=t, time_s=100.0 + t)
+
+
+def test_a_merge_becomes_keep_lane_by_the_simulators_merge_rule():
     goals = GoalState()
-    goal = goals.update(ROAD, ego_y=0.1, time_s=1.0)
-    assert (goal.kind, goal.lane, goal.source) == ("merge", 1, "road")
+    goal = update(goals, ROAD, 0.1, 0.0)
+    assert (goal.kind, goal.lane, goal.source, goal.time_s) == ("merge", 1, "road", 100.0)
     assert not goals.lane_keeping and goals.road_for_planning(ROAD) is ROAD
-    assert goals.update(ROAD, ego_y=1.9, time_s=2.0).kind == "merge"  # not across the line yet
-    goal = goals.update(ROAD, ego_y=2.1, time_s=3.0)
+    assert update(goals, ROAD, 2.5, 0.3).kind == "merge"  # across the line: not merged yet
+    # Within 0.5 m and straight, but turning on one step: the hold starts again after it.
+    assert update(goals, ROAD, 3.6, 0.6).kind == "merge"
+    assert update(goals, ROAD, 3.7, 0.9, psi=0.08).kind == "merge"
+    for t in (1.2, 1.5, 1.8, 2.1):
+        assert update(goals, ROAD, 3.8, t).kind == "merge"  # held 0.9 s
+    goal = update(goals, ROAD, 3.9, 2.4)  # held 1.2 s >= 1 s
     assert (goal.kind, goal.lane, goal.source, goal.time_s) == (
-        "keep_lane", 1, "merge completed", 3.0)
+        "keep_lane", 1, "merge completed", 102.4)
     assert goals.lane_keeping
-    # Kept even if the ego is pushed back over the line: the goal is the lane, not where it is.
-    assert goals.update(ROAD, ego_y=1.5, time_s=4.0).kind == "keep_lane"
+    # Kept when the ego drifts off again: the goal is the lane, not where the ego is.
+    assert update(goals, ROAD, 3.0, 2.7).kind == "keep_lane"
 
 
 def test_a_lane_change_request_sets_the_target_and_completes_into_keep_lane():
     goals = GoalState()
-    goals.update(ROAD, ego_y=4.0, time_s=0.0)  # already in lane 1: keep it
-    assert goals.goal.kind == "keep_lane"
+    update(goals, ROAD, 4.0, 0.0)
     goal = goals.request(GoalRequest(False, 2, "test"), ROAD, ego_y=4.0, time_s=5.0)
     assert (goal.kind, goal.lane, goal.source, goal.time_s) == ("merge", 2, "test", 5.0)
     planned = goals.road_for_planning(ROAD)
     assert planned.target_lane == 2 and planned.lane_centers_y == ROAD.lane_centers_y
     assert not goals.lane_keeping
-    assert goals.update(ROAD, ego_y=6.5, time_s=8.0).kind == "keep_lane"
-    assert goals.accepted == 1 and goals.refused == 0
+    for t in (1.0, 1.3, 1.6, 1.9):
+        assert update(goals, ROAD, 7.8, t).kind == "merge"
+    assert update(goals, ROAD, 7.9, 2.2).kind == "keep_lane"
+    assert goals.goal.lane == 2 and goals.accepted == 1 and goals.refused == 0
 
 
 def test_keep_lane_request_keeps_the_lane_the_ego_is_in():
     goals = GoalState()
-    goals.update(ROAD, ego_y=0.3, time_s=0.0)
+    update(goals, ROAD, 0.3, 0.0)
     goal = goals.request(GoalRequest(True, source="driver"), ROAD, ego_y=0.3, time_s=1.0)
     assert (goal.kind, goal.lane, goal.source) == ("keep_lane", 0, "driver")
     assert goals.road_for_planning(ROAD).target_lane == 0 and goals.lane_keeping
@@ -66,7 +80,7 @@ def test_keep_lane_request_keeps_the_lane_the_ego_is_in():
 ])
 def test_a_refused_request_changes_nothing(request_, ego_y, reason):
     goals = GoalState()
-    before = goals.update(ROAD, ego_y=0.0, time_s=0.0)
+    before = update(goals, ROAD, 0.0, 0.0)
     with pytest.raises(GoalRefused, match=re.escape(reason)):
         goals.request(request_, ROAD, ego_y=ego_y, time_s=1.0)
     assert goals.goal == before and goals.refused == 1 and goals.accepted == 0
@@ -79,7 +93,7 @@ def test_no_road_refuses_and_a_new_road_starts_over():
         goals.request(GoalRequest(False, 1), None, ego_y=0.0, time_s=0.0)
     goals.request(GoalRequest(False, 2), ROAD, ego_y=0.0, time_s=0.0)
     other = RoadGeometry((0.0, 3.5), 3.5, -1.75, 5.25, source_lane=1, target_lane=0)
-    goal = goals.update(other, ego_y=3.5, time_s=1.0)
+    goal = update(goals, other, 3.5, 1.0)
     assert (goal.kind, goal.lane, goal.source) == ("merge", 0, "road")
     goals.request(GoalRequest(False, 1), other, ego_y=3.5, time_s=2.0)
     assert goals.start(other, 3.0).lane == 0  # a new episode: the road's goal again
@@ -105,7 +119,7 @@ def test_speed_limit_clamps_v_ref_and_bad_values_are_refused():
 def test_goal_check_reports_goal_limit_and_refusals():
     goals = GoalState()
     assert goals.check().message == "no road yet"
-    goals.update(ROAD, ego_y=0.0, time_s=0.0)
+    update(goals, ROAD, 0.0, 0.0)
     goals.request(GoalRequest(False, 2, "planner_test"), ROAD, ego_y=0.0, time_s=4.5)
     with pytest.raises(GoalRefused):
         goals.request(GoalRequest(False, 7, "planner_test"), ROAD, ego_y=0.0, time_s=5.0)
@@ -187,7 +201,7 @@ def _closed_loop(lane_keeping_weight: float, after_merge_s: float) -> tuple[floa
     while kept_since is None or scene.time < kept_since + after_merge_s:
         assert scene.step < 200, "no merge"
         obs = scene.observation()
-        goal = goals.update(obs.road, float(obs.ego_state[1]), scene.time)
+        goal = goals.update(obs.road, obs.ego_state, obs.time, scene.time)
         if goal.kind == "keep_lane" and kept_since is None:
             kept_since = scene.time
         obs = dataclasses.replace(obs, road=goals.road_for_planning(SCENE_ROAD),
@@ -198,14 +212,15 @@ def _closed_loop(lane_keeping_weight: float, after_merge_s: float) -> tuple[floa
 
 
 def test_after_the_merge_lane_keeping_holds_the_centre_behind_a_slower_car():
-    """The ego within 0.2 m of the target lane's centre from 5 s after the merge (the step it
-    entered the lane) on; without the term (weight 0) it drifts off behind the lead car."""
+    """The ego within 0.2 m of the target lane's centre from 5 s after the merge (its time as
+    the simulator counts it) on; without the term (weight 0) it drifts off behind the lead
+    car once merged."""
+    from lane_keeping_scene import merge_index
+
     kept_since, trace = _closed_loop(CostWeights().lane_keeping, after_merge_s=18.0)
-    times = np.arange(len(trace)) * 0.3
-    offset = np.abs(trace[:, 1] - 4.0)
-    settled = offset[times >= kept_since + 5.0 - 1e-9]
-    assert settled.max() < 0.2, f"max offset {settled.max():.3f} m after {kept_since + 5} s"
+    merged = merge_index(trace, int(round(kept_since / 0.3)), 4.0)
+    offset = np.abs(trace[merged + 17:, 1] - 4.0)  # 5.1 s after the merge on
+    assert offset.max() < 0.2, f"max offset {offset.max():.3f} m, merged at {merged * 0.3} s"
     assert (trace[:, 3] > 1.0).all()  # it follows the lead car, it does not stop
     _, drifting = _closed_loop(0.0, after_merge_s=18.0)
     assert abs(drifting[-1, 1] - 4.0) > 0.5
-

@@ -26,7 +26,7 @@ pytest.importorskip("iann_mppi_msgs.srv")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from iann_mppi_msgs.msg import ControlCommand, SpeedLimit  # noqa: E402
 from iann_mppi_msgs.srv import SetLaneGoal  # noqa: E402
-from lane_keeping_scene import REFERENCE_SPEED, ROAD, Scene  # noqa: E402
+from lane_keeping_scene import REFERENCE_SPEED, ROAD, Scene, merge_index  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
@@ -143,12 +143,14 @@ def _run(planner: PlannerNode, driver: Driver) -> None:
     # A lane change at run time: merge into lane 1, keep lane once in it, centred 5 s later.
     assert driver.ask(CHANGE, 1).accepted
     while planner.goals.goal.kind == "merge":
-        assert scene.step < 80, "no merge"
+        assert scene.step < 100, "no merge"
         driver.drive(1)
-    merged_step = scene.step - 1  # the state the goal changed on
+    completed = scene.step - 1  # the state the goal changed on
     assert planner.goals.goal.source == "merge completed"
-    driver.drive(17 + 8)  # 5 s (17 steps of 0.3 s) and 8 steps more
-    offsets = np.abs(scene.trace()[merged_step + 17:, 1] - ROAD.lane_centers_y[1])
+    merged = merge_index(scene.trace(), completed, ROAD.lane_centers_y[1])
+    driver.drive(max(0, merged + 17 + 8 - scene.step))  # to 5 s (17 steps) after, 8 more
+    offsets = np.abs(scene.trace()[merged + 17:, 1] - ROAD.lane_centers_y[1])
+    assert len(offsets) >= 8
     assert offsets.max() < 0.2, offsets
     status, values = driver.goal_status("keep lane 1")
     assert values["goal"] == "keep_lane" and values["target_lane"] == "1"

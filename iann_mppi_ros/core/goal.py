@@ -8,8 +8,11 @@ requests of its ``set_lane_goal`` service and ``speed_limit`` topic. Goals:
   road's ``target_lane``, so a run without requests plans exactly as before.
 - ``keep_lane`` L: the same objective with L as the target, plus the ``lane_keeping`` term
   (``CostWeights.lane_keeping``) that holds the ego on L's centre line. A merge becomes
-  ``keep_lane`` of its lane once the ego is in that lane (:meth:`GoalState.update`), so after
-  the merge the ego is centred instead of settling off-centre behind a slower car.
+  ``keep_lane`` of its lane once it is complete by the simulator's rule (the ego within
+  ``MERGE_TOLERANCE_Y`` of the centre, heading within ``MERGE_TOLERANCE_YAW``, for
+  ``MERGE_HOLD_S``; sim_node's ``merge_*`` defaults), so after the merge the ego is centred
+  instead of settling off-centre behind a slower car, and everything up to the merge a
+  simulator counts is the paper's planner.
 
 A request names a lane by its index in ``RoadGeometry.lane_centers_y`` (ascending y, as the
 road message and ``road.*`` name them) or asks to keep the ego's current lane. A request the
@@ -23,6 +26,7 @@ absolute in m/s, or a percentage of the unlimited v_ref; 0 removes it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -32,6 +36,12 @@ from iann_mppi_ros.core.observation import RoadGeometry
 GoalKind = Literal["merge", "keep_lane"]
 MAX_SPEED_LIMIT_MPS = 100.0  # above any road vehicle: a larger value is a unit or sign fault
 MAX_SOURCE_CHARS = 64  # a requester's name is echoed into /diagnostics
+# When a merge is complete: sim_node's merge rule with its default merge_tolerance_y,
+# merge_tolerance_yaw and merge_hold_s (params/sim.yaml), so lane keeping never starts
+# before the merge a default simulator counts (the episode ends there).
+MERGE_TOLERANCE_Y = 0.5  # [m]
+MERGE_TOLERANCE_YAW = 0.05  # [rad]
+MERGE_HOLD_S = 1.0  # [s]
 
 
 class GoalRefused(ValueError):
@@ -93,6 +103,7 @@ class GoalState:
         self.refused = 0
         self.last_refusal = ""
         self._road_key: tuple | None = None
+        self._merge_since: float | None = None  # state time the merge rule has held since
         self._last_clamp: tuple[float, float] | None = None  # (v_ref, limited) of the last step
 
     # -- transitions --------------------------------------------------------------------------
@@ -101,6 +112,7 @@ class GoalState:
         request; a speed limit stays, it is the road's rule, not the episode's)."""
         self.goal = LaneGoal("merge", road.target_lane, "road", time_s)
         self._road_key = _road_key(road)
+        self._merge_since = None
         return self.goal
 
     def request(self, request: GoalRequest, road: RoadGeometry | None, ego_y: float | None,
@@ -112,6 +124,7 @@ class GoalState:
         except GoalRefused as err:
             raise self.refuse(request.source, str(err)) from None
         self._road_key = _road_key(road)  # so update() keeps it on this road
+        self._merge_since = None
         self.goal = goal
         self.accepted += 1
         return goal
@@ -138,16 +151,27 @@ class GoalState:
             return LaneGoal("keep_lane", lane, source, time_s)  # already there
         return LaneGoal("merge", lane, source, time_s)
 
-    def update(self, road: RoadGeometry, ego_y: float, time_s: float) -> LaneGoal:
-        """The goal for a planning step on ``road`` with the ego at ``ego_y``: a changed road
-        starts over (:meth:`start`); a merge whose lane the ego has entered becomes keep lane."""
+    def update(self, road: RoadGeometry, ego_state: Sequence[float], state_time_s: float,
+               time_s: float) -> LaneGoal:
+        """The goal for a planning step on ``road`` with the ego at ``ego_state`` (x, y, psi,
+        v) at ``state_time_s`` (the state's own time, for the merge rule's hold): a changed
+        road starts over (:meth:`start`); a merge complete by the merge rule becomes keep lane
+        (``time_s``: the caller's clock, reported)."""
         if self.goal is None or self._road_key != _road_key(road):
             self.start(road, time_s)
         goal = self.goal
         assert goal is not None
-        if goal.lane >= len(road.lane_centers_y):  # unreachable: a changed road starts over
-            return self.start(road, time_s)
-        if goal.kind == "merge" and road.lane_of(float(ego_y)) == goal.lane:
+        if goal.kind != "merge":
+            return goal
+        centre = road.lane_centers_y[goal.lane]
+        if (abs(float(ego_state[1]) - centre) < MERGE_TOLERANCE_Y
+                and abs(float(ego_state[2])) < MERGE_TOLERANCE_YAW):
+            if self._merge_since is None:
+                self._merge_since = state_time_s
+        else:
+            self._merge_since = None
+        if (self._merge_since is not None
+                and state_time_s - self._merge_since >= MERGE_HOLD_S - 1e-9):
             goal = self.goal = LaneGoal("keep_lane", goal.lane, "merge completed", time_s)
         return goal
 

@@ -6,7 +6,7 @@ Subscribes ``traffic_state`` and ``road_geometry`` (transient local); publishes
 ``control_command``, ``planned_path`` (nav_msgs/Path), ``planner_diagnostics`` and
 ``planner_markers``, and with ``node.publish_ackermann`` the same commands as
 ackermann_msgs/AckermannDriveStamped on ``ackermann_cmd``; its health checks on
-``/diagnostics`` (``core/health.py``: planning, fallback, inputs, predictor). Parameters:
+``/diagnostics`` (``core/health.py``: planning, fallback, inputs, predictor, goal). Parameters:
 ``planner.*`` (the core :class:`PlannerConfig`), ``node.*``, ``predictor.*``, ``road.*``,
 ``qos.<topic>.*`` (every topic's QoS) and ``diagnostics.*`` (the checks' thresholds) (below,
 and ``params/planner.yaml``). ``planner.cost.weights.*`` accept ``ros2 param set`` at run time
@@ -742,7 +742,7 @@ class PlannerNode(ManagedNode):
         """``obs`` for the goal in force: its lane as the target lane, lane keeping on or off,
         v_ref under the speed limit (untouched without a request or limit: the paper's
         merge)."""
-        goal = self.goals.update(obs.road, float(obs.ego_state[1]), self._clock_s())
+        goal = self.goals.update(obs.road, obs.ego_state, obs.time, self._clock_s())
         road = self.goals.road_for_planning(obs.road)
         speed = obs.reference_speed
         if self.goals.speed_limit is not None:
