@@ -62,11 +62,10 @@ class CostWeights:
     # Only while keeping a lane (core/goal.py; the term is 0 in the merge, the paper's J).
     # Behind a slower car the risk term pushes the ego sideways, away from the centre (the
     # centre is a maximum of the risk), and lane_centering (0.2) is sized for the merge and
-    # loses. With the 1 s preview (CostConfig.lane_keeping_preview_s) 4 approached the centre
-    # too slowly after a late merge (0.24 m off 5 s later, student) and 10 held it within
-    # 0.15 m in the lead-car closed loops (test_goal.py, test_goal_ros.py); without the
-    # preview 10 overshot by 0.45 m. The price: the MPPI weights are sharper on the step it
-    # switches on (the ego still 2 m off), docs/integration.md.
+    # loses. With the 1 s preview (CostConfig.lane_keeping_preview_s) 10 holds the centre
+    # within 0.2 m from 5 s after the merge in the lead-car closed loops (test_goal.py,
+    # test_goal_ros.py) with a margin that 4 lacks; the price, sharper MPPI weights while
+    # keeping a lane, and the figures: docs/integration.md.
     lane_keeping: float = 10.0
 
     def __post_init__(self) -> None:

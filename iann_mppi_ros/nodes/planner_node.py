@@ -16,8 +16,9 @@ Goals at run time (``core/goal.py``; docs/integration.md, "Goals at run time"): 
 ``set_lane_goal`` service (iann_mppi_msgs/SetLaneGoal) changes the target lane or asks to keep
 the current one, answering accepted or refused with the reason; ``speed_limit``
 (iann_mppi_msgs/SpeedLimit, nav2_msgs/SpeedLimit's fields) clamps v_ref. A merge becomes keep
-lane (J's lane_keeping term) once the ego is in its lane. The goal and the limit are the
-``goal`` check on ``/diagnostics``; a new episode starts from the road's own target lane.
+lane (J's lane_keeping term) once complete by the simulator's merge rule. The goal and the
+limit are the ``goal`` check on ``/diagnostics``; a new episode starts from the road's own
+target lane.
 
 Inputs (``node.input``): ``traffic_state`` takes the ego from ``TrafficState.ego`` and the road
 from ``road_geometry`` (what sim_node publishes); ``odometry`` takes the ego from a
