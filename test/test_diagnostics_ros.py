@@ -286,7 +286,8 @@ def assert_profile(profile: QoSProfile, settings: dict) -> None:
 PLANNER_TOPICS = {"traffic_state": "/traffic_state", "road_geometry": "/road_geometry",
                   "control_command": "/control_command", "ackermann_cmd": "/ackermann_cmd",
                   "planned_path": "/planned_path", "planner_diagnostics": "/planner_diagnostics",
-                  "planner_markers": "/planner_markers", "diagnostics": "/diagnostics"}
+                  "planner_markers": "/planner_markers", "diagnostics": "/diagnostics",
+                  "speed_limit": "/speed_limit"}
 PREDICTOR_TOPICS = {"traffic_state": "/traffic_state", "road_geometry": "/road_geometry",
                     "planned_path": "/planned_path",
                     "predicted_trajectories": "/predicted_trajectories",
@@ -499,7 +500,7 @@ def test_diagnostics_follow_the_lifecycle_inactive_warns_active_is_live(ros_cont
         assert spin_until(executor, lambda: listener.latest(planning) is not None, 5.0)
         names = {s.name for s in listener.arrays[-1].status}
         assert names == {f"planner_node: {c}" for c in
-                         ("planning", "fallback", "inputs", "predictor")}
+                         ("planning", "fallback", "inputs", "predictor", "goal")}
         for status in listener.arrays[-1].status:
             assert level(status) == WARN and status.message.startswith("inactive")
             assert values(status)["lifecycle_state"] == "inactive"
