@@ -20,6 +20,10 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ackermann_msgs</exec_depend>
+  <!-- autoware_adapter: Autoware's perception, control and planning messages -->
+  <exec_depend>autoware_perception_msgs</exec_depend>
+  <exec_depend>autoware_control_msgs</exec_depend>
+  <exec_depend>autoware_planning_msgs</exec_depend>
   <!-- planner_node's road_frame: inputs in other frames (optional: no PyPI wheel) -->
   <exec_depend>tf2_ros</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

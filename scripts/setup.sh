@@ -5,8 +5,9 @@
 #   2. pip install -r requirements.txt          (only when requirements.txt changed);
 #   3. build msg_defs/ (iann_mppi_msgs) with the system cmake against the ROS 2 wheels and
 #      install it into the venv prefix          (only when msg_defs/ changed); the same for
-#      vendor_msgs/tf2_msgs and vendor_msgs/ackermann_msgs, only where the interpreter cannot
-#      import tf2_msgs / ackermann_msgs already (a real ROS install's are never shadowed);
+#      vendor_msgs/ (tf2_msgs, ackermann_msgs and the Autoware messages the adapter uses),
+#      only where the interpreter cannot import them already (a real install's are never
+#      shadowed);
 #   4. pip install -e . (the iann_mppi_ros package and its console scripts into .venv/bin)
 #                                               (only when the packaging files changed).
 #
@@ -131,7 +132,9 @@ fi
 # Standard interfaces without PyPI wheels (vendor_msgs/README.md): built only where the
 # interpreter cannot import them already, so a real ROS install's (a sourced /opt/ros/jazzy)
 # are used as they are and never shadowed. Once built here, they are kept up to date.
-for vendor in tf2_msgs:TFMessage ackermann_msgs:AckermannDriveStamped; do
+for vendor in tf2_msgs:TFMessage ackermann_msgs:AckermannDriveStamped \
+    autoware_perception_msgs:TrackedObjects autoware_control_msgs:Control \
+    autoware_planning_msgs:Trajectory; do
   pkg=${vendor%%:*}
   msg=${vendor##*:}
   vendor_hash=$(tree_hash "vendor_msgs/$pkg" requirements.txt scripts/setup.sh)

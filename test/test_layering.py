@@ -15,7 +15,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 ROS = {"rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
        "diagnostic_msgs", "rosgraph_msgs", "tf2_msgs", "ackermann_msgs", "builtin_interfaces",
-       "rcl_interfaces", "launch", "launch_ros", "ament_index_python", "lifecycle_msgs", "tf2_ros"}
+       "rcl_interfaces", "launch", "launch_ros", "ament_index_python", "lifecycle_msgs", "tf2_ros",
+       "autoware_perception_msgs", "autoware_control_msgs", "autoware_planning_msgs",
+       "unique_identifier_msgs"}
 # Layer -> the layers of this repository it may import (ROS: the ROS Python packages).
 ALLOWED = {
     "core": {"core"},

@@ -33,6 +33,8 @@ ROS_PACKAGES = {
     "rclpy", "iann_mppi_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
     "diagnostic_msgs", "rosgraph_msgs", "tf2_msgs", "ackermann_msgs", "builtin_interfaces",
     "rcl_interfaces", "ament_index_python", "launch", "launch_ros", "lifecycle_msgs", "tf2_ros",
+    "autoware_perception_msgs", "autoware_control_msgs", "autoware_planning_msgs",
+    "unique_identifier_msgs",
 }
 # Optional extras without a rosdep key, imported only inside the tool that needs them (the
 # manifest's comment says so); and the build tool the colcon tests drive.

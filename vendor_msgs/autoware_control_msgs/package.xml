@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>autoware_control_msgs</name>
+  <version>0.0.0</version>
+  <description>
+    The autoware_control_msgs messages iann_mppi_ros uses, with the upstream (Autoware) definitions, for a
+    virtual environment without an Autoware install (scripts/setup.sh builds it only when
+    autoware_control_msgs is missing).
+  </description>
+  <maintainer email="iann-mppi@example.com">iann_mppi_ros maintainers</maintainer>
+  <license>MIT</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <depend>builtin_interfaces</depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>

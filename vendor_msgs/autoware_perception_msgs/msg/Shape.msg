@@ -1,0 +1,9 @@
+# BOUNDING_BOX: dimensions x = length, y = width, z = height; CYLINDER: x = y = diameter,
+# z = height; POLYGON: footprint (in the object's frame) with height dimensions.z.
+uint8 BOUNDING_BOX=0
+uint8 CYLINDER=1
+uint8 POLYGON=2
+
+uint8 type
+geometry_msgs/Polygon footprint
+geometry_msgs/Vector3 dimensions
