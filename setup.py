@@ -20,6 +20,7 @@ CONSOLE_SCRIPTS = [
     "predictor_node = iann_mppi_ros.nodes.predictor_node:main",
     "predictor_probe = iann_mppi_ros.nodes.predictor_probe:main",
     "lifecycle_manager = iann_mppi_ros.nodes.lifecycle_manager:main",
+    "autoware_adapter = iann_mppi_ros.nodes.autoware_adapter:main",
     "bag_recorder = iann_mppi_ros.nodes.bag_recorder:main",
     "bag_replay = iann_mppi_ros.nodes.bag_replay:main",
 ]

@@ -1,0 +1,281 @@
+"""``autoware_adapter``: planner_node on Autoware's and Nav2's interfaces (a thin converter).
+
+    autoware_adapter --ros-args --params-file params/autoware_adapter.yaml \\
+        -r tracked_objects:=/perception/object_recognition/tracking/objects \\
+        -r ego_odom:=/localization/kinematic_state -r control_cmd:=/control/command/control_cmd
+
+Beside a planner_node with ``node.input: odometry`` (both read the ego's nav_msgs/Odometry on
+``ego_odom``). In: ``tracked_objects`` (autoware_perception_msgs/TrackedObjects, in
+``frame_id``, map) becomes the planner's ``traffic_state``, one TrafficState per message with
+the next ``step``: each object with a vehicle label, a heading and a sane state a vehicle
+(its UUID a stable id), the rest refused and counted (``/diagnostics``, ``inputs``), never
+passed on. Out, from the planner's ``control_command``: ``control_cmd``
+(autoware_control_msgs/Control: steering tyre angle and rate, velocity max(0, v + a dt) and
+acceleration) and ``cmd_vel`` (geometry_msgs/TwistStamped for Nav2: that velocity and the
+bicycle yaw rate v tan(delta) / L); from ``planned_path``: ``trajectory``
+(autoware_planning_msgs/Trajectory with speeds and accelerations along the plan). dt, l_f,
+l_r and the ego's box come from the planner's own params file (``planner_params``), so they
+cannot disagree; a path not dt apart is refused. Fallback commands are forwarded (they are
+the planner's safe braking) and reported as a WARN.
+
+A separate node, not a planner_node mode: the planner stays one message contract (its own
+messages, tested against the simulator and bags), Autoware's and Nav2's types stay optional
+(vendored where no install has them), and the conversions cannot slow the planning step.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from autoware_control_msgs.msg import Control
+from autoware_perception_msgs.msg import TrackedObjects
+from autoware_planning_msgs.msg import Trajectory
+from geometry_msgs.msg import TwistStamped
+from iann_mppi_msgs.msg import ControlCommand, TrafficState
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+
+from iann_mppi_ros.core import av_interfaces as av
+from iann_mppi_ros.core.config import ConfigError, check, check_bounds
+from iann_mppi_ros.core.planner_config import MAX_VEHICLES
+from iann_mppi_ros.core.qos import TopicQos, reliable
+from iann_mppi_ros.nodes.planner_node import PlannerNodeConfig
+from iann_mppi_ros.nodes.predictor_probe import load_planner_node_config
+from iann_mppi_ros.ros import autoware as aw
+from iann_mppi_ros.ros import inputs as ros_in
+from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
+from iann_mppi_ros.ros.params import read_node_config, run_node
+from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
+
+NODE_NAME = "autoware_adapter"
+MAX_TRACKED_OBJECTS_BYTES = 16 * 1024 * 1024  # thousands of objects with polygon footprints
+
+
+@dataclass(frozen=True)
+class ObjectSettings:
+    """``objects.*``: which tracked objects become planner vehicles."""
+
+    # labels taken as vehicles (autoware_perception_msgs/ObjectClassification names, lower
+    # case); the most probable classification decides
+    vehicle_labels: tuple[str, ...] = av.VEHICLE_LABELS
+    min_existence_probability: float = 0.0  # objects less likely than this are refused
+    max_vehicles: int = 64  # the nearest this many to the ego (planner node.max_vehicles)
+    forget_after_s: float = 10.0  # [s] an object unseen this long loses its id
+
+    def __post_init__(self) -> None:
+        check(bool(self.vehicle_labels), "objects.vehicle_labels", "must not be empty")
+        for label in self.vehicle_labels:
+            check(label in av.OBJECT_LABELS, "objects.vehicle_labels",
+                  f"unknown label '{label}' (one of {', '.join(av.OBJECT_LABELS)})")
+        check_bounds(self, "min_existence_probability", 0.0, 1.0)
+        check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
+        check_bounds(self, "forget_after_s", 0, low_open=True)
+
+
+@dataclass(frozen=True)
+class AdapterQos:
+    """``qos.*``: one entry per topic (inputs first)."""
+
+    tracked_objects: TopicQos = field(default_factory=reliable)
+    ego_odom: TopicQos = field(default_factory=reliable)
+    control_command: TopicQos = field(default_factory=reliable)
+    planned_path: TopicQos = field(default_factory=reliable)
+    traffic_state: TopicQos = field(default_factory=reliable)
+    control_cmd: TopicQos = field(default_factory=reliable)
+    trajectory: TopicQos = field(default_factory=reliable)
+    cmd_vel: TopicQos = field(default_factory=reliable)
+    diagnostics: TopicQos = field(default_factory=reliable)
+
+
+@dataclass(frozen=True)
+class AdapterConfig:
+    """autoware_adapter's parameters (``params/autoware_adapter.yaml``)."""
+
+    # planner_node's params file (its planner.dt, bicycle.l_f / l_r, ego_length / ego_width);
+    # "" = planner_node's defaults
+    planner_params: str = ""
+    frame_id: str = "map"  # the frame of tracked_objects and ego_odom (planner node.frame_id)
+    ego_id: int = 0  # TrafficState.ego.id; the objects' ids follow it
+    publish_control: bool = True  # control_cmd (autoware_control_msgs/Control)
+    publish_trajectory: bool = True  # trajectory (autoware_planning_msgs/Trajectory)
+    publish_cmd_vel: bool = True  # cmd_vel (geometry_msgs/TwistStamped, Nav2)
+    cmd_vel_frame_id: str = "base_link"  # header.frame_id of cmd_vel
+    diagnostics_period_s: float = 1.0  # [s] /diagnostics period (and on level changes)
+    diagnostics_window_s: float = 5.0  # [s] how long a fault keeps its check WARN / ERROR
+    objects: ObjectSettings = field(default_factory=ObjectSettings)
+    qos: AdapterQos = field(default_factory=AdapterQos)
+
+    def __post_init__(self) -> None:
+        check(bool(self.frame_id), "frame_id", "must not be empty")
+        check(bool(self.cmd_vel_frame_id), "cmd_vel_frame_id", "must not be empty")
+        check_bounds(self, "ego_id", 0, 2**31 - 2)
+        check_bounds(self, "diagnostics_period_s", 0, low_open=True)
+        check_bounds(self, "diagnostics_window_s", 0, low_open=True)
+        check(not self.planner_params or Path(self.planner_params).is_file(), "planner_params",
+              f"no such file: '{self.planner_params}'")
+
+
+def planner_settings(config: AdapterConfig) -> PlannerNodeConfig:
+    """The planner's config from ``planner_params`` (ConfigError naming that key)."""
+    try:
+        return load_planner_node_config(config.planner_params or None)
+    except ConfigError as err:
+        raise ConfigError("planner_params", f"'{config.planner_params}': {err}") from None
+
+
+class AutowareAdapter(Node):
+    """See the module docstring."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
+                         **node_kwargs)
+        try:
+            self.config: AdapterConfig = read_node_config(self, AdapterConfig)
+            planner = planner_settings(self.config)
+        except ConfigError as err:
+            self.get_logger().error(f"invalid parameters: {err}")
+            self.destroy_node()
+            raise
+        cfg = self.config
+        self.dt = planner.planner.dt
+        self.bicycle = planner.planner.bicycle
+        self.ego_size = (planner.planner.ego_length, planner.planner.ego_width)
+        self.rules = aw.ObjectFilter(cfg.frame_id, cfg.objects.vehicle_labels,
+                                     cfg.objects.min_existence_probability,
+                                     cfg.objects.max_vehicles)
+        self.ids = aw.ObjectIds(cfg.ego_id, cfg.objects.forget_after_s)
+        self.health = av.AdapterHealth(window_s=cfg.diagnostics_window_s)
+        self.odometry: ros_in.EgoOdometry | None = None
+        self.step = 0
+        self._previous: tuple[int, float] | None = None  # (step, steering) of the last command
+        self._create_endpoints()
+        self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
+                                                cfg.diagnostics_period_s, cfg.qos.diagnostics)
+        self.get_logger().info(f"dt={self.dt} s, wheelbase {self.bicycle.l_f + self.bicycle.l_r}"
+                               f" m, vehicles: {', '.join(cfg.objects.vehicle_labels)}")
+
+    def _create_endpoints(self) -> None:
+        qos, logger = self.config.qos, self.get_logger()
+
+        def publisher(msg_type: type, topic: str, enabled: bool = True) -> Any:
+            if not enabled:
+                return None
+            settings = getattr(qos, topic)
+            return self.create_publisher(msg_type, topic, qos_profile(settings),
+                                         event_callbacks=publisher_events(
+                                             topic, settings, f"qos.{topic}", logger))
+
+        def subscription(msg_type: type, topic: str, callback: Any) -> None:
+            settings = getattr(qos, topic)
+            self.create_subscription(
+                msg_type, topic, callback, qos_profile(settings), raw=True,
+                event_callbacks=subscription_events(topic, settings, f"qos.{topic}", logger,
+                                                    self._incompatible))
+
+        cfg = self.config
+        self.state_pub = publisher(TrafficState, "traffic_state")
+        self.control_pub = publisher(Control, "control_cmd", cfg.publish_control)
+        self.trajectory_pub = publisher(Trajectory, "trajectory", cfg.publish_trajectory)
+        self.cmd_vel_pub = publisher(TwistStamped, "cmd_vel", cfg.publish_cmd_vel)
+        subscription(TrackedObjects, "tracked_objects", self._on_objects)
+        subscription(Odometry, "ego_odom", self._on_odometry)
+        subscription(ControlCommand, "control_command", self._on_command)
+        if cfg.publish_trajectory:
+            subscription(PathMsg, "planned_path", self._on_path)
+
+    def _incompatible(self, topic: str, hint: str) -> None:
+        self.health.input_rejected(time.monotonic(), f"{topic}: incompatible QoS ({hint})")
+
+    def _reject(self, what: str, reason: str) -> None:
+        self.health.input_rejected(time.monotonic(), f"{what}: {reason}")
+        self.get_logger().warning(f"rejected {what}: {reason}", throttle_duration_sec=1.0)
+        self.diagnostics.publish_if_changed()
+
+    # -- inputs -------------------------------------------------------------------------------
+    def _on_odometry(self, data: bytes) -> None:
+        try:
+            msg = ros_in.decode_message(data, Odometry, ros_in.MAX_ODOMETRY_BYTES)
+            self.odometry = ros_in.ego_from_odometry(msg, self.config.frame_id)
+        except ros_in.MessageRejected as err:
+            self._reject("ego_odom", err.reason)
+
+    def _on_objects(self, data: bytes) -> None:
+        try:
+            msg = ros_in.decode_message(data, TrackedObjects, MAX_TRACKED_OBJECTS_BYTES)
+            converted = aw.traffic_state(msg, self.step, self.ids, self.rules, self.odometry,
+                                         self.config.ego_id, self.ego_size)
+        except ros_in.MessageRejected as err:
+            self._reject("tracked_objects", err.reason)
+            return
+        refused = dict(converted.refused)
+        self.health.objects(time.monotonic(), len(converted.state.vehicles), refused,
+                            converted.dropped_far, "; ".join(converted.reasons))
+        if any(kind != "label" for kind in refused):
+            self.get_logger().warning(f"tracked_objects: refused {refused}: "
+                                      f"{'; '.join(converted.reasons)}",
+                                      throttle_duration_sec=1.0)
+        if converted.dropped_far:
+            self.get_logger().warning(f"tracked_objects: {converted.dropped_far} vehicles beyond"
+                                      f" the nearest objects.max_vehicles left out",
+                                      throttle_duration_sec=1.0)
+        self.state_pub.publish(converted.state)
+        self.step += 1
+        self.diagnostics.publish_if_changed()
+
+    # -- outputs ------------------------------------------------------------------------------
+    def _on_command(self, data: bytes) -> None:
+        try:
+            msg = ros_in.decode_message(data, ControlCommand, 4096)
+            steering, acceleration = float(msg.steering_angle), float(msg.acceleration)
+            if not (math.isfinite(steering) and math.isfinite(acceleration)):
+                raise ros_in.MessageRejected("control_command has NaN or inf")
+        except ros_in.MessageRejected as err:
+            self.health.output_failed(time.monotonic(), f"control_command: {err.reason}")
+            self.get_logger().error(f"control_command not forwarded: {err.reason}")
+            self.diagnostics.publish_if_changed()
+            return
+        step = int(msg.step)
+        previous = self._previous[1] if self._previous and self._previous[0] == step - 1 \
+            else None
+        speed = self.odometry.speed if self.odometry is not None else 0.0
+        command = av.drive_command(steering, acceleration, speed, self.dt, self.bicycle,
+                                   previous)
+        if self.odometry is None:  # as ackermann_cmd: no known speed, the velocity is a stop
+            command = av.DriveCommand(command.steering, command.steering_rate, 0.0,
+                                      command.acceleration, 0.0)
+        self._previous = (step, steering)
+        stamp = msg.header.stamp
+        if self.control_pub is not None:
+            self.control_pub.publish(aw.control(command, stamp, self.dt))
+        if self.cmd_vel_pub is not None:
+            self.cmd_vel_pub.publish(aw.twist(command, stamp, self.config.cmd_vel_frame_id))
+        ok = msg.status == ControlCommand.STATUS_OK
+        self.health.command("" if ok else (msg.status_text or f"status {msg.status}"))
+        self.diagnostics.publish_if_changed()
+
+    def _on_path(self, data: bytes) -> None:
+        try:
+            path = ros_in.decode_message(data, PathMsg, 1024 * 1024)
+            self.trajectory_pub.publish(aw.trajectory(path, self.dt, self.bicycle))
+        except ros_in.MessageRejected as err:
+            self.health.output_failed(time.monotonic(), f"planned_path: {err.reason}")
+            self.get_logger().error(f"planned_path not converted: {err.reason}",
+                                    throttle_duration_sec=1.0)
+            self.diagnostics.publish_if_changed()
+            return
+        self.health.trajectories += 1
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_node(NODE_NAME, AutowareAdapter, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
