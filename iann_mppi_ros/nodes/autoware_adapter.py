@@ -232,7 +232,7 @@ class AutowareAdapter(Node):
     # -- outputs ------------------------------------------------------------------------------
     def _on_command(self, data: bytes) -> None:
         try:
-            msg = ros_in.decode_message(data, ControlCommand, 4096)
+            msg = ros_in.decode_message(data, ControlCommand, 64 * 1024)
             steering, acceleration = float(msg.steering_angle), float(msg.acceleration)
             if not (math.isfinite(steering) and math.isfinite(acceleration)):
                 raise ros_in.MessageRejected("control_command has NaN or inf")
