@@ -4,13 +4,15 @@
 # out-of-range value stops the node with the key named. Run beside a planner_node with
 # node.input: odometry, remapping the topics to the stack's names, e.g.
 #   autoware_adapter --ros-args --params-file params/autoware_adapter.yaml \
+#     -p planner_params:=params/planner.yaml \
 #     -r tracked_objects:=/perception/object_recognition/tracking/objects \
 #     -r ego_odom:=/localization/kinematic_state -r control_cmd:=/control/command/control_cmd
 # '/**': applies to autoware_adapter under any namespace and node name.
 /**:
   ros__parameters:
-    planner_params: ""          # planner_node's params file (planner.dt, bicycle, ego box);
-                                # "" = planner_node's defaults. Give the file the planner runs with
+    planner_params: ""          # required: planner_node's params file, the one the planner runs
+                                # with (planner.dt, planner.bicycle, the ego's box are read
+                                # from it), e.g. -p planner_params:=params/planner.yaml
     frame_id: map               # frame of tracked_objects and ego_odom (planner node.frame_id)
     ego_id: 0                   # TrafficState.ego.id; the objects get the ids after it
     publish_control: true       # control_cmd: autoware_control_msgs/Control

@@ -12,7 +12,8 @@ from iann_mppi_ros.core import av_interfaces as av
 from iann_mppi_ros.core.bicycle_model import BicycleParams, bicycle_rollout
 from iann_mppi_ros.core.health import ERROR, OK, WARN
 
-PARAMS = BicycleParams(l_f=1.4, l_r=1.4)
+PARAMS = av.PlannerGeometry(dt=0.3, l_f=1.4, l_r=1.4)
+BICYCLE = BicycleParams(l_f=1.4, l_r=1.4)
 
 
 def reading(**changes) -> av.ObjectReading:
@@ -72,11 +73,11 @@ def test_nearest_keeps_the_closest_to_the_ego() -> None:
 
 
 def test_drive_command_velocity_rate_and_yaw_rate() -> None:
-    command = av.drive_command(0.05, -0.5, 3.0, 0.3, PARAMS, previous_steering=0.02)
+    command = av.drive_command(0.05, -0.5, 3.0, PARAMS, previous_steering=0.02)
     assert command.velocity == pytest.approx(2.85)
     assert command.steering_rate == pytest.approx(0.1)
     assert command.yaw_rate == pytest.approx(2.85 * math.tan(0.05) / 2.8)
-    stop = av.drive_command(0.0, -0.5, 0.1, 0.3, PARAMS, previous_steering=None)
+    stop = av.drive_command(0.0, -0.5, 0.1, PARAMS, previous_steering=None)
     assert (stop.velocity, stop.steering_rate, stop.yaw_rate) == (0.0, None, 0.0)
 
 
@@ -87,13 +88,13 @@ def test_path_profile_recovers_the_rollout_speeds_accelerations_and_steering() -
     steering = 0.06 * np.sin(np.linspace(0.0, 3.0, horizon))
     accel = np.linspace(0.5, -0.5, horizon)
     start = np.array([0.0, 1.0, 0.02, 3.0])
-    rollout = bicycle_rollout(start, np.stack([steering, accel], -1), dt, PARAMS)
+    rollout = bicycle_rollout(start, np.stack([steering, accel], -1), dt, BICYCLE)
     states = np.concatenate([start[None], rollout])
     # What path_to_states reads from the path: the distance to the next point over dt.
     from_path = states.copy()
     from_path[:-1, 3] = np.hypot(np.diff(states[:, 0]), np.diff(states[:, 1])) / dt
     from_path[-1, 3] = from_path[-2, 3]
-    profile = av.path_profile(from_path, dt, PARAMS)
+    profile = av.path_profile(from_path, PARAMS)
     np.testing.assert_allclose(profile.speed[:-1], states[:-1, 3], atol=1e-12)
     np.testing.assert_allclose(profile.acceleration[:-2], accel[:-1], atol=1e-9)
     np.testing.assert_allclose(profile.steering[:-1], steering, atol=1e-9)
@@ -193,7 +194,7 @@ def test_path_to_trajectory_and_wrong_stamps() -> None:
         pose.pose.position.x = 0.3 * (3.0 * k + 0.5 * 0.3 * k * (k - 1) / 2.0)
         pose.pose.orientation.w = 1.0
         path.poses.append(pose)
-    out = aw.trajectory(path, 0.3, PARAMS)
+    out = aw.trajectory(path, PARAMS)
     assert out.header.frame_id == "map" and out.header.stamp.sec == 2
     speeds = [p.longitudinal_velocity_mps for p in out.points]
     np.testing.assert_allclose(speeds, [3.0, 3.15, 3.3, 3.45, 3.45], atol=1e-5)
@@ -202,4 +203,23 @@ def test_path_to_trajectory_and_wrong_stamps() -> None:
     assert [p.time_from_start.nanosec for p in out.points[:2]] == [0, 300_000_000]
     path.poses[3].header.stamp = seconds_to_stamp(2.0 + 0.3 * 3 + 0.01)
     with pytest.raises(MessageRejected, match="planner.dt"):
-        aw.trajectory(path, 0.3, PARAMS)
+        aw.trajectory(path, PARAMS)
+
+
+def test_planner_geometry_read_from_the_planner_params_file(tmp_path) -> None:
+    pytest.importorskip("autoware_perception_msgs.msg")
+    pytest.importorskip("autoware_control_msgs.msg")
+    from iann_mppi_ros.core.config import ConfigError
+    from iann_mppi_ros.nodes.autoware_adapter import planner_geometry
+
+    geometry = planner_geometry("params/planner.yaml")
+    assert geometry == av.PlannerGeometry(dt=0.3, l_f=1.4, l_r=1.4, ego_length=4.5,
+                                          ego_width=2.0)
+    partial = tmp_path / "planner.yaml"
+    partial.write_text("/**:\n  ros__parameters:\n    planner: {dt: 0.2}\n")
+    with pytest.raises(ConfigError, match="does not set planner.bicycle.l_f"):
+        planner_geometry(str(partial))
+    partial.write_text("/**:\n  ros__parameters:\n    planner: {dt: -1.0, ego_length: 4.0,"
+                       " ego_width: 2.0, bicycle: {l_f: 1.0, l_r: 1.0}}\n")
+    with pytest.raises(ConfigError, match="dt must be a finite number > 0"):
+        planner_geometry(str(partial))

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from iann_mppi_ros.core.bicycle_model import BicycleParams
 from iann_mppi_ros.core.health import ERROR, OK, WARN, HealthCheck
 
 # autoware_perception_msgs/ObjectClassification labels, by the names the parameters use.
@@ -31,6 +30,30 @@ MAX_ABS_POSITION_M = 1e6
 UNIT_QUATERNION_TOLERANCE = 1e-3
 # Below this speed a path's yaw change says nothing about the steering (0 is reported).
 MIN_SPEED_FOR_STEERING_MPS = 0.1
+
+
+@dataclass(frozen=True)
+class PlannerGeometry:
+    """What the adapter needs of the planner's parameters: the planning period and the
+    bicycle model's axle distances from the centre of mass (planner.dt, planner.bicycle.l_f,
+    l_r) and the ego's box (planner.ego_length, ego_width). Plain numbers: reading them needs
+    neither the planner nor torch."""
+
+    dt: float = 0.3
+    l_f: float = 1.4
+    l_r: float = 1.4
+    ego_length: float = 4.5
+    ego_width: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "l_f", "l_r", "ego_length", "ego_width"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+    @property
+    def wheelbase(self) -> float:
+        return self.l_f + self.l_r
 
 
 class ObjectRefused(ValueError):
@@ -149,16 +172,17 @@ class DriveCommand:
     yaw_rate: float  # [rad/s] velocity * tan(steering) / wheelbase
 
 
-def drive_command(steering: float, acceleration: float, ego_speed: float, dt: float,
-                  params: BicycleParams, previous_steering: float | None) -> DriveCommand:
+def drive_command(steering: float, acceleration: float, ego_speed: float,
+                  params: PlannerGeometry, previous_steering: float | None) -> DriveCommand:
     """The command the planner sent (steering, acceleration) at the ego speed ``ego_speed``.
 
     The yaw rate is the kinematic bicycle's at the rear axle, v tan(delta) / (l_f + l_r)
     (Nav2's base_link is there): the planner's own model, referenced to the centre of mass,
     turns by v sin(beta) / l_r, less by the factor cos(beta) (0.5 % at 0.2 rad)."""
+    dt = params.dt
     velocity = max(0.0, ego_speed + acceleration * dt)
     rate = None if previous_steering is None else (steering - previous_steering) / dt
-    yaw_rate = velocity * math.tan(steering) / (params.l_f + params.l_r)
+    yaw_rate = velocity * math.tan(steering) / params.wheelbase
     return DriveCommand(float(steering), rate, velocity, float(acceleration), yaw_rate)
 
 
@@ -175,9 +199,9 @@ class PathProfile:
     steering: np.ndarray
 
 
-def path_profile(states: np.ndarray, dt: float, params: BicycleParams) -> PathProfile:
+def path_profile(states: np.ndarray, params: PlannerGeometry) -> PathProfile:
     """The motion along ``states [P, 4]`` (x, y, yaw, speed as ``ros.outputs.path_to_states``
-    reads a planned Path: speed k is the distance to point k + 1 over ``dt``, exact for the
+    reads a planned Path: speed k is the distance to point k + 1 over ``params.dt``, exact for the
     planner's forward-Euler rollout, the last point repeating it).
 
     Acceleration k = (speed[k+1] - speed[k]) / dt, hence 0 at the last two points (a path
@@ -186,6 +210,7 @@ def path_profile(states: np.ndarray, dt: float, params: BicycleParams) -> PathPr
     Steering and lateral speed invert the centre-of-mass bicycle model (yaw rate =
     v sin(beta) / l_r, beta = atan(l_r tan(delta) / (l_f + l_r)), lateral speed v sin(beta));
     0 where the speed is below ``MIN_SPEED_FOR_STEERING_MPS``."""
+    dt = params.dt
     states = np.asarray(states, dtype=np.float64)
     points = states.shape[0]
     speed = states[:, 3].copy()

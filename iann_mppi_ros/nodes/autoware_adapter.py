@@ -14,9 +14,10 @@ passed on. Out, from the planner's ``control_command``: ``control_cmd``
 acceleration) and ``cmd_vel`` (geometry_msgs/TwistStamped for Nav2: that velocity and the
 bicycle yaw rate v tan(delta) / L); from ``planned_path``: ``trajectory``
 (autoware_planning_msgs/Trajectory with speeds and accelerations along the plan). dt, l_f,
-l_r and the ego's box come from the planner's own params file (``planner_params``), so they
-cannot disagree; a path not dt apart is refused. Fallback commands are forwarded (they are
-the planner's safe braking) and reported as a WARN.
+l_r and the ego's box come from the planner's own params file (``planner_params``, required),
+so they cannot disagree; a path not dt apart is refused. No torch: the node reads those five
+numbers from the file rather than building the planner's config. Fallback commands are
+forwarded (they are the planner's safe braking) and reported as a WARN.
 
 A separate node, not a planner_node mode: the planner stays one message contract (its own
 messages, tested against the simulator and bags), Autoware's and Nav2's types stay optional
@@ -43,11 +44,8 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
 
 from iann_mppi_ros.core import av_interfaces as av
-from iann_mppi_ros.core.config import ConfigError, check, check_bounds
-from iann_mppi_ros.core.planner_config import MAX_VEHICLES
+from iann_mppi_ros.core.config import ConfigError, check, check_bounds, read_ros_params
 from iann_mppi_ros.core.qos import TopicQos, reliable
-from iann_mppi_ros.nodes.planner_node import PlannerNodeConfig
-from iann_mppi_ros.nodes.predictor_probe import load_planner_node_config
 from iann_mppi_ros.ros import autoware as aw
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
@@ -55,6 +53,8 @@ from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 
 NODE_NAME = "autoware_adapter"
+PLANNER_NODE = "planner_node"  # whose section of planner_params is read
+MAX_VEHICLES = 1024  # planner_config.MAX_VEHICLES (not imported: it would import torch)
 MAX_TRACKED_OBJECTS_BYTES = 16 * 1024 * 1024  # thousands of objects with polygon footprints
 
 
@@ -98,8 +98,8 @@ class AdapterQos:
 class AdapterConfig:
     """autoware_adapter's parameters (``params/autoware_adapter.yaml``)."""
 
-    # planner_node's params file (its planner.dt, bicycle.l_f / l_r, ego_length / ego_width);
-    # "" = planner_node's defaults
+    # planner_node's params file, required: its planner.dt, bicycle.l_f / l_r, ego_length and
+    # ego_width (each must be set there), so that adapter and planner cannot disagree
     planner_params: str = ""
     frame_id: str = "map"  # the frame of tracked_objects and ego_odom (planner node.frame_id)
     ego_id: int = 0  # TrafficState.ego.id; the objects' ids follow it
@@ -118,16 +118,36 @@ class AdapterConfig:
         check_bounds(self, "ego_id", 0, 2**31 - 2)
         check_bounds(self, "diagnostics_period_s", 0, low_open=True)
         check_bounds(self, "diagnostics_window_s", 0, low_open=True)
-        check(not self.planner_params or Path(self.planner_params).is_file(), "planner_params",
+        check(bool(self.planner_params), "planner_params", "is required: planner_node's "
+              "params file (planner.dt, planner.bicycle, the ego's box)")
+        check(Path(self.planner_params).is_file(), "planner_params",
               f"no such file: '{self.planner_params}'")
 
 
-def planner_settings(config: AdapterConfig) -> PlannerNodeConfig:
-    """The planner's config from ``planner_params`` (ConfigError naming that key)."""
+GEOMETRY_KEYS = {"dt": ("dt",), "l_f": ("bicycle", "l_f"), "l_r": ("bicycle", "l_r"),
+                 "ego_length": ("ego_length",), "ego_width": ("ego_width",)}
+
+
+def planner_geometry(path: str) -> av.PlannerGeometry:
+    """planner.dt, planner.bicycle.l_f / l_r and the ego's box from planner_node's section of
+    the params file ``path``; ConfigError (key ``planner_params``) naming what is missing."""
     try:
-        return load_planner_node_config(config.planner_params or None)
+        planner = read_ros_params(path, PLANNER_NODE).get("planner", {})
     except ConfigError as err:
-        raise ConfigError("planner_params", f"'{config.planner_params}': {err}") from None
+        raise ConfigError("planner_params", str(err)) from None
+    values = {}
+    for name, keys in GEOMETRY_KEYS.items():
+        value: Any = planner
+        for key in keys:
+            value = value.get(key) if isinstance(value, dict) else None
+        if value is None:
+            raise ConfigError("planner_params", f"'{path}' does not set planner."
+                                                f"{'.'.join(keys)}")
+        values[name] = value
+    try:
+        return av.PlannerGeometry(**values)
+    except ValueError as err:
+        raise ConfigError("planner_params", f"'{path}': {err}") from None
 
 
 class AutowareAdapter(Node):
@@ -138,15 +158,14 @@ class AutowareAdapter(Node):
                          **node_kwargs)
         try:
             self.config: AdapterConfig = read_node_config(self, AdapterConfig)
-            planner = planner_settings(self.config)
+            self.geometry = planner_geometry(self.config.planner_params)
         except ConfigError as err:
             self.get_logger().error(f"invalid parameters: {err}")
             self.destroy_node()
             raise
         cfg = self.config
-        self.dt = planner.planner.dt
-        self.bicycle = planner.planner.bicycle
-        self.ego_size = (planner.planner.ego_length, planner.planner.ego_width)
+        geometry = self.geometry
+        self.ego_size = (geometry.ego_length, geometry.ego_width)
         self.rules = aw.ObjectFilter(cfg.frame_id, cfg.objects.vehicle_labels,
                                      cfg.objects.min_existence_probability,
                                      cfg.objects.max_vehicles)
@@ -158,8 +177,8 @@ class AutowareAdapter(Node):
         self._create_endpoints()
         self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
                                                 cfg.diagnostics_period_s, cfg.qos.diagnostics)
-        self.get_logger().info(f"dt={self.dt} s, wheelbase {self.bicycle.l_f + self.bicycle.l_r}"
-                               f" m, vehicles: {', '.join(cfg.objects.vehicle_labels)}")
+        self.get_logger().info(f"dt={geometry.dt} s, wheelbase {geometry.wheelbase} m, vehicles: "
+                               f"{', '.join(cfg.objects.vehicle_labels)}")
 
     def _create_endpoints(self) -> None:
         qos, logger = self.config.qos, self.get_logger()
@@ -245,15 +264,14 @@ class AutowareAdapter(Node):
         previous = self._previous[1] if self._previous and self._previous[0] == step - 1 \
             else None
         speed = self.odometry.speed if self.odometry is not None else 0.0
-        command = av.drive_command(steering, acceleration, speed, self.dt, self.bicycle,
-                                   previous)
+        command = av.drive_command(steering, acceleration, speed, self.geometry, previous)
         if self.odometry is None:  # as ackermann_cmd: no known speed, the velocity is a stop
             command = av.DriveCommand(command.steering, command.steering_rate, 0.0,
                                       command.acceleration, 0.0)
         self._previous = (step, steering)
         stamp = msg.header.stamp
         if self.control_pub is not None:
-            self.control_pub.publish(aw.control(command, stamp, self.dt))
+            self.control_pub.publish(aw.control(command, stamp, self.geometry.dt))
         if self.cmd_vel_pub is not None:
             self.cmd_vel_pub.publish(aw.twist(command, stamp, self.config.cmd_vel_frame_id))
         ok = msg.status == ControlCommand.STATUS_OK
@@ -263,7 +281,7 @@ class AutowareAdapter(Node):
     def _on_path(self, data: bytes) -> None:
         try:
             path = ros_in.decode_message(data, PathMsg, 1024 * 1024)
-            self.trajectory_pub.publish(aw.trajectory(path, self.dt, self.bicycle))
+            self.trajectory_pub.publish(aw.trajectory(path, self.geometry))
         except ros_in.MessageRejected as err:
             self.health.output_failed(time.monotonic(), f"planned_path: {err.reason}")
             self.get_logger().error(f"planned_path not converted: {err.reason}",

@@ -23,7 +23,6 @@ from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
 from iann_mppi_ros.core import av_interfaces as av
-from iann_mppi_ros.core.bicycle_model import BicycleParams
 from iann_mppi_ros.ros.inputs import (
     EgoOdometry,
     MessageRejected,
@@ -182,17 +181,18 @@ def check_path_stamps(path: Path, dt: float) -> None:
                                   "adapter's planner_params")
 
 
-def trajectory(path: Path, dt: float, params: BicycleParams) -> Trajectory:
+def trajectory(path: Path, params: av.PlannerGeometry) -> Trajectory:
     """The planned path as Autoware's Trajectory: the path's poses, ``time_from_start`` k dt,
     the speeds, accelerations, yaw rates and front-wheel angles along it
     (:func:`~iann_mppi_ros.core.av_interfaces.path_profile`)."""
     if not path.poses:
         raise MessageRejected("planned_path has no poses")
+    dt = params.dt
     check_path_stamps(path, dt)
     states = path_to_states(path, dt)
     if not math.isfinite(float(abs(states).sum())):
         raise MessageRejected("planned_path has NaN or inf")
-    profile = av.path_profile(states, dt, params)
+    profile = av.path_profile(states, params)
     out = Trajectory(header=Header(stamp=path.header.stamp, frame_id=path.header.frame_id))
     for k, pose in enumerate(path.poses):
         elapsed = int(round(k * dt * 1e9))
