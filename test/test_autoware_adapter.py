@@ -56,6 +56,8 @@ DOMAIN_OFFSET = 7  # away from the session's domain and the other process tests
 SEED = 0
 DT = 0.3
 WHEELBASE = 2.8  # planner.bicycle l_f + l_r
+OUTPUTS = ("control_cmd", "trajectory", "cmd_vel")  # the adapter's, to the script
+BETWEEN = ("traffic_state", "control_command", "planned_path")  # adapter <-> planner
 
 pytestmark = pytest.mark.skipif(
     executable("planner_node") is None or executable("autoware_adapter") is None,
@@ -183,11 +185,12 @@ def run(tmp_path_factory, ros_domain) -> Run:
         bring_up_planner(script, executor, result)
         assert spin_until(executor, lambda: script.odom_pub.get_subscription_count() >= 2
                           and script.objects_pub.get_subscription_count() > 0
-                          and script.count_publishers("/control_cmd") > 0
-                          and script.count_publishers("/trajectory") > 0
-                          and script.count_publishers("/cmd_vel") > 0, 60.0), \
-            planner.log_tail() + adapter.log_tail()
-        spin_until(executor, lambda: False, 1.0)  # the adapter's and planner's endpoints match
+                          and all(script.count_publishers(f"/{t}") > 0 for t in OUTPUTS)
+                          and all(script.count_publishers(f"/{t}") > 0
+                                  and script.count_subscribers(f"/{t}") > 0 for t in BETWEEN),
+                          60.0), planner.log_tail() + adapter.log_tail()
+        # The graph shows the adapter's and the planner's endpoints; they match a moment later.
+        spin_until(executor, lambda: False, 2.0)
         for k in range(STEPS):
             clock_s = DT * obs.step
             result.observations.append(obs)
