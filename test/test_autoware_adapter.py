@@ -238,6 +238,10 @@ def seconds(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
+def nanoseconds(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
 def test_planner_came_up_through_its_lifecycle(run: Run) -> None:
     assert run.states == ["unconfigured", "inactive", "active"], run.log
 
@@ -261,8 +265,8 @@ def test_control_equals_the_headless_planner(run: Run, headless) -> None:
         assert longitudinal.is_defined_acceleration and not longitudinal.is_defined_jerk
         # Stamps: the command's; the velocity is the one to reach one period later.
         assert seconds(lateral.stamp) == seconds(control.stamp) > 0.0
-        assert seconds(longitudinal.control_time) == pytest.approx(seconds(control.stamp) + DT,
-                                                                   abs=1e-8)
+        assert nanoseconds(longitudinal.control_time) - nanoseconds(control.stamp) == \
+            round(DT * 1e9)
         if k == 0:
             assert not lateral.is_defined_steering_tire_rotation_rate
         else:

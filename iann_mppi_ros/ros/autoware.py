@@ -27,7 +27,6 @@ from iann_mppi_ros.ros.inputs import (
     EgoOdometry,
     MessageRejected,
     is_valid_stamp,
-    seconds_to_stamp,
     stamp_to_seconds,
 )
 from iann_mppi_ros.ros.outputs import path_to_states
@@ -145,8 +144,15 @@ def traffic_state(msg: TrackedObjects, step: int, ids: ObjectIds, rules: ObjectF
     return out
 
 
+def _nanoseconds(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
 def _later(stamp: Time, seconds: float) -> Time:
-    return seconds_to_stamp(stamp_to_seconds(stamp) + seconds)
+    """``stamp`` + ``seconds`` in integer nanoseconds (a float of today's epoch seconds
+    resolves only about 0.2 us)."""
+    total = _nanoseconds(stamp) + round(seconds * 1e9)
+    return Time(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000)
 
 
 def control(command: av.DriveCommand, stamp: Time, dt: float) -> Control:
@@ -172,10 +178,10 @@ def twist(command: av.DriveCommand, stamp: Time, frame_id: str) -> TwistStamped:
 
 def check_path_stamps(path: Path, dt: float) -> None:
     """MessageRejected unless pose k is stamped ``header.stamp + k dt`` (planner_node's)."""
-    t0 = stamp_to_seconds(path.header.stamp)
+    t0 = _nanoseconds(path.header.stamp)
     for k, pose in enumerate(path.poses):
-        gap = stamp_to_seconds(pose.header.stamp) - t0 - k * dt
-        if abs(gap) > PATH_STAMP_TOLERANCE_S + 1e-9 * k:
+        gap = 1e-9 * (_nanoseconds(pose.header.stamp) - t0 - round(k * dt * 1e9))
+        if abs(gap) > PATH_STAMP_TOLERANCE_S:
             raise MessageRejected(f"planned_path pose {k} is stamped {gap:+.3g} s off "
                                   f"header + {k} * {dt} s: planner.dt differs from the "
                                   "adapter's planner_params")
