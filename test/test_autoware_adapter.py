@@ -337,3 +337,21 @@ def test_refused_objects_reported_on_diagnostics(run: Run) -> None:
     assert level(outputs[-1]) == OK_LEVEL, outputs[-1].message
     planner = [s for s in run.diagnostics if s.name == "planner_node: inputs"]
     assert planner and level(planner[-1]) == OK_LEVEL, planner[-1].message
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("objects.min_existence_probability:=1.5", "objects.min_existence_probability"),
+    ("objects.vehicle_labels:=[car, plane]", "objects.vehicle_labels"),
+    ("planner_params:=/nonexistent/planner.yaml", "planner_params"),
+])
+def test_invalid_parameters_stop_the_adapter_naming_the_key(override, key, ros_domain) -> None:
+    import subprocess
+
+    done = subprocess.run(
+        [str(executable("autoware_adapter")), "--ros-args", "--params-file",
+         str(shipped_params("autoware_adapter")), "-p",
+         f"planner_params:={shipped_params('planner_node')}", "-p", override],
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert f"parameter '{key}'" in done.stderr
+    assert "Traceback" not in done.stderr
