@@ -157,18 +157,15 @@ def bring_up_planner(script: AutowareStack, executor, run: Run) -> None:
         client.close()
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory, ros_domain) -> Run:
+def drive(log_dir, domain_id: int, world: TrafficWorld, line, overrides: dict[str, Any],
+          steps: int, nan_step: int | None) -> Run:
+    """Run ``steps`` lockstep steps of ``world`` through the adapter and planner_node; with a
+    reference ``line`` (a curved world) the objects and odometry are published in its map."""
     from rclpy.context import Context
 
-    world = TrafficWorld(SimConfig())
     obs = world.reset(SEED, "probabilistic")
-    overrides = {**SMALL_PLANNER, "node.torch_threads": 1, "node.input": "odometry",
-                 "node.autostart": False, "node.lockstep_input_timeout_s": 2.0,
-                 "planner.seed": SEED, **road_parameters(world, obs.reference_speed)}
     planner_params = shipped_params("planner_node")
-    stack = Stack(log_dir=tmp_path_factory.mktemp("autoware") / "logs",
-                  domain_id=ros_domain + DOMAIN_OFFSET)
+    stack = Stack(log_dir=log_dir, domain_id=domain_id)
     context = Context()
     rclpy.init(context=context, domain_id=stack.domain_id)
     script = AutowareStack(context)
@@ -191,19 +188,23 @@ def run(tmp_path_factory, ros_domain) -> Run:
                           60.0), planner.log_tail() + adapter.log_tail()
         # The graph shows the adapter's and the planner's endpoints; they match a moment later.
         spin_until(executor, lambda: False, 2.0)
-        for k in range(STEPS):
+        for k in range(steps):
             clock_s = DT * obs.step
-            result.observations.append(obs)
+            published = obs if line is None else messages.map_observation(obs, line)
+            result.observations.append(published)
             result.clock.append(clock_s)
-            script.odom_pub.publish(messages.odometry(obs, 0.0, clock_s, "map"))
-            script.objects_pub.publish(tracked_objects(obs, clock_s, nan_car=k == NAN_STEP))
+            script.odom_pub.publish(messages.odometry(published, 0.0, clock_s, "map"))
+            script.objects_pub.publish(tracked_objects(published, clock_s,
+                                                       nan_car=k == nan_step))
             assert spin_until(executor, lambda n=k + 1: len(script.controls) >= n
                               and len(script.trajectories) >= n, 30.0), \
                 planner.log_tail() + adapter.log_tail()
             control = script.controls[k]
-            obs, _ = world.step((float(control.lateral.steering_tire_angle),
-                                 float(control.longitudinal.acceleration)))
-        spin_until(executor, lambda: len(script.twists) >= STEPS, 5.0)
+            obs, status = world.step((float(control.lateral.steering_tire_angle),
+                                      float(control.longitudinal.acceleration)))
+            if status.done:
+                break
+        spin_until(executor, lambda: len(script.twists) >= len(result.observations), 5.0)
         spin_until(executor, lambda: False, 1.5)  # a periodic /diagnostics after the last step
     finally:
         stack.stop_all()
@@ -214,6 +215,20 @@ def run(tmp_path_factory, ros_domain) -> Run:
     result.controls, result.trajectories = list(script.controls), list(script.trajectories)
     result.twists, result.diagnostics = list(script.twists), list(script.diagnostics)
     return result
+
+
+def odometry_overrides() -> dict[str, Any]:
+    return {**SMALL_PLANNER, "node.torch_threads": 1, "node.input": "odometry",
+            "node.autostart": False, "node.lockstep_input_timeout_s": 2.0, "planner.seed": SEED}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, ros_domain) -> Run:
+    world = TrafficWorld(SimConfig())
+    v_ref = world.reset(SEED, "probabilistic").reference_speed
+    overrides = {**odometry_overrides(), **road_parameters(world, v_ref)}
+    return drive(tmp_path_factory.mktemp("autoware") / "logs", ros_domain + DOMAIN_OFFSET,
+                 world, None, overrides, STEPS, NAN_STEP)
 
 
 @pytest.fixture(scope="module")
@@ -355,3 +370,60 @@ def test_invalid_parameters_stop_the_adapter_naming_the_key(override, key, ros_d
     assert done.returncode == 2, done.stderr[-2000:]
     assert f"parameter '{key}'" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+CURVED_STEPS = 40
+
+
+@pytest.fixture(scope="module")
+def curved_run(tmp_path_factory, ros_domain) -> Run:
+    """The Lanelet2 map's curved road (test_curved_road.py's map and route): the simulator's
+    world bent along the same line, everything on the wire in map."""
+    pytest.importorskip("lanelet2")
+    from pathlib import Path
+
+    from sim_node.curved_road import CurvedRoadConfig, reference_line
+
+    curved = CurvedRoadConfig(enabled=True, straight_before_m=20.0)
+    world = TrafficWorld(SimConfig(), reference_line(curved))
+    v_ref = world.reset(SEED, "probabilistic").reference_speed
+    lanelet_map = Path(__file__).resolve().parent / "data/curved_two_lanes.osm"
+    overrides = {**odometry_overrides(), "road.source_lane": 0, "road.target_lane": 1,
+                 "road.reference_speed": float(v_ref),
+                 "road_frame.reference_line": "lanelet2",
+                 "road_frame.lanelet2_map": str(lanelet_map),
+                 "road_frame.lanelet2_route": [1673, 1674, 1675],
+                 "road_frame.lanelet2_origin_lat": 49.0, "road_frame.lanelet2_origin_lon": 8.4,
+                 "road_frame.ego_reference": "center"}
+    return drive(tmp_path_factory.mktemp("autoware_curved") / "logs",
+                 ros_domain + DOMAIN_OFFSET + 1, world, reference_line(curved), overrides,
+                 CURVED_STEPS, None)
+
+
+def test_curved_lanelet2_road_in_map(curved_run: Run) -> None:
+    """On the bend: every command finite and forwarded, every trajectory in map starting at
+    the ego's map pose with speeds consistent along it, the planner never falling back."""
+    run = curved_run
+    steps = len(run.observations)
+    assert steps >= 20 and len(run.controls) == steps == len(run.trajectories), run.log
+    for control in run.controls:
+        values = (control.lateral.steering_tire_angle, control.longitudinal.velocity,
+                  control.longitudinal.acceleration)
+        assert all(math.isfinite(v) for v in values)
+        assert -0.5 - 1e-6 <= control.longitudinal.acceleration <= 0.5 + 1e-6
+    for trajectory, obs in zip(run.trajectories, run.observations, strict=True):
+        assert trajectory.header.frame_id == "map"
+        first = trajectory.points[0].pose.position
+        ego = obs.ego_state
+        assert math.hypot(first.x - ego[0], first.y - ego[1]) < 0.05
+        speeds = np.array([p.longitudinal_velocity_mps for p in trajectory.points])
+        accels = np.array([p.acceleration_mps2 for p in trajectory.points])
+        np.testing.assert_allclose(speeds[1:], speeds[:-1] + accels[:-1] * DT, atol=1e-4)
+        assert abs(speeds[0] - ego[3]) < 0.1  # the map-frame speed (1 - kappa d: a few %)
+    # Into the bend: the headings along the way turned left.
+    yaws = [math.atan2(2 * p.z * p.w, 1 - 2 * p.z * p.z) for p in
+            (t.points[0].pose.orientation for t in run.trajectories)]
+    assert max(yaws) > 0.1, yaws
+    outputs = [s for s in run.diagnostics if s.name == "autoware_adapter: outputs"]
+    assert outputs and level(outputs[-1]) == OK_LEVEL, run.log
+    assert not [s.message for s in outputs if "planner fallback" in s.message]
