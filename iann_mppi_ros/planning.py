@@ -22,13 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from iann_mppi_ros.core.config import (
-    build_config,
-    check,
-    check_bounds,
-    deep_update,
-    read_ros_params,
-)
+from iann_mppi_ros.core.config import bounded, check, check_fields, load_config
 from iann_mppi_ros.core.planner import IannMppiPlanner
 from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME, PlannerConfig
 from iann_mppi_ros.core.predictor import Predictor
@@ -47,19 +41,19 @@ class PredictorSettings:
     model: str = "student"  # inprocess: a name from the predictor registry
     mode: Literal["inprocess", "service"] = "inprocess"
     service_name: str = "predict_batch"
-    service_timeout_s: float = 0.1  # realtime: a later answer is a failure (fallback: cv)
-    retry_period_s: float = 1.0  # realtime: after a timeout, no call for this long
-    lockstep_timeout_s: float = 10.0  # lockstep: liveness limit; longer = the predictor is dead
-    lockstep_retry_steps: int = 10  # lockstep: after that, this many steps without a call
+    service_timeout_s: float = bounded(  # realtime: a later answer is a failure (fallback: cv)
+        0.1, 0, low_open=True)
+    retry_period_s: float = bounded(1.0, 0)  # realtime: after a timeout, no call for this long
+    lockstep_timeout_s: float = bounded(  # lockstep: liveness limit; longer = the predictor is dead
+        10.0, 0, low_open=True)
+    lockstep_retry_steps: int = bounded(  # lockstep: after that, this many steps without a call
+        10, 0)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         known = available_predictors()
         check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
         check(bool(self.service_name), "service_name", "must not be empty")
-        check_bounds(self, "service_timeout_s", 0, low_open=True)
-        check_bounds(self, "retry_period_s", 0)
-        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
-        check_bounds(self, "lockstep_retry_steps", 0)
 
 
 @dataclass(frozen=True)
@@ -73,13 +67,10 @@ class PlannerSetup:
 def load_planner_setup(path: str | Path,
                        overrides: Mapping[str, Any] | None = None) -> PlannerSetup:
     """``planner.*`` and ``predictor.*`` of the ``planner_node`` section of ``path``, with
-    ``overrides`` (nested, e.g. ``{"predictor": {"model": "cv"}}``) merged over them.
+    ``overrides`` (dotted keys, e.g. ``{"predictor.model": "cv"}``) over them.
     ConfigError names a bad key; ParamsFileError an unusable file."""
-    params = read_ros_params(path, PLANNER_NODE_NAME)
-    values = {key: dict(params.get(key, {})) for key in ("planner", "predictor")}
-    if overrides:
-        deep_update(values, overrides)
-    return build_config(PlannerSetup, values)
+    return load_config(PlannerSetup, path, PLANNER_NODE_NAME, overrides,
+                       only=("planner", "predictor"))
 
 
 def make_configured_predictor(settings: PredictorSettings, **kwargs: Any) -> Predictor:

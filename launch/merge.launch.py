@@ -114,7 +114,10 @@ def generate_launch_description() -> LaunchDescription:
         node("bag_recorder", [params_file("bag_recorder.yaml"),
                               {"output": LaunchConfiguration("bag")}],
              condition=IfCondition(LaunchConfiguration("record"))),
-        node("predictor_node", [params_file("predictor.yaml"), {"autostart": False}]),
+        # Its history, horizon, frame and warm-up size: the planner's (stated once, there).
+        node("predictor_node", [params_file("predictor.yaml"),
+                                {"autostart": False,
+                                 "planner_params": params_file("planner.yaml")}]),
         node("planner_node", [params_file("planner.yaml"),
                               {"predictor.mode": "service", "node.autostart": False}]),
         manager,

@@ -10,24 +10,28 @@
                                 # for a lifecycle manager (launch file, demo, bag replan)
     model: student              # registry name: student, cv, idm, teacher
     device: cpu                 # auto | cpu | cuda
-    dt: 0.3                     # [s] simulation step = history spacing
-    history_steps: 8            # T_hist (match sim_node's scenario.episode.history_steps)
-    prediction_horizon: 8       # H_pred of the executed-plan prediction (planned_path)
+    # What it shares with the planner it serves comes from the planner's params file:
+    #   dt, history_steps, prediction_horizon, frame_id  <- planner.dt, node.history_steps,
+    #     planner.prediction_horizon, node.frame_id
+    #   warmup_candidates, warmup_vehicles (the warm-up requests' K and N) <-
+    #     planner.sampling.num_samples, planner.num_vehicles
+    # The launch file and the demo set planner_params; setting one of these keys as well is an
+    # error naming it. Without planner_params (ros2 run) they are this node's own parameters
+    # (defaults: the shipped planner's values, 0.3 s, 8, 8, map, 1500, 5).
+    planner_params: ""          # planner_node's params file ("" = none)
     ego_length: 4.5             # [m] warm-up scene only; requests use the TrafficState's sizes
     ego_width: 2.0
     service_name: predict_batch
     history_wait_s: 1.0         # [s] a request for a step not seen yet waits this long for it
                                 # (a liveness limit: the state is on its way)
-    warmup_candidates: 1500     # before serving: full-size requests at the planner's K,
-    warmup_vehicles: 5          # N (planner.num_vehicles) and prediction_horizon,
-    warmup_requests: 2          # this many (the first pays the one-time costs)
+    warmup_requests: 2          # before serving: this many full-size requests (the planner's
+                                # K, N, prediction_horizon; the first pays the one-time costs)
     observations_kept: 16       # recent steps a request may refer to
     max_candidates: 4096        # requests above these limits get success=false
     max_horizon: 64
     max_vehicles: 64
     broadcast_non_interactive: true  # non-interactive model: answer one future for all K
     publish_plan_predictions: true   # predicted_trajectories + predictor_markers for planned_path
-    frame_id: map
     torch_threads: 1            # torch CPU threads (0 = one per core); see planner.yaml
     planner_client: planner_node_predict_client  # the configured planner's PredictBatch client
                                 # (node name, this namespace): served first, others after it;

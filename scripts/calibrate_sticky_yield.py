@@ -59,12 +59,9 @@ def sim_overrides(task: Task) -> dict[str, Any]:
 
 def scenario(task: Task):
     """The task's ``SimConfig``: ``params/sim.yaml`` with the point's overrides."""
-    from iann_mppi_ros.core.config import flatten, read_ros_params, unflatten
-    from sim_node.config import NODE_NAME, sim_node_config
+    from sim_node.config import load_sim_node_config
 
-    values = flatten(read_ros_params(ROOT / "params" / "sim.yaml", NODE_NAME))
-    values.update(sim_overrides(task))
-    return sim_node_config(unflatten(values)).scenario
+    return load_sim_node_config(ROOT / "params" / "sim.yaml", sim_overrides(task)).scenario
 
 
 _CACHE: dict[Any, Any] = {}

@@ -7,11 +7,12 @@ params file fails at start-up with the offending key named.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from iann_mppi_ros.core.config import build_config, check, check_bounds, read_ros_params
+from iann_mppi_ros.core.config import bounded, build_config, check, check_fields, load_config
 from iann_mppi_ros.core.footprint import fitting_gap
 from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
@@ -36,15 +37,13 @@ MIN_DT_S, MAX_DT_S = 1e-3, 10.0
 class RoadConfig:
     """Straight road along +x; lane ``i`` is centred at ``y = i * lane_width``."""
 
-    num_lanes: int = 2
-    lane_width: float = 4.0
+    num_lanes: int = bounded(2, 2, MAX_LANES)
+    lane_width: float = bounded(4.0, 0, low_open=True)
     source_lane: int = 0
     target_lane: int = 1
 
     def __post_init__(self) -> None:
-        check(2 <= self.num_lanes <= MAX_LANES, "num_lanes",
-              f"must be in [2, {MAX_LANES}], got {self.num_lanes}")
-        check(self.lane_width > 0.0, "lane_width", f"must be > 0, got {self.lane_width}")
+        check_fields(self)
         for key in ("source_lane", "target_lane"):
             lane = getattr(self, key)
             check(0 <= lane < self.num_lanes, key, f"{lane} is not a lane index")
@@ -59,16 +58,14 @@ class RoadConfig:
 class EgoConfig:
     """The planned vehicle; it starts at ``start_x`` on the source-lane centre at ``v_ref``."""
 
-    length: float = 4.5
-    width: float = 2.0
-    l_f: float = 1.4
-    l_r: float = 1.4
+    length: float = bounded(4.5, 0, low_open=True)
+    width: float = bounded(2.0, 0, low_open=True)
+    l_f: float = bounded(1.4, 0, low_open=True)
+    l_r: float = bounded(1.4, 0, low_open=True)
     start_x: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("length", "width", "l_f", "l_r"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -87,30 +84,23 @@ class TrafficConfig:
     ego starts beside the middle of a gap that is too small for it.
     """
 
-    num_vehicles: int = 24
+    num_vehicles: int = bounded(24, 0, MAX_TRAFFIC)
     vehicles_behind_ego: int = 12
-    vehicle_length: float = 4.5
-    vehicle_width: float = 2.0
-    desired_speed_ratio: float = 2.0  # drivers' IDM v0 / platoon speed [-]
+    vehicle_length: float = bounded(4.5, 0, low_open=True)
+    vehicle_width: float = bounded(2.0, 0, low_open=True)
+    desired_speed_ratio: float = bounded(  # drivers' IDM v0 / platoon speed [-]
+        2.0, 1, low_open=True,
+        note=" (no steady state when the drivers want the platoon speed)")
     lead_vehicle: bool = False
-    lead_vehicle_distance: float = 25.0  # centre to centre, ahead of the ego [m]
+    lead_vehicle_distance: float = bounded(  # centre to centre, ahead of the ego [m]
+        25.0, 0, low_open=True)
 
     def __post_init__(self) -> None:
-        check(0 <= self.num_vehicles <= MAX_TRAFFIC, "num_vehicles",
-              f"must be in [0, {MAX_TRAFFIC}], got {self.num_vehicles}")
+        check_fields(self)
         check(
             0 <= self.vehicles_behind_ego <= self.num_vehicles,
             "vehicles_behind_ego",
             f"must be in [0, num_vehicles], got {self.vehicles_behind_ego}",
-        )
-        for key in ("vehicle_length", "vehicle_width", "lead_vehicle_distance"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
-        check(
-            self.desired_speed_ratio > 1.0,
-            "desired_speed_ratio",
-            f"must be > 1 (no steady state when the drivers want the platoon speed), got "
-            f"{self.desired_speed_ratio}",
         )
 
 
@@ -127,19 +117,17 @@ class RandomizationConfig:
     """
 
     reference_speed: float = 2.5
-    reference_speed_jitter: float = 1.0
-    position_jitter: float = 1.0
-    speed_jitter: float = 1.0
+    reference_speed_jitter: float = bounded(1.0, 0)
+    position_jitter: float = bounded(1.0, 0)
+    speed_jitter: float = bounded(1.0, 0)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         check(
             self.reference_speed - self.reference_speed_jitter > 0.0,
             "reference_speed",
             "reference_speed - reference_speed_jitter must be > 0",
         )
-        for key in ("reference_speed_jitter", "position_jitter", "speed_jitter"):
-            value = getattr(self, key)
-            check(value >= 0.0, key, f"must be >= 0, got {value}")
         check(
             self.reference_speed - self.reference_speed_jitter - self.speed_jitter > 0.0,
             "speed_jitter",
@@ -185,13 +173,11 @@ class StickyYieldConfig:
     ``lateral_speed_threshold``, ``ZoneConfig.active_push``), starts yielding with probability
     ``p_yield`` per control step and keeps yielding while the ego stays in its zone."""
 
-    p_yield: float = 0.3
-    lateral_speed_threshold: float = 0.2  # [m/s]
+    p_yield: float = bounded(0.3, 0, 1)
+    lateral_speed_threshold: float = bounded(0.2, 0)  # [m/s]
 
     def __post_init__(self) -> None:
-        check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
-        check(self.lateral_speed_threshold >= 0.0, "lateral_speed_threshold",
-              f"must be >= 0, got {self.lateral_speed_threshold}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -216,12 +202,14 @@ class BehaviorConfig:
 
     probabilistic_zone: bool = True
     yield_model: YieldModel = "per_step"
-    p_yield: float = 0.125  # calibrated against the CV row (params/sim.yaml says how)
-    yield_decel_limit: float = 1.5  # [m/s^2]
-    close_gap_time_headway: float = 0.0  # [s], 0 = drivers never close gaps
+    p_yield: float = bounded(  # calibrated against the CV row (params/sim.yaml says how)
+        0.125, 0, 1)
+    yield_decel_limit: float = bounded(1.5, 0, low_open=True)  # [m/s^2]
+    close_gap_time_headway: float = bounded(0.0, 0)  # [s], 0 = drivers never close gaps
     driver: DriverConfig = field(default_factory=DriverConfig)
     sticky: StickyYieldConfig = field(default_factory=StickyYieldConfig)
-    gap_draw_max: float = 0.0  # [m], 0 = every driver keeps the platoon's equilibrium gap
+    gap_draw_max: float = bounded(  # [m], 0 = every driver keeps the platoon's equilibrium gap
+        0.0, 0)
 
     def zone_geometry(self, zones: ZoneConfig) -> ZoneConfig:
         """The zones this behavior's yield model decides in: the sticky yield's probabilistic
@@ -238,12 +226,7 @@ class BehaviorConfig:
                          p_start=self.sticky.p_yield if sticky else self.p_yield, holds=sticky)
 
     def __post_init__(self) -> None:
-        check(0.0 <= self.p_yield <= 1.0, "p_yield", f"must be in [0, 1], got {self.p_yield}")
-        check(self.yield_decel_limit > 0.0, "yield_decel_limit",
-              f"must be > 0, got {self.yield_decel_limit}")
-        check(self.gap_draw_max >= 0.0, "gap_draw_max", f"must be >= 0, got {self.gap_draw_max}")
-        check(self.close_gap_time_headway >= 0.0, "close_gap_time_headway",
-              f"must be >= 0, got {self.close_gap_time_headway}")
+        check_fields(self)
         check(
             self.close_gap_time_headway < self.driver.time_headway
             or self.close_gap_time_headway == 0.0,
@@ -286,25 +269,16 @@ class EpisodeConfig:
     stretch began.
     """
 
-    dt: float = 0.3
-    substeps: int = 3
-    time_limit: float = 60.0
-    history_steps: int = 8
-    merge_tolerance_y: float = 0.5
-    merge_tolerance_yaw: float = 0.05
-    merge_hold_s: float = 1.0
+    dt: float = bounded(0.3, MIN_DT_S, MAX_DT_S)
+    substeps: int = bounded(3, 1, MAX_COUNT)
+    time_limit: float = bounded(60.0, 0, low_open=True)
+    history_steps: int = bounded(8, 1, MAX_COUNT)
+    merge_tolerance_y: float = bounded(0.5, 0, low_open=True)
+    merge_tolerance_yaw: float = bounded(0.05, 0, low_open=True)
+    merge_hold_s: float = bounded(1.0, 0)
 
     def __post_init__(self) -> None:
-        for key in ("time_limit", "merge_tolerance_y", "merge_tolerance_yaw"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
-        check(MIN_DT_S <= self.dt <= MAX_DT_S, "dt",
-              f"must be in [{MIN_DT_S}, {MAX_DT_S}], got {self.dt}")
-        check(self.merge_hold_s >= 0.0, "merge_hold_s", f"must be >= 0, got {self.merge_hold_s}")
-        check(1 <= self.substeps <= MAX_COUNT, "substeps",
-              f"must be in [1, {MAX_COUNT}], got {self.substeps}")
-        check(1 <= self.history_steps <= MAX_COUNT, "history_steps",
-              f"must be in [1, {MAX_COUNT}], got {self.history_steps}")
+        check_fields(self)
 
     @property
     def max_steps(self) -> int:
@@ -361,14 +335,22 @@ class SimNodeConfig:
     mode: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = 0
     behavior: Behavior = "probabilistic"
-    num_episodes: int = 1
-    command_timeout_s: float = 1.0  # realtime: a command older than this is not applied
-    lockstep_timeout_s: float = 30.0  # lockstep: liveness limit for the planner's answer
-    fallback_acceleration: float = -0.5
-    realtime_factor: float = 1.0  # realtime mode: sim seconds per wall second
-    wait_for_peers_s: float = 5.0  # start-up wait for a planner to connect (0 = start at once)
-    min_subscribers: int = 1  # traffic_state subscribers to wait for (planner, predictor, bag)
-    peers_settle_s: float = 0.5  # then this long, so a recorder matches every other topic too
+    num_episodes: int = bounded(1, 0)
+    command_timeout_s: float = bounded(  # realtime: a command older than this is not applied
+        1.0, 0, low_open=True)
+    lockstep_timeout_s: float = bounded(  # lockstep: liveness limit for the planner's answer
+        30.0, 0, low_open=True)
+    fallback_acceleration: float = bounded(
+        -0.5, -MAX_FALLBACK_DECELERATION, 0, note=" (the fallback keeps the lane and slows down)")
+    realtime_factor: float = bounded(  # realtime mode: sim seconds per wall second
+        1.0, 0, MAX_REALTIME_FACTOR, low_open=True,
+        note=" (the step timer's period is dt / realtime_factor)")
+    wait_for_peers_s: float = bounded(  # start-up wait for a planner to connect (0: at once)
+        5.0, 0)
+    min_subscribers: int = bounded(  # traffic_state subscribers to wait for (planner, ...)
+        1, 0)  # predictor, bag
+    peers_settle_s: float = bounded(  # then this long, so a recorder matches every other
+        0.5, 0)  # topic too
     frame_id: str = "map"
     plot_dir: str = ""  # when set, write a PNG of each finished episode there
     scenario: SimConfig = field(default_factory=SimConfig)
@@ -378,24 +360,17 @@ class SimNodeConfig:
     curved_road: CurvedRoadConfig = field(default_factory=CurvedRoadConfig)
 
     def __post_init__(self) -> None:
-        check_bounds(self, "num_episodes", 0)
-        check_bounds(self, "command_timeout_s", 0, low_open=True)
-        check_bounds(self, "lockstep_timeout_s", 0, low_open=True)
-        check_bounds(self, "realtime_factor", 0, MAX_REALTIME_FACTOR, low_open=True,
-                     note=" (the step timer's period is dt / realtime_factor)")
-        check_bounds(self, "fallback_acceleration", -MAX_FALLBACK_DECELERATION, 0,
-                     note=" (the fallback keeps the lane and slows down)")
-        check_bounds(self, "wait_for_peers_s", 0)
-        check_bounds(self, "peers_settle_s", 0)
-        check_bounds(self, "min_subscribers", 0)
+        check_fields(self)
         check(bool(self.frame_id), "frame_id", "must not be empty")
 
 
-def sim_node_config(values: dict[str, Any]) -> SimNodeConfig:
+def sim_node_config(values: Mapping[str, Any]) -> SimNodeConfig:
     """Validated node config from a nested ``ros__parameters`` mapping."""
     return build_config(SimNodeConfig, values)
 
 
-def load_sim_node_config(path: str | Path) -> SimNodeConfig:
-    """Read the ``sim_node`` section of a ROS 2 params file (e.g. ``params/sim.yaml``)."""
-    return sim_node_config(read_ros_params(path, NODE_NAME))
+def load_sim_node_config(path: str | Path | None,
+                         overrides: Mapping[str, Any] | None = None) -> SimNodeConfig:
+    """The ``sim_node`` parameters of a ROS 2 params file (e.g. ``params/sim.yaml``; None or
+    "": the defaults) with dotted ``overrides`` (``{"scenario.episode.dt": 0.2}``) over them."""
+    return load_config(SimNodeConfig, path, NODE_NAME, overrides)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from iann_mppi_ros.core.config import check, check_bounds
+from iann_mppi_ros.core.config import bounded, check, check_fields
 from iann_mppi_ros.core.reference_line import ReferenceLine, arc_road_points
 
 PATH_SPACING_M = 1.0  # reference_path poses
@@ -35,16 +35,15 @@ class CurvedRoadConfig:
     """``curved_road.*``: the road's reference line in ``map`` (module doc)."""
 
     enabled: bool = False
-    straight_before_m: float = 10.0  # [m] straight from the world's origin (the ego's start)
-    radius_m: float = 100.0  # [m] the bend's radius; positive turns left, negative right
-    arc_length_m: float = 100.0  # [m] along the bend
-    straight_after_m: float = 100.0  # [m] straight after the bend
+    straight_before_m: float = bounded(  # [m] straight from the world's origin (the ego's start)
+        10.0, 0, 1e4)
+    radius_m: float = bounded(  # [m] the bend's radius; positive turns left, negative right
+        100.0, -1e5, 1e5)
+    arc_length_m: float = bounded(100.0, 0, 1e4)  # [m] along the bend
+    straight_after_m: float = bounded(100.0, 0, 1e4)  # [m] straight after the bend
 
     def __post_init__(self) -> None:
-        check_bounds(self, "straight_before_m", 0, 1e4)
-        check_bounds(self, "arc_length_m", 0, 1e4)
-        check_bounds(self, "straight_after_m", 0, 1e4)
-        check_bounds(self, "radius_m", -1e5, 1e5)
+        check_fields(self)
         check(abs(self.radius_m) >= 20.0, "radius_m", "must be at least 20 m either way")
 
 

@@ -69,7 +69,7 @@ def test_rerun_skips_finished_episodes(tmp_path, capsys):
 
 def test_overrides_are_validated_and_applied():
     args = argparse.Namespace(set=["planner.sampling.num_samples=300"])
-    assert evaluate.parse_overrides(args.set) == {"sampling": {"num_samples": 300}}
+    assert evaluate.parse_overrides(args.set) == {"sampling.num_samples": 300}
     from iann_mppi_ros.core.config import ConfigError
 
     with pytest.raises(ConfigError):

@@ -133,7 +133,11 @@ def test_sim_node_starts_only_after_the_managed_nodes_are_active_and_the_probe_e
     assert "OnProcessExit(target_action=probe, on_exit=after_probe)" in text
     manager = ast.literal_eval(_parameters(calls["lifecycle_manager"]).elts[0])
     assert manager == {"node_names": ["predictor_node", "planner_node"]}
-    assert ast.literal_eval(_parameters(calls["predictor_node"]).elts[1]) == {"autostart": False}
+    predictor = _parameters(calls["predictor_node"]).elts[1]
+    assert [ast.literal_eval(k) for k in predictor.keys] == ["autostart", "planner_params"]
+    assert ast.literal_eval(predictor.values[0]) is False
+    # What the predictor shares with the planner comes from the planner's file.
+    assert "planner.yaml" in ast.unparse(predictor.values[1])
     assert ast.literal_eval(_parameters(calls["planner_node"]).elts[1])["node.autostart"] is False
     probe_params = _parameters(calls["predictor_probe"]).elts[0]
     assert ast.literal_eval(probe_params.keys[0]) == "planner_params"

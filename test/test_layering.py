@@ -21,6 +21,7 @@ ALLOWED = {
     "core": {"core"},
     "predictors": {"core", "predictors"},
     "planning": {"core", "predictors"},
+    "node_config": {"core", "predictors", "planning", "node_config"},  # the nodes' configs
     "closed_loop": {"core", "sim_world"},  # the headless episode loop, beside planning
     "output_path": set(),
     "package": set(),  # iann_mppi_ros/__init__.py
@@ -28,9 +29,10 @@ ALLOWED = {
     "bag": {"bag", "core", "output_path", "ROS"},
     "ros": {"ros", "core", "ROS"},
     "sim_ros": {"core", "ros", "sim_world", "sim_ros", "ROS"},
-    "nodes": {"core", "predictors", "planning", "output_path", "bag", "ros", "nodes", "ROS"},
-    "tools": {"core", "predictors", "planning", "closed_loop", "output_path", "bag", "ros",
-              "nodes", "tools",
+    "nodes": {"core", "predictors", "planning", "node_config", "output_path", "bag", "ros",
+              "nodes", "ROS"},
+    "tools": {"core", "predictors", "planning", "node_config", "closed_loop", "output_path",
+              "bag", "ros", "nodes", "tools",
               "sim_world", "sim_ros", "ROS"},
 }
 SIM_ROS = {"node.py", "messages.py"}  # sim_node's ROS wrapper; the rest is its world
@@ -99,9 +101,12 @@ def test_the_rule_can_fail(tmp_path: Path) -> None:
 @pytest.mark.parametrize("modules", [
     ["iann_mppi_ros.core." + p.stem for p in sorted((ROOT / "iann_mppi_ros" / "core").glob("*.py"))
      if p.stem != "__init__"]
-    + ["iann_mppi_ros.planning", "iann_mppi_ros.predictors", "sim_node.world",
-       "sim_node.behaviors", "sim_node.metrics"],
-], ids=["core, predictors, planning, simulator world"])
+    + ["iann_mppi_ros.core.config", "iann_mppi_ros.planning", "iann_mppi_ros.predictors",
+       "sim_node.world", "sim_node.behaviors", "sim_node.metrics", "sim_node.config",
+       "iann_mppi_ros.bag.config"]
+    + ["iann_mppi_ros.node_config." + p.stem
+       for p in sorted((ROOT / "iann_mppi_ros" / "node_config").glob("*.py"))],
+], ids=["core, predictors, planning, node configs, simulator world"])
 def test_the_ros_free_layers_import_without_rclpy(modules: list[str]) -> None:
     """Transitively too: importing them (in a fresh interpreter) loads no ROS package."""
     code = (f"import importlib, sys\nfor m in {modules!r}: importlib.import_module(m)\n"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from iann_mppi_ros.core.config import check
+from iann_mppi_ros.core.config import bounded, check, check_fields
 
 # Bounds of the timers and buffers: a period of 1e-300 s is a busy loop, a 1e12-byte chunk
 # or QoS depth exhausts memory.
@@ -48,28 +48,21 @@ class RecorderConfig:
     # Record hidden topics (a name part starting with "_", e.g. service events) too.
     include_hidden_topics: bool = False
     # How often to look for new topics [s].
-    discovery_period_s: float = 0.2
+    discovery_period_s: float = bounded(0.2, MIN_PERIOD_S, MAX_PERIOD_S, note=" (a timer period)")
     # How often buffered messages are written out [s]; bounds what a SIGKILL loses.
-    flush_period_s: float = 0.5
+    flush_period_s: float = bounded(
+        0.5, MIN_PERIOD_S, 1, note=" so a killed recorder loses at most ~1 s")
     # Chunk size [bytes]; a full chunk is written out at once.
-    chunk_size: int = 768 * 1024
+    chunk_size: int = bounded(768 * 1024, 1024, MAX_CHUNK_SIZE,
+                              note=" (a chunk is held in memory)")
     # History depth of the recording subscriptions (raise for bursty high-rate topics).
-    qos_depth: int = 100
+    qos_depth: int = bounded(100, 1, MAX_QOS_DEPTH)
     # Stop after this long [s] / this many messages (0 = until SIGINT/SIGTERM).
-    max_duration_s: float = 0.0
-    max_messages: int = 0
+    max_duration_s: float = bounded(0.0, 0)
+    max_messages: int = bounded(0, 0)
 
     def __post_init__(self) -> None:
-        check(MIN_PERIOD_S <= self.discovery_period_s <= MAX_PERIOD_S, "discovery_period_s",
-              f"must be in [{MIN_PERIOD_S}, {MAX_PERIOD_S}] (a timer period)")
-        check(MIN_PERIOD_S <= self.flush_period_s <= 1.0, "flush_period_s",
-              "must be in (0, 1] so a killed recorder loses at most ~1 s")
-        check(1024 <= self.chunk_size <= MAX_CHUNK_SIZE, "chunk_size",
-              f"must be in [1024, {MAX_CHUNK_SIZE}] (a chunk is held in memory)")
-        check(1 <= self.qos_depth <= MAX_QOS_DEPTH, "qos_depth",
-              f"must be in [1, {MAX_QOS_DEPTH}]")
-        check(self.max_duration_s >= 0, "max_duration_s", "must be >= 0")
-        check(self.max_messages >= 0, "max_messages", "must be >= 0")
+        check_fields(self)
         try:
             re.compile(self.exclude_regex)
         except re.error as err:
@@ -81,11 +74,11 @@ class ReplayConfig:
     # Bag directory (or .mcap file) to play.
     bag: str = ""
     # Playback speed factor (2.0 = twice as fast).
-    rate: float = 1.0
+    rate: float = bounded(1.0, 0, low_open=True)
     # Start over at the end, until stopped.
     loop: bool = False
     # Skip this much of the bag's beginning [s].
-    start_offset_s: float = 0.0
+    start_offset_s: float = bounded(0.0, 0)
     # Topics to play (empty = all recorded topics).
     topics: tuple[str, ...] = ()
     # "old:=new" topic renames.
@@ -93,14 +86,10 @@ class ReplayConfig:
     # Publish /clock (rosgraph_msgs/Clock) with the bag's time; the recorded /clock topic is
     # then not replayed (two clock sources would fight), unless selected in `topics`.
     clock: bool = True
-    clock_hz: float = 40.0
+    clock_hz: float = bounded(40.0, 0, 1.0 / MIN_PERIOD_S, low_open=True, note=" (a timer rate)")
     # Before playing, wait up to this long for every publisher to match a subscriber [s].
-    wait_for_subscribers_s: float = 1.0
+    wait_for_subscribers_s: float = bounded(1.0, 0)
 
     def __post_init__(self) -> None:
-        check(self.rate > 0, "rate", "must be > 0")
-        check(self.start_offset_s >= 0, "start_offset_s", "must be >= 0")
-        check(0 < self.clock_hz <= 1.0 / MIN_PERIOD_S, "clock_hz",
-              f"must be in (0, {1.0 / MIN_PERIOD_S:g}] (a timer rate)")
-        check(self.wait_for_subscribers_s >= 0, "wait_for_subscribers_s", "must be >= 0")
+        check_fields(self)
         parse_remaps(self.remap)

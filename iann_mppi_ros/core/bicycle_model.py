@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from iann_mppi_ros.core.array_namespace import namespace
-from iann_mppi_ros.core.config import check_bounds
+from iann_mppi_ros.core.config import bounded, check_fields
 
 STATE_DIM = 4
 CONTROL_DIM = 2
@@ -25,13 +25,12 @@ STEER, ACCEL = 0, 1
 class BicycleParams:
     """Axle distances from the centre of mass [m]; ``min_speed`` stops the model reversing."""
 
-    l_f: float = 1.4
-    l_r: float = 1.4
+    l_f: float = bounded(1.4, 0, low_open=True)
+    l_r: float = bounded(1.4, 0, low_open=True)
     min_speed: float = 0.0
 
     def __post_init__(self) -> None:
-        check_bounds(self, "l_f", 0, low_open=True)
-        check_bounds(self, "l_r", 0, low_open=True)
+        check_fields(self)
 
 
 def slip_angle(delta: Any, params: BicycleParams) -> Any:

@@ -18,7 +18,7 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from iann_mppi_ros.core.config import check, check_bounds
+from iann_mppi_ros.core.config import bounded, check, check_fields
 
 # diagnostic_msgs/DiagnosticStatus levels
 OK, WARN, ERROR = 0, 1, 2
@@ -103,11 +103,6 @@ class EventWindow:
         return (len(self._events) - 1) / span if span > 0 else math.nan
 
 
-def _check_window(config: object) -> None:
-    check_bounds(config, "period_s", 0.0, 60.0, low_open=True)
-    check_bounds(config, "window_s", 0.0, MAX_WINDOW_S, low_open=True)
-
-
 def _check_order(config: object, low: str, high: str) -> None:
     """``low`` <= ``high`` (a WARN threshold below its ERROR one; for rates the reverse)."""
     check(getattr(config, low) <= getattr(config, high), high,
@@ -129,31 +124,31 @@ class _Run:
 class PlannerHealthConfig:
     """``diagnostics.*`` of planner_node: when /diagnostics goes out and its thresholds."""
 
-    period_s: float = 1.0  # [s] /diagnostics period (and at once when a level changes)
-    window_s: float = 10.0  # [s] counts and maxima cover this much of the recent past
-    solve_budget_ms: float = 0.0  # [ms] a planning step's budget (0: planner.dt)
-    solve_warn_fraction: float = 0.5  # last solve time >= this share of the budget: WARN
-    solve_error_fraction: float = 1.0  # >= this share: ERROR (realtime misses its period)
+    period_s: float = bounded(  # [s] /diagnostics period (and at once when a level changes)
+        1.0, 0.0, 60.0, low_open=True)
+    window_s: float = bounded(  # [s] counts and maxima cover this much of the recent past
+        10.0, 0.0, MAX_WINDOW_S, low_open=True)
+    solve_budget_ms: float = bounded(  # [ms] a planning step's budget (0: planner.dt)
+        0.0, 0.0, 60_000.0)
+    solve_warn_fraction: float = bounded(  # last solve time >= this share of the budget: WARN
+        0.5, 0.0, 100.0, low_open=True)
+    solve_error_fraction: float = bounded(  # >= this share: ERROR (realtime misses its period)
+        1.0, 0.0, 100.0, low_open=True)
     # consecutive invalid-input or stale-state fallback commands (braking, not planned): WARN
     # from the first, ERROR from this many
-    fallback_error_steps: int = 3
-    rejected_warn_count: int = 1  # rejected input messages within window_s: WARN
-    rejected_error_count: int = 10  # ... ERROR
-    predictor_answer_warn_ms: float = 50.0  # [ms] the last prediction's answer time: WARN
-    predictor_answer_error_ms: float = 100.0  # [ms] ERROR (the realtime service deadline)
+    fallback_error_steps: int = bounded(3, 1, 1_000_000)
+    rejected_warn_count: int = bounded(  # rejected input messages within window_s: WARN
+        1, 1, 1_000_000)
+    rejected_error_count: int = bounded(10, 1, 1_000_000)  # ... ERROR
+    predictor_answer_warn_ms: float = bounded(  # [ms] the last prediction's answer time: WARN
+        50.0, 0.0, 60_000.0, low_open=True)
+    predictor_answer_error_ms: float = bounded(  # [ms] ERROR (the realtime service deadline)
+        100.0, 0.0, 60_000.0, low_open=True)
 
     def __post_init__(self) -> None:
-        _check_window(self)
-        check_bounds(self, "solve_budget_ms", 0.0, 60_000.0)
-        check_bounds(self, "solve_warn_fraction", 0.0, 100.0, low_open=True)
-        check_bounds(self, "solve_error_fraction", 0.0, 100.0, low_open=True)
+        check_fields(self)
         _check_order(self, "solve_warn_fraction", "solve_error_fraction")
-        check_bounds(self, "fallback_error_steps", 1, 1_000_000)
-        check_bounds(self, "rejected_warn_count", 1, 1_000_000)
-        check_bounds(self, "rejected_error_count", 1, 1_000_000)
         _check_order(self, "rejected_warn_count", "rejected_error_count")
-        check_bounds(self, "predictor_answer_warn_ms", 0.0, 60_000.0, low_open=True)
-        check_bounds(self, "predictor_answer_error_ms", 0.0, 60_000.0, low_open=True)
         _check_order(self, "predictor_answer_warn_ms", "predictor_answer_error_ms")
 
 
@@ -312,24 +307,25 @@ class PlannerHealth:
 class PredictorHealthConfig:
     """``diagnostics.*`` of predictor_node."""
 
-    period_s: float = 1.0  # [s] /diagnostics period (and at once when a level changes)
-    window_s: float = 10.0  # [s] counts and maxima cover this much of the recent past
-    answer_warn_ms: float = 50.0  # [ms] the last PredictBatch answer's time: WARN
-    answer_error_ms: float = 100.0  # [ms] ERROR (the planner's realtime deadline)
-    failed_warn_count: int = 1  # failed requests within window_s: WARN
-    failed_error_count: int = 10  # ... ERROR
-    pending_warn: int = 2  # other clients' requests waiting behind the planner's: WARN
-    pending_error: int = 8  # ... ERROR
-    rejected_warn_count: int = 1  # rejected input messages within window_s: WARN
-    rejected_error_count: int = 10  # ... ERROR
+    period_s: float = bounded(  # [s] /diagnostics period (and at once when a level changes)
+        1.0, 0.0, 60.0, low_open=True)
+    window_s: float = bounded(  # [s] counts and maxima cover this much of the recent past
+        10.0, 0.0, MAX_WINDOW_S, low_open=True)
+    answer_warn_ms: float = bounded(  # [ms] the last PredictBatch answer's time: WARN
+        50.0, 0.0, 60_000.0, low_open=True)
+    answer_error_ms: float = bounded(  # [ms] ERROR (the planner's realtime deadline)
+        100.0, 0.0, 60_000.0, low_open=True)
+    failed_warn_count: int = bounded(1, 1, 1_000_000)  # failed requests within window_s: WARN
+    failed_error_count: int = bounded(10, 1, 1_000_000)  # ... ERROR
+    pending_warn: int = bounded(  # other clients' requests waiting behind the planner's: WARN
+        2, 1, 1_000_000)
+    pending_error: int = bounded(8, 1, 1_000_000)  # ... ERROR
+    rejected_warn_count: int = bounded(  # rejected input messages within window_s: WARN
+        1, 1, 1_000_000)
+    rejected_error_count: int = bounded(10, 1, 1_000_000)  # ... ERROR
 
     def __post_init__(self) -> None:
-        _check_window(self)
-        for key in ("answer_warn_ms", "answer_error_ms"):
-            check_bounds(self, key, 0.0, 60_000.0, low_open=True)
-        for key in ("failed_warn_count", "failed_error_count", "pending_warn", "pending_error",
-                    "rejected_warn_count", "rejected_error_count"):
-            check_bounds(self, key, 1, 1_000_000)
+        check_fields(self)
         _check_order(self, "answer_warn_ms", "answer_error_ms")
         _check_order(self, "failed_warn_count", "failed_error_count")
         _check_order(self, "pending_warn", "pending_error")
@@ -433,30 +429,27 @@ def _rejects_check(config: PredictorHealthConfig | SimHealthConfig, recent: int,
 class SimHealthConfig:
     """``diagnostics.*`` of sim_node."""
 
-    period_s: float = 1.0  # [s] /diagnostics period (and at once when a level changes)
-    window_s: float = 10.0  # [s] counts and rates cover this much of the recent past
+    period_s: float = bounded(  # [s] /diagnostics period (and at once when a level changes)
+        1.0, 0.0, 60.0, low_open=True)
+    window_s: float = bounded(  # [s] counts and rates cover this much of the recent past
+        10.0, 0.0, MAX_WINDOW_S, low_open=True)
     # lockstep: how long the current step has waited for its command so far: WARN from this
-    command_wait_warn_s: float = 1.0
-    command_wait_error_s: float = 10.0  # [s] ... ERROR (lockstep_timeout_s applies the fallback)
+    command_wait_warn_s: float = bounded(1.0, 0.0, MAX_WINDOW_S, low_open=True)
+    command_wait_error_s: float = bounded(  # [s] ... ERROR (lockstep_timeout_s applies the
+        10.0, 0.0, MAX_WINDOW_S, low_open=True)  # fallback)
     # consecutive steps the simulator applied its own fallback (no valid command): WARN from
     # this many, ERROR from fallback_error_steps
-    fallback_warn_steps: int = 1
-    fallback_error_steps: int = 3
+    fallback_warn_steps: int = bounded(1, 1, 1_000_000)
+    fallback_error_steps: int = bounded(3, 1, 1_000_000)
     # realtime: the step rate below this share of the target rate (realtime_factor / dt): WARN
-    rate_warn_fraction: float = 0.9
-    rate_error_fraction: float = 0.5  # ... ERROR
-    rejected_warn_count: int = 1  # rejected (non-finite) commands within window_s: WARN
-    rejected_error_count: int = 10  # ... ERROR
+    rate_warn_fraction: float = bounded(0.9, 0.0, 1.0)
+    rate_error_fraction: float = bounded(0.5, 0.0, 1.0)  # ... ERROR
+    rejected_warn_count: int = bounded(  # rejected (non-finite) commands within window_s: WARN
+        1, 1, 1_000_000)
+    rejected_error_count: int = bounded(10, 1, 1_000_000)  # ... ERROR
 
     def __post_init__(self) -> None:
-        _check_window(self)
-        for key in ("command_wait_warn_s", "command_wait_error_s"):
-            check_bounds(self, key, 0.0, MAX_WINDOW_S, low_open=True)
-        for key in ("fallback_warn_steps", "fallback_error_steps", "rejected_warn_count",
-                    "rejected_error_count"):
-            check_bounds(self, key, 1, 1_000_000)
-        for key in ("rate_warn_fraction", "rate_error_fraction"):
-            check_bounds(self, key, 0.0, 1.0)
+        check_fields(self)
         _check_order(self, "command_wait_warn_s", "command_wait_error_s")
         _check_order(self, "fallback_warn_steps", "fallback_error_steps")
         _check_order(self, "rate_error_fraction", "rate_warn_fraction")

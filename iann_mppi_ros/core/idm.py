@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from iann_mppi_ros.core.array_namespace import namespace
-from iann_mppi_ros.core.config import check
+from iann_mppi_ros.core.config import bounded, check, check_fields
 
 # Gaps at or below this are treated as this (the interaction term is then huge and the
 # clamp yields -b_max), so overlapping vehicles brake as hard as allowed instead of dividing by 0.
@@ -31,22 +31,16 @@ class IdmParams:
     ``a_max`` max acceleration, ``b_comfort`` comfortable deceleration, ``b_max`` hard braking
     clamp [m/s^2], ``delta`` free-road exponent [-]."""
 
-    v0: float = 2.5
-    time_headway: float = 1.0
-    s0: float = 2.0
-    a_max: float = 1.0
-    b_comfort: float = 1.5
-    delta: float = 4.0
-    b_max: float = 4.0
+    v0: float = bounded(2.5, 0, low_open=True)
+    time_headway: float = bounded(1.0, 0)
+    s0: float = bounded(2.0, 0)
+    a_max: float = bounded(1.0, 0, low_open=True)
+    b_comfort: float = bounded(1.5, 0, low_open=True)
+    delta: float = bounded(4.0, 0, low_open=True)
+    b_max: float = bounded(4.0, 0, low_open=True)
 
     def __post_init__(self) -> None:
-        check(self.v0 > 0.0, "v0", f"must be > 0, got {self.v0}")
-        check(self.time_headway >= 0.0, "time_headway", f"must be >= 0, got {self.time_headway}")
-        check(self.s0 >= 0.0, "s0", f"must be >= 0, got {self.s0}")
-        check(self.a_max > 0.0, "a_max", f"must be > 0, got {self.a_max}")
-        check(self.b_comfort > 0.0, "b_comfort", f"must be > 0, got {self.b_comfort}")
-        check(self.delta > 0.0, "delta", f"must be > 0, got {self.delta}")
-        check(self.b_max > 0.0, "b_max", f"must be > 0, got {self.b_max}")
+        check_fields(self)
 
 
 def _clip(xp: Any, x: Any, low: float | None, high: float | None) -> Any:

@@ -11,6 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Plausibility bounds of the inputs: finite but absurd values (1e300 m) would overflow the cost
+# to inf and leave MPPI with no finite sample, so they are rejected at the door with a clear
+# reason (the nodes' input checks and the parameters that place things on the road).
+MAX_ABS_POSITION_M = 1e6
+MAX_ABS_YAW_RAD = 100.0
+MAX_ABS_SPEED_MPS = 100.0
+
 
 @dataclass(frozen=True)
 class RoadGeometry:

@@ -8,18 +8,13 @@ order ``[delta, a]`` that would give steering a standard deviation of 0.32 rad, 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams
-from iann_mppi_ros.core.config import (
-    build_config,
-    check,
-    check_bounds,
-    deep_update,
-    read_ros_params,
-)
+from iann_mppi_ros.core.config import bounded, check, check_fields, load_config
 
 # Upper bounds of the sizes and magnitudes: a finite but absurd value (K = 10**9, dt = 1e300)
 # would exhaust memory or overflow the cost instead of failing with the key named.
@@ -29,6 +24,11 @@ MAX_VEHICLES = 1024
 MAX_DT_S = 10.0
 MAX_STEERING_RAD = 1.5  # just below pi/2
 MAX_ACCEL = 20.0  # [m/s^2], about 2 g
+
+
+def weight(default: float) -> float:
+    """A cost weight's field: ``default``, at least 0."""
+    return bounded(default, 0, note=" (a cost weight)")
 
 
 @dataclass(frozen=True)
@@ -47,22 +47,21 @@ class CostWeights:
     about 9 s, no overshoot), before any Monte Carlo evaluation.
     """
 
-    goal_x: float = 0.1
-    goal_y: float = 1.0
-    lane_centering: float = 0.2
-    velocity: float = 0.5
-    steering: float = 5.0
-    acceleration: float = 0.5
-    steering_rate: float = 20.0
-    jerk: float = 1.0
-    road_boundary: float = 1.0
-    risk: float = 1000.0
-    off_road: float = 50.0
-    collision: float = 50.0
+    goal_x: float = weight(0.1)
+    goal_y: float = weight(1.0)
+    lane_centering: float = weight(0.2)
+    velocity: float = weight(0.5)
+    steering: float = weight(5.0)
+    acceleration: float = weight(0.5)
+    steering_rate: float = weight(20.0)
+    jerk: float = weight(1.0)
+    road_boundary: float = weight(1.0)
+    risk: float = weight(1000.0)
+    off_road: float = weight(50.0)
+    collision: float = weight(50.0)
 
     def __post_init__(self) -> None:
-        for name in self.__dict__:
-            check_bounds(self, name, 0, note=" (a cost weight)")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -75,19 +74,17 @@ class CostConfig:
     """
 
     weights: CostWeights = field(default_factory=CostWeights)
-    goal_epsilon_x: float = 4.0
-    goal_epsilon_y: float = 6.25
+    goal_epsilon_x: float = bounded(4.0, 0, low_open=True)
+    goal_epsilon_y: float = bounded(6.25, 0, low_open=True)
     # nearest: y^lane is the nearest lane centre (paper); committed: the target lane's centre
     # inside the lateral goal band (cost.py explains the stall this removes).
     lane_centering: Literal["nearest", "committed"] = "committed"
-    risk_beta_length: float = 0.25
-    risk_beta_width: float = 0.25
-    collision_margin_m: float = 0.5
+    risk_beta_length: float = bounded(0.25, 0, low_open=True)
+    risk_beta_width: float = bounded(0.25, 0, low_open=True)
+    collision_margin_m: float = bounded(0.5, 0, low_open=True)
 
     def __post_init__(self) -> None:
-        for name in ("goal_epsilon_x", "goal_epsilon_y", "risk_beta_length", "risk_beta_width",
-                     "collision_margin_m"):
-            check_bounds(self, name, 0, low_open=True)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -109,8 +106,8 @@ class SamplingConfig:
     ``use_spline_prior: false``.
     """
 
-    num_samples: int = 1500
-    samples_per_spline: int = 300
+    num_samples: int = bounded(1500, 2, MAX_SAMPLES)
+    samples_per_spline: int = bounded(300, 1)
     use_spline_prior: bool = True
     sigma: tuple[float, float] = (0.1, 1e-3)
     sigma_spline: tuple[float, float] = (0.1, 5e-4)
@@ -119,8 +116,7 @@ class SamplingConfig:
     weighting: Literal["biased", "importance"] = "biased"
 
     def __post_init__(self) -> None:
-        check_bounds(self, "num_samples", 2, MAX_SAMPLES)
-        check_bounds(self, "samples_per_spline", 1)
+        check_fields(self)
         check(2 * self.samples_per_spline < self.num_samples, "samples_per_spline",
               f"2 * samples_per_spline ({2 * self.samples_per_spline}) must be < num_samples "
               f"({self.num_samples}) so the nominal distribution keeps samples")
@@ -151,17 +147,16 @@ class SamplingConfig:
 class SplinePriorConfig:
     """Spline prior path and its PID (speed) + Stanley (steering) tracker."""
 
-    lane_change_time_s: float = 8.0
-    min_length_m: float = 15.0
+    lane_change_time_s: float = bounded(8.0, 0, low_open=True)
+    min_length_m: float = bounded(15.0, 0, low_open=True)
     stanley_gain: float = 0.5
-    stanley_softening: float = 1.0
+    stanley_softening: float = bounded(1.0, 0, low_open=True)
     speed_kp: float = 0.5
     speed_ki: float = 0.05
     speed_kd: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("lane_change_time_s", "min_length_m", "stanley_softening"):
-            check_bounds(self, name, 0, low_open=True)
+        check_fields(self)
 
 
 MAX_SCENARIOS = 64
@@ -184,13 +179,14 @@ class RiskConfig:
     ``samples: 1`` is the paper's planner: one zero-noise prediction per candidate, J unchanged.
     """
 
-    samples: int = 1  # S futures per candidate and vehicle (1: one zero-noise prediction)
+    samples: int = bounded(  # S futures per candidate and vehicle (1: one zero-noise prediction)
+        1, 1, MAX_SCENARIOS)
     aggregate: Literal["expectation", "cvar", "worst"] = "expectation"  # over the S scenarios
-    cvar_alpha: float = 0.9  # CVaR level: the mean of the worst 1 - alpha of the scenarios
+    cvar_alpha: float = bounded(  # CVaR level: the mean of the worst 1 - alpha of the scenarios
+        0.9, 0, 1, high_open=True)
 
     def __post_init__(self) -> None:
-        check_bounds(self, "samples", 1, MAX_SCENARIOS)
-        check_bounds(self, "cvar_alpha", 0, 1, high_open=True)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -212,28 +208,30 @@ class ModesConfig:
 
     enabled: bool = False  # plan against the two modes (needs a predictor with predict_modes)
     safety: Literal["expectation", "chance"] = "expectation"  # per vehicle, over the modes
-    chance_epsilon: float = 0.1  # chance: the modes at least this likely must be safe
+    chance_epsilon: float = bounded(  # chance: the modes at least this likely must be safe
+        0.1, 0, 1)
 
     def __post_init__(self) -> None:
-        check_bounds(self, "chance_epsilon", 0, 1)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class PlannerConfig:
     """IANN-MPPI planner. Defaults: the paper's Table simulation-params."""
 
-    horizon: int = 17
+    horizon: int = bounded(17, 2, MAX_HORIZON)
     prediction_horizon: int = 8
-    dt: float = 0.3
-    num_vehicles: int = 5
-    vehicle_range_m: float = 40.0
-    steering_min: float = -0.1
-    steering_max: float = 0.1
-    accel_min: float = -0.5
-    accel_max: float = 0.5
-    temperature: float = 1.0  # lambda
-    eta: float = 1.0  # cancels in the normalized weights; kept for the paper's eq.
-    reference_speed: float = 2.5  # used when the observation carries none
+    dt: float = bounded(0.3, 0, MAX_DT_S, low_open=True)
+    num_vehicles: int = bounded(5, 0, MAX_VEHICLES)
+    vehicle_range_m: float = bounded(40.0, 0, low_open=True)
+    steering_min: float = bounded(-0.1, -MAX_STEERING_RAD, 0)
+    steering_max: float = bounded(0.1, 0, MAX_STEERING_RAD)
+    accel_min: float = bounded(-0.5, -MAX_ACCEL, 0, note=" (the fallback decelerates at accel_min)")
+    accel_max: float = bounded(0.5, high=MAX_ACCEL)
+    temperature: float = bounded(1.0, 0, low_open=True)  # lambda
+    eta: float = bounded(  # cancels in the normalized weights; kept for the paper's eq.
+        1.0, 0, low_open=True)
+    reference_speed: float = bounded(2.5, 0)  # used when the observation carries none
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     report_predictions: bool = True
@@ -247,25 +245,14 @@ class PlannerConfig:
     modes: ModesConfig = field(default_factory=ModesConfig)
 
     def __post_init__(self) -> None:
-        check_bounds(self, "horizon", 2, MAX_HORIZON)
+        check_fields(self)
         check(1 <= self.prediction_horizon <= self.horizon, "prediction_horizon",
               f"must be in [1, horizon={self.horizon}], got {self.prediction_horizon}")
-        check_bounds(self, "dt", 0, MAX_DT_S, low_open=True)
-        check_bounds(self, "num_vehicles", 0, MAX_VEHICLES)
-        check_bounds(self, "vehicle_range_m", 0, low_open=True)
         # The fallback command (steering 0, accel_min) must lie inside the bounds and slow
         # the car down; beyond pi/2 the bicycle model's tan(delta) has no meaning.
-        check_bounds(self, "steering_min", -MAX_STEERING_RAD, 0)
-        check_bounds(self, "steering_max", 0, MAX_STEERING_RAD)
         check(self.steering_min < self.steering_max, "steering_max",
               "steering_min must be below steering_max")
-        check_bounds(self, "accel_min", -MAX_ACCEL, 0,
-                     note=" (the fallback decelerates at accel_min)")
-        check_bounds(self, "accel_max", high=MAX_ACCEL)
         check(self.accel_min < self.accel_max, "accel_max", "accel_min must be below accel_max")
-        check_bounds(self, "temperature", 0, low_open=True)
-        check_bounds(self, "eta", 0, low_open=True)
-        check_bounds(self, "reference_speed", 0)
         check(not (self.modes.enabled and self.risk.samples > 1), "modes.enabled",
               f"the two-mode planner scores one prediction per mode; set risk.samples: 1 "
               f"(got {self.risk.samples}) or modes.enabled: false")
@@ -274,10 +261,8 @@ class PlannerConfig:
 PLANNER_NODE_NAME = "planner_node"
 
 
-def load_planner_config(path: str | Path, overrides: dict | None = None) -> PlannerConfig:
-    """The ``planner`` namespace of a planner params file (ROS 2 YAML), plus overrides."""
-    params = read_ros_params(path, PLANNER_NODE_NAME)
-    planner = dict(params.get("planner", {}))
-    if overrides:
-        deep_update(planner, overrides)
-    return build_config(PlannerConfig, planner, prefix="planner")
+def load_planner_config(path: str | Path,
+                        overrides: Mapping[str, Any] | None = None) -> PlannerConfig:
+    """The ``planner`` namespace of a planner params file (ROS 2 YAML), with ``overrides``
+    (dotted keys relative to it, e.g. ``{"sampling.num_samples": 400}``) over it."""
+    return load_config(PlannerConfig, path, PLANNER_NODE_NAME, overrides, section="planner")

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from iann_mppi_ros.core.config import check_bounds
+from iann_mppi_ros.core.config import bounded, check_fields
 
 MAX_QOS_DEPTH = 10_000  # a history deeper than this is a configuration error, not a need
 
@@ -30,10 +30,10 @@ class TopicQos:
     reliability: Reliability = "reliable"  # reliable | best_effort (matches sensor-data publishers)
     durability: Durability = "volatile"  # volatile | transient_local (latched: late joiners get it)
     history: History = "keep_last"  # keep_last (depth messages) | keep_all
-    depth: int = 10  # messages kept with keep_last (ignored by keep_all)
+    depth: int = bounded(10, 1, MAX_QOS_DEPTH)  # messages kept with keep_last (ignored by keep_all)
 
     def __post_init__(self) -> None:
-        check_bounds(self, "depth", 1, MAX_QOS_DEPTH)
+        check_fields(self)
 
     def describe(self) -> str:
         """``reliable, volatile, keep_last 10`` (for logs and diagnostics)."""

@@ -11,32 +11,28 @@ from typing import Any
 
 from iann_mppi_ros.core.array_namespace import namespace
 from iann_mppi_ros.core.bicycle_model import PSI, V, X, Y
-from iann_mppi_ros.core.config import check
+from iann_mppi_ros.core.config import bounded, check, check_fields
 
 
 @dataclass(frozen=True)
 class YieldZoneGeometry:
     """Zone thresholds (the ``scenario.zones`` parameters of the simulator)."""
 
-    forced_range: float = 30.0  # ego at most this far ahead of the vehicle [m]
+    forced_range: float = bounded(  # ego at most this far ahead of the vehicle [m]
+        30.0, 0, low_open=True)
     # Where the forced zone starts: the ego's centre in the vehicle's lane corridor and more
     # than this far ahead of the vehicle's centre [m]. 0: "directly in its path" as soon as
     # the ego's centre is ahead of the driver's; L_ego (4.5): only once the ego is fully ahead.
     forced_min_ahead: float = 0.0
-    probabilistic_ahead: float = 12.0  # x_ego - x_i <= this [m]
-    probabilistic_behind_fraction: float = 0.5  # x_ego - x_i >= -fraction * L_i [-]
-    lateral_speed_threshold: float = 0.05  # "moving toward the lane" [m/s]
-    boundary_margin: float = 0.5  # or ego centre this close to the shared lane line [m]
+    probabilistic_ahead: float = bounded(12.0, 0, low_open=True)  # x_ego - x_i <= this [m]
+    probabilistic_behind_fraction: float = bounded(0.5, 0)  # x_ego - x_i >= -fraction * L_i [-]
+    lateral_speed_threshold: float = bounded(0.05, 0)  # "moving toward the lane" [m/s]
+    boundary_margin: float = bounded(0.5, 0)  # or ego centre this close to the shared lane line [m]
 
     def __post_init__(self) -> None:
-        for key in ("forced_range", "probabilistic_ahead"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
+        check_fields(self)
         check(0.0 <= self.forced_min_ahead < self.forced_range, "forced_min_ahead",
               f"must be in [0, forced_range), got {self.forced_min_ahead}")
-        for key in ("probabilistic_behind_fraction", "lateral_speed_threshold", "boundary_margin"):
-            value = getattr(self, key)
-            check(value >= 0.0, key, f"must be >= 0, got {value}")
 
     def active_push(self, lateral_speed_threshold: float) -> YieldZoneGeometry:
         """The same zones, but the probabilistic one entered only by an active merge attempt:

@@ -14,39 +14,22 @@ manager (Nav2's, Autoware's) can take this one's place: the nodes are ordinary m
 from __future__ import annotations
 
 import sys
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
+from iann_mppi_ros.core.config import ConfigError
+from iann_mppi_ros.node_config.lifecycle_manager import (  # noqa: F401 - here too
+    LifecycleManagerConfig,
+    lifecycle_manager_config,
+)
 from iann_mppi_ros.ros.lifecycle import LifecycleError, bring_up
 from iann_mppi_ros.ros.params import EXIT_INVALID_PARAMS, EXIT_OK, read_node_config
 
 NODE_NAME = "lifecycle_manager"
 EXIT_FAILED = 1
-
-
-@dataclass(frozen=True)
-class LifecycleManagerConfig:
-    # managed nodes to bring up, in this order (relative names: in this node's namespace)
-    node_names: tuple[str, ...] = ("predictor_node", "planner_node")
-    discovery_timeout_s: float = 60.0  # [s] wait this long for each node's lifecycle services
-    # [s] each transition's answer (predictor_node's configure loads and warms up its model)
-    transition_timeout_s: float = 300.0
-
-    def __post_init__(self) -> None:
-        check(bool(self.node_names) and all(self.node_names), "node_names",
-              f"must name at least one node, got {list(self.node_names)}")
-        check_bounds(self, "discovery_timeout_s", 0, low_open=True)
-        check_bounds(self, "transition_timeout_s", 0, low_open=True)
-
-
-def lifecycle_manager_config(values: Mapping[str, Any]) -> LifecycleManagerConfig:
-    return build_config(LifecycleManagerConfig, values)
 
 
 def resolve(node: Node, name: str) -> str:

@@ -67,9 +67,9 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from ackermann_msgs.msg import AckermannDriveStamped
@@ -80,19 +80,23 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.timer import Timer
 from visualization_msgs.msg import MarkerArray
 
-from iann_mppi_ros.core.config import ConfigError, build_config, check, check_bounds
+from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.core.fallback_predictor import FallbackPredictor
-from iann_mppi_ros.core.health import PlannerHealth, PlannerHealthConfig
+from iann_mppi_ros.core.health import PlannerHealth
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.planner import IannMppiPlanner, InvalidObservation, PlanResult
 from iann_mppi_ros.core.planner_config import (
-    MAX_HORIZON,
-    MAX_VEHICLES,
     PLANNER_NODE_NAME,
     PlannerConfig,
 )
 from iann_mppi_ros.core.predictor import Predictor, history_mismatch
-from iann_mppi_ros.core.qos import PlannerQos
+from iann_mppi_ros.node_config.planner_node import (  # noqa: F401 - the node's config, here too
+    NodeSettings,
+    PlannerNodeConfig,
+    RoadSettings,
+    load_planner_node_config,
+    planner_node_config,
+)
 from iann_mppi_ros.planning import PredictorSettings, make_configured_predictor
 from iann_mppi_ros.ros import input_gate as gate
 from iann_mppi_ros.ros import inputs as ros_in
@@ -105,7 +109,6 @@ from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
 from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
-from iann_mppi_ros.ros.road_frame import RoadFrameSettings
 from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
 OK = ControlCommand.STATUS_OK
@@ -164,102 +167,6 @@ class FallbackLog:
             self.current = None
 
 
-@dataclass(frozen=True)
-class NodeSettings:
-    """``node.*``: how the node runs (see the module docstring for the modes)."""
-
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
-    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
-    autostart: bool = True
-    # Where the ego state and the road come from: traffic_state (TrafficState.ego and the
-    # road_geometry topic, as sim_node publishes them) or odometry (the ego from nav_msgs/
-    # Odometry on ego_odom, as a localization module publishes it; the road from road.*).
-    input: Literal["traffic_state", "odometry"] = "traffic_state"
-    # odometry input, realtime: a TrafficState whose latest odometry is older than this is
-    # answered by the stale-state fallback (lockstep waits for the odometry of its stamp)
-    odometry_max_age_s: float = 0.5
-    # odometry input: an odometry stamped more than this after the TrafficState it is matched
-    # to is rejected (a clock or stamp fault; its pose is not that state's) and dropped; the
-    # state gets the invalid-input fallback. Lockstep stamps them equal; in realtime the
-    # latest odometry may lead the latest state by a state period and its latency.
-    odometry_max_future_s: float = 1.0
-    publish_ackermann: bool = False  # also ackermann_msgs/AckermannDriveStamped on ackermann_cmd
-    ackermann_frame_id: str = "base_link"  # header.frame_id of the Ackermann commands
-    state_timeout_s: float = 1.0  # realtime: a state older than this is stale
-    # Lockstep: how long a state waits for its road_geometry (or, with input: odometry, for an
-    # odometry as new as it). A liveness limit for a peer that never sends one (the road is
-    # latched and on its way), not a deadline: far above any delivery time, below sim_node's
-    # lockstep_timeout_s (30 s).
-    lockstep_input_timeout_s: float = 10.0
-    marker_samples: int = 20  # sampled trajectories drawn in planner_markers (0 = none)
-    publish_markers: bool = True
-    max_vehicles: int = 64  # TrafficStates with more surrounding vehicles are rejected
-    history_steps: int = 8  # observed history length T_hist (the simulator's history_steps)
-    frame_id: str = "map"
-    # CPU threads for torch (0 = torch's default, one per core). 1 by default: the stack runs
-    # several processes on one machine, and torch's worker threads spin-wait, so two
-    # processes with a thread per core each slow each other down by orders of magnitude.
-    torch_threads: int = 1
-
-    def __post_init__(self) -> None:
-        check_bounds(self, "state_timeout_s", 0, low_open=True)
-        check_bounds(self, "lockstep_input_timeout_s", 0, low_open=True)
-        check_bounds(self, "marker_samples", 0)
-        check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
-        check_bounds(self, "history_steps", 2, MAX_HORIZON,
-                     note=" (the neural encoders need one displacement)")
-        check(bool(self.frame_id), "frame_id", "must not be empty")
-        check_bounds(self, "torch_threads", 0)
-        check_bounds(self, "odometry_max_age_s", 0, low_open=True)
-        check_bounds(self, "odometry_max_future_s", 0, 60.0)
-
-
-@dataclass(frozen=True)
-class RoadSettings:
-    """``road.*``: the road with ``node.input: odometry`` (there is no road_geometry topic then).
-    A straight road along +x in ``node.frame_id``, as :class:`RoadGeometry` describes it."""
-
-    lane_centers_y: tuple[float, ...] = ()  # [m] lane centres, ascending y (odometry: required)
-    lane_width: float = 4.0  # [m]
-    boundary_low_y: float | None = None  # [m] road edge (unset: lowest centre - lane_width / 2)
-    boundary_high_y: float | None = None  # [m] (unset: highest centre + lane_width / 2)
-    source_lane: int = 0  # index into lane_centers_y of the lane the ego merges from
-    target_lane: int = 1  # the lane it merges into
-    reference_speed: float = 0.0  # [m/s] v_ref (0: planner.reference_speed)
-
-    def __post_init__(self) -> None:
-        check_bounds(self, "lane_width", 0, 100.0, low_open=True)
-        check_bounds(self, "reference_speed", 0, ros_in.MAX_ABS_SPEED_MPS)
-        centres = self.lane_centers_y
-        if not centres:
-            return
-        check(len(centres) >= 2, "lane_centers_y", f"needs at least 2 lanes, got {list(centres)}")
-        check(all(b > a for a, b in zip(centres, centres[1:], strict=False)), "lane_centers_y",
-              f"must be strictly ascending, got {list(centres)}")
-        check(all(abs(y) <= ros_in.MAX_ABS_POSITION_M for y in centres), "lane_centers_y",
-              f"must be within +-{ros_in.MAX_ABS_POSITION_M} m")
-        low, high = self.boundaries()
-        check(low <= centres[0], "boundary_low_y", f"{low} is above the lowest lane centre")
-        check(high >= centres[-1], "boundary_high_y", f"{high} is below the highest lane centre")
-        for key in ("source_lane", "target_lane"):
-            check(0 <= getattr(self, key) < len(centres), key,
-                  f"{getattr(self, key)} is not an index of lane_centers_y")
-        check(self.source_lane != self.target_lane, "target_lane", "must differ from source_lane")
-
-    def boundaries(self) -> tuple[float, float]:
-        centres, half = self.lane_centers_y, 0.5 * self.lane_width
-        low = centres[0] - half if self.boundary_low_y is None else self.boundary_low_y
-        high = centres[-1] + half if self.boundary_high_y is None else self.boundary_high_y
-        return low, high
-
-    def geometry(self) -> RoadGeometry:
-        low, high = self.boundaries()
-        return RoadGeometry(lane_centers_y=self.lane_centers_y, lane_width=self.lane_width,
-                            boundary_low_y=low, boundary_high_y=high,
-                            source_lane=self.source_lane, target_lane=self.target_lane)
-
-
 def gate_settings(node: NodeSettings) -> gate.GateSettings:
     return gate.GateSettings(node.mode, node.input == "odometry", node.lockstep_input_timeout_s,
                              node.state_timeout_s, node.odometry_max_age_s,
@@ -274,40 +181,6 @@ def service_policy(settings: PredictorSettings, mode: str) -> ServicePolicy:
                              retry_steps=settings.lockstep_retry_steps)
     return ServicePolicy("deadline", settings.service_timeout_s,
                          retry_period_s=settings.retry_period_s)
-
-
-@dataclass(frozen=True)
-class PlannerNodeConfig:
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-    node: NodeSettings = field(default_factory=NodeSettings)
-    predictor: PredictorSettings = field(default_factory=PredictorSettings)
-    road: RoadSettings = field(default_factory=RoadSettings)
-    road_frame: RoadFrameSettings = field(default_factory=RoadFrameSettings)
-    qos: PlannerQos = field(default_factory=PlannerQos)
-    diagnostics: PlannerHealthConfig = field(default_factory=PlannerHealthConfig)
-
-    def __post_init__(self) -> None:
-        check(not (self.road_frame.frenet and self.predictor.mode == "service"),
-              "road_frame.reference_line", "needs predictor.mode: inprocess (predictor_node "
-              "reads traffic_state in map, not in the planner's Frenet frame)")
-        if self.node.input == "odometry":
-            if self.road_frame.reference_line == "lanelet2":
-                check(not self.road.lane_centers_y, "road.lane_centers_y", "comes from the "
-                      "Lanelet2 map with road_frame.reference_line: lanelet2 (leave it unset)")
-                return
-            check(bool(self.road.lane_centers_y), "road.lane_centers_y",
-                  "is required with node.input: odometry (the road comes from road.*)")
-            return
-        # traffic_state: the road comes from road_geometry; a road.* set here would be ignored.
-        default = RoadSettings()
-        given = [f.name for f in dataclasses.fields(RoadSettings)
-                 if getattr(self.road, f.name) != getattr(default, f.name)]
-        check(not given, f"road.{given[0] if given else ''}",
-              "applies only with node.input: odometry (else the road is road_geometry's)")
-
-
-def planner_node_config(values: Mapping[str, Any]) -> PlannerNodeConfig:
-    return build_config(PlannerNodeConfig, values)
 
 
 class PlannerNode(ManagedNode):
@@ -436,7 +309,7 @@ class PlannerNode(ManagedNode):
         except RuntimeError as err:  # e.g. device 'cuda' without a GPU
             raise ConfigError("planner.device", str(err)) from None
         except ConfigError as err:  # a predictor that cannot serve this horizon or dt
-            raise ConfigError(f"planner.{err.key}", str(err).split(": ", 1)[1]) from None
+            raise err.within("planner") from None
         # Checked here too, not only per step: else every step would be a fallback.
         mismatch = history_mismatch(primary, cfg.node.history_steps)
         if mismatch is not None:

@@ -67,9 +67,8 @@ import os
 import sys
 import time
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal, NoReturn, cast
+from collections.abc import Sequence
+from typing import Any, NoReturn, cast
 
 import numpy as np
 import torch
@@ -84,11 +83,10 @@ from rclpy.timer import Timer
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iann_mppi_ros.core.config import ConfigError, build_config, check
-from iann_mppi_ros.core.health import PredictorHealth, PredictorHealthConfig, PredictorQueue
+from iann_mppi_ros.core.config import ConfigError
+from iann_mppi_ros.core.health import PredictorHealth, PredictorQueue
 from iann_mppi_ros.core.observation import Observation, RoadGeometry, padded_history
 from iann_mppi_ros.core.planner import resolve_device
-from iann_mppi_ros.core.planner_config import MAX_HORIZON, MAX_SAMPLES, MAX_VEHICLES
 from iann_mppi_ros.core.predictor import (
     EncodingPredictor,
     PredictionContext,
@@ -96,8 +94,12 @@ from iann_mppi_ros.core.predictor import (
     check_capabilities,
     history_mismatch,
 )
-from iann_mppi_ros.core.qos import PredictorQos
-from iann_mppi_ros.predictors import available_predictors, make_predictor
+from iann_mppi_ros.node_config.predictor_node import (  # noqa: F401 - the node's config, here too
+    MAX_HISTORY_WAIT_S,
+    PredictorNodeConfig,
+    predictor_node_config,
+)
+from iann_mppi_ros.predictors import make_predictor
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros import markers as ros_markers
 from iann_mppi_ros.ros import outputs as ros_out
@@ -118,85 +120,8 @@ from iann_mppi_ros.ros.predict_batch import (
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 
 NODE_NAME = "predictor_node"
-MAX_HISTORY_WAIT_S = 2.0  # a lockstep wait is per step and once (WAIT_AHEAD_STEPS): bounded
 WAIT_AHEAD_STEPS = 2  # a request may wait for a state this many steps past the latest one
 PLANNER_ACTIVE_S = 1.0  # [s] the planner counts as active this long after its last answer
-
-
-@dataclass(frozen=True)
-class PredictorNodeConfig:
-    """Parameters of ``predictor_node`` (``params/predictor.yaml``)."""
-
-    # Configure and activate at start-up (ros2 run, the tests); false: start unconfigured and
-    # wait for a lifecycle manager's transitions (the launch file and the tools do so)
-    autostart: bool = True
-    model: str = "student"  # a name from the predictor registry
-    device: Literal["auto", "cpu", "cuda"] = "cpu"
-    dt: float = 0.3  # [s] the simulator's step, also the history spacing
-    history_steps: int = 8  # T_hist (the simulator's history_steps)
-    prediction_horizon: int = 8  # H_pred for the executed-plan prediction
-    ego_length: float = 4.5  # [m] used only before the first TrafficState
-    ego_width: float = 2.0
-    service_name: str = "predict_batch"
-    # Wait this long for the request's TrafficState (it is on its way: the planner got it). A
-    # liveness limit, not a deadline: a lockstep planner waits for this answer.
-    history_wait_s: float = 1.0
-    warmup_candidates: int = 1500  # K of the start-up warm-up requests (the planner's K)
-    warmup_vehicles: int = 5  # N of the warm-up requests (the planner's num_vehicles)
-    warmup_requests: int = 2  # the first pays the one-time costs, the second shows warm
-    observations_kept: int = 16  # recent steps a request may refer to
-    max_candidates: int = 4096  # K limit of a request
-    max_horizon: int = 64  # H_pred limit of a request
-    max_vehicles: int = 64
-    broadcast_non_interactive: bool = True  # answer [1, N, H, 4] when the model ignores the ego
-    publish_plan_predictions: bool = True  # predicted_trajectories + markers for planned_path
-    frame_id: str = "map"
-    torch_threads: int = 1  # 0 = torch's default; see planner_node's node.torch_threads
-    # The configured planner's PredictBatch client (its node name, in this node's namespace):
-    # its requests come first (module docstring); "" = every client alike, in order.
-    planner_client: str = "planner_node_predict_client"
-    # [s] another client's request waits at most this long after a TrafficState for the
-    # planner's request for it (the planner's realtime deadline is 0.1 s)
-    planner_due_s: float = 0.2
-    qos: PredictorQos = field(default_factory=PredictorQos)
-    diagnostics: PredictorHealthConfig = field(default_factory=PredictorHealthConfig)
-
-    def __post_init__(self) -> None:
-        known = available_predictors()
-        check(self.model in known, "model", f"must be one of {known}, got {self.model!r}")
-        for key in ("dt", "ego_length", "ego_width"):
-            value = getattr(self, key)
-            check(value > 0.0, key, f"must be > 0, got {value}")
-        for key, high in (("prediction_horizon", MAX_HORIZON), ("observations_kept", MAX_HORIZON),
-                          ("max_candidates", MAX_SAMPLES), ("max_horizon", MAX_HORIZON),
-                          ("warmup_candidates", MAX_SAMPLES)):
-            value = getattr(self, key)
-            check(1 <= value <= high, key, f"must be in [1, {high}], got {value}")
-        check(2 <= self.history_steps <= MAX_HORIZON, "history_steps",
-              f"must be >= 2 (the neural encoders need one displacement) and <= {MAX_HORIZON}, "
-              f"got {self.history_steps}")
-        check(0 <= self.max_vehicles <= MAX_VEHICLES, "max_vehicles",
-              f"must be in [0, {MAX_VEHICLES}], got {self.max_vehicles}")
-        for key in ("warmup_vehicles", "warmup_requests"):
-            value = getattr(self, key)
-            check(value >= 0, key, f"must be >= 0, got {value}")
-        check(self.warmup_candidates <= self.max_candidates, "warmup_candidates",
-              f"must be <= max_candidates ({self.max_candidates}), got {self.warmup_candidates}")
-        check(self.warmup_vehicles <= self.max_vehicles, "warmup_vehicles",
-              f"must be <= max_vehicles ({self.max_vehicles}), got {self.warmup_vehicles}")
-        # Each wait holds the single-threaded executor: a long one starves the other requests.
-        check(0.0 <= self.history_wait_s <= MAX_HISTORY_WAIT_S, "history_wait_s",
-              f"must be in [0, {MAX_HISTORY_WAIT_S}], got {self.history_wait_s}")
-        check(bool(self.service_name), "service_name", "must not be empty")
-        check(bool(self.frame_id), "frame_id", "must not be empty")
-        check(self.torch_threads >= 0, "torch_threads",
-              f"must be >= 0, got {self.torch_threads}")
-        check(0.0 <= self.planner_due_s <= MAX_HISTORY_WAIT_S, "planner_due_s",
-              f"must be in [0, {MAX_HISTORY_WAIT_S}], got {self.planner_due_s}")
-
-
-def predictor_node_config(values: Mapping[str, Any]) -> PredictorNodeConfig:
-    return build_config(PredictorNodeConfig, values)
 
 
 def prediction_context(obs: Observation, ids: np.ndarray, device: torch.device,

@@ -14,23 +14,17 @@ from __future__ import annotations
 
 import statistics
 import sys
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from rclpy.node import Node
 
-from iann_mppi_ros.core.config import (
-    build_config,
-    check,
-    deep_update,
-    read_ros_params,
-    unflatten,
-)
 from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
-from iann_mppi_ros.core.planner_config import PLANNER_NODE_NAME
-from iann_mppi_ros.nodes.planner_node import PlannerNodeConfig, planner_node_config
+from iann_mppi_ros.node_config.planner_node import (  # noqa: F401 - here too
+    PlannerNodeConfig,
+    load_planner_node_config,
+)
+from iann_mppi_ros.node_config.predictor_probe import ProbeConfig
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.service_predictor import (
     ProbeResult,
@@ -41,25 +35,6 @@ from iann_mppi_ros.ros.service_predictor import (
 
 NODE_NAME = "predictor_probe"
 EXIT_NOT_WARM = 1
-
-
-@dataclass(frozen=True)
-class ProbeConfig:
-    planner_params: str = ""  # planner_node params file: the request size and the deadline
-    service_name: str = "predict_batch"
-    timeout_s: float = 120.0  # give up after this long
-
-    def __post_init__(self) -> None:
-        check(bool(self.service_name), "service_name", "must not be empty")
-        check(self.timeout_s > 0.0, "timeout_s", f"must be > 0, got {self.timeout_s}")
-
-
-def load_planner_node_config(path: str | Path | None,
-                             overrides: Mapping[str, Any] | None = None) -> PlannerNodeConfig:
-    """planner_node's config from its params file (defaults without one) and dotted overrides."""
-    values = read_ros_params(path, PLANNER_NODE_NAME) if path else {}
-    deep_update(values, unflatten(overrides or {}))
-    return planner_node_config(values)
 
 
 def wait_for_warm_predictor(client: ServicePredictor, config: PlannerNodeConfig,
@@ -89,8 +64,7 @@ class PredictorProbe(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
                          **node_kwargs)
-        self.config: ProbeConfig = read_node_config(
-            self, lambda values: build_config(ProbeConfig, values))
+        self.config: ProbeConfig = read_node_config(self, ProbeConfig)
         self.planner_config = load_planner_node_config(self.config.planner_params or None)
         self.exit_code = EXIT_NOT_WARM
         self.finished = False

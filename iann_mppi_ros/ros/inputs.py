@@ -20,13 +20,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
 from iann_mppi_ros.core.errors import first_line
-from iann_mppi_ros.core.observation import RoadGeometry
+from iann_mppi_ros.core.observation import (
+    MAX_ABS_POSITION_M,
+    MAX_ABS_SPEED_MPS,
+    MAX_ABS_YAW_RAD,
+    RoadGeometry,
+)
 
-# Plausibility bounds: finite but absurd values (1e300 m) would overflow the cost to inf and
-# leave MPPI with no finite sample, so they are rejected at the door with a clear reason.
-MAX_ABS_POSITION_M = 1e6
-MAX_ABS_YAW_RAD = 100.0
-MAX_ABS_SPEED_MPS = 100.0
 MAX_SIZE_M = 100.0
 RESTART_AFTER_DISORDERED = 3
 

@@ -39,6 +39,7 @@ from iann_mppi_ros.core.config import (
     Bounds,
     ConfigError,
     ParamsFileError,
+    apply_overrides,
     build_config,
     field_bounds,
     field_comments,
@@ -70,8 +71,8 @@ def _flat_parameters(node: Node) -> dict[str, Any]:
 
 
 def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Every parameter the node was given except rclpy's own, nested by their dots, with the
-    top-level entries of ``overrides`` replacing them.
+    """Every parameter the node was given except rclpy's own, nested by their dots, with
+    ``overrides`` (dotted keys, ``core.config.apply_overrides``) over them.
 
     A command-line override rcl dropped (:func:`dropped_overrides`) takes the place of the
     value rcl kept, so the typed config validates what the user asked for; its parameter is
@@ -87,9 +88,7 @@ def collect_parameters(node: Node, overrides: Mapping[str, Any] | None = None) -
         if node.has_parameter(name):
             node.undeclare_parameter(name)
     flat.update(dropped)
-    values = unflatten(flat)
-    values.update(overrides or {})
-    return values
+    return apply_overrides(unflatten(flat), overrides)
 
 
 # The command line each context was initialised with (run_node registers it): rclpy keeps no
@@ -277,7 +276,7 @@ def _config_fields(config: Any, prefix: str = "") -> Iterator[tuple[type, str, s
 
 def parameter_descriptor(cls: type, field: str, annotation: Any) -> ParameterDescriptor:
     """The descriptor of config field ``cls.field``: its source comment as the description,
-    the range its ``check_bounds`` enforces, read-only (nothing re-reads a parameter after
+    the range declared with the field (``bounded``), read-only (nothing re-reads a parameter after
     start-up, so a change at run time could not take effect: ROS refuses it instead).
     Types stay dynamic: the typed config is where a value's type is checked (an integer for a
     float field is fine there)."""

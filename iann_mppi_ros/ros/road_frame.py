@@ -23,8 +23,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Point
@@ -33,7 +32,6 @@ from nav_msgs.msg import Path
 from visualization_msgs.msg import MarkerArray
 
 from iann_mppi_ros.core.bicycle_model import BicycleParams
-from iann_mppi_ros.core.config import check, check_bounds
 from iann_mppi_ros.core.lanelet2_road import Lanelet2Road, route_road
 from iann_mppi_ros.core.observation import RoadGeometry
 from iann_mppi_ros.core.reference_line import (
@@ -42,59 +40,11 @@ from iann_mppi_ros.core.reference_line import (
     check_road_fits,
     curvature_steering,
 )
+from iann_mppi_ros.core.road_frame_settings import RoadFrameSettings
 from iann_mppi_ros.ros.inputs import MAX_ABS_POSITION_M, EgoOdometry, MessageRejected
 
 MAX_PATH_POSES = 100_000
 MAX_PATH_BYTES = 128 * MAX_PATH_POSES  # a PoseStamped with a short frame id is ~90 bytes
-
-
-@dataclass(frozen=True)
-class RoadFrameSettings:
-    """``road_frame.*``: where the reference line comes from and the ego's reference point."""
-
-    # none: inputs in a road-aligned node.frame_id (lanes along +x); points: the line through
-    # points_x/points_y; path_topic: a nav_msgs/Path on reference_path (transient local);
-    # lanelet2: the centre line of lanelet2_route in the Lanelet2 map lanelet2_map
-    reference_line: Literal["none", "points", "path_topic", "lanelet2"] = "none"
-    points_x: tuple[float, ...] = ()  # [m] reference-line points in node.frame_id
-    points_y: tuple[float, ...] = ()  # [m]
-    knot_spacing_m: float = 5.0  # [m] spline knots along the line (what smooths it)
-    lanelet2_map: str = ""  # a Lanelet2 OSM map file
-    lanelet2_route: tuple[int, ...] = ()  # lanelet ids of the ego's lane, in driving order
-    lanelet2_origin_lat: float = 0.0  # [deg] the map's projection origin
-    lanelet2_origin_lon: float = 0.0  # [deg]
-    # center: ego_odom's pose is the box centre; rear_axle: REP 105's base_link (rear axle)
-    ego_reference: Literal["center", "rear_axle"] = "center"
-    rear_axle_to_center_m: float = 0.0  # [m] rear_axle: centre ahead of it (0: planner's l_r)
-
-    def __post_init__(self) -> None:
-        check_bounds(self, "knot_spacing_m", 0.1, 1000.0)
-        check_bounds(self, "rear_axle_to_center_m", 0, 20.0)
-        check_bounds(self, "lanelet2_origin_lat", -90.0, 90.0)
-        check_bounds(self, "lanelet2_origin_lon", -180.0, 180.0)
-        source = self.reference_line
-        if source == "points":
-            check(len(self.points_x) == len(self.points_y) >= 2, "points_x",
-                  f"needs at least 2 points and as many as points_y, got {len(self.points_x)} "
-                  f"and {len(self.points_y)}")
-            check(all(math.isfinite(v) and abs(v) <= MAX_ABS_POSITION_M
-                      for v in (*self.points_x, *self.points_y)), "points_x",
-                  f"points must be finite and within +-{MAX_ABS_POSITION_M} m")
-        else:
-            check(not self.points_x and not self.points_y, "points_x",
-                  "applies only with reference_line: points")
-        if source == "lanelet2":
-            check(bool(self.lanelet2_map), "lanelet2_map", "is required with reference_line: "
-                  "lanelet2")
-            check(bool(self.lanelet2_route), "lanelet2_route", "is required with "
-                  "reference_line: lanelet2")
-        else:
-            check(not self.lanelet2_map and not self.lanelet2_route, "lanelet2_map",
-                  "applies only with reference_line: lanelet2")
-
-    @property
-    def frenet(self) -> bool:
-        return self.reference_line != "none"
 
 
 def reference_line_error(err: ReferenceLineError) -> str:

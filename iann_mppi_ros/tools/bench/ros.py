@@ -306,10 +306,8 @@ def bench_lockstep(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
         if stack.failed():
             raise RuntimeError("a node failed:\n" + stack.failed()[0].log_tail())
     if args.predictor_mode == "service":
-        from iann_mppi_ros.nodes.predictor_probe import (
-            load_planner_node_config,
-            wait_for_warm_predictor,
-        )
+        from iann_mppi_ros.node_config.planner_node import load_planner_node_config
+        from iann_mppi_ros.nodes.predictor_probe import wait_for_warm_predictor
         from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
 
         probe = ServicePredictor("predict_batch", context=context, node_name="bench_ros_probe",
@@ -378,10 +376,8 @@ def bench_realtime(args: argparse.Namespace, stack: Any, context: Any) -> dict[s
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from iann_mppi_ros.nodes.predictor_probe import (
-        load_planner_node_config,
-        wait_for_warm_predictor,
-    )
+    from iann_mppi_ros.node_config.planner_node import load_planner_node_config
+    from iann_mppi_ros.nodes.predictor_probe import wait_for_warm_predictor
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
     from iann_mppi_ros.tools.stack.processes import shipped_params
 

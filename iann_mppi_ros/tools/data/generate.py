@@ -54,10 +54,7 @@ import torch
 
 from iann_mppi_ros.core.config import (
     ConfigError,
-    flatten,
     parse_assignments,
-    read_ros_params,
-    unflatten,
 )
 from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 from iann_mppi_ros.output_path import claim_output
@@ -116,11 +113,9 @@ class GeneratedEpisode:
 
 def scenario_config(sim_params: str, overrides: tuple[tuple[str, Any], ...]):
     """``SimConfig`` of a sim params file with ``--sim-set`` style overrides."""
-    from sim_node.config import NODE_NAME, sim_node_config
+    from sim_node.config import load_sim_node_config
 
-    values = flatten(read_ros_params(sim_params, NODE_NAME))
-    values.update(dict(overrides))
-    return sim_node_config(unflatten(values)).scenario
+    return load_sim_node_config(sim_params, dict(overrides)).scenario
 
 
 _CACHE: dict[Any, Any] = {}

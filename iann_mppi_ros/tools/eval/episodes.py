@@ -13,7 +13,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
-from iann_mppi_ros.core.config import build_config, flatten, read_ros_params, unflatten
+from iann_mppi_ros.core.config import build_config
 from iann_mppi_ros.core.planner_config import PlannerConfig
 
 
@@ -79,11 +79,9 @@ def simulate_episode(task: EpisodeTask):
 
 def sim_config(task: EpisodeTask):
     """The task's ``SimNodeConfig``: its params file with ``--sim-set`` overrides applied."""
-    from sim_node.config import NODE_NAME, sim_node_config
+    from sim_node.config import load_sim_node_config
 
-    values = flatten(read_ros_params(task.sim_params, NODE_NAME))
-    values.update(dict(task.sim_overrides))
-    return sim_node_config(unflatten(values))
+    return load_sim_node_config(task.sim_params, dict(task.sim_overrides))
 
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:

@@ -33,9 +33,7 @@ import yaml
 from iann_mppi_ros.core.config import (
     ConfigError,
     config_to_dict,
-    flatten,
     parse_assignments,
-    unflatten,
 )
 from iann_mppi_ros.core.planner_config import load_planner_config
 from iann_mppi_ros.tools.eval.episodes import EpisodeTask, run_local, run_ray, sim_config
@@ -82,12 +80,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``planner.a.b=VALUE`` items -> nested dict for the planner config (YAML values)."""
+    """``planner.a.b=VALUE`` items -> dotted overrides of the planner config (YAML values)."""
     flat = parse_assignments(items)
     for key in flat:
         if not key.startswith("planner."):
             raise ConfigError(key, "overrides look like planner.KEY=VALUE")
-    return unflatten({key.removeprefix("planner."): value for key, value in flat.items()})
+    return {key.removeprefix("planner."): value for key, value in flat.items()}
 
 
 def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
@@ -106,8 +104,8 @@ def build_tasks(args: argparse.Namespace) -> list[EpisodeTask]:
     params = args.planner_params or default_params("planner.yaml")
     overrides = parse_overrides(args.set)
     # Each spline setting is validated as it runs (plain MPPI weights need the prior off).
-    configs = {flag: load_planner_config(params, unflatten({**flatten(overrides),
-                                                             "sampling.use_spline_prior": flag}))
+    configs = {flag: load_planner_config(params, {**overrides,
+                                                  "sampling.use_spline_prior": flag})
                for flag in flags}
     sim_params = str((args.sim_params or default_params("sim.yaml")).resolve())
     sim_overrides = tuple(sorted((key, tuple(value) if isinstance(value, list) else value)

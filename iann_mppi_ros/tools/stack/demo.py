@@ -220,11 +220,8 @@ def run_stack(args: argparse.Namespace) -> int:
     from rclpy.context import Context
 
     from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
-    from iann_mppi_ros.nodes.predictor_probe import (
-        describe,
-        load_planner_node_config,
-        wait_for_warm_predictor,
-    )
+    from iann_mppi_ros.node_config.planner_node import load_planner_node_config
+    from iann_mppi_ros.nodes.predictor_probe import describe, wait_for_warm_predictor
     from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.tools.paths import default_params
 
@@ -264,11 +261,11 @@ def run_stack(args: argparse.Namespace) -> int:
                              "planner.seed": args.seed, "node.torch_threads": args.threads}
         planner_params = args.planner_params or shipped_params("planner_node")
         planner_config = load_planner_node_config(planner_params, planner_overrides)
-        # The predictor warms up at the planner's K (its N and H_pred are the shipped ones).
+        # What the predictor shares with the planner (its history, horizon, frame, warm-up
+        # size) comes from the planner's params file, as under the launch file.
         stack.start("predictor_node", "predictor_node",
                     {"model": args.predictor, "device": args.device,
-                     "torch_threads": args.threads,
-                     "warmup_candidates": planner_config.planner.sampling.num_samples,
+                     "torch_threads": args.threads, "planner_params": str(planner_params),
                      **AUTOSTART_OFF["predictor_node"]},
                     params_file=shipped_params("predictor_node"))
         stack.start("planner_node", "planner_node",

@@ -75,8 +75,7 @@ def check_predictor(planner_config: Any, predictor_params: Path | None,
     """Build the model the replay's planner_node (or, in service mode, predictor_node) would
     run, once, here: unusable weights raise their one-line WeightsError before any node starts
     instead of a node's exit in its log."""
-    from iann_mppi_ros.core.config import deep_update, read_ros_params, unflatten
-    from iann_mppi_ros.nodes.predictor_node import NODE_NAME, predictor_node_config
+    from iann_mppi_ros.node_config.predictor_node import load_predictor_node_config
     from iann_mppi_ros.planning import make_configured_predictor
     from iann_mppi_ros.predictors import make_predictor
     from iann_mppi_ros.tools.stack.processes import shipped_params
@@ -84,9 +83,9 @@ def check_predictor(planner_config: Any, predictor_params: Path | None,
     if planner_config.predictor.mode == "inprocess":
         make_configured_predictor(planner_config.predictor)
         return
-    values = read_ros_params(predictor_params or shipped_params("predictor_node"), NODE_NAME)
-    deep_update(values, unflatten(predictor_overrides or {}))
-    make_predictor(predictor_node_config(values).model)
+    config = load_predictor_node_config(predictor_params or shipped_params("predictor_node"),
+                                        predictor_overrides)
+    make_predictor(config.model)
 
 
 def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
@@ -107,11 +106,9 @@ def replan(bag_path: Path, output: Path, planner_params: Path | None = None,
     from iann_mppi_ros.bag.reader import open_bag
     from iann_mppi_ros.bag.writer import BAG_FILES
     from iann_mppi_ros.core.fallback_predictor import PredictorUnavailable
+    from iann_mppi_ros.node_config.planner_node import load_planner_node_config
     from iann_mppi_ros.nodes.bag_recorder import Recording
-    from iann_mppi_ros.nodes.predictor_probe import (
-        load_planner_node_config,
-        wait_for_warm_predictor,
-    )
+    from iann_mppi_ros.nodes.predictor_probe import wait_for_warm_predictor
     from iann_mppi_ros.ros.lifecycle import LifecycleError
     from iann_mppi_ros.ros.service_predictor import ServicePolicy, ServicePredictor
     from iann_mppi_ros.tools.stack.processes import (
