@@ -198,3 +198,48 @@ def test_bounds_validate_and_describe_one_range() -> None:
                 PlannerConfig(dt=value)
     assert field_comments(PlannerConfig)["reference_speed"] == (
         "used when the observation carries none")
+
+
+def test_every_declared_range_reaches_its_parameter_descriptor() -> None:
+    """Each node's bounded fields (predictor_node's, sim_node's, the bag nodes' too, not only
+    the planner's) get their range as the ROS descriptor's integer or floating-point range."""
+    import dataclasses
+    from typing import get_type_hints
+
+    from iann_mppi_ros.bag.config import RecorderConfig, ReplayConfig
+    from iann_mppi_ros.core.config import field_bounds
+    from iann_mppi_ros.node_config.predictor_node import PredictorNodeConfig
+    from iann_mppi_ros.ros.params import parameter_descriptor
+    from sim_node.config import SimNodeConfig
+
+    def leaves(config):
+        hints = get_type_hints(type(config))
+        for f in dataclasses.fields(config):
+            value = getattr(config, f.name)
+            if dataclasses.is_dataclass(value):
+                yield from leaves(value)
+            else:
+                yield type(config), f.name, hints[f.name]
+
+    counts = {}
+    for root in (PlannerNodeConfig(), PredictorNodeConfig(), SimNodeConfig(), RecorderConfig(),
+                 ReplayConfig()):
+        counts[type(root).__name__] = 0
+        for cls, name, annotation in leaves(root):
+            bounds = field_bounds(cls, name)
+            if bounds is None or annotation not in (int, float):
+                continue
+            descriptor = parameter_descriptor(cls, name, annotation)
+            ranges = (descriptor.integer_range if annotation is int
+                      else descriptor.floating_point_range)
+            assert len(ranges) == 1, f"{cls.__name__}.{name}"
+            if bounds.low is not None:
+                assert ranges[0].from_value >= bounds.low, f"{cls.__name__}.{name}"
+            if bounds.high is not None:
+                assert ranges[0].to_value <= bounds.high, f"{cls.__name__}.{name}"
+            assert f"must be {bounds.describe()}" in descriptor.description
+            counts[type(root).__name__] += 1
+    assert counts["PredictorNodeConfig"] >= 15 and counts["SimNodeConfig"] >= 40, counts
+    assert min(counts.values()) >= 3, counts
+    history = parameter_descriptor(PredictorNodeConfig, "history_steps", int)
+    assert (history.integer_range[0].from_value, history.integer_range[0].to_value) == (2, 1000)
