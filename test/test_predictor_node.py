@@ -402,3 +402,35 @@ def test_predictor_node_exits_soon_after_sigint(tmp_path) -> None:
         stack.stop_all(grace_s=5.0)
     assert code == 0, node.log_tail()
     assert elapsed < 1.0, f"{elapsed:.2f} s from SIGINT to exit"
+
+
+def test_predictor_node_takes_the_planners_shared_values_from_planner_params(ros_context,
+                                                                            tmp_path) -> None:
+    """What the launch file does: the node's history, horizon, frame and warm-up size come
+    from planner_node's params file; one of them set here too stops configure naming it."""
+    import yaml
+
+    from iann_mppi_ros.core.config import ConfigError
+
+    planner_params = tmp_path / "planner.yaml"
+    planner_params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+        "planner": {"sampling": {"num_samples": 300, "samples_per_spline": 50},
+                    "num_vehicles": 3, "prediction_horizon": 6},
+        "node": {"history_steps": 5, "frame_id": "world"}}}}))
+    node = PredictorNode(context=ros_context, use_global_arguments=False,
+                         parameter_overrides=parameters({
+                             "model": "cv", "warmup_requests": 1, "service_name": "shared",
+                             "planner_params": str(planner_params)}))
+    try:
+        config = node.config
+        assert (config.warmup_candidates, config.warmup_vehicles, config.prediction_horizon,
+                config.history_steps, config.frame_id) == (300, 3, 6, 5, "world")
+        assert node.get_parameter("warmup_candidates").value == 300  # declared as built
+    finally:
+        node.destroy_node()
+    with pytest.raises(ConfigError) as caught:
+        PredictorNode(context=ros_context, use_global_arguments=False,
+                      parameter_overrides=parameters({
+                          "model": "cv", "service_name": "shared2", "history_steps": 8,
+                          "planner_params": str(planner_params)}))
+    assert caught.value.key == "history_steps"
