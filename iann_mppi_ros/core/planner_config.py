@@ -26,7 +26,7 @@ MAX_STEERING_RAD = 1.5  # just below pi/2
 MAX_ACCEL = 20.0  # [m/s^2], about 2 g
 
 
-def weight(default: float) -> float:
+def weight(default: float) -> Any:
     """A cost weight's field: ``default``, at least 0."""
     return bounded(default, 0, note=" (a cost weight)")
 
