@@ -44,7 +44,7 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
 
 from iann_mppi_ros.core import av_interfaces as av
-from iann_mppi_ros.core.config import ConfigError, check, check_bounds, read_ros_params
+from iann_mppi_ros.core.config import ConfigError, bounded, check, check_fields, read_ros_params
 from iann_mppi_ros.core.qos import TopicQos, reliable
 from iann_mppi_ros.ros import autoware as aw
 from iann_mppi_ros.ros import inputs as ros_in
@@ -65,18 +65,16 @@ class ObjectSettings:
     # labels taken as vehicles (autoware_perception_msgs/ObjectClassification names, lower
     # case); the most probable classification decides
     vehicle_labels: tuple[str, ...] = av.VEHICLE_LABELS
-    min_existence_probability: float = 0.0  # objects less likely than this are refused
-    max_vehicles: int = 64  # the nearest this many to the ego (planner node.max_vehicles)
-    forget_after_s: float = 10.0  # [s] an object unseen this long loses its id
+    min_existence_probability: float = bounded(0.0, 0.0, 1.0)  # less likely: refused
+    max_vehicles: int = bounded(64, 0, MAX_VEHICLES)  # the nearest this many to the ego
+    forget_after_s: float = bounded(10.0, 0, low_open=True)  # [s] unseen this long: id lost
 
     def __post_init__(self) -> None:
+        check_fields(self)
         check(bool(self.vehicle_labels), "objects.vehicle_labels", "must not be empty")
         for label in self.vehicle_labels:
             check(label in av.OBJECT_LABELS, "objects.vehicle_labels",
                   f"unknown label '{label}' (one of {', '.join(av.OBJECT_LABELS)})")
-        check_bounds(self, "min_existence_probability", 0.0, 1.0)
-        check_bounds(self, "max_vehicles", 0, MAX_VEHICLES)
-        check_bounds(self, "forget_after_s", 0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -102,22 +100,22 @@ class AdapterConfig:
     # ego_width (each must be set there), so that adapter and planner cannot disagree
     planner_params: str = ""
     frame_id: str = "map"  # the frame of tracked_objects and ego_odom (planner node.frame_id)
-    ego_id: int = 0  # TrafficState.ego.id; the objects' ids follow it
+    ego_id: int = bounded(0, 0, 2**31 - 2)  # TrafficState.ego.id; the objects' ids follow it
     publish_control: bool = True  # control_cmd (autoware_control_msgs/Control)
     publish_trajectory: bool = True  # trajectory (autoware_planning_msgs/Trajectory)
     publish_cmd_vel: bool = True  # cmd_vel (geometry_msgs/TwistStamped, Nav2)
     cmd_vel_frame_id: str = "base_link"  # header.frame_id of cmd_vel
-    diagnostics_period_s: float = 1.0  # [s] /diagnostics period (and on level changes)
-    diagnostics_window_s: float = 5.0  # [s] how long a fault keeps its check WARN / ERROR
+    diagnostics_period_s: float = bounded(  # [s] /diagnostics period (and on level changes)
+        1.0, 0, low_open=True)
+    diagnostics_window_s: float = bounded(  # [s] how long a fault keeps its check WARN / ERROR
+        5.0, 0, low_open=True)
     objects: ObjectSettings = field(default_factory=ObjectSettings)
     qos: AdapterQos = field(default_factory=AdapterQos)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         check(bool(self.frame_id), "frame_id", "must not be empty")
         check(bool(self.cmd_vel_frame_id), "cmd_vel_frame_id", "must not be empty")
-        check_bounds(self, "ego_id", 0, 2**31 - 2)
-        check_bounds(self, "diagnostics_period_s", 0, low_open=True)
-        check_bounds(self, "diagnostics_window_s", 0, low_open=True)
         check(bool(self.planner_params), "planner_params", "is required: planner_node's "
               "params file (planner.dt, planner.bicycle, the ego's box)")
         check(Path(self.planner_params).is_file(), "planner_params",
