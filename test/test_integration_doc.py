@@ -60,7 +60,8 @@ def test_the_tables_list_each_topic_once() -> None:
     inputs = _topic_types("### Input topics (relative names: a namespace `-r __ns:=/car1` or "
                           "remaps apply)")
     outputs = _topic_types("### Output topics")
-    assert set(inputs) == {"traffic_state", "road_geometry", "ego_odom", "reference_path"}
+    assert set(inputs) == {"traffic_state", "road_geometry", "ego_odom", "reference_path",
+                           "speed_limit"}
     assert {"control_command", "ackermann_cmd", "planned_path", "/diagnostics"} <= set(outputs)
 
 
