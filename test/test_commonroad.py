@@ -27,6 +27,7 @@ from iann_mppi_ros.tools.data.commonroad import (
     detect_lane_changes,
     import_scenario,
 )
+from iann_mppi_ros.tools.data.episode_file import load_episodes
 from iann_mppi_ros.tools.eval.results import bootstrap_mean_interval
 
 THETA = 0.6  # [rad] world-frame driving direction
@@ -206,7 +207,7 @@ def test_commonroad_command_writes_episodes_and_reports_refusals(
     assert code == 1  # one file refused
     assert "REFUSED" in captured.err and "curved.xml" in captured.err
     assert "1 of 2 files imported, 2 episodes" in captured.out
-    episodes = data_cli.load_episodes(out)
+    episodes = load_episodes(out)
     assert [e.ego_size for e in episodes] == [(5.0, 2.1), (4.8, 1.9)]
     assert episodes[0].vehicle_sizes.tolist() == [[4.2, 1.8], [12.0, 2.5], [4.8, 1.9]]
     assert cli.main(["data", "commonroad", str(scenario_file), "-o", str(out)]) == 2  # exists

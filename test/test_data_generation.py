@@ -16,8 +16,8 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 from iann_mppi_ros.predictors.dataset import EpisodeTracks, WindowSet, build_windows
 from iann_mppi_ros.tools.cli import build_parser
 from iann_mppi_ros.tools.data import generate as generate_tool
-from iann_mppi_ros.tools.data.cli import load_episodes
 from iann_mppi_ros.tools.data.data_report import data_report
+from iann_mppi_ros.tools.data.episode_file import load_episodes
 from iann_mppi_ros.tools.data.planner_episodes import Exploration, run_planner_episode
 from iann_mppi_ros.tools.data.training_data import PolicyMix, run_scripted_episode
 from iann_mppi_ros.tools.paths import default_params

@@ -91,6 +91,90 @@ def test_imports_run_one_way_only() -> None:
     assert not found, "\n".join(found)
 
 
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(files: list[Path]) -> dict[str, set[str]]:
+    """Module -> the repository modules it imports (an import of a name inside a module counts
+    for that module; a package's own submodules are not a dependency of it)."""
+    known = {module_name(f): f for f in files}
+
+    def owner(name: str) -> str | None:
+        while name and name not in known:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    def imported(path: Path) -> list[str]:  # ``from package import module`` names the module
+        names = imports(path)
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names += [f"{node.module}.{alias.name}" for alias in node.names
+                          if f"{node.module}.{alias.name}" in known]
+        return names
+
+    graph = {}
+    for name, path in known.items():
+        deps = {owner(n) for n in imported(path)} - {None, name}
+        graph[name] = {d for d in deps if d is not None and not d.startswith(name + ".")}
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles = []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    cycles.append(sorted(component))
+    return cycles
+
+
+def test_no_import_cycle() -> None:
+    """No two modules import each other, directly or around a circle (imports inside
+    functions count: they hide a cycle, they do not break it)."""
+    cycles = import_cycles(import_graph(FILES))
+    assert not cycles, cycles
+
+
+def test_the_cycle_check_can_fail() -> None:
+    assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert import_cycles({"a": {"b"}, "b": set()}) == []
+
+
 def test_the_rule_can_fail(tmp_path: Path) -> None:
     core = ROOT / "iann_mppi_ros" / "core" / "planner.py"
     assert layer_of_file(core) == "core"

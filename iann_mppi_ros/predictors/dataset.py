@@ -213,8 +213,11 @@ def interaction_flags(ego: np.ndarray, vehicles: np.ndarray, lengths: np.ndarray
     return (forced | beside).any(-1)
 
 
+WINDOW_HORIZON = 8  # future steps of a window: the planner's prediction horizon (2.4 s)
+
+
 def build_windows(
-    episodes: list[EpisodeTracks], history: int = HISTORY_STEPS, horizon: int = 8,
+    episodes: list[EpisodeTracks], history: int = HISTORY_STEPS, horizon: int = WINDOW_HORIZON,
     max_vehicles: int = 5, vehicle_range: float = 40.0, stride: int = 1,
     zones: YieldZoneGeometry | None = None,
 ) -> WindowSet:

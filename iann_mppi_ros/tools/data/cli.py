@@ -51,6 +51,7 @@ from iann_mppi_ros.tools.data.commonroad import (
     import_scenario,
     no_events_message,
 )
+from iann_mppi_ros.tools.data.episode_file import episodes_to_blob
 from iann_mppi_ros.tools.data.log_replay import DEFAULT_REPLAY_PREDICTORS
 from iann_mppi_ros.tools.data.real_traffic import (
     DEFAULT_PREDICTORS,
@@ -257,49 +258,6 @@ def fetch(cache: Path | None = None) -> Path:
     return folder
 
 
-# -- episodes on disk ---------------------------------------------------------------------------
-def episodes_to_blob(episodes: list[EpisodeTracks],
-                     sources: list[dict] | None = None) -> list[dict]:
-    """``sources``: per episode, its file and vehicle ids (``imported.episode_source``), so that
-    ``iann-mppi train --from-import`` can group files sharing vehicles."""
-    from iann_mppi_ros.predictors.dataset import _road_to_dict
-
-    blob = [{"dt": e.dt, "road": _road_to_dict(e.road),
-             "ego_states": torch.from_numpy(e.ego_states), "ego_size": list(e.ego_size),
-             "vehicle_states": torch.from_numpy(e.vehicle_states),
-             "vehicle_sizes": torch.from_numpy(e.vehicle_sizes), "behavior": e.behavior,
-             "seed": e.seed, "termination": e.termination,
-             **({} if e.vehicle_yielding is None else
-                {"vehicle_yielding": torch.from_numpy(e.vehicle_yielding.astype(np.int8))})}
-            for e in episodes]
-    for entry, source in zip(blob, sources or [], strict=False):
-        entry["source"] = source
-    return blob
-
-
-def read_episode_blob(path: str | Path) -> list[dict]:
-    return torch.load(path, weights_only=True)
-
-
-def blob_episode(b: dict) -> EpisodeTracks:
-    from iann_mppi_ros.predictors.dataset import _road_from_dict
-
-    return EpisodeTracks(dt=b["dt"], road=_road_from_dict(b["road"]),
-                         ego_states=b["ego_states"].numpy(),
-                         ego_size=(float(b["ego_size"][0]), float(b["ego_size"][1])),
-                         vehicle_states=b["vehicle_states"].numpy(),
-                         vehicle_sizes=b["vehicle_sizes"].numpy(), behavior=b["behavior"],
-                         seed=b["seed"], termination=b["termination"],
-                         vehicle_yielding=(b["vehicle_yielding"].numpy()
-                                           if "vehicle_yielding" in b else None))
-
-
-def load_episodes(path: str | Path) -> list[EpisodeTracks]:
-    """Episodes written by ``iann-mppi data commonroad -o`` or ``data generate`` (with their
-    yield labels where the file has them)."""
-    return [blob_episode(b) for b in read_episode_blob(path)]
-
-
 def scenario_egos(scenario: ImportedScenario, ego: str) -> list[tuple[int, int | None,
                                                                       int | None]]:
     """``(ego column, source lane, target lane)`` per episode of :func:`scenario_episodes`."""
@@ -342,7 +300,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c = data.add_parser("commonroad", help="import CommonRoad XML scenarios as episodes")
     c.add_argument("files", type=Path, nargs="+", metavar="FILE")
     c.add_argument("-o", "--out", type=Path, default=None,
-                   help="write the episodes (torch file, see data_cli.load_episodes)")
+                   help="write the episodes (torch file, see episode_file.load_episodes)")
     c.add_argument("--ego", choices=("changers", "all"), default="changers",
                    help="one episode per lane change (changer = ego) or per vehicle")
     c.add_argument("--dt", type=_dt_arg, default=0.3,

@@ -30,7 +30,7 @@ the worker that ran it, and the file lists them in seed order. Sources:
 sticky`` for probabilistic and uncooperative drivers, uncooperative ``gap_draw_max`` 6.4 m),
 ``per_step`` the previous scenario (``sim_node.config.per_step_scenario``, the data of the
 previous weights); ``--sim-set`` adds simulator overrides on top. The file (``-o``) is the
-episodes format of ``iann-mppi data commonroad -o`` (``data_cli.load_episodes`` reads it) plus,
+episodes format of ``iann-mppi data commonroad -o`` (``episode_file.load_episodes`` reads it) plus,
 per episode, the drivers' yield decisions (``vehicle_yielding [S, M]``), the world's zone
 geometry and the episode's source; ``FILE.json`` beside it holds the command, git revision,
 settings and the report.
@@ -60,6 +60,7 @@ from iann_mppi_ros.core.yield_zones import YieldZoneGeometry
 from iann_mppi_ros.output_path import claim_output
 from iann_mppi_ros.predictors.dataset import EpisodeTracks
 from iann_mppi_ros.tools.data.data_report import DataReport, data_report, markdown_table
+from iann_mppi_ros.tools.data.episode_file import episodes_to_blob, load_episodes
 from iann_mppi_ros.tools.data.planner_episodes import (
     ORACLE,
     Exploration,
@@ -187,8 +188,6 @@ def generate(tasks: list[GenerationTask], workers: int = 1) -> Iterator[Generate
 
 # -- files --------------------------------------------------------------------------------------
 def episodes_blob(episodes: list[GeneratedEpisode]) -> list[dict]:
-    from iann_mppi_ros.tools.data.cli import episodes_to_blob
-
     blob = episodes_to_blob([e.tracks for e in episodes])
     for entry, episode in zip(blob, episodes, strict=True):
         entry["yield_zones"] = asdict(episode.zones)
@@ -198,8 +197,6 @@ def episodes_blob(episodes: list[GeneratedEpisode]) -> list[dict]:
 
 def load_generated(path: str | Path) -> list[GeneratedEpisode]:
     """The episodes of a file written by ``iann-mppi data generate``."""
-    from iann_mppi_ros.tools.data.cli import load_episodes
-
     tracks = load_episodes(path)
     blob = torch.load(path, weights_only=True)
     out = []

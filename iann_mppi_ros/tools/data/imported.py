@@ -5,7 +5,7 @@ Sources (``iann-mppi train --from-import PATH``):
 - a folder of CommonRoad files (``SCENARIO_GLOB``, as ``iann-mppi data benchmark
   --scenarios`` reads it; the fetch cache's scenarios folder is one): every file imported,
   every vehicle with a complete recording long enough for a window the ego once (the
-  benchmark's fine-tuning episodes, ``real_traffic.scenario_episodes_all``);
+  benchmark's fine-tuning episodes, ``scenario_episodes_all``);
 - a file written by ``iann-mppi data commonroad -o``: its episodes as they were imported
   (``--ego changers`` or ``all``), with the source file and vehicle ids each carries.
 
@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 
 from iann_mppi_ros.predictors import WEIGHTED_PREDICTORS
-from iann_mppi_ros.predictors.dataset import EpisodeTracks
+from iann_mppi_ros.predictors.dataset import WINDOW_HORIZON, EpisodeTracks
 from iann_mppi_ros.predictors.weights import read_manifest, sha256_of
 from iann_mppi_ros.tools.data.commonroad import ImportedScenario, ScenarioError, import_scenario
+from iann_mppi_ros.tools.data.episode_file import blob_episode, read_episode_blob
 
 SCENARIO_GLOB = "USA_US101-*.xml"  # what the benchmark and the log replay read from a folder
 HOLDOUT_EVENTS, HOLDOUT_NONE, FRACTION_PREFIX = "events", "none", "fraction:"
@@ -93,9 +94,23 @@ def episode_source(scenario: ImportedScenario, ego: int) -> dict[str, Any]:
             "file_lane_changes": len(scenario.lane_changes())}
 
 
-def _read_folder(folder: Path, log) -> tuple[list[ImportedFile], dict[str, str]]:
-    from iann_mppi_ros.tools.data.real_traffic import scenario_episodes_all
+def scenario_episodes_all(scenario: ImportedScenario, horizon: int) -> list[EpisodeTracks]:
+    """One episode per vehicle of ``scenario`` recorded for more than ``horizon`` steps, as the
+    ego (the benchmark's fine-tuning episodes and the training imports); a vehicle with gaps or
+    off the road is left out."""
+    scenario.check_episode_budget(list(range(len(scenario.vehicle_ids))))
+    out = []
+    for m in range(len(scenario.vehicle_ids)):
+        first, last = scenario.recorded_steps(m)
+        if last - first >= horizon + 1:
+            try:
+                out.append(scenario.episode(m))
+            except ScenarioError:
+                continue  # a vehicle with gaps or off the road: not a training ego
+    return out
 
+
+def _read_folder(folder: Path, log) -> tuple[list[ImportedFile], dict[str, str]]:
     files = sorted(folder.glob(SCENARIO_GLOB))
     if not files:
         raise ImportSourceError(f"{folder}: no {SCENARIO_GLOB} (run `iann-mppi data fetch`, "
@@ -104,7 +119,7 @@ def _read_folder(folder: Path, log) -> tuple[list[ImportedFile], dict[str, str]]
     for path in files:
         try:
             scenario = import_scenario(path)
-            episodes = scenario_episodes_all(scenario)
+            episodes = scenario_episodes_all(scenario, WINDOW_HORIZON)
         except ScenarioError as err:
             refused[path.name] = str(err)
             log(f"REFUSED {err}")
@@ -114,8 +129,6 @@ def _read_folder(folder: Path, log) -> tuple[list[ImportedFile], dict[str, str]]
 
 
 def _read_episode_file(path: Path) -> list[ImportedFile]:
-    from iann_mppi_ros.tools.data.cli import blob_episode, read_episode_blob
-
     try:
         blob = read_episode_blob(path)
     except Exception as err:  # noqa: BLE001 - torch raises many kinds on a foreign file

@@ -54,7 +54,12 @@ from iann_mppi_ros.tools.data.commonroad import (
     import_scenario,
     no_events_message,
 )
-from iann_mppi_ros.tools.data.imported import vehicle_groups, vehicle_keys, weights_model
+from iann_mppi_ros.tools.data.imported import (
+    scenario_episodes_all,
+    vehicle_groups,
+    vehicle_keys,
+    weights_model,
+)
 from iann_mppi_ros.tools.eval.results import bootstrap_mean_interval
 from iann_mppi_ros.tools.provenance import cpu_model, git_revision, utc_now
 
@@ -104,7 +109,7 @@ def finetuned_student(scenarios: list[ImportedScenario], log=print,
     """The student of ``weights`` (None: the shipped one) fine-tuned on ``scenarios`` (every
     vehicle the ego; ``FINETUNE``); ``record`` receives the window counts and validation
     losses."""
-    episodes = [e for sc in scenarios for e in scenario_episodes_all(sc)]
+    episodes = [e for sc in scenarios for e in scenario_episodes_all(sc, HORIZON)]
     windows = build_windows(episodes, HISTORY, HORIZON, MAX_VEHICLES, VEHICLE_RANGE)
     train, validation = windows.split_by_episode(FINETUNE_VALIDATION_FRACTION, FINETUNE.seed)
     student = load_student(weights)
@@ -119,19 +124,6 @@ def finetuned_student(scenarios: list[ImportedScenario], log=print,
     log(f"fine-tuned on {len(train)} windows ({len(validation)} for model selection) from "
         + ", ".join(sc.benchmark_id for sc in scenarios))
     return StudentPredictor(student)
-
-
-def scenario_episodes_all(scenario: ImportedScenario) -> list:
-    scenario.check_episode_budget(list(range(len(scenario.vehicle_ids))))
-    out = []
-    for m in range(len(scenario.vehicle_ids)):
-        first, last = scenario.recorded_steps(m)
-        if last - first >= HORIZON + 1:
-            try:
-                out.append(scenario.episode(m))
-            except ScenarioError:
-                continue  # a vehicle with gaps or off the road: not a training ego
-    return out
 
 
 def event_windows(files: list[Path], skip: set[str] | frozenset[str] = frozenset(),

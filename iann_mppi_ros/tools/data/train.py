@@ -87,6 +87,7 @@ from iann_mppi_ros.predictors.weights import (
     load_teacher,
     write_weights,
 )
+from iann_mppi_ros.tools.data.episode_file import load_episodes
 from iann_mppi_ros.tools.data.imported import (
     FRACTION_PREFIX,
     HOLDOUT_EVENTS,
@@ -304,8 +305,6 @@ def prepare_data(args: argparse.Namespace, plan: Plan, imports: dict | None = No
         args.fresh)
     test = _windows(data / f"test-s{seed}-n{plan.test_episodes}.pt", lambda: _simulated(
         plan.test_episodes, TEST_SEED_BASE + 10_000 * seed, 2, "test"), args.fresh)
-    from iann_mppi_ros.tools.data.cli import load_episodes
-
     sources = [(bag, read_bag_episodes, "TrafficState") for bag in args.from_bag] + [
         (file, load_episodes, "") for file in args.from_episodes]
     for path, read, kind in sources:
