@@ -7,7 +7,9 @@
 #                                      # centering, teacher, table2 (= all of Table II),
 #                                      # interactive (results/interactive, round 1),
 #                                      # interactive_table2 (Table II on that traffic),
-#                                      # interactive_table3 (Table III, S = 8, and the teacher)
+#                                      # interactive_table3 (Table III, S = 8, and the teacher),
+#                                      # interactive_rounds (rounds 2 - 4: data, training, rows),
+#                                      # interactive_real (real traffic, log replay: shipped)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -130,4 +132,66 @@ if [[ $step == all || $step == interactive_table3 ]]; then
     done
     $EVAL_NOW --predictors teacher --runs 10 --behaviors probabilistic,uncooperative \
         --out $I/table1_teacher
+fi
+if [[ $step == all || $step == interactive_rounds ]]; then
+    # Rounds 2 - 4 of results/interactive/README.md. The shipped weights are round 1's (the
+    # start of every round); each training reproduces the committed results/interactive/round*/
+    # weights for the same seed and thread count, which the rows below evaluate.
+    I=results/interactive
+    B=build/round2
+    TWO_MODE="--set planner.modes.enabled=true --set planner.modes.safety=chance \
+        --set planner.modes.chance_epsilon=0.05"
+    CONTINGENCY="$TWO_MODE --set planner.modes.no_yield_steps=4"
+    EXPLORE="--explore-steer 0.03 --explore-accel 0.2 --explore-speed 0.3 --workers 2"
+    mkdir -p $B
+    [ -d $B/weights_round1 ] || cp -r iann_mppi_ros/predictors/weights $B/weights_round1
+    [ -f $B/planner_cv.pt ] || .venv/bin/iann-mppi data generate --policy planner \
+        --predictor cv $EXPLORE --episodes 60 --seed 21000 -o $B/planner_cv.pt
+    [ -f $B/planner_two_mode.pt ] || .venv/bin/iann-mppi data generate --policy planner \
+        --predictor student_modes --weights $B/weights_round1 $TWO_MODE $EXPLORE \
+        --episodes 120 --seed 20000 -o $B/planner_two_mode.pt
+    ROUND="--init-from $B/weights_round1 --from-episodes $B/planner_two_mode.pt \
+        --from-episodes $B/planner_cv.pt --teacher-iterations 300 --student-iterations 500 \
+        --noise-iterations 100"
+    .venv/bin/iann-mppi train --out build/train_round2 $ROUND --modes-iterations 1500 \
+        --no-counterfactual-yields
+    .venv/bin/iann-mppi train --out build/train_round3 $ROUND --modes-iterations 1500
+    .venv/bin/iann-mppi train --out build/train_round3b $ROUND --modes-iterations 6000
+    .venv/bin/iann-mppi train --out build/train_round4 $ROUND --modes-iterations 6000 \
+        --from-import "$(.venv/bin/python -c 'from iann_mppi_ros.tools.data.cli import scenarios_dir; print(scenarios_dir())')" \
+        --holdout-groups events --import-share 0.25
+    R2=$I/round2/weights R3=$I/round3/weights R3B=$I/round3b/weights R4=$I/round4/weights
+    $EVAL_NOW --predictors student --weights $R2 --runs 100 --behaviors probabilistic \
+        --out $I/round2/table1_probabilistic_student
+    $EVAL_NOW --predictors student_modes --weights $R2 --runs 100 --behaviors probabilistic \
+        --out $I/round2/table1_probabilistic_two_mode $TWO_MODE
+    .venv/bin/iann-mppi response-probe --predictors student_modes --weights $R3 --episodes 20 \
+        --out $I/round3/response_probe.json
+    for b in probabilistic uncooperative; do
+        $EVAL_NOW --predictors student_modes --weights $R3 --runs 100 --behaviors $b \
+            --out $I/round3/table1_${b}_two_mode $TWO_MODE
+    done
+    $EVAL_NOW --predictors student_modes --weights $R3 --runs 100 --behaviors probabilistic \
+        --out $I/round3/table1_probabilistic_two_mode_expectation \
+        --set planner.modes.enabled=true --set planner.modes.safety=expectation
+    .venv/bin/iann-mppi response-probe --predictors student_modes --weights $R3B --episodes 20 \
+        --out $I/round3b/response_probe.json
+    for b in probabilistic uncooperative; do
+        $EVAL_NOW --predictors student_modes --weights $R3B --runs 100 --behaviors $b \
+            --out $I/round3b/table1_${b}_contingency $CONTINGENCY
+    done
+    $EVAL_NOW --predictors student_modes --weights $R3B --runs 100 --behaviors probabilistic \
+        --out $I/round3b/table1_probabilistic_two_mode $TWO_MODE
+    .venv/bin/iann-mppi data benchmark --weights $R4 --predictors cv,idm,teacher,student \
+        --held-out-only --out $I/round4/real_traffic
+    for b in probabilistic uncooperative; do
+        $EVAL_NOW --predictors student --weights $R4 --runs 100 --behaviors $b \
+            --out $I/round4/table1_${b}_student
+    done
+fi
+if [[ $step == all || $step == interactive_real ]]; then
+    # The shipped weights on real traffic (after `iann-mppi data fetch`).
+    .venv/bin/iann-mppi data benchmark --predictors cv,idm,student \
+        --out results/interactive/real_traffic
+    .venv/bin/iann-mppi data replay --predictors cv,student --out results/interactive/log_replay
 fi
