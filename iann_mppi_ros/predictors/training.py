@@ -19,8 +19,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, X, Y, bicycle_rollout
-from iann_mppi_ros.core.predictor import ModePrediction
+from iann_mppi_ros.core.bicycle_model import PSI, BicycleParams, V, Y, bicycle_rollout
+from iann_mppi_ros.core.predictor import ModePrediction, constant_velocity
 from iann_mppi_ros.core.yield_zones import YieldRule, yield_probability
 from iann_mppi_ros.predictors.dataset import WindowSet
 from iann_mppi_ros.predictors.sgan import SganDiscriminator, SganGenerator
@@ -299,12 +299,7 @@ def counterfactual_yield_labels(windows: WindowSet, candidates: torch.Tensor,
         ego_path = torch.cat([ego_now[:, None, None].expand(-1, c, 1, 4),
                               candidates[rows, :, :h - 1]], 2)  # [B, C, H, 4]
         now = windows["veh_hist"][rows, :, -1]  # [B, N, 4]
-        lags = dt * torch.arange(h, dtype=now.dtype)  # [H]
-        constant = now[:, :, None].repeat(1, 1, h, 1)
-        constant[..., X] = now[:, :, None, X] + lags * now[:, :, None, V] * torch.cos(
-            now[:, :, None, PSI])
-        constant[..., Y] = now[:, :, None, Y] + lags * now[:, :, None, V] * torch.sin(
-            now[:, :, None, PSI])
+        constant = torch.cat([now[:, :, None], constant_velocity(now, h - 1, dt)], 2)
         recorded = torch.cat([now[:, :, None], windows["veh_fut"][rows, :, :h - 1]], 2)
         label = windows["veh_yield"][rows]
         now_label = windows["veh_yield_now"][rows]
