@@ -54,7 +54,7 @@ import numpy as np
 
 from iann_mppi_ros.core.bicycle_model import PSI, V, X
 from iann_mppi_ros.core.idm import IdmParams, idm_acceleration, yield_braking_floor
-from iann_mppi_ros.core.yield_zones import yield_zone_masks
+from iann_mppi_ros.core.yield_zones import YieldRule, yield_zone_masks
 from sim_node.config import BehaviorConfig, ZoneConfig
 
 
@@ -79,18 +79,19 @@ def yield_zones(
     return YieldZones(forced=forced, probabilistic=probabilistic)
 
 
-def decide_yield(zones: YieldZones, behavior: BehaviorConfig, uniforms: np.ndarray,
+def decide_yield(zones: YieldZones, rule: YieldRule, uniforms: np.ndarray,
                  previous: np.ndarray | None = None) -> np.ndarray:
-    """Which vehicles yield this control step; ``uniforms [N]`` are this step's U(0,1) draws,
+    """Which vehicles yield this control step under ``rule`` (``BehaviorConfig.yield_rule``,
+    the rule's one statement, which the counterfactual training labels apply too:
+    ``core.yield_zones.yield_probability``); ``uniforms [N]`` are this step's U(0,1) draws,
     ``previous [N]`` who yielded the step before (the sticky model's memory; none: nobody).
-    ``zones`` must come from ``behavior.zone_geometry``."""
-    if not behavior.probabilistic_zone:
+    ``zones`` must come from ``rule.zones``."""
+    if not rule.probabilistic:
         return zones.forced.copy()
-    if behavior.yield_model == "sticky":
-        held = np.zeros_like(zones.forced) if previous is None else previous
-        starts = uniforms < behavior.sticky.p_yield
-        return zones.forced | (zones.probabilistic & (held | starts))
-    return zones.forced | (zones.probabilistic & (uniforms < behavior.p_yield))
+    yields = uniforms < rule.p_start
+    if rule.holds and previous is not None:
+        yields = yields | previous
+    return zones.forced | (zones.probabilistic & yields)
 
 
 @dataclass(frozen=True)

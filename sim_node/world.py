@@ -220,7 +220,8 @@ class TrafficWorld:
         cfg = self.config
         self._behavior = cfg.behaviors.get(behavior)
         self._rng = episode_stream(seed, YIELD_STREAM)
-        self._zone_geometry = self._behavior.zone_geometry(cfg.zones)
+        self._yield_rule = self._behavior.yield_rule(cfg.zones)
+        self._zone_geometry = self._yield_rule.zones
         self._v_ref = float(reference_speed)
         vehicles = np.array(vehicle_states, dtype=float).reshape(-1, 4)
         n = len(vehicles)
@@ -283,7 +284,7 @@ class TrafficWorld:
             self._zone_geometry,
         )
         uniforms = self._rng.random(len(self._vehicles))
-        yielding = decide_yield(zones, self._behavior, uniforms, self._yielding)
+        yielding = decide_yield(zones, self._yield_rule, uniforms, self._yielding)
         self._yielding = yielding
 
         h = ep.dt / ep.substeps

@@ -94,9 +94,9 @@ def recorded_yield_uniforms(monkeypatch) -> list[np.ndarray]:
     recorded: list[np.ndarray] = []
     real = world_module.decide_yield
 
-    def recording(zones, behavior, uniforms, previous=None):
+    def recording(zones, rule, uniforms, previous=None):
         recorded.append(np.array(uniforms))
-        return real(zones, behavior, uniforms, previous)
+        return real(zones, rule, uniforms, previous)
 
     monkeypatch.setattr(world_module, "decide_yield", recording)
     return recorded

@@ -73,7 +73,8 @@ def test_zones_work_from_either_side() -> None:
 def decisions(behavior: str, ego_state: np.ndarray, draws: np.ndarray) -> np.ndarray:
     z = yield_zones(ego_state, VEHICLE, LENGTHS, LANE_WIDTH, ZONES)
     behavior_config = BEHAVIORS.get(behavior)
-    return np.array([bool(decide_yield(z, behavior_config, np.array([u]))[0]) for u in draws])
+    rule = behavior_config.yield_rule(ZONES)
+    return np.array([bool(decide_yield(z, rule, np.array([u]))[0]) for u in draws])
 
 
 DRAWS = np.random.default_rng(1).random(500)
@@ -162,6 +163,7 @@ def test_yield_frequency_matches_p_yield() -> None:
 
 STICKY = replace(BEHAVIORS.probabilistic, yield_model="sticky")
 STICKY_ZONES = STICKY.zone_geometry(ZONES)
+STICKY_RULE = STICKY.yield_rule(ZONES)
 PUSH_SPEED = STICKY.sticky.lateral_speed_threshold
 
 
@@ -171,7 +173,7 @@ def sticky_sequence(egos: list[np.ndarray], draws: list[float]) -> list[bool]:
     out = []
     for ego_state, u in zip(egos, draws, strict=True):
         z = yield_zones(ego_state, VEHICLE, LENGTHS, LANE_WIDTH, STICKY_ZONES)
-        yielding = decide_yield(z, STICKY, np.array([u]), yielding)
+        yielding = decide_yield(z, STICKY_RULE, np.array([u]), yielding)
         out.append(bool(yielding[0]))
     return out
 
@@ -218,7 +220,7 @@ def test_sticky_hovering_ego_draws_no_yields(
     the per-step reading counts the same state as an attempt (boundary margin)."""
     hovering = pushing(x, y, speed_toward)
     z = yield_zones(hovering, VEHICLE, LENGTHS, LANE_WIDTH, STICKY_ZONES)
-    assert not decide_yield(z, STICKY, np.array([u]), np.array([held]))[0]
+    assert not decide_yield(z, STICKY_RULE, np.array([u]), np.array([held]))[0]
     assert zones_of(hovering)[1]  # per_step: in the probabilistic zone
 
 
@@ -266,7 +268,7 @@ def test_idm_predictor_and_simulator_use_the_same_zones(geometry: ZoneConfig) ->
     assert np.stack([z.probabilistic for z in zones]).any()
 
 
-def _draw_outcomes(behavior, zones, egos: np.ndarray, held: bool, draws: int,
+def _draw_outcomes(rule, egos: np.ndarray, held: bool, draws: int,
                    rng: np.random.Generator) -> float:
     """The share of ``draws`` independent drivers, all at VEHICLE, deciding by
     ``decide_yield`` along the ego states ``egos [S, 4]`` that yield at one step or more."""
@@ -275,8 +277,8 @@ def _draw_outcomes(behavior, zones, egos: np.ndarray, held: bool, draws: int,
     yielding = np.full(draws, held)
     ever = np.zeros(draws, dtype=bool)
     for state in egos:
-        z = yield_zones(state, vehicles, lengths, LANE_WIDTH, zones)
-        yielding = decide_yield(z, behavior, rng.random(draws), yielding)
+        z = yield_zones(state, vehicles, lengths, LANE_WIDTH, rule.zones)
+        yielding = decide_yield(z, rule, rng.random(draws), yielding)
         ever |= yielding
     return float(ever.mean())
 
@@ -298,13 +300,11 @@ def test_yield_probability_is_the_frequency_of_the_drivers_decisions(
     from iann_mppi_ros.core.yield_zones import yield_probability
 
     behavior = STICKY if sticky else per_step_scenario().behaviors.probabilistic
-    zones = behavior.zone_geometry(ZONES)
     egos = np.stack([pushing(x, y, s) for x, y, s in zip(xs, ys, toward, strict=True)])
     rule = behavior.yield_rule(ZONES)
     predicted = float(yield_probability(rule, egos, VEHICLE[None], LENGTHS, LANE_WIDTH,
                                         np.array([held]))[0])
-    drawn = _draw_outcomes(behavior, zones, egos, held and sticky, 20_000,
-                           np.random.default_rng(7))
+    drawn = _draw_outcomes(rule, egos, held, 20_000, np.random.default_rng(7))
     sigma = math.sqrt(max(predicted * (1 - predicted), 1e-4) / 20_000)
     assert abs(predicted - drawn) < 4.5 * sigma + 1e-9
 
@@ -331,5 +331,5 @@ def test_a_held_yield_counts_while_the_push_lasts_into_the_first_step(held: bool
     predicted = float(yield_probability(STICKY.yield_rule(ZONES), egos, VEHICLE[None],
                                         LENGTHS, LANE_WIDTH, np.array([held]))[0])
     assert predicted == pytest.approx(1.0 if held else STICKY.sticky.p_yield)
-    drawn = _draw_outcomes(STICKY, STICKY_ZONES, egos, held, 20_000, np.random.default_rng(3))
+    drawn = _draw_outcomes(STICKY_RULE, egos, held, 20_000, np.random.default_rng(3))
     assert drawn == pytest.approx(predicted, abs=0.015)
