@@ -102,3 +102,18 @@ class SimQos:
     applied_command: TopicQos = field(default_factory=_reliable)
     reference_path: TopicQos = field(default_factory=latched)  # curved_road.enabled
     diagnostics: TopicQos = field(default_factory=_reliable)
+
+
+@dataclass(frozen=True)
+class AdapterQos:
+    """``qos.*`` of autoware_adapter: one entry per topic (inputs first)."""
+
+    tracked_objects: TopicQos = field(default_factory=_reliable)
+    ego_odom: TopicQos = field(default_factory=_reliable)
+    control_command: TopicQos = field(default_factory=_reliable)
+    planned_path: TopicQos = field(default_factory=_reliable)
+    traffic_state: TopicQos = field(default_factory=_reliable)
+    control_cmd: TopicQos = field(default_factory=_reliable)
+    trajectory: TopicQos = field(default_factory=_reliable)
+    cmd_vel: TopicQos = field(default_factory=_reliable)
+    diagnostics: TopicQos = field(default_factory=_reliable)
