@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from iann_mppi_ros.core.config import bounded, build_config, check, check_fields, load_config
 from iann_mppi_ros.core.footprint import fitting_gap
+from iann_mppi_ros.core.goal import MERGE_HOLD_S, MERGE_TOLERANCE_Y, MERGE_TOLERANCE_YAW
 from iann_mppi_ros.core.health import SimHealthConfig
 from iann_mppi_ros.core.idm import IdmParams
 from iann_mppi_ros.core.qos import SimQos
@@ -273,9 +274,10 @@ class EpisodeConfig:
     substeps: int = bounded(3, 1, MAX_COUNT)
     time_limit: float = bounded(60.0, 0, low_open=True)
     history_steps: int = bounded(8, 1, MAX_COUNT)
-    merge_tolerance_y: float = bounded(0.5, 0, low_open=True)
-    merge_tolerance_yaw: float = bounded(0.05, 0, low_open=True)
-    merge_hold_s: float = bounded(1.0, 0)
+    # the merge rule's defaults are stated once, where lane keeping after a merge reads them
+    merge_tolerance_y: float = bounded(MERGE_TOLERANCE_Y, 0, low_open=True)
+    merge_tolerance_yaw: float = bounded(MERGE_TOLERANCE_YAW, 0, low_open=True)
+    merge_hold_s: float = bounded(MERGE_HOLD_S, 0)
 
     def __post_init__(self) -> None:
         check_fields(self)

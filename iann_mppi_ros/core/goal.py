@@ -36,9 +36,10 @@ from iann_mppi_ros.core.observation import RoadGeometry
 GoalKind = Literal["merge", "keep_lane"]
 MAX_SPEED_LIMIT_MPS = 100.0  # above any road vehicle: a larger value is a unit or sign fault
 MAX_SOURCE_CHARS = 64  # a requester's name is echoed into /diagnostics
-# When a merge is complete: sim_node's merge rule with its default merge_tolerance_y,
-# merge_tolerance_yaw and merge_hold_s (params/sim.yaml), so lane keeping never starts
-# before the merge a default simulator counts (the episode ends there).
+# When a merge is complete: the simulator's merge rule, whose defaults these are
+# (sim_node.config.EpisodeConfig: merge_tolerance_y, merge_tolerance_yaw, merge_hold_s), so
+# lane keeping never starts before the merge a default simulator counts (the episode ends
+# there).
 MERGE_TOLERANCE_Y = 0.5  # [m]
 MERGE_TOLERANCE_YAW = 0.05  # [rad]
 MERGE_HOLD_S = 1.0  # [s]
