@@ -9,7 +9,9 @@
 #                                      # interactive_table2 (Table II on that traffic),
 #                                      # interactive_table3 (Table III, S = 8, and the teacher),
 #                                      # interactive_rounds (rounds 2 - 4: data, training, rows),
-#                                      # interactive_real (real traffic, log replay: shipped)
+#                                      # interactive_real (real traffic, log replay: shipped),
+#                                      # interactive_more (cooperative Table I, Table III
+#                                      # S = 4, the ablations; on the interactive traffic)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -194,4 +196,41 @@ if [[ $step == all || $step == interactive_real ]]; then
     .venv/bin/iann-mppi data benchmark --predictors cv,idm,student \
         --out results/interactive/real_traffic
     .venv/bin/iann-mppi data replay --predictors cv,student --out results/interactive/log_replay
+fi
+if [[ $step == all || $step == interactive_more ]]; then
+    # What the interactive tables lacked (results/interactive/README.md, "Cooperative Table I,
+    # Table III S = 4 and the ablations"), in this order; the shipped weights except the
+    # two-mode row (round 3b, its contingency settings).
+    I=results/interactive
+    CONTINGENCY="--set planner.modes.enabled=true --set planner.modes.safety=chance \
+        --set planner.modes.chance_epsilon=0.05 --set planner.modes.no_yield_steps=4"
+    $EVAL_NOW --predictors cv,idm_oracle,student --runs 100 --behaviors cooperative \
+        --out $I/table1_cooperative
+    $EVAL_NOW --predictors student_modes --weights $I/round3b/weights --runs 100 \
+        --behaviors cooperative --out $I/table1_cooperative_contingency $CONTINGENCY
+    .venv/bin/iann-mppi eval-compare --out $I/table1_cooperative_vs_cv.md \
+        "cv=$I/table1_cooperative:cv" "idm_oracle=$I/table1_cooperative:idm_oracle" \
+        "student=$I/table1_cooperative:student" \
+        "two-mode (contingency, round 3b)=$I/table1_cooperative_contingency:student_modes"
+    for b in probabilistic uncooperative; do
+        for aggregate in expectation cvar; do
+            $EVAL_NOW --predictors student_stochastic --runs 100 --behaviors $b \
+                --out $I/table3_$b/s4_$aggregate --set planner.risk.samples=4 \
+                --set planner.risk.aggregate=$aggregate
+        done
+        .venv/bin/iann-mppi eval-compare --out $I/table3_$b/summary.md \
+            "student (S = 1)=$I/table1_${b}_student:student" \
+            "S = 4, expectation=$I/table3_$b/s4_expectation:student_stochastic" \
+            "S = 4, CVaR 0.9=$I/table3_$b/s4_cvar:student_stochastic" \
+            "S = 8, expectation=$I/table3_$b/s8_expectation:student_stochastic" \
+            "S = 8, CVaR 0.9=$I/table3_$b/s8_cvar:student_stochastic"
+    done
+    $EVAL_NOW --predictors student,cv --behaviors probabilistic --runs 100 \
+        --out $I/ablation_lane_centering --set planner.cost.lane_centering=nearest
+    $EVAL_NOW --predictors student,cv --behaviors probabilistic,uncooperative --runs 100 \
+        --out $I/table1_sigma_literal $LITERAL
+    $EVAL_NOW --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
+        --out $I/table2_importance --set planner.sampling.weighting=importance
+    $EVAL_NOW --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
+        --out $I/table2_sigma_literal $LITERAL
 fi
