@@ -19,6 +19,10 @@
     publish_trajectory: true    # trajectory: autoware_planning_msgs/Trajectory (from planned_path)
     publish_cmd_vel: true       # cmd_vel: geometry_msgs/TwistStamped (Nav2)
     cmd_vel_frame_id: base_link # header.frame_id of cmd_vel
+    route_requests: false       # true: route (autoware_planning_msgs/LaneletRoute) -> the
+                                # planner's lane goal (set_lane_goal): the lane of the route's
+                                # last preferred lanelet on the planner's road; needs the
+                                # planner's road_frame.reference_line: lanelet2 in planner_params
     diagnostics_period_s: 1.0   # [s] /diagnostics period (and at once on a level change)
     diagnostics_window_s: 5.0   # [s] how long a fault keeps its check WARN / ERROR
     objects:
@@ -31,6 +35,7 @@
     qos:                        # every topic: reliability, durability, history, depth
       tracked_objects: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       ego_odom: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+      route: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
       control_command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       planned_path: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
       traffic_state: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}

@@ -103,6 +103,8 @@
       input: traffic_state      # traffic_state: ego from TrafficState, road from road_geometry;
                                 # odometry: ego from nav_msgs/Odometry on ego_odom, road from
                                 # road.* (required then; docs/integration.md "Two input modes")
+      initial_goal: merge       # a new road's goal: merge (into its target lane, the paper's
+                                # episode) | keep_lane (its source lane, until set_lane_goal)
       odometry_max_age_s: 0.5   # [s] odometry input, realtime: older -> stale-state fallback
       odometry_max_future_s: 1.0  # [s] odometry input: stamped later than its TrafficState by
                                 # more -> rejected and dropped (a clock fault), fallback (0-60)

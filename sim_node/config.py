@@ -278,6 +278,10 @@ class EpisodeConfig:
     merge_tolerance_y: float = bounded(MERGE_TOLERANCE_Y, 0, low_open=True)
     merge_tolerance_yaw: float = bounded(MERGE_TOLERANCE_YAW, 0, low_open=True)
     merge_hold_s: float = bounded(MERGE_HOLD_S, 0)
+    # [s] the episode goes on this long after the merge completes (the ego driving on in its
+    # new lane: lane keeping after a merge); 0 ends it there, as the paper's episodes do. A
+    # collision in that time is the episode's outcome; the time limit ends it as merged.
+    drive_after_merge_s: float = bounded(0.0, 0, 600.0)
 
     def __post_init__(self) -> None:
         check_fields(self)

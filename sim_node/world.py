@@ -250,6 +250,7 @@ class TrafficWorld:
             )
         self._step = 0
         self._merge_stretch_start: float | None = None
+        self._merge_completed: tuple[float, float] | None = None
         self._log = EpisodeLog(
             road=self._road,
             dt=cfg.episode.dt,
@@ -329,16 +330,20 @@ class TrafficWorld:
         else:
             self._merge_stretch_start = None
         start = self._merge_stretch_start
-        merged = start is not None and time - start >= self._merge_rule.hold_s - 1e-9
+        if self._merge_completed is None and start is not None \
+                and time - start >= self._merge_rule.hold_s - 1e-9:
+            self._merge_completed = (start, time)  # (merge time, when the rule completed)
+        completed = self._merge_completed
         if collided:
             reason = "collision"
-        elif merged:
+        elif completed is not None and (time - completed[1] >= ep.drive_after_merge_s - 1e-9
+                                        or self._step >= ep.max_steps):
             reason = "merged"
         elif self._step >= ep.max_steps:
             reason = "time_limit"
         else:
             reason = ""
-        merged = merged and not collided
+        merged = completed is not None and not collided
         log.termination_reason = reason
         self._status = EpisodeStatus(
             step=self._step,
@@ -346,7 +351,7 @@ class TrafficWorld:
             merged=merged,
             collided=collided,
             done=bool(reason),
-            merge_time=start if merged and start is not None else math.nan,
+            merge_time=completed[0] if merged and completed is not None else math.nan,
             termination_reason=reason,
         )
         return self.observation(), self._status

@@ -59,6 +59,22 @@ def test_a_lane_change_request_sets_the_target_and_completes_into_keep_lane():
     assert goals.goal.lane == 2 and goals.accepted == 1 and goals.refused == 0
 
 
+def test_initial_goal_keep_lane_holds_the_source_lane_until_a_request():
+    goals = GoalState("keep_lane")
+    goal = update(goals, ROAD, 0.1, 0.0)
+    assert (goal.kind, goal.lane, goal.source) == ("keep_lane", 0, "road")
+    assert goals.lane_keeping and goals.road_for_planning(ROAD).target_lane == 0
+    for t in (0.3, 0.6, 0.9, 1.2, 1.5):  # centred for longer than the merge rule's hold
+        assert update(goals, ROAD, 0.0, t).lane == 0
+    goal = goals.request(GoalRequest(False, 1, "route"), ROAD, ego_y=0.0, time_s=2.0)
+    assert (goal.kind, goal.lane) == ("merge", 1) and not goals.lane_keeping
+    # A new road starts over with the initial goal.
+    moved = RoadGeometry((0.0, 3.5), 3.5, -1.75, 5.25, 0, 1)
+    assert (update(goals, moved, 0.0, 2.4).kind, goals.goal.lane) == ("keep_lane", 0)
+    with pytest.raises(ValueError, match="neither 'merge' nor 'keep_lane'"):
+        GoalState("stop")
+
+
 def test_keep_lane_request_keeps_the_lane_the_ego_is_in():
     goals = GoalState()
     update(goals, ROAD, 0.3, 0.0)

@@ -40,12 +40,16 @@ def test_route_in_the_right_lane_gives_its_line_and_both_lanes():
     assert line.heading(np.array([line.length]))[0] == pytest.approx(1.0, abs=0.01)
     geometry = road.geometry(0, 1)
     assert geometry.lane_of(3.4) == 1 and geometry.lane_of(1.9) == 0
+    # Which lane a route's lanelet names: the route's own 0, its left neighbours 1.
+    assert [road.lane_of_lanelet(i) for i in (*RIGHT_LANE, *LEFT_LANE)] == [0] * 3 + [1] * 3
+    assert road.lane_of_lanelet(999) is None
 
 
 def test_route_in_the_left_lane_puts_the_other_lane_to_its_right():
     road = route_road(MAP, LEFT_LANE, ORIGIN)
     assert road.lane_centers_d == pytest.approx((-4.0, 0.0), abs=0.02)
     assert road.route_lane == 1
+    assert [road.lane_of_lanelet(i) for i in (*RIGHT_LANE, *LEFT_LANE)] == [0] * 3 + [1] * 3
     assert road.line.curvature(np.array([70.0]))[0] == pytest.approx(1 / (100.0 - 4.0),
                                                                     rel=0.02)
 

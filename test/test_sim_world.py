@@ -351,6 +351,40 @@ def test_a_cooperative_merge_succeeds_and_status_matches_metrics(tmp_path) -> No
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_drive_after_merge_goes_on_in_the_new_lane_with_the_same_merge() -> None:
+    """``episode.drive_after_merge_s``: the same episode up to the merge, then that long on,
+    merged (with the same merge time) at every step after it, and still ended by a
+    collision."""
+    def drive(world: TrafficWorld, controller) -> list:
+        obs, statuses = world.reset(0, "cooperative"), []
+        while not statuses or not statuses[-1].done:
+            obs, status = world.step(controller(obs))
+            statuses.append(status)
+        return statuses
+
+    ends = drive(TrafficWorld(), merging_controller)
+    after = SimConfig(episode=EpisodeConfig(drive_after_merge_s=3.0))
+    world = TrafficWorld(after)
+    goes_on = drive(world, merging_controller)
+    completed = len(ends)
+    assert goes_on[:completed - 1] == ends[:-1]  # the same episode until the merge completes
+    assert len(goes_on) == completed + 10  # 3 s = 10 steps more
+    assert all(s.merged and s.merge_time == ends[-1].merge_time for s in goes_on[completed - 1:])
+    assert [s.done for s in goes_on[completed - 1:]] == [False] * 10 + [True]
+    assert goes_on[-1].termination_reason == "merged" and world.metrics().success
+    assert abs(world.log.ego_array()[-1, 1] - 4.0) < 0.5  # still in the target lane
+    # A collision after the merge (the ego speeding into its new leader) ends the episode as
+    # a collision, not as a merge.
+    merged_at = ends[-1].time
+    crash = drive(TrafficWorld(SimConfig(episode=EpisodeConfig(drive_after_merge_s=20.0))),
+                  lambda obs: merging_controller(obs) if obs.time < merged_at
+                  else (-0.8 * obs.ego_state[2], 2.0))
+    assert crash[-1].termination_reason == "collision", crash[-1]
+    assert crash[-1].collided and not crash[-1].merged and math.isnan(crash[-1].merge_time)
+    with pytest.raises(ConfigError, match="drive_after_merge_s"):
+        EpisodeConfig(drive_after_merge_s=-1.0)
+
+
 def test_lead_vehicle_option() -> None:
     config = SimConfig(traffic=TrafficConfig(lead_vehicle=True, lead_vehicle_distance=25.0))
     world = TrafficWorld(config)

@@ -92,6 +92,12 @@ AUTOWARE_HASHES = {
         "RIHS01_9bcc5af91f7802926c091b89fea44d29f8ce04cb34bd62b98844afab21e49ec7",
     "autoware_perception_msgs/msg/TrackedObjects":
         "RIHS01_3559bd4e62ce8a4d96e32720c02bbe656cc090bb2b3f3f91f52a7c3ab095417a",
+    "autoware_planning_msgs/msg/LaneletPrimitive":
+        "RIHS01_1823a1e661272381454d62c1100d871f0271fee35a69ab6b7856c33762168825",
+    "autoware_planning_msgs/msg/LaneletRoute":
+        "RIHS01_ad6699d22cb153b658bad201b9e36a7870230388902c1b0d052d3198062f64ed",
+    "autoware_planning_msgs/msg/LaneletSegment":
+        "RIHS01_723019ec2e5059db25a3a8fbcbca8788095a179457f4f3c031d0b043ba4a9e2b",
     "autoware_planning_msgs/msg/Trajectory":
         "RIHS01_8259168af0abd0d3fa8297048f83aae4dad0955bd2d4e0904bcdc4f6f99a61b2",
     "autoware_planning_msgs/msg/TrajectoryPoint":
@@ -131,6 +137,14 @@ AUTOWARE_FIELDS = {
         "float32 rear_wheel_angle_rad\n",
     "autoware_planning_msgs/msg/Trajectory":
         "std_msgs/Header header\nautoware_planning_msgs/TrajectoryPoint[] points\n",
+    "autoware_planning_msgs/msg/LaneletPrimitive": "int64 id\nstring primitive_type\n",
+    "autoware_planning_msgs/msg/LaneletSegment":
+        "autoware_planning_msgs/LaneletPrimitive preferred_primitive\n"
+        "autoware_planning_msgs/LaneletPrimitive[] primitives\n",
+    "autoware_planning_msgs/msg/LaneletRoute":
+        "std_msgs/Header header\ngeometry_msgs/Pose start_pose\ngeometry_msgs/Pose goal_pose\n"
+        "autoware_planning_msgs/LaneletSegment[] segments\nunique_identifier_msgs/UUID uuid\n"
+        "bool allow_modification\n",
 }
 
 

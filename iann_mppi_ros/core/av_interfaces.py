@@ -6,11 +6,16 @@ Tracked objects: the planner knows vehicles on a road (position, heading, forwar
 box), so an object becomes a vehicle only with a vehicle label, a heading and a finite, sane
 state; every other object is refused with its reason (:class:`ObjectRefused`) and counted,
 never passed on.
+
+Routes (Autoware's mission planner: ``autoware_planning_msgs/LaneletRoute``): the lane a route
+asks for is the lane of its last preferred lanelet on the planner's road; the adapter forwards
+it as a lane-change request (:class:`RouteRequests`) once the planner plans.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -306,3 +311,85 @@ class AdapterHealth:
         else:
             outputs = HealthCheck("outputs", OK, "commands forwarded", outputs_values)
         return [inputs, outputs]
+
+
+class RouteRefused(ValueError):
+    """A route the planner's road cannot serve; the message says why."""
+
+
+def route_lane(preferred: Sequence[int], lane_of_lanelet: Callable[[int], int | None]
+               ) -> tuple[int, int]:
+    """``(lane, lanelet)``: the planner's lane a route asks for, from its segments' preferred
+    lanelet ids in driving order: the lane of the last one on the planner's road (a mission
+    runs on beyond the stretch the planner plans on; its lane there is where the ego must be).
+    :class:`RouteRefused` for an empty route or one with no lanelet on the road."""
+    if not preferred:
+        raise RouteRefused("the route has no segments")
+    for lanelet in reversed(preferred):
+        lane = lane_of_lanelet(int(lanelet))
+        if lane is not None:
+            return lane, int(lanelet)
+    shown = ", ".join(str(int(i)) for i in list(preferred)[:8])
+    raise RouteRefused(f"no preferred lanelet of the route ({shown}"
+                       f"{', ...' if len(preferred) > 8 else ''}) is on the planner's road")
+
+
+@dataclass
+class RouteRequests:
+    """Routes turned into the planner's lane goal, and the ``route`` check.
+
+    The latest usable route's lane is sent (:meth:`to_send`) once the planner plans (a goal sent
+    earlier would be replaced by the new road's own when the first state comes) and once per
+    route; the planner's answer is kept. ``route``: OK without a route, while one waits and once
+    the planner accepted it; WARN after a route was refused (here, or by the planner) until a
+    later one is accepted: the planner is not following the mission."""
+
+    wanted: tuple[int, int] | None = None  # (lane, lanelet) of the latest usable route
+    sent: bool = False
+    answer: tuple[bool, str] | None = None  # (accepted, the planner's reason or its goal)
+    routes: int = 0
+    refused: int = 0
+    last_refusal: str = ""
+
+    def route(self, lane: int, lanelet: int) -> None:
+        self.routes += 1
+        self.wanted, self.sent, self.answer = (lane, lanelet), False, None
+
+    def route_refused(self, reason: str) -> None:
+        self.routes += 1
+        self.refused += 1
+        self.last_refusal = reason
+
+    def to_send(self, planner_planning: bool) -> tuple[int, int] | None:
+        """The (lane, lanelet) to request now, or None (nothing new, or the planner not yet
+        planning); marks it sent."""
+        if self.wanted is None or self.sent or not planner_planning:
+            return None
+        self.sent = True
+        return self.wanted
+
+    def answered(self, accepted: bool, text: str) -> None:
+        self.answer = (accepted, text)
+        if accepted:
+            self.last_refusal = ""
+        else:
+            self.refused += 1
+            lane = self.wanted[0] if self.wanted else "?"
+            self.last_refusal = f"planner refused lane {lane}: {text}"
+
+    def check(self) -> HealthCheck:
+        values = (("routes", str(self.routes)), ("routes_refused", str(self.refused)),
+                  ("lane", "" if self.wanted is None else str(self.wanted[0])),
+                  ("lanelet", "" if self.wanted is None else str(self.wanted[1])),
+                  ("planner_answer", "" if self.answer is None else self.answer[1]),
+                  ("last_refusal", self.last_refusal))
+        if self.last_refusal:
+            return HealthCheck("route", WARN, self.last_refusal, values)
+        if self.wanted is None:
+            return HealthCheck("route", OK, "no route yet", values)
+        lane, lanelet = self.wanted
+        if self.answer is None:
+            return HealthCheck("route", OK, f"lane {lane} (lanelet {lanelet}): waiting for the "
+                                            "planner", values)
+        return HealthCheck("route", OK, f"lane {lane} (lanelet {lanelet}): {self.answer[1]}",
+                           values)

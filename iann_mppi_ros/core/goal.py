@@ -5,7 +5,9 @@ requests of its ``set_lane_goal`` service and ``speed_limit`` topic. Goals:
 
 - ``merge`` into lane L: the paper's objective with L as its target lane (J's goal and lane
   centering terms aim at L's centre). A new road (a new episode) starts as ``merge`` into the
-  road's ``target_lane``, so a run without requests plans exactly as before.
+  road's ``target_lane``, so a run without requests plans exactly as before; or, with the
+  initial goal ``keep_lane`` (planner_node's ``node.initial_goal``: a stack whose mission
+  planner asks for the lane change), as ``keep_lane`` of its ``source_lane``.
 - ``keep_lane`` L: the same objective with L as the target, plus the ``lane_keeping`` term
   (``CostWeights.lane_keeping``) that holds the ego on L's centre line. A merge becomes
   ``keep_lane`` of its lane once it is complete by the simulator's rule (the ego within
@@ -97,7 +99,10 @@ def _source(name: str) -> str:
 class GoalState:
     """The goal and the speed limit, their transitions and their ``goal`` health check."""
 
-    def __init__(self) -> None:
+    def __init__(self, initial: GoalKind = "merge") -> None:
+        if initial not in ("merge", "keep_lane"):
+            raise ValueError(f"initial goal {initial!r} is neither 'merge' nor 'keep_lane'")
+        self.initial: GoalKind = initial  # what a new road starts with
         self.goal: LaneGoal | None = None
         self.speed_limit: SpeedLimit | None = None
         self.accepted = 0
@@ -109,9 +114,11 @@ class GoalState:
 
     # -- transitions --------------------------------------------------------------------------
     def start(self, road: RoadGeometry, time_s: float) -> LaneGoal:
-        """A new road or episode: merge into the road's target lane (the goal without any
-        request; a speed limit stays, it is the road's rule, not the episode's)."""
-        self.goal = LaneGoal("merge", road.target_lane, "road", time_s)
+        """A new road or episode: merge into the road's target lane, or keep its source lane
+        with the initial goal ``keep_lane`` (the goal without any request; a speed limit stays,
+        it is the road's rule, not the episode's)."""
+        lane = road.target_lane if self.initial == "merge" else road.source_lane
+        self.goal = LaneGoal(self.initial, lane, "road", time_s)
         self._road_key = _road_key(road)
         self._merge_since = None
         return self.goal

@@ -51,6 +51,13 @@ class Lanelet2Road:
     boundary_low_d: float
     boundary_high_d: float
     route_lane: int
+    # (lanelet id, lane index) of every lanelet of the road: which lane a route names
+    lanelet_lanes: tuple[tuple[int, int], ...] = ()
+
+    def lane_of_lanelet(self, lanelet_id: int) -> int | None:
+        """The lane (index into ``lane_centers_d``) lanelet ``lanelet_id`` belongs to, or None
+        when it is not on this road."""
+        return dict(self.lanelet_lanes).get(int(lanelet_id))
 
     def geometry(self, source_lane: int, target_lane: int) -> RoadGeometry:
         return RoadGeometry(self.lane_centers_d, self.lane_width, self.boundary_low_d,
@@ -168,7 +175,8 @@ def route_road(path: str | Path, route: tuple[int, ...], origin: tuple[float, fl
         check_road_fits(line, low, high)
     except ValueError as err:
         raise Lanelet2RoadError(f"{path}: {err}") from None
-    return Lanelet2Road(line, tuple(centres), width, low, high, order.index(0))
+    lanelet_lanes = tuple(sorted((int(ll.id), order.index(k)) for k in order for ll in lanes[k]))
+    return Lanelet2Road(line, tuple(centres), width, low, high, order.index(0), lanelet_lanes)
 
 
 def write_map(path: str | Path, lanes: list[list[np.ndarray]], origin: tuple[float, float],

@@ -110,6 +110,8 @@ class AdapterQos:
 
     tracked_objects: TopicQos = field(default_factory=_reliable)
     ego_odom: TopicQos = field(default_factory=_reliable)
+    # route_requests: latched, as Autoware's mission planner publishes its route
+    route: TopicQos = field(default_factory=latched)
     control_command: TopicQos = field(default_factory=_reliable)
     planned_path: TopicQos = field(default_factory=_reliable)
     traffic_state: TopicQos = field(default_factory=_reliable)

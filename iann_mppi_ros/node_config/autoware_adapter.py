@@ -1,6 +1,7 @@
-"""autoware_adapter's parameters (``params/autoware_adapter.yaml``), ROS-free, and the five
-numbers it takes from planner_node's params file. No torch: the adapter reads those numbers
-from the file rather than building the planner's config."""
+"""autoware_adapter's parameters (``params/autoware_adapter.yaml``), ROS-free, and what it takes
+from planner_node's params file: five numbers of the planner's geometry and, for routes, the
+planner's road frame. No torch: the adapter reads those from the file rather than building the
+planner's config."""
 
 from __future__ import annotations
 
@@ -9,8 +10,16 @@ from pathlib import Path
 from typing import Any
 
 from iann_mppi_ros.core import av_interfaces as av
-from iann_mppi_ros.core.config import ConfigError, bounded, check, check_fields, read_ros_params
+from iann_mppi_ros.core.config import (
+    ConfigError,
+    bounded,
+    build_config,
+    check,
+    check_fields,
+    read_ros_params,
+)
 from iann_mppi_ros.core.qos import AdapterQos
+from iann_mppi_ros.core.road_frame_settings import RoadFrameSettings
 
 PLANNER_NODE = "planner_node"  # whose section of planner_params is read
 MAX_VEHICLES = 1024  # planner_config.MAX_VEHICLES (not imported: it would import torch)
@@ -48,6 +57,9 @@ class AdapterConfig:
     publish_trajectory: bool = True  # trajectory (autoware_planning_msgs/Trajectory)
     publish_cmd_vel: bool = True  # cmd_vel (geometry_msgs/TwistStamped, Nav2)
     cmd_vel_frame_id: str = "base_link"  # header.frame_id of cmd_vel
+    # route (autoware_planning_msgs/LaneletRoute) -> the planner's lane goal (set_lane_goal);
+    # needs the planner's road_frame.reference_line: lanelet2 (the map the lanelet ids name)
+    route_requests: bool = False
     diagnostics_period_s: float = bounded(  # [s] /diagnostics period (and on level changes)
         1.0, 0, low_open=True)
     diagnostics_window_s: float = bounded(  # [s] how long a fault keeps its check WARN / ERROR
@@ -69,13 +81,34 @@ GEOMETRY_KEYS = {"dt": ("dt",), "l_f": ("bicycle", "l_f"), "l_r": ("bicycle", "l
                  "ego_length": ("ego_length",), "ego_width": ("ego_width",)}
 
 
+def _planner_section(path: str, key: str) -> dict[str, Any]:
+    try:
+        section = read_ros_params(path, PLANNER_NODE).get(key, {})
+    except ConfigError as err:
+        raise ConfigError("planner_params", str(err)) from None
+    return section if isinstance(section, dict) else {}
+
+
+def planner_road_frame(path: str) -> RoadFrameSettings:
+    """planner_node's ``road_frame.*`` in the params file ``path`` (validated as the planner
+    validates it); ConfigError (key ``route_requests``) unless it reads a Lanelet2 map, the
+    only road a route's lanelet ids can name."""
+    try:
+        settings = build_config(RoadFrameSettings, _planner_section(path, "road_frame"),
+                                "road_frame")
+    except ConfigError as err:
+        raise ConfigError("planner_params", f"'{path}': {err}") from None
+    if settings.reference_line != "lanelet2":
+        raise ConfigError("route_requests", f"needs planner_params' road_frame.reference_line: "
+                                            f"lanelet2 (a route names lanelets of its map); "
+                                            f"'{path}' has {settings.reference_line}")
+    return settings
+
+
 def planner_geometry(path: str) -> av.PlannerGeometry:
     """planner.dt, planner.bicycle.l_f / l_r and the ego's box from planner_node's section of
     the params file ``path``; ConfigError (key ``planner_params``) naming what is missing."""
-    try:
-        planner = read_ros_params(path, PLANNER_NODE).get("planner", {})
-    except ConfigError as err:
-        raise ConfigError("planner_params", str(err)) from None
+    planner = _planner_section(path, "planner")
     values = {}
     for name, keys in GEOMETRY_KEYS.items():
         value: Any = planner

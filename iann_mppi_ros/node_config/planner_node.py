@@ -36,6 +36,10 @@ class NodeSettings:
     # road_geometry topic, as sim_node publishes them) or odometry (the ego from nav_msgs/
     # Odometry on ego_odom, as a localization module publishes it; the road from road.*).
     input: Literal["traffic_state", "odometry"] = "traffic_state"
+    # The goal a new road (episode) starts with: merge into its target lane (the paper's
+    # episode), or keep_lane: stay centred in its source lane until a set_lane_goal request
+    # (an AV stack whose mission planner asks for the lane change; core/goal.py)
+    initial_goal: Literal["merge", "keep_lane"] = "merge"
     # odometry input, realtime: a TrafficState whose latest odometry is older than this is
     # answered by the stale-state fallback (lockstep waits for the odometry of its stamp)
     odometry_max_age_s: float = bounded(0.5, 0, low_open=True)

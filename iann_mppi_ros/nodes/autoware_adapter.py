@@ -19,6 +19,14 @@ so they cannot disagree; a path not dt apart is refused. No torch: the node read
 numbers from the file rather than building the planner's config. Fallback commands are
 forwarded (they are the planner's safe braking) and reported as a WARN.
 
+Routes (``route_requests: true``): ``route`` (autoware_planning_msgs/LaneletRoute, latched as
+Autoware's mission planner publishes it) becomes a lane-change request to the planner's
+``set_lane_goal`` service: the lane of the route's last preferred lanelet on the planner's road
+(the Lanelet2 map and route of the planner's ``road_frame.*`` in ``planner_params``; the planner
+answers "keep lane" when the ego is in that lane already). Sent once the planner plans (before,
+the first state's road would replace it) and once per route; a route that names no lanelet of
+the road is refused, and it and the planner's refusals are WARN on the ``route`` check.
+
 A separate node, not a planner_node mode: the planner stays one message contract (its own
 messages, tested against the simulator and bags), Autoware's and Nav2's types stay optional
 (vendored where no install has them), and the conversions cannot slow the planning step.
@@ -34,9 +42,10 @@ from typing import Any
 
 from autoware_control_msgs.msg import Control
 from autoware_perception_msgs.msg import TrackedObjects
-from autoware_planning_msgs.msg import Trajectory
+from autoware_planning_msgs.msg import LaneletRoute, Trajectory
 from geometry_msgs.msg import TwistStamped
 from iann_mppi_msgs.msg import ControlCommand, TrafficState
+from iann_mppi_msgs.srv import SetLaneGoal
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
@@ -46,6 +55,7 @@ from iann_mppi_ros.core.config import ConfigError
 from iann_mppi_ros.node_config.autoware_adapter import (
     AdapterConfig,
     planner_geometry,
+    planner_road_frame,
 )
 from iann_mppi_ros.ros import autoware as aw
 from iann_mppi_ros.ros import inputs as ros_in
@@ -55,6 +65,24 @@ from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_ev
 
 NODE_NAME = "autoware_adapter"
 MAX_TRACKED_OBJECTS_BYTES = 16 * 1024 * 1024  # thousands of objects with polygon footprints
+MAX_ROUTE_BYTES = 16 * 1024 * 1024  # a long mission: thousands of segments
+
+
+def route_road(planner_params: str) -> Any:
+    """The planner's Lanelet2 road (its map and route from ``planner_params``), for the lanes a
+    route's lanelets name. Imported here: the Lanelet2 and reference-line code (torch) load only
+    with route_requests."""
+    from iann_mppi_ros.core import lanelet2_road  # noqa: PLC0415
+
+    frame = planner_road_frame(planner_params)
+    try:
+        return lanelet2_road.route_road(
+            frame.lanelet2_map, frame.lanelet2_route,
+            (frame.lanelet2_origin_lat, frame.lanelet2_origin_lon), frame.knot_spacing_m)
+    except lanelet2_road.Lanelet2RoadError as err:
+        raise ConfigError("planner_params", f"road_frame's Lanelet2 road: {err}") from None
+
+
 class AutowareAdapter(Node):
     """See the module docstring."""
 
@@ -64,6 +92,8 @@ class AutowareAdapter(Node):
         try:
             self.config: AdapterConfig = read_node_config(self, AdapterConfig)
             self.geometry = planner_geometry(self.config.planner_params)
+            self.road = (route_road(self.config.planner_params) if self.config.route_requests
+                         else None)
         except ConfigError as err:
             self.get_logger().error(f"invalid parameters: {err}")
             self.destroy_node()
@@ -76,12 +106,13 @@ class AutowareAdapter(Node):
                                      cfg.objects.max_vehicles)
         self.ids = aw.ObjectIds(cfg.ego_id, cfg.objects.forget_after_s)
         self.health = av.AdapterHealth(window_s=cfg.diagnostics_window_s)
+        self.routes = av.RouteRequests() if self.road is not None else None
         self.odometry: ros_in.EgoOdometry | None = None
         self.step = 0
         self._previous: tuple[int, float] | None = None  # (step, steering) of the last command
         self._create_endpoints()
-        self.diagnostics = DiagnosticsPublisher(self, self.health.checks,
-                                                cfg.diagnostics_period_s, cfg.qos.diagnostics)
+        self.diagnostics = DiagnosticsPublisher(self, self._checks, cfg.diagnostics_period_s,
+                                                cfg.qos.diagnostics)
         self.get_logger().info(f"dt={geometry.dt} s, wheelbase {geometry.wheelbase} m, vehicles: "
                                f"{', '.join(cfg.objects.vehicle_labels)}")
 
@@ -113,6 +144,14 @@ class AutowareAdapter(Node):
         subscription(ControlCommand, "control_command", self._on_command)
         if cfg.publish_trajectory:
             subscription(PathMsg, "planned_path", self._on_path)
+        self.goal_client = None
+        if cfg.route_requests:
+            subscription(LaneletRoute, "route", self._on_route)
+            self.goal_client = self.create_client(SetLaneGoal, "set_lane_goal")
+
+    def _checks(self, now: float) -> list:
+        checks = self.health.checks(now)
+        return checks if self.routes is None else [*checks, self.routes.check()]
 
     def _incompatible(self, topic: str, hint: str) -> None:
         self.health.input_rejected(time.monotonic(), f"{topic}: incompatible QoS ({hint})")
@@ -153,6 +192,52 @@ class AutowareAdapter(Node):
         self.step += 1
         self.diagnostics.publish_if_changed()
 
+    def _on_route(self, data: bytes) -> None:
+        assert self.routes is not None and self.road is not None
+        try:
+            msg = ros_in.decode_message(data, LaneletRoute, MAX_ROUTE_BYTES)
+            if msg.header.frame_id not in ("", self.config.frame_id):
+                raise av.RouteRefused(f"frame '{msg.header.frame_id}', not "
+                                      f"'{self.config.frame_id}'")
+            lane, lanelet = av.route_lane([int(s.preferred_primitive.id) for s in msg.segments],
+                                          self.road.lane_of_lanelet)
+        except (ros_in.MessageRejected, av.RouteRefused) as err:
+            reason = err.reason if isinstance(err, ros_in.MessageRejected) else str(err)
+            self.routes.route_refused(f"route refused: {reason}")
+            self.get_logger().warning(f"route refused: {reason}")
+            self.diagnostics.publish_if_changed()
+            return
+        self.routes.route(lane, lanelet)
+        self.get_logger().info(f"route: lane {lane} (lanelet {lanelet})")
+        self._request_route_lane()
+
+    def _request_route_lane(self) -> None:
+        """Send the latest route's lane to the planner once it plans (see the module doc)."""
+        if self.routes is None or self.goal_client is None:
+            return
+        if not self.goal_client.service_is_ready():
+            return  # tried again at the next command
+        wanted = self.routes.to_send(self.health.commands > 0)
+        if wanted is None:
+            return
+        lane, lanelet = wanted
+        request = SetLaneGoal.Request(request=SetLaneGoal.Request.CHANGE_LANE, target_lane=lane,
+                                      source=f"{NODE_NAME} route (lanelet {lanelet})")
+        self.goal_client.call_async(request).add_done_callback(self._on_goal_answer)
+
+    def _on_goal_answer(self, future: Any) -> None:
+        assert self.routes is not None
+        try:
+            answer = future.result()
+        except Exception as err:  # noqa: BLE001 - a failed call is reported, not raised
+            self.routes.answered(False, f"set_lane_goal failed: {err}")
+        else:
+            text = (f"planner goal {answer.goal} lane {answer.goal_lane}" if answer.accepted
+                    else answer.reason)
+            self.routes.answered(bool(answer.accepted), text)
+        self.get_logger().info(f"route: {self.routes.check().message}")
+        self.diagnostics.publish_if_changed()
+
     # -- outputs ------------------------------------------------------------------------------
     def _on_command(self, data: bytes) -> None:
         try:
@@ -181,6 +266,7 @@ class AutowareAdapter(Node):
             self.cmd_vel_pub.publish(aw.twist(command, stamp, self.config.cmd_vel_frame_id))
         ok = msg.status == ControlCommand.STATUS_OK
         self.health.command("" if ok else (msg.status_text or f"status {msg.status}"))
+        self._request_route_lane()
         self.diagnostics.publish_if_changed()
 
     def _on_path(self, data: bytes) -> None:

@@ -250,7 +250,8 @@ class PlannerNode(ManagedNode):
         self.fallbacks: dict[int, int] = {STALE: 0, INVALID: 0, PREDICTOR_FALLBACK: 0}
         self.fallback_log = FallbackLog(self.get_logger())
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
-        self.goals = GoalState()  # the goal and speed limit at run time (core/goal.py)
+        # the goal and speed limit at run time (core/goal.py)
+        self.goals = GoalState(self.config.node.initial_goal)
         self.health = PlannerHealth(cfg.diagnostics, cfg.diagnostics.solve_budget_ms
                                     or 1e3 * planner_cfg.dt, self.predictor.primary.name,
                                     goal=self.goals.check)
