@@ -255,7 +255,9 @@ class Drive:
     change_requested_s: float = math.nan
     merge_time_s: float = math.nan
     termination: str = ""
+    deactivate_time: float = math.nan  # monotonic, when the deactivation was asked for
     deactivated: bool = False
+    final_control: list[float] = field(default_factory=list)  # the one sent on deactivation
 
 
 def drive(script: StackScript, world: TrafficWorld, line: Any, args: argparse.Namespace,
@@ -301,10 +303,13 @@ def report(result: Drive, script: StackScript, world: TrafficWorld,
     times = DT * np.arange(len(ego))
     after = times >= result.merge_time_s + CENTRE_CHECK_AFTER_S
     offsets = np.abs(ego[after, 1] - target_centre) if after.any() else np.array([math.inf])
-    during = [d for d in script.diagnostics if d[0] >= result.first_command_time]
+    during = [d for d in script.diagnostics
+              if result.first_command_time <= d[0] < result.deactivate_time]
     not_ok = sorted({f"{name} [{level}]: {message}" for _, name, level, message in during
                      if level != 0})
-    goals = [m for _, name, _, m in during if name == "planner_node: goal"]
+    goals = list(dict.fromkeys(m for _, name, _, m in during if name == "planner_node: goal"))
+    after_deactivation = sorted({f"{name} [{level}]: {message}" for t, name, level, message
+                                 in script.diagnostics if t >= result.deactivate_time})
     checks = {
         "lifecycle": result.states[:3] == ["unconfigured", "inactive", "active"],
         "commands_finite": bool(np.isfinite(np.array(result.controls)).all()),
@@ -312,7 +317,11 @@ def report(result: Drive, script: StackScript, world: TrafficWorld,
         "merge_completed": result.termination == "merged",
         "centred_after_merge": bool(offsets.max() <= args.centre_tolerance_m),
         "diagnostics_ok": bool(during) and not not_ok,
-        "deactivated": result.deactivated,
+        # the goal changed at run time: keep the right lane, merge on the route, keep the left
+        "goals_at_run_time": goals == ["keep lane 0", "merge into lane 1", "keep lane 1"],
+        # deactivation: inactive, with a final braking command (the planner's safe stop)
+        "deactivated": result.deactivated and result.states[-1:] == ["inactive"]
+        and len(result.final_control) == 3 and result.final_control[2] < 0.0,
     }
     return {
         "checks": checks, "ok": all(checks.values()),
@@ -324,7 +333,8 @@ def report(result: Drive, script: StackScript, world: TrafficWorld,
         "offset_checked_steps": int(after.sum()),
         "max_abs_steering_rad": float(np.abs(np.array(result.controls)[:, 0]).max()),
         "diagnostics_statuses": len(during), "diagnostics_not_ok": not_ok,
-        "planner_goals": list(dict.fromkeys(goals)),
+        "planner_goals": goals, "final_control": result.final_control,
+        "diagnostics_after_deactivation": after_deactivation,
     }
 
 
@@ -354,8 +364,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         script.spin_until(lambda: False, 2.0)
         drive(script, world, line, args, result)
         script.spin_until(lambda: False, 1.5)  # the periodic /diagnostics after the last step
+        result.deactivate_time = time.monotonic()
+        steps = len(script.controls)
         result.deactivated = script.transition(Transition.TRANSITION_DEACTIVATE)
         result.states.append(script.lifecycle_state())
+        if script.spin_until(lambda: len(script.controls) > steps, 5.0):
+            final = script.controls[steps]
+            result.final_control = [float(final.lateral.steering_tire_angle),
+                                    float(final.longitudinal.velocity),
+                                    float(final.longitudinal.acceleration)]
+        script.spin_until(lambda: False, 1.5)
         return report(result, script, world, args)
     finally:
         script.destroy_node()
