@@ -358,6 +358,8 @@ def test_refused_objects_reported_on_diagnostics(run: Run) -> None:
     ("objects.min_existence_probability:=1.5", "objects.min_existence_probability"),
     ("objects.vehicle_labels:=[car, plane]", "objects.vehicle_labels"),
     ("planner_params:=/nonexistent/planner.yaml", "planner_params"),
+    # routes name lanelets: the shipped planner params plan on a straight road, no map
+    ("route_requests:=true", "route_requests"),
 ])
 def test_invalid_parameters_stop_the_adapter_naming_the_key(override, key, ros_domain) -> None:
     import subprocess

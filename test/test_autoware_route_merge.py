@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -54,9 +55,14 @@ def test_route_requests_wait_for_the_planner_send_once_and_report_refusals():
     routes.answered(False, "planner_node is inactive, not active")
     check = routes.check()
     assert check.level == WARN and check.message == (
-        "planner refused lane 0: planner_node is inactive, not active")
+        "lane 0 (lanelet 1675): refused by the planner: planner_node is inactive, not active")
     routes.route_refused("route refused: frame 'odom', not 'map'")
-    assert routes.check().level == WARN and "frame 'odom'" in routes.check().message
+    assert routes.check().level == WARN and routes.check().message == (
+        "lane 0 (lanelet 1675): refused by the planner: planner_node is inactive, not active")
+    fresh = RouteRequests()
+    fresh.route_refused("route refused: frame 'odom', not 'map'")
+    assert (fresh.check().level, fresh.check().message) == (
+        WARN, "route refused: frame 'odom', not 'map'")
     assert (routes.routes, routes.refused) == (3, 2)
     routes.route(1, 1677)
     routes.to_send(True)
@@ -135,3 +141,80 @@ def test_diagnostics_are_ok_throughout_and_everything_held(report):
     # After the deactivation the planner says so (WARN), it does not go quiet.
     assert any("inactive (deactivated)" in s and "[1]" in s
                for s in report["diagnostics_after_deactivation"])
+
+
+def test_the_adapter_refuses_routes_its_road_cannot_serve_on_diagnostics(tmp_path, ros_domain):
+    """autoware_adapter alone (no planner): a route in another frame and one with no lanelet
+    on the planner's road are refused, WARN on the ``route`` check with the reason; a usable
+    route waits for the planner (OK)."""
+    rclpy = pytest.importorskip("rclpy")
+    pytest.importorskip("autoware_planning_msgs.msg")
+    pytest.importorskip("lanelet2")
+    from autoware_planning_msgs.msg import LaneletPrimitive, LaneletRoute, LaneletSegment
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from iann_mppi_ros.tools.stack.processes import Stack, shipped_params
+
+    planner = tmp_path / "planner.yaml"
+    shipped = yaml.safe_load(shipped_params("planner_node").read_text())
+    shipped["/**"]["ros__parameters"]["road_frame"] = {
+        "reference_line": "lanelet2", "lanelet2_map": str(ROOT / "test/data/curved_two_lanes.osm"),
+        "lanelet2_route": [1673, 1674, 1675], "lanelet2_origin_lat": 49.0,
+        "lanelet2_origin_lon": 8.4}
+    planner.write_text(yaml.safe_dump(shipped))
+    stack = Stack(log_dir=tmp_path / "logs", domain_id=1 + (ros_domain + DOMAIN_OFFSET + 1) % 230)
+    context = Context()
+    rclpy.init(context=context, domain_id=stack.domain_id)
+    node = rclpy.create_node("route_test", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    route_pub = node.create_publisher(LaneletRoute, "route", latched)
+    statuses: list = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(
+        s for s in m.status if s.name == "autoware_adapter: route"), 10)
+
+    def route(frame: str, *lanelets: int) -> LaneletRoute:
+        msg = LaneletRoute()
+        msg.header.frame_id = frame
+        msg.segments = [LaneletSegment(preferred_primitive=LaneletPrimitive(id=i))
+                        for i in lanelets]
+        return msg
+
+    def after(msg: LaneletRoute, text: str):
+        statuses.clear()
+        route_pub.publish(msg)
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and not any(text in s.message for s in statuses):
+            executor.spin_once(timeout_sec=0.05)
+        return next((s for s in statuses if text in s.message), None)
+
+    try:
+        adapter = stack.start("autoware_adapter", "autoware_adapter",
+                              {"planner_params": str(planner), "route_requests": True},
+                              params_file=shipped_params("autoware_adapter"))
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and route_pub.get_subscription_count() == 0:
+            executor.spin_once(timeout_sec=0.05)
+        assert route_pub.get_subscription_count() == 1, adapter.log_tail()
+        def level(s):
+            return (s.level[0] if isinstance(s.level, bytes) else int(s.level))
+        refused = after(route("odom", 1676), "frame 'odom', not 'map'")
+        assert refused is not None and level(refused) == 1, adapter.log_tail()
+        refused = after(route("map", 999, 998), "no preferred lanelet of the route (999, 998)")
+        assert refused is not None and level(refused) == 1, adapter.log_tail()
+        waiting = after(route("map", 1673, 1677), "lane 1 (lanelet 1677): waiting for the "
+                        "planner; last refusal: route refused: no preferred lanelet")
+        # Still WARN: the planner has not accepted a route since the refusals.
+        assert waiting is not None and level(waiting) == 1
+        values = {kv.key: kv.value for kv in waiting.values}
+        assert (values["routes"], values["routes_refused"], values["lane"]) == ("3", "2", "1")
+    finally:
+        stack.stop_all()
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()

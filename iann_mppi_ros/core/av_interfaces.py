@@ -383,13 +383,18 @@ class RouteRequests:
                   ("lanelet", "" if self.wanted is None else str(self.wanted[1])),
                   ("planner_answer", "" if self.answer is None else self.answer[1]),
                   ("last_refusal", self.last_refusal))
-        if self.last_refusal:
-            return HealthCheck("route", WARN, self.last_refusal, values)
+        answer = self.answer
         if self.wanted is None:
-            return HealthCheck("route", OK, "no route yet", values)
-        lane, lanelet = self.wanted
-        if self.answer is None:
-            return HealthCheck("route", OK, f"lane {lane} (lanelet {lanelet}): waiting for the "
-                                            "planner", values)
-        return HealthCheck("route", OK, f"lane {lane} (lanelet {lanelet}): {self.answer[1]}",
-                           values)
+            message = "no route yet"
+        else:
+            lane, lanelet = self.wanted
+            state = ("waiting for the planner" if answer is None else answer[1] if answer[0]
+                     else f"refused by the planner: {answer[1]}")
+            message = f"lane {lane} (lanelet {lanelet}): {state}"
+        if not self.last_refusal:
+            return HealthCheck("route", OK, message, values)
+        if self.wanted is None:
+            message = self.last_refusal
+        elif answer is None or answer[0]:  # an earlier refusal, not this route's answer
+            message += f"; last refusal: {self.last_refusal}"
+        return HealthCheck("route", WARN, message, values)
