@@ -47,12 +47,12 @@ def test_route_requests_wait_for_the_planner_send_once_and_report_refusals():
     assert routes.check().level == OK and "waiting for the planner" in routes.check().message
     assert routes.to_send(planner_planning=True) == (1, 1678)
     assert routes.to_send(planner_planning=True) is None  # once per route
-    routes.answered(True, "planner goal merge lane 1")
+    routes.answered((1, 1678), True, "planner goal merge lane 1")
     assert routes.check().message == "lane 1 (lanelet 1678): planner goal merge lane 1"
     # The planner refuses: WARN (it is not following the mission) until a route is accepted.
     routes.route(0, 1675)
     assert routes.to_send(True) == (0, 1675)
-    routes.answered(False, "planner_node is inactive, not active")
+    routes.answered((0, 1675), False, "planner_node is inactive, not active")
     check = routes.check()
     assert check.level == WARN and check.message == (
         "lane 0 (lanelet 1675): refused by the planner: planner_node is inactive, not active")
@@ -66,7 +66,9 @@ def test_route_requests_wait_for_the_planner_send_once_and_report_refusals():
     assert (routes.routes, routes.refused) == (3, 2)
     routes.route(1, 1677)
     routes.to_send(True)
-    routes.answered(True, "planner goal merge lane 1")
+    routes.answered((0, 1675), True, "an answer to an older route")  # replaced: dropped
+    assert routes.answer is None and routes.check().level == WARN
+    routes.answered((1, 1677), True, "planner goal merge lane 1")
     assert routes.check().level == OK
     values = dict(routes.check().values)
     assert (values["lane"], values["lanelet"], values["routes_refused"]) == ("1", "1677", "2")

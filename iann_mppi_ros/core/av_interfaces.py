@@ -368,7 +368,11 @@ class RouteRequests:
         self.sent = True
         return self.wanted
 
-    def answered(self, accepted: bool, text: str) -> None:
+    def answered(self, request: tuple[int, int], accepted: bool, text: str) -> None:
+        """The planner's answer to ``request`` (a (lane, lanelet) of :meth:`to_send`); an
+        answer to a route that a newer one replaced meanwhile is dropped (the newer is sent)."""
+        if request != self.wanted:
+            return
         self.answer = (accepted, text)
         if accepted:
             self.last_refusal = ""

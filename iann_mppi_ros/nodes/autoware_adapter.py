@@ -15,8 +15,9 @@ acceleration) and ``cmd_vel`` (geometry_msgs/TwistStamped for Nav2: that velocit
 bicycle yaw rate v tan(delta) / L); from ``planned_path``: ``trajectory``
 (autoware_planning_msgs/Trajectory with speeds and accelerations along the plan). dt, l_f,
 l_r and the ego's box come from the planner's own params file (``planner_params``, required),
-so they cannot disagree; a path not dt apart is refused. No torch: the node reads those five
-numbers from the file rather than building the planner's config. Fallback commands are
+so they cannot disagree; a path not dt apart is refused. No torch (unless route_requests loads
+the Lanelet2 road): the node reads those five numbers from the file rather than building the
+planner's config. Fallback commands are
 forwarded (they are the planner's safe braking) and reported as a WARN.
 
 Routes (``route_requests: true``): ``route`` (autoware_planning_msgs/LaneletRoute, latched as
@@ -223,18 +224,19 @@ class AutowareAdapter(Node):
         lane, lanelet = wanted
         request = SetLaneGoal.Request(request=SetLaneGoal.Request.CHANGE_LANE, target_lane=lane,
                                       source=f"{NODE_NAME} route (lanelet {lanelet})")
-        self.goal_client.call_async(request).add_done_callback(self._on_goal_answer)
+        self.goal_client.call_async(request).add_done_callback(
+            lambda future: self._on_goal_answer(future, wanted))
 
-    def _on_goal_answer(self, future: Any) -> None:
+    def _on_goal_answer(self, future: Any, wanted: tuple[int, int]) -> None:
         assert self.routes is not None
         try:
             answer = future.result()
         except Exception as err:  # noqa: BLE001 - a failed call is reported, not raised
-            self.routes.answered(False, f"set_lane_goal failed: {err}")
+            self.routes.answered(wanted, False, f"set_lane_goal failed: {err}")
         else:
             text = (f"planner goal {answer.goal} lane {answer.goal_lane}" if answer.accepted
                     else answer.reason)
-            self.routes.answered(bool(answer.accepted), text)
+            self.routes.answered(wanted, bool(answer.accepted), text)
         self.get_logger().info(f"route: {self.routes.check().message}")
         self.diagnostics.publish_if_changed()
 
