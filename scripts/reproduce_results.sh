@@ -11,7 +11,9 @@
 #                                      # interactive_rounds (rounds 2 - 4: data, training, rows),
 #                                      # interactive_real (real traffic, log replay: shipped),
 #                                      # interactive_more (cooperative Table I, Table III
-#                                      # S = 4, the ablations; on the interactive traffic)
+#                                      # S = 4, the ablations; on the interactive traffic),
+#                                      # interactive_round5 (DAgger on the contingency
+#                                      # planner's states and push-abort data)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -233,4 +235,30 @@ if [[ $step == all || $step == interactive_more ]]; then
         --out $I/table2_importance --set planner.sampling.weighting=importance
     $EVAL_NOW --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
         --out $I/table2_sigma_literal $LITERAL
+fi
+if [[ $step == all || $step == interactive_round5 ]]; then
+    # Round 5 of results/interactive/README.md: round 3b's training plus episodes driven by the
+    # round-3b contingency planner and scripted push-abort episodes; the probe and its rows.
+    I=results/interactive
+    B=build/round2
+    CONTINGENCY="--set planner.modes.enabled=true --set planner.modes.safety=chance \
+        --set planner.modes.chance_epsilon=0.05 --set planner.modes.no_yield_steps=4"
+    EXPLORE="--explore-steer 0.03 --explore-accel 0.2 --explore-speed 0.3 --workers 2"
+    R3B=$I/round3b/weights R5=$I/round5/weights
+    [ -f $B/planner_contingency_r3b.pt ] || .venv/bin/iann-mppi data generate --policy planner \
+        --predictor student_modes --weights $R3B $CONTINGENCY $EXPLORE --episodes 120 \
+        --seed 22000 -o $B/planner_contingency_r3b.pt
+    [ -f $B/push_abort.pt ] || .venv/bin/iann-mppi data generate --policy scripted \
+        --push-abort-share 1 --episodes 100 --seed 23000 --workers 2 -o $B/push_abort.pt
+    .venv/bin/iann-mppi train --out build/train_round5 --init-from $R3B \
+        --from-episodes $B/planner_two_mode.pt --from-episodes $B/planner_cv.pt \
+        --from-episodes $B/planner_contingency_r3b.pt --from-episodes $B/push_abort.pt \
+        --teacher-iterations 300 --student-iterations 500 --noise-iterations 100 \
+        --modes-iterations 6000
+    .venv/bin/iann-mppi response-probe --predictors student_modes --weights $R5 --episodes 20 \
+        --out $I/round5/response_probe.json
+    for b in probabilistic uncooperative; do
+        $EVAL_NOW --predictors student_modes --weights $R5 --runs 100 --behaviors $b \
+            --out $I/round5/table1_${b}_contingency $CONTINGENCY
+    done
 fi
