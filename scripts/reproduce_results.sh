@@ -255,6 +255,7 @@ if [[ $step == all || $step == interactive_round5 ]]; then
         --from-episodes $B/planner_contingency_r3b.pt --from-episodes $B/push_abort.pt \
         --teacher-iterations 300 --student-iterations 500 --noise-iterations 100 \
         --modes-iterations 6000
+    mkdir -p $I/round5 && { [ -d $R5 ] || cp -r build/train_round5/weights $R5; }
     .venv/bin/iann-mppi response-probe --predictors student_modes --weights $R5 --episodes 20 \
         --out $I/round5/response_probe.json
     for b in probabilistic uncooperative; do
