@@ -13,12 +13,13 @@ Between ``autoware_adapter`` and ``planner_node`` run the project's own messages
 
 The sequence: planner_node (``node.input: odometry``, ``node.autostart: false``, the road from
 the Lanelet2 map ``--map`` and the route of its right lane, ``node.initial_goal: keep_lane``)
-is configured and activated; the route keeps the right lane; at ``--change-at-s`` a new route
-ends in the left lane's lanelet, which the adapter turns into a lane-change request; the
-planner merges into the dense left lane and keeps its centre afterwards. The "vehicle" and the
-traffic are the project's simulator (``sim_node.world``, in process) bent along the map's
-shape: each Control's steering and acceleration drive it one 0.3 s step. The episode goes on
-``--after-merge-s`` past the merge, then the planner is deactivated.
+and autoware_adapter (``autostart: false``, ``route_requests: true``) are configured and
+activated through their lifecycle services; the route keeps the right lane; at
+``--change-at-s`` a new route ends in the left lane's lanelet, which the adapter turns
+into a lane-change request; the planner merges into the dense left lane and keeps its centre afterwards. The
+"vehicle" and the traffic are the project's simulator (``sim_node.world``, in process) bent
+along the map's shape: each Control's steering and acceleration drive it one 0.3 s step. The
+episode goes on ``--after-merge-s`` past the merge, then the planner is deactivated.
 
 With ``--launch`` the script starts ``planner_node`` and ``autoware_adapter`` itself (their
 logs in ``--log-dir``); without it, start them yourself with the params files it writes
@@ -158,8 +159,10 @@ class StackScript(Node):
         self.create_subscription(Control, "control_cmd", self.controls.append, STREAM)
         self.create_subscription(Trajectory, "trajectory", self.trajectories.append, STREAM)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, STREAM)
-        self.get_state = self.create_client(GetState, "/planner_node/get_state")
-        self.change_state = self.create_client(ChangeState, "/planner_node/change_state")
+        # Both nodes are managed: each has its lifecycle services under its name.
+        self.get_state = {n: self.create_client(GetState, f"/{n}/get_state") for n in NODES}
+        self.change_state = {n: self.create_client(ChangeState, f"/{n}/change_state")
+                             for n in NODES}
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 
@@ -185,12 +188,13 @@ class StackScript(Node):
             raise RuntimeError(f"{client.srv_name}: no answer after {timeout_s} s")
         return future.result()
 
-    def lifecycle_state(self) -> str:
-        return self.call(self.get_state, GetState.Request(), 30.0).current_state.label
+    def lifecycle_state(self, node: str = "planner_node") -> str:
+        return self.call(self.get_state[node], GetState.Request(), 30.0).current_state.label
 
-    def transition(self, transition_id: int, timeout_s: float = 120.0) -> bool:
+    def transition(self, transition_id: int, node: str = "planner_node",
+                   timeout_s: float = 120.0) -> bool:
         request = ChangeState.Request(transition=Transition(id=transition_id))
-        return bool(self.call(self.change_state, request, timeout_s).success)
+        return bool(self.call(self.change_state[node], request, timeout_s).success)
 
 
 # -- the nodes and their params -------------------------------------------------------------------
@@ -210,7 +214,7 @@ def write_params(out: Path, args: argparse.Namespace, reference_speed: float) ->
     planner_file, adapter_file = out / "planner_node.yaml", out / "autoware_adapter.yaml"
     planner_file.write_text(yaml.safe_dump(shipped, sort_keys=False))
     adapter_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
-        "planner_params": str(planner_file), "route_requests": True}}}))
+        "planner_params": str(planner_file), "route_requests": True, "autostart": False}}}))
     return planner_file, adapter_file
 
 
@@ -255,6 +259,7 @@ class Drive:
     change_requested_s: float = math.nan
     merge_time_s: float = math.nan
     termination: str = ""
+    adapter_state: str = ""  # autoware_adapter's, after the bring-up
     deactivate_time: float = math.nan  # monotonic, when the deactivation was asked for
     deactivated: bool = False
     final_control: list[float] = field(default_factory=list)  # the one sent on deactivation
@@ -307,11 +312,16 @@ def report(result: Drive, script: StackScript, world: TrafficWorld,
               if result.first_command_time <= d[0] < result.deactivate_time]
     not_ok = sorted({f"{name} [{level}]: {message}" for _, name, level, message in during
                      if level != 0})
-    goals = list(dict.fromkeys(m for _, name, _, m in during if name == "planner_node: goal"))
+    # The goals as planner_node reported them (it publishes each change at once), activation
+    # to deactivation.
+    goals = list(dict.fromkeys(
+        m for t, name, _, m in script.diagnostics if name == "planner_node: goal"
+        and t < result.deactivate_time and m.startswith(("keep lane", "merge into"))))
     after_deactivation = sorted({f"{name} [{level}]: {message}" for t, name, level, message
                                  in script.diagnostics if t >= result.deactivate_time})
     checks = {
-        "lifecycle": result.states[:3] == ["unconfigured", "inactive", "active"],
+        "lifecycle": result.states[:3] == ["unconfigured", "inactive", "active"]
+        and result.adapter_state == "active",
         "commands_finite": bool(np.isfinite(np.array(result.controls)).all()),
         "one_trajectory_per_step": min(result.trajectory_points, default=0) > 0,
         "merge_completed": result.termination == "merged",
@@ -325,7 +335,8 @@ def report(result: Drive, script: StackScript, world: TrafficWorld,
     }
     return {
         "checks": checks, "ok": all(checks.values()),
-        "lifecycle_states": result.states, "steps": len(result.controls),
+        "lifecycle_states": result.states, "adapter_state": result.adapter_state,
+        "steps": len(result.controls),
         "lane_change_requested_s": result.change_requested_s,
         "merge_time_s": result.merge_time_s, "termination": result.termination,
         "target_lane_centre_m": target_centre,
@@ -350,11 +361,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     script = StackScript()
     result = Drive()
     try:
+        # A lifecycle manager's order: configure each, then activate each.
         result.states.append(script.lifecycle_state())
         for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-            if not script.transition(transition):
-                raise RuntimeError(f"lifecycle transition {transition} failed")
+            for node in reversed(NODES):  # the adapter first: it is up when the planner is
+                if not script.transition(transition, node):
+                    raise RuntimeError(f"{node}: lifecycle transition {transition} failed")
             result.states.append(script.lifecycle_state())
+        result.adapter_state = script.lifecycle_state("autoware_adapter")
         # The adapter's and the planner's subscriptions matched before the first step.
         if not script.spin_until(lambda: script.odom_pub.get_subscription_count() >= 2
                                  and script.objects_pub.get_subscription_count() >= 1

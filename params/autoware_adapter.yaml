@@ -13,6 +13,8 @@
     planner_params: ""          # required: planner_node's params file, the one the planner runs
                                 # with (planner.dt, planner.bicycle, the ego's box are read
                                 # from it), e.g. -p planner_params:=params/planner.yaml
+    autostart: true             # configure + activate at start-up; false: start unconfigured
+                                # for a lifecycle manager (a managed node, as planner_node)
     frame_id: map               # frame of tracked_objects and ego_odom (planner node.frame_id)
     ego_id: 0                   # TrafficState.ego.id; the objects get the ids after it
     publish_control: true       # control_cmd: autoware_control_msgs/Control

@@ -115,6 +115,7 @@ def report(tmp_path_factory, ros_domain) -> dict:
 
 def test_the_planner_comes_up_through_its_lifecycle_and_goes_down_braking(report):
     assert report["lifecycle_states"] == ["unconfigured", "inactive", "active", "inactive"]
+    assert report["adapter_state"] == "active"  # brought up through its lifecycle too
     assert report["checks"]["deactivated"], report["final_control"]
     # The last Control, sent on deactivation: no steering, the planner's accel_min (-0.5).
     steering, _, acceleration = report["final_control"]

@@ -1,6 +1,7 @@
-"""planner_node and predictor_node as managed (lifecycle) nodes: every transition, a failed
-configure (bad weights) that leaves the node unconfigured with the reason, the transitions over
-the nodes' lifecycle services, and the lifecycle_manager executable."""
+"""planner_node, predictor_node and autoware_adapter as managed (lifecycle) nodes: every
+transition, a failed configure (bad weights; for the adapter a bad planner params file) that
+leaves the node unconfigured with the reason, the transitions over the nodes' lifecycle
+services, and the lifecycle_manager executable."""
 
 from __future__ import annotations
 
@@ -354,3 +355,48 @@ def test_lifecycle_manager_resolves_relative_names_in_its_namespace(ros_context)
     assert lifecycle_manager_config({}).node_names == ("predictor_node", "planner_node")
     with pytest.raises(ConfigError, match="node_names"):
         lifecycle_manager_config({"node_names": []})
+
+
+def managed_adapter(ros_context, planner_params: Path, **overrides):
+    from iann_mppi_ros.nodes.autoware_adapter import AutowareAdapter
+
+    return AutowareAdapter(context=ros_context, use_global_arguments=False,
+                           parameter_overrides=parameters({
+                               "autostart": False, "planner_params": str(planner_params),
+                               **overrides}))
+
+
+def test_autoware_adapter_every_transition_and_a_failed_configure(ros_context, graph,
+                                                                  tmp_path) -> None:
+    """autoware_adapter, managed: unconfigured until configure (no endpoints), its outputs and
+    /diagnostics (WARN, inactive) after it, its inputs only while active; a configure that
+    fails (the planner's params file lacks planner.dt) leaves it unconfigured naming
+    planner_params, and succeeds once the file is right."""
+    pytest.importorskip("autoware_planning_msgs.msg")
+    executor, peer, add = graph
+    planner_params = tmp_path / "planner.yaml"
+    planner_params.write_text("/**:\n  ros__parameters:\n    planner: {ego_length: 4.5}\n")
+    adapter = add(managed_adapter(ros_context, planner_params))
+    assert adapter.lifecycle_state == "unconfigured"
+    assert adapter.trigger_configure() != SUCCESS
+    assert adapter.lifecycle_state == "unconfigured"
+    assert adapter.configure_error is not None and adapter.configure_error.key == "planner_params"
+    assert "does not set planner.dt" in adapter.transition_error
+    shutil.copy(Path(__file__).resolve().parents[1] / "params/planner.yaml", planner_params)
+    assert adapter.trigger_configure() == SUCCESS
+    spin_until(executor, lambda: False, 0.3)
+    assert peer.count_publishers("/control_cmd") == 1 and peer.count_subscribers("/ego_odom") == 0
+    inactive = adapter.diagnostics.current_checks()
+    assert {c.name for c in inactive} == {"inputs", "outputs"}
+    assert all(c.level == WARN and c.value("lifecycle_state") == "inactive" for c in inactive)
+    assert adapter.trigger_activate() == SUCCESS
+    assert spin_until(executor, lambda: peer.count_subscribers("/ego_odom") == 1
+                      and peer.count_subscribers("/tracked_objects") == 1, 5.0)
+    assert adapter.trigger_deactivate() == SUCCESS
+    assert spin_until(executor, lambda: peer.count_subscribers("/tracked_objects") == 0, 5.0)
+    assert adapter.trigger_cleanup() == SUCCESS
+    assert adapter.diagnostics is None and adapter.control_pub is None
+    assert spin_until(executor, lambda: peer.count_publishers("/control_cmd") == 0, 5.0)
+    assert adapter.trigger_configure() == SUCCESS
+    assert adapter.trigger_shutdown() == SUCCESS
+    assert adapter.lifecycle_state == "finalized"

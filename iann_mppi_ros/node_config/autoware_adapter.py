@@ -51,6 +51,8 @@ class AdapterConfig:
     # planner_node's params file, required: its planner.dt, bicycle.l_f / l_r, ego_length and
     # ego_width (each must be set there), so that adapter and planner cannot disagree
     planner_params: str = ""
+    # configure and activate at start-up; false: start unconfigured for a lifecycle manager
+    autostart: bool = True
     frame_id: str = "map"  # the frame of tracked_objects and ego_odom (planner node.frame_id)
     ego_id: int = bounded(0, 0, 2**31 - 2)  # TrafficState.ego.id; the objects' ids follow it
     publish_control: bool = True  # control_cmd (autoware_control_msgs/Control)

@@ -49,7 +49,6 @@ from iann_mppi_msgs.msg import ControlCommand, TrafficState
 from iann_mppi_msgs.srv import SetLaneGoal
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
-from rclpy.node import Node
 
 from iann_mppi_ros.core import av_interfaces as av
 from iann_mppi_ros.core.config import ConfigError
@@ -61,6 +60,7 @@ from iann_mppi_ros.node_config.autoware_adapter import (
 from iann_mppi_ros.ros import autoware as aw
 from iann_mppi_ros.ros import inputs as ros_in
 from iann_mppi_ros.ros.diagnostics import DiagnosticsPublisher
+from iann_mppi_ros.ros.lifecycle import ManagedNode
 from iann_mppi_ros.ros.params import read_node_config, run_node
 from iann_mppi_ros.ros.qos import publisher_events, qos_profile, subscription_events
 
@@ -84,22 +84,24 @@ def route_road(planner_params: str) -> Any:
         raise ConfigError("planner_params", f"road_frame's Lanelet2 road: {err}") from None
 
 
-class AutowareAdapter(Node):
-    """See the module docstring."""
+class AutowareAdapter(ManagedNode):
+    """See the module docstring. A managed node (``ros/lifecycle.py``): configure reads and
+    validates the parameters, the planner's geometry and (route_requests) its Lanelet2 road;
+    activate subscribes; deactivate unsubscribes (``/diagnostics`` goes on, WARN saying so);
+    with ``autostart`` (the default) the constructor does the first two."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
-                         **node_kwargs)
-        try:
+        super().__init__(NODE_NAME, "autostart", **node_kwargs)
+        self._inputs: list[Any] = []  # the subscriptions and the goal client, while active
+        self.start()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        if not hasattr(self, "config"):  # read-only parameters: read once, the same each time
             self.config: AdapterConfig = read_node_config(self, AdapterConfig)
-            self.geometry = planner_geometry(self.config.planner_params)
-            self.road = (route_road(self.config.planner_params) if self.config.route_requests
-                         else None)
-        except ConfigError as err:
-            self.get_logger().error(f"invalid parameters: {err}")
-            self.destroy_node()
-            raise
         cfg = self.config
+        self.geometry = planner_geometry(cfg.planner_params)
+        self.road = route_road(cfg.planner_params) if cfg.route_requests else None
         geometry = self.geometry
         self.ego_size = (geometry.ego_length, geometry.ego_width)
         self.rules = aw.ObjectFilter(cfg.frame_id, cfg.objects.vehicle_labels,
@@ -111,44 +113,57 @@ class AutowareAdapter(Node):
         self.odometry: ros_in.EgoOdometry | None = None
         self.step = 0
         self._previous: tuple[int, float] | None = None  # (step, steering) of the last command
-        self._create_endpoints()
+        self.state_pub = self._publisher(TrafficState, "traffic_state")
+        self.control_pub = self._publisher(Control, "control_cmd", cfg.publish_control)
+        self.trajectory_pub = self._publisher(Trajectory, "trajectory", cfg.publish_trajectory)
+        self.cmd_vel_pub = self._publisher(TwistStamped, "cmd_vel", cfg.publish_cmd_vel)
+        self.goal_client = None
         self.diagnostics = DiagnosticsPublisher(self, self._checks, cfg.diagnostics_period_s,
-                                                cfg.qos.diagnostics)
+                                                cfg.qos.diagnostics, active=False)
         self.get_logger().info(f"dt={geometry.dt} s, wheelbase {geometry.wheelbase} m, vehicles: "
                                f"{', '.join(cfg.objects.vehicle_labels)}")
 
-    def _create_endpoints(self) -> None:
-        qos, logger = self.config.qos, self.get_logger()
-
-        def publisher(msg_type: type, topic: str, enabled: bool = True) -> Any:
-            if not enabled:
-                return None
-            settings = getattr(qos, topic)
-            return self.create_publisher(msg_type, topic, qos_profile(settings),
-                                         event_callbacks=publisher_events(
-                                             topic, settings, f"qos.{topic}", logger))
-
-        def subscription(msg_type: type, topic: str, callback: Any) -> None:
-            settings = getattr(qos, topic)
-            self.create_subscription(
-                msg_type, topic, callback, qos_profile(settings), raw=True,
-                event_callbacks=subscription_events(topic, settings, f"qos.{topic}", logger,
-                                                    self._incompatible))
-
+    def activate(self) -> None:
         cfg = self.config
-        self.state_pub = publisher(TrafficState, "traffic_state")
-        self.control_pub = publisher(Control, "control_cmd", cfg.publish_control)
-        self.trajectory_pub = publisher(Trajectory, "trajectory", cfg.publish_trajectory)
-        self.cmd_vel_pub = publisher(TwistStamped, "cmd_vel", cfg.publish_cmd_vel)
-        subscription(TrackedObjects, "tracked_objects", self._on_objects)
-        subscription(Odometry, "ego_odom", self._on_odometry)
-        subscription(ControlCommand, "control_command", self._on_command)
+        self._inputs = [self._subscription(TrackedObjects, "tracked_objects", self._on_objects),
+                        self._subscription(Odometry, "ego_odom", self._on_odometry),
+                        self._subscription(ControlCommand, "control_command", self._on_command)]
         if cfg.publish_trajectory:
-            subscription(PathMsg, "planned_path", self._on_path)
-        self.goal_client = None
+            self._inputs.append(self._subscription(PathMsg, "planned_path", self._on_path))
         if cfg.route_requests:
-            subscription(LaneletRoute, "route", self._on_route)
+            self._inputs.append(self._subscription(LaneletRoute, "route", self._on_route))
             self.goal_client = self.create_client(SetLaneGoal, "set_lane_goal")
+        self.diagnostics.set_active(True)
+
+    def deactivate(self) -> None:
+        for subscription in self._inputs:
+            self.destroy_subscription(subscription)
+        self._inputs = []
+        if self.goal_client is not None:
+            self.destroy_client(self.goal_client)
+            self.goal_client = None
+        self.diagnostics.set_active(False, publish=not self.closing)
+
+    def cleanup(self) -> None:
+        self.release_outputs(("state_pub", "control_pub", "trajectory_pub", "cmd_vel_pub"))
+
+    def close(self) -> None:
+        self.shut_down()
+
+    def _publisher(self, msg_type: type, topic: str, enabled: bool = True) -> Any:
+        if not enabled:
+            return None
+        settings = getattr(self.config.qos, topic)
+        return self.create_lifecycle_publisher(
+            msg_type, topic, qos_profile(settings),
+            event_callbacks=publisher_events(topic, settings, f"qos.{topic}", self.get_logger()))
+
+    def _subscription(self, msg_type: type, topic: str, callback: Any) -> Any:
+        settings = getattr(self.config.qos, topic)
+        return self.create_subscription(
+            msg_type, topic, callback, qos_profile(settings), raw=True,
+            event_callbacks=subscription_events(topic, settings, f"qos.{topic}",
+                                                self.get_logger(), self._incompatible))
 
     def _checks(self, now: float) -> list:
         checks = self.health.checks(now)

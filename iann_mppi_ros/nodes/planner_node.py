@@ -252,6 +252,7 @@ class PlannerNode(ManagedNode):
         self.episodes_started = 0  # episodes after the first one (the first uses planner.seed)
         # the goal and speed limit at run time (core/goal.py)
         self.goals = GoalState(self.config.node.initial_goal)
+        self._goal_changed = False  # a step changed the goal: /diagnostics says so at once
         self.health = PlannerHealth(cfg.diagnostics, cfg.diagnostics.solve_budget_ms
                                     or 1e3 * planner_cfg.dt, self.predictor.primary.name,
                                     goal=self.goals.check)
@@ -612,13 +613,21 @@ class PlannerNode(ManagedNode):
             self._publish_outputs(result, obs.ego_state, step, stamp, sent)
         except Exception as err:  # noqa: BLE001 - the command is out; report, keep running
             self.get_logger().error(f"step {step}: diagnostics failed: {err!r}")
-        self.diagnostics.publish_if_changed()  # within the step: before the next state
+        # within the step, before the next state; every goal change as it happens
+        if self._goal_changed:
+            self._goal_changed = False
+            self.diagnostics.publish()
+        else:
+            self.diagnostics.publish_if_changed()
 
     def _with_goal(self, obs: Observation) -> Observation:
         """``obs`` for the goal in force: its lane as the target lane, lane keeping on or off,
         v_ref under the speed limit (untouched without a request or limit: the paper's
         merge)."""
+        before = self.goals.goal
         goal = self.goals.update(obs.road, obs.ego_state, obs.time, self._clock_s())
+        if before is None or (before.kind, before.lane) != (goal.kind, goal.lane):
+            self._goal_changed = True  # a new road's goal, or a merge completed
         road = self.goals.road_for_planning(obs.road)
         speed = obs.reference_speed
         if self.goals.speed_limit is not None:
