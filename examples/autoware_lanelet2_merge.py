@@ -15,11 +15,12 @@ The sequence: planner_node (``node.input: odometry``, ``node.autostart: false``,
 the Lanelet2 map ``--map`` and the route of its right lane, ``node.initial_goal: keep_lane``)
 and autoware_adapter (``autostart: false``, ``route_requests: true``) are configured and
 activated through their lifecycle services; the route keeps the right lane; at
-``--change-at-s`` a new route ends in the left lane's lanelet, which the adapter turns
-into a lane-change request; the planner merges into the dense left lane and keeps its centre afterwards. The
-"vehicle" and the traffic are the project's simulator (``sim_node.world``, in process) bent
-along the map's shape: each Control's steering and acceleration drive it one 0.3 s step. The
-episode goes on ``--after-merge-s`` past the merge, then the planner is deactivated.
+``--change-at-s`` a new route ends in the left lane's lanelet, which the adapter turns into a
+lane-change request; the planner merges into the dense left lane and keeps its centre
+afterwards. The "vehicle" and the traffic are the project's simulator (``sim_node.world``, in
+process) bent along the map's shape: each Control's steering and acceleration drive it one 0.3
+s step. The episode goes on ``--after-merge-s`` past the merge, then the planner is
+deactivated.
 
 With ``--launch`` the script starts ``planner_node`` and ``autoware_adapter`` itself (their
 logs in ``--log-dir``); without it, start them yourself with the params files it writes
