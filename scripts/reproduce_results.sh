@@ -235,6 +235,20 @@ if [[ $step == all || $step == interactive_more ]]; then
         --out $I/table2_importance --set planner.sampling.weighting=importance
     $EVAL_NOW --predictors student --behaviors probabilistic --spline-prior off --runs 100 \
         --out $I/table2_sigma_literal $LITERAL
+    # Each ablation against the default rows of the same seeds (the first label: the reference).
+    default_of() {  # default_of BEHAVIOR PREDICTOR: the Table I folder of that default row
+        if [[ $2 == cv ]]; then echo "$I/table1_$1"; else echo "$I/table1_$1_student"; fi
+    }
+    for p in cv student; do
+        .venv/bin/iann-mppi eval-compare --out $I/ablation_lane_centering/vs_default_$p.md \
+            "$p=$(default_of probabilistic $p):$p" "$p, nearest=$I/ablation_lane_centering:$p"
+        for b in probabilistic uncooperative; do
+            .venv/bin/iann-mppi eval-compare --out $I/table1_sigma_literal/vs_default_${b}_$p.md \
+                "$p=$(default_of $b $p):$p" "$p, Sigma literal=$I/table1_sigma_literal:$p"
+        done
+    done
+    # (eval-compare reads spline-prior-on rows only: the Table II variants are read from their
+    # own summaries, against table2_probabilistic's spline-off rows.)
 fi
 if [[ $step == all || $step == interactive_round5 ]]; then
     # Round 5 of results/interactive/README.md: round 3b's training plus episodes driven by the
