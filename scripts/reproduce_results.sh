@@ -121,7 +121,9 @@ if [[ $step == all || $step == interactive_table2 ]]; then
 fi
 if [[ $step == all || $step == interactive_table3 ]]; then
     # Table III on the interactive traffic (the shipped weights), S = 8 only (machine time),
-    # and the teacher row (10 runs per behavior: ~10x the student's step on a CPU).
+    # and the teacher row (100 runs per behavior: ~10x the student's step on a CPU, about 50 min
+    # per behavior with 2 workers on the project's machine; the probabilistic row first, so an
+    # interrupted run has its summary, then both rows, resuming).
     I=results/interactive
     for b in probabilistic uncooperative; do
         for aggregate in expectation cvar; do
@@ -134,8 +136,14 @@ if [[ $step == all || $step == interactive_table3 ]]; then
             "S = 8, expectation=$I/table3_$b/s8_expectation:student_stochastic" \
             "S = 8, CVaR 0.9=$I/table3_$b/s8_cvar:student_stochastic"
     done
-    $EVAL_NOW --predictors teacher --runs 10 --behaviors probabilistic,uncooperative \
+    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic --out $I/table1_teacher
+    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic,uncooperative \
         --out $I/table1_teacher
+    for b in probabilistic uncooperative; do
+        .venv/bin/iann-mppi eval-compare --out $I/table1_teacher/vs_cv_student_$b.md \
+            "cv=$I/table1_$b:cv" "student=$I/table1_${b}_student:student" \
+            "teacher=$I/table1_teacher:teacher"
+    done
 fi
 if [[ $step == all || $step == interactive_rounds ]]; then
     # Rounds 2 - 4 of results/interactive/README.md. The shipped weights are round 1's (the
