@@ -121,9 +121,11 @@ if [[ $step == all || $step == interactive_table2 ]]; then
 fi
 if [[ $step == all || $step == interactive_table3 ]]; then
     # Table III on the interactive traffic (the shipped weights), S = 8 only (machine time),
-    # and the teacher row (100 runs per behavior: ~10x the student's step on a CPU, about 50 min
-    # per behavior with 2 workers on the project's machine; the probabilistic row first, so an
-    # interrupted run has its summary, then both rows, resuming).
+    # and the teacher row: 10 runs per behavior (table1_teacher), then 100 (table1_teacher_100,
+    # a new folder: the planner configuration gained the lane-keeping keys since, which changes
+    # the fingerprint though merge episodes never use them). ~10x the student's step on a CPU,
+    # about 45 min per behavior with 2 workers here; the probabilistic row first, so an
+    # interrupted run has its summary, then both rows, resuming.
     I=results/interactive
     for b in probabilistic uncooperative; do
         for aggregate in expectation cvar; do
@@ -136,13 +138,14 @@ if [[ $step == all || $step == interactive_table3 ]]; then
             "S = 8, expectation=$I/table3_$b/s8_expectation:student_stochastic" \
             "S = 8, CVaR 0.9=$I/table3_$b/s8_cvar:student_stochastic"
     done
-    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic --out $I/table1_teacher
-    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic,uncooperative \
+    $EVAL_NOW --predictors teacher --runs 10 --behaviors probabilistic,uncooperative \
         --out $I/table1_teacher
+    T=$I/table1_teacher_100
+    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic --out $T
+    $EVAL_NOW --predictors teacher --runs 100 --behaviors probabilistic,uncooperative --out $T
     for b in probabilistic uncooperative; do
-        .venv/bin/iann-mppi eval-compare --out $I/table1_teacher/vs_cv_student_$b.md \
-            "cv=$I/table1_$b:cv" "student=$I/table1_${b}_student:student" \
-            "teacher=$I/table1_teacher:teacher"
+        .venv/bin/iann-mppi eval-compare --out $T/vs_cv_student_$b.md \
+            "cv=$I/table1_$b:cv" "student=$I/table1_${b}_student:student" "teacher=$T:teacher"
     done
 fi
 if [[ $step == all || $step == interactive_rounds ]]; then
