@@ -146,6 +146,8 @@ if [[ $step == all || $step == interactive_table3 ]]; then
     for b in probabilistic uncooperative; do
         .venv/bin/iann-mppi eval-compare --out $T/vs_cv_student_$b.md \
             "cv=$I/table1_$b:cv" "student=$I/table1_${b}_student:student" "teacher=$T:teacher"
+        .venv/bin/iann-mppi eval-compare --out $T/vs_student_$b.md \
+            "student=$I/table1_${b}_student:student" "teacher=$T:teacher"
     done
 fi
 if [[ $step == all || $step == interactive_rounds ]]; then
