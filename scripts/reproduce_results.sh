@@ -13,7 +13,9 @@
 #                                      # interactive_more (cooperative Table I, Table III
 #                                      # S = 4, the ablations; on the interactive traffic),
 #                                      # interactive_round5 (DAgger on the contingency
-#                                      # planner's states and push-abort data)
+#                                      # planner's states and push-abort data),
+#                                      # interactive_grid (the Table I grid without the
+#                                      # teacher in one command: its wall time)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL_NOW=".venv/bin/iann-mppi eval --workers 2"
@@ -289,4 +291,10 @@ if [[ $step == all || $step == interactive_round5 ]]; then
         $EVAL_NOW --predictors student_modes --weights $R5 --runs 100 --behaviors $b \
             --out $I/round5/table1_${b}_contingency $CONTINGENCY
     done
+fi
+if [[ $step == all || $step == interactive_grid ]]; then
+    # The interaction issue's time target: Table I's grid without the teacher (cv, IDM oracle,
+    # student x 3 behaviors x 100 seeds) in one command; the same episodes as the rows above.
+    $EVAL_NOW --predictors cv,idm_oracle,student --runs 100 \
+        --behaviors probabilistic,uncooperative,cooperative --out results/interactive/grid_timing
 fi
