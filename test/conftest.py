@@ -13,9 +13,12 @@ import os
 
 import pytest
 
-# Fast DDS uses ports 7400 + 250 * domain (+ offsets), which limits usable ids to 0..232;
-# 1..200 stays clear of the default domain 0.
-_DOMAIN_SPAN = 200
+# Fast DDS uses ports 7400 + 250 * domain (+ offsets), which limits usable ids to 0..232: above
+# that, creating a participant ends the whole process with exit code 1 and no Python error
+# ("Calculated port number is too high"), so a test process would vanish without a report.
+# The process tests add DOMAIN_OFFSETs of up to 62 (test_curved_road.py: 61 + 1) to this
+# session's id: 1..160 keeps every sum within 232 and clear of the default domain 0.
+_DOMAIN_SPAN = 160
 
 
 @pytest.fixture(scope="session")
