@@ -4,11 +4,12 @@ ends the whole test process with exit code 1 and no report (conftest.py)."""
 import re
 from pathlib import Path
 
-from conftest import _DOMAIN_SPAN
-
 HERE = Path(__file__).parent
 OFFSET = re.compile(r"^\w*DOMAIN_OFFSET = (\d+)", re.MULTILINE)
 USE = re.compile(r"DOMAIN_OFFSET \+ (\d+)")
+# Read from conftest.py's text (importing conftest would make it a package dependency).
+_DOMAIN_SPAN = int(re.search(r"^_DOMAIN_SPAN = (\d+)", (HERE / "conftest.py").read_text(),
+                             re.MULTILINE).group(1))
 
 
 def test_session_id_plus_every_offset_is_a_valid_fast_dds_domain():
