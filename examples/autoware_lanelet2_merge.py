@@ -37,7 +37,6 @@ import argparse
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -67,6 +66,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from iann_mppi_ros.tools.stack.processes import executable as console_script
 from sim_node.config import EpisodeConfig, SimConfig
 from sim_node.curved_road import CurvedRoadConfig, reference_line
 from sim_node.world import TrafficWorld
@@ -220,12 +220,11 @@ def write_params(out: Path, args: argparse.Namespace, reference_speed: float) ->
 
 
 def launch(log_dir: Path, planner_file: Path, adapter_file: Path) -> list[subprocess.Popen]:
-    bin_dir = Path(sys.executable).parent
     processes = []
     for name, files in (("planner_node", [planner_file]),
                         ("autoware_adapter", [ROOT / "params/autoware_adapter.yaml",
                                               adapter_file])):
-        executable = bin_dir / name if (bin_dir / name).exists() else shutil.which(name)
+        executable = console_script(name)
         if executable is None:
             raise RuntimeError(f"{name}: console script not found (make setup)")
         command = [str(executable), "--ros-args"]
